@@ -1,0 +1,1 @@
+"""`pyranav` subcommands of the bench package (see pyranav/cli.py)."""

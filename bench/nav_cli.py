@@ -1,0 +1,1 @@
+"""`pyranav` subcommands (see pyranav/cli.py)."""

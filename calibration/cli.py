@@ -1,0 +1,1 @@
+"""`pyranav` subcommands of the calibration package (see pyranav/cli.py)."""

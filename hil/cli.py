@@ -1,0 +1,1 @@
+"""`pyranav` subcommands of the hil package (see pyranav/cli.py)."""

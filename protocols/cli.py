@@ -1,0 +1,1 @@
+"""`pyranav` subcommands of the protocols package (see pyranav/cli.py)."""

@@ -1,0 +1,3 @@
+from pyranav.cli import main
+
+raise SystemExit(main())
