@@ -1,0 +1,1 @@
+"""Importers of foreign recording formats into bench.recording.Recording (use bench.recording.load)."""
