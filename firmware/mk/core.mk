@@ -1,0 +1,35 @@
+# core.mk - the portable navigation core (firmware/core) built for the host, its cmocka suites (plain and
+# ASan+UBSan), golden fixtures, libFuzzer harnesses and the per-block benchmark binary.
+# Owner: firmware-core. Protocol files (proto_*, params_gen*) come from protocols/ (generated, not edited here).
+
+CORE_DIR   := $(FW)/core
+CORE_SRC   := $(sort $(wildcard $(CORE_DIR)/*.c))
+CORE_HDR   := $(wildcard $(CORE_DIR)/*.h)
+CORE_TESTS := $(filter-out test_protocol%,$(notdir $(basename $(wildcard $(FW)/tests/test_*.c))))
+CORE_TDIR  := $(BUILD)/core-tests
+# Only the host build links libm; the core itself uses float builtins (sqrtf, sinf ...) available on both targets.
+HOST_LIBS  := -lm
+
+CORE_PLAIN_BINS := $(addprefix $(CORE_TDIR)/plain/,$(CORE_TESTS))
+CORE_SAN_BINS   := $(addprefix $(CORE_TDIR)/san/,$(CORE_TESTS))
+
+ALL       += $(CORE_PLAIN_BINS) $(CORE_SAN_BINS)
+TEST_RUNS += core-test core-test-san
+
+$(CORE_TDIR)/plain/%: $(FW)/tests/%.c $(CORE_SRC) $(CORE_HDR) $(wildcard $(FW)/tests/*.h)
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(FW)/tests -o $@ $< $(CORE_SRC) $(CMOCKA_LIBS) $(HOST_LIBS)
+
+$(CORE_TDIR)/san/%: $(FW)/tests/%.c $(CORE_SRC) $(CORE_HDR) $(wildcard $(FW)/tests/*.h)
+	@mkdir -p $(dir $@)
+	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(FW)/tests -o $@ $< $(CORE_SRC) $(CMOCKA_LIBS) $(HOST_LIBS)
+
+.PHONY: core-test core-test-san
+# cmocka's exit code = number of failed tests; run every suite, fail at the end if any failed.
+core-test: $(CORE_PLAIN_BINS)
+	@fail=0; for t in $^; do echo "== cmocka $$(basename $$t) (plain)"; (cd $(FW)/tests && $$t) || fail=1; done; \
+	  test $$fail = 0
+core-test-san: $(CORE_SAN_BINS)
+	@fail=0; for t in $^; do echo "== cmocka $$(basename $$t) (asan+ubsan)"; \
+	  (cd $(FW)/tests && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 $$t) || fail=1; done; \
+	  test $$fail = 0
