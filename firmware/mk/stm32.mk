@@ -1,0 +1,51 @@
+# stm32.mk - ARM images for the STM32F4 port (firmware/ports/stm32), their host driver tests and on-target tests.
+#
+#   build/stm32/qemu/pyranav.elf   the core app on QEMU's netduinoplus2 (replay over USART1)
+#   build/stm32/qemu/echo.elf      banner + echo, for bring-up and link throughput
+#   build/stm32/qemu/selftest.elf  semihosting test image: core self-tests on target, exit code = failures
+#   build/stm32/qemu/budget.elf    semihosting instruction-budget image (pyranav bench firmware, -icount shift=0)
+#   build/stm32/disco/pyranav.elf  STM32F4-Discovery image (+ .bin/.hex for flashing)
+# Targets: stm32 (all images), stm32-test-host (cmocka MPU9250 driver tests), stm32-test-target (selftest in QEMU),
+#          flash (openocd, installed on demand).
+
+ARM_PREFIX ?= arm-none-eabi-
+ARM_CC     := $(ARM_PREFIX)gcc
+ARM_SIZE   := $(ARM_PREFIX)size
+ARM_OBJCOPY := $(ARM_PREFIX)objcopy
+QEMU_ARM   ?= qemu-system-arm
+STM32      := $(FW)/ports/stm32
+STM32_OUT  := $(BUILD)/stm32
+ARM_ARCH   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
+GIT_HASH   := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)
+ARM_CFLAGS := $(ARM_ARCH) $(CSTD) $(WARN) -O2 -g -ffunction-sections -fdata-sections -fno-common \
+              -I$(FW)/core -I$(FW) -I$(STM32) -DPN_GIT_HASH='"$(GIT_HASH)"'
+ARM_LDFLAGS := $(ARM_ARCH) -nostartfiles -Wl,--gc-sections -L$(STM32)/ld -Wl,--no-warn-rwx-segments
+ARM_LIBS   := --specs=nano.specs -Wl,--start-group -lc -lm -lgcc -Wl,--end-group
+# semihosting images: newlib's rdimon routes printf to QEMU's stdout and exit(n) to QEMU's exit code
+ARM_SEMI_LIBS := --specs=rdimon.specs -Wl,--start-group -lc -lm -lgcc -lrdimon -Wl,--end-group
+
+# The portable core, built for ARM (everything H4/H1 put in firmware/core/*.c).
+STM32_CORE_SRC := $(sort $(wildcard $(FW)/core/*.c))
+STM32_PORT_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/usart.c
+STM32_QEMU_SRC := $(STM32_PORT_SRC) $(STM32)/qemu_board.c
+STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h) $(STM32)/ld/sections.ld
+
+STM32_IMAGES := $(STM32_OUT)/qemu/echo.elf
+ALL += $(STM32_IMAGES)
+
+# size report: text+data is what goes to flash, data+bss what is taken from RAM (stack reserved on top)
+define stm32_size
+	@$(ARM_SIZE) $(1) | awk -v f=$(2) -v r=$(3) 'NR==2 {printf "  %-34s flash %7d B (%5.1f%% of %d KiB)  RAM %7d B (%5.1f%% of %d KiB)\n", \
+	  "$(notdir $(patsubst $(STM32_OUT)/%,%,$(1)))", $$1+$$2, 100*($$1+$$2)/(f*1024), f, $$2+$$3, 100*($$2+$$3)/(r*1024), r}'
+endef
+
+$(STM32_OUT)/qemu/echo.elf: $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(STM32_DEPS) $(STM32)/ld/stm32f405_qemu.ld
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(ARM_CFLAGS) $(ARM_LDFLAGS) -T stm32f405_qemu.ld -Wl,-Map=$(@:.elf=.map) \
+	  $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(ARM_LIBS) -o $@
+	$(call stm32_size,$@,1024,128)
+
+.PHONY: stm32 stm32-size
+stm32: $(STM32_IMAGES)
+stm32-size: $(STM32_IMAGES)
+	@for f in $(STM32_IMAGES); do $(ARM_SIZE) $$f; done
