@@ -1,0 +1,113 @@
+"""Array geometry of the pyramid block (SPEC.md section 1): face normals, mounting rotations, lever arms, H.
+
+Pure numpy, no I/O. Angles in this module's public API are in degrees where the name says `_deg`, else radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: the paper's optimal tilt: tan^2(alpha) = 1/2
+ALPHA_OPT_DEG = float(np.degrees(np.arctan(1.0 / np.sqrt(2.0))))  # 35.26439 deg
+MODES = ("paper", "triad")
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def face_normal(alpha: float, beta: float) -> np.ndarray:
+    """The paper's eq. (1): sensitivity axis of a sensor on a face with tilt alpha and azimuth beta (radians)."""
+    return np.array([np.cos(alpha) * np.cos(beta), np.cos(alpha) * np.sin(beta), np.sin(alpha)])
+
+
+def mounting_rotation(alpha: float, beta: float) -> np.ndarray:
+    """C_i (sensor -> body) = Rz(beta) Ry(pi/2 - alpha): the sensor z axis is the face normal."""
+    return rot_z(beta) @ rot_y(np.pi / 2.0 - alpha)
+
+
+@dataclass(frozen=True)
+class ArrayGeometry:
+    """Mounting of N sensors: C[i] rotates sensor i's frame into the body frame, r[i] its lever arm (m, body)."""
+
+    C: np.ndarray                      # (N, 3, 3)
+    r: np.ndarray                      # (N, 3)
+    sensor_ids: tuple[int, ...]        # the physical positions (0..3 on the pyramid) of the N sensors
+    name: str = "pyramid"
+    alpha_deg: float | None = None
+    azimuth_deg: tuple[float, ...] = field(default=())
+
+    @property
+    def n(self) -> int:
+        return int(self.C.shape[0])
+
+    def subset(self, keep: list[int] | tuple[int, ...]) -> "ArrayGeometry":
+        """The geometry of only the listed sensors (indices into this geometry)."""
+        keep = list(keep)
+        if not keep or any(k < 0 or k >= self.n for k in keep):
+            raise ValueError(f"sensor subset {keep} invalid for an array of {self.n}")
+        return ArrayGeometry(self.C[keep].copy(), self.r[keep].copy(), tuple(self.sensor_ids[k] for k in keep),
+                             self.name, self.alpha_deg,
+                             tuple(self.azimuth_deg[k] for k in keep) if self.azimuth_deg else ())
+
+
+def pyramid(alpha_deg: float = ALPHA_OPT_DEG, azimuth0_deg: float = 45.0, radius_m: float = 0.012,
+            height_m: float = 0.0, present: tuple[int, ...] = (0, 1, 2, 3)) -> ArrayGeometry:
+    """The four-face pyramid (sensor i at azimuth azimuth0 + 90 i deg), keeping the sensors in `present`."""
+    if not present or any(i not in (0, 1, 2, 3) for i in present) or len(set(present)) != len(present):
+        raise ValueError(f"present must be distinct sensor positions 0..3, got {present}")
+    a = np.radians(alpha_deg)
+    az = [azimuth0_deg + 90.0 * i for i in present]
+    C = np.stack([mounting_rotation(a, np.radians(b)) for b in az])
+    r = np.stack([[radius_m * np.cos(np.radians(b)), radius_m * np.sin(np.radians(b)), height_m] for b in az])
+    return ArrayGeometry(C, r, tuple(present), "pyramid", float(alpha_deg), tuple(az))
+
+
+def single() -> ArrayGeometry:
+    """One orthogonal IMU whose axes are the body axes (a recording of one triad, e.g. OpenShoe)."""
+    return ArrayGeometry(np.eye(3)[None].copy(), np.zeros((1, 3)), (0,), "single", None, ())
+
+
+def design_matrix(geom: ArrayGeometry, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """H (m x 3) and, per row, the sensor index (into geom) and the sensor axis (0 x, 1 y, 2 z).
+
+    paper: one row per sensor, the face normal (sensor z axis); triad: the three rows of C_i^T per sensor."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    rows, sens, axis = [], [], []
+    for i in range(geom.n):
+        ct = geom.C[i].T
+        for a in ((2,) if mode == "paper" else (0, 1, 2)):
+            rows.append(ct[a])
+            sens.append(i)
+            axis.append(a)
+    return np.array(rows), np.array(sens, dtype=np.int64), np.array(axis, dtype=np.int64)
+
+
+def paper_h(alpha: float, beta: float) -> np.ndarray:
+    """The paper's eq. (2) literally (4x3), for checking design_matrix."""
+    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    return np.array([[ca * cb, ca * sb, sa], [-ca * cb, ca * sb, sa], [-ca * cb, -ca * sb, sa], [ca * cb, -ca * sb, sa]])
+
+
+def ls_covariance(H: np.ndarray, sigma: float = 1.0) -> np.ndarray:
+    """Error covariance sigma^2 (H^T H)^-1 of the LS estimate with equal sensors."""
+    return sigma ** 2 * np.linalg.inv(H.T @ H)
+
+
+def trace_cov_paper(alpha: float) -> float:
+    """The paper's closed form trace((H^T H)^-1) = 1/cos^2(alpha) + 1/(4 sin^2(alpha)) (sigma = 1)."""
+    return 1.0 / np.cos(alpha) ** 2 + 1.0 / (4.0 * np.sin(alpha) ** 2)
