@@ -49,3 +49,33 @@ $(STM32_OUT)/qemu/echo.elf: $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(STM3
 stm32: $(STM32_IMAGES)
 stm32-size: $(STM32_IMAGES)
 	@for f in $(STM32_IMAGES); do $(ARM_SIZE) $$f; done
+
+# ---- on-target tests: the core's cmocka suites, built for the Cortex-M4F against target_test/cmocka.h and run in
+# QEMU with semihosting; QEMU's exit code = failed tests. Suites are listed explicitly (a suite must fit the
+# emulated RAM and use only the cmocka subset in target_test/cmocka.h).
+STM32_TTESTS  ?= test_storage
+STM32_TT_OUT  := $(STM32_OUT)/qemu/ttest
+STM32_TT_ELFS := $(addprefix $(STM32_TT_OUT)/,$(addsuffix .elf,$(STM32_TTESTS)))
+STM32_TT_CFLAGS := $(ARM_CFLAGS) -I$(STM32)/target_test -I$(FW)/tests -DRP_OUT=65536u -DRP_CAN_MAX=1024u
+STM32_SEMI_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/target_test/semihost_main.c \
+                  $(STM32)/target_test/cmocka_target.c
+QEMU_SEMI := $(QEMU_ARM) -M netduinoplus2 -nographic -monitor none -serial null \
+             -semihosting-config enable=on,target=native
+ALL += $(STM32_TT_ELFS)
+TEST_RUNS += stm32-test-target
+
+$(STM32_TT_OUT)/%.suite.o: $(FW)/tests/%.c $(STM32_DEPS) $(wildcard $(FW)/tests/*.h) $(STM32)/target_test/cmocka.h
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(STM32_TT_CFLAGS) -Dmain=pn_suite_main -include $(STM32)/target_test/semihost.h -c $< -o $@
+
+$(STM32_TT_OUT)/%.elf: $(STM32_TT_OUT)/%.suite.o $(STM32_SEMI_SRC) $(STM32_CORE_SRC) $(STM32)/ld/qemu_semihost.ld
+	$(ARM_CC) $(STM32_TT_CFLAGS) $(ARM_LDFLAGS) -T qemu_semihost.ld -Wl,-Map=$(@:.elf=.map) \
+	  $< $(STM32_SEMI_SRC) $(STM32_CORE_SRC) $(ARM_SEMI_LIBS) -o $@
+	$(call stm32_size,$@,1024,192)
+
+.PHONY: stm32-test-target
+stm32-test-target: $(STM32_TT_ELFS)
+	@fail=0; for t in $^; do echo "== on-target (QEMU netduinoplus2, semihosting) $$(basename $$t .elf)"; \
+	  (cd $(FW)/tests && timeout 120 $(QEMU_SEMI) -kernel $$t); rc=$$?; \
+	  if [ $$rc != 0 ]; then echo "stm32-test-target: $$(basename $$t .elf) failed (exit $$rc: failed tests, 124 timeout, 255 fault)"; fail=1; fi; \
+	done; test $$fail = 0

@@ -9,8 +9,12 @@
 #include "port.h"
 
 #define RP_SLOT 4096u
+#ifndef RP_OUT /* the on-target (QEMU) build overrides these to fit the emulated RAM */
 #define RP_OUT 262144u
+#endif
+#ifndef RP_CAN_MAX
 #define RP_CAN_MAX 4096u
+#endif
 
 typedef struct {
     uint32_t id;
