@@ -1,0 +1,7 @@
+"""The one exception type for sessions that cannot be calibrated (bad input the operator can fix)."""
+
+from __future__ import annotations
+
+
+class CalibrationError(ValueError):
+    """A session or file that cannot be used; the message says what is wrong and what to do."""

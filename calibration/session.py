@@ -1,0 +1,309 @@
+"""The calibration pipeline: a recording of a static multi-pose session -> per-sensor models + array alignment.
+
+solve(rec, options) runs: input checks (no data, units, saturation) -> joint still detection over all sensors ->
+pose-set checks (count, coverage, degeneracy) -> accelerometer fit per sensor -> gyroscope (bias, then scale and
+misalignment from the rotations) -> array alignment -> magnetometer ellipsoid -> noise (Allan, from the longest still
+pose or a separate still recording). Errors the operator can fix raise CalibrationError with what to do.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.recording import STATUS_MISSING, STATUS_SATURATED, Recording
+from calibration import accel as accel_mod
+from calibration.accel import AccelFit, fit_accel, pooled_mean_cov
+from calibration.alignment import Alignment, align
+from calibration.errors import CalibrationError
+from calibration.gyro import GyroFit, fit_gyro
+from calibration.mag import MagFit, fit_mag
+from calibration.noise import AllanCurve, AxisNoise, allan, read_out
+from calibration.static import StaticInterval, StaticParams, detect_static
+
+# target orientations for coverage guidance: which body axis points up (6 faces, 8 corners)
+_FACES = {"+X up": (1, 0, 0), "-X up": (-1, 0, 0), "+Y up": (0, 1, 0), "-Y up": (0, -1, 0), "+Z up": (0, 0, 1),
+          "-Z up (upside down)": (0, 0, -1)}
+_CORNERS = {f"corner {'+' if x > 0 else '-'}X{'+' if y > 0 else '-'}Y{'+' if z > 0 else '-'}Z up": (x, y, z)
+            for x in (1, -1) for y in (1, -1) for z in (1, -1)}
+TARGETS = {**_FACES, **_CORNERS}
+TARGET_CONE_DEG = 30.0
+
+
+@dataclass
+class SolveOptions:
+    model: str = "imutk"
+    gravity: float = accel_mod.G0
+    min_poses: int = 12
+    static: StaticParams = field(default_factory=StaticParams)
+    sensors: list[int] | None = None          # indices to use (default all)
+    accel_scale_known: bool = True            # False: raw counts of unknown scale (skip the units check)
+    min_spread: float = 0.12                  # smallest eigenvalue of the pose-direction scatter (1/3 = isotropic)
+    field_uT: float | None = None
+    noise_recording: Recording | None = None
+    progress: callable = None
+
+
+@dataclass
+class SensorResult:
+    index: int
+    sensor_id: str
+    accel: AccelFit
+    gyro: GyroFit | None
+    mag: MagFit | None
+    mag_note: str
+    dirs: np.ndarray                     # (n_pose, 3) calibrated gravity directions
+    noise_accel: list[AxisNoise] | None
+    noise_gyro: list[AxisNoise] | None
+    allan_accel: AllanCurve | None
+    allan_gyro: AllanCurve | None
+    accel_unit: str
+    gyro_unit: str
+    accel_cps: float                     # declared counts per m/s^2
+    gyro_cps: float
+
+
+@dataclass
+class SolveResult:
+    rec_meta: dict
+    options: SolveOptions
+    intervals: list[StaticInterval]
+    poses: list[StaticInterval]
+    pose_dirs_body: np.ndarray
+    sensors: list[SensorResult]
+    alignment: Alignment | None
+    nominal: np.ndarray
+    solve_time_s: float
+    warnings: list[str]
+    fs: float
+    temperature_C: float | None
+    noise_source: str
+
+
+def body_directions(means: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    """Rough body-frame 'up' direction per pose from raw pose means (S, n, 3) and nominal rotations (S,3,3)."""
+    u = means / np.linalg.norm(means, axis=2, keepdims=True)
+    v = np.einsum("sij,snj->sni", nominal, u).mean(axis=0)
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def missing_orientations(dirs_body: np.ndarray, cone_deg: float = TARGET_CONE_DEG) -> list[str]:
+    out = []
+    for name, d in TARGETS.items():
+        d = np.array(d, float) / np.linalg.norm(d)
+        if len(dirs_body) == 0 or (dirs_body @ d).max() < math.cos(math.radians(cone_deg)):
+            out.append(name)
+    return out
+
+
+def spread(dirs_body: np.ndarray) -> tuple[float, np.ndarray]:
+    """Smallest eigenvalue of the direction scatter (1/3 isotropic, 0 all in one plane) and its axis."""
+    if len(dirs_body) < 2:
+        return 0.0, np.array([0.0, 0.0, 1.0])
+    w, V = np.linalg.eigh(dirs_body.T @ dirs_body / len(dirs_body))
+    return float(w[0]), V[:, 0]
+
+
+def nominal_rotations(meta: dict, n: int) -> np.ndarray:
+    geo = meta.get("geometry", {})
+    rot = geo.get("rotations")
+    if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
+        return np.array(rot, float)
+    if geo.get("mode") == "array":
+        from reference.geometry import mounting_rotation
+        a = math.radians(geo.get("alpha_deg") or 35.26438968)
+        az = geo.get("azimuths_deg") or [45.0 + 90.0 * i for i in range(n)]
+        return np.stack([mounting_rotation(a, math.radians(b)) for b in az[:n]])
+    return np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+
+
+def _axis_name(v: np.ndarray) -> str:
+    i = int(np.argmax(np.abs(v)))
+    return "XYZ"[i]
+
+
+def _check_inputs(rec: Recording, idx: list[int], opts: SolveOptions, warnings: list[str]):
+    n = rec.n_samples
+    a_cps, g_cps, _ = rec.scales()
+    for s in idx:
+        sid = rec.meta["sensor_ids"][s]
+        miss = (rec.status[:, s] & STATUS_MISSING) != 0
+        acc = rec.accel[:, s].astype(float)
+        if miss.all() or not np.any(acc[~miss]):
+            raise CalibrationError(
+                f"sensor {sid} (index {s}) has no accelerometer data ({int(miss.sum())} of {n} samples missing, "
+                f"the rest zero); check its wiring/chip select, or leave it out with --sensors")
+        if np.all(acc[~miss].std(axis=0) == 0):
+            raise CalibrationError(f"sensor {sid} (index {s}): accelerometer output is constant "
+                                   f"({acc[~miss][0].tolist()}) over the whole session: the sensor is stuck")
+        if miss.any():
+            raise CalibrationError(f"sensor {sid} (index {s}): {int(miss.sum())} samples missing; "
+                                   "calibrate from a session without dropouts")
+
+
+def _check_units(sid: str, means_si: np.ndarray, gravity: float, cps: float):
+    mag = float(np.median(np.linalg.norm(means_si, axis=1)))
+    if not 0.7 * gravity < mag < 1.3 * gravity:
+        raise CalibrationError(
+            f"sensor {sid} accelerometer: still-pose magnitude is {mag:.4g} m/s^2 in the declared units (scale "
+            f"{cps:g} counts per m/s^2), but gravity is {gravity:.4g} m/s^2. The values do not fit the declared "
+            f"units{' - they look like raw counts' if mag > 3 * gravity else ''}: declare raw counts (columns "
+            f"without unit suffix, or `--accel-scale unknown`) or give the right scale (this data suggests "
+            f"{cps * mag / gravity:.4g} counts per m/s^2).")
+
+
+def _check_saturation(rec: Recording, s: int, poses: list[StaticInterval]):
+    sid = rec.meta["sensor_ids"][s]
+    sens = rec.meta["sensors"][s]
+    a_cps = sens["accel_counts_per_mps2"]
+    fs = sens.get("accel_fs_mps2")
+    dtype_lim = (32767, -32768) if rec.meta.get("count_dtype") == "int16" else None
+    bad = []
+    for k, p in enumerate(poses):
+        raw = rec.accel[p.start:p.stop, s][p.mask]
+        st = rec.status[p.start:p.stop, s][p.mask]
+        sat = (st & STATUS_SATURATED) != 0
+        if dtype_lim:
+            sat |= np.any((raw >= dtype_lim[0]) | (raw <= dtype_lim[1]), axis=1)
+        if fs:
+            sat |= np.any(np.abs(raw / a_cps) >= 0.999 * fs, axis=1)
+        if sat.any():
+            axes = "".join(a for j, a in enumerate("xyz") if np.any(np.abs(raw[sat, j]) >= np.abs(raw[sat]).max() * 0.999))
+            bad.append((k, p.t0, int(sat.sum()), axes))
+    if bad:
+        desc = ", ".join(f"pose {k + 1} at t={t0:.1f} s ({n} samples, axis {ax})" for k, t0, n, ax in bad[:6])
+        raise CalibrationError(
+            f"sensor {sid} accelerometer: saturated samples in {len(bad)} pose(s): {desc}. Saturated readings bias "
+            "the pose means; use a larger full-scale range (accel_fs) or check the sensor")
+
+
+def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
+    opts = opts or SolveOptions()
+    t_start = time.perf_counter()
+    warnings: list[str] = []
+    S = rec.n_sensors
+    idx = list(range(S)) if opts.sensors is None else list(opts.sensors)
+    for s in idx:
+        if not 0 <= s < S:
+            raise CalibrationError(f"sensor index {s} does not exist (the recording has {S} sensors: 0..{S - 1})")
+    prog = opts.progress or (lambda msg: None)
+    _check_inputs(rec, idx, opts, warnings)
+    t = rec.t_us.astype(np.float64) * 1e-6
+    fs = 1.0 / float(np.median(np.diff(t)))
+    acc_all = rec.accel[:, idx, :].astype(np.float64)
+    gyr_all = rec.gyro[:, idx, :].astype(np.float64)
+    has_gyro = bool(np.any(gyr_all))
+    prog("detecting still poses")
+    intervals = detect_static(t, acc_all.reshape(len(t), -1), gyr_all.reshape(len(t), -1) if has_gyro else None,
+                              opts.static)
+    poses = [iv for iv in intervals if iv.accepted]
+    rejected = [iv for iv in intervals if not iv.accepted]
+    nominal_all = nominal_rotations(rec.meta, S)
+    nominal = nominal_all[idx]
+    means = np.array([[acc_all[p.start:p.stop, j][p.mask].mean(axis=0) for p in poses] for j in range(len(idx))]) \
+        if poses else np.zeros((len(idx), 0, 3))
+    dirs_body = body_directions(means, nominal) if poses else np.zeros((0, 3))
+    # pose-set checks
+    a_cps, g_cps, m_cps = rec.scales()
+    for j, s in enumerate(idx):
+        if opts.accel_scale_known and len(poses):
+            _check_units(rec.meta["sensor_ids"][s], means[j] / a_cps[s], opts.gravity, a_cps[s])
+    miss = missing_orientations(dirs_body)
+    if len(poses) < opts.min_poses:
+        more = opts.min_poses - len(poses)
+        msg = (f"too few poses: {len(poses)} accepted, at least {opts.min_poses} needed ({more} more). "
+               f"Missing orientations: {', '.join(miss[:max(more, 6)]) if miss else 'none (repeat poses in new yaw)'}.")
+        if rejected:
+            msg += f" {len(rejected)} candidate pose(s) were rejected: " + "; ".join(
+                f"t={iv.t0:.1f} s: {iv.reason}" for iv in rejected[:4])
+        raise CalibrationError(msg)
+    lam, axis = spread(dirs_body)
+    if lam < opts.min_spread:
+        raise CalibrationError(
+            f"degenerate pose set: the {len(poses)} gravity directions lie close to one plane (spread {lam:.3f}, "
+            f"need >= {opts.min_spread}; the poses turn about one axis, body {_axis_name(axis)}). Scale and bias along "
+            f"that axis are not observable: add poses with the body {_axis_name(axis)} axis up and down. Missing: "
+            f"{', '.join(miss) if miss else '-'}")
+    for j, s in enumerate(idx):
+        _check_saturation(rec, s, poses)
+    for iv in rejected:
+        warnings.append(f"candidate pose at t={iv.t0:.1f}-{iv.t1:.1f} s rejected: {iv.reason}")
+    # repeated poses (same direction within 5 deg) only inflate one orientation's weight: warn
+    cosm = dirs_body @ dirs_body.T
+    rep = [(a, b) for a in range(len(poses)) for b in range(a + 1, len(poses)) if cosm[a, b] > math.cos(math.radians(5))]
+    if rep:
+        warnings.append(f"{len(rep)} pair(s) of poses repeat the same orientation within 5 deg "
+                        f"(e.g. poses {rep[0][0] + 1} and {rep[0][1] + 1})")
+    if miss:
+        warnings.append("orientations not covered (within 30 deg): " + ", ".join(miss))
+
+    # noise source
+    if opts.noise_recording is not None:
+        nrec = opts.noise_recording
+        noise_src = f"separate still recording ({nrec.duration_s:.0f} s)"
+    else:
+        nrec = None
+        longest = max(poses, key=lambda p: p.mask.sum())
+        noise_src = f"longest still pose ({longest.mask.sum() / fs:.1f} s at t={longest.t0:.1f} s)"
+
+    results: list[SensorResult] = []
+    for j, s in enumerate(idx):
+        sid = rec.meta["sensor_ids"][s]
+        prog(f"sensor {sid}: accelerometer")
+        segs = [acc_all[p.start:p.stop, j][p.mask] for p in poses]
+        counts = np.array([len(x) for x in segs], float)
+        nv = pooled_mean_cov(segs)
+        fit = fit_accel(means[j], counts, nv, model=opts.model, gravity=opts.gravity,
+                        nominal_scale=1.0 / a_cps[s], what=f"sensor {sid} accelerometer")
+        a_cal = fit.apply(means[j])
+        dirs = a_cal / np.linalg.norm(a_cal, axis=1, keepdims=True)
+        gfit = None
+        if has_gyro:
+            prog(f"sensor {sid}: gyroscope")
+            gfit = fit_gyro(t, gyr_all[:, j], poses, dirs, 1.0 / g_cps[s], what=f"sensor {sid} gyroscope")
+            if gfit.note:
+                warnings.append(f"sensor {sid}: {gfit.note}")
+        mfit, mnote = None, ""
+        if rec.mag is not None and len(rec.mag_t_us):
+            prog(f"sensor {sid}: magnetometer")
+            raw_m = rec.mag[:, s].astype(float)
+            ok = (rec.mag_status[:, s] & STATUS_MISSING) == 0
+            if rec.meta["sensors"][s].get("mag_axes", "sensor") == "ak8963":
+                from bench.recording import AK8963_TO_SENSOR
+                raw_m = raw_m @ AK8963_TO_SENSOR.T
+            try:
+                mfit = fit_mag(raw_m[ok], nominal_scale=m_cps[s] if np.isfinite(m_cps[s]) else 1.0,
+                               field_uT=opts.field_uT, what=f"sensor {sid} magnetometer")
+            except CalibrationError as exc:
+                mnote = str(exc)
+                warnings.append(f"magnetometer not calibrated: {exc}")
+        # noise (Allan) in SI with the fitted scales
+        src = nrec if nrec is not None else None
+        if src is not None:
+            xa = (src.accel[:, s].astype(float) - fit.bias) @ fit.matrix.T
+            xg = src.gyro[:, s].astype(float) / g_cps[s]
+            fsn = 1.0 / float(np.median(np.diff(src.t_us * 1e-6)))
+        else:
+            seg = slice(longest.start, longest.stop)
+            xa = fit.apply(acc_all[seg, j][longest.mask])
+            xg = gyr_all[seg, j][longest.mask] @ (gfit.matrix.T if gfit and gfit.matrix is not None
+                                                  else np.eye(3) / g_cps[s])
+            fsn = fs
+        ca = allan(xa, fsn)
+        cg = allan(xg, fsn) if has_gyro else None
+        results.append(SensorResult(
+            s, sid, fit, gfit, mfit, mnote, dirs, read_out(ca, fsn), read_out(cg, fsn) if cg else None, ca, cg,
+            "counts" if rec.meta.get("count_dtype") in ("int16",) or not opts.accel_scale_known else "counts",
+            "counts", float(a_cps[s]), float(g_cps[s])))
+    ali = None
+    if len(idx) > 1:
+        prog("array alignment")
+        D = np.array([r.dirs for r in results])
+        sig = np.array([np.sqrt(np.mean(r.accel.pose_sigma ** 2)) / opts.gravity for r in results])
+        ali = align(D, nominal, sig)
+    temp = rec.meta.get("temperature_C")
+    return SolveResult(rec.meta, opts, intervals, poses, dirs_body, results, ali, nominal,
+                       time.perf_counter() - t_start, warnings, fs, temp, noise_src)
