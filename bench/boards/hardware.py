@@ -1,0 +1,157 @@
+"""Real boards from a bench config file (a hardware map with unit ids, like Zephyr twister's --hardware-map).
+
+bench.yaml:
+
+    defaults:                                  # merged into every unit (unit keys win)
+      serial: {baudrate: 921600}
+      can: {interface: pcan, bitrate: 1000000}
+    units:
+      - unit_id: 3
+        name: proto-a
+        serial: /dev/serial/by-id/usb-FTDI_FT232R_A50285BI-if00-port0@921600   # device path or pyserial URL
+        can: {channel: PCAN_USBBUS1}            # python-can keys; or "socketcan:can0,bitrate=1000000"
+      - unit_id: 4
+        serial: rfc2217://bench-pi.local:4001
+        can: {config_file: ~/.canrc, context: bench2}   # python-can config file section (INI)
+        notes: "FTDI latency timer 16 ms by default: set it to 1 ms (setserial /dev/ttyUSB0 low_latency)"
+
+`HardwareBoard.from_config(path, unit_id)`; a board is "alive" while its links can be opened. reset() reopens;
+the protocol-level reset command is sent by the replay driver (Session.command("reset")).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bench.boards.base import Board, BoardCrashed, BoardError
+from bench.transport import CanLink, LinkError, SerialLink, parse_can_spec, parse_serial_spec
+
+
+class BenchConfigError(ValueError):
+    """The bench config file is malformed; names the file and the entry."""
+
+
+def _merge(default: Any, unit: Any, parse: Any) -> Any:
+    if unit is None:
+        return None
+    u = parse(unit)
+    if default:
+        d = parse(default) if not isinstance(default, dict) else default
+        if isinstance(d, dict):
+            base = dict(d)
+        else:
+            base = d.to_dict()
+        merged = {**base, **u.to_dict()}
+        return parse(merged)
+    return u
+
+
+def load_bench_config(path: str | Path) -> dict[int, dict[str, Any]]:
+    p = Path(os.path.expanduser(str(path)))
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise BenchConfigError(f"{p}: cannot read bench config: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise BenchConfigError(f"{p}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("units"), list):
+        raise BenchConfigError(f"{p}: expected a mapping with 'units: [...]' (see bench/boards/hardware.py)")
+    defaults = data.get("defaults") or {}
+    units: dict[int, dict[str, Any]] = {}
+    for i, u in enumerate(data["units"]):
+        where = f"{p}: units[{i}]"
+        if not isinstance(u, dict) or "unit_id" not in u:
+            raise BenchConfigError(f"{where}: each unit needs 'unit_id'")
+        uid = u["unit_id"]
+        if not isinstance(uid, int) or isinstance(uid, bool):
+            raise BenchConfigError(f"{where}: unit_id {uid!r} is not an integer")
+        if uid in units:
+            raise BenchConfigError(f"{where}: unit_id {uid} appears twice")
+        if not u.get("serial") and not u.get("can"):
+            raise BenchConfigError(f"{where}: unit {uid} has neither 'serial' nor 'can'")
+        try:
+            ser = _merge(defaults.get("serial"), u.get("serial"), parse_serial_spec)
+            can = _merge(defaults.get("can"), u.get("can"), parse_can_spec)
+        except LinkError as exc:
+            raise BenchConfigError(f"{where}: {exc}") from None
+        units[uid] = {"unit_id": uid, "name": str(u.get("name") or f"unit{uid}"), "serial": ser, "can": can,
+                      "notes": str(u.get("notes", ""))}
+    return units
+
+
+class HardwareBoard(Board):
+    kind = "hardware"
+
+    def __init__(self, *, serial: Any = None, can: Any = None, **kwargs: Any):
+        super().__init__(**kwargs)
+        self.serial_spec = parse_serial_spec(serial) if serial is not None and not hasattr(serial, "url") else serial
+        self.can_spec = parse_can_spec(can) if can is not None and not hasattr(can, "config") else can
+        self.links_offered = tuple(k for k, v in (("serial", self.serial_spec), ("can", self.can_spec)) if v)
+        self._up = False
+        self._error = ""
+
+    @classmethod
+    def from_config(cls, path: str | Path, unit_id: int, **kwargs: Any) -> "HardwareBoard":
+        units = load_bench_config(path)
+        if unit_id not in units:
+            raise BenchConfigError(f"{path}: no unit {unit_id} (units: {sorted(units)})")
+        u = units[unit_id]
+        return cls(serial=u["serial"], can=u["can"], unit_id=unit_id, name=u["name"], **kwargs)
+
+    def _probe(self) -> None:
+        try:
+            if self.serial_spec is not None:
+                SerialLink(self.serial_spec).close()
+            if self.can_spec is not None:
+                CanLink(self.can_spec).close()
+            self._error = ""
+        except LinkError as exc:
+            self._error = str(exc)
+            raise BoardCrashed(f"{self.name}: {exc}", self._error) from exc
+
+    def start(self) -> None:
+        import time
+        self._probe()
+        self._up = True
+        self._started_at = time.monotonic()
+
+    def stop(self) -> None:
+        self._up = False
+
+    def is_alive(self) -> bool:
+        if not self._up:
+            return False
+        if self.serial_spec is not None and self.serial_spec.url.startswith("/dev/"):
+            return os.path.exists(self.serial_spec.url)
+        return True
+
+    def last_output(self, n: int = 40) -> str:
+        return self._error
+
+
+def make_board(desc: dict[str, Any], *, link: str | None = None, bench_config: str | None = None,
+               **kwargs: Any) -> Board:
+    """Board from a scenario/CLI description {kind: twin|qemu|hardware, unit_id, ...}."""
+    kind = desc.get("kind", "twin")
+    opts = {k: v for k, v in desc.items() if k != "kind"}
+    opts.update(kwargs)
+    if kind == "twin":
+        from bench.boards.twin import TwinBoard
+        return TwinBoard(can=(link == "can") or bool(opts.pop("can", False)), **opts)
+    if kind == "qemu":
+        try:
+            from bench.boards.qemu import QemuBoard  # added by the STM32 work
+        except ImportError as exc:
+            raise BoardError(f"QEMU board adapter not available: {exc}") from None
+        return QemuBoard(**opts)
+    if kind == "hardware":
+        cfg = opts.pop("bench_config", None) or bench_config or os.environ.get("PYRANAV_BENCH_CONFIG")
+        if not cfg:
+            raise BoardError("hardware board needs a bench config file (--bench-config FILE or PYRANAV_BENCH_CONFIG)")
+        uid = int(opts.pop("unit_id", 1))
+        return HardwareBoard.from_config(cfg, uid, **opts)
+    raise BoardError(f"unknown board kind {kind!r} (twin, qemu, hardware)")

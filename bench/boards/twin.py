@@ -1,0 +1,86 @@
+"""The host twin (build/twin/pyranav-twin) as a board: a spawned process with a pty or TCP serial and a
+socketcand CAN server on 127.0.0.1.
+
+    TwinBoard(serial="pty", can=True, storage=None, unit_id=1, binary=None)
+
+serial: "pty" (default) or "tcp" (loopback TCP, free port picked), or None for no serial link.
+can:    True -> the twin's socketcand server (free port picked); python-can connects with interface=socketcand.
+storage: calibration storage file (default: none, the twin keeps its A/B slots in RAM; kept across reset()).
+The binary defaults to $PYRANAV_TWIN or <repo>/build/twin/pyranav-twin.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+from typing import Any
+
+from bench.boards.base import BoardError, ProcessBoard
+from bench.transport import parse_can_spec, parse_serial_spec
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def default_binary() -> Path:
+    env = os.environ.get("PYRANAV_TWIN")
+    return Path(env) if env else REPO / "build" / "twin" / "pyranav-twin"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class TwinBoard(ProcessBoard):
+    kind = "twin"
+
+    def __init__(self, *, serial: str | None = "pty", can: bool = False, storage: str | None = None,
+                 binary: str | Path | None = None, extra_args: list[str] | None = None, **kwargs: Any):
+        kwargs.setdefault("start_timeout", 10.0)
+        super().__init__(**kwargs)
+        self.binary = Path(binary) if binary else default_binary()
+        self.serial_mode = serial
+        self.want_can = can
+        self.extra_args = list(extra_args or [])
+        self.storage = storage
+        self.links_offered = tuple(k for k, on in (("serial", serial), ("can", can)) if on)
+
+    def command(self) -> list[str]:
+        if not self.binary.exists():
+            raise BoardError(f"twin binary {self.binary} does not exist: run `make build` (or set PYRANAV_TWIN)")
+        argv = [str(self.binary), "--unit-id", str(self.unit_id)]
+        if self.storage is not None:
+            argv += ["--storage", str(self.storage)]   # without it the twin keeps storage in RAM
+        if self.serial_mode == "pty":
+            argv += ["--serial", "pty"]
+        elif self.serial_mode == "tcp":
+            argv += ["--serial", "tcp:0"]             # 0 = ephemeral port, announced on stdout
+        if self.want_can:
+            argv += ["--can", "tcp:0"]
+        return argv + self.extra_args
+
+    def start(self) -> None:
+        self.serial_spec = None
+        self.can_spec = None
+        super().start()
+        if self.serial_mode and self.serial_spec is None:
+            self.stop()
+            raise BoardError(f"{self.name}: READY without a SERIAL announcement", self.last_output())
+        if self.want_can and self.can_spec is None:
+            self.stop()
+            raise BoardError(f"{self.name}: READY without a CAN announcement", self.last_output())
+
+    def on_line(self, line: str) -> None:
+        parts = line.split()
+        if len(parts) >= 3 and parts[0] == "SERIAL":
+            if parts[1] == "pty":
+                self.serial_spec = parse_serial_spec(parts[2])
+            elif parts[1] == "tcp":
+                self.serial_spec = parse_serial_spec(f"socket://{parts[2]}")
+        elif len(parts) >= 4 and parts[0] == "CAN" and parts[1] == "socketcand":
+            host, _, port = parts[2].rpartition(":")
+            self.can_spec = parse_can_spec({"interface": "socketcand", "channel": parts[3], "host": host,
+                                            "port": int(port), "tcp_tune": True})
+

@@ -1,0 +1,222 @@
+"""Report folder of a suite run: junit.xml, summary.json, index.html (+ per-scenario PNGs in NAME/).
+
+A scenario result is a JSON-able dict:
+    name, status (passed | failed | error | skipped), duration_s, description, board, link, attempts,
+    criteria: [Criterion.to_dict()], figures: {...}, plots: {label: relative png path},
+    error: text or None, last_output: board output tail (on error)
+`write_report(dir, suite, results, meta)` writes all three files atomically; `merge_reports(out, inputs)` joins
+per-shard folders into one (plots are copied along).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html
+import json
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any, Iterable
+
+STATUSES = ("passed", "failed", "error", "skipped")
+
+
+def atomic_write(path: Path, data: str | bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def git_hash(repo: Path | None = None) -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo or Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+        h = out.stdout.strip() or "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=repo or Path(__file__).parent, capture_output=True, text=True, timeout=5)
+        return h + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_meta(suite: str, shard: str = "1/1") -> dict[str, Any]:
+    return {"suite": suite, "shard": shard, "git": git_hash(), "host": socket.gethostname(),
+            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+
+
+def counts(results: Iterable[dict[str, Any]]) -> dict[str, int]:
+    c = {s: 0 for s in STATUSES}
+    for r in results:
+        c[r["status"]] = c.get(r["status"], 0) + 1
+    c["total"] = sum(c[s] for s in STATUSES)
+    return c
+
+
+def failure_text(r: dict[str, Any]) -> str:
+    lines = []
+    for c in r.get("criteria", []):
+        if not c["passed"]:
+            lines.append(criterion_message(c))
+    return "\n".join(lines)
+
+
+def criterion_message(c: dict[str, Any]) -> str:
+    from hil.criteria import Criterion
+    v = c["value"]
+    if isinstance(v, str):
+        v = float(v)
+    return Criterion(c["name"], v, c["limit"], c["op"], c.get("unit", ""), c["passed"], c.get("detail", "")).message()
+
+
+def junit_xml(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    c = counts(results)
+    ts = ET.Element("testsuites", name=f"pyranav-hil-{suite}", tests=str(c["total"]),
+                    failures=str(c["failed"]), errors=str(c["error"]), skipped=str(c["skipped"]),
+                    time=f"{sum(r.get('duration_s', 0.0) for r in results):.3f}")
+    s = ET.SubElement(ts, "testsuite", name=suite, tests=str(c["total"]), failures=str(c["failed"]),
+                      errors=str(c["error"]), skipped=str(c["skipped"]), timestamp=meta.get("date", ""),
+                      hostname=meta.get("host", ""),
+                      time=f"{sum(r.get('duration_s', 0.0) for r in results):.3f}")
+    props = ET.SubElement(s, "properties")
+    for k in ("git", "shard", "suite"):
+        ET.SubElement(props, "property", name=k, value=str(meta.get(k, "")))
+    for r in results:
+        tc = ET.SubElement(s, "testcase", classname=f"hil.{suite}.{r.get('board', 'board')}.{r.get('link', '')}",
+                           name=r["name"], time=f"{r.get('duration_s', 0.0):.3f}")
+        if r["status"] == "failed":
+            text = failure_text(r)
+            first = text.splitlines()[0] if text else "failed"
+            f = ET.SubElement(tc, "failure", message=first, type="criterion")
+            f.text = text
+        elif r["status"] == "error":
+            e = ET.SubElement(tc, "error", message=(r.get("error") or "error").splitlines()[0], type="board")
+            e.text = (r.get("error") or "") + ("\n--- last board output ---\n" + r["last_output"]
+                                                if r.get("last_output") else "")
+        elif r["status"] == "skipped":
+            ET.SubElement(tc, "skipped", message=r.get("error") or "skipped")
+        out = ET.SubElement(tc, "system-out")
+        out.text = "\n".join(criterion_message(c) for c in r.get("criteria", []))
+    ET.indent(ts)
+    return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(ts, encoding="unicode") + "\n"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return html.escape(str(v))
+
+
+def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+    c = counts(results)
+    color = {"passed": "#2a7", "failed": "#c33", "error": "#e80", "skipped": "#888"}
+    rows = []
+    for r in results:
+        rows.append(f"<tr><td><a href='#{html.escape(r['name'])}'>{html.escape(r['name'])}</a></td>"
+                    f"<td style='color:{color[r['status']]};font-weight:bold'>{r['status'].upper()}</td>"
+                    f"<td>{html.escape(str(r.get('board', '')))}</td><td>{html.escape(str(r.get('link', '')))}</td>"
+                    f"<td>{r.get('duration_s', 0.0):.1f} s</td></tr>")
+    sections = []
+    for r in results:
+        crit = "".join(
+            f"<tr><td>{html.escape(x['name'])}</td><td>{_fmt(x['value'])} {html.escape(x.get('unit', ''))}</td>"
+            f"<td>{html.escape(x['op'])} {_fmt(x['limit'])}</td>"
+            f"<td style='color:{color['passed' if x['passed'] else 'failed']}'>{'pass' if x['passed'] else 'FAIL'}"
+            f"</td><td>{html.escape(x.get('detail', ''))}</td></tr>" for x in r.get("criteria", []))
+        imgs = "".join(f"<figure><img src='{html.escape(p)}' width='480'><figcaption>{html.escape(k)}"
+                       "</figcaption></figure>" for k, p in (r.get("plots") or {}).items())
+        err = ""
+        if r.get("error"):
+            err = f"<pre class='err'>{html.escape(r['error'])}</pre>"
+        if r.get("last_output") and r["status"] == "error":
+            err += f"<details><summary>last board output</summary><pre>{html.escape(r['last_output'])}</pre></details>"
+        link = r.get("figures", {}).get("link_counters") or {}
+        linktxt = ", ".join(f"{k} {v}" for k, v in link.items())
+        sections.append(
+            f"<section id='{html.escape(r['name'])}'><h2>{html.escape(r['name'])} "
+            f"<span style='color:{color[r['status']]}'>{r['status'].upper()}</span></h2>"
+            f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
+            f", link {html.escape(str(r.get('link')))}, attempts {r.get('attempts', 1)}"
+            f"{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
+            f"<table><tr><th>criterion</th><th>figure</th><th>limit</th><th></th><th>detail</th></tr>{crit}"
+            f"</table><div class='plots'>{imgs}</div></section>")
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>pyranav HIL {html.escape(suite)}</title>
+<style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse;margin:.5em 0}}
+td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}} .plots{{display:flex;flex-wrap:wrap}}
+figure{{margin:4px}} .small{{color:#555;font-size:90%}} pre.err{{background:#fee;padding:6px}}</style></head><body>
+<h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>
+<p>{c['passed']} passed, {c['failed']} failed, {c['error']} errors, {c['skipped']} skipped of {c['total']}
+&middot; git {html.escape(str(meta.get('git')))} &middot; {html.escape(str(meta.get('date')))} &middot;
+host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}</p>
+<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th></tr>{''.join(rows)}</table>
+{''.join(sections)}</body></html>
+"""
+
+
+def write_report(out_dir: Path, suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
+    out_dir = Path(out_dir)
+    results = sorted(results, key=lambda r: r["name"])
+    summary = {"meta": meta, "counts": counts(results), "scenarios": results}
+    atomic_write(out_dir / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    atomic_write(out_dir / "junit.xml", junit_xml(suite, results, meta))
+    atomic_write(out_dir / "index.html", html_page(suite, results, meta))
+    return summary
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+class MergeError(ValueError):
+    pass
+
+
+def merge_reports(out_dir: Path, inputs: list[Path]) -> dict[str, Any]:
+    """Join shard report folders (each with summary.json) into one report folder."""
+    out_dir = Path(out_dir)
+    results: dict[str, dict[str, Any]] = {}
+    metas = []
+    for d in inputs:
+        d = Path(d)
+        f = d / "summary.json"
+        if not f.exists():
+            raise MergeError(f"{d}: no summary.json (not a `pyranav hil run` report folder)")
+        try:
+            s = json.loads(f.read_text())
+        except json.JSONDecodeError as exc:
+            raise MergeError(f"{f}: not valid JSON: {exc}") from None
+        metas.append(s.get("meta", {}))
+        for r in s.get("scenarios", []):
+            if r["name"] in results:
+                raise MergeError(f"scenario {r['name']!r} appears in more than one input ({d}): "
+                                 "shards overlap or a folder was given twice")
+            plot_dir = d / r["name"]
+            if plot_dir.is_dir() and d.resolve() != out_dir.resolve():
+                dst = out_dir / r["name"]
+                if dst.exists():
+                    shutil.rmtree(dst)
+                shutil.copytree(plot_dir, dst)
+            results[r["name"]] = r
+    suites = sorted({m.get("suite", "?") for m in metas})
+    meta = {"suite": "+".join(suites), "shard": "merged " + ",".join(str(m.get("shard")) for m in metas),
+            "git": ",".join(sorted({str(m.get("git")) for m in metas})),
+            "host": ",".join(sorted({str(m.get("host")) for m in metas})),
+            "date": max((str(m.get("date", "")) for m in metas), default="")}
+    return write_report(out_dir, meta["suite"], list(results.values()), meta)
