@@ -1,0 +1,162 @@
+/* ekf.c - error-state EKF predict / block updates / injection (reference/SPEC.md 7; mirrors reference/ekf.py). */
+#include "ekf.h"
+
+void ekf_init(ekf_t *e, const ekf_cfg_t *c, float dt)
+{
+    for (int r = 0; r < EKF_NX; r++) {
+        e->qdiag[r] = 0.0f;
+        for (int k = 0; k < EKF_NX; k++) e->P[r][k] = 0.0f;
+    }
+    for (int i = 0; i < 3; i++) {
+        e->P[EKF_IP + i][EKF_IP + i] = c->p0_pos * c->p0_pos;
+        e->P[EKF_IV + i][EKF_IV + i] = c->p0_vel * c->p0_vel;
+        e->P[EKF_IBG + i][EKF_IBG + i] = c->use_bg ? c->p0_bg * c->p0_bg : 0.0f;
+        e->P[EKF_IBA + i][EKF_IBA + i] = c->use_ba ? c->p0_ba * c->p0_ba : 0.0f;
+        e->qdiag[EKF_IV + i] = c->acc_psd * c->acc_psd * dt;
+        e->qdiag[EKF_ITH + i] = c->gyro_psd * c->gyro_psd * dt;
+        e->qdiag[EKF_IBG + i] = c->use_bg ? c->bg_rw * c->bg_rw * dt : 0.0f;
+        e->qdiag[EKF_IBA + i] = c->use_ba ? c->ba_rw * c->ba_rw * dt : 0.0f;
+    }
+    e->P[EKF_ITH][EKF_ITH] = c->p0_att * c->p0_att;
+    e->P[EKF_ITH + 1][EKF_ITH + 1] = c->p0_att * c->p0_att;
+    e->P[EKF_ITH + 2][EKF_ITH + 2] = c->p0_yaw * c->p0_yaw;
+}
+
+/* [f x] row i applied to the attitude block of column/row vector x (x[0..2] = dth entries). */
+static inline float skew_row(const float f[3], int i, float x0, float x1, float x2)
+{
+    if (i == 0) return -f[2] * x1 + f[1] * x2;
+    if (i == 1) return f[2] * x0 - f[0] * x2;
+    return -f[1] * x0 + f[0] * x1;
+}
+
+void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
+{
+    /* F P: only the dp, dv, dth rows change (block structure of A). Same operation order as the reference. */
+    float FP[EKF_NX][EKF_NX];
+    float (*P)[EKF_NX] = e->P;
+    for (int a = 0; a < EKF_NX; a++)
+        for (int c = 0; c < EKF_NX; c++) FP[a][c] = P[a][c];
+    for (int c = 0; c < EKF_NX; c++) {
+        for (int i = 0; i < 3; i++) {
+            FP[EKF_IP + i][c] += dt * P[EKF_IV + i][c];
+            float s = skew_row(f_n, i, P[EKF_ITH][c], P[EKF_ITH + 1][c], P[EKF_ITH + 2][c]);
+            float s2 = r[3 * i] * P[EKF_IBA][c] + r[3 * i + 1] * P[EKF_IBA + 1][c] + r[3 * i + 2] * P[EKF_IBA + 2][c];
+            FP[EKF_IV + i][c] += dt * (-s - s2);
+            float s3 = r[3 * i] * P[EKF_IBG][c] + r[3 * i + 1] * P[EKF_IBG + 1][c] + r[3 * i + 2] * P[EKF_IBG + 2][c];
+            FP[EKF_ITH + i][c] -= dt * s3;
+        }
+    }
+    /* (F P) F^T: the same operations on the columns, written into P (rows read from FP only). */
+    for (int a = 0; a < EKF_NX; a++) {
+        const float *x = FP[a];
+        float *o = P[a];
+        for (int c = 0; c < EKF_NX; c++) o[c] = x[c];
+        for (int i = 0; i < 3; i++) {
+            o[EKF_IP + i] += dt * x[EKF_IV + i];
+            float s = skew_row(f_n, i, x[EKF_ITH], x[EKF_ITH + 1], x[EKF_ITH + 2]);
+            float s2 = r[3 * i] * x[EKF_IBA] + r[3 * i + 1] * x[EKF_IBA + 1] + r[3 * i + 2] * x[EKF_IBA + 2];
+            o[EKF_IV + i] += dt * (-s - s2);
+            float s3 = r[3 * i] * x[EKF_IBG] + r[3 * i + 1] * x[EKF_IBG + 1] + r[3 * i + 2] * x[EKF_IBG + 2];
+            o[EKF_ITH + i] -= dt * s3;
+        }
+    }
+    for (int a = 0; a < EKF_NX; a++) P[a][a] += e->qdiag[a];
+    for (int a = 0; a < EKF_NX; a++)
+        for (int c = a; c < EKF_NX; c++) {
+            float s = 0.5f * (P[a][c] + P[c][a]);
+            P[a][c] = s;
+            P[c][a] = s;
+        }
+}
+
+/* Inverse of a 1x1 or 3x3 matrix (cofactors, as reference/ekf.py inv_small). */
+static void inv_small(int m, const float S[3][3], float O[3][3])
+{
+    if (m == 1) {
+        O[0][0] = 1.0f / S[0][0];
+        return;
+    }
+    float a = S[0][0], b = S[0][1], c = S[0][2];
+    float d = S[1][0], e = S[1][1], f = S[1][2];
+    float g = S[2][0], h = S[2][1], i = S[2][2];
+    float A = e * i - f * h, B = -(d * i - f * g), C = d * h - e * g;
+    float det = a * A + b * B + c * C;
+    O[0][0] = A / det;
+    O[1][0] = B / det;
+    O[2][0] = C / det;
+    O[0][1] = -(b * i - c * h) / det;
+    O[1][1] = (a * i - c * g) / det;
+    O[2][1] = -(a * h - b * g) / det;
+    O[0][2] = (b * f - c * e) / det;
+    O[1][2] = -(a * f - c * d) / det;
+    O[2][2] = (a * e - b * d) / det;
+}
+
+float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int yaw_lock,
+                       const float r[9])
+{
+    float (*P)[EKF_NX] = e->P;
+    float S[3][3], Si[3][3], K[EKF_NX][3];
+    for (int a = 0; a < m; a++)
+        for (int b = 0; b < m; b++) S[a][b] = P[i0 + a][i0 + b] + (a == b ? rvar : 0.0f);
+    inv_small(m, S, Si);
+    for (int row = 0; row < EKF_NX; row++)
+        for (int b = 0; b < m; b++) {
+            float s = 0.0f;
+            for (int a = 0; a < m; a++) s += P[row][i0 + a] * Si[a][b];
+            K[row][b] = s;
+        }
+    if (yaw_lock) {
+        float u0 = r[6], u1 = r[7], u2 = r[8]; /* u = R^T e_z: body direction of nav up */
+        for (int a = 0; a < m; a++) {
+            K[EKF_ITH + 2][a] = 0.0f;
+            float d = u0 * K[EKF_IBG][a] + u1 * K[EKF_IBG + 1][a] + u2 * K[EKF_IBG + 2][a];
+            K[EKF_IBG][a] -= d * u0;
+            K[EKF_IBG + 1][a] -= d * u1;
+            K[EKF_IBG + 2][a] -= d * u2;
+        }
+    }
+    float nis = 0.0f;
+    for (int a = 0; a < m; a++)
+        for (int b = 0; b < m; b++) nis += y[a] * Si[a][b] * y[b];
+    float dx[EKF_NX];
+    for (int row = 0; row < EKF_NX; row++) {
+        float s = 0.0f;
+        for (int a = 0; a < m; a++) s += K[row][a] * y[a];
+        dx[row] = s;
+    }
+    /* Joseph form: AP = P - K (H P); P = AP - (AP H^T) K^T + rvar K K^T */
+    float AP[EKF_NX][EKF_NX];
+    for (int row = 0; row < EKF_NX; row++)
+        for (int c = 0; c < EKF_NX; c++) {
+            float s = 0.0f;
+            for (int a = 0; a < m; a++) s += K[row][a] * P[i0 + a][c];
+            AP[row][c] = P[row][c] - s;
+        }
+    for (int row = 0; row < EKF_NX; row++)
+        for (int c = 0; c < EKF_NX; c++) {
+            float s = 0.0f;
+            for (int a = 0; a < m; a++) s += (rvar * K[row][a] - AP[row][i0 + a]) * K[c][a];
+            P[row][c] = AP[row][c] + s;
+        }
+    for (int row = 0; row < EKF_NX; row++)
+        for (int c = row + 1; c < EKF_NX; c++) {
+            float s = 0.5f * (P[row][c] + P[c][row]);
+            P[row][c] = s;
+            P[c][row] = s;
+        }
+    /* Injection and reset (SPEC 7.4) */
+    ins_state_t *ins = nom->ins;
+    for (int i = 0; i < 3; i++) {
+        ksum_add(&ins->p[i], dx[EKF_IP + i]);
+        ins->v[i] += dx[EKF_IV + i];
+        nom->bg[i] += dx[EKF_IBG + i];
+        nom->ba[i] += dx[EKF_IBA + i];
+    }
+    float dq[4];
+    q_exp(dq, &dx[EKF_ITH]);
+    q_mul(ins->q, dq, ins->q);
+    q_normalize(ins->q);
+    return nis;
+}

@@ -1,0 +1,117 @@
+/* fusion.c - design matrix, WLS and lever-arm compensation (reference/SPEC.md 1, 2). */
+#include "fusion.h"
+
+#include "pn_math.h"
+
+static void rot_y(float o[9], float a)
+{
+    float c = cosf(a), s = sinf(a);
+    float m[9] = {c, 0.0f, s, 0.0f, 1.0f, 0.0f, -s, 0.0f, c};
+    for (int i = 0; i < 9; i++) o[i] = m[i];
+}
+
+static void rot_z(float o[9], float a)
+{
+    float c = cosf(a), s = sinf(a);
+    float m[9] = {c, -s, 0.0f, s, c, 0.0f, 0.0f, 0.0f, 1.0f};
+    for (int i = 0; i < 9; i++) o[i] = m[i];
+}
+
+void fu_pyramid(float C[][9], float r[][3], int n, float alpha, float az0, float rho, float h)
+{
+    for (int i = 0; i < n; i++) {
+        float b = az0 + (float)i * (0.5f * PN_PI);
+        float rz[9], ry[9];
+        rot_z(rz, b);
+        rot_y(ry, 0.5f * PN_PI - alpha);
+        m3_mul(C[i], rz, ry); /* C_i = Rz(b_i) Ry(pi/2 - alpha) */
+        r[i][0] = rho * cosf(b);
+        r[i][1] = rho * sinf(b);
+        r[i][2] = h;
+    }
+}
+
+void fu_design_build(fu_design_t *d, int n_sensors, int mode, const float C[][9], const float r[][3])
+{
+    if (n_sensors < 1) n_sensors = 1;
+    if (n_sensors > (int)PN_MAX_SENSORS) n_sensors = (int)PN_MAX_SENSORS;
+    d->n_sensors = (uint8_t)n_sensors;
+    d->mode = (uint8_t)(mode == (int)FU_TRIAD ? FU_TRIAD : FU_PAPER);
+    d->m = 0;
+    for (int i = 0; i < n_sensors; i++) {
+        for (int k = 0; k < 9; k++) d->C[i][k] = C[i][k];
+        for (int k = 0; k < 3; k++) d->r[i][k] = r[i][k];
+        d->rows_of[i] = 0;
+        int a0 = d->mode == FU_TRIAD ? 0 : 2;
+        for (int a = a0; a < 3; a++) {
+            unsigned j = d->m++;
+            /* row a of C^T = column a of C */
+            d->h[j][0] = C[i][a];
+            d->h[j][1] = C[i][3 + a];
+            d->h[j][2] = C[i][6 + a];
+            d->sensor[j] = (uint8_t)i;
+            d->axis[j] = (uint8_t)a;
+            d->rows_of[i] = (uint16_t)(d->rows_of[i] | (1u << j));
+        }
+    }
+    for (int i = n_sensors; i < (int)PN_MAX_SENSORS; i++) d->rows_of[i] = 0;
+}
+
+int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3])
+{
+    float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
+    float b0 = 0.0f, b1 = 0.0f, b2 = 0.0f;
+    int n = 0;
+    for (unsigned j = 0; j < d->m; j++) {
+        if (!(rows & (1u << j))) continue;
+        n++;
+        const float *h = d->h[j];
+        float wj = w[j];
+        float wz = wj * z[j];
+        n00 += wj * h[0] * h[0];
+        n01 += wj * h[0] * h[1];
+        n02 += wj * h[0] * h[2];
+        n11 += wj * h[1] * h[1];
+        n12 += wj * h[1] * h[2];
+        n22 += wj * h[2] * h[2];
+        b0 += wz * h[0];
+        b1 += wz * h[1];
+        b2 += wz * h[2];
+    }
+    /* symmetric 3x3 inverse by cofactors */
+    float A = n11 * n22 - n12 * n12;
+    float B = n02 * n12 - n01 * n22;
+    float Cc = n01 * n12 - n02 * n11;
+    float det = n00 * A + n01 * B + n02 * Cc;
+    float tr = n00 + n11 + n22;
+    /* rank test relative to the scale of N: det of a rank-deficient N is rounding noise */
+    if (n < 3 || !(det > 1e-6f * tr * tr * tr / 27.0f)) {
+        x[0] = x[1] = x[2] = NAN;
+        return -1;
+    }
+    float D = n00 * n22 - n02 * n02;
+    float E = n01 * n02 - n00 * n12;
+    float F = n00 * n11 - n01 * n01;
+    x[0] = (A * b0 + B * b1 + Cc * b2) / det;
+    x[1] = (B * b0 + D * b1 + E * b2) / det;
+    x[2] = (Cc * b0 + E * b1 + F * b2) / det;
+    return 0;
+}
+
+void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const float dw[3])
+{
+    float corr[PN_MAX_SENSORS][3];
+    for (unsigned i = 0; i < d->n_sensors; i++) {
+        float t[3], wr[3], c[3];
+        v3_cross(t, dw, d->r[i]);  /* tangential */
+        v3_cross(wr, w, d->r[i]);
+        v3_cross(c, w, wr);        /* centripetal */
+        v3_add(corr[i], t, c);
+    }
+    for (unsigned j = 0; j < d->m; j++) z_acc[j] -= v3_dot(d->h[j], corr[d->sensor[j]]);
+}
+
+void fu_rows_from_triads(const fu_design_t *d, const float s[][3], float *z)
+{
+    for (unsigned j = 0; j < d->m; j++) z[j] = s[d->sensor[j]][d->axis[j]];
+}

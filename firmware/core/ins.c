@@ -1,0 +1,65 @@
+/* ins.c - alignment and strapdown mechanisation (reference/SPEC.md 4, 5; mirrors reference/ins.py). */
+#include "ins.h"
+
+float ins_level_heading(const float m[3], float roll, float pitch)
+{
+    float cr = cosf(roll), sr = sinf(roll);
+    float cp = cosf(pitch), sp = sinf(pitch);
+    float y1 = cr * m[1] - sr * m[2];
+    float z1 = sr * m[1] + cr * m[2];
+    float mlx = cp * m[0] + sp * z1;
+    return atan2f(mlx, y1);
+}
+
+void ins_euler(const float q[4], float *roll, float *pitch, float *yaw)
+{
+    float r[9];
+    q_to_r(r, q);
+    float s = r[6] > 1.0f ? 1.0f : (r[6] < -1.0f ? -1.0f : r[6]);
+    *roll = atan2f(r[7], r[8]);
+    *pitch = -asinf(s);
+    *yaw = atan2f(r[3], r[0]);
+}
+
+void ins_align(ins_state_t *s, const float f_bar[3], const float w_bar[3], const float m_bar[3], int use_mag,
+               int est_gyro_bias, float bg_out[3], float *mag_norm, float *mag_dip)
+{
+    float roll = atan2f(f_bar[1], f_bar[2]);
+    float pitch = atan2f(-f_bar[0], sqrtf(f_bar[1] * f_bar[1] + f_bar[2] * f_bar[2]));
+    int mag_fin = pn_isfinite(m_bar[0]) && pn_isfinite(m_bar[1]) && pn_isfinite(m_bar[2]);
+    float yaw = (use_mag && mag_fin) ? ins_level_heading(m_bar, roll, pitch) : 0.0f;
+    q_from_euler(s->q, roll, pitch, yaw);
+    for (int i = 0; i < 3; i++) {
+        bg_out[i] = est_gyro_bias ? w_bar[i] : 0.0f;
+        s->v[i] = 0.0f;
+        ksum_set(&s->p[i], 0.0f);
+        s->f_n[i] = 0.0f;
+    }
+    if (!mag_fin) {
+        *mag_norm = NAN;
+        *mag_dip = NAN;
+        return;
+    }
+    float r[9], mn[3];
+    q_to_r(r, s->q);
+    m3_mul_v(mn, r, m_bar);
+    *mag_norm = v3_norm(mn);
+    *mag_dip = atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
+}
+
+void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g)
+{
+    float phi[3], dq[4], r[9];
+    v3_scale(phi, w_hat, dt);
+    q_exp(dq, phi);
+    q_mul(s->q, s->q, dq);
+    q_normalize(s->q);
+    q_to_r(r, s->q);
+    m3_mul_v(s->f_n, r, f_hat);
+    for (int i = 0; i < 3; i++) {
+        float a = s->f_n[i] - (i == 2 ? g : 0.0f);
+        float vn = s->v[i] + a * dt;
+        ksum_add(&s->p[i], 0.5f * (s->v[i] + vn) * dt);
+        s->v[i] = vn;
+    }
+}

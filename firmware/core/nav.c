@@ -1,0 +1,240 @@
+/* nav.c - the per-sample pipeline (reference/SPEC.md 8; mirrors reference/pipeline.py _kernel line by line). */
+#include "nav.h"
+
+#include "pn_math.h"
+
+void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig[3][PN_MAX_SENSORS], float rate)
+{
+    n->design = *d;
+    for (int c = 0; c < 3; c++)
+        for (unsigned j = 0; j < d->m; j++) {
+            float s = sig[c][d->sensor[j]];
+            n->sig2[c][j] = s * s;
+        }
+    const float rel[3] = {p->fdi_rel_gyro, p->fdi_rel_acc, p->fdi_rel_mag};
+    for (int c = 0; c < 3; c++) {
+        n->fdi_cfg[c].enable = (uint8_t)(p->fdi_enable != 0u);
+        n->fdi_cfg[c].persist = (uint16_t)p->fdi_persist;
+        n->fdi_cfg[c].zq = p->fdi_threshold;
+        n->fdi_cfg[c].rel = rel[c];
+        fdi_reset(&n->fdi[c]);
+    }
+    n->g = p->gravity;
+    n->det_cfg.type = (uint8_t)p->detector_type;
+    n->det_cfg.window = (uint8_t)p->detector_window;
+    n->det_cfg.sigma_a = p->detector_sigma_a;
+    n->det_cfg.sigma_w = p->detector_sigma_g;
+    n->det_cfg.gamma = p->detector_gamma;
+    n->det_cfg.g = p->gravity;
+    det_reset(&n->det);
+    n->use_bg = (uint8_t)((p->ekf_bias_states & 1u) != 0u);
+    n->use_ba = (uint8_t)((p->ekf_bias_states & 2u) != 0u);
+    ekf_cfg_t *e = &n->ekf_cfg;
+    e->p0_pos = p->ekf_init_sigma_pos;
+    e->p0_vel = p->ekf_init_sigma_vel;
+    e->p0_att = p->ekf_init_sigma_att;
+    e->p0_yaw = p->ekf_init_sigma_yaw;
+    e->p0_bg = p->ekf_init_sigma_gyro_bias;
+    e->p0_ba = p->ekf_init_sigma_acc_bias;
+    e->acc_psd = p->ekf_sigma_acc;
+    e->gyro_psd = p->ekf_sigma_gyro;
+    e->bg_rw = p->ekf_sigma_gyro_bias;
+    e->ba_rw = p->ekf_sigma_acc_bias;
+    e->use_bg = n->use_bg;
+    e->use_ba = n->use_ba;
+    n->rate = rate;
+    n->dt_nom = 1.0f / rate;
+    float na = p->init_time_s * rate + 0.5f; /* round half up; the reference's round() differs only at .5 exactly */
+    n->na = na < 1.0f ? 1u : (uint32_t)na;
+    n->init_bg = (uint8_t)(p->init_gyro_bias != 0u);
+    n->init_mag = (uint8_t)(p->init_use_mag != 0u);
+    n->lever = (uint8_t)(p->lever_arm_comp != 0u);
+    n->yaw_lock = (uint8_t)(p->ekf_zupt_yaw_lock != 0u);
+    n->aru = (uint8_t)(p->ekf_aru != 0u);
+    n->mag_on = (uint8_t)(p->mag_enable != 0u);
+    n->sigma_zupt = p->ekf_sigma_zupt;
+    n->sigma_aru = p->ekf_sigma_aru;
+    n->sigma_mag = p->mag_sigma_heading;
+    n->mag_norm_param = p->mag_field_norm;
+    n->mag_rn = p->mag_reject_norm;
+    n->mag_rd = p->mag_reject_dip;
+    n->mag_gate = p->mag_gate;
+    n->mag_delay = p->mag_stance_delay;
+    /* state */
+    for (int r = 0; r < EKF_NX; r++)
+        for (int c = 0; c < EKF_NX; c++) n->ekf.P[r][c] = 0.0f;
+    ekf_init(&n->ekf, e, n->dt_nom);
+    for (int r = 0; r < EKF_NX; r++)
+        for (int c = 0; c < EKF_NX; c++) n->ekf.P[r][c] = 0.0f; /* P is set at the end of the alignment */
+    n->ins.q[0] = 1.0f;
+    n->ins.q[1] = n->ins.q[2] = n->ins.q[3] = 0.0f;
+    for (int i = 0; i < 3; i++) {
+        n->ins.v[i] = 0.0f;
+        ksum_set(&n->ins.p[i], 0.0f);
+        n->ins.f_n[i] = 0.0f;
+        n->bg[i] = n->ba[i] = 0.0f;
+        n->w_prev[i] = NAN;
+        ksum_set(&n->sf[i], 0.0f);
+        ksum_set(&n->sw[i], 0.0f);
+        ksum_set(&n->sm[i], 0.0f);
+    }
+    n->nf = n->nm = 0;
+    n->mag_ref_norm = n->mag_ref_dip = NAN;
+    n->stance_run = 0;
+    n->mag_done = 0;
+    n->k = 0;
+    n->t_prev_us = 0;
+}
+
+static float wrap_pi(float y)
+{
+    while (y > PN_PI) y -= 2.0f * PN_PI;
+    while (y <= -PN_PI) y += 2.0f * PN_PI;
+    return y;
+}
+
+static void mag_update(nav_t *n, const float m[3], uint8_t *status)
+{
+    ekf_nominal_t nom = {&n->ins, n->bg, n->ba};
+    float R[9], mn[3], roll, pitch, yaw;
+    q_to_r(R, n->ins.q);
+    ins_euler(n->ins.q, &roll, &pitch, &yaw);
+    m3_mul_v(mn, R, m);
+    float nrm = v3_norm(mn);
+    float dip = atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
+    float y = wrap_pi(ins_level_heading(m, roll, pitch) - yaw);
+    float rv = n->sigma_mag * n->sigma_mag;
+    float S = ekf_scalar_s(&n->ekf, EKF_ITH + 2, rv);
+    if (fabsf(nrm - n->mag_ref_norm) > n->mag_rn || fabsf(dip - n->mag_ref_dip) > n->mag_rd ||
+        y * y / S > n->mag_gate) {
+        *status |= NAV_ST_MAG_REJECTED;
+        return;
+    }
+    ekf_update_block(&n->ekf, EKF_ITH + 2, 1, rv, &y, &nom, 0, R);
+    *status |= NAV_ST_MAG_USED;
+}
+
+void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
+{
+    float dt = n->k > 0 ? (float)(in->t_us - n->t_prev_us) / 1e6f : n->dt_nom;
+    n->t_prev_us = in->t_us;
+    /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
+    fdi_out_t og, oa, om;
+    fdi_channel_step(&n->fdi[NAV_CH_GYRO], &n->fdi_cfg[NAV_CH_GYRO], &n->design, in->z[NAV_CH_GYRO],
+                     n->sig2[NAV_CH_GYRO], &og);
+    const float *w = og.x;
+    float dw[3] = {0.0f, 0.0f, 0.0f};
+    if (pn_isfinite(w[0]) && pn_isfinite(n->w_prev[0]))
+        for (int i = 0; i < 3; i++) dw[i] = (w[i] - n->w_prev[i]) / dt;
+    float za[FU_MAX_ROWS];
+    for (unsigned j = 0; j < n->design.m; j++) za[j] = in->z[NAV_CH_ACC][j];
+    if (n->lever && pn_isfinite(w[0])) fu_lever_arm(&n->design, za, w, dw);
+    fdi_channel_step(&n->fdi[NAV_CH_ACC], &n->fdi_cfg[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC], &oa);
+    fdi_channel_step(&n->fdi[NAV_CH_MAG], &n->fdi_cfg[NAV_CH_MAG], &n->design, in->z[NAV_CH_MAG],
+                     n->sig2[NAV_CH_MAG], &om);
+    const float *f = oa.x, *m = om.x;
+    v3_copy(n->w_prev, w);
+    const fdi_out_t *oc[3] = {&og, &oa, &om};
+    uint16_t fault = 0;
+    for (int c = 0; c < 3; c++) {
+        fault = (uint16_t)(fault | ((unsigned)fdi_sensor_bits(&n->fdi[c], oc[c]) << (4 * c)));
+        if (oc[c]->detected) fault = (uint16_t)(fault | (1u << (12 + c)));
+        out->fdi_T[c] = oc[c]->T;
+    }
+    out->fault = fault;
+    v3_copy(out->w, w);
+    v3_copy(out->f, f);
+    uint8_t status = 0;
+    int stance = 0;
+    if (n->k < n->na) {
+        /* ---- 2. alignment window */
+        if (pn_isfinite(w[0]) && pn_isfinite(f[0])) {
+            for (int i = 0; i < 3; i++) {
+                ksum_add(&n->sf[i], f[i]);
+                ksum_add(&n->sw[i], w[i]);
+            }
+            n->nf++;
+        }
+        if (pn_isfinite(m[0])) {
+            for (int i = 0; i < 3; i++) ksum_add(&n->sm[i], m[i]);
+            n->nm++;
+        }
+        if (n->k == n->na - 1u) {
+            float fb[3], wb[3], mb[3];
+            float nf = (float)(n->nf > 0 ? n->nf : 1u);
+            for (int i = 0; i < 3; i++) {
+                fb[i] = ksum_value(&n->sf[i]) / nf;
+                wb[i] = ksum_value(&n->sw[i]) / nf;
+                mb[i] = n->nm > 0 ? ksum_value(&n->sm[i]) / (float)n->nm : NAN;
+            }
+            ins_align(&n->ins, fb, wb, mb, n->init_mag, n->init_bg, n->bg, &n->mag_ref_norm, &n->mag_ref_dip);
+            if (n->mag_norm_param > 0.0f) n->mag_ref_norm = n->mag_norm_param;
+            ekf_init(&n->ekf, &n->ekf_cfg, n->dt_nom);
+        }
+        status = NAV_ST_STANCE | NAV_ST_ALIGNING;
+        stance = 1;
+        out->det_T = NAN;
+    } else if (!(pn_isfinite(w[0]) && pn_isfinite(f[0]))) {
+        out->det_T = NAN; /* no usable inertial sample: hold the state */
+    } else {
+        /* ---- 3. INS */
+        float what[3], fhat[3];
+        v3_sub(what, w, n->bg);
+        v3_sub(fhat, f, n->ba);
+        ins_step(&n->ins, what, fhat, dt, n->g);
+        /* ---- 4. detector */
+        float T = det_step(&n->det, &n->det_cfg, fhat, what);
+        out->det_T = T;
+        stance = det_decide(&n->det_cfg, T);
+        /* ---- 5. predict */
+        float R[9];
+        q_to_r(R, n->ins.q);
+        if (dt != n->dt_nom) { /* irregular step: this step's Q from its own dt */
+            ekf_cfg_t c = n->ekf_cfg;
+            ekf_t tmp;
+            ekf_init(&tmp, &c, dt);
+            float save[EKF_NX];
+            for (int i = 0; i < EKF_NX; i++) {
+                save[i] = n->ekf.qdiag[i];
+                n->ekf.qdiag[i] = tmp.qdiag[i];
+            }
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+            for (int i = 0; i < EKF_NX; i++) n->ekf.qdiag[i] = save[i];
+        } else {
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+        }
+        /* ---- 6. updates in stance */
+        if (stance) {
+            ekf_nominal_t nom = {&n->ins, n->bg, n->ba};
+            status |= NAV_ST_STANCE | NAV_ST_ZUPT;
+            n->stance_run++;
+            float y3[3], Rz[9];
+            for (int i = 0; i < 3; i++) y3[i] = -n->ins.v[i];
+            q_to_r(Rz, n->ins.q);
+            ekf_update_block(&n->ekf, EKF_IV, 3, n->sigma_zupt * n->sigma_zupt, y3, &nom, n->yaw_lock, Rz);
+            if (n->aru && n->use_bg) {
+                for (int i = 0; i < 3; i++) y3[i] = -(w[i] - n->bg[i]);
+                ekf_update_block(&n->ekf, EKF_IBG, 3, n->sigma_aru * n->sigma_aru, y3, &nom, 0, R);
+            }
+            if (n->mag_on && !n->mag_done && n->stance_run > n->mag_delay && pn_isfinite(m[0]) &&
+                pn_isfinite(n->mag_ref_norm)) {
+                n->mag_done = 1;
+                mag_update(n, m, &status);
+            }
+        } else {
+            n->stance_run = 0;
+            n->mag_done = 0;
+        }
+    }
+    /* ---- 7. output */
+    out->status = status;
+    out->stance = (uint8_t)((status & NAV_ST_STANCE) != 0u);
+    (void)stance;
+    ins_pos(&n->ins, out->p);
+    v3_copy(out->v, n->ins.v);
+    for (int i = 0; i < 4; i++) out->q[i] = n->ins.q[i];
+    v3_copy(out->bg, n->bg);
+    v3_copy(out->ba, n->ba);
+    for (int i = 0; i < EKF_NX; i++) out->P_diag[i] = n->ekf.P[i][i];
+    n->k++;
+}

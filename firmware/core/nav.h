@@ -1,0 +1,71 @@
+/* nav.h - one sample through the whole navigation (reference/SPEC.md section 8; mirrors reference/pipeline.py
+ * _kernel): fusion + FDI per channel, alignment, INS, detector, EKF predict, ZUPT / ARU / magnetometer updates. */
+#ifndef PYRANAV_NAV_H
+#define PYRANAV_NAV_H
+
+#include "detector.h"
+#include "ekf.h"
+#include "fdi.h"
+#include "params_gen.h"
+
+/* per-sample status bits (same values as reference.pipeline ST_*) */
+#define NAV_ST_STANCE 1u
+#define NAV_ST_ALIGNING 2u
+#define NAV_ST_ZUPT 4u
+#define NAV_ST_MAG_USED 8u
+#define NAV_ST_MAG_REJECTED 16u
+
+#define NAV_CH_GYRO 0
+#define NAV_CH_ACC 1
+#define NAV_CH_MAG 2
+
+typedef struct {
+    uint64_t t_us;                 /* sample time (unwrapped), drives dt */
+    float z[3][FU_MAX_ROWS];       /* rows per channel (gyro, acc, mag) in the row order of the design; NaN invalid */
+} nav_input_t;
+
+typedef struct {
+    float p[3], v[3], q[4], bg[3], ba[3];
+    float P_diag[EKF_NX];
+    float w[3], f[3];
+    float fdi_T[3];
+    float det_T;
+    uint16_t fault;   /* SPEC 3: bit 4c+i sensor i excluded/isolated on channel c, bit 12+c detected */
+    uint8_t status;   /* NAV_ST_* */
+    uint8_t stance;
+} nav_output_t;
+
+typedef struct {
+    /* configuration (copied at nav_init) */
+    fu_design_t design;
+    float sig2[3][FU_MAX_ROWS];
+    fdi_cfg_t fdi_cfg[3];
+    det_cfg_t det_cfg;
+    ekf_cfg_t ekf_cfg;
+    float rate, dt_nom, g;
+    uint32_t na;
+    uint8_t use_bg, use_ba, init_bg, init_mag, lever, yaw_lock, aru, mag_on;
+    float sigma_zupt, sigma_aru, sigma_mag, mag_norm_param, mag_rn, mag_rd, mag_gate;
+    uint32_t mag_delay;
+    /* state */
+    fdi_state_t fdi[3];
+    det_state_t det;
+    ekf_t ekf;
+    ins_state_t ins;
+    float bg[3], ba[3];
+    float w_prev[3];
+    pn_ksum_t sf[3], sw[3], sm[3];
+    uint32_t nf, nm;
+    float mag_ref_norm, mag_ref_dip;
+    uint32_t stance_run;
+    uint8_t mag_done;
+    uint64_t k;
+    uint64_t t_prev_us;
+} nav_t;
+
+/* Configure from the parameters, a built design (geometry + mode) and per-sensor sigmas (sig[c][sensor]), at the
+ * nominal sample rate (Hz). Resets all state (a new run). */
+void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig[3][PN_MAX_SENSORS], float rate);
+void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out);
+
+#endif
