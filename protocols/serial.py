@@ -1,0 +1,288 @@
+"""Serial framing: COBS(header | payload | CRC-16/CCITT-FALSE) + 0x00, as defined in protocols/messages.yaml.
+
+    from protocols import serial
+    frame_bytes = serial.encode("imu_sample", seq=7, t_us=7000, accel=acc4x3, gyro=gyr4x3, status=[0]*4)
+    dec = serial.Decoder()
+    for item in dec.feed(chunk):                 # streaming: any split of the byte stream
+        if isinstance(item, serial.Frame): item.name, item.seq, item.t_us, item.fields["accel"]
+        else: item.code, item.name, item.detail  # FrameError (codes = spec.ERRORS)
+
+    blob = serial.encode_batch("imu_sample", seq, t_us, accel=A, gyro=G, status=S)  # numpy, N frames at once
+
+Fields missing from encode() are zero; unknown fields or values that do not fit raise EncodeError. Decoded
+array fields are numpy arrays with the field's shape and dtype, char fields are str (trailing NULs removed),
+scalars are int or float.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+import crcmod
+import numpy as np
+from cobs import cobs
+
+from protocols import spec
+from protocols.spec import TYPES
+
+crc16 = crcmod.mkCrcFun(0x11021, initCrc=0xFFFF, rev=False, xorOut=0x0000)
+_CRC = struct.Struct("<H")
+
+
+class EncodeError(ValueError):
+    """A value given to encode() does not fit the definition (names message, field and the problem)."""
+
+
+@dataclass
+class Frame:
+    name: str
+    type_id: int
+    seq: int
+    t_us: int
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass
+class FrameError:
+    code: int                 # spec.ERRORS value
+    name: str                 # spec.ERROR_NAMES[code]
+    detail: str
+    raw: bytes = b""          # the bytes between delimiters (COBS-encoded, without the 0x00)
+
+
+_LIMITS = {"u8": (0, 0xFF), "i8": (-0x80, 0x7F), "u16": (0, 0xFFFF), "i16": (-0x8000, 0x7FFF),
+           "u32": (0, 0xFFFFFFFF), "i32": (-0x80000000, 0x7FFFFFFF)}
+
+
+def _values(msg: spec.Message, fields: dict) -> list:
+    unknown = set(fields) - {f.name for f in msg.fields}
+    if unknown:
+        raise EncodeError(f"{msg.name}: unknown field(s) {sorted(unknown)}; fields are {[f.name for f in msg.fields]}")
+    vals = []
+    for f in msg.fields:
+        v = fields.get(f.name)
+        if f.type == "char":
+            b = b"" if v is None else (v.encode() if isinstance(v, str) else bytes(v))
+            if len(b) > f.count:
+                raise EncodeError(f"{msg.name}.{f.name}: text of {len(b)} bytes > {f.count}")
+            vals.append(b)
+            continue
+        if v is None:
+            arr = np.zeros(f.count)
+        else:
+            arr = np.asarray(v).reshape(-1) if f.is_array else np.asarray([v]).reshape(-1)
+        if arr.size != f.count:
+            raise EncodeError(f"{msg.name}.{f.name}: expected {f.count} values (shape {f.shape}), got {arr.size}")
+        if f.type == "f32":
+            vals.extend(float(x) for x in arr)
+        else:
+            lo, hi = _LIMITS[f.type]
+            if arr.dtype.kind == "f" and not np.all(np.mod(arr, 1) == 0):
+                raise EncodeError(f"{msg.name}.{f.name}: integer field {f.type} got non-integer {arr.tolist()}")
+            ints = [int(x) for x in arr]
+            bad = [x for x in ints if not lo <= x <= hi]
+            if bad:
+                raise EncodeError(f"{msg.name}.{f.name}: {bad} outside {f.type} range [{lo}, {hi}]")
+            vals.extend(ints)
+    return vals
+
+
+def pack_payload(name: str, **fields) -> bytes:
+    """Payload bytes of one message (no header/CRC/COBS)."""
+    msg = spec.message(name)
+    return msg.struct.pack(*_values(msg, fields))
+
+
+def unpack_payload(msg: spec.Message, payload: bytes) -> dict:
+    flat = msg.struct.unpack(payload)
+    out, i = {}, 0
+    for f in msg.fields:
+        if f.type == "char":
+            out[f.name] = flat[i].rstrip(b"\0").decode("utf-8", "replace")
+            i += 1
+        elif f.is_array:
+            out[f.name] = np.array(flat[i:i + f.count], dtype=TYPES[f.type][2]).reshape(f.shape)
+            i += f.count
+        else:
+            out[f.name] = flat[i]
+            i += 1
+    return out
+
+
+def _check_header(seq: int, t_us: int) -> None:
+    if not 0 <= int(seq) <= 0xFFFFFFFF or not 0 <= int(t_us) <= 0xFFFFFFFF:
+        raise EncodeError(f"seq {seq} / t_us {t_us} must fit u32")
+
+
+def frame_raw(type_id: int, seq: int, t_us: int, payload: bytes) -> bytes:
+    """header + payload + CRC, before COBS (what the CRC and budget see)."""
+    body = spec.HEADER.pack(type_id, seq, t_us) + payload
+    return body + _CRC.pack(crc16(body))
+
+
+def encode(name: str, seq: int, t_us: int, **fields) -> bytes:
+    """One complete frame: COBS-encoded and terminated by 0x00."""
+    msg = spec.message(name)
+    _check_header(seq, t_us)
+    return cobs.encode(frame_raw(msg.type_id, int(seq), int(t_us), msg.struct.pack(*_values(msg, fields)))) + b"\0"
+
+
+def decode_one(raw: bytes) -> Frame | FrameError:
+    """Decode the bytes between two delimiters (without the 0x00). Checks in the same order as the C parser."""
+    if len(raw) > spec.MAX_ENCODED_FRAME:
+        return FrameError(spec.ERRORS["oversize"], "oversize", f"{len(raw)} bytes > {spec.MAX_ENCODED_FRAME}", raw)
+    try:
+        body = cobs.decode(raw)
+    except cobs.DecodeError as exc:
+        return FrameError(spec.ERRORS["cobs"], "cobs", str(exc), raw)
+    if len(body) < spec.HEADER_LEN + spec.CRC_LEN:
+        return FrameError(spec.ERRORS["truncated"], "truncated", f"{len(body)} bytes < header+crc "
+                          f"{spec.HEADER_LEN + spec.CRC_LEN}", raw)
+    want = _CRC.unpack_from(body, len(body) - 2)[0]
+    got = crc16(body[:-2])
+    if want != got:
+        return FrameError(spec.ERRORS["bad_crc"], "bad_crc", f"crc {got:#06x} != frame {want:#06x}", raw)
+    type_id, seq, t_us = spec.HEADER.unpack_from(body)
+    msg = spec.BY_ID.get(type_id)
+    if msg is None:
+        return FrameError(spec.ERRORS["unknown_type"], "unknown_type", f"type {type_id:#04x}", raw)
+    payload = body[spec.HEADER_LEN:-2]
+    if len(payload) != msg.payload_len:
+        return FrameError(spec.ERRORS["bad_length"], "bad_length",
+                          f"{msg.name}: payload {len(payload)} bytes, expected {msg.payload_len}", raw)
+    return Frame(msg.name, type_id, seq, t_us, unpack_payload(msg, payload))
+
+
+class Decoder:
+    """Streaming decoder: feed() any chunk, get the frames and errors completed by it.
+
+    Resynchronises at every 0x00; empty frames (consecutive delimiters) are ignored. A run longer than
+    spec.MAX_ENCODED_FRAME is reported once as `oversize` when its delimiter arrives (its bytes are not kept).
+    Counters: n_frames, n_errors (dict code -> count).
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self._overflow = 0
+        self.n_frames = 0
+        self.n_errors: dict[int, int] = {}
+
+    def feed(self, data: bytes) -> list[Frame | FrameError]:
+        out: list[Frame | FrameError] = []
+        start = 0
+        n = len(data)
+        while start < n:
+            z = data.find(b"\0", start)
+            end = n if z < 0 else z
+            chunk = data[start:end]
+            if self._overflow or len(self._buf) + len(chunk) > spec.MAX_ENCODED_FRAME:
+                self._overflow += len(self._buf) + len(chunk)
+                self._buf.clear()
+            else:
+                self._buf += chunk
+            if z < 0:
+                break
+            if self._overflow:
+                item = FrameError(spec.ERRORS["oversize"], "oversize",
+                                  f"{self._overflow} bytes before delimiter > {spec.MAX_ENCODED_FRAME}")
+                self._overflow = 0
+                out.append(item)
+            elif self._buf:
+                out.append(decode_one(bytes(self._buf)))
+                self._buf.clear()
+            start = z + 1
+        for item in out:
+            if isinstance(item, Frame):
+                self.n_frames += 1
+            else:
+                self.n_errors[item.code] = self.n_errors.get(item.code, 0) + 1
+        return out
+
+
+# ---------------------------------------------------------------- fast batch encoding (numpy, vectorised)
+def _crc_table() -> np.ndarray:
+    t = np.zeros(256, dtype=np.uint16)
+    for i in range(256):
+        c = i << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
+        t[i] = c & 0xFFFF
+    return t
+
+
+_TABLE = _crc_table()
+
+
+def crc16_rows(rows: np.ndarray) -> np.ndarray:
+    """CRC-16/CCITT-FALSE of every row of a (N, L) uint8 array (column-wise table walk)."""
+    crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint16)
+    for j in range(rows.shape[1]):
+        crc = (crc << np.uint16(8)) ^ _TABLE[(crc >> np.uint16(8)) ^ rows[:, j]]
+    return crc
+
+
+def cobs_rows(rows: np.ndarray) -> np.ndarray:
+    """COBS-encode every row of a (N, L) uint8 array, L <= 253, and append the 0x00: returns (N, L + 2)."""
+    n, length = rows.shape
+    if length > 253:
+        raise ValueError("cobs_rows handles single-block frames only (L <= 253)")
+    # Position of the next zero at or after each index (a virtual zero sits at index L).
+    ext = np.concatenate([rows, np.zeros((n, 1), np.uint8)], axis=1)
+    idx = np.where(ext == 0, np.arange(length + 1, dtype=np.int32), length + 1)
+    nxt = np.minimum.accumulate(idx[:, ::-1], axis=1)[:, ::-1]      # nxt[:, j] = first zero index >= j
+    out = np.zeros((n, length + 2), np.uint8)
+    out[:, 0] = nxt[:, 0] + 1                                       # code byte: distance to first zero + 1
+    after = nxt[:, 1:length + 1]                                    # next zero strictly after j
+    zero = rows == 0
+    out[:, 1:length + 1] = np.where(zero, (after - np.arange(length)).astype(np.uint8), rows)
+    return out
+
+
+def encode_batch(name: str, seq, t_us, **arrays) -> bytes:
+    """Encode N frames of one message type at once; fields are arrays with a leading N axis.
+
+    seq and t_us are length-N arrays (or a scalar seq start: seq, seq+1, ...). Returns the concatenated
+    delimited frames, byte-identical to b"".join(encode(...) for each row)."""
+    msg = spec.message(name)
+    t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)
+    n = t_us.size
+    seq = np.asarray(seq, dtype=np.int64)
+    seq = seq + np.arange(n) if seq.ndim == 0 else seq.reshape(-1)
+    if seq.size != n:
+        raise EncodeError(f"{name}: seq has {seq.size} entries, t_us {n}")
+    if n and (seq.min() < 0 or seq.max() > 0xFFFFFFFF or t_us.min() < 0 or t_us.max() > 0xFFFFFFFF):
+        raise EncodeError(f"{name}: seq/t_us must fit u32")
+    unknown = set(arrays) - {f.name for f in msg.fields}
+    if unknown:
+        raise EncodeError(f"{name}: unknown field(s) {sorted(unknown)}")
+    hdr = [("type", "u1"), ("seq", "<u4"), ("t_us", "<u4")]
+    dt = np.dtype(hdr + [(f"p_{f.name}", TYPES[f.type][2] if f.type != "char" else f"S{f.count}",
+                          f.shape if (f.shape and f.type != "char") else ()) for f in msg.fields])
+    rec = np.zeros(n, dtype=dt)
+    rec["type"], rec["seq"], rec["t_us"] = msg.type_id, seq, t_us
+    for f in msg.fields:
+        if f.name not in arrays:
+            continue
+        a = np.asarray(arrays[f.name])
+        want = (n,) + f.shape
+        if a.shape != want:
+            raise EncodeError(f"{name}.{f.name}: shape {a.shape}, expected {want}")
+        if f.type != "f32" and f.type != "char":
+            lo, hi = _LIMITS[f.type]
+            if a.size and (a.min() < lo or a.max() > hi):
+                raise EncodeError(f"{name}.{f.name}: values outside {f.type} range [{lo}, {hi}]")
+        rec[f"p_{f.name}"] = a
+    body = rec.view(np.uint8).reshape(n, dt.itemsize)
+    raw = np.empty((n, dt.itemsize + 2), np.uint8)
+    raw[:, :-2] = body
+    crc = crc16_rows(body)
+    raw[:, -2] = (crc & 0xFF).astype(np.uint8)
+    raw[:, -1] = (crc >> 8).astype(np.uint8)
+    return cobs_rows(raw).tobytes() if n else b""
+
+
+def frame_bytes(name: str) -> int:
+    """Encoded size on the wire (COBS + delimiter) of one frame of this type."""
+    raw = spec.HEADER_LEN + spec.message(name).payload_len + spec.CRC_LEN
+    return raw + (raw + 253) // 254 + 1
