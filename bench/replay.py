@@ -79,27 +79,24 @@ class CanChannel:
     kind = "can"
 
     def __init__(self, link: CanLink, capture: Capture):
-        from protocols import can as pcan  # imported here: the serial path must not depend on the CAN codec
+        from protocols import can as pcan  # imported here: the serial path must not need the CAN codec
         self.pcan = pcan
         self.link = link
         self.capture = capture
-        self.assembler = pcan.Assembler()
+        self.assembler = pcan.FrameAssembler()
 
     def send_frame(self, name: str, seq: int, t_us: int = 0, **fields: Any) -> None:
-        for fid, data in self.pcan.encode(name, seq=seq, t_us=t_us, **fields):
-            self.link.send(fid, bytes(data), False)
+        self.link.send_many(self.pcan.encode(name, seq, t_us, **fields))
 
-    def send_frames(self, frames: list[tuple[int, bytes]]) -> None:
-        send = self.link.send
-        for fid, data in frames:
-            send(fid, data, False)
+    def send_frames(self, frames: list[Any]) -> None:
+        self.link.send_many(frames)
 
     def poll(self, timeout: float) -> int:
         n = 0
         msg = self.link.recv(timeout)
         while msg is not None:
             t = time.monotonic()
-            for item in self.assembler.feed(msg.arbitration_id, bytes(msg.data)):
+            for item in self.assembler.feed(msg):
                 if isinstance(item, pserial.FrameError):
                     self.capture.errors[item.name] = self.capture.errors.get(item.name, 0) + 1
                 else:
@@ -350,22 +347,20 @@ def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0) -> tuple[b
     return out.tobytes(), imu_start + fsz, bad
 
 
-def encode_can_stream(st: Stream, pcan: Any) -> list[list[tuple[int, bytes]]]:
-    """Per imu sample: the CAN frames of that sample, preceded by any magnetometer samples due before it."""
-    per = pcan.encode_batch("imu_sample", np.arange(st.n), st.t_us & 0xFFFFFFFF, accel=st.accel, gyro=st.gyro,
-                            status=st.status)
+def encode_can_stream(st: Stream, pcan: Any) -> list[list[Any]]:
+    """Per imu sample: its CAN frames (python-can Messages), preceded by the magnetometer samples due before it."""
+    t = st.t_us & 0xFFFFFFFF
+    out = [pcan.imu_sample_to_frames(i, int(t[i]), st.accel[i], st.gyro[i], st.status[i]) for i in range(st.n)]
     if st.mag is None or st.mag.shape[0] == 0:
-        return per
-    mags = pcan.encode_batch("mag_sample", np.arange(st.mag.shape[0]), st.mag_t_us, mag=st.mag,
-                             status=st.mag_status)
+        return out
     i_of_mag = np.searchsorted(st.t_us, st.mag_t_us, side="left")
-    out = [list(f) for f in per]
-    for j in range(len(mags) - 1, -1, -1):
+    for j in range(st.mag.shape[0] - 1, -1, -1):
+        frames = pcan.encode("mag_sample", j & 0xFFFFFFFF, int(st.mag_t_us[j]), mag=st.mag[j], status=st.mag_status[j])
         i = int(i_of_mag[j])
         if i < len(out):
-            out[i][0:0] = mags[j]
+            out[i][0:0] = frames
         else:
-            out[-1].extend(mags[j])
+            out[-1].extend(frames)
     return out
 
 

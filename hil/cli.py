@@ -1,1 +1,262 @@
-"""`pyranav` subcommands of the hil package (see pyranav/cli.py)."""
+"""`pyranav hil ...` and `pyranav bench hil` (see pyranav/cli.py).
+
+    pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR]     run a suite (quick, nightly, release) or a scenario
+    pyranav hil merge --report OUT DIR [DIR ...]                       merge per-shard report folders
+    pyranav hil list [SUITE]                                           suites and scenarios
+    pyranav hil replay RECORDING --board twin --link serial|can [--closed-loop] --json OUT
+    pyranav hil validate FIRMWARE [--report DIR]                       release suite against that build
+    pyranav bench hil --json FILE                                      replay throughput and latency
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from pyranav.cli import CliError
+
+
+def _load_suite(name: str):
+    from hil.scenario import ScenarioError, load_suite
+    try:
+        return load_suite(name)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from hil.run import exit_code, run_suite
+    from hil.scenario import ScenarioError, parse_shard, select_shard
+    suite, scenarios = _load_suite(args.suite)
+    try:
+        k, n = parse_shard(args.shard)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+    if args.only:
+        want = set(args.only.split(","))
+        unknown = want - {s.name for s in scenarios}
+        if unknown:
+            raise CliError(f"--only: no scenario(s) {', '.join(sorted(unknown))} in suite {suite}")
+        scenarios = [s for s in scenarios if s.name in want]
+    picked = select_shard(scenarios, k, n)
+    if args.jobs < 1:
+        raise CliError("--jobs must be >= 1")
+    report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
+    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}")
+    return exit_code(summary)
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from hil.report import MergeError, merge_reports
+    from hil.run import exit_code
+    try:
+        summary = merge_reports(Path(args.report), [Path(d) for d in args.inputs])
+    except MergeError as exc:
+        raise CliError(str(exc)) from None
+    c = summary["counts"]
+    print(f"hil merge: {c['total']} scenarios ({c['passed']} passed, {c['failed']} failed, {c['error']} errors, "
+          f"{c['skipped']} skipped) -> {args.report}")
+    return exit_code(summary)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from hil.scenario import SCENARIO_DIR, SUITE_DIR, load_scenario
+    if args.suite:
+        suite, scenarios = _load_suite(args.suite)
+        for s in scenarios:
+            print(f"{s.name:32s} {s.board.get('kind'):8s} {s.link:6s} {s.description}")
+        return 0
+    for p in sorted(SUITE_DIR.glob("*.yaml")):
+        _, sc = _load_suite(p.stem)
+        print(f"suite {p.stem}: {len(sc)} scenarios")
+    for p in sorted(SCENARIO_DIR.glob("*.yaml")):
+        s = load_scenario(p)
+        print(f"  {s.name:32s} {s.link:6s} {s.description}")
+    return 0
+
+
+def _write_json(path: str, data: Any) -> None:
+    from hil.report import _json_default, atomic_write
+    atomic_write(Path(path), json.dumps(data, indent=2, default=_json_default) + "\n")
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """One recording through board and reference; device/reference metrics and their difference."""
+    from hil.run import run_scenario
+    from hil.scenario import scenario_from_dict
+    crit: dict[str, Any] = {"device_vs_reference": {"max_position_m": args.max_position_m,
+                                                    "max_attitude_deg": args.max_attitude_deg,
+                                                    "min_stance_agreement_pct": args.min_stance_pct},
+                            "link": {"max_crc_errors": 0, "max_seq_gaps": 0, "max_host_decode_errors": 0}}
+    rec_path = Path(args.recording)
+    if not rec_path.exists():
+        raise CliError(f"recording {rec_path} does not exist")
+    data = {"name": rec_path.stem.replace(".", "_"), "description": f"replay of {rec_path}",
+            "stream": {"recording": str(rec_path.resolve()), "format": args.format,
+                       **({"max_duration_s": args.max_duration} if args.max_duration else {})},
+            "board": args.board, "link": args.link, "geometry": args.geometry, "closed_loop": args.closed_loop,
+            "params": {"nav_output_divider": args.divider}, "criteria": crit,
+            "replay": {"mode": "realtime" if args.realtime else "lockstep"}}
+    if args.closed_loop:
+        data["criteria"]["device_vs_truth"] = {"max_e_return_pct": 100.0}
+    scn = scenario_from_dict(data, str(rec_path))
+    out_dir = Path(args.plots or Path(args.json).with_suffix("").as_posix() + "_plots")
+    print(f"hil replay: {rec_path} -> {args.board} over {args.link} ({args.geometry})", flush=True)
+    res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True))
+    figs = res.get("figures", {})
+    out = {"recording": str(rec_path), "board": args.board, "link": args.link, "geometry": args.geometry,
+           "status": res["status"], "error": res.get("error"),
+           "device": figs.get("device_vs_truth"), "reference": figs.get("reference_vs_truth"),
+           "difference": figs.get("device_vs_reference"), "link_counters": figs.get("link_counters"),
+           "replay": figs.get("replay"), "version": figs.get("version"), "criteria": res.get("criteria"),
+           "plots": {k: str(out_dir.parent / v) for k, v in res.get("plots", {}).items()}}
+    _write_json(args.json, out)
+    for c in res.get("criteria", []):
+        from hil.report import criterion_message
+        print(f"  {criterion_message(c)}")
+    if res.get("error"):
+        print(f"hil replay: {res['status']}: {res['error']}", file=sys.stderr)
+    print(f"hil replay: {res['status']}; wrote {args.json}")
+    return 0 if res["status"] == "passed" else 1
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Release suite against a given twin build; summary with build identity read over the protocol."""
+    from bench.boards.twin import TwinBoard
+    from bench.replay import Session
+    from hil.report import atomic_write, git_hash
+    from hil.run import exit_code, run_suite
+    fw = Path(args.firmware).resolve()
+    if not fw.exists() or not os.access(fw, os.X_OK):
+        raise CliError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin)")
+    os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
+    board = TwinBoard(binary=fw)
+    try:
+        board.start()
+        sess = Session.open(board, "serial")
+        try:
+            sess.ping()
+            version = sess.get_version()
+        finally:
+            sess.close()
+    except Exception as exc:
+        raise CliError(f"cannot read the version from {fw}: {exc}") from None
+    finally:
+        board.stop()
+    suite, scenarios = _load_suite(args.suite)
+    report = Path(args.report)
+    summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+    crit_lines = []
+    for r in summary["scenarios"]:
+        crit_lines.append({"scenario": r["name"], "status": r["status"],
+                           "criteria": [{"name": c["name"], "value": c["value"], "limit": c["limit"], "op": c["op"],
+                                         "unit": c.get("unit", ""), "passed": c["passed"]} for c in r["criteria"]],
+                           "error": r.get("error")})
+    val = {"firmware": str(fw), "version": version, "bench_git": git_hash(),
+           "date": summary["meta"]["date"], "host": summary["meta"]["host"], "suite": suite,
+           "counts": summary["counts"], "result": "PASS" if exit_code(summary) == 0 else "FAIL",
+           "scenarios": crit_lines}
+    _write_json(str(report / "validation.json"), val)
+    lines = [f"# pyranav release validation: {val['result']}", "",
+             f"- firmware: {fw}", f"- version {version.get('version')} build id {version.get('build_id')} "
+             f"git {version.get('git_hash')} board {version.get('board')} protocol {version.get('proto_version')}",
+             f"- bench git {val['bench_git']}, date {val['date']}, host {val['host']}", f"- suite {suite}: "
+             f"{summary['counts']['passed']}/{summary['counts']['total']} passed", ""]
+    for s in crit_lines:
+        lines.append(f"## {s['scenario']}: {s['status'].upper()}")
+        for c in s["criteria"]:
+            v = c["value"]
+            vs = f"{v:.4g}" if isinstance(v, (int, float)) else str(v)
+            lines.append(f"- {c['name']}: {vs} {c['unit']} (limit {c['op']} {c['limit']:g}) "
+                         f"{'pass' if c['passed'] else 'FAIL'}")
+        if s["error"]:
+            lines.append(f"- error: {s['error'].splitlines()[0]}")
+        lines.append("")
+    atomic_write(report / "VALIDATION.md", "\n".join(lines) + "\n")
+    print(f"hil validate: {val['result']} ({version.get('version')} / {version.get('build_id')}); "
+          f"summary {report / 'VALIDATION.md'}")
+    return exit_code(summary)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from hil.bench import run_benchmark
+    out = run_benchmark(serial_seconds=args.serial_seconds, can_seconds=args.can_seconds,
+                        latency_seconds=args.latency_seconds, log=lambda m: print(m, flush=True))
+    _write_json(args.json, out)
+    print(f"bench hil: wrote {args.json}")
+    return 0 if out.get("ok") else 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("hil", help="HIL regression suites on twin / QEMU / real boards",
+                       description="Scenarios (hil/scenarios/*.yaml) replay streams into boards and check device vs "
+                                   "reference, device vs truth, link health and fault handling. See docs/hil.md.")
+    hs = p.add_subparsers(dest="hil_command", metavar="HIL")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    r = hs.add_parser("run", help="run a suite (quick | nightly | release) or one scenario",
+                      description="Run a suite; writes junit.xml, summary.json and index.html (+ PNGs) to --report. "
+                                  "Exit code 1 iff a scenario failed or errored.")
+    r.add_argument("suite", help="suite name (hil/suites/NAME.yaml), suite file, or scenario name/file")
+    r.add_argument("--jobs", type=int, default=1, help="scenarios run in parallel (default 1)")
+    r.add_argument("--shard", default=None, metavar="K/N",
+                   help="run only shard K of N (scenarios sorted by name, every N-th); merge with `hil merge`")
+    r.add_argument("--report", default=None, metavar="DIR", help="report folder (default reports/SUITE)")
+    r.add_argument("--only", default=None, metavar="A,B", help="only these scenarios of the suite")
+    r.set_defaults(func=cmd_run)
+
+    m = hs.add_parser("merge", help="merge per-shard report folders into one report",
+                      description="Reads summary.json of every input folder; writes the joint JUnit/JSON/HTML.")
+    m.add_argument("inputs", nargs="+", metavar="DIR", help="shard report folders")
+    m.add_argument("--report", required=True, metavar="OUT", help="merged report folder")
+    m.set_defaults(func=cmd_merge)
+
+    ls = hs.add_parser("list", help="list suites and scenarios")
+    ls.add_argument("suite", nargs="?", default=None)
+    ls.set_defaults(func=cmd_list)
+
+    rp = hs.add_parser("replay", help="replay one recording into a board and compare with the reference",
+                       description="Replays RECORDING (pyranav .rec, OpenShoe, x-io or CSV) into the board and writes "
+                                   "device and reference metrics and their difference as JSON.")
+    rp.add_argument("recording")
+    rp.add_argument("--board", default="twin", help="twin | qemu | hardware:UNIT (default twin)")
+    rp.add_argument("--link", choices=("serial", "can"), default="serial")
+    rp.add_argument("--geometry", choices=("paper", "triad"), default="triad")
+    rp.add_argument("--format", default="auto", help="recording format (default: detect)")
+    rp.add_argument("--closed-loop", action="store_true", help="the walk ends at its start (E_return vs start)")
+    rp.add_argument("--realtime", action="store_true", help="pace samples in real time instead of lockstep")
+    rp.add_argument("--divider", type=int, default=10, help="nav_output_divider (default 10)")
+    rp.add_argument("--max-duration", type=float, default=None, metavar="S", help="replay only the first S seconds")
+    rp.add_argument("--max-position-m", type=float, default=0.05)
+    rp.add_argument("--max-attitude-deg", type=float, default=0.5)
+    rp.add_argument("--min-stance-pct", type=float, default=99.5)
+    rp.add_argument("--plots", default=None, metavar="DIR", help="plot folder (default next to --json)")
+    rp.add_argument("--json", required=True, metavar="OUT")
+    rp.set_defaults(func=cmd_replay)
+
+    v = hs.add_parser("validate", help="release validation of a firmware build",
+                      description="Runs the release suite against FIRMWARE (a twin build) and writes validation.json "
+                                  "and VALIDATION.md: version/build id read over the protocol, git hash, date, every "
+                                  "criterion with its figure and pass/fail.")
+    v.add_argument("firmware", help="path of the build (e.g. build/twin/pyranav-twin)")
+    v.add_argument("--suite", default="release")
+    v.add_argument("--jobs", type=int, default=2)
+    v.add_argument("--report", default="reports/release")
+    v.set_defaults(func=cmd_validate)
+
+
+def register_bench(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("hil", help="replay throughput into the twin (serial 1 kHz, CAN 250 Hz) and latency",
+                       description="Lockstep replay of a four-sensor synthetic stream into the twin: samples/s and x "
+                                   "real time over serial (1 kHz) and CAN/socketcand (250 Hz); per-sample latency in "
+                                   "real-time mode. Targets: serial >= 50x, CAN >= 5x.")
+    b.add_argument("--json", required=True, metavar="FILE")
+    b.add_argument("--serial-seconds", type=float, default=120.0, help="stream length for the serial run")
+    b.add_argument("--can-seconds", type=float, default=60.0, help="stream length for the CAN run")
+    b.add_argument("--latency-seconds", type=float, default=10.0, help="real-time run length per link")
+    b.set_defaults(func=cmd_bench)
