@@ -79,3 +79,21 @@ stm32-test-target: $(STM32_TT_ELFS)
 	  (cd $(FW)/tests && timeout 120 $(QEMU_SEMI) -kernel $$t); rc=$$?; \
 	  if [ $$rc != 0 ]; then echo "stm32-test-target: $$(basename $$t .elf) failed (exit $$rc: failed tests, 124 timeout, 255 fault)"; fail=1; fi; \
 	done; test $$fail = 0
+
+# ---- host tests of the STM32 drivers (cmocka, plain and ASan+UBSan): MPU9250/AK8963 against a register fake
+STM32_HT_OUT := $(STM32_OUT)/host-tests
+STM32_HT_SRC := $(STM32)/tests/test_mpu9250.c $(STM32)/tests/fake_mpu9250.c $(STM32)/mpu9250.c
+STM32_HT_BINS := $(STM32_HT_OUT)/plain/test_mpu9250 $(STM32_HT_OUT)/san/test_mpu9250
+ALL += $(STM32_HT_BINS)
+TEST_RUNS += stm32-test-host
+
+$(STM32_HT_OUT)/plain/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
+$(STM32_HT_OUT)/san/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
+	@mkdir -p $(dir $@)
+	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
+
+.PHONY: stm32-test-host
+stm32-test-host: $(STM32_HT_BINS)
+	@fail=0; for t in $^; do echo "== cmocka $$t"; $$t || fail=1; done; test $$fail = 0

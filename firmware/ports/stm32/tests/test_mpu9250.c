@@ -1,0 +1,337 @@
+/* cmocka: MPU-9250 / AK8963 driver against the register-level fake (fake_mpu9250.c) over the SPI port. */
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <cmocka.h>
+
+#include "fake_mpu9250.h"
+#include "mpu9250.h"
+
+static fake_bus_t fb;
+static mpu_bus_t bus;
+static mpu_array_t arr;
+
+static void wire_drdy(fake_bus_t *f, unsigned cs)
+{
+    mpu_array_t *a = f->user;
+    if (a && cs < a->n) mpu_on_drdy(&a->dev[cs]);
+}
+
+static int setup(void **state)
+{
+    (void)state;
+    fake_bus_init(&fb);
+    bus = fake_bus_port(&fb);
+    memset(&arr, 0, sizeof arr);
+    fb.user = &arr;
+    fb.on_int = wire_drdy;
+    return 0;
+}
+
+static float absf(float x) { return x < 0.0f ? -x : x; }
+
+static void test_who_am_i(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    assert_int_equal(d.who_am_i, 0x71);
+    fb.chip[1].who_am_i = MPU_WHO_AM_I_9255;
+    fb.chip[1].regs[MPU_REG_WHO_AM_I] = MPU_WHO_AM_I_9255;
+    assert_int_equal(mpu_init(&d, &bus, 1, &cfg), 0);
+    /* an MPU-6050 (0x68) on the bus is not our chip: reported missing, never configured */
+    fb.chip[2].regs[MPU_REG_WHO_AM_I] = 0x68;
+    unsigned before = fb.chip[2].n_log;
+    assert_int_equal(mpu_init(&d, &bus, 2, &cfg) & MPU_ST_MISSING, MPU_ST_MISSING);
+    assert_int_equal(fb.chip[2].n_log, before);
+}
+
+static void test_reset_and_wake_sequence(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_cfg_default(&cfg);
+    fake_chip_t *c = &fb.chip[0];
+    assert_true(c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP); /* starts asleep */
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    /* first write: H_RESET; next write >= 100 ms later wakes it with the auto clock */
+    assert_true(c->n_log >= 2);
+    assert_int_equal(c->log[0].reg, MPU_REG_PWR_MGMT_1);
+    assert_int_equal(c->log[0].val, MPU_PWR1_H_RESET);
+    assert_int_equal(c->log[1].reg, MPU_REG_PWR_MGMT_1);
+    assert_int_equal(c->log[1].val, MPU_PWR1_CLK_AUTO);
+    assert_true(c->log[1].t_us - c->log[0].t_us >= 100000u);
+    assert_int_equal(c->early_access, 0);
+    assert_int_equal(c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP, 0);
+    assert_int_equal(c->regs[MPU_REG_PWR_MGMT_2], 0);
+    /* SPI only, I2C master on, data-ready interrupt on; all writes at the slow (<= 1 MHz) clock */
+    assert_int_equal(c->regs[MPU_REG_USER_CTRL], MPU_USER_I2C_IF_DIS | MPU_USER_I2C_MST_EN);
+    assert_int_equal(c->regs[MPU_REG_INT_ENABLE], MPU_INT_RAW_RDY);
+    assert_int_equal(c->fast_writes, 0);
+    assert_int_equal(fb.fast, 1); /* left on the fast clock for the burst reads */
+}
+
+static void test_full_scale_and_dlpf(void **state)
+{
+    (void)state;
+    for (unsigned fs = 0; fs < 4; ++fs) {
+        setup(NULL);
+        mpu_cfg_t cfg;
+        mpu_dev_t d;
+        mpu_sample_t s;
+        mpu_cfg_default(&cfg);
+        cfg.accel_fs = (uint8_t)fs;
+        cfg.gyro_fs = (uint8_t)(3u - fs);
+        cfg.gyro_dlpf = 3;
+        cfg.accel_dlpf = 5;
+        fb.chip[0].acc_g[0] = 0.5f;
+        fb.chip[0].acc_g[2] = -1.0f;
+        fb.chip[0].gyr_dps[1] = 123.0f;
+        assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+        assert_int_equal(fb.chip[0].regs[MPU_REG_ACCEL_CONFIG], fs << 3);
+        assert_int_equal(fb.chip[0].regs[MPU_REG_GYRO_CONFIG], (3u - fs) << 3);
+        assert_int_equal(fb.chip[0].regs[MPU_REG_CONFIG], 3);
+        assert_int_equal(fb.chip[0].regs[MPU_REG_ACCEL_CONFIG2], 5);
+        fake_bus_advance(&fb, 1000);
+        assert_int_equal(mpu_read(&d, &bus, &s), 0);
+        assert_int_equal(s.acc[0], (int)(8192 >> fs));              /* 0.5 g: 16384 counts/g at +-2 g */
+        assert_int_equal(s.acc[2], -(int)(16384 >> fs));            /* -1 g */
+        float a0 = (float)s.acc[0] * mpu_acc_lsb(&cfg);
+        float w1 = (float)s.gyr[1] * mpu_gyr_lsb(&cfg);
+        assert_true(absf(a0 - 0.5f * 9.80665f) < 1e-3f);
+        assert_true(absf(w1 - 123.0f * 3.14159265f / 180.0f) < 2e-3f);
+    }
+}
+
+static void test_sample_rate_divider(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_cfg_default(&cfg);
+    cfg.rate_hz = 250;
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    assert_int_equal(fb.chip[0].regs[MPU_REG_SMPLRT_DIV], 3);
+    unsigned n0 = fb.chip[0].samples;
+    while (fb.chip[0].samples == n0) fake_bus_advance(&fb, 1); /* align to a sample */
+    n0 = fb.chip[0].samples;
+    fake_bus_advance(&fb, 100000);
+    assert_int_equal(fb.chip[0].samples - n0, 25); /* 250 Hz for 100 ms */
+    /* rates the 1 kHz internal clock cannot divide to, and the 8 kHz DLPF settings, are refused */
+    cfg.rate_hz = 333;
+    assert_int_equal(mpu_cfg_check(&cfg), -1);
+    cfg.rate_hz = 1000;
+    cfg.gyro_dlpf = 0;
+    assert_int_equal(mpu_cfg_check(&cfg), -1);
+    assert_true(mpu_init(&d, &bus, 1, &cfg) & MPU_ST_MISSING);
+}
+
+static void test_burst_read_layout(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_sample_t s;
+    mpu_cfg_default(&cfg);
+    cfg.accel_fs = 0; /* 16384 / g */
+    cfg.gyro_fs = 0;  /* 131.072 / (deg/s) */
+    fake_chip_t *c = &fb.chip[0];
+    c->acc_g[0] = 0.25f;
+    c->acc_g[1] = -0.5f;
+    c->acc_g[2] = 0.75f;
+    c->gyr_dps[0] = 10.0f;
+    c->gyr_dps[1] = -20.0f;
+    c->gyr_dps[2] = 30.0f;
+    c->temp_c = 36.0f;
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    fake_bus_advance(&fb, 1000);
+    unsigned x0 = c->xfers;
+    assert_int_equal(mpu_read(&d, &bus, &s), 0);
+    assert_int_equal(c->xfers - x0, 1); /* one SPI transaction per sample */
+    assert_int_equal(s.acc[0], 4096);
+    assert_int_equal(s.acc[1], -8192);
+    assert_int_equal(s.acc[2], 12288);
+    assert_int_equal(s.gyr[0], 1311);
+    assert_int_equal(s.gyr[1], -2621);
+    assert_int_equal(s.gyr[2], 3932);
+    assert_true(absf(mpu_temp_c(s.temp) - 36.0f) < 0.01f);
+    assert_int_equal(s.status, 0);
+}
+
+static void test_ak8963_fuse_rom_and_axes(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_sample_t s;
+    mpu_cfg_default(&cfg);
+    fake_chip_t *c = &fb.chip[0];
+    c->asa[0] = 176; /* +18.75 % */
+    c->asa[1] = 128; /* 0 */
+    c->asa[2] = 64;  /* -25 % */
+    c->mag_ut[0] = 20.0f;  /* accel axes */
+    c->mag_ut[1] = -5.0f;
+    c->mag_ut[2] = 40.0f;
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    assert_true(c->fuse_reads_ok >= 3); /* the ASA bytes were read while the AK8963 was in fuse-ROM mode */
+    assert_int_equal(d.asa[0], 176);
+    assert_true(absf(d.mag_adj[0] - 1.1875f) < 1e-6f);
+    assert_true(absf(d.mag_adj[2] - 0.75f) < 1e-6f);
+    /* continuous 100 Hz, 16-bit */
+    assert_int_equal(c->ak[AK_REG_CNTL1], AK_CNTL1_16BIT | AK_MODE_CONT_100HZ);
+    int got = 0;
+    for (int i = 0; i < 30 && !got; ++i) {
+        fake_bus_advance(&fb, 1000);
+        assert_int_equal(mpu_read(&d, &bus, &s), 0);
+        got = s.mag_valid;
+    }
+    assert_true(got);
+    const float want[3] = {20.0f, -5.0f, 40.0f};
+    for (unsigned i = 0; i < 3; ++i) {
+        /* one raw count is 0.15 uT * adj (<= 0.18 uT) */
+        assert_true(absf((float)s.mag[i] * MPU_MAG_LSB_UT - want[i]) <= 0.2f);
+    }
+    /* the next sample has no new AK8963 data yet (100 Hz vs 1 kHz) */
+    fake_bus_advance(&fb, 1000);
+    assert_int_equal(mpu_read(&d, &bus, &s), 0);
+    assert_int_equal(s.mag_valid, 0);
+    /* a saturated magnetometer (HOFL) yields no mag sample and says why */
+    c->mag_overflow = 1;
+    int over = 0;
+    for (int i = 0; i < 30 && !over; ++i) {
+        fake_bus_advance(&fb, 1000);
+        assert_int_equal(mpu_read(&d, &bus, &s), 0);
+        over = (s.status & MPU_ST_MAG_OVERFLOW) != 0;
+        assert_int_equal(s.mag_valid, 0);
+    }
+    assert_true(over);
+}
+
+static void test_data_ready_and_stale(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    for (unsigned i = 0; i < 4; ++i) arr.dev[i].drdy = 0;
+    assert_false(mpu_array_ready(&arr));
+    fake_bus_advance(&fb, 1000);
+    assert_true(mpu_array_ready(&arr));
+    pn_raw_sample_t s;
+    assert_int_equal(mpu_array_read(&arr, 1234, &s), 1);
+    assert_false(mpu_array_ready(&arr)); /* reading consumes the data-ready flags */
+    assert_int_equal(s.n_sensors, 4);
+    assert_int_equal(s.t_us, 1234);
+    for (unsigned i = 0; i < 4; ++i) {
+        assert_int_equal(s.status[i], PN_SENS_OK);
+        assert_int_equal(s.acc[i][2], 2048); /* 1 g at +-16 g */
+    }
+    /* reading again without a new sample: INT_STATUS is clear -> stale */
+    assert_int_equal(mpu_array_read(&arr, 1235, &s), 1);
+    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], PN_SENS_STALE);
+    pn_sensor_info_t info;
+    mpu_array_info(&arr, &info);
+    assert_int_equal(info.n_sensors, 4);
+    assert_int_equal(info.rate_hz, 1000);
+    assert_true(absf(info.acc_lsb - 9.80665f * 16.0f / 32768.0f) < 1e-9f);
+}
+
+static void test_saturation(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    fb.chip[3].acc_g[0] = 20.0f; /* heel strike beyond +-16 g */
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    fake_bus_advance(&fb, 1000);
+    pn_raw_sample_t s;
+    mpu_array_read(&arr, 0, &s);
+    assert_int_equal(s.status[3], PN_SENS_SATURATED);
+    assert_int_equal(s.acc[3][0], 32767);
+    assert_int_equal(s.status[0], PN_SENS_OK);
+}
+
+static void test_missing_sensor_reported_not_hung(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    fb.chip[2].present = 0;     /* nothing on chip select 2 */
+    fb.chip[1].mag_present = 0; /* sensor 1's AK8963 dead */
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 3);
+    assert_true(arr.dev[2].status & MPU_ST_MISSING);
+    assert_int_equal(arr.dev[1].status, MPU_ST_MAG_MISSING);
+    /* bounded: the whole four-sensor bring-up waits well under a second of (fake) time */
+    assert_true(fb.total_delay_us < 1000000u);
+    assert_true(mpu_array_ready(&arr) == 0);
+    fake_bus_advance(&fb, 1000);
+    assert_true(mpu_array_ready(&arr)); /* a missing sensor does not block data-ready */
+    pn_raw_sample_t s;
+    mpu_array_read(&arr, 0, &s);
+    assert_int_equal(s.status[2], PN_SENS_MISSING);
+    assert_int_equal(s.acc[2][2], 0);
+    assert_int_equal(s.status[1], PN_SENS_OK);
+    assert_int_equal(s.acc[1][2], 2048);
+}
+
+static void test_sensor_failing_at_run_time(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    fb.chip[1].present = 0; /* connector falls off */
+    pn_raw_sample_t s;
+    for (unsigned k = 0; k < MPU_FAIL_LIMIT + 2; ++k) {
+        fake_bus_advance(&fb, 1000);
+        assert_true(mpu_array_ready(&arr) || k < MPU_FAIL_LIMIT);
+        mpu_array_read(&arr, k, &s);
+        assert_int_equal(s.status[1], PN_SENS_MISSING);
+        assert_int_equal(s.status[0], PN_SENS_OK);
+        assert_int_equal(s.acc[0][2], 2048);
+    }
+    assert_true(arr.dev[1].status & MPU_ST_MISSING);
+    assert_int_equal(arr.dev[1].bus_errors, MPU_FAIL_LIMIT);
+    /* once declared missing, it no longer holds up the array's data-ready */
+    fake_bus_advance(&fb, 1000);
+    assert_true(mpu_array_ready(&arr));
+}
+
+static void test_config_readback_failure(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_cfg_default(&cfg);
+    fb.chip[0].stuck_reg = MPU_REG_GYRO_CONFIG; /* a damaged chip ignores the range setting */
+    uint8_t st = mpu_init(&d, &bus, 0, &cfg);
+    assert_true(st & MPU_ST_CONFIG_FAIL);
+    assert_true(st & MPU_ST_MISSING);
+    mpu_sample_t s;
+    assert_int_equal(mpu_read(&d, &bus, &s), -1);
+    assert_int_equal(s.status, MPU_ST_MISSING);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test_setup(test_who_am_i, setup),
+        cmocka_unit_test_setup(test_reset_and_wake_sequence, setup),
+        cmocka_unit_test_setup(test_full_scale_and_dlpf, setup),
+        cmocka_unit_test_setup(test_sample_rate_divider, setup),
+        cmocka_unit_test_setup(test_burst_read_layout, setup),
+        cmocka_unit_test_setup(test_ak8963_fuse_rom_and_axes, setup),
+        cmocka_unit_test_setup(test_data_ready_and_stale, setup),
+        cmocka_unit_test_setup(test_saturation, setup),
+        cmocka_unit_test_setup(test_missing_sensor_reported_not_hung, setup),
+        cmocka_unit_test_setup(test_sensor_failing_at_run_time, setup),
+        cmocka_unit_test_setup(test_config_readback_failure, setup),
+    };
+    return cmocka_run_group_tests_name("mpu9250", tests, NULL, NULL);
+}
