@@ -1,0 +1,14 @@
+description: "sensor 2's gyro takes a bias jump 30 s into the loop: FDI must flag and exclude it"
+stream:
+  synth: {path: loop170, seed: 7, duration_s: 90}
+  faults: [{sensor: 2, kind: bias_jump, channel: gyro, at_s: 30.0, magnitude: 0.5}]
+board: twin
+link: serial
+rate_hz: 1000
+geometry: triad
+params: {nav_output_divider: 10}
+timeout_s: 900
+criteria:
+  device_vs_reference: {max_position_m: 0.05, max_attitude_deg: 0.5, min_stance_agreement_pct: 99.5}
+  fault: {sensor: 2, at_s: 30.0, max_flag_delay_ms: 200, excluded: true, no_false_alarm: true}
+  link: {max_seq_gaps: 0, max_lost_outputs: 0}

@@ -1,0 +1,4 @@
+description: "make hil: the full regression on the emulated boards"
+scenarios: [quick_serial_triad, quick_can_paper, quick_crc_injection, loop170_triad_serial, loop170_paper_serial,
+            loop170_triad_can, stairs_triad_serial, long_walk_serial, standstill_drift, sensor_fault_triad,
+            openshoe_walk2_serial, openshoe_walk44_can]
