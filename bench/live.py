@@ -1,1 +1,191 @@
-"""`pyranav` subcommands (see pyranav/cli.py)."""
+"""`pyranav bench live`: the board's trajectory on screen while it is recorded (the prototype's laptop display).
+
+    pyranav bench live --port /dev/ttyUSB0                 # a real board in LIVE mode over serial
+    pyranav bench live --can pcan:PCAN_USBBUS1              # ... over CAN (any python-can interface spec)
+    pyranav bench live --board hardware:3 --bench-config bench.yaml
+    pyranav bench live --board twin --replay walk.rec      # no sensors: stream a recording in real time instead
+
+The window shows the top view (ENU x/y) and the stance flag, updated ~5 times a second. Without a display (no
+$DISPLAY, or --no-gui) it runs headless with matplotlib's Agg backend and writes the view to --snapshot PNG
+every --snapshot-every seconds (atomically), so a remote bench still gets a picture. Everything received is
+captured to --out DIR (raw.bin, nav.parquet, status, events; live sensor samples as DIR/live.rec).
+Stop with Ctrl-C or --duration S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _board(args: argparse.Namespace):
+    from bench.boards.hardware import HardwareBoard, make_board
+    from hil.scenario import parse_board
+    if args.port or args.can:
+        return HardwareBoard(serial=args.port, can=args.can, name="live")
+    desc = parse_board("--board", args.board)
+    return make_board(desc, link="can" if args.link == "can" else "serial", bench_config=args.bench_config)
+
+
+class View:
+    def __init__(self, gui: bool):
+        import matplotlib
+        if not gui:
+            matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        self.plt = plt
+        self.gui = gui
+        self.fig, (self.ax, self.ax2) = plt.subplots(2, 1, figsize=(6, 7), gridspec_kw={"height_ratios": [4, 1]})
+        (self.line,) = self.ax.plot([], [], "C3", lw=1.2)
+        (self.head,) = self.ax.plot([], [], "ko", ms=5)
+        (self.st,) = self.ax2.plot([], [], "C0", lw=0.8, drawstyle="steps-post")
+        self.ax.set_xlabel("East x (m)")
+        self.ax.set_ylabel("North y (m)")
+        self.ax.set_aspect("equal", adjustable="datalim")
+        self.ax.grid(alpha=0.3)
+        self.ax2.set_ylim(-0.1, 1.1)
+        self.ax2.set_ylabel("stance")
+        self.ax2.set_xlabel("time (s)")
+        if gui:
+            plt.ion()
+            plt.show(block=False)
+
+    def update(self, nav: Any, title: str) -> None:
+        if nav.n_outputs:
+            p = nav.pos
+            self.line.set_data(p[:, 0], p[:, 1])
+            self.head.set_data([p[-1, 0]], [p[-1, 1]])
+            t = (nav.t_us - nav.t_us[0]) * 1e-6
+            self.st.set_data(t, nav.stance)
+            self.ax.relim()
+            self.ax.autoscale_view()
+            self.ax2.set_xlim(max(0.0, t[-1] - 30.0), max(1.0, t[-1]))
+        self.ax.set_title(title, fontsize=9)
+        if self.gui:
+            self.fig.canvas.draw_idle()
+            self.plt.pause(0.001)
+
+    def snapshot(self, path: Path) -> None:
+        import tempfile
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
+        os.close(fd)
+        self.fig.savefig(tmp, dpi=80)
+        os.replace(tmp, path)
+
+
+def cmd_live(args: argparse.Namespace) -> int:
+    from pyranav.cli import CliError
+    from bench.boards.base import BoardError
+    from bench.replay import STREAM, Session, replay
+    gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if not gui and not args.no_gui:
+        print("bench live: no display: running headless (Agg), snapshots to", args.snapshot, file=sys.stderr)
+    link = "can" if (args.can or args.link == "can") else "serial"
+    rec = None
+    if args.replay:
+        from bench import recording as R
+        try:
+            rec = R.load(args.replay)
+        except Exception as exc:
+            raise CliError(f"--replay {args.replay}: {exc}") from None
+    board = _board(args)
+    view = View(gui)
+    snap = Path(args.snapshot)
+    out_dir = Path(args.out) if args.out else None
+    try:
+        board.start()
+        sess = Session.open(board, link, keep_raw=out_dir is not None)
+    except BoardError as exc:
+        raise CliError(str(exc)) from None
+    cap = sess.capture
+    err: list[BaseException] = []
+    done = threading.Event()
+    worker = None
+    t0 = time.monotonic()
+    try:
+        sess.ping()
+        if rec is not None:
+            def run() -> None:
+                try:
+                    replay(sess, rec, geometry=args.geometry, mode="realtime",
+                           params={"nav_output_divider": args.divider})
+                except BaseException as exc:  # shown by the main thread
+                    err.append(exc)
+                finally:
+                    done.set()
+            worker = threading.Thread(target=run, daemon=True)
+            worker.start()
+        else:
+            sess.set_param("nav_output_divider", args.divider)
+            sess.set_mode("live")
+            sess.command("stream_start", streams=STREAM["imu"] | STREAM["mag"] | STREAM["nav"] | STREAM["status"])
+        last_snap = 0.0
+        while not done.is_set():
+            if worker is None:
+                sess.poll(0.2)
+            else:
+                time.sleep(0.2)
+            now = time.monotonic()
+            nav = cap.nav_log()
+            dist = float(np.sum(np.linalg.norm(np.diff(nav.pos[:, :2], axis=0), axis=1))) if nav.n_outputs > 1 else 0
+            title = (f"{board.name} over {link}: {nav.n_outputs} fixes, path {dist:.1f} m, "
+                     f"{now - t0:.0f} s")
+            view.update(nav, title)
+            if now - last_snap >= args.snapshot_every:
+                view.snapshot(snap)
+                last_snap = now
+            if args.duration and now - t0 >= args.duration:
+                break
+    except KeyboardInterrupt:
+        pass
+    except BoardError as exc:
+        err.append(exc)
+    finally:
+        if worker is None:
+            try:
+                sess.command("stream_stop")
+                sess.set_mode("idle")
+            except Exception:
+                pass
+        elif worker.is_alive():
+            done.wait(5.0)
+        view.update(cap.nav_log(), f"{board.name}: {cap.n_nav} fixes (final)")
+        view.snapshot(snap)
+        if out_dir is not None:
+            cap.save(out_dir)
+        sess.close()
+        board.stop()
+    if err:
+        print(f"bench live: {err[0]}", file=sys.stderr)
+        return 1
+    print(f"bench live: {cap.n_nav} navigation fixes; snapshot {snap}" + (f"; capture in {out_dir}" if out_dir else ""))
+    return 0
+
+
+def register_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("live", help="live trajectory view of a board while recording it",
+                       description=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--port", help="serial port or pyserial URL of the board (e.g. /dev/ttyUSB0@921600)")
+    g.add_argument("--can", help="CAN spec INTERFACE:CHANNEL[,k=v] or @CONFIGFILE[#CONTEXT]")
+    g.add_argument("--board", default="twin", help="twin | qemu | hardware:UNIT (default twin)")
+    p.add_argument("--bench-config", default=None, help="bench config file (hardware map) for --board hardware:N")
+    p.add_argument("--link", choices=("serial", "can"), default="serial", help="link to a --board (default serial)")
+    p.add_argument("--replay", default=None, metavar="RECORDING",
+                   help="stream this recording in real time (boards without sensors, e.g. the twin)")
+    p.add_argument("--geometry", choices=("paper", "triad"), default="triad")
+    p.add_argument("--divider", type=int, default=10, help="nav_output_divider (default 10)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--no-gui", action="store_true", help="never open a window (Agg snapshots only)")
+    p.add_argument("--snapshot", default="live.png", help="PNG written periodically and at the end (default live.png)")
+    p.add_argument("--snapshot-every", type=float, default=2.0, metavar="S")
+    p.add_argument("--out", default=None, metavar="DIR", help="save the capture here")
+    p.set_defaults(func=cmd_live)
