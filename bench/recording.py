@@ -70,7 +70,8 @@ class Truth:
     """Ground truth of the array centre (body frame origin) in the navigation frame (ENU, m, m/s).
 
     q: body->nav Hamilton quaternion [w, x, y, z]; stance: the foot is (ideally) still; f_b / w_b: the ideal
-    specific force (m/s^2) and angular rate (rad/s) of the body frame at its origin, in body axes (synthetic only).
+    specific force (m/s^2) and angular rate (rad/s) of the body frame at its origin, in body axes (synthetic only);
+    fault_mask: which sensor/channel is faulty per row, bit 4c + i (c: 0 gyro, 1 accel, 2 mag; i: sensor).
     """
 
     t_us: np.ndarray
@@ -80,6 +81,7 @@ class Truth:
     stance: np.ndarray
     f_b: np.ndarray | None = None
     w_b: np.ndarray | None = None
+    fault_mask: np.ndarray | None = None  # (K,) uint16, SPEC fault-mask bits 4c + i of the injected faults
 
 
 @dataclass
@@ -378,6 +380,8 @@ def save(rec: Recording, path, overwrite: bool = True) -> Path:
                 if arr is not None:
                     for k, c in enumerate("xyz"):
                         cols[f"{name}{c}"] = pa.array(np.asarray(arr[:, k], np.float64))
+            if tr.fault_mask is not None:
+                cols["fault_mask"] = pa.array(np.asarray(tr.fault_mask, np.uint16))
             pq.write_table(pa.table(cols), tmp / "truth.parquet", compression="zstd")
         meta = dict(rec.meta)
         meta["has_mag"] = rec.mag is not None
@@ -478,6 +482,10 @@ def load_native(path) -> Recording:
         extra = {}
         if all(c in names for c in TRUTH_OPTIONAL):
             extra, _ = _read_table(path / "truth.parquet", list(TRUTH_OPTIONAL), {})
+        fmask = None
+        if "fault_mask" in names:
+            fmask = _read_table(path / "truth.parquet", ["fault_mask"], {"fault_mask": ("i", "u")})[0]["fault_mask"]
+            fmask = fmask.astype(np.uint16)
         truth = Truth(
             dtr["t_us"].astype(np.int64),
             np.c_[dtr["px"], dtr["py"], dtr["pz"]].astype(float),
@@ -486,6 +494,7 @@ def load_native(path) -> Recording:
             dtr["stance"].astype(bool),
             np.c_[extra["fx"], extra["fy"], extra["fz"]] if extra else None,
             np.c_[extra["wx"], extra["wy"], extra["wz"]] if extra else None,
+            fmask,
         )
     elif meta.get("has_truth"):
         _missing(path, "truth.parquet")

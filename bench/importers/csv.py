@@ -1,0 +1,256 @@
+"""Plain CSV with documented columns (docs/recordings.md, "Plain CSV").
+
+- Optional leading comment lines ``# key: value`` give metadata: ``rate_hz``, ``mag_rate_hz``, ``unit_id``,
+  ``closed_loop`` (true/false), ``path_length_m``, ``calibration_id``, ``mag_axes`` (sensor|ak8963) and the scales of raw
+  count columns ``accel_counts_per_mps2``, ``gyro_counts_per_radps``, ``mag_counts_per_uT`` (one number for all
+  sensors, or a comma-free list separated by spaces, one per sensor).
+- Header row, comma separated. Time: ``t_us`` (integer microseconds) or ``t_s`` (seconds). Optional ``seq``.
+- Per sensor s = 0, 1, ... (the index may be omitted when there is one sensor): ``ax{s} ay{s} az{s}``,
+  ``gx{s} gy{s} gz{s}``, optional ``mx{s} my{s} mz{s}`` and ``status{s}``. A name without unit suffix is raw counts
+  (the scale must be given); with a suffix it is a physical value: accel ``_mps2`` or ``_g``, gyro ``_radps`` or
+  ``_dps``, mag ``_uT`` or ``_G``. All sensors and axes of one quantity use the same unit.
+- Magnetometer cells may be empty (or nan) on rows without a magnetometer reading.
+Physical values are stored as int32 counts at the bench.recording IMPORT_* scales; raw counts keep their scale.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
+                             Recording, RecordingError, make_meta, sensor_meta, single_geometry)
+
+_NAME = re.compile(r"^([agm])([xyz])(\d*)(?:_(mps2|g|radps|dps|uT|G))?$")
+_UNIT = {"a": {"mps2": 1.0, "g": G0}, "g": {"radps": 1.0, "dps": math.pi / 180.0}, "m": {"uT": 1.0, "G": 100.0}}
+_SCALE_KEY = {"a": "accel_counts_per_mps2", "g": "gyro_counts_per_radps", "m": "mag_counts_per_uT"}
+_IMPORT_SCALE = {"a": IMPORT_ACCEL_COUNTS_PER_MPS2, "g": IMPORT_GYRO_COUNTS_PER_RADPS, "m": IMPORT_MAG_COUNTS_PER_UT}
+_META_KEYS = {"rate_hz", "mag_rate_hz", "unit_id", "closed_loop", "path_length_m", "calibration_id", "mag_axes",
+              *_SCALE_KEY.values()}
+
+
+def read_csv(path, **options) -> Recording:
+    """options override the ``# key: value`` metadata (same keys)."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordingError(path, None, f"cannot read as text ({exc})") from None
+    meta_kv: dict[str, str] = {}
+    i = 0
+    while i < len(lines) and (lines[i].startswith("#") or not lines[i].strip()):
+        body = lines[i].lstrip("#").strip()
+        if body:
+            if ":" not in body:
+                raise RecordingError(path, f"line {i + 1}", f"expected '# key: value', got {lines[i]!r}")
+            k, v = (x.strip() for x in body.split(":", 1))
+            if k not in _META_KEYS:
+                raise RecordingError(path, f"line {i + 1}", f"unknown metadata key '{k}'; expected one of {sorted(_META_KEYS)}")
+            meta_kv[k] = v
+        i += 1
+    for k, v in options.items():
+        if v is not None:
+            if k not in _META_KEYS:
+                raise TypeError(f"read_csv: unknown option {k!r}")
+            meta_kv[k] = str(v) if not isinstance(v, (list, tuple)) else " ".join(map(str, v))
+    if i >= len(lines):
+        raise RecordingError(path, f"line {i + 1}", "no header row (expected e.g. 't_s,ax_mps2,ay_mps2,...')")
+    hline = i + 1
+    header = [h.strip() for h in lines[i].split(",")]
+    tcol = "t_us" if "t_us" in header else "t_s" if "t_s" in header else None
+    if tcol is None:
+        raise RecordingError(path, f"line {hline}", "no time column: expected 't_us' or 't_s'")
+    cols: dict[tuple[str, int, str], int] = {}
+    units: dict[str, str | None] = {}
+    status_cols: dict[int, int] = {}
+    for j, h in enumerate(header):
+        if h in ("t_us", "t_s", "seq"):
+            continue
+        ms = re.match(r"^status(\d*)$", h)
+        if ms:
+            status_cols[int(ms.group(1) or 0)] = j
+            continue
+        m = _NAME.match(h)
+        if not m:
+            raise RecordingError(path, f"line {hline} column {j + 1}", f"unknown column '{h}' (see docs/recordings.md, Plain CSV)")
+        q, ax, idx, unit = m.groups()
+        if unit is not None and unit not in _UNIT[q]:
+            raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"unit '_{unit}' is not a unit of this quantity; expected {sorted(_UNIT[q])}")
+        if q in units and units[q] != unit:
+            raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"mixed units for one quantity ('{units[q]}' and '{unit}')")
+        units[q] = unit
+        cols[(q, int(idx or 0), ax)] = j
+    sensors = sorted({s for (q, s, _) in cols})
+    if not sensors or sensors != list(range(len(sensors))):
+        raise RecordingError(path, f"line {hline}", f"sensor indices must be 0..S-1, got {sensors}")
+    S = len(sensors)
+    for s in range(S):
+        for q in "ag":
+            for ax in "xyz":
+                if (q, s, ax) not in cols:
+                    raise RecordingError(path, f"line {hline}", f"missing column '{q}{ax}{s}' (every sensor needs ax ay az gx gy gz)")
+    has_mag = any(q == "m" for (q, _, _) in cols)
+    if has_mag:
+        for s in range(S):
+            for ax in "xyz":
+                if ("m", s, ax) not in cols:
+                    raise RecordingError(path, f"line {hline}", f"missing column 'm{ax}{s}' (magnetometer columns are all-or-none)")
+    # data
+    rows, line_of = [], []
+    for k in range(i + 1, len(lines)):
+        if not lines[k].strip():
+            continue
+        parts = lines[k].split(",")
+        if len(parts) != len(header):
+            raise RecordingError(path, f"line {k + 1}", f"expected {len(header)} values (as the header), got {len(parts)}")
+        vals = []
+        for j, p in enumerate(parts):
+            p = p.strip()
+            if p == "" or p.lower() == "nan":
+                if header[j].startswith("m"):
+                    vals.append(np.nan)
+                    continue
+                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", "empty value (only magnetometer cells may be empty)")
+            try:
+                vals.append(float(p))
+            except ValueError:
+                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", f"expected a number, got {p!r}") from None
+        rows.append(vals)
+        line_of.append(k + 1)
+    if not rows:
+        raise RecordingError(path, f"line {hline + 1}", "no data rows")
+    d = np.array(rows)
+    t_us = np.rint(d[:, header.index(tcol)] * (1.0 if tcol == "t_us" else 1e6)).astype(np.int64)
+    bad = np.flatnonzero(np.diff(t_us) <= 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise RecordingError(path, f"line {line_of[r]} column {header.index(tcol) + 1} ({tcol})", f"time must strictly increase, got {t_us[r - 1]} then {t_us[r]} us")
+    n = len(t_us)
+    seq = d[:, header.index("seq")].astype(np.int64) if "seq" in header else np.arange(n, dtype=np.int64)
+
+    raw = any(units[q] is None for q in units)
+    dtype = np.int32
+    scales: dict[str, list[float]] = {}
+    for q in ("a", "g", "m"):
+        if q not in units:
+            continue
+        if units[q] is None:
+            key = _SCALE_KEY[q]
+            if key not in meta_kv:
+                raise RecordingError(path, f"line {hline}", f"raw-count columns for '{q}' need the scale '{key}' (a '# {key}: ...' line or option)")
+            try:
+                vals = [float(x) for x in meta_kv[key].split()]
+            except ValueError:
+                raise RecordingError(path, f"metadata '{key}'", f"expected numbers, got {meta_kv[key]!r}") from None
+            if len(vals) == 1:
+                vals *= S
+            if len(vals) != S or min(vals) <= 0:
+                raise RecordingError(path, f"metadata '{key}'", f"expected 1 or {S} positive numbers, got {meta_kv[key]!r}")
+            scales[q] = vals
+        else:
+            scales[q] = [_IMPORT_SCALE[q]] * S
+
+    def counts(q):
+        out = np.empty((n, S, 3))
+        for s in range(S):
+            for k, ax in enumerate("xyz"):
+                v = d[:, cols[(q, s, ax)]]
+                out[:, s, k] = v if units[q] is None else v * _UNIT[q][units[q]] * scales[q][s]
+        return out
+
+    acc, gyr = counts("a"), counts("g")
+    if raw and all(units[q] is None for q in units) and np.abs(np.r_[acc.ravel(), gyr.ravel()]).max(initial=0) <= 32767:
+        dtype = np.int16  # genuine int16 raw data stays int16
+    accel = np.rint(acc).astype(dtype)
+    gyro = np.rint(gyr).astype(dtype)
+    status = np.zeros((n, S), np.uint8)
+    for s, j in status_cols.items():
+        if s < S:
+            status[:, s] = d[:, j].astype(np.uint8)
+    mag = mag_status = None
+    mag_t = np.zeros(0, np.int64)
+    if has_mag:
+        m = counts("m")
+        valid = np.all(np.isfinite(m), axis=(1, 2))
+        mag_t = t_us[valid]
+        mag = np.rint(m[valid]).astype(dtype)
+        mag_status = np.zeros((len(mag_t), S), np.uint8)
+    rate = float(meta_kv["rate_hz"]) if "rate_hz" in meta_kv else (1e6 / float(np.median(np.diff(t_us))) if n > 1 else 1.0)
+    mag_rate = float(meta_kv["mag_rate_hz"]) if "mag_rate_hz" in meta_kv else (
+        1e6 / float(np.median(np.diff(mag_t))) if len(mag_t) > 1 else None)
+    mag_axes = meta_kv.get("mag_axes", "sensor")
+    sens = [sensor_meta(f"csv{s}", "unknown", scales["a"][s], scales["g"][s], scales["m"][s] if has_mag else None,
+                        None, None, None, mag_axes) for s in range(S)]
+    if S == 1:
+        geometry = single_geometry()
+    else:
+        from reference.geometry import pyramid
+        geo = pyramid(present=tuple(range(S))) if S <= 4 else None
+        if geo is None:
+            raise RecordingError(path, f"line {hline}", f"{S} sensors: only 1..4 (single IMU or pyramid) are supported")
+        geometry = {"mode": "array", "alpha_deg": geo.alpha_deg, "azimuths_deg": list(geo.azimuth_deg),
+                    "lever_arms_m": geo.r.tolist(), "rotations": "nominal"}
+    cl = meta_kv.get("closed_loop", "false").lower()
+    if cl not in ("true", "false", "1", "0", "yes", "no"):
+        raise RecordingError(path, "metadata 'closed_loop'", f"expected true/false, got {cl!r}")
+    meta = make_meta(source="csv", sensors=sens, rate_hz=rate, mag_rate_hz=mag_rate, geometry=geometry,
+                     count_dtype="int16" if dtype is np.int16 else "int32", unit_id=meta_kv.get("unit_id", ""),
+                     calibration_id=meta_kv.get("calibration_id"), closed_loop=cl in ("true", "1", "yes"),
+                     path_length_m=float(meta_kv["path_length_m"]) if "path_length_m" in meta_kv else None,
+                     source_file=path.name, notes=f"Imported from plain CSV {path.name}.")
+    rec = Recording(t_us, seq, accel, gyro, status, meta, mag_t, mag, mag_status, None)
+    rec.validate(path)
+    return rec
+
+
+def write_csv(rec: Recording, path, si_units: bool = True) -> Path:
+    """Export a recording as plain CSV (the inverse of read_csv; SI columns or raw counts + scale comments)."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    S = rec.n_sensors
+    si = rec.si()
+    out = {"t_us": rec.t_us, "seq": rec.seq}
+    a_sc, g_sc, m_sc = rec.scales()
+    for s in range(S):
+        for k, ax in enumerate("xyz"):
+            out[f"a{ax}{s}" + ("_mps2" if si_units else "")] = si.accel[:, s, k] if si_units else rec.accel[:, s, k]
+        for k, ax in enumerate("xyz"):
+            out[f"g{ax}{s}" + ("_radps" if si_units else "")] = si.gyro[:, s, k] if si_units else rec.gyro[:, s, k]
+    if rec.mag is not None and len(rec.mag_t_us):
+        pos = np.searchsorted(rec.t_us, rec.mag_t_us)
+        ok = (pos < len(rec.t_us)) & (rec.t_us[np.minimum(pos, len(rec.t_us) - 1)] == rec.mag_t_us)
+        for s in range(S):
+            for k, ax in enumerate("xyz"):
+                col = np.full(len(rec.t_us), np.nan)
+                src = si.mag[:, s, k] if si_units else rec.mag[:, s, k].astype(float)
+                col[pos[ok]] = src[ok]
+                out[f"m{ax}{s}" + ("_uT" if si_units else "")] = col
+    for s in range(S):
+        out[f"status{s}"] = rec.status[:, s]
+    import pandas as pd
+    df = pd.DataFrame(out)
+    head = [f"# rate_hz: {rec.meta['rate_hz']}"]
+    if not si_units:
+        head += [f"# accel_counts_per_mps2: {' '.join(map(repr, a_sc.tolist()))}",
+                 f"# gyro_counts_per_radps: {' '.join(map(repr, g_sc.tolist()))}"]
+        if "mx0" in df.columns:
+            head.append(f"# mag_counts_per_uT: {' '.join(map(repr, m_sc.tolist()))}")
+            axes = {sens.get("mag_axes", "sensor") for sens in rec.meta["sensors"]}
+            if len(axes) != 1:
+                raise ValueError("write_csv raw: sensors with different mag_axes cannot share one '# mag_axes' line")
+            head.append(f"# mag_axes: {axes.pop()}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write("\n".join(head) + "\n")
+            df.to_csv(fh, index=False, float_format="%.9g", na_rep="")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
