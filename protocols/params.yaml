@@ -8,9 +8,10 @@ params:
   # ---- navigation / INS ----
   - {id: 1, name: gravity, type: f32, default: 9.81, min: 9.7, max: 9.9, unit: m/s^2, doc: local gravity magnitude}
   - {id: 2, name: init_samples, type: u32, default: 100, min: 1, max: 5000, unit: sample, doc: "unused by the reference pipeline (superseded by init_time_s, id 3)"}
-  - {id: 3, name: init_time_s, type: f32, default: 1.0, min: 0.01, max: 60.0, unit: s, doc: "still-start alignment window: roll/pitch (and gyro bias, heading) from the means over this time (SPEC 4)"}
+  - {id: 3, name: init_time_s, type: f32, default: 0.5, min: 0.01, max: 60.0, unit: s, doc: "minimum still-start alignment time: roll/pitch, gyro bias and heading from the means over the still start (SPEC 4)"}
   - {id: 4, name: init_gyro_bias, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = initial gyro bias = mean rate over the alignment window"}
   - {id: 5, name: init_use_mag, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = initial heading from the magnetometer when present (else yaw 0)"}
+  - {id: 6, name: init_max_s, type: f32, default: 30.0, min: 0.01, max: 600.0, unit: s, doc: "the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s"}
   # ---- zero-velocity detector ----
   - {id: 10, name: detector_type, type: u32, default: 0, min: 0, max: 3, unit: "", doc: "0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6)"}
   - {id: 11, name: detector_window, type: u32, default: 3, min: 1, max: 32, unit: sample, doc: detector window length W}
@@ -18,20 +19,20 @@ params:
   - {id: 13, name: detector_sigma_a, type: f32, default: 0.01, min: 1.0e-5, max: 10.0, unit: m/s^2, doc: accelerometer noise sigma in the detector}
   - {id: 14, name: detector_sigma_g, type: f32, default: 0.0017453292, min: 1.0e-6, max: 1.0, unit: rad/s, doc: gyro noise sigma in the detector (0.1 deg/s)}
   # ---- EKF ----
-  - {id: 20, name: ekf_sigma_acc, type: f32, default: 0.03, min: 1.0e-6, max: 100.0, unit: m/s^2/sqrt(Hz), doc: "process noise density on dv: Q_v = ekf_sigma_acc^2 dt per step (SPEC 7)"}
-  - {id: 21, name: ekf_sigma_gyro, type: f32, default: 5.5e-4, min: 1.0e-8, max: 1.0, unit: rad/s/sqrt(Hz), doc: "process noise density on dtheta: Q_th = ekf_sigma_gyro^2 dt per step"}
+  - {id: 20, name: ekf_sigma_acc, type: f32, default: 0.1, min: 1.0e-6, max: 100.0, unit: m/s^2/sqrt(Hz), doc: "process noise density on dv: Q_v = ekf_sigma_acc^2 dt per step (SPEC 7)"}
+  - {id: 21, name: ekf_sigma_gyro, type: f32, default: 1.0e-4, min: 1.0e-8, max: 1.0, unit: rad/s/sqrt(Hz), doc: "process noise density on dtheta: Q_th = ekf_sigma_gyro^2 dt per step"}
   - {id: 22, name: ekf_sigma_zupt, type: f32, default: 0.01, min: 1.0e-5, max: 10.0, unit: m/s, doc: ZUPT pseudo-measurement sigma}
   - {id: 23, name: ekf_init_sigma_pos, type: f32, default: 1.0e-5, min: 0.0, max: 100.0, unit: m, doc: initial position sigma}
   - {id: 24, name: ekf_init_sigma_vel, type: f32, default: 1.0e-5, min: 0.0, max: 100.0, unit: m/s, doc: initial velocity sigma}
   - {id: 25, name: ekf_init_sigma_att, type: f32, default: 0.0017453292, min: 0.0, max: 3.2, unit: rad, doc: initial roll/pitch sigma}
-  - {id: 26, name: ekf_bias_states, type: u32, default: 1, min: 0, max: 3, unit: "", doc: "bias states: bit0 gyro bias, bit1 accel bias (0 = the 9-state filter)"}
+  - {id: 26, name: ekf_bias_states, type: u32, default: 3, min: 0, max: 3, unit: "", doc: "bias states: bit0 gyro bias, bit1 accel bias (0 = the 9-state filter)"}
   - {id: 27, name: ekf_sigma_acc_bias, type: f32, default: 1.0e-4, min: 0.0, max: 1.0, unit: m/s^2/sqrt(s), doc: accel bias random walk density}
   - {id: 28, name: ekf_sigma_gyro_bias, type: f32, default: 1.0e-5, min: 0.0, max: 1.0, unit: rad/s/sqrt(s), doc: gyro bias random walk density}
   - {id: 29, name: ekf_init_sigma_yaw, type: f32, default: 0.0017453292, min: 0.0, max: 3.2, unit: rad, doc: initial yaw sigma}
-  - {id: 70, name: ekf_init_sigma_gyro_bias, type: f32, default: 0.0017453292, min: 0.0, max: 1.0, unit: rad/s, doc: initial gyro bias sigma (after the alignment estimate)}
+  - {id: 70, name: ekf_init_sigma_gyro_bias, type: f32, default: 1.0e-4, min: 0.0, max: 1.0, unit: rad/s, doc: initial gyro bias sigma (after the alignment estimate)}
   - {id: 71, name: ekf_init_sigma_acc_bias, type: f32, default: 0.05, min: 0.0, max: 10.0, unit: m/s^2, doc: initial accel bias sigma}
-  - {id: 72, name: ekf_zupt_yaw_lock, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = ZUPT gains on yaw and on the yaw-rate gyro bias are zeroed (SPEC 7.1)"}
-  - {id: 73, name: ekf_aru, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = angular-rate (zero rotation) update in stance (SPEC 7.2)"}
+  - {id: 72, name: ekf_zupt_yaw_lock, type: u32, default: 3, min: 0, max: 3, unit: "", doc: "ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias"}
+  - {id: 73, name: ekf_aru, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = angular-rate (zero rotation) update in stance (SPEC 7.2)"}
   - {id: 74, name: ekf_sigma_aru, type: f32, default: 0.0087266463, min: 1.0e-6, max: 1.0, unit: rad/s, doc: angular-rate update sigma}
   # ---- magnetometer heading update ----
   - {id: 30, name: mag_enable, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = magnetometer heading updates"}

@@ -23,6 +23,7 @@ class NavConfig:
     init_time_s: float
     init_gyro_bias: int
     init_use_mag: int
+    init_max_s: float
     # detector
     detector_type: int
     detector_window: int

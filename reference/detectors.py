@@ -11,8 +11,8 @@ import numpy as np
 
 from reference._jit import njit
 
-GLRT, ARE, MV, MAG = 0, 1, 2, 3
-TYPES = {"glrt": GLRT, "are": ARE, "mv": MV, "mag": MAG}
+GLRT, MV, MAG, ARE = 0, 1, 2, 3
+TYPES = {"glrt": GLRT, "mv": MV, "mag": MAG, "are": ARE}
 
 
 def new_state(window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -65,7 +65,7 @@ def detector_step(ring_f, ring_w, cnt, f_hat, w_hat, dtype, sigma_a, sigma_w, g)
             d1 = ring_f[j, 1] - fm1
             d2 = ring_f[j, 2] - fm2
             T += (d0 * d0 + d1 * d1 + d2 * d2) * ia
-    else:  # MAG
+    elif dtype == MAG:
         for j in range(W):
             d = math.sqrt(ring_f[j, 0] ** 2 + ring_f[j, 1] ** 2 + ring_f[j, 2] ** 2) - g
             T += d * d * ia

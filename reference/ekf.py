@@ -159,16 +159,22 @@ def joseph(P, K, i0, m, rvar):
 
 
 @njit
-def lock_yaw(K, R):
-    """ZUPT yaw lock (SPEC 7.1): no gain on dth_z, none on the yaw-rate component u = R^T e_z of dbg."""
+def lock_gains(K, R, mode):
+    """ZUPT gain constraints (SPEC 7.1), mode bits: 1 = no gain on dth_z and on the yaw-rate component
+    u = R^T e_z of dbg; 2 = no gain on dbg at all (the gyro bias is then observed by the ARU only)."""
     m = K.shape[1]
     u0, u1, u2 = R[2, 0], R[2, 1], R[2, 2]
     for a in range(m):
-        K[ITH + 2, a] = 0.0
-        d = u0 * K[IBG, a] + u1 * K[IBG + 1, a] + u2 * K[IBG + 2, a]
-        K[IBG, a] -= d * u0
-        K[IBG + 1, a] -= d * u1
-        K[IBG + 2, a] -= d * u2
+        if mode & 1:
+            K[ITH + 2, a] = 0.0
+            d = u0 * K[IBG, a] + u1 * K[IBG + 1, a] + u2 * K[IBG + 2, a]
+            K[IBG, a] -= d * u0
+            K[IBG + 1, a] -= d * u1
+            K[IBG + 2, a] -= d * u2
+        if mode & 2:
+            K[IBG, a] = 0.0
+            K[IBG + 1, a] = 0.0
+            K[IBG + 2, a] = 0.0
 
 
 @njit
@@ -187,11 +193,11 @@ def inject(dx, q, v, p, bg, ba):
 
 
 @njit
-def update_block(P, i0, m, rvar, y, q, v, p, bg, ba, yaw_lock, R):
+def update_block(P, i0, m, rvar, y, q, v, p, bg, ba, lock_mode, R):
     """One measurement update observing states i0..i0+m-1 with residual y; Joseph form; inject. Returns NIS."""
     K, S = gain(P, i0, m, rvar)
-    if yaw_lock:
-        lock_yaw(K, R)
+    if lock_mode != 0:
+        lock_gains(K, R, lock_mode)
     Si = inv_small(S)
     nis = 0.0
     for a in range(m):
