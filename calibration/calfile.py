@@ -47,7 +47,7 @@ def _quat(R: np.ndarray) -> list[float]:
     return _f(q if q[0] >= 0 else -q)
 
 
-def _noise_dict(noise, unit: str, fs: float) -> dict | None:
+def _noise_dict(noise, curve, unit: str, fs: float) -> dict | None:
     if noise is None:
         return None
     rw_unit = {"m/s^2": "m/s^2/sqrt(s)", "rad/s": "rad/s/sqrt(s)"}[unit]
@@ -59,6 +59,7 @@ def _noise_dict(noise, unit: str, fs: float) -> dict | None:
         "bias_instability_tau_s": _f([n.tau_bi for n in noise]),
         "random_walk": None if any(n.random_walk is None for n in noise) else _f([n.random_walk for n in noise]),
         "random_walk_unit": rw_unit,
+        "allan": {"tau_s": _f(curve.taus), "adev": _f(curve.adev), "unit": unit} if curve is not None else None,
     }
 
 
@@ -138,8 +139,8 @@ def build_document(res, *, unit_id: str | None = None, software: str = "") -> di
                                 "mag_counts_per_uT": meta["sensors"][sr.index].get("mag_counts_per_uT")},
             "accel": acc, "gyro": gyro, "mag": mag, "mag_note": sr.mag_note, "mounting": mount,
             "lever_arm_m": _f(la_all[sr.index]) if la_all else [0.0, 0.0, 0.0],
-            "noise": {"source": res.noise_source, "accel": _noise_dict(sr.noise_accel, "m/s^2", res.fs),
-                      "gyro": _noise_dict(sr.noise_gyro, "rad/s", res.fs)},
+            "noise": {"source": res.noise_source, "accel": _noise_dict(sr.noise_accel, sr.allan_accel, "m/s^2", res.fs),
+                      "gyro": _noise_dict(sr.noise_gyro, sr.allan_gyro, "rad/s", res.fs)},
         })
     doc = {
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "calib_id": 0,

@@ -1,1 +1,426 @@
-"""`pyranav` subcommands of the calibration package (see pyranav/cli.py)."""
+"""`pyranav calibrate ...` and `pyranav bench calibration` (see pyranav/cli.py).
+
+    pyranav calibrate solve RECORDING [-o CAL.json] [--report DIR]   estimate from any recording (incl. raw CSV)
+    pyranav calibrate report CAL.json --out DIR                      HTML + PNG report from a calibration file
+    pyranav calibrate capture --port URL | --can SPEC | --board twin -o REC   guided capture of a static session
+    pyranav calibrate upload CAL.json --port URL | --board twin       send to a unit (validated, A/B stored)
+    pyranav calibrate download --port URL -o OUT                     read the unit's calibration blob back
+    pyranav calibrate verify CAL.json RECORDING                      check a fresh session against a calibration
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calibration.errors import CalibrationError
+
+EPILOG_SOLVE = """Poses: put the unit down still in many orientations (>= 12, covering all faces up and down and
+some corners), each held for the hold time, after an initial still period of --init seconds that sets the still
+threshold. Raw counts of unknown scale (e.g. an ADC CSV without a scale line) are accepted: give
+--accel-scale unknown (the default when the CSV lacks the scale)."""
+
+
+def _err(exc: Exception):
+    from pyranav.cli import CliError
+    return CliError(str(exc))
+
+
+def _progress(quiet: bool):
+    return (lambda msg: None) if quiet else (lambda msg: print(f"calibrate: {msg}", file=sys.stderr, flush=True))
+
+
+def _load_recording(path: str, accel_scale: str | None, gyro_scale: str | None):
+    """Load any recording; a raw-count CSV without a scale is read with scale 1 and flagged unknown."""
+    from bench.recording import RecordingError, load
+    opts: dict = {}
+    known_a = known_g = True
+    for key, val, flag in (("accel_counts_per_mps2", accel_scale, "a"), ("gyro_counts_per_radps", gyro_scale, "g")):
+        if val is None:
+            continue
+        if val == "unknown":
+            opts[key] = 1.0
+            if flag == "a":
+                known_a = False
+            else:
+                known_g = False
+        else:
+            opts[key] = float(val)
+    for _ in range(3):
+        try:
+            rec = load(path, **opts) if opts and str(path).lower().endswith((".csv", ".txt")) else load(path)
+            break
+        except RecordingError as exc:
+            msg = str(exc)
+            missing = [k for k in ("accel_counts_per_mps2", "gyro_counts_per_radps") if f"'{k}'" in msg and "need" in msg]
+            if not missing:
+                raise _err(exc) from None
+            for k in missing:
+                opts[k] = 1.0
+                if k.startswith("accel"):
+                    known_a = False
+                else:
+                    known_g = False
+    else:
+        raise _err(CalibrationError(f"{path}: cannot be read"))
+    return rec, known_a, known_g
+
+
+def _solve_opts(args, known_a: bool, known_g: bool):
+    from calibration.session import SolveOptions
+    from calibration.static import StaticParams
+    sp = StaticParams(init_s=args.init, window_s=args.window, k=args.k, hold_s=args.hold, bump_s=args.bump)
+    sensors = [int(x) for x in args.sensors.split(",")] if args.sensors else None
+    return SolveOptions(model=args.model, gravity=args.gravity, min_poses=args.min_poses, static=sp, sensors=sensors,
+                        accel_scale_known=known_a, gyro_scale_known=known_g, field_uT=args.field,
+                        progress=_progress(args.quiet))
+
+
+def _add_static_args(p):
+    g = p.add_argument_group("still detection (all in seconds)")
+    g.add_argument("--init", type=float, default=2.0, help="initial still period that sets the threshold (default 2)")
+    g.add_argument("--hold", type=float, default=3.0, help="minimum still time of a pose (default 3)")
+    g.add_argument("--window", type=float, default=0.5, help="moving-variance window (default 0.5)")
+    g.add_argument("--bump", type=float, default=0.3, help="gaps shorter than this inside a pose are bumps (default 0.3)")
+    g.add_argument("--k", type=float, default=6.0, help="still if variance < k x initial variance (default 6)")
+
+
+def _add_model_args(p):
+    p.add_argument("--model", choices=("imutk", "full"), default="imutk",
+                   help="accelerometer model: imutk = T K (r - b), T upper-unitriangular (default); full = symmetric "
+                        "cross-coupling matrix (its rotation part goes into the mounting rotation)")
+    p.add_argument("--gravity", type=float, default=9.80665, help="local gravity magnitude in m/s^2 (default 9.80665)")
+    p.add_argument("--min-poses", type=int, default=12, help="poses required (default 12)")
+    p.add_argument("--sensors", help="comma-separated sensor indices to calibrate (default all)")
+    p.add_argument("--accel-scale", help="counts per m/s^2 of raw accel columns, or 'unknown' (raw ADC counts)")
+    p.add_argument("--gyro-scale", help="counts per rad/s of raw gyro columns, or 'unknown'")
+    p.add_argument("--field", type=float, help="local magnetic field magnitude in uT (default: fitted)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def cmd_solve(args) -> int:
+    from calibration import calfile
+    from calibration.session import solve
+    from pyranav import __version__
+    try:
+        rec, ka, kg = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
+        opts = _solve_opts(args, ka, kg)
+        if args.noise:
+            opts.noise_recording, _, _ = _load_recording(args.noise, args.accel_scale, args.gyro_scale)
+        res = solve(rec, opts)
+        doc = calfile.build_document(res, unit_id=args.unit_id, software=f"pyranav {__version__}")
+    except CalibrationError as exc:
+        raise _err(exc) from None
+    out = Path(args.output or (Path(args.recording).with_suffix("").name + ".cal.json"))
+    calfile.save(doc, out)
+    for w in res.warnings:
+        print(f"calibrate: warning: {w}", file=sys.stderr)
+    print(f"calibration {doc['calib_id']:#010x} of unit {doc['unit_id']}: {len(res.poses)} poses, "
+          f"{len(res.sensors)} sensor(s), solved in {res.solve_time_s:.2f} s -> {out}")
+    for s in doc["sensors"]:
+        r = s["accel"]["residuals"]
+        print(f"  {s['id']}: |a|-g rms {r['before_rms_mps2'] / 9.80665 * 1e3:.2f} mg -> "
+              f"{r['after_rms_mps2'] / 9.80665 * 1e3:.4f} mg; mounting error vs nominal "
+              f"{np.round(s['mounting']['error_from_nominal_mrad'], 2).tolist()} mrad")
+    if args.report:
+        from calibration.report import write_report
+        print(f"report: {write_report(doc, args.report)}")
+    if args.json:
+        _write_json(args.json, {"calibration": str(out), "calib_id": doc["calib_id"], "n_poses": len(res.poses),
+                                "solve_time_s": res.solve_time_s, "warnings": res.warnings,
+                                "sensors": [{"id": s["id"], "accel_rms_after_mps2":
+                                             s["accel"]["residuals"]["after_rms_mps2"]} for s in doc["sensors"]]})
+    return 0
+
+
+def _write_json(path, obj) -> None:
+    from calibration.benchmark import write_json
+    write_json(obj, path)
+
+
+def cmd_report(args) -> int:
+    from calibration import calfile
+    from calibration.report import write_report
+    try:
+        doc = calfile.load(args.calibration)
+    except CalibrationError as exc:
+        raise _err(exc) from None
+    print(f"report: {write_report(doc, args.out)}")
+    return 0
+
+
+def _open_board(args):
+    from bench.boards.base import BoardError
+    from bench.boards.hardware import HardwareBoard
+    from bench.boards.twin import TwinBoard
+    n = sum(x is not None for x in (args.port, args.can, args.board))
+    if n != 1:
+        raise _err(CalibrationError("give exactly one of --port URL, --can SPEC, --board twin"))
+    try:
+        if args.board:
+            if args.board != "twin":
+                raise CalibrationError(f"--board {args.board}: only 'twin' can be spawned here; use --port for others")
+            board = TwinBoard(serial="pty", storage=args.storage, unit_id=args.unit_number)
+        elif args.port:
+            board = HardwareBoard(serial=args.port, unit_id=args.unit_number)
+        else:
+            board = HardwareBoard(can=args.can, unit_id=args.unit_number)
+        board.start()
+    except (BoardError, CalibrationError) as exc:
+        raise _err(exc) from None
+    return board
+
+
+def _session(board, args):
+    from bench.replay import Session
+    link = "can" if args.can else "serial"
+    sess = Session.open(board, link)
+    sess.ping()
+    return sess
+
+
+def _add_device_args(p):
+    g = p.add_argument_group("device (exactly one)")
+    g.add_argument("--port", help="serial port or pyserial URL of the unit (e.g. /dev/ttyUSB0, socket://host:port)")
+    g.add_argument("--can", help="python-can channel spec (e.g. socketcand:127.0.0.1:29536:can0); calibration "
+                                 "transfer needs serial (the CAN mapping has no calibration messages)")
+    g.add_argument("--board", choices=("twin",), help="spawn the host twin (build/twin/pyranav-twin)")
+    p.add_argument("--storage", help="with --board twin: its calibration storage file (kept across restarts)")
+    p.add_argument("--unit-number", type=int, default=1, help="numeric unit id of the board (default 1)")
+
+
+def cmd_upload(args) -> int:
+    from bench.boards.base import BoardError
+    from calibration import calfile, device
+    try:
+        doc = calfile.load(args.calibration)
+        data = device.doc_to_blob(doc)
+    except CalibrationError as exc:
+        raise _err(exc) from None
+    if args.can:
+        raise _err(CalibrationError("calibration upload needs a serial link (the CAN mapping has no calibration "
+                                    "messages); use --port"))
+    board = _open_board(args)
+    try:
+        sess = _session(board, args)
+        device.upload(sess, data, slot=args.slot, activate=not args.no_activate, save=not args.no_save,
+                      progress=None if args.quiet else lambda a, b: print(f"\rupload {a}/{b} bytes", end="",
+                                                                          file=sys.stderr))
+        if not args.quiet:
+            print(file=sys.stderr)
+        back = device.download(sess, slot=device.SLOT_ACTIVE if not args.no_activate else args.slot)
+        diffs = device.compare_blob(data, back)
+        if diffs:
+            raise CalibrationError("read-back differs from the upload: " + "; ".join(diffs))
+        st = sess.get_status()
+    except (BoardError, CalibrationError) as exc:
+        raise _err(exc) from None
+    finally:
+        board.stop()
+    print(f"uploaded calibration {doc['calib_id']:#010x} ({len(data)} bytes) to slot {'AB'[args.slot]}, "
+          f"read back identical; board reports calib_id {st.get('calib_id', 0):#010x} slot {st.get('calib_slot')}")
+    return 0
+
+
+def cmd_download(args) -> int:
+    from bench.boards.base import BoardError
+    from calibration import device
+    from protocols import calib_blob as cb
+    if args.can:
+        raise _err(CalibrationError("calibration download needs a serial link; use --port"))
+    board = _open_board(args)
+    try:
+        sess = _session(board, args)
+        data = device.download(sess, slot=args.slot)
+    except (BoardError, CalibrationError) as exc:
+        raise _err(exc) from None
+    finally:
+        board.stop()
+    blob = cb.unpack(data, check=False)
+    out = Path(args.output)
+    if out.suffix == ".json":
+        js = {k: (v if not isinstance(v, list) else None) for k, v in blob.items() if k != "sensors"}
+        js["sensors"] = [{k: np.asarray(v, float).tolist() for k, v in s.items()} for s in blob["sensors"]]
+        _write_json(out, js)
+    else:
+        import os
+        import tempfile
+        fd, tmp = tempfile.mkstemp(prefix=out.name + ".", dir=out.parent if str(out.parent) else ".")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, out)
+    if args.compare:
+        from calibration import calfile
+        diffs = device.compare_blob(device.doc_to_blob(calfile.load(args.compare)), data)
+        print("matches " + args.compare if not diffs else "differs from " + args.compare + ": " + "; ".join(diffs))
+        if diffs:
+            return 1
+    print(f"downloaded calib_id {blob['calib_id']:#010x} ({len(data)} bytes, {blob['n_sensors']} sensors) -> {out}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from calibration import calfile
+    from calibration.verify import verify
+    try:
+        doc = calfile.load(args.calibration)
+        rec, _, _ = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
+        from calibration.static import StaticParams
+        sp = StaticParams(init_s=args.init, window_s=args.window, k=args.k, hold_s=args.hold, bump_s=args.bump)
+        res = verify(doc, rec, sp, tol_rms_mg=args.tol_rms, tol_max_mg=args.tol_max, tol_align_mrad=args.tol_align)
+    except CalibrationError as exc:
+        raise _err(exc) from None
+    for line in res["lines"]:
+        print(line)
+    print("verify: " + ("PASS" if res["pass"] else "FAIL"))
+    if args.json:
+        _write_json(args.json, {k: v for k, v in res.items() if k != "lines"})
+    return 0 if res["pass"] else 1
+
+
+def cmd_capture(args) -> int:
+    from bench.boards.base import BoardError
+    from calibration.capture import capture
+    board = _open_board(args)
+    try:
+        sess = _session(board, args)
+        out = capture(sess, args.output, min_poses=args.min_poses, hold_s=args.hold, init_s=args.init,
+                      max_s=args.max_time, printer=lambda s: print(s, flush=True))
+    except (BoardError, CalibrationError) as exc:
+        raise _err(exc) from None
+    finally:
+        board.stop()
+    print(f"capture: session saved to {out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from calibration.benchmark import run, write_json
+    counts = tuple(int(x) for x in args.poses.split(","))
+    doc = run(counts, seeds=args.seeds, hold_s=args.hold_s,
+              progress=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True)))
+    write_json(doc, args.json)
+    for n, e in doc["results"].items():
+        print(f"{n:>3} poses: bias {e['bias_mg']['rms_error']:.4f} mg (CRB {e['bias_mg']['crb']:.4f}, "
+              f"x{e['bias_mg']['ratio']:.2f}), scale {e['scale_ppm']['rms_error']:.1f} ppm (CRB "
+              f"{e['scale_ppm']['crb']:.1f}, x{e['scale_ppm']['ratio']:.2f}), non-orth "
+              f"{e['nonorth_mrad']['rms_error']:.4f} mrad (CRB {e['nonorth_mrad']['crb']:.4f}, "
+              f"x{e['nonorth_mrad']['ratio']:.2f}), mounting max {e['mount_mrad']['max']:.3f} mrad, "
+              f"solve max {e['solve_s']['max']:.2f} s")
+    print(f"bench calibration: {'PASS' if doc['pass'] else 'FAIL'} -> {args.json}")
+    return 0 if doc["pass"] else 1
+
+
+def cmd_synth(args) -> int:
+    from bench.recording import save
+    from bench.synth.calibration import calibration_session
+    rec = calibration_session(args.poses, hold_s=args.hold_s, move_s=args.move_s, rate_hz=args.rate, seed=args.seed,
+                              unit_seed=args.unit_seed, n_sensors=args.sensors, temp_drift=args.temp_drift,
+                              accel_density_g=args.accel_noise_ug * 1e-6)
+    out = save(rec, args.output)
+    print(f"synthetic calibration session: {args.poses} poses, {rec.duration_s:.0f} s, {rec.n_sensors} sensors "
+          f"-> {out} (truth in meta.json calibration_truth)")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="calibration: capture, solve, upload, download, verify, report",
+                       description="Per-sensor accelerometer / gyroscope / magnetometer calibration and array "
+                                   "alignment from static multi-pose sessions; the calibration file; upload/verify.")
+    cs = p.add_subparsers(dest="calib_command", metavar="ACTION")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    s = cs.add_parser("solve", help="estimate a calibration from a recording",
+                      description="Detect the still poses of a static multi-pose session and fit every sensor "
+                                  "(accel bias/scale/misalignment, gyro bias and scale/misalignment from the turns, "
+                                  "magnetometer hard/soft iron) and the array alignment; writes the calibration "
+                                  "JSON.", epilog=EPILOG_SOLVE)
+    s.add_argument("recording", help="recording: NAME.rec directory, plain CSV (SI or raw counts), OpenShoe, x-io")
+    s.add_argument("-o", "--output", help="calibration file to write (default RECORDING.cal.json)")
+    s.add_argument("--unit-id", help="unit id to store (default: the recording's)")
+    s.add_argument("--noise", help="a separate long still recording for the Allan noise figures")
+    s.add_argument("--report", help="also write the HTML report into this directory")
+    s.add_argument("--json", help="machine-readable summary")
+    _add_model_args(s)
+    _add_static_args(s)
+    s.set_defaults(func=cmd_solve)
+
+    y = cs.add_parser("synth", help="write a synthetic static multi-pose session with truth",
+                      description="A four-sensor MPU9250-like session (bench.synth.calibration) with known errors.")
+    y.add_argument("-o", "--output", required=True, help="recording to write (NAME.rec)")
+    y.add_argument("--poses", type=int, default=18)
+    y.add_argument("--hold-s", type=float, default=4.0)
+    y.add_argument("--move-s", type=float, default=2.0)
+    y.add_argument("--rate", type=float, default=1000.0, help="sample rate in Hz")
+    y.add_argument("--sensors", type=int, default=4)
+    y.add_argument("--seed", type=int, default=0, help="poses and noise")
+    y.add_argument("--unit-seed", type=int, help="the unit's errors (default: --seed); same unit, new session")
+    y.add_argument("--accel-noise-ug", type=float, default=300.0, help="accel noise density in ug/sqrt(Hz)")
+    y.add_argument("--temp-drift", action="store_true", help="add a warm-up temperature drift of the biases")
+    y.set_defaults(func=cmd_synth)
+
+    r = cs.add_parser("report", help="HTML report with plots from a calibration file")
+    r.add_argument("calibration")
+    r.add_argument("--out", required=True, help="output directory (index.html + PNGs)")
+    r.set_defaults(func=cmd_report)
+
+    c = cs.add_parser("capture", help="record a static multi-pose session with live guidance",
+                      description="Streams IMU samples from a unit and guides the operator: pose accepted, count, "
+                                  "missing orientations, repeated-pose warnings; stops when the session suffices.")
+    _add_device_args(c)
+    c.add_argument("-o", "--output", required=True, help="recording to write (NAME.rec)")
+    c.add_argument("--min-poses", type=int, default=12)
+    c.add_argument("--hold", type=float, default=3.0, help="hold time per pose in s (default 3)")
+    c.add_argument("--init", type=float, default=2.0, help="initial still period in s (default 2)")
+    c.add_argument("--max-time", type=float, default=900.0, help="give up after this many seconds (default 900)")
+    c.set_defaults(func=cmd_capture)
+
+    u = cs.add_parser("upload", help="send a calibration file to a unit and read it back")
+    u.add_argument("calibration")
+    _add_device_args(u)
+    u.add_argument("--slot", type=int, choices=(0, 1), default=0, help="storage slot 0 = A, 1 = B (default 0)")
+    u.add_argument("--no-activate", action="store_true", help="store without making it the active calibration")
+    u.add_argument("--no-save", action="store_true", help="do not persist (RAM only)")
+    u.add_argument("--quiet", action="store_true")
+    u.set_defaults(func=cmd_upload)
+
+    d = cs.add_parser("download", help="read a unit's calibration blob")
+    _add_device_args(d)
+    d.add_argument("-o", "--output", required=True, help="FILE.bin (raw blob) or FILE.json (decoded fields)")
+    d.add_argument("--slot", type=int, choices=(0, 1, 2), default=2, help="0 = A, 1 = B, 2 = active (default)")
+    d.add_argument("--compare", help="calibration file to compare the download with (exit 1 if different)")
+    d.set_defaults(func=cmd_download)
+
+    v = cs.add_parser("verify", help="check a fresh session against a calibration: pass or fail",
+                      description="Applies the calibration to a fresh static session: calibrated gravity norm per "
+                                  "pose and its RMS, and the agreement of the sensors' gravity directions in the "
+                                  "body frame (mounting rotations). Exit 0 on pass, 1 on fail.")
+    v.add_argument("calibration")
+    v.add_argument("recording")
+    v.add_argument("--tol-rms", type=float, default=1.0, help="pass if |a|-g rms <= this many mg (default 1)")
+    v.add_argument("--tol-max", type=float, default=3.0, help="and every pose within this many mg (default 3)")
+    v.add_argument("--tol-align", type=float, default=1.0,
+                   help="and sensors agree on gravity within this many mrad rms (default 1)")
+    v.add_argument("--accel-scale")
+    v.add_argument("--gyro-scale")
+    v.add_argument("--json")
+    _add_static_args(v)
+    v.set_defaults(func=cmd_verify)
+
+
+def register_bench(sub) -> None:
+    b = sub.add_parser("calibration", help="calibration accuracy vs truth and the Cramer-Rao bound, solve time",
+                       description="Synthetic four-sensor sessions at each pose count (MPU9250 noise, 4 s per pose): "
+                                   "RMS error of bias, scale, non-orthogonality vs the CRB, mounting-rotation error, "
+                                   "gyro and magnetometer errors, solve time. Exit 1 if a target is missed.")
+    b.add_argument("--json", required=True, help="output JSON")
+    b.add_argument("--poses", default="12,18,36", help="pose counts (default 12,18,36)")
+    b.add_argument("--seeds", type=int, default=8, help="sessions per pose count (default 8)")
+    b.add_argument("--hold-s", type=float, default=4.0, help="hold time per pose (default 4)")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=cmd_bench)

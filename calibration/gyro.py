@@ -80,8 +80,9 @@ class GyroFit:
 
 
 def fit_gyro(t: np.ndarray, raw: np.ndarray, poses: list, dirs: np.ndarray, nominal_scale: float | np.ndarray,
-             *, min_rotation_deg: float = 20.0, what: str = "gyroscope") -> GyroFit:
-    """poses: accepted StaticInterval list in time order; dirs: (n_pose, 3) calibrated gravity directions."""
+             *, min_rotation_deg: float = 20.0, scale_search: bool = False, what: str = "gyroscope") -> GyroFit:
+    """poses: accepted StaticInterval list in time order; dirs: (n_pose, 3) calibrated gravity directions.
+    scale_search: the nominal scale is unknown (raw counts): search a common factor over 1e-3..1e3 first."""
     raw = np.asarray(raw, dtype=float)
     t = np.asarray(t, dtype=float)
     bpp = np.array([raw[p.start:p.stop][p.mask].mean(axis=0) for p in poses])
@@ -138,6 +139,17 @@ def fit_gyro(t: np.ndarray, raw: np.ndarray, poses: list, dirs: np.ndarray, nomi
         res.note = (f"fewer than 3 rotations larger than {min_rotation_deg:g} deg between poses: "
                     "gyro scale and misalignment not estimated (bias only)")
         return res
+    # the declared scale may be unknown (raw ADC counts): a coarse 1-D search of a common scale factor first
+    if scale_search:
+        facs = np.exp(np.linspace(np.log(1e-3), np.log(1e3), 61))
+        costs = [np.sum((predict(np.concatenate([nom * f, np.zeros(6)])) - u1) ** 2) for f in facs]
+        f0 = facs[int(np.argmin(costs))]
+        fine = f0 * np.exp(np.linspace(-0.12, 0.12, 25))
+        costs = [np.sum((predict(np.concatenate([nom * f, np.zeros(6)])) - u1) ** 2) for f in fine]
+        nom = nom * fine[int(np.argmin(costs))]
+        p0 = np.concatenate([nom, np.zeros(6)])
+        xs = np.concatenate([np.abs(nom), np.full(6, 1.0)])
+        ang_before = np.arccos(np.clip(np.sum(predict(p0) * u1, axis=1), -1, 1))
     sol = least_squares(resid, np.zeros(9), method="lm", x_scale=1.0, xtol=1e-12, ftol=1e-12, max_nfev=400)
     p = p0 + sol.x * xs
     J = sol.jac / xs[None, :]

@@ -41,6 +41,7 @@ class SolveOptions:
     static: StaticParams = field(default_factory=StaticParams)
     sensors: list[int] | None = None          # indices to use (default all)
     accel_scale_known: bool = True            # False: raw counts of unknown scale (skip the units check)
+    gyro_scale_known: bool = True             # False: search the gyro scale (raw counts of unknown scale)
     min_spread: float = 0.12                  # smallest eigenvalue of the pose-direction scatter (1/3 = isotropic)
     field_uT: float | None = None
     noise_recording: Recording | None = None
@@ -263,7 +264,8 @@ def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
         gfit = None
         if has_gyro:
             prog(f"sensor {sid}: gyroscope")
-            gfit = fit_gyro(t, gyr_all[:, j], poses, dirs, 1.0 / g_cps[s], what=f"sensor {sid} gyroscope")
+            gfit = fit_gyro(t, gyr_all[:, j], poses, dirs, 1.0 / g_cps[s], scale_search=not opts.gyro_scale_known,
+                            what=f"sensor {sid} gyroscope")
             if gfit.note:
                 warnings.append(f"sensor {sid}: {gfit.note}")
         mfit, mnote = None, ""

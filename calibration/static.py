@@ -88,8 +88,37 @@ def _angle_deg(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.degrees(np.arccos(c)).max())
 
 
+def still_baseline(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
+                   params: StaticParams | None = None) -> list[np.ndarray]:
+    """Per-column variances of the initial still period (accel, then gyro when given): the detector's reference."""
+    p = params or StaticParams()
+    t = np.asarray(t, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        raise CalibrationError("timestamps are not increasing")
+    fs = 1.0 / dt
+    n_init = int(round(p.init_s * fs))
+    if n_init < 20 or n_init > len(t):
+        raise CalibrationError(f"session shorter than the initial still period ({p.init_s} s at {fs:.0f} Hz)")
+    w = max(3, int(round(p.window_s * fs)))
+    out = []
+    for x in [np.asarray(acc, float)] + ([np.asarray(gyro, float)] if gyro is not None else []):
+        base = x[:n_init].var(axis=0)
+        # quantised data can have (almost) zero variance on an axis: floor at a quarter LSB^2
+        base = np.maximum(base, 0.25)  if np.all(np.abs(x[:n_init] - np.rint(x[:n_init])) < 1e-9) \
+            else np.maximum(base, 1e-18)
+        mv = _moving_var(x[:n_init], min(w, n_init // 2))
+        if np.median(mv.max(axis=1) / base.max()) > p.k or np.any(mv.max(axis=0) > 4 * p.k * base):
+            raise CalibrationError(
+                f"the first {p.init_s:g} s are not still: start the session with the unit at rest "
+                f"(the still threshold is derived from that period)")
+        out.append(base)
+    return out
+
+
 def detect_static(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None,
-                  params: StaticParams | None = None) -> list[StaticInterval]:
+                  params: StaticParams | None = None, baseline: list[np.ndarray] | None = None
+                  ) -> list[StaticInterval]:
     """Find still intervals. `acc` (n, 3*S): the accelerometer triads of all S sensors side by side, in any unit
     (counts or m/s^2); `gyro` optional (n, 3*S). A sample is still only when every sensor is still.
 
@@ -105,24 +134,13 @@ def detect_static(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None
     if not dt > 0:
         raise CalibrationError("timestamps are not increasing")
     fs = 1.0 / dt
-    n_init = int(round(p.init_s * fs))
-    if n_init < 20 or n_init > len(t):
-        raise CalibrationError(f"session shorter than the initial still period ({p.init_s} s)")
     chans = [acc] + ([np.asarray(gyro, dtype=float)] if gyro is not None else [])
+    if baseline is None:
+        baseline = still_baseline(t, acc, gyro, p)
     w = max(3, int(round(p.window_s * fs)))
     still = np.ones(len(t), dtype=bool)
-    for x in chans:
-        base = x[:n_init].var(axis=0)
-        # quantised data can have zero variance on an axis: floor at one LSB^2/12-ish of the axis spread
-        floor = np.maximum(1e-12 * np.maximum(np.abs(x[:n_init]).mean(axis=0), 1.0) ** 2, 1e-18)
-        base = np.maximum(base, floor)
-        mv = _moving_var(x, w)
-        init_ratio = mv[w // 2:n_init - w // 2] / base
-        if init_ratio.size and np.median(init_ratio.max(axis=1)) > p.k:
-            raise CalibrationError(
-                f"the first {p.init_s} s are not still: start the session with the unit at rest "
-                f"(the still threshold is derived from that period)")
-        still &= np.all(mv < p.k * base, axis=1)
+    for x, base in zip(chans, baseline):
+        still &= np.all(_moving_var(x, w) < p.k * base, axis=1)
 
     # merge runs across short bumps when gravity is unchanged
     runs = [(a, b) for a, b in _runs(still)]

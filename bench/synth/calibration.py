@@ -100,10 +100,11 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
                         gyro_cross_err: float = 0.02, hard_iron_uT: float = 30.0, soft_iron: float = 0.05,
                         field_uT: float = 50.0, inclination_deg: float = 60.0,
                         temp_drift: bool = False, dirs: np.ndarray | None = None,
-                        gravity: float = G0, unit_id: str = "synth-unit") -> Recording:
+                        gravity: float = G0, unit_id: str = "synth-unit", unit_seed: int | None = None) -> Recording:
     """A Recording (int16 counts at MPU9250 scales) with meta["calibration_truth"]. `dirs` overrides the body-frame
     up directions of the poses (e.g. a degenerate set)."""
     rng = np.random.default_rng(seed)
+    urng = np.random.default_rng([seed if unit_seed is None else unit_seed, 7])  # independent of the noise
     geom = pyramid(present=tuple(range(n_sensors))) if n_sensors <= 4 else None
     if geom is None:
         raise ValueError("n_sensors must be 1..4 (pyramid faces)")
@@ -159,22 +160,22 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
     mag = np.zeros((len(mag_idx), n_sensors, 3))
     for i in range(n_sensors):
         sid = f"s{i}"
-        dR = _rotvec_to_matrix(rng.normal(size=3) * math.radians(mount_err_deg))
+        dR = _rotvec_to_matrix(urng.normal(size=3) * math.radians(mount_err_deg))
         R_i = geom.C[i] @ dR
-        Ma = _error_matrix(rng, scale_err, cross_err)
-        Mg = _error_matrix(rng, gyro_scale_err, gyro_cross_err)
-        ba = rng.uniform(-bias_mg, bias_mg, 3) * 1e-3 * G0
-        bg = np.radians(rng.uniform(-gyro_bias_dps, gyro_bias_dps, 3))
-        ka = rng.uniform(-0.5, 0.5, 3) * 1e-3 * G0 if temp_drift else np.zeros(3)   # m/s^2 per degC
-        kg = np.radians(rng.uniform(-0.01, 0.01, 3)) if temp_drift else np.zeros(3)  # rad/s per degC
+        Ma = _error_matrix(urng, scale_err, cross_err)
+        Mg = _error_matrix(urng, gyro_scale_err, gyro_cross_err)
+        ba = urng.uniform(-bias_mg, bias_mg, 3) * 1e-3 * G0
+        bg = np.radians(urng.uniform(-gyro_bias_dps, gyro_bias_dps, 3))
+        ka = urng.uniform(-0.5, 0.5, 3) * 1e-3 * G0 if temp_drift else np.zeros(3)   # m/s^2 per degC
+        kg = np.radians(urng.uniform(-0.01, 0.01, 3)) if temp_drift else np.zeros(3)  # rad/s per degC
         r = geom.r[i]
         lever = np.cross(al_b, r) + np.cross(w_b, np.cross(w_b, r))
         fs_ = (f_b + lever) @ R_i                                       # R_i^T (.)
         ws_ = w_b @ R_i
         acc[:, i] = fs_ @ Ma.T + ba + np.outer(temp - 25.0, ka) + rng.normal(0, sa, (n, 3))
         gyr[:, i] = ws_ @ Mg.T + bg + np.outer(temp - 25.0, kg) + rng.normal(0, sg, (n, 3))
-        hard = rng.uniform(-hard_iron_uT, hard_iron_uT, 3)
-        A = rng.uniform(-soft_iron, soft_iron, (3, 3))
+        hard = urng.uniform(-hard_iron_uT, hard_iron_uT, 3)
+        A = urng.uniform(-soft_iron, soft_iron, (3, 3))
         Mm = np.eye(3) + (A + A.T) / 2
         if len(mag_idx):
             mag[:, i] = (m_b[mag_idx] @ R_i) @ Mm.T + hard + rng.normal(0, MAG_NOISE_UT, (len(mag_idx), 3))

@@ -1,0 +1,59 @@
+"""Guided capture of a static multi-pose session from a unit streaming IMU samples (LIVE mode)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from calibration.errors import CalibrationError
+from calibration.guide import CaptureGuide
+from calibration.static import StaticParams
+
+STREAM_IMU, STREAM_MAG = 0x01, 0x02
+MODE_LIVE = 1
+
+
+def capture(sess, out, *, min_poses: int = 12, hold_s: float = 3.0, init_s: float = 2.0, max_s: float = 900.0,
+            printer=print) -> Path:
+    """Stream from the board over a bench.replay.Session, guide the operator, save the recording when sufficient."""
+    from bench import recording as R
+    from calibration.session import nominal_rotations
+    sess.command("set_mode", mode=MODE_LIVE)
+    sess.command("get_config")
+    cfg = sess.capture.stream_config
+    if cfg is None:
+        raise CalibrationError("the board sent no stream_config: cannot interpret its samples")
+    ns = int(cfg["n_sensors"])
+    nominal = nominal_rotations({"geometry": {"mode": "array" if ns > 1 else "single",
+                                              "alpha_deg": float(np.degrees(cfg["alpha"])) if ns > 1 else None}}, ns)
+    guide = CaptureGuide(nominal, min_poses=min_poses, params=StaticParams(init_s=init_s, hold_s=hold_s))
+    printer(f"capture: put the unit down and keep it still for {init_s:g} s, then turn it through "
+            f"{min_poses}+ orientations, holding each {hold_s:g} s")
+    sess.command("stream_start", streams=STREAM_IMU | STREAM_MAG)
+    t_end = time.monotonic() + max_s
+    used = 0
+    try:
+        while not guide.done:
+            if time.monotonic() > t_end:
+                raise CalibrationError(f"capture stopped after {max_s:g} s without a sufficient session: "
+                                       f"{len(guide.poses)} poses, missing {', '.join(guide.missing()) or '-'}")
+            sess.poll(0.1)
+            imu = sess.capture.imu
+            if len(imu) - used < 10:
+                continue
+            block = imu[used:]
+            used = len(imu)
+            t = np.array([tu for _, tu, _ in block], float) * 1e-6
+            acc = np.stack([np.asarray(f["accel"]).reshape(-1, 3)[:ns] for _, _, f in block]).astype(float)
+            gyr = np.stack([np.asarray(f["gyro"]).reshape(-1, 3)[:ns] for _, _, f in block]).astype(float)
+            for ev in guide.feed(t, acc, gyr):
+                printer(f"[{ev.t:7.1f} s] {ev.kind}: {ev.text}")
+    finally:
+        try:
+            sess.command("stream_stop")
+        except Exception:  # noqa: BLE001 - the board may be gone; the data we have is still saved below
+            pass
+    rec = sess.capture.to_recording(source="pyranav calibrate capture")
+    return R.save(rec, out)
