@@ -30,7 +30,16 @@ STM32_PORT_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/usart.c
 STM32_QEMU_SRC := $(STM32_PORT_SRC) $(STM32)/qemu_board.c
 STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h) $(STM32)/ld/sections.ld
 
+STM32_VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' $(ROOT)/pyproject.toml)
+STM32_APP_DEFS := -DPN_VERSION='"$(STM32_VERSION)"'
+
 STM32_IMAGES := $(STM32_OUT)/qemu/echo.elf
+# the app images need the core's application layer (firmware/core/app.c)
+ifneq ($(wildcard $(FW)/core/app.c),)
+STM32_IMAGES += $(STM32_OUT)/qemu/pyranav.elf $(STM32_OUT)/disco/pyranav.elf
+endif
+STM32_DISCO_SRC := $(STM32_PORT_SRC) $(STM32)/spi.c $(STM32)/mpu9250.c $(STM32)/bxcan.c $(STM32)/flash.c \
+                   $(STM32)/iwdg.c $(STM32)/boards/disco_app.c
 ALL += $(STM32_IMAGES)
 
 # size report: text+data is what goes to flash, data+bss what is taken from RAM (stack reserved on top)
@@ -44,6 +53,21 @@ $(STM32_OUT)/qemu/echo.elf: $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(STM3
 	$(ARM_CC) $(ARM_CFLAGS) $(ARM_LDFLAGS) -T stm32f405_qemu.ld -Wl,-Map=$(@:.elf=.map) \
 	  $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(ARM_LIBS) -o $@
 	$(call stm32_size,$@,1024,128)
+
+$(STM32_OUT)/qemu/pyranav.elf: $(STM32_QEMU_SRC) $(STM32)/boards/qemu_app.c $(STM32_CORE_SRC) $(STM32_DEPS) \
+                               $(STM32)/ld/stm32f405_qemu.ld
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(ARM_CFLAGS) $(STM32_APP_DEFS) $(ARM_LDFLAGS) -T stm32f405_qemu.ld -Wl,-Map=$(@:.elf=.map) \
+	  $(STM32_QEMU_SRC) $(STM32)/boards/qemu_app.c $(STM32_CORE_SRC) $(ARM_LIBS) -o $@
+	$(call stm32_size,$@,1024,128)
+
+$(STM32_OUT)/disco/pyranav.elf: $(STM32_DISCO_SRC) $(STM32_CORE_SRC) $(STM32_DEPS) $(STM32)/ld/stm32f407vg.ld
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(ARM_CFLAGS) $(STM32_APP_DEFS) $(ARM_LDFLAGS) -T stm32f407vg.ld -Wl,-Map=$(@:.elf=.map) \
+	  $(STM32_DISCO_SRC) $(STM32_CORE_SRC) $(ARM_LIBS) -o $@
+	$(ARM_OBJCOPY) -O binary $@ $(@:.elf=.bin)
+	$(ARM_OBJCOPY) -O ihex $@ $(@:.elf=.hex)
+	$(call stm32_size,$@,768,128)
 
 .PHONY: stm32 stm32-size
 stm32: $(STM32_IMAGES)

@@ -13,7 +13,13 @@ void qemu_board_init(qemu_board_t *b)
     RCC_APB2ENR |= RCC_APB2ENR_USART1;
     GPIO_MODER(GPIO_PORT_A) = (GPIO_MODER(GPIO_PORT_A) & ~(0xFu << 18)) | (0xAu << 18);
     GPIO_AFR(GPIO_PORT_A, 1) = (GPIO_AFR(GPIO_PORT_A, 1) & ~0xFF0u) | (7u << 4) | (7u << 8);
-    memset(b->slot, 0xFF, sizeof b->slot);
+    static qemu_store_t store __attribute__((section(".noinit")));
+    b->store = &store;
+    if (store.magic != QEMU_STORE_MAGIC) { /* first boot: erased flash */
+        memset(&store, 0xFF, sizeof store);
+        store.magic = QEMU_STORE_MAGIC;
+        store.resets = 0u;
+    }
     usart_init(&b->usart, USART1_BASE, usart_brr(QEMU_CORE_HZ / 2u, 921600u), 1);
     sys_tick_start(&b->tick, QEMU_CORE_HZ);
     sys_irq_enable(IRQ_USART1, 1u);

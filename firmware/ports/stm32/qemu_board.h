@@ -17,10 +17,19 @@
 #define QEMU_CORE_HZ 168000000u   /* netduinoplus2 SYSCLK; the USART ignores BRR, the SysTick uses this clock */
 #define QEMU_SLOT_SIZE 4096u      /* RAM "flash" slot size: enough for a calibration record */
 
+/* Calibration slots A/B in a RAM section that start-up does not zero (.noinit): they keep their contents across
+ * a software reset (the `reset` command), like flash would, and are lost when QEMU exits. */
+#define QEMU_STORE_MAGIC 0x51534C54u
+typedef struct {
+    uint32_t magic;
+    uint32_t resets;                  /* software resets since QEMU started (reset cause for hello) */
+    uint8_t slot[2][QEMU_SLOT_SIZE];
+} qemu_store_t;
+
 typedef struct {
     usart_t usart;
     sys_tick_t tick;
-    uint8_t slot[2][QEMU_SLOT_SIZE];  /* storage slots A/B; lost at reset, like a stubbed sector */
+    qemu_store_t *store;              /* points into .noinit */
 } qemu_board_t;
 
 void qemu_board_init(qemu_board_t *b);

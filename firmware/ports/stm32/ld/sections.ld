@@ -51,6 +51,7 @@ SECTIONS
     .data : ALIGN(4)
     {
         _sdata = .;
+        *(.ramfunc .ramfunc.*)
         *(.data .data.*)
         . = ALIGN(4);
         _edata = .;
@@ -65,8 +66,16 @@ SECTIONS
         _ebss = .;
     } > RAM
 
+    /* not zeroed at reset: RAM-backed storage of the QEMU board survives a software reset */
+    .noinit (NOLOAD) : ALIGN(4)
+    {
+        *(.noinit .noinit.*)
+        . = ALIGN(8);
+        _enoinit = .;
+    } > RAM
+
     /* newlib's _sbrk (semihosting test image only) grows the heap from `end` towards the stack. */
-    PROVIDE(end = _ebss);
-    PROVIDE(__end__ = _ebss);
+    PROVIDE(end = _enoinit);
+    PROVIDE(__end__ = _enoinit);
     _flash_used_end = LOADADDR(.data) + SIZEOF(.data);
 }

@@ -8,4 +8,4 @@ MEMORY
 PN_STACK_SIZE = 16K;
 _estack = ORIGIN(RAM) + LENGTH(RAM);
 INCLUDE sections.ld
-ASSERT(_ebss + PN_STACK_SIZE <= _estack, "RAM overflow: .data + .bss leave less than PN_STACK_SIZE for the stack")
+ASSERT(_enoinit + PN_STACK_SIZE <= _estack, "RAM overflow: .data + .bss leave less than PN_STACK_SIZE for the stack")
