@@ -43,14 +43,14 @@ def build_recording(scn: Scenario):
             spec.setdefault("rate_hz", scn.rate_hz)
         if st.get("faults"):
             spec.setdefault("faults", st["faults"])
-        rec = synth.walk_from_spec(spec)
+        rec = synth.walk(**spec)
     else:
         path = Path(expand(str(st["recording"])))
         if not path.exists():
             raise StreamMissing(f"recording {path} not found (datasets: set PYRANAV_DATASETS or put them in "
                                 "../shared/datasets)")
         fmt = st.get("format", "auto")
-        rec = R.load(path) if fmt in ("auto", None) else R.load(path, format=fmt)
+        rec = R.load(path, None if fmt in ("auto", None) else fmt)
         if scn.rate_hz is not None and abs(float(rec.meta["rate_hz"]) - scn.rate_hz) > 0.02 * scn.rate_hz:
             raise ScenarioError(f"{scn.path}: rate_hz {scn.rate_hz} but the recording {path} is at "
                                 f"{rec.meta['rate_hz']} Hz")
@@ -90,11 +90,17 @@ def nav_config(scn: Scenario):
 
 
 def run_reference(rec, scn: Scenario):
-    """Reference pipeline on exactly the stream the board gets (int16 wire counts), mode = scenario geometry."""
-    from bench.replay import prepare_stream  # noqa: F401  (same requantisation as the wire)
-    from bench import nav_cli
+    """Reference pipeline on exactly the stream the board gets (int16 wire counts), mode = scenario geometry.
+
+    Like the board, the reference knows only the stream's scaling and the nominal array geometry of the
+    configuration (a single IMU for one-sensor recordings), not the generator's mounting truth."""
+    from reference.pipeline import run
     wire = rec.requantise() if _needs_requantise(rec) else rec
-    return nav_cli.run_reference(wire, nav_config(scn), mode=scn.geometry), wire
+    si = wire.si()
+    res = run(si.t, si.gyro, si.accel, si.mag if si.mag.shape[0] else None, None, nav_config(scn),
+              rate=float(wire.meta["rate_hz"]), mode=scn.geometry,
+              mag_t=si.mag_t if si.mag.shape[0] else None)
+    return res, wire
 
 
 def _needs_requantise(rec) -> bool:
@@ -112,9 +118,25 @@ def ref_track(res) -> C.RefTrack:
 
 
 def truth_metrics(rec, t: np.ndarray, p: np.ndarray, closed_loop: bool) -> dict[str, Any] | None:
-    from bench import nav_cli
-    m = nav_cli.walk_metrics_for(rec, t, p, closed_loop=closed_loop)
-    return None if m is None else m.as_dict()
+    """reference.metrics on a trajectory: true end and L from the truth (synthetic), or the start point and the
+    solution's own length for a closed loop without truth; None when neither exists."""
+    from reference import metrics
+    tr = rec.truth
+    if tr is not None and tr.p.shape[0] > 1:
+        tp = tr.p - tr.p[0]          # nav origin = the still start
+        L = metrics.path_length(tp)
+        end = np.zeros(3) if closed_loop else tp[-1]
+        if L <= 0:   # standing still: no path, only the end-point drift is defined
+            e = np.asarray(p[-1], float) - end
+            return {"return_error_m": float(np.hypot(e[0], e[1])), "end_error_3d_m": float(np.linalg.norm(e)),
+                    "L_m": 0.0, "L_source": "truth", "L_meas_m": metrics.path_length(p), "E_return_pct": None,
+                    "e_dist_pct": None}
+        m = metrics.walk_metrics(p, end, L, "truth")
+    elif closed_loop:
+        m = metrics.walk_metrics(p, np.zeros(3), None)
+    else:
+        return None
+    return m.as_dict()
 
 
 # ------------------------------------------------------------------------------------------------ device

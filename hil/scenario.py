@@ -8,7 +8,7 @@ Scenario file (one mapping; unknown keys are errors so typos do not silently dis
       synth: {path: loop170, seed: 3}   # keyword arguments for the synthetic walk generator (bench.synth)
       recording: "${datasets}/openshoe/walk_100521_2.txt"   # any supported recording; ${datasets} and
                                         # ${repo} are expanded; a missing dataset makes the scenario SKIPPED
-      format: auto                      # importer for `recording` (auto, openshoe, xio, csv, pyranav)
+      format: auto                      # importer for `recording` (auto, native, openshoe, xio, csv)
       max_duration_s: 60                # optional: cut the stream
       faults: []                        # optional: injected into a synthetic walk (generator keyword `faults`)
     board: twin                         # twin | qemu | hardware:UNIT_ID   (or a mapping {kind: twin, ...})

@@ -1,6 +1,7 @@
 description: "a long walk (10 min, mixed path with pauses), triad mode, serial"
 stream:
-  synth: {path: long, seed: 5, duration_s: 600}
+  synth: {path: figure8, seed: 5, errors: residual, duration_s: 600, gait: {pauses: [[120, 10], [300, 20]]}}
+  max_duration_s: 600
 board: twin
 link: serial
 rate_hz: 1000

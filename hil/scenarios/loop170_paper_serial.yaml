@@ -1,6 +1,6 @@
 description: "the paper's ~170 m closed loop, four sensors, paper mode (one face-normal axis per sensor), serial"
 stream:
-  synth: {path: loop170, seed: 2}
+  synth: {path: loop170, seed: 2, errors: residual}
 board: twin
 link: serial
 rate_hz: 1000

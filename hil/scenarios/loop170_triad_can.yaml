@@ -1,6 +1,6 @@
 description: "the ~170 m loop at 250 Hz over CAN (socketcand), triad mode"
 stream:
-  synth: {path: loop170, seed: 3}
+  synth: {path: loop170, seed: 3, errors: residual, mag_rate_hz: 50}
 board: twin
 link: can
 rate_hz: 250

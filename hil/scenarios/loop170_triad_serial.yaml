@@ -1,6 +1,6 @@
 description: "the paper's ~170 m closed loop, four sensors, triad mode, 1 kHz over serial"
 stream:
-  synth: {path: loop170, seed: 1}
+  synth: {path: loop170, seed: 1, errors: residual}
 board: twin
 link: serial
 rate_hz: 1000

@@ -1,6 +1,7 @@
 description: "short synthetic walk (10 s) at 250 Hz into the twin over CAN (socketcand), paper mode"
 stream:
-  synth: {path: loop170, seed: 12, duration_s: 10}
+  synth: {path: loop170, seed: 12, errors: residual, mag_rate_hz: 50}
+  max_duration_s: 12
 board: twin
 link: can
 rate_hz: 250

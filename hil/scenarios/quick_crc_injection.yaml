@@ -1,6 +1,7 @@
 description: "20 CRC-corrupted sample frames on the serial link: the device must count exactly them and carry on"
 stream:
-  synth: {path: straight, seed: 13, duration_s: 10}
+  synth: {path: straight, seed: 13, errors: residual}
+  max_duration_s: 10
 board: twin
 link: serial
 rate_hz: 1000

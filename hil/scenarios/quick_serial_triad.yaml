@@ -1,6 +1,7 @@
 description: "short synthetic walk (20 s) into the twin over serial, triad mode: device vs reference and link health"
 stream:
-  synth: {path: loop170, seed: 11, duration_s: 20}
+  synth: {path: loop170, seed: 11, errors: residual}
+  max_duration_s: 20
 board: twin
 link: serial
 rate_hz: 1000

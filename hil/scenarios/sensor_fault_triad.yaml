@@ -1,7 +1,8 @@
 description: "sensor 2's gyro takes a bias jump 30 s into the loop: FDI must flag and exclude it"
 stream:
-  synth: {path: loop170, seed: 7, duration_s: 90}
-  faults: [{sensor: 2, kind: bias_jump, channel: gyro, at_s: 30.0, magnitude: 0.5}]
+  synth: {path: loop170, seed: 7, errors: residual}
+  max_duration_s: 90
+  faults: [{sensor: 2, kind: bias_jump, channel: gyro, start_s: 30.0, value: [0.5, 0.0, 0.0]}]
 board: twin
 link: serial
 rate_hz: 1000

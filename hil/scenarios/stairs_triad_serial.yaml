@@ -1,6 +1,6 @@
 description: "stairs up and down (synthetic), triad mode, serial"
 stream:
-  synth: {path: stairs, seed: 4}
+  synth: {path: stairs, seed: 4, errors: residual}
 board: twin
 link: serial
 rate_hz: 1000

@@ -1,6 +1,7 @@
 description: "standing still for 5 minutes: ZUPTs must hold the position (drift bound) and device = reference"
 stream:
-  synth: {path: standstill, seed: 6, duration_s: 300}
+  synth: {path: straight, seed: 6, errors: residual, gait: {still_start_s: 300}}
+  max_duration_s: 300
 board: twin
 link: serial
 rate_hz: 1000
