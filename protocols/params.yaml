@@ -12,6 +12,7 @@ params:
   - {id: 4, name: init_gyro_bias, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = initial gyro bias = mean rate over the alignment window"}
   - {id: 5, name: init_use_mag, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = initial heading from the magnetometer when present (else yaw 0)"}
   - {id: 6, name: init_max_s, type: f32, default: 30.0, min: 0.01, max: 600.0, unit: s, doc: "the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s"}
+  - {id: 7, name: init_row_offsets, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4)"}
   # ---- zero-velocity detector ----
   - {id: 10, name: detector_type, type: u32, default: 0, min: 0, max: 3, unit: "", doc: "0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6)"}
   - {id: 11, name: detector_window, type: u32, default: 3, min: 1, max: 32, unit: sample, doc: detector window length W}
@@ -48,13 +49,13 @@ params:
   - {id: 41, name: lever_arm_comp, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = compensate accelerometer lever arms"}
   - {id: 42, name: fdi_enable, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = parity-space fault detection and isolation"}
   - {id: 43, name: fdi_threshold, type: f32, default: 4.75, min: 0.0, max: 100.0, unit: "", doc: "normal quantile zq of the chi-square threshold (Wilson-Hilferty; 4.75 ~ 1e-6 false alarms per test)"}
-  - {id: 44, name: fdi_persist, type: u32, default: 5, min: 1, max: 1000, unit: sample, doc: consecutive samples over threshold before exclusion}
+  - {id: 44, name: fdi_persist, type: u32, default: 50, min: 1, max: 1000, unit: sample, doc: consecutive samples over threshold before exclusion}
   - {id: 45, name: measurement_mode, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "0 triad (all 3 axes of every sensor, H 12x3), 1 paper (face normals only, H 4x3)"}
-  - {id: 46, name: fusion_sigma_gyro, type: f32, default: 0.0017453292, min: 1.0e-8, max: 1.0, unit: rad/s, doc: per-sample gyro noise sigma per sensor axis (WLS weights, FDI) when no calibration gives one}
-  - {id: 47, name: fusion_sigma_acc, type: f32, default: 0.03, min: 1.0e-8, max: 10.0, unit: m/s^2, doc: per-sample accel noise sigma per sensor axis}
+  - {id: 46, name: fusion_sigma_gyro, type: f32, default: 5.2e-3, min: 1.0e-8, max: 1.0, unit: rad/s, doc: per-sample gyro noise sigma per sensor axis (WLS weights, FDI) when no calibration gives one}
+  - {id: 47, name: fusion_sigma_acc, type: f32, default: 0.08, min: 1.0e-8, max: 10.0, unit: m/s^2, doc: per-sample accel noise sigma per sensor axis}
   - {id: 48, name: fusion_sigma_mag, type: f32, default: 0.6, min: 1.0e-6, max: 100.0, unit: uT, doc: per-sample magnetometer noise sigma per sensor axis}
-  - {id: 49, name: fdi_rel_gyro, type: f32, default: 0.05, min: 0.0, max: 1.0, unit: "", doc: "FDI: relative error of a gyro reading (scale/misalignment), added to its noise as (rel |w|)^2"}
-  - {id: 56, name: fdi_rel_acc, type: f32, default: 0.05, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of an accel reading}
+  - {id: 49, name: fdi_rel_gyro, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: "FDI: relative error of a gyro reading (scale/misalignment), added to its noise as (rel |w|)^2"}
+  - {id: 56, name: fdi_rel_acc, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of an accel reading}
   - {id: 57, name: fdi_rel_mag, type: f32, default: 0.05, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of a magnetometer reading}
   # ---- array geometry (nominal; a calibration file overrides rotations and lever arms) ----
   - {id: 50, name: geom_alpha_deg, type: f32, default: 35.26439, min: 1.0, max: 89.0, unit: deg, doc: face tilt alpha (optimum atan(1/sqrt 2))}

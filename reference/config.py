@@ -24,6 +24,7 @@ class NavConfig:
     init_gyro_bias: int
     init_use_mag: int
     init_max_s: float
+    init_row_offsets: int
     # detector
     detector_type: int
     detector_window: int

@@ -30,10 +30,10 @@ _PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector
            "ekf_init_sigma_acc_bias", "ekf_zupt_yaw_lock", "ekf_aru", "ekf_sigma_aru", "mag_enable",
            "mag_sigma_heading", "mag_field_norm", "mag_reject_norm", "mag_reject_dip", "mag_gate", "mag_stance_delay",
            "lever_arm_comp", "fdi_enable", "fdi_threshold", "fdi_persist", "fdi_rel_gyro", "fdi_rel_acc",
-           "fdi_rel_mag", "measurement_mode", "init_max_s")
+           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets")
 (P_G, P_INIT_T, P_INIT_BG, P_INIT_MAG, P_DTYPE, P_DWIN, P_GAMMA, P_DSA, P_DSG, P_QA, P_QG, P_ZUPT, P_P0P, P_P0V,
  P_P0A, P_P0Y, P_BIAS, P_QBA, P_QBG, P_P0BG, P_P0BA, P_YAWLOCK, P_ARU, P_SARU, P_MAG, P_SMAG, P_MNORM, P_MRN,
- P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX) = range(len(_PNAMES))
+ P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF) = range(len(_PNAMES))
 
 # output status bits (per sample)
 ST_STANCE = 1
@@ -89,6 +89,11 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     na_max = max(na, int(round(prm[P_INIT_MAX] * rate)))
     aligning = True
     n_align = 0
+    use_off = prm[P_INIT_OFF] != 0
+    off_g = np.zeros(H.shape[0])
+    off_a = np.zeros(H.shape[0])
+    szg = np.zeros(H.shape[0])
+    sza = np.zeros(H.shape[0])
     W = int(prm[P_DWIN])
     # fusion state
     excl = np.zeros((3, nsens), dtype=np.bool_)
@@ -129,7 +134,13 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
         dt = (t[k] - t[k - 1]) if k > 0 else 1.0 / rate
         # ---- 1. fusion
         fault = 0
-        Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, Zg[k], excl[0], cnt[0], fdi_on, triad, prm[P_RELG],
+        zg = Zg[k]
+        zar = Za[k]
+        if use_off and not aligning:
+            zg = Zg[k] - off_g
+            zar = Za[k] - off_a
+        fdi_k = fdi_on and not aligning
+        Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, excl[0], cnt[0], fdi_k, triad, prm[P_RELG],
                                           zq, persist, w)
         if math.isfinite(w[0]) and math.isfinite(w_prev[0]):
             for i in range(3):
@@ -137,12 +148,12 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
         else:
             for i in range(3):
                 dw[i] = 0.0
-        za = Za[k]
+        za = zar
         if prm[P_LEVER] != 0 and math.isfinite(w[0]):
-            za = lever_arm_correct(H, row_r, Za[k], w, dw)
-        Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, excl[1], cnt[1], fdi_on, triad, prm[P_RELA],
+            za = lever_arm_correct(H, row_r, zar, w, dw)
+        Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, excl[1], cnt[1], fdi_k, triad, prm[P_RELA],
                                           zq, persist, f)
-        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, Zm[k], excl[2], cnt[2], fdi_on, triad, prm[P_RELM],
+        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, Zm[k], excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
                                           zq, persist, m)
         for i in range(3):
             w_prev[i] = w[i]
@@ -174,6 +185,14 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                 fb = sf / max(nf, 1)
                 wb = sw / max(nf, 1)
                 mb = sm / nm if nm > 0 else np.full(3, math.nan)
+                if use_off and nf > 0:
+                    # still-start row offsets (SPEC 4): gyro rows' whole mean (the rate is zero), accel rows' mean
+                    # WLS residual (the part of the biases the parity space sees; gravity lies in the range of H)
+                    for j in range(H.shape[0]):
+                        off_g[j] = szg[j] / nf
+                        off_a[j] = sza[j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
+                    for i in range(3):
+                        wb[i] = 0.0
                 mag_ref_norm, mag_ref_dip = align(fb, wb, mb, prm[P_INIT_MAG] != 0, prm[P_INIT_BG] != 0, q, bg)
                 if prm[P_MNORM] > 0:
                     mag_ref_norm = prm[P_MNORM]
@@ -184,6 +203,9 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                     for i in range(3):
                         sf[i] += f[i]
                         sw[i] += w[i]
+                    for j in range(H.shape[0]):
+                        szg[j] += Zg[k, j] if math.isfinite(Zg[k, j]) else 0.0
+                        sza[j] += Za[k, j] if math.isfinite(Za[k, j]) else 0.0
                     nf += 1
                 if math.isfinite(m[0]):
                     for i in range(3):
