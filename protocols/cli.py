@@ -1,1 +1,252 @@
-"""`pyranav` subcommands of the protocols package (see pyranav/cli.py)."""
+"""`pyranav protocol ...` subcommands (see pyranav/cli.py):
+
+  generate   regenerate the C codecs, parameter table, DBC and C golden-vector include from the YAML
+  check      fail (exit 1) when a generated file or the golden vectors are stale
+  vectors    rebuild protocols/golden/vectors.json from the codec (--write), or show what would change
+  decode     decode a raw serial byte log (FILE or --port URL) or a CAN log (--can FILE, any python-can format)
+  budget     print the serial / CAN link budget computed from the definition
+  list       list messages (id, payload bytes, wire bytes, fields)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from pyranav.cli import CliError
+
+
+def _write_json(path: str, obj) -> None:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_jsonable) + "\n")
+    os.replace(tmp, p)
+
+
+def _jsonable(o):
+    import numpy as np
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer, np.floating)):
+        return o.item()
+    if isinstance(o, bytes):
+        return o.hex()
+    raise TypeError(type(o).__name__)
+
+
+def _rel(p: Path) -> str:
+    from protocols import codegen
+    try:
+        return str(p.relative_to(codegen.ROOT))
+    except ValueError:
+        return str(p)
+
+
+def cmd_generate(args) -> int:
+    from protocols import codegen, golden
+    if args.vectors and golden.write():
+        print(f"wrote {_rel(golden.VECTORS)}")
+    written = codegen.write()
+    for p in written:
+        print(f"wrote {_rel(p)}")
+    if not written:
+        print("generated files are up to date")
+    return 0
+
+
+def stale_report() -> list[str]:
+    """Human-readable staleness problems (empty = all fresh)."""
+    from protocols import codegen, golden
+    problems = [f"{_rel(p)} is stale: run `pyranav protocol generate`" for p in codegen.stale()]
+    if not golden.VECTORS.exists():
+        problems.append(f"{_rel(golden.VECTORS)} missing: run `pyranav protocol vectors --write`")
+    elif golden.dumps(golden.build()) != golden.VECTORS.read_text():
+        problems.append(f"{_rel(golden.VECTORS)} differs from what the codec produces now: if the protocol change "
+                        "is intended run `pyranav protocol generate --vectors` and review the diff")
+    return problems
+
+
+def cmd_check(args) -> int:
+    try:
+        problems = stale_report()
+    except Exception as exc:   # a broken definition is a check failure with its message, not a traceback
+        print(f"pyranav protocol check: definition error: {exc}", file=sys.stderr)
+        return 1
+    for p in problems:
+        print(f"pyranav protocol check: {p}", file=sys.stderr)
+    if problems:
+        return 1
+    print("protocol: generated C, DBC, parameter table and golden vectors match the definition")
+    return 0
+
+
+def cmd_vectors(args) -> int:
+    from protocols import golden
+    if args.write:
+        print(f"{'wrote' if golden.write() else 'unchanged'} {_rel(golden.VECTORS)}")
+        return 0
+    v = golden.build()
+    same = golden.VECTORS.exists() and golden.dumps(v) == golden.VECTORS.read_text()
+    print(f"{len(v['serial'])} serial, {len(v['serial_malformed'])} malformed, {len(v['can'])} CAN, "
+          f"{len(v['can_malformed'])} CAN malformed, {len(v['calib'])} calib vectors; "
+          f"{'matches' if same else 'DIFFERS from'} {_rel(golden.VECTORS)}")
+    return 0 if same else 1
+
+
+def _fmt_fields(fields: dict) -> str:
+    import numpy as np
+    parts = []
+    for k, v in fields.items():
+        if isinstance(v, np.ndarray):
+            v = np.array2string(v.reshape(-1), separator=",", max_line_width=10**6, precision=6)
+        parts.append(f"{k}={v}")
+    return " ".join(parts)
+
+
+def _emit(items, args, out: list, counts: dict) -> None:
+    from protocols.serial import Frame
+    for it in items:
+        if isinstance(it, Frame):
+            counts["frames"] += 1
+            counts.setdefault("by_name", {})[it.name] = counts.get("by_name", {}).get(it.name, 0) + 1
+            if args.only and it.name not in args.only:
+                continue
+            if not args.quiet:
+                print(f"{it.seq:10d} {it.t_us:12d} {it.name:14s} {_fmt_fields(it.fields)}")
+            if args.json:
+                out.append({"name": it.name, "type_id": it.type_id, "seq": it.seq, "t_us": it.t_us,
+                            "fields": it.fields})
+        else:
+            counts["errors"] += 1
+            counts.setdefault("by_error", {})[it.name] = counts.get("by_error", {}).get(it.name, 0) + 1
+            if not args.quiet:
+                raw = f" raw={it.raw[:32].hex()}{'...' if len(it.raw) > 32 else ''}" if args.hex and it.raw else ""
+                print(f"{'ERROR':>10s} {it.code:12d} {it.name:14s} {it.detail}{raw}")
+            if args.json:
+                out.append({"error": it.code, "name": it.name, "detail": it.detail})
+
+
+def cmd_decode(args) -> int:
+    from protocols import serial
+    out: list = []
+    counts = {"frames": 0, "errors": 0}
+    if args.can:
+        import can
+        from protocols import can as pcan
+        path = Path(args.can)
+        if not path.exists():
+            raise CliError(f"{path}: no such CAN log")
+        asm = pcan.FrameAssembler()
+        try:
+            reader = can.LogReader(str(path))
+        except ValueError as exc:
+            raise CliError(f"{path}: {exc} (use a python-can log format: .asc .blf .csv .log .trc)") from None
+        for msg in reader:
+            _emit(asm.feed(msg), args, out, counts)
+    elif args.port:
+        import serial as pyserial
+        dec = serial.Decoder()
+        try:
+            port = pyserial.serial_for_url(args.port, baudrate=args.baud, timeout=0.1)
+        except (pyserial.SerialException, ValueError) as exc:
+            raise CliError(f"cannot open {args.port}: {exc}") from None
+        t_end = time.monotonic() + args.duration if args.duration else None
+        try:
+            while t_end is None or time.monotonic() < t_end:
+                data = port.read(4096)
+                if data:
+                    _emit(dec.feed(data), args, out, counts)
+                if args.count and counts["frames"] >= args.count:
+                    break
+        except KeyboardInterrupt:
+            pass
+        finally:
+            port.close()
+    else:
+        if not args.file:
+            raise CliError("give a FILE, --port URL or --can FILE")
+        path = Path(args.file)
+        if not path.exists():
+            raise CliError(f"{path}: no such file")
+        dec = serial.Decoder()
+        with open(path, "rb") as fh:
+            while chunk := fh.read(1 << 16):
+                _emit(dec.feed(chunk), args, out, counts)
+    print(f"decoded {counts['frames']} frames, {counts['errors']} errors"
+          + (f" {counts['by_error']}" if counts.get("by_error") else ""), file=sys.stderr)
+    if args.json:
+        _write_json(args.json, {"counts": counts, "items": out})
+    return 0 if counts["errors"] == 0 or args.allow_errors else 1
+
+
+def cmd_budget(args) -> int:
+    from protocols import budget
+    b = budget.compute()
+    print(budget.table(b), end="")
+    if args.json:
+        _write_json(args.json, b)
+    return 0
+
+
+def cmd_list(args) -> int:
+    from protocols import canmap, serial, spec
+    for m in spec.MESSAGES.values():
+        link = "serial+CAN" if (m.name in canmap.GROUP_BY_MESSAGE or m.type_id in canmap.TUNNEL_BY_TYPE) else "serial"
+        fields = ", ".join(f"{f.name}:{f.type}{list(f.shape) if f.shape else ''}" for f in m.fields) or "-"
+        print(f"0x{m.type_id:02X} {m.name:14s} payload {m.payload_len:3d} B, wire {serial.frame_bytes(m.name):3d} B "
+              f"[{link}]  {fields}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("protocol", help="wire protocol: generate/check codecs, decode logs, link budget",
+                       description="The wire protocol defined once in protocols/messages.yaml and params.yaml.")
+    ps = p.add_subparsers(dest="protocol_command", metavar="ACTION")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    g = ps.add_parser("generate", help="regenerate C codecs, params table, DBC, C vector include",
+                      description="Write firmware/core/proto_gen.*, proto_can_gen.*, params_gen.*, "
+                                  "protocols/pyranav.dbc and firmware/tests/proto_vectors.h from the YAML "
+                                  "(only files whose content changes are written).")
+    g.add_argument("--vectors", action="store_true",
+                   help="also rebuild protocols/golden/vectors.json from the codec (after an intended change)")
+    g.set_defaults(func=cmd_generate)
+
+    c = ps.add_parser("check", help="exit 1 when a generated file or the golden vectors are stale",
+                      description="Compares every generated file with what the definition produces now, and the "
+                                  "golden vectors with what the codec produces.")
+    c.set_defaults(func=cmd_check)
+
+    v = ps.add_parser("vectors", help="rebuild or compare protocols/golden/vectors.json")
+    v.add_argument("--write", action="store_true", help="write the file (otherwise compare; exit 1 if different)")
+    v.set_defaults(func=cmd_vectors)
+
+    d = ps.add_parser("decode", help="decode a raw serial byte log, a live port, or a CAN log",
+                      description="Prints one line per frame: seq, t_us, name, fields; errors as ERROR lines "
+                                  "with their code. Exit 1 if any malformed frame was seen (unless --allow-errors).")
+    d.add_argument("file", nargs="?", help="raw serial byte log (bytes as received, COBS frames)")
+    d.add_argument("--port", help="pyserial URL or device (e.g. /dev/ttyUSB0, socket://127.0.0.1:5000)")
+    d.add_argument("--baud", type=int, default=921600, help="baud rate for --port (default 921600)")
+    d.add_argument("--duration", type=float, default=0.0, help="stop --port after SECONDS (default: Ctrl-C)")
+    d.add_argument("--count", type=int, default=0, help="stop --port after N frames")
+    d.add_argument("--can", metavar="FILE", help="CAN log in a python-can format (.asc .blf .csv .log .trc)")
+    d.add_argument("--only", nargs="+", metavar="NAME", help="print only these message names")
+    d.add_argument("--hex", action="store_true", help="show raw bytes of malformed frames")
+    d.add_argument("--quiet", action="store_true", help="only the summary")
+    d.add_argument("--allow-errors", action="store_true", help="exit 0 even if malformed frames were seen")
+    d.add_argument("--json", metavar="OUT", help="write decoded frames and counts as JSON")
+    d.set_defaults(func=cmd_decode)
+
+    b = ps.add_parser("budget", help="print the link budget (serial 921600 baud, CAN 1 Mbit/s)",
+                      description="Bytes per frame and link load for 100/250/500/1000 Hz four-sensor streams, "
+                                  "computed from the definition (same table as docs/protocol.md).")
+    b.add_argument("--json", metavar="OUT", help="write the budget as JSON")
+    b.set_defaults(func=cmd_budget)
+
+    li = ps.add_parser("list", help="list messages with ids and sizes")
+    li.set_defaults(func=cmd_list)

@@ -557,6 +557,7 @@ def generate() -> dict[Path, str]:
         CORE / "params_gen.h": gen_params_h(),
         CORE / "params_gen.c": gen_params_c(),
         spec.HERE / "pyranav.dbc": gen_dbc(),
+        TESTS / "proto_vectors.h": gen_vectors_h(),
     }
 
 
@@ -576,8 +577,137 @@ def write() -> list[Path]:
         if path.exists() and path.read_text() == text:
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")   # parallel makes must not share a tmp
         tmp.write_text(text)
         os.replace(tmp, path)
         written.append(path)
     return written
+
+
+# ------------------------------------------------------------------------------------------------ C vectors
+TESTS = ROOT / "firmware" / "tests"
+
+
+def _bytes(name: str, data: bytes) -> str:
+    body = ", ".join(f"0x{b:02X}" for b in data) if data else "0x00"
+    return f"static const uint8_t {name}[] = {{{body}}};"
+
+
+def _c_value(fld: spec.Field, v) -> str:
+    def scalar(x):
+        if fld.type == "f32":
+            return _c_float(x)
+        if fld.type == "char":
+            return str(int(x))
+        if fld.type in ("u32",):
+            return f"{int(x)}u"
+        if fld.type == "i32" and int(x) == -2**31:
+            return "(-2147483647 - 1)"
+        return str(int(x))
+
+    if fld.type == "char":
+        b = v.encode()
+        return "{" + ", ".join(str(c) for c in b) + "}" if b else "{0}"
+    if not fld.shape:
+        return scalar(v)
+
+    def nest(x):
+        return "{" + ", ".join(nest(e) if isinstance(e, list) else scalar(e) for e in x) + "}"
+    return nest(v)
+
+
+def _c_msg(name: str, fields: dict) -> str:
+    m = spec.message(name)
+    if not m.fields:
+        return f"{{.type = 0x{m.type_id:02X}u}}"
+    inner = ", ".join(f".{f.name} = {_c_value(f, fields[f.name])}" for f in m.fields)
+    return f"{{.type = 0x{m.type_id:02X}u, .u.{name} = {{{inner}}}}}"
+
+
+def gen_vectors_h() -> str:
+    from protocols import golden
+    v = golden.load()
+    o = [BANNER.format(src="golden/vectors.json + params.yaml"), "#ifndef PROTO_VECTORS_H",
+         "#define PROTO_VECTORS_H", "", "#include <stdint.h>", '#include "proto_gen.h"', "",
+         "typedef struct { const char *desc; uint8_t type; uint32_t seq, t_us; const uint8_t *payload; "
+         "uint16_t payload_len; const uint8_t *frame; uint16_t frame_len; proto_msg_t msg; } pv_serial_t;",
+         "typedef struct { int rc; uint8_t type; uint32_t seq; } pv_outcome_t;   /* rc: 1 frame, -code error */",
+         "typedef struct { const char *desc; const uint8_t *stream; uint16_t len; uint8_t n; "
+         "pv_outcome_t expect[4]; } pv_malformed_t;",
+         "typedef struct { uint16_t id; uint8_t dlc; uint8_t data[8]; } pv_can_frame_t;",
+         "typedef struct { const char *desc; uint8_t type; uint32_t seq, t_us; const uint8_t *payload; "
+         "uint16_t payload_len; uint8_t n_frames; pv_can_frame_t frames[16]; uint32_t dec_seq, dec_t_us; "
+         "const uint8_t *dec_payload; } pv_can_t;",
+         "typedef struct { const char *desc; uint8_t n; pv_can_frame_t frames[16]; int expect[16]; } pv_can_bad_t;",
+         "typedef struct { const char *desc; const uint8_t *blob; uint16_t len; int expect; } pv_calib_t;",
+         "typedef struct { uint16_t id; uint32_t bits; int expect; } pv_param_t;",
+         "typedef struct { const uint8_t *data; uint16_t len; uint16_t crc16; uint32_t crc32; } pv_crc_t;",
+         "typedef struct { const uint8_t *data; uint16_t len; const uint8_t *enc; uint16_t enc_len; } pv_cobs_t;",
+         ""]
+
+    def cstr(s: str) -> str:
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"').replace("?", "\\?") + '"'
+
+    rows = []
+    for i, s in enumerate(v["serial"]):
+        pl, fr = bytes.fromhex(s["payload"]), bytes.fromhex(s["frame"])
+        o.append(_bytes(f"pv_s{i}_payload", pl))
+        o.append(_bytes(f"pv_s{i}_frame", fr))
+        rows.append(f"    {{{cstr(s['name'] + ': ' + s['desc'])}, 0x{s['type_id']:02X}u, {s['seq']}u, {s['t_us']}u, "
+                    f"pv_s{i}_payload, {len(pl)}u, pv_s{i}_frame, {len(fr)}u, {_c_msg(s['name'], s['fields'])}}},")
+    o += ["", f"#define PV_N_SERIAL {len(rows)}u", "static const pv_serial_t pv_serial[PV_N_SERIAL] = {"] + rows + ["};", ""]
+    rows = []
+    for i, s in enumerate(v["serial_malformed"]):
+        st = bytes.fromhex(s["stream"])
+        o.append(_bytes(f"pv_m{i}_stream", st))
+        exp = ", ".join(f"{{1, 0x{e['ok']:02X}u, {e['seq']}u}}" if "ok" in e else f"{{-{e['error']}, 0u, 0u}}"
+                        for e in s["expect"])
+        rows.append(f"    {{{cstr(s['desc'])}, pv_m{i}_stream, {len(st)}u, {len(s['expect'])}u, {{{exp}}}}},")
+    o += ["", f"#define PV_N_MALFORMED {len(rows)}u", "static const pv_malformed_t pv_malformed[PV_N_MALFORMED] = {"]
+    o += rows + ["};", ""]
+
+    def can_fr(cid, hx):
+        d = bytes.fromhex(hx)
+        return f"{{0x{cid:03X}u, {len(d)}u, {{{', '.join(f'0x{b:02X}' for b in d) or '0'}}}}}"
+
+    rows = []
+    for i, c in enumerate(v["can"]):
+        pl, dp = bytes.fromhex(c["payload"]), bytes.fromhex(c["decoded"]["payload"])
+        o.append(_bytes(f"pv_c{i}_payload", pl))
+        o.append(_bytes(f"pv_c{i}_dec", dp))
+        frs = ", ".join(can_fr(cid, hx) for cid, hx in c["frames"])
+        rows.append(f"    {{{cstr(c['name'] + ': ' + c['desc'])}, 0x{c['type_id']:02X}u, {c['seq']}u, {c['t_us']}u, "
+                    f"pv_c{i}_payload, {len(pl)}u, {len(c['frames'])}u, {{{frs}}}, {c['decoded']['seq']}u, "
+                    f"{c['decoded']['t_us']}u, pv_c{i}_dec}},")
+    o += ["", f"#define PV_N_CAN {len(rows)}u", "static const pv_can_t pv_can[PV_N_CAN] = {"] + rows + ["};", ""]
+    rows = []
+    for c in v["can_malformed"]:
+        frs = ", ".join(can_fr(cid, hx) for cid, hx in c["frames"])
+        exp = ", ".join(str(e) for e in c["expect"])
+        rows.append(f"    {{{cstr(c['desc'])}, {len(c['frames'])}u, {{{frs}}}, {{{exp}}}}},")
+    o += [f"#define PV_N_CAN_BAD {len(rows)}u", "static const pv_can_bad_t pv_can_bad[PV_N_CAN_BAD] = {"]
+    o += rows + ["};", ""]
+    rows = []
+    for i, c in enumerate(v["calib"]):
+        b = bytes.fromhex(c["blob"])
+        o.append(_bytes(f"pv_k{i}_blob", b))
+        rows.append(f"    {{{cstr(c['desc'])}, pv_k{i}_blob, {len(b)}u, {c['expect']}}},")
+    o += ["", f"#define PV_N_CALIB {len(rows)}u", "static const pv_calib_t pv_calib[PV_N_CALIB] = {"] + rows + ["};", ""]
+    rows = [f"    {{{p['id']}u, 0x{p['bits']:08X}u, {p['expect']}}},   /* {p['name']} {p['desc']} */"
+            for p in golden.param_cases()]
+    o += [f"#define PV_N_PARAMS {len(rows)}u", "static const pv_param_t pv_params[PV_N_PARAMS] = {"] + rows + ["};", ""]
+    rows = []
+    for i, c in enumerate(v["crc"]):
+        d = bytes.fromhex(c["data"])
+        o.append(_bytes(f"pv_crc{i}", d))
+        rows.append(f"    {{pv_crc{i}, {len(d)}u, 0x{c['crc16']:04X}u, 0x{c['crc32']:08X}u}},")
+    o += [f"#define PV_N_CRC {len(rows)}u", "static const pv_crc_t pv_crc[PV_N_CRC] = {"] + rows + ["};", ""]
+    rows = []
+    for i, c in enumerate(v["cobs"]):
+        d, e = bytes.fromhex(c["data"]), bytes.fromhex(c["encoded"])
+        o.append(_bytes(f"pv_cobs{i}_d", d))
+        o.append(_bytes(f"pv_cobs{i}_e", e))
+        rows.append(f"    {{pv_cobs{i}_d, {len(d)}u, pv_cobs{i}_e, {len(e)}u}},")
+    o += [f"#define PV_N_COBS {len(rows)}u", "static const pv_cobs_t pv_cobs[PV_N_COBS] = {"] + rows + ["};", ""]
+    o += ["#endif", ""]
+    return "\n".join(o)

@@ -8,21 +8,23 @@
 const param_desc_t params_table[PARAMS_COUNT] = {
     {1u, PARAM_T_F32, "gravity", {.f = 9.81f}, {.f = 9.7f}, {.f = 9.9f}},
     {2u, PARAM_T_U32, "init_samples", {.u = 100u}, {.u = 1u}, {.u = 5000u}},
-    {3u, PARAM_T_F32, "init_time_s", {.f = 1.0f}, {.f = 0.01f}, {.f = 60.0f}},
+    {3u, PARAM_T_F32, "init_time_s", {.f = 0.5f}, {.f = 0.01f}, {.f = 60.0f}},
     {4u, PARAM_T_U32, "init_gyro_bias", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {5u, PARAM_T_U32, "init_use_mag", {.u = 1u}, {.u = 0u}, {.u = 1u}},
+    {6u, PARAM_T_F32, "init_max_s", {.f = 30.0f}, {.f = 0.01f}, {.f = 600.0f}},
+    {7u, PARAM_T_U32, "init_row_offsets", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {10u, PARAM_T_U32, "detector_type", {.u = 0u}, {.u = 0u}, {.u = 3u}},
     {11u, PARAM_T_U32, "detector_window", {.u = 3u}, {.u = 1u}, {.u = 32u}},
     {12u, PARAM_T_F32, "detector_gamma", {.f = 30000.0f}, {.f = 0.0f}, {.f = 1e+09f}},
     {13u, PARAM_T_F32, "detector_sigma_a", {.f = 0.01f}, {.f = 1e-05f}, {.f = 10.0f}},
     {14u, PARAM_T_F32, "detector_sigma_g", {.f = 0.0017453292f}, {.f = 1e-06f}, {.f = 1.0f}},
-    {20u, PARAM_T_F32, "ekf_sigma_acc", {.f = 0.03f}, {.f = 1e-06f}, {.f = 100.0f}},
-    {21u, PARAM_T_F32, "ekf_sigma_gyro", {.f = 0.00055f}, {.f = 1e-08f}, {.f = 1.0f}},
+    {20u, PARAM_T_F32, "ekf_sigma_acc", {.f = 0.1f}, {.f = 1e-06f}, {.f = 100.0f}},
+    {21u, PARAM_T_F32, "ekf_sigma_gyro", {.f = 0.0001f}, {.f = 1e-08f}, {.f = 1.0f}},
     {22u, PARAM_T_F32, "ekf_sigma_zupt", {.f = 0.01f}, {.f = 1e-05f}, {.f = 10.0f}},
     {23u, PARAM_T_F32, "ekf_init_sigma_pos", {.f = 1e-05f}, {.f = 0.0f}, {.f = 100.0f}},
     {24u, PARAM_T_F32, "ekf_init_sigma_vel", {.f = 1e-05f}, {.f = 0.0f}, {.f = 100.0f}},
     {25u, PARAM_T_F32, "ekf_init_sigma_att", {.f = 0.0017453292f}, {.f = 0.0f}, {.f = 3.2f}},
-    {26u, PARAM_T_U32, "ekf_bias_states", {.u = 1u}, {.u = 0u}, {.u = 3u}},
+    {26u, PARAM_T_U32, "ekf_bias_states", {.u = 3u}, {.u = 0u}, {.u = 3u}},
     {27u, PARAM_T_F32, "ekf_sigma_acc_bias", {.f = 0.0001f}, {.f = 0.0f}, {.f = 1.0f}},
     {28u, PARAM_T_F32, "ekf_sigma_gyro_bias", {.f = 1e-05f}, {.f = 0.0f}, {.f = 1.0f}},
     {29u, PARAM_T_F32, "ekf_init_sigma_yaw", {.f = 0.0017453292f}, {.f = 0.0f}, {.f = 3.2f}},
@@ -38,27 +40,27 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {41u, PARAM_T_U32, "lever_arm_comp", {.u = 0u}, {.u = 0u}, {.u = 1u}},
     {42u, PARAM_T_U32, "fdi_enable", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {43u, PARAM_T_F32, "fdi_threshold", {.f = 4.75f}, {.f = 0.0f}, {.f = 100.0f}},
-    {44u, PARAM_T_U32, "fdi_persist", {.u = 5u}, {.u = 1u}, {.u = 1000u}},
+    {44u, PARAM_T_U32, "fdi_persist", {.u = 50u}, {.u = 1u}, {.u = 1000u}},
     {45u, PARAM_T_U32, "measurement_mode", {.u = 0u}, {.u = 0u}, {.u = 1u}},
-    {46u, PARAM_T_F32, "fusion_sigma_gyro", {.f = 0.0017453292f}, {.f = 1e-08f}, {.f = 1.0f}},
-    {47u, PARAM_T_F32, "fusion_sigma_acc", {.f = 0.03f}, {.f = 1e-08f}, {.f = 10.0f}},
+    {46u, PARAM_T_F32, "fusion_sigma_gyro", {.f = 0.0052f}, {.f = 1e-08f}, {.f = 1.0f}},
+    {47u, PARAM_T_F32, "fusion_sigma_acc", {.f = 0.08f}, {.f = 1e-08f}, {.f = 10.0f}},
     {48u, PARAM_T_F32, "fusion_sigma_mag", {.f = 0.6f}, {.f = 1e-06f}, {.f = 100.0f}},
-    {49u, PARAM_T_F32, "fdi_rel_gyro", {.f = 0.05f}, {.f = 0.0f}, {.f = 1.0f}},
+    {49u, PARAM_T_F32, "fdi_rel_gyro", {.f = 0.08f}, {.f = 0.0f}, {.f = 1.0f}},
     {50u, PARAM_T_F32, "geom_alpha_deg", {.f = 35.26439f}, {.f = 1.0f}, {.f = 89.0f}},
     {51u, PARAM_T_F32, "geom_azimuth0_deg", {.f = 45.0f}, {.f = -360.0f}, {.f = 360.0f}},
     {52u, PARAM_T_F32, "geom_radius_m", {.f = 0.012f}, {.f = 0.0f}, {.f = 1.0f}},
     {53u, PARAM_T_F32, "geom_height_m", {.f = 0.0f}, {.f = -1.0f}, {.f = 1.0f}},
-    {56u, PARAM_T_F32, "fdi_rel_acc", {.f = 0.05f}, {.f = 0.0f}, {.f = 1.0f}},
+    {56u, PARAM_T_F32, "fdi_rel_acc", {.f = 0.08f}, {.f = 0.0f}, {.f = 1.0f}},
     {57u, PARAM_T_F32, "fdi_rel_mag", {.f = 0.05f}, {.f = 0.0f}, {.f = 1.0f}},
     {60u, PARAM_T_U32, "nav_output_divider", {.u = 1u}, {.u = 1u}, {.u = 32u}},
     {61u, PARAM_T_U32, "flow_window", {.u = 16u}, {.u = 1u}, {.u = 64u}},
     {62u, PARAM_T_U32, "flow_credit_every", {.u = 4u}, {.u = 1u}, {.u = 64u}},
     {63u, PARAM_T_U32, "status_period_ms", {.u = 1000u}, {.u = 10u}, {.u = 60000u}},
     {64u, PARAM_T_F32, "sample_rate", {.f = 1000.0f}, {.f = 1.0f}, {.f = 2000.0f}},
-    {70u, PARAM_T_F32, "ekf_init_sigma_gyro_bias", {.f = 0.0017453292f}, {.f = 0.0f}, {.f = 1.0f}},
+    {70u, PARAM_T_F32, "ekf_init_sigma_gyro_bias", {.f = 0.0001f}, {.f = 0.0f}, {.f = 1.0f}},
     {71u, PARAM_T_F32, "ekf_init_sigma_acc_bias", {.f = 0.05f}, {.f = 0.0f}, {.f = 10.0f}},
-    {72u, PARAM_T_U32, "ekf_zupt_yaw_lock", {.u = 1u}, {.u = 0u}, {.u = 3u}},
-    {73u, PARAM_T_U32, "ekf_aru", {.u = 1u}, {.u = 0u}, {.u = 1u}},
+    {72u, PARAM_T_U32, "ekf_zupt_yaw_lock", {.u = 3u}, {.u = 0u}, {.u = 3u}},
+    {73u, PARAM_T_U32, "ekf_aru", {.u = 0u}, {.u = 0u}, {.u = 1u}},
     {74u, PARAM_T_F32, "ekf_sigma_aru", {.f = 0.008726646f}, {.f = 1e-06f}, {.f = 1.0f}},
 };
 
@@ -69,55 +71,57 @@ void params_defaults(params_t *p)
     p->init_time_s = params_table[2].def.f;
     p->init_gyro_bias = params_table[3].def.u;
     p->init_use_mag = params_table[4].def.u;
-    p->detector_type = params_table[5].def.u;
-    p->detector_window = params_table[6].def.u;
-    p->detector_gamma = params_table[7].def.f;
-    p->detector_sigma_a = params_table[8].def.f;
-    p->detector_sigma_g = params_table[9].def.f;
-    p->ekf_sigma_acc = params_table[10].def.f;
-    p->ekf_sigma_gyro = params_table[11].def.f;
-    p->ekf_sigma_zupt = params_table[12].def.f;
-    p->ekf_init_sigma_pos = params_table[13].def.f;
-    p->ekf_init_sigma_vel = params_table[14].def.f;
-    p->ekf_init_sigma_att = params_table[15].def.f;
-    p->ekf_bias_states = params_table[16].def.u;
-    p->ekf_sigma_acc_bias = params_table[17].def.f;
-    p->ekf_sigma_gyro_bias = params_table[18].def.f;
-    p->ekf_init_sigma_yaw = params_table[19].def.f;
-    p->mag_enable = params_table[20].def.u;
-    p->mag_sigma_heading = params_table[21].def.f;
-    p->mag_field_norm = params_table[22].def.f;
-    p->mag_reject_norm = params_table[23].def.f;
-    p->mag_reject_dip = params_table[24].def.f;
-    p->mag_gate = params_table[25].def.f;
-    p->mag_stance_delay = params_table[26].def.u;
-    p->mag_max_age_s = params_table[27].def.f;
-    p->fusion_mode = params_table[28].def.u;
-    p->lever_arm_comp = params_table[29].def.u;
-    p->fdi_enable = params_table[30].def.u;
-    p->fdi_threshold = params_table[31].def.f;
-    p->fdi_persist = params_table[32].def.u;
-    p->measurement_mode = params_table[33].def.u;
-    p->fusion_sigma_gyro = params_table[34].def.f;
-    p->fusion_sigma_acc = params_table[35].def.f;
-    p->fusion_sigma_mag = params_table[36].def.f;
-    p->fdi_rel_gyro = params_table[37].def.f;
-    p->geom_alpha_deg = params_table[38].def.f;
-    p->geom_azimuth0_deg = params_table[39].def.f;
-    p->geom_radius_m = params_table[40].def.f;
-    p->geom_height_m = params_table[41].def.f;
-    p->fdi_rel_acc = params_table[42].def.f;
-    p->fdi_rel_mag = params_table[43].def.f;
-    p->nav_output_divider = params_table[44].def.u;
-    p->flow_window = params_table[45].def.u;
-    p->flow_credit_every = params_table[46].def.u;
-    p->status_period_ms = params_table[47].def.u;
-    p->sample_rate = params_table[48].def.f;
-    p->ekf_init_sigma_gyro_bias = params_table[49].def.f;
-    p->ekf_init_sigma_acc_bias = params_table[50].def.f;
-    p->ekf_zupt_yaw_lock = params_table[51].def.u;
-    p->ekf_aru = params_table[52].def.u;
-    p->ekf_sigma_aru = params_table[53].def.f;
+    p->init_max_s = params_table[5].def.f;
+    p->init_row_offsets = params_table[6].def.u;
+    p->detector_type = params_table[7].def.u;
+    p->detector_window = params_table[8].def.u;
+    p->detector_gamma = params_table[9].def.f;
+    p->detector_sigma_a = params_table[10].def.f;
+    p->detector_sigma_g = params_table[11].def.f;
+    p->ekf_sigma_acc = params_table[12].def.f;
+    p->ekf_sigma_gyro = params_table[13].def.f;
+    p->ekf_sigma_zupt = params_table[14].def.f;
+    p->ekf_init_sigma_pos = params_table[15].def.f;
+    p->ekf_init_sigma_vel = params_table[16].def.f;
+    p->ekf_init_sigma_att = params_table[17].def.f;
+    p->ekf_bias_states = params_table[18].def.u;
+    p->ekf_sigma_acc_bias = params_table[19].def.f;
+    p->ekf_sigma_gyro_bias = params_table[20].def.f;
+    p->ekf_init_sigma_yaw = params_table[21].def.f;
+    p->mag_enable = params_table[22].def.u;
+    p->mag_sigma_heading = params_table[23].def.f;
+    p->mag_field_norm = params_table[24].def.f;
+    p->mag_reject_norm = params_table[25].def.f;
+    p->mag_reject_dip = params_table[26].def.f;
+    p->mag_gate = params_table[27].def.f;
+    p->mag_stance_delay = params_table[28].def.u;
+    p->mag_max_age_s = params_table[29].def.f;
+    p->fusion_mode = params_table[30].def.u;
+    p->lever_arm_comp = params_table[31].def.u;
+    p->fdi_enable = params_table[32].def.u;
+    p->fdi_threshold = params_table[33].def.f;
+    p->fdi_persist = params_table[34].def.u;
+    p->measurement_mode = params_table[35].def.u;
+    p->fusion_sigma_gyro = params_table[36].def.f;
+    p->fusion_sigma_acc = params_table[37].def.f;
+    p->fusion_sigma_mag = params_table[38].def.f;
+    p->fdi_rel_gyro = params_table[39].def.f;
+    p->geom_alpha_deg = params_table[40].def.f;
+    p->geom_azimuth0_deg = params_table[41].def.f;
+    p->geom_radius_m = params_table[42].def.f;
+    p->geom_height_m = params_table[43].def.f;
+    p->fdi_rel_acc = params_table[44].def.f;
+    p->fdi_rel_mag = params_table[45].def.f;
+    p->nav_output_divider = params_table[46].def.u;
+    p->flow_window = params_table[47].def.u;
+    p->flow_credit_every = params_table[48].def.u;
+    p->status_period_ms = params_table[49].def.u;
+    p->sample_rate = params_table[50].def.f;
+    p->ekf_init_sigma_gyro_bias = params_table[51].def.f;
+    p->ekf_init_sigma_acc_bias = params_table[52].def.f;
+    p->ekf_zupt_yaw_lock = params_table[53].def.u;
+    p->ekf_aru = params_table[54].def.u;
+    p->ekf_sigma_aru = params_table[55].def.f;
 }
 
 const param_desc_t *params_find(uint16_t id)
@@ -144,6 +148,8 @@ int params_set(params_t *p, uint16_t id, uint32_t bits)
     case 3u: memcpy(&p->init_time_s, &bits, 4); break;
     case 4u: p->init_gyro_bias = bits; break;
     case 5u: p->init_use_mag = bits; break;
+    case 6u: memcpy(&p->init_max_s, &bits, 4); break;
+    case 7u: p->init_row_offsets = bits; break;
     case 10u: p->detector_type = bits; break;
     case 11u: p->detector_window = bits; break;
     case 12u: memcpy(&p->detector_gamma, &bits, 4); break;
@@ -206,6 +212,8 @@ int params_get(const params_t *p, uint16_t id, uint32_t *bits)
     case 3u: memcpy(bits, &p->init_time_s, 4); return PROTO_OK;
     case 4u: *bits = p->init_gyro_bias; return PROTO_OK;
     case 5u: *bits = p->init_use_mag; return PROTO_OK;
+    case 6u: memcpy(bits, &p->init_max_s, 4); return PROTO_OK;
+    case 7u: *bits = p->init_row_offsets; return PROTO_OK;
     case 10u: *bits = p->detector_type; return PROTO_OK;
     case 11u: *bits = p->detector_window; return PROTO_OK;
     case 12u: memcpy(bits, &p->detector_gamma, 4); return PROTO_OK;

@@ -11,9 +11,11 @@
 
 #define PARAM_GRAVITY 1u   /* f32 [m/s^2] local gravity magnitude */
 #define PARAM_INIT_SAMPLES 2u   /* u32 [sample] unused by the reference pipeline (superseded by init_time_s, id 3) */
-#define PARAM_INIT_TIME_S 3u   /* f32 [s] still-start alignment window: roll/pitch (and gyro bias, heading) from the means over this time (SPEC 4) */
+#define PARAM_INIT_TIME_S 3u   /* f32 [s] minimum still-start alignment time: roll/pitch, gyro bias and heading from the means over the still start (SPEC 4) */
 #define PARAM_INIT_GYRO_BIAS 4u   /* u32 [] 1 = initial gyro bias = mean rate over the alignment window */
 #define PARAM_INIT_USE_MAG 5u   /* u32 [] 1 = initial heading from the magnetometer when present (else yaw 0) */
+#define PARAM_INIT_MAX_S 6u   /* f32 [s] the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s */
+#define PARAM_INIT_ROW_OFFSETS 7u   /* u32 [] 1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4) */
 #define PARAM_DETECTOR_TYPE 10u   /* u32 [] 0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6) */
 #define PARAM_DETECTOR_WINDOW 11u   /* u32 [sample] detector window length W */
 #define PARAM_DETECTOR_GAMMA 12u   /* f32 [] detector threshold gamma */
@@ -63,7 +65,7 @@
 #define PARAM_EKF_ZUPT_YAW_LOCK 72u   /* u32 [] ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias */
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
-#define PARAMS_COUNT 54u
+#define PARAMS_COUNT 56u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -81,6 +83,8 @@ typedef struct {
     float init_time_s;
     uint32_t init_gyro_bias;
     uint32_t init_use_mag;
+    float init_max_s;
+    uint32_t init_row_offsets;
     uint32_t detector_type;
     uint32_t detector_window;
     float detector_gamma;

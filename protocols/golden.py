@@ -1,0 +1,322 @@
+"""Golden vectors (protocols/golden/vectors.json): encoded frames with their decoded values, CAN frames,
+malformed inputs with the expected error codes, calibration blobs and parameter checks.
+
+The file is built deterministically (seeded) by build() and committed; `pyranav protocol vectors --write`
+rewrites it. Python tests and the C cmocka suite (via the generated firmware/tests/proto_vectors.h) check
+every vector in both directions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+
+import numpy as np
+
+from protocols import calib_blob, can as pcan, canmap, params, serial, spec
+
+VECTORS = spec.HERE / "golden" / "vectors.json"
+_ILIM = {"u8": (0, 255), "i8": (-128, 127), "u16": (0, 65535), "i16": (-32768, 32767),
+         "u32": (0, 2**32 - 1), "i32": (-2**31, 2**31 - 1)}
+
+
+def jsonable(fields: dict) -> dict:
+    out = {}
+    for k, v in fields.items():
+        if isinstance(v, np.ndarray):
+            out[k] = v.tolist()
+        elif isinstance(v, (np.floating, np.integer)):
+            out[k] = v.item()
+        else:
+            out[k] = v
+    return out
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+def _random_fields(msg: spec.Message, rng: np.random.Generator, mode: str) -> dict:
+    """mode: 'random', 'max' (type maxima), 'min' (type minima), 'zero'."""
+    f = {}
+    for fld in msg.fields:
+        shape = fld.shape or ()
+        if fld.type == "char":
+            n = int(rng.integers(0, fld.count + 1)) if mode == "random" else (fld.count if mode == "max" else 0)
+            f[fld.name] = "".join(chr(int(c)) for c in rng.integers(0x21, 0x7E, n))
+            continue
+        if fld.type == "f32":
+            if mode == "zero":
+                a = np.zeros(shape)
+            elif mode in ("max", "min"):
+                a = np.full(shape, 3.4028234e38 if mode == "max" else -1.1754944e-38)
+            else:
+                a = rng.normal(0, 10, shape) * 10.0 ** rng.integers(-6, 4, shape)
+            a = np.asarray(a, np.float32)
+            f[fld.name] = a.tolist() if shape else float(a)
+            continue
+        lo, hi = _ILIM[fld.type]
+        if mode == "zero":
+            a = np.zeros(shape, np.int64)
+        elif mode == "max":
+            a = np.full(shape, hi, np.int64)
+        elif mode == "min":
+            a = np.full(shape, lo, np.int64)
+        else:
+            a = rng.integers(lo, hi, shape, endpoint=True, dtype=np.int64)
+        f[fld.name] = a.tolist() if shape else int(a)
+    return f
+
+
+def _serial_vector(name: str, seq: int, t_us: int, fields: dict, desc: str) -> dict:
+    frame = serial.encode(name, seq, t_us, **fields)
+    dec = serial.decode_one(frame[:-1])
+    assert isinstance(dec, serial.Frame), dec
+    return {"desc": desc, "name": name, "type_id": spec.message(name).type_id, "seq": seq, "t_us": t_us,
+            "fields": jsonable(dec.fields), "payload": serial.pack_payload(name, **fields).hex(),
+            "frame": frame.hex()}
+
+
+def _serial(rng) -> list[dict]:
+    out = []
+    for msg in spec.MESSAGES.values():
+        out.append(_serial_vector(msg.name, int(rng.integers(0, 2**32)), int(rng.integers(0, 2**32)),
+                                  _random_fields(msg, rng, "random"), "random values"))
+    for mode in ("zero", "max", "min"):
+        for name in ("imu_sample", "imu_compact", "nav_solution", "calib_chunk", "version"):
+            seq = {"zero": 0, "max": 2**32 - 1, "min": 256}[mode]
+            out.append(_serial_vector(name, seq, seq, _random_fields(spec.message(name), rng, mode),
+                                      f"{mode} values"))
+    # A realistic still sample (flat, +g on z) of the paper array, and its compact form.
+    acc = np.array([[-1177, 0, 1665], [0, -1177, 1665], [1177, 0, 1665], [0, 1177, 1665]])
+    out.append(_serial_vector("imu_sample", 1000, 1_000_000, {"accel": acc, "gyro": np.zeros((4, 3), int),
+                                                                "status": [0, 0, 0x01, 0]}, "still, sensor 2 missing"))
+    out.append(_serial_vector("stream_config", 0, 0, {
+        "n_sensors": 4, "geometry": spec.ENUMS["geometry"]["paper"], "sample_format": 0, "sample_rate": 1000.0,
+        "mag_rate": 100.0, "alpha": 0.6154797, "accel_lsb": [16384 / 9.80665 / 8] * 4,
+        "gyro_lsb": [16.4 * 180 / np.pi] * 4, "mag_lsb": [1 / 0.15] * 4, "calib_id": 7}, "MPU9250 +-8 g, 2000 dps"))
+    return out
+
+
+def _malformed(good: list[dict]) -> list[dict]:
+    E = spec.ERRORS
+    f0 = bytes.fromhex(good[0]["frame"])           # a valid imu_sample frame
+    ok0 = {"ok": good[0]["type_id"], "seq": good[0]["seq"]}
+    ping = serial.encode("ping", 5, 6)
+    okp = {"ok": spec.MESSAGES["ping"].type_id, "seq": 5}
+    from cobs import cobs as _c
+
+    def raw_frame(body: bytes) -> bytes:      # COBS-frame an arbitrary body (no CRC fixing)
+        return _c.encode(body) + b"\0"
+
+    def with_crc(body: bytes) -> bytes:
+        return raw_frame(body + struct.pack("<H", serial.crc16(body)))
+
+    flip = bytearray(f0)
+    flip[10] ^= 0x01 if flip[10] not in (0x00, 0x01) else 0x02   # corrupt a payload byte, keep COBS valid
+    hdr_ping = spec.HEADER.pack(spec.MESSAGES["ping"].type_id, 1, 2)
+    cases = [
+        ("bad CRC (one payload bit flipped)", bytes(flip), [{"error": E["bad_crc"]}]),
+        ("truncated: 5 bytes between delimiters", raw_frame(b"\x01\x02\x03\x04\x05"), [{"error": E["truncated"]}]),
+        ("frame cut after 20 bytes (its COBS block runs past the cut), then a good frame",
+         f0[:20] + b"\0" + ping, [{"error": E["cobs"]}, okp]),
+        ("valid COBS, 10 decoded bytes: shorter than header + CRC", raw_frame(bytes(range(1, 11))),
+         [{"error": E["truncated"]}]),
+        ("unknown type 0xEE with valid CRC", with_crc(spec.HEADER.pack(0xEE, 1, 2) + b"\x11\x22"),
+         [{"error": E["unknown_type"]}]),
+        ("wrong length: ping with 3 payload bytes", with_crc(hdr_ping + b"\x01\x02\x03"),
+         [{"error": E["bad_length"]}]),
+        ("wrong length: imu_sample one byte short", with_crc(
+            spec.HEADER.pack(1, 1, 2) + bytes(range(1, spec.MESSAGES["imu_sample"].payload_len))),
+         [{"error": E["bad_length"]}]),
+        ("oversize: 400 non-zero garbage bytes then a good frame", bytes([0x55]) * 400 + b"\0" + ping,
+         [{"error": E["oversize"]}, okp]),
+        ("oversize by one byte", bytes([0x07]) * (spec.MAX_ENCODED_FRAME + 1) + b"\0",
+         [{"error": E["oversize"]}]),
+        ("COBS error: code byte points past the end", b"\x09\x01\x02\x03\0", [{"error": E["cobs"]}]),
+        ("garbage between delimiters, then two good frames", b"\xff\xfe\x13\x37\x00\x00" + f0 + ping,
+         [{"error": E["cobs"]}, ok0, okp]),
+        ("stream starting mid-frame (no sync yet)", f0[25:] + ping, [{"error": E["cobs"]}, okp]),
+        ("empty frames between delimiters are ignored", b"\0\0\0" + ping + b"\0\0", [okp]),
+        ("two good frames back to back", f0 + ping, [ok0, okp]),
+    ]
+    out = []
+    for desc, stream, expect in cases:
+        got = [({"ok": x.type_id, "seq": x.seq} if isinstance(x, serial.Frame) else {"error": x.code})
+               for x in serial.Decoder().feed(stream)]
+        if got != expect:
+            raise AssertionError(f"malformed vector {desc!r}: decoder gives {got}, vector says {expect}")
+        out.append({"desc": desc, "stream": stream.hex(), "expect": expect})
+    return out
+
+
+def _can_vector(name: str, seq: int, t_us: int, fields: dict, desc: str) -> dict:
+    payload = serial.pack_payload(name, **fields)
+    frames = pcan.encode(name, seq, t_us, **fields)
+    asm = pcan.FrameAssembler()
+    res = [r for fr in frames for r in asm.feed(fr)]
+    assert len(res) == 1 and isinstance(res[0], serial.Frame), res
+    d = res[0]
+    dec_payload = serial.pack_payload(name, **d.fields)
+    return {"desc": desc, "name": name, "type_id": spec.message(name).type_id, "seq": seq, "t_us": t_us,
+            "payload": payload.hex(), "frames": [[f.arbitration_id, bytes(f.data).hex()] for f in frames],
+            "decoded": {"seq": d.seq, "t_us": d.t_us, "payload": dec_payload.hex(), "fields": jsonable(d.fields)}}
+
+
+def _can(rng) -> tuple[list[dict], list[dict]]:
+    out = []
+    acc = rng.integers(-32768, 32767, (4, 3), endpoint=True)
+    gyr = rng.integers(-32768, 32767, (4, 3), endpoint=True)
+    out.append(_can_vector("imu_sample", 0x12345678, 987654, {"accel": acc, "gyro": gyr, "status": [0, 2, 4, 0x18]},
+                           "all four sensors"))
+    acc[1] = 0
+    gyr[1] = 0
+    out.append(_can_vector("imu_sample", 513, 1000, {"accel": acc, "gyro": gyr, "status": [0, 1, 0, 0]},
+                           "sensor 1 missing: its frames are not sent"))
+    out.append(_can_vector("mag_sample", 77, 770000, {"mag": rng.integers(-4000, 4000, (4, 3)),
+                                                      "status": [0, 0, 0x20, 0]}, "mag sample"))
+    nav = {"sample_seq": 4242, "pos": [12.3456, -1234.5678, 0.0012], "vel": [1.25, -0.5, 0.03125],
+           "quat": [0.9238795, 0.0, 0.0, 0.3826834], "cov": [1e-4, 2e-4, 4.0, 1e-5, 1e-5, 3.0, 1e-6, 1e-6, 1e-2],
+           "parity": 2.75, "stance_bitmap": 0x0000FF0F, "stance_count": 10, "stance": 1, "fault_mask": 0x04}
+    out.append(_can_vector("nav_solution", 99, 4_242_000, nav, "nav solution (quantised over CAN)"))
+    sat = dict(nav, pos=[1e6, -1e6, -0.00048828125], vel=[100.0, -100.0, float("nan")], cov=[1e9] * 9,
+               parity=-5.0, sample_seq=2**32 - 1)
+    out.append(_can_vector("nav_solution", 0, 2**32 - 1, sat, "saturation, NaN -> 0, half-LSB rounds away"))
+    for name in sorted({spec.message(t).name for tun in canmap.TUNNELS for t in tun.types}):
+        msg = spec.message(name)
+        out.append(_can_vector(name, int(rng.integers(0, 256)), 0, _random_fields(msg, rng, "random"), "tunnel"))
+    E = spec.ERRORS
+    good = [tuple(x) for x in out[0]["frames"]]
+    nav_frames = [tuple(x) for x in out[3]["frames"]]
+    cases = [
+        ("unknown CAN id", [(0x7FF, "0102")], [-E["can_unknown_id"]]),
+        ("IMU accel frame with dlc 4", [(0x100, "01020304")], [-E["can_bad_dlc"]]),
+        ("tunnel with unknown type", [(0x010, "ee00000000000000")], [-E["unknown_type"]]),
+        ("tunnel reply type on the command id", [(0x010, "2000000000000000")], [-E["unknown_type"]]),
+        ("tunnel set_param with dlc 5", [(0x010, "1601020304")], [-E["can_bad_dlc"]]),
+        ("nav commit without its data frames", [nav_frames[-1]], [-E["can_incomplete"]]),
+        ("nav missing NAV_VEL", [f for f in nav_frames if f[0] != 0x202],
+         [0] * (len(nav_frames) - 2) + [-E["can_incomplete"]]),
+        ("IMU frames of an older sample abandoned by a newer seq8", [good[0], (0x100, "00" * 6 + "ff00")] + good[1:],
+         [0, -E["can_incomplete"], -E["can_incomplete"]] + [0] * (len(good) - 3) + [1]),
+        ("IMU sync alone: every sensor missing", [good[-1]], [1]),
+    ]
+    mal = []
+    for desc, frs, expect in cases:
+        asm = pcan.FrameAssembler()
+        got = []
+        for cid, data in frs:
+            r = asm.feed(pcan.can.Message(arbitration_id=cid, data=bytes.fromhex(data), is_extended_id=False))
+            got.append(0 if not r else (1 if isinstance(r[0], serial.Frame) else -r[0].code))
+        if got != expect:
+            raise AssertionError(f"CAN malformed vector {desc!r}: assembler gives {got}, vector says {expect}")
+        mal.append({"desc": desc, "frames": [[c, d] for c, d in frs], "expect": expect})
+    return out, mal
+
+
+def _calib(rng) -> list[dict]:
+    E = spec.ERRORS
+    base = calib_blob.identity(n_sensors=4, unit_id=0xA5A5_0001, calib_id=42)
+    for i, s in enumerate(base["sensors"]):
+        s["accel_bias"] = np.float32(rng.normal(0, 0.05, 3))
+        s["accel_matrix"] = np.float32(np.eye(3).reshape(-1) + rng.normal(0, 0.01, 9))
+        s["gyro_bias"] = np.float32(rng.normal(0, 0.01, 3))
+        s["lever_arm"] = np.float32(rng.normal(0, 0.01, 3))
+        ang = np.pi / 4 + i * np.pi / 2
+        s["q_sb"] = np.float32([np.cos(ang / 2), 0, 0, np.sin(ang / 2)])
+    good = calib_blob.pack(base)
+    cases = [("valid 4-sensor blob", good, 0)]
+    three = calib_blob.identity(n_sensors=3, calib_id=3)
+    three["sensors"][3]["q_sb"] = [0, 0, 0, 0]            # unused record: not checked
+    cases.append(("valid 3-sensor blob, unused record zero", calib_blob.pack(three), 0))
+
+    def mutate(fn, desc, code):
+        b = calib_blob.unpack(good)
+        fn(b)
+        cases.append((desc, calib_blob.pack(b), code))
+
+    mutate(lambda b: b.__setitem__("magic", 0x12345678), "bad magic", E["calib_bad_magic"])
+    mutate(lambda b: b.__setitem__("schema_version", 99), "bad schema version", E["calib_bad_version"])
+    mutate(lambda b: b.__setitem__("n_sensors", 0), "n_sensors 0", E["calib_bad_size"])
+    mutate(lambda b: b.__setitem__("n_sensors", 5), "n_sensors 5", E["calib_bad_size"])
+    mutate(lambda b: b["sensors"][1]["accel_bias"].__setitem__(0, np.nan), "NaN bias", E["calib_bad_value"])
+    mutate(lambda b: b["sensors"][2]["gyro_bias"].__setitem__(2, 1.5), "gyro bias out of range",
+           E["calib_bad_value"])
+    mutate(lambda b: b["sensors"][3]["q_sb"].__setitem__(0, 0.99), "quaternion not unit", E["calib_bad_value"])
+    mutate(lambda b: b["sensors"][0]["noise"].__setitem__(1, -0.1), "negative noise sigma", E["calib_bad_value"])
+    bad_crc = bytearray(good)
+    bad_crc[100] ^= 0x40
+    cases.append(("bit flip (CRC-32 wrong)", bytes(bad_crc), E["calib_bad_crc"]))
+    cases.append(("one byte short", good[:-1], E["calib_bad_size"]))
+    out = []
+    for desc, blob, code in cases:
+        try:
+            calib_blob.unpack(blob)
+            got = 0
+        except calib_blob.CalibBlobError as exc:
+            got = exc.code
+        if got != code:
+            raise AssertionError(f"calib vector {desc!r}: unpack gives {got}, vector says {code}")
+        out.append({"desc": desc, "blob": blob.hex(), "expect": code})
+    return out
+
+
+def param_cases() -> list[dict]:
+    """set_param cases derived from params.yaml (not stored in vectors.json, so editing params does not touch
+    the golden file): default/min/max accepted, just above max / NaN / unknown id rejected."""
+    out = []
+    for p in params.BY_ID.values():
+        for v, label in ((p.default, "default"), (p.min, "min"), (p.max, "max")):
+            out.append({"id": p.id, "name": p.name, "bits": params.to_bits(p.id, v), "expect": 0, "desc": label})
+        if p.type == "u32":
+            if p.max < 0xFFFFFFFF:
+                out.append({"id": p.id, "name": p.name, "bits": int(p.max) + 1,
+                            "expect": spec.ERRORS["param_out_of_bounds"], "desc": "max + 1"})
+        else:
+            above = np.nextafter(np.float32(p.max), np.float32(np.inf))
+            out.append({"id": p.id, "name": p.name, "bits": params.to_bits(p.id, float(above)),
+                        "expect": spec.ERRORS["param_out_of_bounds"], "desc": "next float above max"})
+            out.append({"id": p.id, "name": p.name, "bits": 0x7FC00000,
+                        "expect": spec.ERRORS["param_out_of_bounds"], "desc": "NaN"})
+    out.append({"id": 0xFFFF, "name": "", "bits": 0, "expect": spec.ERRORS["bad_param_id"], "desc": "unknown id"})
+    for v in out:
+        got = params.check(v["id"], params.from_bits(v["id"], v["bits"])) if v["id"] in params.BY_ID \
+            else spec.ERRORS["bad_param_id"]
+        if got != v["expect"]:
+            raise AssertionError(f"param vector {v}: check gives {got}")
+    return out
+
+
+def build() -> dict:
+    rng = np.random.default_rng(20261212)
+    good = _serial(rng)
+    can_ok, can_bad = _can(rng)
+    crc = [{"data": d.hex(), "crc16": serial.crc16(d), "crc32": __import__("zlib").crc32(d)}
+           for d in (b"123456789", b"", b"\x00" * 7, bytes(range(256)))]
+    cobs = [{"data": d.hex(), "encoded": __import__("cobs.cobs", fromlist=["cobs"]).encode(d).hex()}
+            for d in (b"", b"\x00", b"\x00\x00", b"\x11\x22\x00\x33", b"\x01" * 254, b"\x01" * 255,
+                      bytes(range(1, 256)), b"\x00" + b"\x01" * 253 + b"\x00")]
+    return {"protocol_version": spec.PROTOCOL_VERSION, "serial": good, "serial_malformed": _malformed(good),
+            "can": can_ok, "can_malformed": can_bad, "calib": _calib(rng), "crc": crc,
+            "cobs": cobs}
+
+
+def dumps(vectors: dict) -> str:
+    return json.dumps(vectors, indent=1, allow_nan=True) + "\n"
+
+
+def load() -> dict:
+    with open(VECTORS) as fh:
+        return json.load(fh)
+
+
+def write() -> bool:
+    text = dumps(build())
+    if VECTORS.exists() and VECTORS.read_text() == text:
+        return False
+    VECTORS.parent.mkdir(parents=True, exist_ok=True)
+    tmp = VECTORS.with_suffix(".json.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, VECTORS)
+    return True

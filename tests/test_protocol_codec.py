@@ -1,0 +1,144 @@
+"""Python codec behaviour beyond the vectors: batch encoder == per-frame encoder, streaming splits, bad input."""
+
+import numpy as np
+import pytest
+
+from protocols import calib_blob, can as pcan, params, serial, spec
+
+
+def _imu(n, rng):
+    return (rng.integers(-32768, 32767, (n, 4, 3), endpoint=True), rng.integers(-32768, 32767, (n, 4, 3), endpoint=True),
+            rng.integers(0, 255, (n, 4), endpoint=True))
+
+
+def test_batch_encoder_matches_single_frames():
+    rng = np.random.default_rng(3)
+    a, g, s = _imu(500, rng)
+    a[::7] = 0                                           # many zeros -> exercise COBS codes
+    t = np.arange(500) * 1000 + 2**32 - 100_000
+    batch = serial.encode_batch("imu_sample", 2**32 - 500, t % 2**32, accel=a, gyro=g, status=s)
+    single = b"".join(serial.encode("imu_sample", 2**32 - 500 + i, int(t[i] % 2**32), accel=a[i], gyro=g[i],
+                                    status=s[i]) for i in range(500))
+    assert batch == single
+    c = serial.encode_batch("imu_compact", np.arange(50), np.arange(50), accel=a[:50, :, 2], gyro=g[:50, :, 2],
+                            status=s[:50])
+    assert c == b"".join(serial.encode("imu_compact", i, i, accel=a[i, :, 2], gyro=g[i, :, 2], status=s[i])
+                         for i in range(50))
+    out = serial.Decoder().feed(batch)
+    assert len(out) == 500 and np.array_equal(np.stack([f.fields["accel"] for f in out]), a)
+
+
+def test_batch_encoder_rejects_bad_input():
+    with pytest.raises(serial.EncodeError, match="shape"):
+        serial.encode_batch("imu_sample", 0, np.arange(3), accel=np.zeros((3, 4)))
+    with pytest.raises(serial.EncodeError, match="range"):
+        serial.encode_batch("imu_sample", 0, np.arange(1), accel=np.full((1, 4, 3), 40000))
+    with pytest.raises(serial.EncodeError, match="unknown field"):
+        serial.encode_batch("imu_sample", 0, np.arange(1), acc=np.zeros((1, 4, 3)))
+    with pytest.raises(serial.EncodeError, match="u32"):
+        serial.encode_batch("imu_sample", -1, np.arange(2))
+
+
+def test_encode_rejects_bad_fields():
+    with pytest.raises(serial.EncodeError, match="unknown field"):
+        serial.encode("ping", 0, 0, foo=1)
+    with pytest.raises(serial.EncodeError, match="expected 12 values"):
+        serial.encode("imu_sample", 0, 0, accel=[1, 2, 3])
+    with pytest.raises(serial.EncodeError, match="outside i16"):
+        serial.encode("imu_sample", 0, 0, accel=np.full((4, 3), -40000))
+    with pytest.raises(serial.EncodeError, match="text of 20 bytes"):
+        serial.encode("version", 0, 0, git_hash="x" * 20)
+    with pytest.raises(serial.EncodeError, match="non-integer"):
+        serial.encode("set_mode", 0, 0, mode=1.5)
+    with pytest.raises(KeyError, match="unknown message"):
+        serial.encode("nope", 0, 0)
+
+
+def test_decoder_random_splits_and_garbage_resync():
+    rng = np.random.default_rng(11)
+    a, g, s = _imu(200, rng)
+    good = serial.encode_batch("imu_sample", 0, np.arange(200), accel=a, gyro=g, status=s)
+    frames = good.split(b"\0")[:-1]
+    stream = bytearray()
+    n_garbage = 0
+    for i, fr in enumerate(frames):
+        if i % 10 == 5:
+            stream += bytes(rng.integers(1, 255, 30, dtype=np.uint8)) + b"\0"   # garbage run, then resync
+            n_garbage += 1
+        stream += fr + b"\0"
+    dec = serial.Decoder()
+    out = []
+    i = 0
+    while i < len(stream):
+        k = int(rng.integers(1, 200))
+        out += dec.feed(bytes(stream[i:i + k]))
+        i += k
+    ok = [x for x in out if isinstance(x, serial.Frame)]
+    bad = [x for x in out if isinstance(x, serial.FrameError)]
+    assert [f.seq for f in ok] == list(range(200))
+    assert len(bad) == n_garbage and dec.n_frames == 200
+
+
+def test_single_bit_flips_never_accepted():
+    f = serial.encode("nav_solution", 1, 2, pos=[1, 2, 3], quat=[1, 0, 0, 0])
+    for bit in range(8 * (len(f) - 1)):
+        b = bytearray(f)
+        b[bit // 8] ^= 1 << (bit % 8)
+        assert not any(isinstance(x, serial.Frame) for x in serial.Decoder().feed(bytes(b))), bit
+
+
+def test_can_imu_missing_sensor_and_interleaving():
+    rng = np.random.default_rng(5)
+    a, g, _ = _imu(2, rng)
+    f1 = pcan.imu_sample_to_frames(10, 100, a[0], g[0], [0, 0, 0, 0])
+    f2 = pcan.imu_sample_to_frames(11, 200, a[1], g[1], [0, 0, 0, 0])
+    nav = pcan.encode("nav_solution", 0, 150, sample_seq=10, pos=[1, 2, 3], quat=[1, 0, 0, 0])
+    assert len(f1) == 9 and len(nav) == 9
+    # drop sensor 3's gyro frame of sample 10, interleave a nav solution
+    lost = [m for m in f1 if m.arbitration_id != 0x107]
+    seq = lost[:4] + nav[:5] + lost[4:] + nav[5:] + f2
+    asm = pcan.FrameAssembler()
+    out = [r for m in seq for r in asm.feed(m)]
+    assert [x.name for x in out] == ["imu_sample", "nav_solution", "imu_sample"]
+    s10 = out[0]
+    assert s10.seq == 10 and s10.fields["status"].tolist() == [0, 0, 0, spec.FLAGS["sensor_status"]["missing"]]
+    assert np.array_equal(s10.fields["gyro"][:3], g[0][:3]) and not s10.fields["gyro"][3].any()
+    assert np.array_equal(s10.fields["accel"], a[0])     # accel of sensor 3 still arrived
+    assert out[1].seq == 10 and out[1].fields["pos"].tolist() == [1, 2, 3]
+
+
+def test_can_quantisation_bounds():
+    assert pcan.quantise(0.5 * 2**-10, 2**-10, "i24") == 1          # half LSB rounds away from zero
+    assert pcan.quantise(-0.5 * 2**-10, 2**-10, "i24") == -1
+    assert pcan.quantise(1e9, 2**-10, "i24") == 2**23 - 1
+    assert pcan.quantise(-1e9, 2**-10, "i24") == -2**23
+    assert pcan.quantise(float("nan"), 2**-10, "i24") == 0
+    assert pcan.quantise(-3.0, 2**-6, "u16") == 0
+    with pytest.raises(serial.EncodeError, match="no CAN mapping"):
+        pcan.encode("status", 0, 0)
+
+
+def test_params_table():
+    d = params.defaults()
+    assert d["nav_output_divider"] >= 1 and abs(d["gravity"] - 9.81) < 0.1
+    for p in params.BY_ID.values():
+        assert params.check(p.id, p.default) == 0
+        assert params.from_bits(p.id, params.to_bits(p.id, p.default)) == p.default
+        lo, hi = params.bounds()[p.name]
+        assert lo <= p.default <= hi
+    assert params.check("gravity", float("nan")) == spec.ERRORS["param_out_of_bounds"]
+    assert params.check("no_such_param", 1) == spec.ERRORS["bad_param_id"]
+
+
+def test_calib_blob_roundtrip_and_errors():
+    b = calib_blob.identity(n_sensors=4, unit_id=9, calib_id=77)
+    b["sensors"][2]["lever_arm"] = [0.01, -0.02, 0.03]
+    data = calib_blob.pack(b)
+    assert len(data) == calib_blob.BLOB_LEN
+    u = calib_blob.unpack(data)
+    assert u["calib_id"] == 77 and np.allclose(u["sensors"][2]["lever_arm"], [0.01, -0.02, 0.03])
+    b["sensors"][1]["q_sb"] = [1.01, 0, 0, 0]
+    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_value"):
+        calib_blob.unpack(calib_blob.pack(b))
+    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_size"):
+        calib_blob.unpack(data + b"\0")

@@ -1,0 +1,80 @@
+"""Generated artefacts (C codecs, params table, DBC, C vector include) and golden vectors are not stale;
+the DBC loads in cantools and agrees with the definition; the CLI works."""
+
+import json
+import subprocess
+import sys
+
+import cantools
+
+from pathlib import Path
+
+from protocols import budget, can as pcan, canmap, cli, codegen, spec
+
+PYRANAV = str(Path(sys.executable).parent / "pyranav")   # the installed console script
+
+
+def test_generated_files_are_fresh():
+    problems = cli.stale_report()
+    assert not problems, "\n".join(problems)
+
+
+def test_pyranav_protocol_check_cli():
+    r = subprocess.run([PYRANAV, "protocol", "check"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_dbc_matches_mapping():
+    db = cantools.database.load_file(str(pcan.DBC_PATH))
+    ids = {m.frame_id for m in db.messages}
+    want = {fr.id + i for g in canmap.GROUPS for fr in g.frames for i in range(fr.n_inst)} | \
+           {t.id for t in canmap.TUNNELS}
+    assert ids == want
+    for m in db.messages:
+        assert m.length == 8 and not m.is_extended_frame and m.frame_id < 0x800
+        for s in m.signals:
+            assert s.start % 8 == 0 and s.byte_order == "little_endian"
+
+
+def test_budget_numbers():
+    b = budget.compute()
+    assert b["frame_bytes"]["imu_sample"] == 9 + 52 + 2 + 1 + 1
+    assert b["can_bits_per_frame"]["worst"] == 135
+    rows = {(r["rate_hz"], r["format"], r["mag_100hz"], r["nav_divider"]): r for r in b["serial"]}
+    r = rows[(1000, "full", True, 10)]
+    assert abs(r["replay_in_Bps"] - (1000 * 65 + 100 * 41)) < 1e-9
+    assert rows[(250, "compact", False, 1)]["fits_qemu_input"]
+    can_rows = {(r["rate_hz"], r["mag_100hz"], r["nav_divider"]): r for r in b["can"]}
+    assert can_rows[(250, True, 2)]["fits_can"] and not can_rows[(1000, False, 10)]["fits_can"]
+    # stuffing: an all-zero frame stuffs at least every 5th bit of the data field
+    bits, stuff = budget.can_frame_bits(0x100, bytes(8))
+    assert stuff >= 12 and bits == 111 + stuff
+
+
+def test_cli_decode_and_budget(tmp_path):
+    from protocols import serial
+    log = tmp_path / "log.bin"
+    log.write_bytes(serial.encode("ping", 1, 2) + b"\x05bad\x00" + serial.encode("ack", 3, 4, cmd_type=16, cmd_seq=1))
+    out = tmp_path / "d.json"
+    r = subprocess.run([PYRANAV, "protocol", "decode", str(log), "--json", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "ERROR" in r.stdout and "ack" in r.stdout
+    d = json.loads(out.read_text())
+    assert d["counts"]["frames"] == 2 and d["counts"]["by_error"] == {"cobs": 1}
+    r = subprocess.run([PYRANAV, "protocol", "decode", str(tmp_path / "nope")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "no such file" in r.stderr
+    r = subprocess.run([PYRANAV, "protocol", "budget"], capture_output=True, text=True)
+    assert r.returncode == 0 and "| 1000 | full |" in r.stdout
+
+
+def test_generator_rejects_bad_definitions():
+    import pytest
+    with pytest.raises(spec.SpecError, match="unknown keys"):
+        spec._layout([{"name": "a", "type": "u8", "oops": 1}], "x")
+    with pytest.raises(spec.SpecError, match="needs a name and a type"):
+        spec._layout([{"name": "a", "type": "u64"}], "x")
+    assert codegen._c_float(0.1) == "0.1f"
+    import numpy as np
+    for v in (3.4028234e38, 1.1754944e-38, -2.5, 1e-7):
+        assert np.float32(float(codegen._c_float(v)[:-1])) == np.float32(v)
