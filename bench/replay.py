@@ -437,8 +437,13 @@ def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], 
 def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str, Any] | None = None,
            mode: str = "lockstep", stall_s: float = 10.0, timeout_s: float | None = None,
            corrupt: int = 0, progress: Progress | None = None, stream: Stream | None = None,
-           flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16) -> ReplayResult:
-    """Stream `rec` (a Recording, or a prepared `stream`) into the board behind `sess`; see the module docstring."""
+           flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16,
+           ctrl: Session | None = None) -> ReplayResult:
+    """Stream `rec` (a Recording, or a prepared `stream`) into the board behind `sess`; see the module docstring.
+
+    ctrl: a second session (e.g. serial next to a CAN stream) for what the stream link cannot carry: version,
+    stream_config and status do not fit the CAN tunnel. Default: everything over `sess`."""
+    ctrl = ctrl or sess
     st = stream if stream is not None else prepare_stream(rec)
     params = dict(params or {})
     if sess.link_kind == "serial":
@@ -448,8 +453,10 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
         credit_every = credit_every if credit_every is not None else max(1, flow_window // 4)
     divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
-    version = sess.get_version()
-    status_before = configure(sess, st, geometry, params, flow_window, credit_every)
+    version = ctrl.get_version()
+    status_before = configure(ctrl, st, geometry, params, flow_window, credit_every)
+    if ctrl is not sess:
+        sess.ping()
     cap = sess.capture
     cap.credit_seq = -1
     cap.credit_window = 0
@@ -535,9 +542,12 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         end_wait = time.monotonic() + stall_s
         while cap.credit_seq < n - 1 and time.monotonic() < end_wait:
             sess.poll(0.05)
-    status_after = sess.get_status()
-    sess.command("stream_stop")
-    sess.set_mode("idle")
+    if ctrl is not sess:
+        sess.ping()      # ordered behind every output of the stream link
+        sess.poll(0.05)
+    status_after = ctrl.get_status()
+    ctrl.command("stream_stop")
+    ctrl.set_mode("idle")
     if progress:
         progress(n, n)
     nav = cap.nav_log(n)

@@ -20,6 +20,7 @@ from typing import Any, Callable
 import numpy as np
 
 from bench.boards.base import BoardError
+from bench.replay import ReplayError
 from hil import criteria as C
 from hil.scenario import Scenario, ScenarioError, expand, scenario_from_dict
 
@@ -155,14 +156,21 @@ def device_params(scn: Scenario) -> dict[str, Any]:
 
 
 def run_device(scn: Scenario, rec, board, progress: Callable[[int, int], None] | None = None):
+    """Replay into the board over the scenario's link. Over CAN, version/config/status go over the board's serial
+    link when it has one (they do not fit the CAN tunnel)."""
     from bench.replay import Session, replay
     sess = Session.open(board, scn.link)
+    ctrl = None
     try:
+        if scn.link == "can" and board.serial_spec is not None:
+            ctrl = Session.open(board, "serial")
         return replay(sess, rec, geometry=scn.geometry, params=device_params(scn), mode=scn.replay["mode"],
                       stall_s=scn.stall_s, timeout_s=scn.timeout_s, corrupt=int(scn.inject.get("crc_errors", 0)),
-                      flow_window=scn.replay.get("window"), progress=progress)
+                      flow_window=scn.replay.get("window"), progress=progress, ctrl=ctrl)
     finally:
         sess.close()
+        if ctrl is not None:
+            ctrl.close()
 
 
 # ------------------------------------------------------------------------------------------------ scenario
@@ -210,6 +218,10 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
                     last[0] = now
                     log(f"{scn.name}: {100.0 * i / max(1, n):5.1f} % ({i}/{n} samples)")
             result = run_device(scn, wire, board, prog)
+            break
+        except ReplayError as exc:   # the board refused the set-up: retrying cannot help
+            errors.append(str(exc))
+            res["last_output"] = exc.last_output or board.last_output()
             break
         except BoardError as exc:
             errors.append(str(exc))

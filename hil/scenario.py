@@ -17,7 +17,8 @@ Scenario file (one mapping; unknown keys are errors so typos do not silently dis
     geometry: triad                     # paper | triad (sent to the device and used by the reference)
     closed_loop: false                  # true: the walk ends where it started (E_return from the start point)
     params: {nav_output_divider: 10}    # device parameters set before streaming (same config for the reference)
-    replay: {mode: lockstep, window: 256}   # lockstep | realtime; window = samples in flight
+    replay: {mode: lockstep, window: 64}    # lockstep | realtime; window = device param flow_window
+                                        # (frames in flight; default its maximum)
     inject: {crc_errors: 0}             # corrupt N frames on the wire (link-health criteria then expect them)
     timeout_s: 300                      # whole scenario; a board that stops answering for `stall_s` is hung
     stall_s: 10
@@ -93,7 +94,7 @@ class Scenario:
     geometry: str = "triad"
     closed_loop: bool = False
     params: dict[str, Any] = field(default_factory=dict)
-    replay: dict[str, Any] = field(default_factory=lambda: {"mode": "lockstep", "window": 256})
+    replay: dict[str, Any] = field(default_factory=lambda: {"mode": "lockstep", "window": None})
     inject: dict[str, Any] = field(default_factory=dict)
     timeout_s: float = 300.0
     stall_s: float = 10.0
@@ -166,7 +167,7 @@ def scenario_from_dict(data: Any, path: str = "<scenario>") -> Scenario:
     geometry = data.get("geometry", "triad")
     if geometry not in ("paper", "triad"):
         raise ScenarioError(f"{path}: geometry {geometry!r} is not 'paper' or 'triad'")
-    replay = {"mode": "lockstep", "window": 256, **(data.get("replay") or {})}
+    replay = {"mode": "lockstep", "window": None, **(data.get("replay") or {})}
     _check_keys(f"{path}: replay", replay, REPLAY_KEYS)
     if replay["mode"] not in ("lockstep", "realtime"):
         raise ScenarioError(f"{path}: replay.mode {replay['mode']!r} is not 'lockstep' or 'realtime'")
