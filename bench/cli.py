@@ -1,1 +1,296 @@
-"""`pyranav` subcommands of the bench package (see pyranav/cli.py)."""
+"""`pyranav` subcommands of the bench package (see pyranav/cli.py): synth, import, inspect, export."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _cli_error(msg: str):
+    from pyranav.cli import CliError
+    return CliError(msg)
+
+
+def _parse_value(text: str):
+    """A --set value: JSON if it parses (numbers, true/false, lists, objects), else the plain string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _write_json(path: str, data: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=1)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def _summary(rec, path=None) -> dict:
+    m = rec.meta
+    out = {"path": str(path) if path else None, "source": m["source"], "n_sensors": rec.n_sensors,
+           "n_samples": rec.n_samples, "duration_s": round(rec.duration_s, 6), "rate_hz": m["rate_hz"],
+           "mag_rate_hz": m.get("mag_rate_hz"), "n_mag_samples": int(len(rec.mag_t_us)) if rec.mag is not None else 0,
+           "count_dtype": m["count_dtype"], "geometry": m["geometry"]["mode"], "closed_loop": m["closed_loop"],
+           "path_length_m": m.get("path_length_m"), "has_truth": rec.truth is not None,
+           "faults": m.get("faults", []), "notes": m.get("notes", "")}
+    return out
+
+
+def _print_summary(s: dict) -> None:
+    L = f"{s['path_length_m']:.2f} m" if s["path_length_m"] else "unknown"
+    print(f"{s['path'] or ''}: {s['source']}, {s['n_sensors']} sensor(s) ({s['geometry']}), {s['n_samples']} samples, "
+          f"{s['duration_s']:.1f} s at {s['rate_hz']:.3f} Hz, mag {s['n_mag_samples']} samples, "
+          f"closed loop {s['closed_loop']}, path length {L}, truth {'yes' if s['has_truth'] else 'no'}, "
+          f"{len(s['faults'])} fault(s)")
+
+
+# ----------------------------------------------------------------------------------------------------- synth
+
+def cmd_synth(args) -> int:
+    from bench import recording
+    from bench.synth import SpecError, load_spec, normalise_spec, walk
+
+    try:
+        spec = load_spec(args.spec) if args.spec else normalise_spec({})
+        over = {}
+        for key, val in (("path", args.path), ("mode", args.mode), ("seed", args.seed),
+                         ("duration_s", args.duration), ("laps", args.laps), ("errors", args.errors),
+                         ("rate_hz", args.rate), ("mag_rate_hz", args.mag_rate), ("length_m", args.length)):
+            if val is not None:
+                over[key] = val
+        if args.no_noise:
+            over["noise"] = False
+        if args.no_quantise:
+            over["quantise"] = False
+        if args.no_mag:
+            over["mag_rate_hz"] = 0
+        for item in args.set or []:
+            if "=" not in item:
+                raise SpecError(f"--set expects KEY=VALUE, got {item!r}")
+            k, v = item.split("=", 1)
+            if k.startswith("gait."):
+                over.setdefault("gait", dict(spec["gait"]))[k[5:]] = _parse_value(v)
+            else:
+                over[k] = _parse_value(v)
+        if args.fault:
+            faults = list(spec["faults"])
+            for f in args.fault:
+                val = _parse_value(f)
+                if not isinstance(val, dict):
+                    raise SpecError(f"--fault expects a JSON object, got {f!r}")
+                faults.append(val)
+            over["faults"] = faults
+        spec = normalise_spec({**spec, **over})
+    except SpecError as exc:
+        raise _cli_error(str(exc)) from None
+
+    bar = None
+    t0 = time.perf_counter()
+    if not args.quiet:
+        from tqdm import tqdm
+        bar = tqdm(total=0, unit="sample", unit_scale=True, desc="synth", file=sys.stderr, leave=False)
+
+    def progress(done, total):
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    rec = walk(progress=progress, **spec)
+    gen_s = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    out = recording.save(rec, args.out)
+    s = _summary(rec, out)
+    s["generate_s"] = round(gen_s, 3)
+    s["total_s"] = round(time.perf_counter() - t0, 3)
+    if not args.quiet:
+        _print_summary(s)
+        print(f"generated in {gen_s:.2f} s ({rec.n_samples * rec.n_sensors / gen_s / 1e6:.2f} M sensor-samples/s), "
+              f"written in {s['total_s'] - gen_s:.2f} s")
+    if args.json:
+        _write_json(args.json, s)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- import / info
+
+def _load(path, fmt, **opts):
+    from bench.recording import RecordingError, load
+    try:
+        return load(path, None if fmt in (None, "auto") else fmt, **opts)
+    except RecordingError as exc:
+        raise _cli_error(str(exc)) from None
+
+
+def cmd_import(args) -> int:
+    from bench import recording
+
+    opts = {}
+    if args.closed_loop is not None:
+        opts["closed_loop"] = args.closed_loop
+    if args.path_length is not None:
+        opts["path_length_m"] = args.path_length
+    fmt = args.format
+    if fmt in (None, "auto"):
+        fmt = _detect(args.input)
+    if fmt == "csv":
+        for key in ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT", "rate_hz", "mag_axes"):
+            val = getattr(args, key)
+            if val is not None:
+                opts[key] = val
+    elif any(getattr(args, k) is not None for k in ("accel_counts_per_mps2", "gyro_counts_per_radps",
+                                                    "mag_counts_per_uT", "rate_hz", "mag_axes")):
+        raise _cli_error("--accel-scale/--gyro-scale/--mag-scale/--rate/--mag-axes apply to plain CSV input only")
+    if fmt == "native" and opts:
+        raise _cli_error("--closed-loop/--path-length: a native recording keeps its metadata (edit meta.json)")
+    rec = _load(args.input, fmt, **opts)
+    if args.int16:
+        rec = rec.requantise()
+    out = recording.save(rec, args.out)
+    s = _summary(rec, out)
+    if not args.quiet:
+        _print_summary(s)
+    if args.json:
+        _write_json(args.json, s)
+    return 0
+
+
+def _detect(path):
+    from bench.recording import RecordingError, detect_format
+    try:
+        return detect_format(path)
+    except RecordingError as exc:
+        raise _cli_error(str(exc)) from None
+
+
+def cmd_inspect(args) -> int:
+    rec = _load(args.recording, args.format)
+    s = _summary(rec, args.recording)
+    s["format"] = _detect(args.recording) if args.format in (None, "auto") else args.format
+    s["sensors"] = rec.meta["sensors"]
+    s["calibration_id"] = rec.meta.get("calibration_id")
+    s["timing"] = rec.meta.get("timing")
+    _print_summary(s)
+    print(f"format {s['format']}, counts {s['count_dtype']}, calibration {s['calibration_id']}")
+    for i, sens in enumerate(rec.meta["sensors"]):
+        print(f"  sensor {i} {sens['id']} ({sens.get('model', '?')}): {sens['accel_counts_per_mps2']:.6g} counts/(m/s^2), "
+              f"{sens['gyro_counts_per_radps']:.6g} counts/(rad/s), mag {sens.get('mag_counts_per_uT')} counts/uT "
+              f"({sens.get('mag_axes', 'sensor')} axes)")
+    if s["notes"]:
+        print(f"  notes: {s['notes']}")
+    if args.json:
+        _write_json(args.json, s)
+    return 0
+
+
+def cmd_export(args) -> int:
+    from bench.importers.csv import write_csv
+    rec = _load(args.recording, args.format)
+    out = write_csv(rec, args.csv, si_units=not args.raw)
+    if not args.quiet:
+        print(f"wrote {out} ({rec.n_samples} rows, {'raw counts' if args.raw else 'SI units'})")
+    return 0
+
+
+FORMAT_CHOICES = ("auto", "native", "openshoe", "xio", "csv")
+
+
+def _bool(text: str) -> bool:
+    t = text.lower()
+    if t in ("1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "synth", help="generate a synthetic walk with truth (a recording)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Generate a seeded synthetic foot-mounted walk: the gait/path motion with exact derivatives, "
+                    "every sensor's signals at its lever arm and mounting, the MPU9250/AK8963 error model, "
+                    "injected faults, int16 counts, and the truth (trajectory, stance, fault mask).",
+        epilog="Spec keys (YAML/JSON --spec, or --set KEY=VALUE; see docs/recordings.md): path, length_m, laps, "
+               "duration_s, mode, present, alpha_deg, azimuth0_deg, radius_m, height_m, seed, rate_hz, mag_rate_hz, "
+               "errors, noise, quantise, accel_fs_g, gyro_fs_dps, gravity, field_uT, dip_deg, declination_deg, "
+               "disturbances, faults, gait (gait.cadence_spm, gait.speed_mps, gait.pauses, ...), truth_every, "
+               "unit_id.\n\nExamples:\n"
+               "  pyranav synth --path loop170 --mode array --seed 1 --out walk.rec\n"
+               "  pyranav synth --path figure8 --mode single --errors residual --out f8.rec\n"
+               "  pyranav synth --duration 1800 --out long.rec          (30-min walk: repeated loops)\n"
+               "  pyranav synth --fault '{\"kind\": \"dying\", \"sensor\": 2, \"start_s\": 60}' --out dying.rec\n"
+               "  pyranav synth --set gait.pauses='[[30, 10]]' --set gait.cadence_spm=120 --out w.rec")
+    p.add_argument("--spec", metavar="FILE", help="YAML/JSON spec file (options below override it)")
+    p.add_argument("--path", choices=("loop170", "figure8", "corridor", "stairs", "straight"),
+                   help="path preset (default loop170: the paper's ~170 m closed loop)")
+    p.add_argument("--mode", choices=("array", "single"), help="four-sensor pyramid (default) or one orthogonal IMU")
+    p.add_argument("--seed", type=int, help="random seed (default 0): the same seed gives identical files")
+    p.add_argument("--duration", type=float, metavar="S", help="walk at least S seconds (more laps)")
+    p.add_argument("--laps", type=int, help="laps of the path (default 1)")
+    p.add_argument("--length", type=float, metavar="M", help="scale the path to about M metres")
+    p.add_argument("--errors", choices=("datasheet", "residual", "ideal"),
+                   help="sensor error profile: uncalibrated datasheet tolerances (default), residual after "
+                        "calibration, or ideal (no errors, no noise)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="accel/gyro sample rate (default 1000)")
+    p.add_argument("--mag-rate", type=float, metavar="HZ", help="magnetometer rate (default 100)")
+    p.add_argument("--no-mag", action="store_true", help="no magnetometer stream")
+    p.add_argument("--no-noise", action="store_true", help="switch off white noise, bias instability, random walk")
+    p.add_argument("--no-quantise", action="store_true", help="int32 counts at 1e-6 SI (no int16 quantisation)")
+    p.add_argument("--fault", action="append", metavar="JSON",
+                   help="add a fault, e.g. '{\"kind\": \"stuck\", \"sensor\": 1, \"start_s\": 40, \"channel\": \"gyro\"}' "
+                        "(kinds: stuck, bias_jump, dropout, saturation, dying)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any spec key (JSON values), gait.X for gait")
+    p.add_argument("--out", required=True, metavar="DIR.rec", help="output recording directory (written atomically)")
+    p.add_argument("--json", metavar="FILE", help="write a JSON summary (incl. generation time)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser(
+        "import", help="convert OpenShoe / x-io / plain CSV (or a recording) into a recording",
+        description="Read any supported input (format detected, or --format) and write a NAME.rec recording "
+                    "(docs/recordings.md). Float sources become int32 counts at 1e-6 SI per count (lossless); "
+                    "--int16 requantises to MPU9250 scales (+-16 g, +-2000 deg/s) e.g. for replay to a board.")
+    p.add_argument("input", help="OpenShoe data_inert.txt, x-io CSV file or log directory, plain CSV, or NAME.rec")
+    p.add_argument("--format", choices=FORMAT_CHOICES, default="auto")
+    p.add_argument("--out", required=True, metavar="DIR.rec")
+    p.add_argument("--closed-loop", type=_bool, metavar="BOOL",
+                   help="the walk ends where it started (OpenShoe default true, others false)")
+    p.add_argument("--path-length", type=float, metavar="M", help="true path length if known")
+    p.add_argument("--accel-scale", dest="accel_counts_per_mps2", metavar="C",
+                   help="plain CSV raw counts: counts per m/s^2 (one number, or one per sensor separated by spaces)")
+    p.add_argument("--gyro-scale", dest="gyro_counts_per_radps", metavar="C", help="plain CSV: counts per rad/s")
+    p.add_argument("--mag-scale", dest="mag_counts_per_uT", metavar="C", help="plain CSV: counts per uT")
+    p.add_argument("--mag-axes", choices=("sensor", "ak8963"), help="plain CSV: magnetometer axis convention")
+    p.add_argument("--rate", dest="rate_hz", type=float, metavar="HZ", help="plain CSV: nominal sample rate")
+    p.add_argument("--int16", action="store_true", help="requantise to int16 MPU9250 scales")
+    p.add_argument("--json", metavar="FILE", help="write a JSON summary")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("inspect", help="summarise a recording (any supported format)",
+                       description="Print what a recording holds: sensors, scales, rates, duration, truth, faults.")
+    p.add_argument("recording")
+    p.add_argument("--format", choices=FORMAT_CHOICES, default="auto")
+    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("export", help="write a recording as plain CSV",
+                       description="Plain CSV (docs/recordings.md): SI columns (default) or raw counts with the "
+                                   "scales as '# key: value' lines (--raw). Readable back with `pyranav import`.")
+    p.add_argument("recording")
+    p.add_argument("--format", choices=FORMAT_CHOICES, default="auto")
+    p.add_argument("--csv", required=True, metavar="FILE")
+    p.add_argument("--raw", action="store_true", help="raw counts instead of SI units")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=cmd_export)
