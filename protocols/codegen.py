@@ -632,13 +632,13 @@ def gen_vectors_h() -> str:
          "typedef struct { const char *desc; uint8_t type; uint32_t seq, t_us; const uint8_t *payload; "
          "uint16_t payload_len; const uint8_t *frame; uint16_t frame_len; proto_msg_t msg; } pv_serial_t;",
          "typedef struct { int rc; uint8_t type; uint32_t seq; } pv_outcome_t;   /* rc: 1 frame, -code error */",
-         "typedef struct { const char *desc; const uint8_t *stream; uint16_t len; uint8_t n; "
-         "pv_outcome_t expect[4]; } pv_malformed_t;",
+         "typedef struct { const char *desc; const uint8_t *stream; uint32_t len; uint16_t n; "
+         "const pv_outcome_t *expect; } pv_malformed_t;",
          "typedef struct { uint16_t id; uint8_t dlc; uint8_t data[8]; } pv_can_frame_t;",
          "typedef struct { const char *desc; uint8_t type; uint32_t seq, t_us; const uint8_t *payload; "
          "uint16_t payload_len; uint8_t n_frames; pv_can_frame_t frames[16]; uint32_t dec_seq, dec_t_us; "
          "const uint8_t *dec_payload; } pv_can_t;",
-         "typedef struct { const char *desc; uint8_t n; pv_can_frame_t frames[16]; int expect[16]; } pv_can_bad_t;",
+         "typedef struct { const char *desc; uint16_t n; const pv_can_frame_t *frames; const int *expect; } pv_can_bad_t;",
          "typedef struct { const char *desc; const uint8_t *blob; uint16_t len; int expect; } pv_calib_t;",
          "typedef struct { uint16_t id; uint32_t bits; int expect; } pv_param_t;",
          "typedef struct { const uint8_t *data; uint16_t len; uint16_t crc16; uint32_t crc32; } pv_crc_t;",
@@ -662,7 +662,8 @@ def gen_vectors_h() -> str:
         o.append(_bytes(f"pv_m{i}_stream", st))
         exp = ", ".join(f"{{1, 0x{e['ok']:02X}u, {e['seq']}u}}" if "ok" in e else f"{{-{e['error']}, 0u, 0u}}"
                         for e in s["expect"])
-        rows.append(f"    {{{cstr(s['desc'])}, pv_m{i}_stream, {len(st)}u, {len(s['expect'])}u, {{{exp}}}}},")
+        o.append(f"static const pv_outcome_t pv_m{i}_expect[] = {{{exp}}};")
+        rows.append(f"    {{{cstr(s['desc'])}, pv_m{i}_stream, {len(st)}u, {len(s['expect'])}u, pv_m{i}_expect}},")
     o += ["", f"#define PV_N_MALFORMED {len(rows)}u", "static const pv_malformed_t pv_malformed[PV_N_MALFORMED] = {"]
     o += rows + ["};", ""]
 
@@ -681,10 +682,12 @@ def gen_vectors_h() -> str:
                     f"{c['decoded']['t_us']}u, pv_c{i}_dec}},")
     o += ["", f"#define PV_N_CAN {len(rows)}u", "static const pv_can_t pv_can[PV_N_CAN] = {"] + rows + ["};", ""]
     rows = []
-    for c in v["can_malformed"]:
+    for i, c in enumerate(v["can_malformed"]):
         frs = ", ".join(can_fr(cid, hx) for cid, hx in c["frames"])
         exp = ", ".join(str(e) for e in c["expect"])
-        rows.append(f"    {{{cstr(c['desc'])}, {len(c['frames'])}u, {{{frs}}}, {{{exp}}}}},")
+        o.append(f"static const pv_can_frame_t pv_cb{i}_frames[] = {{{frs}}};")
+        o.append(f"static const int pv_cb{i}_expect[] = {{{exp}}};")
+        rows.append(f"    {{{cstr(c['desc'])}, {len(c['frames'])}u, pv_cb{i}_frames, pv_cb{i}_expect}},")
     o += [f"#define PV_N_CAN_BAD {len(rows)}u", "static const pv_can_bad_t pv_can_bad[PV_N_CAN_BAD] = {"]
     o += rows + ["};", ""]
     rows = []

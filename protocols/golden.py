@@ -141,10 +141,31 @@ def _malformed(good: list[dict]) -> list[dict]:
         ("empty frames between delimiters are ignored", b"\0\0\0" + ping + b"\0\0", [okp]),
         ("two good frames back to back", f0 + ping, [ok0, okp]),
     ]
+    # Randomised streams (seeded): good frames mixed with garbage runs, bit flips, truncations, dropped
+    # delimiters and long runs. The expected outcomes are the Python decoder's; C must produce the same list.
+    rng = np.random.default_rng(99)
+    goods = [bytes.fromhex(g["frame"]) for g in good]
+    for k in range(3):
+        st = bytearray()
+        for _ in range(60):
+            fr = bytearray(goods[int(rng.integers(len(goods)))])
+            r = rng.random()
+            if r < 0.15:
+                fr[int(rng.integers(len(fr) - 1))] ^= 1 << int(rng.integers(8))        # bit flip
+            elif r < 0.25:
+                fr = fr[:int(rng.integers(1, len(fr)))] + b"\0"                       # truncated
+            elif r < 0.32:
+                fr = fr[:-1]                                                          # delimiter lost
+            elif r < 0.42:
+                fr = bytearray(rng.integers(0, 256, int(rng.integers(1, 400)), dtype=np.uint8)) + fr   # garbage
+            st += fr
+        cases.append((f"random mix {k}: frames, flips, cuts, lost delimiters, garbage", bytes(st), None))
     out = []
     for desc, stream, expect in cases:
         got = [({"ok": x.type_id, "seq": x.seq} if isinstance(x, serial.Frame) else {"error": x.code})
                for x in serial.Decoder().feed(stream)]
+        if expect is None:
+            expect = got
         if got != expect:
             raise AssertionError(f"malformed vector {desc!r}: decoder gives {got}, vector says {expect}")
         out.append({"desc": desc, "stream": stream.hex(), "expect": expect})
@@ -202,6 +223,24 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
          [0, -E["can_incomplete"], -E["can_incomplete"]] + [0] * (len(good) - 3) + [1]),
         ("IMU sync alone: every sensor missing", [good[-1]], [1]),
     ]
+    # Randomised CAN traffic (seeded): frames of several messages, some dropped, some duplicated, some
+    # corrupted dlc, random ids; expected outcomes are the Python assembler's, C must match.
+    rng = np.random.default_rng(5150)
+    pool = [tuple(x) for c in out for x in c["frames"]]
+    frs = []
+    for c in out[:5] * 6:
+        for cid, hx in c["frames"]:
+            r = rng.random()
+            if r < 0.1:
+                continue                                                      # dropped
+            if r < 0.15:
+                frs.append((cid, hx[:2 * int(rng.integers(0, 8))]))         # short dlc
+            elif r < 0.2:
+                frs.append((int(rng.integers(0, 0x800)), hx))              # random id
+            elif r < 0.25:
+                frs.append(pool[int(rng.integers(len(pool)))])              # stray frame of another message
+            frs.append((cid, hx))
+    cases.append(("random CAN traffic: drops, short dlc, random ids, strays", frs, None))
     mal = []
     for desc, frs, expect in cases:
         asm = pcan.FrameAssembler()
@@ -209,6 +248,8 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
         for cid, data in frs:
             r = asm.feed(pcan.can.Message(arbitration_id=cid, data=bytes.fromhex(data), is_extended_id=False))
             got.append(0 if not r else (1 if isinstance(r[0], serial.Frame) else -r[0].code))
+        if expect is None:
+            expect = got
         if got != expect:
             raise AssertionError(f"CAN malformed vector {desc!r}: assembler gives {got}, vector says {expect}")
         mal.append({"desc": desc, "frames": [[c, d] for c, d in frs], "expect": expect})
