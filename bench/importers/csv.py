@@ -9,7 +9,8 @@
   ``gx{s} gy{s} gz{s}``, optional ``mx{s} my{s} mz{s}`` and ``status{s}``. A name without unit suffix is raw counts
   (the scale must be given); with a suffix it is a physical value: accel ``_mps2`` or ``_g``, gyro ``_radps`` or
   ``_dps``, mag ``_uT`` or ``_G``. All sensors and axes of one quantity use the same unit.
-- Magnetometer cells may be empty (or nan) on rows without a magnetometer reading.
+- Magnetometer cells may be empty (or nan) on rows without a magnetometer reading; empty accel/gyro cells mark the
+  sensor's sample MISSING.
 Physical values are stored as int32 counts at the bench.recording IMPORT_* scales; raw counts keep their scale.
 """
 
@@ -22,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
-                             Recording, RecordingError, make_meta, sensor_meta, single_geometry)
+                             STATUS_MISSING, Recording, RecordingError, make_meta, sensor_meta, single_geometry)
 
 _NAME = re.compile(r"^([agm])([xyz])(\d*)(?:_(mps2|g|radps|dps|uT|G))?$")
 _UNIT = {"a": {"mps2": 1.0, "g": G0}, "g": {"radps": 1.0, "dps": math.pi / 180.0}, "m": {"uT": 1.0, "G": 100.0}}
@@ -110,10 +111,10 @@ def read_csv(path, **options) -> Recording:
         for j, p in enumerate(parts):
             p = p.strip()
             if p == "" or p.lower() == "nan":
-                if header[j].startswith("m"):
-                    vals.append(np.nan)
+                if header[j][0] in "agm" and not header[j].startswith("status"):
+                    vals.append(np.nan)  # no reading: mag row absent / accel-gyro sample MISSING
                     continue
-                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", "empty value (only magnetometer cells may be empty)")
+                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", "empty value (only sensor value cells may be empty)")
             try:
                 vals.append(float(p))
             except ValueError:
@@ -162,6 +163,9 @@ def read_csv(path, **options) -> Recording:
         return out
 
     acc, gyr = counts("a"), counts("g")
+    missing = np.any(np.isnan(acc) | np.isnan(gyr), axis=2)
+    acc[missing] = 0.0
+    gyr[missing] = 0.0
     if raw and all(units[q] is None for q in units) and np.abs(np.r_[acc.ravel(), gyr.ravel()]).max(initial=0) <= 32767:
         dtype = np.int16  # genuine int16 raw data stays int16
     accel = np.rint(acc).astype(dtype)
@@ -170,6 +174,7 @@ def read_csv(path, **options) -> Recording:
     for s, j in status_cols.items():
         if s < S:
             status[:, s] = d[:, j].astype(np.uint8)
+    status[missing] |= STATUS_MISSING
     mag = mag_status = None
     mag_t = np.zeros(0, np.int64)
     if has_mag:
