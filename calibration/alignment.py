@@ -73,6 +73,7 @@ def align(dirs: np.ndarray, nominal: np.ndarray, sigma_dir: np.ndarray | None = 
         s2 = np.mean(resid[i] ** 2) / max(1.0 - 3.0 / max(n, 4), 0.25) / 2.0  # per-component variance
         if sigma_dir is not None:
             s2 = max(s2, float(sigma_dir[i]) ** 2)
+        s2 = max(s2, 1e-24)
         F = sum(np.eye(3) - np.outer(vk, vk) for vk in v) / s2
         # the common rotation is fixed by the gauge, which adds the mean sensor's uncertainty: scale (1 - 1/S)
         sig[i] = np.sqrt(np.diag(np.linalg.inv(F)) * (1.0 - 1.0 / S if S > 1 else 1.0))

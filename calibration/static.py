@@ -48,7 +48,7 @@ class StaticParams:
     window_s: float = 0.5        # moving-variance window
     k: float = 6.0               # still when windowed variance < k * initial variance (per axis)
     hold_s: float = 3.0          # a pose needs at least this much still time
-    bump_s: float = 0.3          # gaps shorter than this inside one pose are bumps, not turns
+    bump_s: float = 0.3          # disturbances shorter than this inside one pose are bumps, not turns
     trim_s: float = 0.1          # drop this much at each end of a still run (settling)
     same_pose_deg: float = 2.0   # runs across a bump with gravity closer than this are one pose
     creep_deg: float = 0.1       # first-half vs second-half gravity direction change that counts as motion
@@ -149,7 +149,7 @@ def detect_static(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None
     for a, b in runs:
         if merged:
             pa, pb = merged[-1][-1]
-            if a - pb <= bump_n and (b - a) > 2 and (pb - merged[-1][0][0]) > 2 and _angle_deg(
+            if a - pb <= bump_n + w and (b - a) > 2 and (pb - merged[-1][0][0]) > 2 and _angle_deg(
                     _direction(acc[merged[-1][0][0]:pb]), _direction(acc[a:b])) < p.same_pose_deg:
                 merged[-1].append((a, b))
                 continue
@@ -168,7 +168,8 @@ def detect_static(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None
         if n_still < 3:
             continue
         iv = StaticInterval(start, stop, float(t[start]), float(t[stop - 1]), mask)
-        still_s = n_still * dt
+        # the hold time counts the pose's span: a bridged bump does not reset it (its samples are left out)
+        still_s = min(iv.duration + dt, n_still * dt + (len(group) - 1) * (bump_n + w) * dt)
         if still_s < p.hold_s:
             iv.accepted = False
             iv.reason = f"still for {still_s:.2f} s of the {p.hold_s:g} s hold time (motion during the pose)"
