@@ -294,3 +294,40 @@ def register(sub) -> None:
     p.add_argument("--raw", action="store_true", help="raw counts instead of SI units")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=cmd_export)
+
+
+# ------------------------------------------------------------------------------------------------- benchmark
+
+def cmd_bench_synth(args) -> int:
+    """Generation (and write) speed of a long four-sensor walk."""
+    from bench import recording
+    from bench.synth import walk
+
+    results = []
+    for mode in ("array", "single"):
+        t0 = time.perf_counter()
+        rec = walk(path="loop170", mode=mode, seed=1, duration_s=args.duration)
+        gen = time.perf_counter() - t0
+        with tempfile.TemporaryDirectory() as tmp:
+            t1 = time.perf_counter()
+            out = recording.save(rec, Path(tmp) / "bench.rec")
+            wr = time.perf_counter() - t1
+            size = sum(f.stat().st_size for f in out.iterdir())
+        row = {"mode": mode, "n_sensors": rec.n_sensors, "duration_s": round(rec.duration_s, 3),
+               "n_samples": rec.n_samples, "generate_s": round(gen, 3), "write_s": round(wr, 3),
+               "samples_per_s": round(rec.n_samples / gen), "bytes": size}
+        results.append(row)
+        print(f"{mode:6s} {rec.n_sensors} sensor(s), {rec.duration_s / 60:.1f} min at 1 kHz: generate {gen:.2f} s "
+              f"({row['samples_per_s'] / 1e3:.0f} k samples/s), write {wr:.2f} s, {size / 1e6:.0f} MB")
+    if args.json:
+        _write_json(args.json, {"benchmark": "synth", "results": results})
+    return 0
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser("synth", help="speed of the synthetic walk generator",
+                       description="Generate and write a long 1 kHz walk (four-sensor array and single IMU) and "
+                                   "report the time taken.")
+    p.add_argument("--duration", type=float, default=1800.0, metavar="S", help="walk duration (default 1800 s)")
+    p.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    p.set_defaults(func=cmd_bench_synth)
