@@ -66,7 +66,7 @@ def metrics_of(rec, res, closed_loop: bool | None = None):
     if rec.truth is not None:
         p0 = rec.truth.p[0]
         true_end = rec.truth.p[-1] - p0
-        L, src = path_length(rec.truth.p), "truth"
+        L, src = path_length(rec.truth.p, (rec.truth.t_us - rec.truth.t_us[0]) * 1e-6), "truth"
     elif closed:
         true_end, L, src = np.zeros(3), L_given, "given"
     else:
@@ -77,7 +77,7 @@ def metrics_of(rec, res, closed_loop: bool | None = None):
     if rec.truth is not None:
         p = _to_truth_frame(rec, res)
         p = p - rec.truth.p[0]
-    return walk_metrics(p, true_end, L, src if L is not None else "solution")
+    return walk_metrics(p, true_end, L, src if L is not None else "solution", res.t)
 
 
 def _to_truth_frame(rec, res):

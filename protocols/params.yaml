@@ -46,7 +46,7 @@ params:
   - {id: 37, name: mag_max_age_s, type: f32, default: 0.05, min: 0.0, max: 10.0, unit: s, doc: "a held magnetometer sample older than this is invalid"}
   # ---- array fusion / FDI ----
   - {id: 40, name: fusion_mode, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "0 LS, 1 WLS (weights from calibration noise sigmas)"}
-  - {id: 41, name: lever_arm_comp, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = compensate accelerometer lever arms"}
+  - {id: 41, name: lever_arm_comp, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = compensate accelerometer lever arms"}
   - {id: 42, name: fdi_enable, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = parity-space fault detection and isolation"}
   - {id: 43, name: fdi_threshold, type: f32, default: 4.75, min: 0.0, max: 100.0, unit: "", doc: "normal quantile zq of the chi-square threshold (Wilson-Hilferty; 4.75 ~ 1e-6 false alarms per test)"}
   - {id: 44, name: fdi_persist, type: u32, default: 50, min: 1, max: 1000, unit: sample, doc: consecutive samples over threshold before exclusion}

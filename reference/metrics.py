@@ -10,11 +10,24 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
-def path_length(p: np.ndarray) -> float:
-    """Horizontal path length sum |p_k,xy - p_k-1,xy| (m) of a (K, >=2) trajectory."""
+PATH_STEP_S = 0.1  # path length from positions every 0.1 s: per-sample jitter (ZUPT corrections) must not add up
+
+
+def path_length(p: np.ndarray, t: np.ndarray | None = None, step_s: float = PATH_STEP_S) -> float:
+    """Horizontal path length sum |p_k,xy - p_k-1,xy| (m) of a (K, >=2) trajectory; with times t, over the
+    positions at the first sample of every step_s interval (plus the last sample)."""
     p = np.asarray(p, float)
     if p.ndim != 2 or p.shape[1] < 2 or len(p) < 1:
         raise ValueError(f"trajectory must be (K, 2 or 3), got {p.shape}")
+    if t is not None:
+        t = np.asarray(t, float)
+        if t.shape != (len(p),):
+            raise ValueError(f"t must have one time per position, got {t.shape} for {p.shape}")
+        b = np.floor((t - t[0]) / step_s)
+        idx = np.flatnonzero(np.r_[True, np.diff(b) > 0])
+        if idx[-1] != len(p) - 1:
+            idx = np.r_[idx, len(p) - 1]
+        p = p[idx]
     return float(np.sum(np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))))
 
 
@@ -33,15 +46,16 @@ class WalkMetrics:
 
 
 def walk_metrics(p: np.ndarray, true_end: np.ndarray, true_path_length: float | None = None,
-                 L_source: str = "truth") -> WalkMetrics:
-    """Metrics of one test. true_end (3,) or (2,); without true_path_length, L = the solution's path length."""
+                 L_source: str = "truth", t: np.ndarray | None = None) -> WalkMetrics:
+    """Metrics of one test. true_end (3,) or (2,); without true_path_length, L = the solution's path length.
+    t: the solution's sample times (path length over 0.1 s steps, see path_length)."""
     p = np.asarray(p, float)
     end = p[-1]
     te = np.asarray(true_end, float)
     dxy = end[:2] - te[:2]
     ret = float(np.hypot(*dxy))
     e3 = float(np.linalg.norm(end[:len(te)] - te)) if len(te) == 3 and p.shape[1] == 3 else ret
-    L_meas = path_length(p)
+    L_meas = path_length(p, t)
     if true_path_length is None:
         L, src = L_meas, "solution"
     else:

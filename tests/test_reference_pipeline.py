@@ -1,0 +1,70 @@
+"""Whole pipeline: synthetic walks with truth (array vs single), FDI on a dying sensor, the OpenShoe walks."""
+
+import numpy as np
+import pytest
+
+from bench.nav_cli import metrics_of, run_recording
+from bench.synth import walk
+from reference.config import defaults
+
+
+@pytest.fixture(scope="module")
+def short_walks():
+    kw = dict(path="figure8", length_m=40.0, seed=3)
+    return walk(mode="single", **kw), walk(mode="array", **kw)
+
+
+def test_pipeline_synthetic_array_beats_single(short_walks):
+    single, array = short_walks
+    ms = metrics_of(single, run_recording(single, None, "triad", use_mag=False))
+    mt = metrics_of(array, run_recording(array, None, "triad", use_mag=False))
+    mp = metrics_of(array, run_recording(array, None, "paper", use_mag=False))
+    assert ms.L_source == "truth" and abs(ms.L_m - 40) < 4
+    for m in (ms, mt, mp):
+        assert m.E_return_pct < 5.0 and m.e_dist_pct < 10.0
+    assert mt.return_error_m < ms.return_error_m
+
+
+def test_pipeline_stance_matches_truth(short_walks):
+    _, array = short_walks
+    res = run_recording(array, None, "triad", use_mag=False)
+    tt = (array.truth.t_us - array.t_us[0]) * 1e-6
+    truth_st = np.interp(res.t, tt, array.truth.stance.astype(float)) > 0.5
+    k = res.n_align
+    agree = np.mean(res.stance[k:] == truth_st[k:])
+    assert agree > 0.85
+    assert res.n_align > 0.5 * array.meta["rate_hz"]
+
+
+def test_pipeline_excludes_dying_sensor():
+    rec = walk(path="straight", length_m=20.0, seed=5, mode="array",
+               faults=[{"kind": "bias_jump", "sensor": 1, "start_s": 8.0, "value": 0.5, "channel": "gyro"}])
+    res = run_recording(rec, None, "triad", use_mag=False)
+    t = res.t
+    after = t > 9.0
+    assert np.all(res.fault[after] & (1 << 1))          # gyro of sensor 1 excluded
+    assert not np.any(res.fault[after] & 0b1101)        # no other gyro
+    before = (t > t[res.n_align]) & (t < 7.9)
+    assert np.mean((res.fault[before] & 0xFFF) != 0) < 0.02   # rare transient isolations at most ...
+    assert (res.fault[before][-1] & 0xFFF) == 0                # ... and nothing excluded before the fault
+    m = metrics_of(rec, res)
+    assert m.E_return_pct < 5.0
+
+
+@pytest.mark.datasets
+def test_openshoe_walks_meet_targets():
+    from bench.datasets import DatasetsMissing, openshoe_walks
+    from bench.recording import load
+    try:
+        walks = openshoe_walks()
+    except DatasetsMissing as exc:
+        pytest.skip(f"shared datasets absent: {exc}")
+    assert len(walks) == 4
+    E = []
+    for w in walks:
+        rec = load(w)
+        res = run_recording(rec, defaults())
+        m = metrics_of(rec, res, True)
+        assert m.L_source == "solution" and 75 < m.L_m < 110
+        E.append(m.E_return_pct)
+    assert np.mean(E) <= 0.22 and max(E) <= 0.35, E
