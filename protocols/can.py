@@ -127,6 +127,66 @@ def imu_sample_to_frames(seq: int, t_us: int, accel, gyro, status=None) -> list[
                   status=np.zeros(spec.MAX_SENSORS, int) if status is None else status)
 
 
+def _quantise_rows(v: np.ndarray, scale: float, ctype: str) -> np.ndarray:
+    """Vectorised quantise() (same float32 operations)."""
+    lo, hi = _limits(ctype)
+    q = v.astype(np.float32) / _F32(scale)
+    nan = np.isnan(q)
+    q = np.where(nan, _F32(0), q)
+    r = np.where(q >= 0, np.trunc(q + _F32(0.5)), -np.trunc(-q + _F32(0.5))).astype(np.int64)
+    r = np.where(q >= _F32(hi), hi, np.where(q <= _F32(lo), lo, r))
+    return np.clip(r, lo, hi)
+
+
+def encode_batch(name: str, seq, t_us, **arrays) -> list[list[can.Message]]:
+    """Frames of N messages of one grouped type (imu_sample, mag_sample, nav_solution), vectorised over N.
+
+    Same arguments as serial.encode_batch; returns one list of python-can Messages per message, identical to
+    [encode(name, seq[i], t_us[i], **row i) for i in range(N)]."""
+    msg, seqs, tus, rows = serial._batch_rows(name, seq, t_us, arrays)
+    group = canmap.GROUP_BY_MESSAGE.get(msg.name)
+    if group is None:
+        raise EncodeError(f"{msg.name}: encode_batch handles grouped CAN messages "
+                          f"({sorted(canmap.GROUP_BY_MESSAGE)}); use encode() for tunnelled ones")
+    n = rows.shape[0]
+    pl = rows[:, spec.HEADER_LEN:]
+    if group.key == "seq":
+        key = seqs
+    else:
+        off = msg.field(group.key).offset
+        key = pl[:, off:off + 4].copy().view("<u4").reshape(-1).astype(np.int64)
+    per_frame = []                        # (id, data (n, 8), send mask (n,))
+    for fr in group.frames:
+        for inst in range(fr.n_inst):
+            data = np.zeros((n, 8), np.uint8)
+            for s in fr.sigs:
+                nb = spec.CAN_TYPES[s.can_type][0] // 8
+                if s.src in ("seq", "seq8", "t_us"):
+                    v = {"seq": seqs, "t_us": tus, "seq8": key & 0xFF}[s.src].astype("<u4")
+                    data[:, s.can_off:s.can_off + nb] = v.view(np.uint8).reshape(n, 4)[:, :nb]
+                elif s.scale:
+                    o = s.fld_off + s.stride * inst
+                    f = pl[:, o:o + 4].copy().view("<f4").reshape(-1)
+                    r = _quantise_rows(f, s.scale, s.can_type).astype("<i8")
+                    data[:, s.can_off:s.can_off + nb] = r.view(np.uint8).reshape(n, 8)[:, :nb]
+                else:
+                    o = s.fld_off + s.stride * inst
+                    data[:, s.can_off:s.can_off + nb] = pl[:, o:o + nb]
+            send = np.ones(n, bool)
+            if fr.optional:
+                send = (pl[:, fr.missing_off + fr.missing_stride * inst] & fr.missing_value) == 0
+            per_frame.append((fr.id + inst, data, send))
+    out: list[list[can.Message]] = [[] for _ in range(n)]
+    blobs = [(cid, data.tobytes(), send) for cid, data, send in per_frame]
+    for i in range(n):
+        lst = out[i]
+        for cid, blob, send in blobs:
+            if send[i]:
+                lst.append(can.Message(arbitration_id=cid, data=blob[8 * i:8 * i + 8], is_extended_id=False,
+                                       check=False))
+    return out
+
+
 _FRAME_BY_ID: dict[int, tuple[canmap.Group, canmap.CanFrame, int]] = {
     fr.id + i: (g, fr, i) for g in canmap.GROUPS for fr in g.frames for i in range(fr.n_inst)}
 _TUNNEL_BY_ID = {t.id: t for t in canmap.TUNNELS}

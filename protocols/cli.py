@@ -250,3 +250,79 @@ def register(sub) -> None:
 
     li = ps.add_parser("list", help="list messages with ids and sizes")
     li.set_defaults(func=cmd_list)
+
+
+def cmd_bench(args) -> int:
+    """Throughput of the Python codecs (and the C codec if its bench binary is built)."""
+    import subprocess
+
+    import numpy as np
+
+    from protocols import can as pcan, codegen, serial
+    rng = np.random.default_rng(1)
+    n = args.samples
+    acc = rng.integers(-4000, 4000, (n, 4, 3))
+    gyr = rng.integers(-2000, 2000, (n, 4, 3))
+    st = np.zeros((n, 4), int)
+    t_us = np.arange(n) * 1000
+    res: dict = {"samples": n}
+
+    def timed(fn, reps=3):
+        best = float("inf")
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            out = fn()
+            best = min(best, time.perf_counter() - t0)
+        return best, out
+
+    print(f"bench protocol: {n} four-sensor samples", file=sys.stderr)
+    dt, blob = timed(lambda: serial.encode_batch("imu_sample", 0, t_us, accel=acc, gyro=gyr, status=st))
+    res["serial_batch_encode_per_s"] = n / dt
+    res["serial_batch_x_realtime_1khz"] = n / dt / 1000.0
+    dtc, _ = timed(lambda: serial.encode_batch("imu_compact", 0, t_us, accel=acc[:, :, 2], gyro=gyr[:, :, 2],
+                                               status=st))
+    res["serial_batch_encode_compact_per_s"] = n / dtc
+    k = min(n, 20000)
+    dt, _ = timed(lambda: [serial.encode("imu_sample", i, int(t_us[i]), accel=acc[i], gyro=gyr[i], status=st[i])
+                           for i in range(k)], reps=1)
+    res["serial_single_encode_per_s"] = k / dt
+    dt, out = timed(lambda: serial.Decoder().feed(blob), reps=1)
+    res["serial_decode_per_s"] = n / dt
+    assert len(out) == n
+    nav = serial.encode_batch("nav_solution", 0, t_us[:k], sample_seq=np.arange(k), pos=rng.normal(0, 10, (k, 3)))
+    dt, _ = timed(lambda: serial.Decoder().feed(nav), reps=1)
+    res["serial_decode_nav_per_s"] = k / dt
+    kc = min(n, 5000)
+    dt, frames = timed(lambda: [f for i in range(kc) for f in pcan.imu_sample_to_frames(i, i, acc[i], gyr[i], st[i])],
+                       reps=1)
+    res["can_encode_samples_per_s"] = kc / dt
+    asm = pcan.FrameAssembler()
+    dt, outc = timed(lambda: [r for f in frames for r in asm.feed(f)], reps=1)
+    res["can_assemble_samples_per_s"] = kc / dt
+    assert len(outc) == kc
+    cbin = codegen.ROOT / "build" / "protocol" / "bench_protocol"
+    if cbin.exists():
+        r = subprocess.run([str(cbin)], capture_output=True, text=True, timeout=120)
+        if r.returncode == 0:
+            res["c_host"] = json.loads(r.stdout)
+    else:
+        res["c_host"] = None
+        print(f"bench protocol: {cbin} not built (make -C firmware all); C figures skipped", file=sys.stderr)
+    for key, val in res.items():
+        if isinstance(val, float):
+            print(f"{key:36s} {val:14.0f}" if val >= 100 else f"{key:36s} {val:14.1f}")
+    if res.get("c_host"):
+        for key, val in res["c_host"].items():
+            print(f"c_host.{key:30s} {val:14}")
+    if args.json:
+        _write_json(args.json, res)
+    return 0
+
+
+def register_bench(sub) -> None:
+    b = sub.add_parser("protocol", help="throughput of the serial/CAN codecs (Python, and C host if built)",
+                       description="Encodes/decodes a seeded four-sensor stream; the bench must replay 1 kHz at "
+                                   ">= 50x real time, i.e. encode >= 50k samples/s.")
+    b.add_argument("--samples", type=int, default=50000, help="samples to encode (default 50000)")
+    b.add_argument("--json", metavar="OUT", help="write the figures as JSON")
+    b.set_defaults(func=cmd_bench)

@@ -549,6 +549,14 @@ def gen_dbc() -> str:
 
 # ------------------------------------------------------------------------------------------------ driver
 def generate() -> dict[Path, str]:
+    out = _generate_code()
+    docs = gen_docs()
+    if docs is not None:
+        out[DOCS] = docs
+    return out
+
+
+def _generate_code() -> dict[Path, str]:
     return {
         CORE / "proto_gen.h": gen_proto_h(),
         CORE / "proto_gen.c": gen_proto_c(),
@@ -714,3 +722,38 @@ def gen_vectors_h() -> str:
     o += [f"#define PV_N_COBS {len(rows)}u", "static const pv_cobs_t pv_cobs[PV_N_COBS] = {"] + rows + ["};", ""]
     o += ["#endif", ""]
     return "\n".join(o)
+
+
+# ------------------------------------------------------------------------------------------------ docs blocks
+DOCS = ROOT / "docs" / "protocol.md"
+
+
+def _docs_blocks() -> dict[str, str]:
+    from protocols import budget, serial
+    msgs = ["| id | message | payload B | wire B | links | fields | doc |", "|---|---|---:|---:|---|---|---|"]
+    for m in spec.MESSAGES.values():
+        link = "serial, CAN" if (m.name in canmap.GROUP_BY_MESSAGE or m.type_id in canmap.TUNNEL_BY_TYPE) \
+            else "serial"
+        fields = ", ".join(f"{f.name} {f.type}{'[' + ']['.join(map(str, f.shape)) + ']' if f.shape else ''}"
+                           + (f" {f.units}" if f.units else "") for f in m.fields) or "-"
+        msgs.append(f"| 0x{m.type_id:02X} | `{m.name}` | {m.payload_len} | {serial.frame_bytes(m.name)} | {link} "
+                    f"| {fields} | {m.doc.replace('|', '/')} |")
+    errs = ["| code | name | meaning |", "|---:|---|---|"]
+    for code, name in sorted(spec.ERROR_NAMES.items()):
+        errs.append(f"| {code} | `{name}` | {spec.ERROR_DOCS[code]} |")
+    return {"messages": "### Messages\n\n" + "\n".join(msgs) + "\n",
+            "errors": "### Error codes (`PROTO_ERR_*` in C, `protocols.spec.ERRORS` in Python)\n\n"
+                      + "\n".join(errs) + "\n",
+            "budget": budget.table()}
+
+
+def gen_docs() -> str | None:
+    """docs/protocol.md with its generated blocks refreshed (None if the file does not exist)."""
+    if not DOCS.exists():
+        return None
+    import re
+    text = DOCS.read_text()
+    for name, body in _docs_blocks().items():
+        pat = re.compile(rf"(<!-- generated:{name} -->\n).*?(<!-- /generated -->)", re.S)
+        text = pat.sub(lambda m: m.group(1) + body + m.group(2), text)
+    return text

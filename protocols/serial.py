@@ -94,19 +94,34 @@ def pack_payload(name: str, **fields) -> bytes:
     return msg.struct.pack(*_values(msg, fields))
 
 
+def _plan(msg: spec.Message) -> tuple:
+    """Per-field unpack steps, computed once per message: (name, kind, start, count, dtype, shape)."""
+    plan = _PLANS.get(msg.type_id)
+    if plan is None:
+        steps, i = [], 0
+        for f in msg.fields:
+            kind = "char" if f.type == "char" else ("array" if f.is_array else "scalar")
+            n = 1 if kind != "array" else f.count
+            steps.append((f.name, kind, i, n, np.dtype(TYPES[f.type][2]) if kind == "array" else None, f.shape))
+            i += n
+        plan = _PLANS[msg.type_id] = tuple(steps)
+    return plan
+
+
+_PLANS: dict[int, tuple] = {}
+
+
 def unpack_payload(msg: spec.Message, payload: bytes) -> dict:
+    """Field dict of one payload (arrays as numpy arrays of the field's dtype and shape)."""
     flat = msg.struct.unpack(payload)
-    out, i = {}, 0
-    for f in msg.fields:
-        if f.type == "char":
-            out[f.name] = flat[i].rstrip(b"\0").decode("utf-8", "replace")
-            i += 1
-        elif f.is_array:
-            out[f.name] = np.array(flat[i:i + f.count], dtype=TYPES[f.type][2]).reshape(f.shape)
-            i += f.count
+    out = {}
+    for name, kind, i, n, dt, shape in _plan(msg):
+        if kind == "scalar":
+            out[name] = flat[i]
+        elif kind == "array":
+            out[name] = np.array(flat[i:i + n], dtype=dt).reshape(shape)
         else:
-            out[f.name] = flat[i]
-            i += 1
+            out[name] = flat[i].rstrip(b"\0").decode("utf-8", "replace")
     return out
 
 
@@ -239,11 +254,8 @@ def cobs_rows(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def encode_batch(name: str, seq, t_us, **arrays) -> bytes:
-    """Encode N frames of one message type at once; fields are arrays with a leading N axis.
-
-    seq and t_us are length-N arrays (or a scalar seq start: seq, seq+1, ...). Returns the concatenated
-    delimited frames, byte-identical to b"".join(encode(...) for each row)."""
+def _batch_rows(name: str, seq, t_us, arrays: dict) -> tuple[spec.Message, np.ndarray, np.ndarray, np.ndarray]:
+    """(message, seq[N], t_us[N], rows (N, header + payload) uint8) for N frames of one type, validated."""
     msg = spec.message(name)
     t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)
     n = t_us.size
@@ -273,13 +285,24 @@ def encode_batch(name: str, seq, t_us, **arrays) -> bytes:
             if a.size and (a.min() < lo or a.max() > hi):
                 raise EncodeError(f"{name}.{f.name}: values outside {f.type} range [{lo}, {hi}]")
         rec[f"p_{f.name}"] = a
-    body = rec.view(np.uint8).reshape(n, dt.itemsize)
-    raw = np.empty((n, dt.itemsize + 2), np.uint8)
+    return msg, seq, t_us, rec.view(np.uint8).reshape(n, dt.itemsize)
+
+
+def encode_batch(name: str, seq, t_us, **arrays) -> bytes:
+    """Encode N frames of one message type at once; fields are arrays with a leading N axis.
+
+    seq and t_us are length-N arrays (or a scalar seq start: seq, seq+1, ...). Returns the concatenated
+    delimited frames, byte-identical to b"".join(encode(...) for each row)."""
+    _, _, _, body = _batch_rows(name, seq, t_us, arrays)
+    n = body.shape[0]
+    if not n:
+        return b""
+    raw = np.empty((n, body.shape[1] + 2), np.uint8)
     raw[:, :-2] = body
     crc = crc16_rows(body)
     raw[:, -2] = (crc & 0xFF).astype(np.uint8)
     raw[:, -1] = (crc >> 8).astype(np.uint8)
-    return cobs_rows(raw).tobytes() if n else b""
+    return cobs_rows(raw).tobytes()
 
 
 def frame_bytes(name: str) -> int:

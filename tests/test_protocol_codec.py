@@ -142,3 +142,26 @@ def test_calib_blob_roundtrip_and_errors():
         calib_blob.unpack(calib_blob.pack(b))
     with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_size"):
         calib_blob.unpack(data + b"\0")
+
+
+def test_can_batch_encoder_matches_single():
+    rng = np.random.default_rng(8)
+    n = 300
+    a, g, s = _imu(n, rng)
+    s = s & 0x01                                            # some sensors missing -> frames skipped
+    key = lambda lst: [(m.arbitration_id, bytes(m.data)) for m in lst]  # noqa: E731
+    batch = pcan.encode_batch("imu_sample", 7, np.arange(n) * 4000, accel=a, gyro=g, status=s)
+    single = [pcan.encode("imu_sample", 7 + i, 4000 * i, accel=a[i], gyro=g[i], status=s[i]) for i in range(n)]
+    assert [key(x) for x in batch] == [key(y) for y in single]
+    nav = {"sample_seq": rng.integers(0, 2**32, n), "pos": rng.normal(0, 1e4, (n, 3)), "vel": rng.normal(0, 20, (n, 3)),
+           "quat": rng.normal(0, 1, (n, 4)), "cov": np.abs(rng.normal(0, 1, (n, 9))) ** 3,
+           "parity": rng.normal(0, 300, n), "stance_bitmap": rng.integers(0, 2**32, n),
+           "stance_count": rng.integers(0, 33, n), "stance": rng.integers(0, 2, n), "fault_mask": rng.integers(0, 16, n)}
+    nav["pos"][::5, 0] = np.nan
+    nav["vel"][::7, 1] = 0.5 * 2**-11                        # exactly half an LSB: rounds away from zero
+    nav["vel"][1::7, 1] = -0.5 * 2**-11
+    batch = pcan.encode_batch("nav_solution", 0, np.arange(n), **nav)
+    single = [pcan.encode("nav_solution", i, i, **{k: v[i] for k, v in nav.items()}) for i in range(n)]
+    assert [key(x) for x in batch] == [key(y) for y in single]
+    with pytest.raises(serial.EncodeError, match="grouped"):
+        pcan.encode_batch("ping", 0, np.arange(2))

@@ -10,7 +10,8 @@ PROTO_TDIR := $(BUILD)/protocol
 PROTO_ARM_CC    ?= arm-none-eabi-gcc
 PROTO_ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard $(CSTD) $(WARN) -O2 -I$(FW)/core
 
-ALL       += $(PROTO_TDIR)/plain/test_protocol $(PROTO_TDIR)/san/test_protocol $(PROTO_TDIR)/arm/proto.stamp
+ALL       += $(PROTO_TDIR)/plain/test_protocol $(PROTO_TDIR)/san/test_protocol $(PROTO_TDIR)/arm/proto.stamp \
+             $(PROTO_TDIR)/bench_protocol
 TEST_RUNS += protocol-test protocol-test-san
 
 $(PROTO_TDIR)/plain/test_protocol: $(FW)/tests/test_protocol.c $(PROTO_SRC) $(PROTO_HDR)
@@ -20,6 +21,11 @@ $(PROTO_TDIR)/plain/test_protocol: $(FW)/tests/test_protocol.c $(PROTO_SRC) $(PR
 $(PROTO_TDIR)/san/test_protocol: $(FW)/tests/test_protocol.c $(PROTO_SRC) $(PROTO_HDR)
 	@mkdir -p $(dir $@)
 	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(FW)/tests -o $@ $< $(PROTO_SRC) $(CMOCKA_LIBS)
+
+# Throughput benchmark binary (run by `pyranav bench protocol`, not part of make test).
+$(PROTO_TDIR)/bench_protocol: $(FW)/tests/bench_protocol.c $(PROTO_SRC) $(PROTO_HDR)
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) -o $@ $< $(PROTO_SRC)
 
 # The codec must build for the Cortex-M4F with the same warnings (no libc beyond string.h).
 $(PROTO_TDIR)/arm/proto.stamp: $(PROTO_SRC) $(PROTO_HDR)
@@ -42,7 +48,7 @@ protocol-test-san: $(PROTO_TDIR)/san/test_protocol
 PROTO_GEN_IN  := $(addprefix $(ROOT)/protocols/,messages.yaml params.yaml golden/vectors.json spec.py codegen.py \
                    canmap.py params.py)
 PROTO_GEN_OUT := $(addprefix $(FW)/core/,proto_gen.h proto_gen.c proto_can_gen.h proto_can_gen.c params_gen.h \
-                   params_gen.c) $(FW)/tests/proto_vectors.h $(ROOT)/protocols/pyranav.dbc
+                   params_gen.c) $(FW)/tests/proto_vectors.h $(ROOT)/protocols/pyranav.dbc $(ROOT)/docs/protocol.md
 $(PROTO_GEN_OUT) &: $(PROTO_GEN_IN)
 	@echo "protocol: regenerating C codecs / params table / DBC from protocols/*.yaml"
 	cd $(ROOT) && $(PY) -c "from protocols import codegen; [print('  wrote', p) for p in codegen.write()]"
