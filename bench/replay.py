@@ -446,12 +446,13 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     ctrl = ctrl or sess
     st = stream if stream is not None else prepare_stream(rec)
     params = dict(params or {})
-    if sess.link_kind == "serial":
-        flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
-        credit_every = credit_every if credit_every is not None else max(1, flow_window // 4)
-    else:
-        flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
-        credit_every = credit_every if credit_every is not None else max(1, flow_window // 4)
+    # The device's window counts input frames; magnetometer frames share it with the imu samples.
+    mag_ratio = st.mag.shape[0] / st.n if st.mag is not None and st.n else 0.0
+
+    def imu_window(w: int) -> int:
+        return max(1, int(w / (1.0 + mag_ratio)) - (1 if mag_ratio else 0))
+    flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
+    credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window) // 4)
     divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
     version = ctrl.get_version()
     status_before = configure(ctrl, st, geometry, params, flow_window, credit_every)
@@ -461,8 +462,6 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     cap.credit_seq = -1
     cap.credit_window = 0
     n = st.n
-    mag_ratio = (st.mag_rate_hz / st.rate_hz) if st.mag is not None and st.rate_hz else 0.0
-    margin = int(math.ceil(flow_window * mag_ratio)) + (1 if mag_ratio else 0)
     send_time = np.zeros(n)
     deadline = time.monotonic() + timeout_s if timeout_s else None
 
@@ -485,9 +484,9 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         now = time.monotonic()
         if mode == "lockstep":
             if cap.credit_seq >= 0:
-                allowed = cap.credit_seq + 1 + max(1, cap.credit_window - margin)
+                allowed = cap.credit_seq + 1 + imu_window(cap.credit_window)
             else:
-                allowed = max(1, flow_window - margin)
+                allowed = imu_window(flow_window)
             allowed = min(n, allowed)
         else:
             allowed = min(n, int(np.searchsorted(st.t_us, (now - t_start) * 1e6, side="right")))

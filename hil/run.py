@@ -202,36 +202,38 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
     board = board_factory(scn)
     result = None
     errors = []
-    for attempt in range(1 + max(0, scn.retries)):
-        res["attempts"] = attempt + 1
-        try:
-            if attempt == 0:
-                board.start()
-            else:
-                log(f"{scn.name}: restarting board after: {errors[-1].splitlines()[0]}")
-                board.reset()
-            last = [0.0]
+    try:
+        for attempt in range(1 + max(0, scn.retries)):
+            res["attempts"] = attempt + 1
+            try:
+                if attempt == 0:
+                    board.start()
+                else:
+                    log(f"{scn.name}: restarting board after: {errors[-1].splitlines()[0]}")
+                    board.reset()
+                last = [0.0]
 
-            def prog(i: int, n: int) -> None:
-                now = time.monotonic()
-                if now - last[0] > 5.0 or i == n:
-                    last[0] = now
-                    log(f"{scn.name}: {100.0 * i / max(1, n):5.1f} % ({i}/{n} samples)")
-            result = run_device(scn, wire, board, prog)
-            break
-        except ReplayError as exc:   # the board refused the set-up: retrying cannot help
-            errors.append(str(exc))
-            res["last_output"] = exc.last_output or board.last_output()
-            break
-        except BoardError as exc:
-            errors.append(str(exc))
-            res["last_output"] = exc.last_output or board.last_output()
-        except Exception as exc:
-            errors.append(f"{type(exc).__name__}: {exc}")
-            res["last_output"] = board.last_output()
-            break
-    health = board.health().to_dict()
-    board.stop()
+                def prog(i: int, n: int) -> None:
+                    now = time.monotonic()
+                    if now - last[0] > 5.0 or i == n:
+                        last[0] = now
+                        log(f"{scn.name}: {100.0 * i / max(1, n):5.1f} % ({i}/{n} samples)")
+                result = run_device(scn, wire, board, prog)
+                break
+            except ReplayError as exc:   # the board refused the set-up: retrying cannot help
+                errors.append(str(exc))
+                res["last_output"] = exc.last_output or board.last_output()
+                break
+            except BoardError as exc:
+                errors.append(str(exc))
+                res["last_output"] = exc.last_output or board.last_output()
+            except Exception as exc:
+                errors.append(f"{type(exc).__name__}: {exc}")
+                res["last_output"] = board.last_output()
+                break
+        health = board.health().to_dict()
+    finally:
+        board.stop()
     if result is None:
         res.update(status="error", error="\n".join(f"attempt {i + 1}: {e}" for i, e in enumerate(errors)),
                    duration_s=time.monotonic() - t0, figures={"board_health": health})
@@ -270,6 +272,8 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
 
 
 def _worker(scn_dict: dict[str, Any], out_dir: str) -> dict[str, Any]:
+    import signal
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))   # run finally: blocks (stop the board)
     scn = scenario_from_dict({k: v for k, v in scn_dict.items() if k != "path"}, scn_dict["path"])
 
     def log(msg: str) -> None:

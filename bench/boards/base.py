@@ -157,6 +157,15 @@ class Board:
         self.stop()
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the bench process dies, so no orphaned board keeps running."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class ProcessBoard(Board):
     """A board that is a local process (twin, QEMU). Subclasses give command() and parse announcement lines.
 
@@ -208,7 +217,8 @@ class ProcessBoard(Board):
         self._lines.clear()
         try:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                         stderr=subprocess.PIPE, env=self.env(), start_new_session=True)
+                                         stderr=subprocess.PIPE, env=self.env(), start_new_session=True,
+                                         preexec_fn=_die_with_parent)
         except OSError as exc:
             raise BoardCrashed(f"{self.name}: cannot start {argv[0]}: {exc}") from exc
         self._started_at = time.monotonic()
