@@ -93,7 +93,7 @@ static void inv_small(int m, const float S[3][3], float O[3][3])
     O[2][2] = (a * e - b * d) / det;
 }
 
-float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int yaw_lock,
+float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
                        const float r[9])
 {
     float (*P)[EKF_NX] = e->P;
@@ -107,14 +107,17 @@ float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_
             for (int a = 0; a < m; a++) s += P[row][i0 + a] * Si[a][b];
             K[row][b] = s;
         }
-    if (yaw_lock) {
+    if (lock_mode) {
         float u0 = r[6], u1 = r[7], u2 = r[8]; /* u = R^T e_z: body direction of nav up */
         for (int a = 0; a < m; a++) {
-            K[EKF_ITH + 2][a] = 0.0f;
-            float d = u0 * K[EKF_IBG][a] + u1 * K[EKF_IBG + 1][a] + u2 * K[EKF_IBG + 2][a];
-            K[EKF_IBG][a] -= d * u0;
-            K[EKF_IBG + 1][a] -= d * u1;
-            K[EKF_IBG + 2][a] -= d * u2;
+            if (lock_mode & EKF_LOCK_YAW) {
+                K[EKF_ITH + 2][a] = 0.0f;
+                float d = u0 * K[EKF_IBG][a] + u1 * K[EKF_IBG + 1][a] + u2 * K[EKF_IBG + 2][a];
+                K[EKF_IBG][a] -= d * u0;
+                K[EKF_IBG + 1][a] -= d * u1;
+                K[EKF_IBG + 2][a] -= d * u2;
+            }
+            if (lock_mode & EKF_LOCK_BG) K[EKF_IBG][a] = K[EKF_IBG + 1][a] = K[EKF_IBG + 2][a] = 0.0f;
         }
     }
     float nis = 0.0f;

@@ -34,9 +34,12 @@ void ekf_init(ekf_t *e, const ekf_cfg_t *c, float dt);
 /* P = F P F^T + Q, F = I + A dt; r = R(q) and f_n of the INS step just done. */
 void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt);
 /* Update observing states i0..i0+m-1 (m = 1 or 3) with residual y and R = rvar I; Joseph form; inject into nom.
- * yaw_lock: zero the dth_z gain and the yaw-rate component of the dbg gain (SPEC 7.1), r = R(q).
+ * lock_mode (SPEC 7.1 gain constraints, r = R(q)): bit0 EKF_LOCK_YAW zeroes the dth_z gain and the yaw-rate
+ * component of the dbg gain; bit1 EKF_LOCK_BG zeroes the whole dbg gain.
  * Returns the normalised innovation squared y^T S^-1 y. */
-float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int yaw_lock,
+#define EKF_LOCK_YAW 1
+#define EKF_LOCK_BG 2
+float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
                        const float r[9]);
 /* Innovation variance S = P[i0][i0] + rvar of a scalar update (for gating before the update). */
 static inline float ekf_scalar_s(const ekf_t *e, int i0, float rvar) { return e->P[i0][i0] + rvar; }

@@ -44,14 +44,31 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     e->use_ba = n->use_ba;
     n->rate = rate;
     n->dt_nom = 1.0f / rate;
-    float na = p->init_time_s * rate + 0.5f; /* round half up; the reference's round() differs only at .5 exactly */
+#ifdef PARAM_INIT_MAX_S
+    float init_max = p->init_max_s;
+#else
+    float init_max = 30.0f; /* default of init_max_s until params_gen carries it */
+#endif
+    /* round half up; the reference's round() (half to even) differs only at exactly .5 */
+    float na = p->init_time_s * rate + 0.5f, na_max = init_max * rate + 0.5f;
     n->na = na < 1.0f ? 1u : (uint32_t)na;
+    n->na_max = na_max < (float)n->na ? n->na : (uint32_t)na_max;
     n->init_bg = (uint8_t)(p->init_gyro_bias != 0u);
     n->init_mag = (uint8_t)(p->init_use_mag != 0u);
     n->lever = (uint8_t)(p->lever_arm_comp != 0u);
-    n->yaw_lock = (uint8_t)(p->ekf_zupt_yaw_lock != 0u);
+    n->lock_mode = (uint8_t)p->ekf_zupt_yaw_lock;
     n->aru = (uint8_t)(p->ekf_aru != 0u);
     n->mag_on = (uint8_t)(p->mag_enable != 0u);
+#ifdef PARAM_INIT_ROW_OFFSETS
+    n->use_off = (uint8_t)(p->init_row_offsets != 0u);
+#else
+    n->use_off = 1u; /* default of init_row_offsets until params_gen carries it */
+#endif
+    for (unsigned j = 0; j < FU_MAX_ROWS; j++) {
+        ksum_set(&n->szg[j], 0.0f);
+        ksum_set(&n->sza[j], 0.0f);
+        n->off_g[j] = n->off_a[j] = 0.0f;
+    }
     n->sigma_zupt = p->ekf_sigma_zupt;
     n->sigma_aru = p->ekf_sigma_aru;
     n->sigma_mag = p->mag_sigma_heading;
@@ -82,6 +99,8 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->mag_ref_norm = n->mag_ref_dip = NAN;
     n->stance_run = 0;
     n->mag_done = 0;
+    n->aligning = 1;
+    n->n_align = 0;
     n->k = 0;
     n->t_prev_us = 0;
 }
@@ -120,18 +139,27 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     n->t_prev_us = in->t_us;
     /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
     fdi_out_t og, oa, om;
-    fdi_channel_step(&n->fdi[NAV_CH_GYRO], &n->fdi_cfg[NAV_CH_GYRO], &n->design, in->z[NAV_CH_GYRO],
-                     n->sig2[NAV_CH_GYRO], &og);
+    unsigned mrows = n->design.m;
+    float zg[FU_MAX_ROWS], za[FU_MAX_ROWS];
+    int off = n->use_off && !n->aligning;
+    for (unsigned j = 0; j < mrows; j++) {
+        zg[j] = off ? in->z[NAV_CH_GYRO][j] - n->off_g[j] : in->z[NAV_CH_GYRO][j];
+        za[j] = off ? in->z[NAV_CH_ACC][j] - n->off_a[j] : in->z[NAV_CH_ACC][j];
+    }
+    /* no isolation/exclusion while aligning (the still start defines the row offsets) */
+    fdi_cfg_t fc[3];
+    for (int c = 0; c < 3; c++) {
+        fc[c] = n->fdi_cfg[c];
+        if (n->aligning) fc[c].enable = 0;
+    }
+    fdi_channel_step(&n->fdi[NAV_CH_GYRO], &fc[NAV_CH_GYRO], &n->design, zg, n->sig2[NAV_CH_GYRO], &og);
     const float *w = og.x;
     float dw[3] = {0.0f, 0.0f, 0.0f};
     if (pn_isfinite(w[0]) && pn_isfinite(n->w_prev[0]))
         for (int i = 0; i < 3; i++) dw[i] = (w[i] - n->w_prev[i]) / dt;
-    float za[FU_MAX_ROWS];
-    for (unsigned j = 0; j < n->design.m; j++) za[j] = in->z[NAV_CH_ACC][j];
     if (n->lever && pn_isfinite(w[0])) fu_lever_arm(&n->design, za, w, dw);
-    fdi_channel_step(&n->fdi[NAV_CH_ACC], &n->fdi_cfg[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC], &oa);
-    fdi_channel_step(&n->fdi[NAV_CH_MAG], &n->fdi_cfg[NAV_CH_MAG], &n->design, in->z[NAV_CH_MAG],
-                     n->sig2[NAV_CH_MAG], &om);
+    fdi_channel_step(&n->fdi[NAV_CH_ACC], &fc[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC], &oa);
+    fdi_channel_step(&n->fdi[NAV_CH_MAG], &fc[NAV_CH_MAG], &n->design, in->z[NAV_CH_MAG], n->sig2[NAV_CH_MAG], &om);
     const float *f = oa.x, *m = om.x;
     v3_copy(n->w_prev, w);
     const fdi_out_t *oc[3] = {&og, &oa, &om};
@@ -145,21 +173,14 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     v3_copy(out->w, w);
     v3_copy(out->f, f);
     uint8_t status = 0;
-    int stance = 0;
-    if (n->k < n->na) {
-        /* ---- 2. alignment window */
-        if (pn_isfinite(w[0]) && pn_isfinite(f[0])) {
-            for (int i = 0; i < 3; i++) {
-                ksum_add(&n->sf[i], f[i]);
-                ksum_add(&n->sw[i], w[i]);
-            }
-            n->nf++;
-        }
-        if (pn_isfinite(m[0])) {
-            for (int i = 0; i < 3; i++) ksum_add(&n->sm[i], m[i]);
-            n->nm++;
-        }
-        if (n->k == n->na - 1u) {
+    if (n->aligning) {
+        /* ---- 2. alignment: at least na samples, then until the detector sees motion (or na_max) */
+        float Ta = NAN;
+        if (pn_isfinite(w[0]) && pn_isfinite(f[0])) Ta = det_step(&n->det, &n->det_cfg, f, w);
+        int moving = pn_isfinite(Ta) && Ta >= n->det_cfg.gamma;
+        if ((n->k >= n->na && moving) || n->k >= n->na_max) {
+            n->aligning = 0;
+            n->n_align = (uint32_t)n->k;
             float fb[3], wb[3], mb[3];
             float nf = (float)(n->nf > 0 ? n->nf : 1u);
             for (int i = 0; i < 3; i++) {
@@ -167,13 +188,42 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
                 wb[i] = ksum_value(&n->sw[i]) / nf;
                 mb[i] = n->nm > 0 ? ksum_value(&n->sm[i]) / (float)n->nm : NAN;
             }
+            if (n->use_off && n->nf > 0) {
+                /* still-start row offsets (SPEC 4): the gyro rows' mean (the rate is zero) and the accel rows'
+                 * mean WLS residual (gravity lies in the range of H, the biases' parity part does not) */
+                for (unsigned j = 0; j < mrows; j++) {
+                    const float *h = n->design.h[j];
+                    n->off_g[j] = ksum_value(&n->szg[j]) / nf;
+                    n->off_a[j] = ksum_value(&n->sza[j]) / nf - (h[0] * fb[0] + h[1] * fb[1] + h[2] * fb[2]);
+                }
+                v3_set(wb, 0.0f, 0.0f, 0.0f);
+            }
             ins_align(&n->ins, fb, wb, mb, n->init_mag, n->init_bg, n->bg, &n->mag_ref_norm, &n->mag_ref_dip);
             if (n->mag_norm_param > 0.0f) n->mag_ref_norm = n->mag_norm_param;
             ekf_init(&n->ekf, &n->ekf_cfg, n->dt_nom);
+        } else {
+            if (pn_isfinite(w[0]) && pn_isfinite(f[0])) {
+                for (int i = 0; i < 3; i++) {
+                    ksum_add(&n->sf[i], f[i]);
+                    ksum_add(&n->sw[i], w[i]);
+                }
+                for (unsigned j = 0; j < mrows; j++) {
+                    float g = in->z[NAV_CH_GYRO][j], a = in->z[NAV_CH_ACC][j];
+                    ksum_add(&n->szg[j], pn_isfinite(g) ? g : 0.0f);
+                    ksum_add(&n->sza[j], pn_isfinite(a) ? a : 0.0f);
+                }
+                n->nf++;
+            }
+            if (pn_isfinite(m[0])) {
+                for (int i = 0; i < 3; i++) ksum_add(&n->sm[i], m[i]);
+                n->nm++;
+            }
+            status = NAV_ST_STANCE | NAV_ST_ALIGNING;
+            out->det_T = Ta;
         }
-        status = NAV_ST_STANCE | NAV_ST_ALIGNING;
-        stance = 1;
-        out->det_T = NAN;
+    }
+    if (n->aligning) {
+        /* still aligning: outputs p = v = 0, q = [1,0,0,0] */
     } else if (!(pn_isfinite(w[0]) && pn_isfinite(f[0]))) {
         out->det_T = NAN; /* no usable inertial sample: hold the state */
     } else {
@@ -185,7 +235,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         /* ---- 4. detector */
         float T = det_step(&n->det, &n->det_cfg, fhat, what);
         out->det_T = T;
-        stance = det_decide(&n->det_cfg, T);
+        int stance = det_decide(&n->det_cfg, T);
         /* ---- 5. predict */
         float R[9];
         q_to_r(R, n->ins.q);
@@ -211,9 +261,9 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             float y3[3], Rz[9];
             for (int i = 0; i < 3; i++) y3[i] = -n->ins.v[i];
             q_to_r(Rz, n->ins.q);
-            ekf_update_block(&n->ekf, EKF_IV, 3, n->sigma_zupt * n->sigma_zupt, y3, &nom, n->yaw_lock, Rz);
+            ekf_update_block(&n->ekf, EKF_IV, 3, n->sigma_zupt * n->sigma_zupt, y3, &nom, n->lock_mode, Rz);
             if (n->aru && n->use_bg) {
-                for (int i = 0; i < 3; i++) y3[i] = -(w[i] - n->bg[i]);
+                for (int i = 0; i < 3; i++) y3[i] = w[i] - n->bg[i];
                 ekf_update_block(&n->ekf, EKF_IBG, 3, n->sigma_aru * n->sigma_aru, y3, &nom, 0, R);
             }
             if (n->mag_on && !n->mag_done && n->stance_run > n->mag_delay && pn_isfinite(m[0]) &&
@@ -229,7 +279,6 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     /* ---- 7. output */
     out->status = status;
     out->stance = (uint8_t)((status & NAV_ST_STANCE) != 0u);
-    (void)stance;
     ins_pos(&n->ins, out->p);
     v3_copy(out->v, n->ins.v);
     for (int i = 0; i < 4; i++) out->q[i] = n->ins.q[i];

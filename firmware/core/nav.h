@@ -43,8 +43,8 @@ typedef struct {
     det_cfg_t det_cfg;
     ekf_cfg_t ekf_cfg;
     float rate, dt_nom, g;
-    uint32_t na;
-    uint8_t use_bg, use_ba, init_bg, init_mag, lever, yaw_lock, aru, mag_on;
+    uint32_t na, na_max;
+    uint8_t use_bg, use_ba, init_bg, init_mag, lever, lock_mode, aru, mag_on, use_off;
     float sigma_zupt, sigma_aru, sigma_mag, mag_norm_param, mag_rn, mag_rd, mag_gate;
     uint32_t mag_delay;
     /* state */
@@ -55,10 +55,14 @@ typedef struct {
     float bg[3], ba[3];
     float w_prev[3];
     pn_ksum_t sf[3], sw[3], sm[3];
+    pn_ksum_t szg[FU_MAX_ROWS], sza[FU_MAX_ROWS];   /* still-start row sums (SPEC 4 row offsets) */
+    float off_g[FU_MAX_ROWS], off_a[FU_MAX_ROWS];
     uint32_t nf, nm;
     float mag_ref_norm, mag_ref_dip;
     uint32_t stance_run;
     uint8_t mag_done;
+    uint8_t aligning;
+    uint32_t n_align;   /* sample index where the alignment ended */
     uint64_t k;
     uint64_t t_prev_us;
 } nav_t;

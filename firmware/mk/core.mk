@@ -33,3 +33,12 @@ core-test-san: $(CORE_SAN_BINS)
 	@fail=0; for t in $^; do echo "== cmocka $$(basename $$t) (asan+ubsan)"; \
 	  (cd $(FW)/tests && ASAN_OPTIONS=detect_leaks=1 UBSAN_OPTIONS=print_stacktrace=1 $$t) || fail=1; done; \
 	  test $$fail = 0
+
+# ctypes shim over the pipeline blocks for the golden generator and the Python comparisons (host only)
+SHIM_SO := $(CORE_TDIR)/libpnshim.so
+ALL += $(SHIM_SO)
+$(SHIM_SO): $(FW)/tests/golden/shim.c $(CORE_SRC) $(CORE_HDR)
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) -fPIC -shared -o $@ $< $(CORE_SRC) $(HOST_LIBS)
+.PHONY: shim
+shim: $(SHIM_SO)
