@@ -160,7 +160,7 @@ def fit_accel(means: np.ndarray, counts: np.ndarray, noise_v: np.ndarray, *, mod
         raise CalibrationError(f"{what}: the least-squares fit diverged")
     J = sol.jac / xs[None, :]
     JTJ = J.T @ J
-    if np.linalg.cond(JTJ) > 1e14:
+    if np.linalg.cond(sol.jac.T @ sol.jac) > 1e12:       # on the scaled parameters: units do not matter
         raise CalibrationError(f"{what}: the pose set does not determine all 9 parameters (degenerate)")
     cov = np.linalg.inv(JTJ)
     a = (means - p[:3]) @ C.T

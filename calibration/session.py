@@ -156,11 +156,11 @@ def _check_units(sid: str, means_si: np.ndarray, gravity: float, cps: float):
             f"{cps * mag / gravity:.4g} counts per m/s^2).")
 
 
-def _check_saturation(rec: Recording, s: int, poses: list[StaticInterval]):
+def _check_saturation(rec: Recording, s: int, poses: list[StaticInterval], scale_known: bool = True):
     sid = rec.meta["sensor_ids"][s]
     sens = rec.meta["sensors"][s]
     a_cps = sens["accel_counts_per_mps2"]
-    fs = sens.get("accel_fs_mps2")
+    fs = sens.get("accel_fs_mps2") if scale_known else None
     dtype_lim = (32767, -32768) if rec.meta.get("count_dtype") == "int16" else None
     bad = []
     for k, p in enumerate(poses):
@@ -229,7 +229,7 @@ def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
             f"that axis are not observable: add poses with the body {_axis_name(axis)} axis up and down. Missing: "
             f"{', '.join(miss) if miss else '-'}")
     for j, s in enumerate(idx):
-        _check_saturation(rec, s, poses)
+        _check_saturation(rec, s, poses, opts.accel_scale_known)
     for iv in rejected:
         warnings.append(f"candidate pose at t={iv.t0:.1f}-{iv.t1:.1f} s rejected: {iv.reason}")
     # repeated poses (same direction within 5 deg) only inflate one orientation's weight: warn

@@ -108,7 +108,9 @@ def still_baseline(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = Non
         base = np.maximum(base, 0.25)  if np.all(np.abs(x[:n_init] - np.rint(x[:n_init])) < 1e-9) \
             else np.maximum(base, 1e-18)
         mv = _moving_var(x[:n_init], min(w, n_init // 2))
-        if np.median(mv.max(axis=1) / base.max()) > p.k or np.any(mv.max(axis=0) > 4 * p.k * base):
+        # still: the whole period varies no more than its windows do (a turn or drift raises the total variance)
+        if np.any(base > p.k * np.maximum(np.median(mv, axis=0), 0.25 * base.min())) or \
+                np.any(mv.max(axis=0) > 4 * p.k * base):
             raise CalibrationError(
                 f"the first {p.init_s:g} s are not still: start the session with the unit at rest "
                 f"(the still threshold is derived from that period)")
