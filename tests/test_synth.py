@@ -352,3 +352,19 @@ def test_cli_synth_and_import(tmp_path, capsys):
     back = load(tmp_path / "back.rec")
     assert np.array_equal(back.accel, rec.accel) and back.accel.dtype == np.int16
     assert np.allclose(back.si().mag, rec.si().mag)
+
+
+def test_full_scale_saturation_and_temperature_drift():
+    """At +-2 g the heel-strike impacts saturate: counts at the int16 limit and STATUS_SATURATED; a temperature ramp
+    moves the stance-mean gyro output by temp_coeff * dT."""
+    rec = walk(path="straight", length_m=8.0, mode="single", accel_fs_g=2, mag_rate_hz=0, seed=3)
+    sat = (rec.status[:, 0] & STATUS_SATURATED) != 0
+    assert sat.any() and np.all(np.abs(rec.accel[sat, 0].astype(np.int32)).max(axis=1) >= 32767)
+    assert not sat[:4000].any()  # standing still: nowhere near 2 g
+    a = walk(path="straight", length_m=8.0, mode="single", errors="datasheet", noise=False, quantise=False,
+             mag_rate_hz=0, seed=3)
+    b = walk(path="straight", length_m=8.0, mode="single", errors="datasheet", noise=False, quantise=False,
+             mag_rate_hz=0, seed=3, temp_drift_C=20.0)
+    tc = np.array(b.meta["synth"]["sensor_errors"][0]["gyro"]["temp_coeff"])
+    d = b.si().gyro[-1, 0] - a.si().gyro[-1, 0]
+    assert np.allclose(d, 20.0 * tc, atol=1e-6) and np.abs(tc).max() > 0

@@ -52,6 +52,7 @@ WALK_DEFAULTS = {
     "disturbances": [],         # [{center: [x, y, z], radius_m, field_uT: [3]}]: gaussian local anomalies (nav frame)
     "faults": [],               # see FAULT_KINDS
     "gait": {},                 # GaitParams overrides (cadence_spm, speed_mps, pauses, impact_g, ...)
+    "temp_drift_C": 0.0,        # temperature change over the walk (linear ramp), drives the bias temp coefficients
     "truth_every": 1,           # truth rows every N samples
     "unit_id": "synth",
 }
@@ -284,6 +285,8 @@ def walk(progress=None, **spec) -> Recording:
     states = [{ch: sm.BiasState() for ch in sm.CHANNELS} for _ in range(S)]
     path_len = 0.0
     p_last = None
+    t_end = (n - 1) / rate
+    drift_C = float(spec["temp_drift_C"])
     for k0 in range(0, n, CHUNK):
         k1 = min(n, k0 + CHUNK)
         kk = np.arange(k0, k1)
@@ -302,14 +305,15 @@ def walk(progress=None, **spec) -> Recording:
             m_n = _field(spec, p[msel])
             m_b = np.einsum("nji,nj->ni", R[msel], m_n)
             mi = kk[msel] // dec
+        temp = (t / max(t_end, 1e-9)) * drift_C if drift_C else None
         for i in range(S):
             r = geom.r[i]
             f_i = f_b + _cross(dw_b, np.broadcast_to(r, dw_b.shape)) + _cross(w_b, _cross(w_b, np.broadcast_to(r, w_b.shape)))
             # body -> true sensor frame: x_s = C^T x_b  (row vectors: x_b @ C)
             xa = f_i @ C_true[i]
             xg = w_b @ C_true[i]
-            ya = sm.apply_channel(xa, errs[i].accel, rate, rng_noise, states[i]["accel"])
-            yg = sm.apply_channel(xg, errs[i].gyro, rate, rng_noise, states[i]["gyro"])
+            ya = sm.apply_channel(xa, errs[i].accel, rate, rng_noise, states[i]["accel"], temp)
+            yg = sm.apply_channel(xg, errs[i].gyro, rate, rng_noise, states[i]["gyro"], temp)
             sat_a = faults.si(i, "accel", t, ya, errs[i].accel, rng_fault)
             sat_g = faults.si(i, "gyro", t, yg, errs[i].gyro, rng_fault)
             ca, qa = sm.quantise(ya, a_sc, dtype)
