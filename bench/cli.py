@@ -34,6 +34,21 @@ def _write_json(path: str, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def _check_out(out: str) -> None:
+    """Refuse an --out that save() would refuse, before any long work."""
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or not ((p / "meta.json").is_file() or not any(p.iterdir()))):
+        raise _cli_error(f"{p}: exists and is not a recording directory; refusing to replace it")
+
+
+def _save(rec, out):
+    from bench.recording import RecordingError, save
+    try:
+        return save(rec, out)
+    except RecordingError as exc:
+        raise _cli_error(str(exc)) from None
+
+
 def _summary(rec, path=None) -> dict:
     m = rec.meta
     out = {"path": str(path) if path else None, "source": m["source"], "n_sensors": rec.n_sensors,
@@ -56,7 +71,6 @@ def _print_summary(s: dict) -> None:
 # ----------------------------------------------------------------------------------------------------- synth
 
 def cmd_synth(args) -> int:
-    from bench import recording
     from bench.synth import SpecError, load_spec, normalise_spec, walk
 
     try:
@@ -93,6 +107,7 @@ def cmd_synth(args) -> int:
     except SpecError as exc:
         raise _cli_error(str(exc)) from None
 
+    _check_out(args.out)
     bar = None
     t0 = time.perf_counter()
     if not args.quiet:
@@ -109,7 +124,7 @@ def cmd_synth(args) -> int:
     gen_s = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    out = recording.save(rec, args.out)
+    out = _save(rec, args.out)
     s = _summary(rec, out)
     s["generate_s"] = round(gen_s, 3)
     s["total_s"] = round(time.perf_counter() - t0, 3)
@@ -133,7 +148,6 @@ def _load(path, fmt, **opts):
 
 
 def cmd_import(args) -> int:
-    from bench import recording
 
     opts = {}
     if args.closed_loop is not None:
@@ -153,10 +167,11 @@ def cmd_import(args) -> int:
         raise _cli_error("--accel-scale/--gyro-scale/--mag-scale/--rate/--mag-axes apply to plain CSV input only")
     if fmt == "native" and opts:
         raise _cli_error("--closed-loop/--path-length: a native recording keeps its metadata (edit meta.json)")
+    _check_out(args.out)
     rec = _load(args.input, fmt, **opts)
     if args.int16:
         rec = rec.requantise()
-    out = recording.save(rec, args.out)
+    out = _save(rec, args.out)
     s = _summary(rec, out)
     if not args.quiet:
         _print_summary(s)

@@ -346,8 +346,12 @@ def save(rec: Recording, path, overwrite: bool = True) -> Path:
 
     path = Path(path)
     rec.validate(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path}: exists (pass overwrite=True)")
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise RecordingError(path, None, "exists (pass overwrite=True to replace it)")
+        # only ever replace a recording (or an empty directory): never someone's other directory or file
+        if not path.is_dir() or path.is_symlink() or not ((path / "meta.json").is_file() or not any(path.iterdir())):
+            raise RecordingError(path, None, "exists and is not a recording directory; refusing to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:

@@ -61,6 +61,22 @@ def test_round_trip_preserves_everything(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.rec"]
 
 
+def test_save_never_replaces_other_directories(tmp_path):
+    other = tmp_path / "photos"
+    other.mkdir()
+    (other / "cat.jpg").write_bytes(b"meow")
+    with pytest.raises(RecordingError, match="not a recording directory"):
+        save(small_recording(n=10), other)
+    assert (other / "cat.jpg").read_bytes() == b"meow"
+    f = tmp_path / "notes.txt"
+    f.write_text("keep")
+    with pytest.raises(RecordingError, match="not a recording directory"):
+        save(small_recording(n=10), f)
+    assert f.read_text() == "keep"
+    with pytest.raises(RecordingError, match="exists"):
+        save(small_recording(n=10), save(small_recording(n=10), tmp_path / "r.rec"), overwrite=False)
+
+
 def test_readable_with_pandas_as_documented(tmp_path):
     rec = small_recording(s=2)
     out = save(rec, tmp_path / "p.rec")
