@@ -53,3 +53,10 @@ $(PROTO_GEN_OUT) &: $(PROTO_GEN_IN)
 	@echo "protocol: regenerating C codecs / params table / DBC from protocols/*.yaml"
 	cd $(ROOT) && $(PY) -c "from protocols import codegen; [print('  wrote', p) for p in codegen.write()]"
 	@touch $(PROTO_GEN_OUT)
+
+# The same golden-vector suite on the Cortex-M4F: built and run in QEMU through the stm32 fragment's on-target
+# runner (its public knob STM32_TTESTS), so C on the target is checked against the vectors too.
+TEST_RUNS += protocol-test-target
+.PHONY: protocol-test-target
+protocol-test-target: $(PROTO_GEN_OUT)
+	$(MAKE) --no-print-directory STM32_TTESTS=test_protocol stm32-test-target

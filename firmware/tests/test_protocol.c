@@ -270,7 +270,8 @@ static void test_params(void **state)
         const pv_param_t *v = &pv_params[i];
         q = p;
         int rc = params_set(&p, v->id, v->bits);
-        if (rc != v->expect) fail_msg("param %u bits 0x%08X: rc %d, expected %d", v->id, v->bits, rc, v->expect);
+        if (rc != v->expect) fail_msg("param %u bits 0x%08lX: rc %d, expected %d", v->id, (unsigned long)v->bits, rc,
+                                      v->expect);
         if (rc == PROTO_OK) {
             uint32_t bits = 0;
             assert_int_equal(params_get(&p, v->id, &bits), PROTO_OK);
