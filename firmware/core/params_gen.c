@@ -37,7 +37,7 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {36u, PARAM_T_U32, "mag_stance_delay", {.u = 5u}, {.u = 0u}, {.u = 1000u}},
     {37u, PARAM_T_F32, "mag_max_age_s", {.f = 0.05f}, {.f = 0.0f}, {.f = 10.0f}},
     {40u, PARAM_T_U32, "fusion_mode", {.u = 0u}, {.u = 0u}, {.u = 1u}},
-    {41u, PARAM_T_U32, "lever_arm_comp", {.u = 0u}, {.u = 0u}, {.u = 1u}},
+    {41u, PARAM_T_U32, "lever_arm_comp", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {42u, PARAM_T_U32, "fdi_enable", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {43u, PARAM_T_F32, "fdi_threshold", {.f = 4.75f}, {.f = 0.0f}, {.f = 100.0f}},
     {44u, PARAM_T_U32, "fdi_persist", {.u = 50u}, {.u = 1u}, {.u = 1000u}},

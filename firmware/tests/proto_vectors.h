@@ -491,7 +491,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {40u, 0x00000000u, 0},   /* fusion_mode min */
     {40u, 0x00000001u, 0},   /* fusion_mode max */
     {40u, 0x00000002u, 17},   /* fusion_mode max + 1 */
-    {41u, 0x00000000u, 0},   /* lever_arm_comp default */
+    {41u, 0x00000001u, 0},   /* lever_arm_comp default */
     {41u, 0x00000000u, 0},   /* lever_arm_comp min */
     {41u, 0x00000001u, 0},   /* lever_arm_comp max */
     {41u, 0x00000002u, 17},   /* lever_arm_comp max + 1 */
