@@ -137,6 +137,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
 {
     float dt = n->k > 0 ? (float)(in->t_us - n->t_prev_us) / 1e6f : n->dt_nom;
     n->t_prev_us = in->t_us;
+    PN_NAV_MARK(NAV_MARK_START);
     /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
     fdi_out_t og, oa, om;
     unsigned mrows = n->design.m;
@@ -172,6 +173,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     out->fault = fault;
     v3_copy(out->w, w);
     v3_copy(out->f, f);
+    PN_NAV_MARK(NAV_MARK_FUSION);
     uint8_t status = 0;
     if (n->aligning) {
         /* ---- 2. alignment: at least na samples, then until the detector sees motion (or na_max) */
@@ -232,10 +234,12 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         v3_sub(what, w, n->bg);
         v3_sub(fhat, f, n->ba);
         ins_step(&n->ins, what, fhat, dt, n->g);
+        PN_NAV_MARK(NAV_MARK_INS);
         /* ---- 4. detector */
         float T = det_step(&n->det, &n->det_cfg, fhat, what);
         out->det_T = T;
         int stance = det_decide(&n->det_cfg, T);
+        PN_NAV_MARK(NAV_MARK_DETECTOR);
         /* ---- 5. predict */
         float R[9];
         q_to_r(R, n->ins.q);
@@ -253,6 +257,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         } else {
             ekf_predict(&n->ekf, R, n->ins.f_n, dt);
         }
+        PN_NAV_MARK(NAV_MARK_PREDICT);
         /* ---- 6. updates in stance */
         if (stance) {
             ekf_nominal_t nom = {&n->ins, n->bg, n->ba};
@@ -275,6 +280,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             n->stance_run = 0;
             n->mag_done = 0;
         }
+        PN_NAV_MARK(NAV_MARK_UPDATE);
     }
     /* ---- 7. output */
     out->status = status;
@@ -286,4 +292,5 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     v3_copy(out->ba, n->ba);
     for (int i = 0; i < EKF_NX; i++) out->P_diag[i] = n->ekf.P[i][i];
     n->k++;
+    PN_NAV_MARK(NAV_MARK_END);
 }

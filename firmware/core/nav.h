@@ -67,6 +67,19 @@ typedef struct {
     uint64_t t_prev_us;
 } nav_t;
 
+/* Profiling marks for the instruction-budget image (firmware/ports/stm32/budget): PN_NAV_MARK(block) after each
+ * block of nav_step; a no-op unless the build defines it. */
+#ifndef PN_NAV_MARK
+#define PN_NAV_MARK(block) ((void)0)
+#endif
+#define NAV_MARK_START 0
+#define NAV_MARK_FUSION 1
+#define NAV_MARK_INS 2
+#define NAV_MARK_DETECTOR 3
+#define NAV_MARK_PREDICT 4
+#define NAV_MARK_UPDATE 5
+#define NAV_MARK_END 6
+
 /* Configure from the parameters, a built design (geometry + mode) and per-sensor sigmas (sig[c][sensor]), at the
  * nominal sample rate (Hz). Resets all state (a new run). */
 void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig[3][PN_MAX_SENSORS], float rate);
