@@ -183,7 +183,9 @@ class Decoder:
         self.n_frames = 0
         self.n_errors: dict[int, int] = {}
 
-    def feed(self, data: bytes) -> list[Frame | FrameError]:
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Frame | FrameError]:
+        if not isinstance(data, (bytes, bytearray)):
+            data = bytes(data)
         out: list[Frame | FrameError] = []
         start = 0
         n = len(data)

@@ -78,3 +78,38 @@ def test_generator_rejects_bad_definitions():
     import numpy as np
     for v in (3.4028234e38, 1.1754944e-38, -2.5, 1e-7):
         assert np.float32(float(codegen._c_float(v)[:-1])) == np.float32(v)
+
+
+def test_cli_decode_live_pty_and_can_log(tmp_path):
+    """decode --port on a real pty, and --can on a python-can log file written by python-can itself."""
+    import os
+    import time as _time
+
+    import can
+
+    from protocols import serial
+    master, slave = os.openpty()
+    name = os.ttyname(slave)
+    proc = subprocess.Popen([PYRANAV, "protocol", "decode", "--port", name, "--count", "3", "--duration", "20",
+                             "--json", str(tmp_path / "live.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    _time.sleep(1.5)                  # let the decoder open the port
+    for i in range(3):
+        os.write(master, serial.encode("flow_credit", i, 10 * i, last_seq=i, window=16))
+    out, err = proc.communicate(timeout=30)
+    os.close(master)
+    os.close(slave)
+    assert proc.returncode == 0, err
+    live = json.loads((tmp_path / "live.json").read_text())
+    assert [x["fields"]["last_seq"] for x in live["items"]] == [0, 1, 2]
+
+    log = tmp_path / "bus.log"
+    with can.Logger(str(log)) as lg:
+        for m in pcan.imu_sample_to_frames(5, 5000, [[1, 2, 3]] * 4, [[4, 5, 6]] * 4, [0] * 4):
+            lg.on_message_received(m)
+        lg.on_message_received(can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False))
+    r = subprocess.run([PYRANAV, "protocol", "decode", "--can", str(log), "--allow-errors"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    assert "imu_sample" in r.stdout and "can_unknown_id" in r.stdout
+    assert "decoded 1 frames, 1 errors" in r.stderr
