@@ -368,3 +368,32 @@ def test_full_scale_saturation_and_temperature_drift():
     tc = np.array(b.meta["synth"]["sensor_errors"][0]["gyro"]["temp_coeff"])
     d = b.si().gyro[-1, 0] - a.si().gyro[-1, 0]
     assert np.allclose(d, 20.0 * tc, atol=1e-6) and np.abs(tc).max() > 0
+
+
+def test_example_specs_are_valid():
+    from pathlib import Path
+    from bench.synth import load_spec
+    specs = sorted((Path(__file__).resolve().parent.parent / "bench" / "synth" / "specs").glob("*.yaml"))
+    assert len(specs) >= 5
+    for f in specs:
+        spec = load_spec(f)
+        assert spec["path"] in motion.PATHS, f
+    demo = load_spec(specs[[f.name for f in specs].index("faults_demo.yaml")])
+    assert {f["kind"] for f in demo["faults"]} == {"bias_jump", "stuck", "dropout", "saturation", "dying"}
+    bad = Path(specs[0]).parent.parent / "nonexistent.yaml"
+    with pytest.raises(SpecError, match="cannot read the spec"):
+        load_spec(bad)
+
+
+def test_cli_inspect_and_int16_import(tmp_path, capsys):
+    from pyranav.cli import main
+    out = tmp_path / "w.rec"
+    assert main(["synth", "--path", "straight", "--length", "4", "--no-quantise", "--out", str(out), "-q"]) == 0
+    assert main(["inspect", str(out), "--json", str(tmp_path / "i.json")]) == 0
+    text = capsys.readouterr().out
+    assert "synth, 4 sensor(s) (array)" in text and "counts int32" in text
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert info["has_truth"] is True and info["count_dtype"] == "int32" and len(info["sensors"]) == 4
+    assert main(["import", str(out), "--int16", "--out", str(tmp_path / "q.rec"), "-q"]) == 0
+    q = load(tmp_path / "q.rec")
+    assert q.accel.dtype == np.int16 and np.allclose(q.si().accel, load(out).si().accel, atol=9.80665 / 2048)
