@@ -343,9 +343,8 @@ class Trajectory:
         imp = bumps(t, ev.t_hs, ev.t_hs + h, -self.impact_amp)
         z = z + imp
         fwd = bumps(t, ev.t_hs, ev.t_hs + h, 0.5 * self.impact_amp)
-        hk = H[:-1]
         # heading at the strike: the heading the foot lands with; forward shock along it
-        idx = np.clip(np.searchsorted(ev.t_hs, t, side="right") - 1, 0, len(hk) - 1)
+        idx = np.clip(np.searchsorted(ev.t_hs, t, side="right") - 1, 0, len(H) - 2)
         ch, sh = np.cos(H[1:][idx]), np.sin(H[1:][idx])
         x = x + fwd * ch
         y = y + fwd * sh

@@ -166,10 +166,6 @@ def _field(spec, p: np.ndarray) -> np.ndarray:
     return m
 
 
-def _cross(a, b):
-    return np.cross(a, b)
-
-
 class _FaultRun:
     """Applies the spec's faults chunk by chunk (SI-level faults before quantisation, count-level after)."""
 
@@ -308,7 +304,8 @@ def walk(progress=None, **spec) -> Recording:
         temp = (t / max(t_end, 1e-9)) * drift_C if drift_C else None
         for i in range(S):
             r = geom.r[i]
-            f_i = f_b + _cross(dw_b, np.broadcast_to(r, dw_b.shape)) + _cross(w_b, _cross(w_b, np.broadcast_to(r, w_b.shape)))
+            # specific force at the lever arm: f + dw x r + w x (w x r)
+            f_i = f_b + np.cross(dw_b, r) + np.cross(w_b, np.cross(w_b, r))
             # body -> true sensor frame: x_s = C^T x_b  (row vectors: x_b @ C)
             xa = f_i @ C_true[i]
             xg = w_b @ C_true[i]
