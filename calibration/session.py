@@ -91,6 +91,22 @@ def body_directions(means: np.ndarray, nominal: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
+def _centred(means: np.ndarray, scale_known: bool) -> np.ndarray:
+    """Pose means with the offset removed as well as the data allow (raw ADC counts sit near mid-scale): an ellipsoid
+    fit when there are enough poses, else the declared zero (known scale) or the mean of the poses."""
+    from calibration.ellipsoid import fit_ellipsoid
+    out = []
+    for m in means:
+        try:
+            e = fit_ellipsoid(m, what="pose means")
+            out.append((m - e.centre) @ e.sym_factor().T)
+            continue
+        except CalibrationError:
+            pass
+        out.append(m if scale_known else m - m.mean(axis=0))
+    return np.array(out)
+
+
 def missing_orientations(dirs_body: np.ndarray, cone_deg: float = TARGET_CONE_DEG) -> list[str]:
     out = []
     for name, d in TARGETS.items():
@@ -206,7 +222,7 @@ def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
     nominal = nominal_all[idx]
     means = np.array([[acc_all[p.start:p.stop, j][p.mask].mean(axis=0) for p in poses] for j in range(len(idx))]) \
         if poses else np.zeros((len(idx), 0, 3))
-    dirs_body = body_directions(means, nominal) if poses else np.zeros((0, 3))
+    dirs_body = body_directions(_centred(means, opts.accel_scale_known), nominal) if poses else np.zeros((0, 3))
     # pose-set checks
     a_cps, g_cps, m_cps = rec.scales()
     for j, s in enumerate(idx):
