@@ -160,8 +160,7 @@ def apply_channel(x: np.ndarray, ch: ChannelErrors, rate_hz: float, rng: np.rand
         e = rng.standard_normal((n, 3)) * (ch.bias_instability * math.sqrt(1.0 - a * a))
         if state.gm is None:
             state.gm = rng.standard_normal(3) * ch.bias_instability
-        from scipy.signal import lfilter
-        gm, _ = lfilter([1.0], [1.0, -a], e, axis=0, zi=(a * state.gm)[None, :])
+        gm = ar1(e, a, state.gm)
         state.gm = gm[-1].copy()
         y += gm
     if ch.random_walk > 0:
@@ -171,6 +170,24 @@ def apply_channel(x: np.ndarray, ch: ChannelErrors, rate_hz: float, rng: np.rand
     if temp_delta is not None and np.any(ch.temp_coeff):
         y += temp_delta[:, None] * ch.temp_coeff[None, :]
     return y
+
+
+def ar1(e: np.ndarray, a: float, b0: np.ndarray) -> np.ndarray:
+    """b_k = a b_{k-1} + e_k (k = 1..n) from b_0, vectorised in blocks: b_k = a^k (b_0 + sum_j e_j a^-j), the block
+    length chosen so that a^-j stays below e^5 (accuracy)."""
+    n = e.shape[0]
+    out = np.empty_like(e)
+    if n == 0:
+        return out
+    step = -math.log(a) if 0.0 < a < 1.0 else 0.0
+    B = n if step == 0.0 else max(1, min(n, int(5.0 / step)))
+    prev = np.asarray(b0, float)
+    for s in range(0, n, B):
+        blk = e[s:s + B]
+        pw = a ** np.arange(1, len(blk) + 1, dtype=float)
+        out[s:s + len(blk)] = pw[:, None] * (prev[None, :] + np.cumsum(blk / pw[:, None], axis=0))
+        prev = out[s + len(blk) - 1]
+    return out
 
 
 def quantise(y: np.ndarray, counts_per_si: float, dtype=np.int16) -> tuple[np.ndarray, np.ndarray]:
