@@ -292,10 +292,18 @@ def cmd_bench(args) -> int:
     nav = serial.encode_batch("nav_solution", 0, t_us[:k], sample_seq=np.arange(k), pos=rng.normal(0, 10, (k, 3)))
     dt, _ = timed(lambda: serial.Decoder().feed(nav), reps=1)
     res["serial_decode_nav_per_s"] = k / dt
+    dt, bt = timed(lambda: serial.decode_batch(blob))
+    res["serial_decode_batch_imu_per_s"] = n / dt
+    assert bt.n_frames == n
+    dt, _ = timed(lambda: serial.decode_batch(nav))
+    res["serial_decode_batch_nav_per_s"] = k / dt
     kc = min(n, 5000)
     dt, frames = timed(lambda: [f for i in range(kc) for f in pcan.imu_sample_to_frames(i, i, acc[i], gyr[i], st[i])],
                        reps=1)
     res["can_encode_samples_per_s"] = kc / dt
+    dt, _ = timed(lambda: pcan.encode_batch("imu_sample", 0, t_us[:kc], accel=acc[:kc], gyro=gyr[:kc], status=st[:kc]),
+                  reps=1)
+    res["can_encode_batch_samples_per_s"] = kc / dt
     asm = pcan.FrameAssembler()
     dt, outc = timed(lambda: [r for f in frames for r in asm.feed(f)], reps=1)
     res["can_assemble_samples_per_s"] = kc / dt

@@ -234,8 +234,9 @@ _TABLE = _crc_table()
 def crc16_rows(rows: np.ndarray) -> np.ndarray:
     """CRC-16/CCITT-FALSE of every row of a (N, L) uint8 array (column-wise table walk)."""
     crc = np.full(rows.shape[0], 0xFFFF, dtype=np.uint16)
-    for j in range(rows.shape[1]):
-        crc = (crc << np.uint16(8)) ^ _TABLE[(crc >> np.uint16(8)) ^ rows[:, j]]
+    cols = np.ascontiguousarray(rows.T)         # column walk on contiguous memory
+    for j in range(cols.shape[0]):
+        crc = (crc << np.uint16(8)) ^ _TABLE[(crc >> np.uint16(8)) ^ cols[j]]
     return crc
 
 
@@ -311,3 +312,101 @@ def frame_bytes(name: str) -> int:
     """Encoded size on the wire (COBS + delimiter) of one frame of this type."""
     raw = spec.HEADER_LEN + spec.message(name).payload_len + spec.CRC_LEN
     return raw + (raw + 253) // 254 + 1
+
+
+# ---------------------------------------------------------------- fast batch decoding (numpy, vectorised)
+@dataclass
+class Batch:
+    """decode_batch() result. arrays[name]: numpy structured array with fields seq, t_us, <payload fields>, frame_index
+    (index of the frame in the input, to merge message types back into arrival order); errors: FrameErrors in
+    input order; rest: bytes after the last delimiter (prepend to the next chunk)."""
+    arrays: dict
+    errors: list
+    rest: bytes
+    n_frames: int
+
+
+def _record_dtype(msg: spec.Message) -> np.dtype:
+    return np.dtype([("type", "u1"), ("seq", "<u4"), ("t_us", "<u4")] +
+                    [(f.name, TYPES[f.type][2] if f.type != "char" else f"S{f.count}",
+                      f.shape if (f.shape and f.type != "char") else ()) for f in msg.fields])
+
+
+def _cobs_decode_rows(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Decode single-block COBS rows (N, M), M <= 254: returns (decoded (N, M-1), ok mask).
+    Walks the columns (not the code chain), so the cost is M vector steps whatever the zeros."""
+    n, m = enc.shape
+    cols = np.ascontiguousarray(enc.T)          # column j contiguous
+    out = cols[1:].copy()
+    nxt = cols[0].astype(np.int32)              # position of the next code byte
+    bad = nxt == 0
+    for j in range(1, m):
+        is_code = nxt == j
+        c = cols[j].astype(np.int32)
+        out[j - 1][is_code] = 0
+        bad |= is_code & (c == 0)
+        nxt = np.where(is_code, j + c, nxt)
+    ok = ~bad & (nxt == m)                      # the last code points exactly to the end
+    return np.ascontiguousarray(out.T), ok
+
+
+def decode_batch(data: bytes) -> Batch:
+    """Decode a whole byte log at once. Frames whose encoded length fits one COBS block are decoded vectorised
+    per length; anything unusual goes through decode_one(), so results and error codes equal Decoder's
+    (except that an oversize run is reported with its raw bytes)."""
+    buf = np.frombuffer(bytes(data), np.uint8)
+    zeros = np.flatnonzero(buf == 0)
+    rest = bytes(buf[zeros[-1] + 1:]) if zeros.size else bytes(buf)
+    starts = np.concatenate([[0], zeros[:-1] + 1]) if zeros.size else np.zeros(0, np.int64)
+    lens = zeros - starts if zeros.size else np.zeros(0, np.int64)
+    keep = lens > 0
+    starts, lens = starts[keep], lens[keep]
+    order = np.arange(starts.size)
+    fixed = {spec.HEADER_LEN + m.payload_len + spec.CRC_LEN + 1: m for m in spec.MESSAGES.values()}
+    recs: dict[str, list] = {}
+    slow = []
+    for L in np.unique(lens):
+        idx = np.flatnonzero(lens == L)
+        if int(L) > 254 or int(L) not in {k for k in fixed}:
+            slow.extend(idx.tolist())
+            continue
+        enc = buf[starts[idx][:, None] + np.arange(int(L))]
+        body, ok = _cobs_decode_rows(enc)
+        crc_ok = np.zeros(idx.size, bool)
+        if ok.any():
+            b = body[ok]
+            crc = crc16_rows(b[:, :-2])
+            crc_ok[ok] = crc == (b[:, -2].astype(np.uint16) | (b[:, -1].astype(np.uint16) << np.uint16(8)))
+        msg = fixed[int(L)]
+        good = crc_ok & (body[:, 0] == msg.type_id)
+        slow.extend(idx[~good].tolist())
+        if good.any():
+            dt = _record_dtype(msg)
+            r = np.ascontiguousarray(body[good, :-2]).view(dt).reshape(-1)
+            recs.setdefault(msg.name, []).append((order[idx[good]], r))
+    errors = []
+    for i in sorted(slow):
+        raw = bytes(buf[starts[i]:starts[i] + lens[i]])
+        item = decode_one(raw)
+        if isinstance(item, Frame):
+            msg = spec.message(item.type_id)
+            r = np.frombuffer(spec.HEADER.pack(item.type_id, item.seq, item.t_us) + pack_payload(msg.name, **item.fields),
+                              dtype=_record_dtype(msg))
+            recs.setdefault(msg.name, []).append((np.array([i]), r))
+        else:
+            item.raw = raw
+            errors.append((i, item))
+    arrays = {}
+    n_frames = 0
+    for name, parts in recs.items():
+        pos = np.concatenate([p for p, _ in parts])
+        r = np.concatenate([x for _, x in parts])
+        srt = np.argsort(pos, kind="stable")
+        r, pos = r[srt], pos[srt]
+        out = np.empty(r.size, dtype=np.dtype(r.dtype.descr + [("frame_index", "<i8")]))
+        for k in r.dtype.names:
+            out[k] = r[k]
+        out["frame_index"] = pos
+        arrays[name] = out
+        n_frames += r.size
+    return Batch(arrays, [e for _, e in sorted(errors, key=lambda t: t[0])], rest, n_frames)

@@ -165,3 +165,41 @@ def test_can_batch_encoder_matches_single():
     assert [key(x) for x in batch] == [key(y) for y in single]
     with pytest.raises(serial.EncodeError, match="grouped"):
         pcan.encode_batch("ping", 0, np.arange(2))
+
+
+def test_decode_batch_equals_streaming_decoder():
+    from protocols import golden
+    rng = np.random.default_rng(21)
+    a, g, s = _imu(400, rng)
+    parts = [serial.encode_batch("imu_sample", 0, np.arange(400), accel=a, gyro=g, status=s),
+             serial.encode_batch("nav_solution", 0, np.arange(40), sample_seq=np.arange(40) * 10,
+                                 pos=rng.normal(0, 5, (40, 3)), cov=np.zeros((40, 9)))]
+    stream = bytearray()
+    for i in range(40):                               # interleave: 10 imu then 1 nav, with a corrupted frame
+        stream += parts[0][i * 10 * 65:(i + 1) * 10 * 65]
+        stream += parts[1][i * 105:(i + 1) * 105]
+    stream[5 * 65 + 3] ^= 0x10
+    stream += b"\x11\x22"                             # unterminated tail
+    ref = serial.Decoder().feed(bytes(stream))
+    bt = serial.decode_batch(bytes(stream))
+    assert bt.rest == b"\x11\x22"
+    assert [e.code for e in bt.errors] == [x.code for x in ref if isinstance(x, serial.FrameError)]
+    assert len(bt.errors) == 1 and bt.errors[0].raw
+    imu = [x for x in ref if isinstance(x, serial.Frame) and x.name == "imu_sample"]
+    arr = bt.arrays["imu_sample"]
+    assert arr.size == len(imu) == 399
+    assert np.array_equal(arr["seq"], [f.seq for f in imu])
+    assert np.array_equal(arr["gyro"], np.stack([f.fields["gyro"] for f in imu]))
+    nav = bt.arrays["nav_solution"]
+    assert np.array_equal(nav["sample_seq"], np.arange(40) * 10)
+    # frame_index restores arrival order across types
+    order = np.argsort(np.concatenate([arr["frame_index"], nav["frame_index"]]))
+    names = np.array(["imu_sample"] * arr.size + ["nav_solution"] * nav.size)[order]
+    assert list(names) == [x.name for x in ref if isinstance(x, serial.Frame)]
+    # every golden malformed stream gives the same errors and frame count
+    for m in golden.load()["serial_malformed"]:
+        st = bytes.fromhex(m["stream"])
+        d = serial.Decoder().feed(st)
+        b = serial.decode_batch(st)
+        assert [e.code for e in b.errors] == [x.code for x in d if isinstance(x, serial.FrameError)], m["desc"]
+        assert b.n_frames == sum(isinstance(x, serial.Frame) for x in d)
