@@ -1,6 +1,8 @@
 /* storage.c - A/B slot records with generation counter and CRC-32 (see storage.h). */
 #include "storage.h"
 
+#include "proto_frame.h" /* proto_crc32: the one CRC-32 (zlib) of the core */
+
 static void put_u16(uint8_t *p, uint16_t v)
 {
     p[0] = (uint8_t)v;
@@ -19,21 +21,6 @@ static uint32_t get_u32(const uint8_t *p)
     return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
 }
 
-uint32_t pn_crc32(uint32_t crc, const uint8_t *p, size_t n)
-{
-    /* Nibble table: 64 bytes of flash instead of 1 KiB, fast enough for calibration-sized data. */
-    static const uint32_t t[16] = {0x00000000u, 0x1DB71064u, 0x3B6E20C8u, 0x26D930ACu, 0x76DC4190u, 0x6B6B51F4u,
-                                   0x4DB26158u, 0x5005713Cu, 0xEDB88320u, 0xF00F9344u, 0xD6D6A3E8u, 0xCB61B38Cu,
-                                   0x9B64C2B0u, 0x86D3D2D4u, 0xA00AE278u, 0xBDBDF21Cu};
-    crc = ~crc;
-    for (size_t i = 0; i < n; i++) {
-        crc ^= p[i];
-        crc = (crc >> 4) ^ t[crc & 15u];
-        crc = (crc >> 4) ^ t[crc & 15u];
-    }
-    return ~crc;
-}
-
 static int has_storage(const pn_port_t *port)
 {
     return port && port->storage_read && port->storage_write && port->storage_erase &&
@@ -50,12 +37,12 @@ store_rc_t store_read_slot(const pn_port_t *port, unsigned slot, uint8_t *payloa
     for (unsigned i = 0; i < sizeof h; i++) erased &= (h[i] == 0xFFu);
     if (erased) return STORE_EMPTY;
     if (get_u32(h) != STORE_MAGIC || get_u16(h + 4) != STORE_FORMAT || get_u16(h + 6) != STORE_HDR_LEN ||
-        get_u32(h + 20) != pn_crc32(0, h, 20))
+        get_u32(h + 20) != proto_crc32(h, 20))
         return STORE_BAD_HDR;
     uint32_t n = get_u32(h + 12);
     if (n > cap || n > port->storage_slot_size - STORE_HDR_LEN) return STORE_TOO_BIG;
     if (n && port->storage_read(port->ctx, slot, STORE_HDR_LEN, payload, n) < 0) return STORE_IO;
-    if (pn_crc32(0, payload, n) != get_u32(h + 16)) return STORE_BAD_CRC;
+    if (proto_crc32(payload, n) != get_u32(h + 16)) return STORE_BAD_CRC;
     *len = n;
     *gen = get_u32(h + 8);
     return STORE_OK;
@@ -95,8 +82,8 @@ store_rc_t store_save(const pn_port_t *port, store_t *st, const uint8_t *payload
     put_u16(h + 6, STORE_HDR_LEN);
     put_u32(h + 8, gen);
     put_u32(h + 12, (uint32_t)len);
-    put_u32(h + 16, pn_crc32(0, payload, len));
-    put_u32(h + 20, pn_crc32(0, h, 20));
+    put_u32(h + 16, proto_crc32(payload, len));
+    put_u32(h + 20, proto_crc32(h, 20));
     if (port->storage_erase(port->ctx, target) < 0) return STORE_IO;
     if (len && port->storage_write(port->ctx, target, STORE_HDR_LEN, payload, len) < 0) return STORE_IO;
     if (port->storage_write(port->ctx, target, 0, h, sizeof h) < 0) return STORE_IO; /* header last = commit */

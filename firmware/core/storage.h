@@ -2,7 +2,7 @@
  *
  * Slot layout: header (24 bytes, little-endian) then payload.
  *   magic u32 'PNST' | format u16 (=STORE_FORMAT) | hdr_len u16 (=24) | gen u32 | len u32 | payload_crc u32 |
- *   hdr_crc u32 (CRC-32 over the 20 bytes before it)
+ *   hdr_crc u32 (CRC-32/zlib, proto_crc32, over the 20 bytes before it)
  * A save goes to the slot that is NOT the newest valid one, in this order: erase, payload, header. A reset or power
  * loss at any point leaves that slot without a valid header/CRC, so the load picks the other (older, valid) slot.
  * Load: both slots are checked; the valid one with the larger generation (serial-number arithmetic) wins. */
@@ -33,8 +33,6 @@ typedef struct {
     uint32_t gen;    /* its generation */
     store_rc_t state[2]; /* last check result per slot (for health/diagnostics) */
 } store_t;
-
-uint32_t pn_crc32(uint32_t crc, const uint8_t *p, size_t n); /* CRC-32/zlib, start with crc = 0 */
 
 /* Validate one slot; on success copies the payload (len <= cap) and returns STORE_OK. */
 store_rc_t store_read_slot(const pn_port_t *port, unsigned slot, uint8_t *payload, size_t cap, size_t *len,

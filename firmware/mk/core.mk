@@ -42,3 +42,8 @@ $(SHIM_SO): $(FW)/tests/golden/shim.c $(CORE_SRC) $(CORE_HDR)
 	$(CC) $(HOST_CFLAGS) -fPIC -shared -o $@ $< $(CORE_SRC) $(HOST_LIBS)
 .PHONY: shim
 shim: $(SHIM_SO)
+
+# golden fixtures from the reference pipeline (committed; tests/test_golden_fixtures.py checks staleness)
+.PHONY: golden
+golden:
+	$(PY) $(FW)/tests/golden/gen.py --out $(FW)/tests/golden/fixtures.h

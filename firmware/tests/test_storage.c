@@ -7,6 +7,7 @@
 #include <cmocka.h>
 
 #include "ramport.h"
+#include "proto_frame.h"
 #include "storage.h"
 
 static ramport_t rp;
@@ -28,9 +29,20 @@ static void test_crc32_check_value(void **state)
 {
     (void)state;
     const uint8_t s[] = "123456789";
-    assert_int_equal(pn_crc32(0, s, 9), 0xCBF43926u); /* CRC-32/ISO-HDLC (zlib) check value */
-    /* incremental use equals one pass */
-    assert_int_equal(pn_crc32(pn_crc32(0, s, 4), s + 4, 5), 0xCBF43926u);
+    /* the record CRC is the protocol's CRC-32 (zlib): check value, and a header CRC computed by hand */
+    assert_int_equal(proto_crc32(s, 9), 0xCBF43926u);
+    uint8_t a[10];
+    for (int i = 0; i < 10; i++) a[i] = (uint8_t)i;
+    store_t st;
+    uint8_t got[10];
+    size_t len;
+    store_load(&port, &st, got, sizeof got, &len);
+    assert_int_equal(store_save(&port, &st, a, 10), STORE_OK);
+    uint32_t hc = (uint32_t)rp.mem[20] | ((uint32_t)rp.mem[21] << 8) | ((uint32_t)rp.mem[22] << 16) |
+                  ((uint32_t)rp.mem[23] << 24);
+    assert_int_equal(hc, proto_crc32(rp.mem, 20));
+    assert_int_equal(rp.mem[0], 'P');
+    assert_int_equal(rp.mem[3], 'T');
 }
 
 static void test_empty_storage(void **state)
