@@ -102,7 +102,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else None
     try:
         board.start()
-        sess = Session.open(board, link, keep_raw=out_dir is not None)
+        sess, ctrl = Session.open_pair(board, link, keep_raw=out_dir is not None)
     except BoardError as exc:
         raise CliError(str(exc)) from None
     cap = sess.capture
@@ -116,7 +116,7 @@ def cmd_live(args: argparse.Namespace) -> int:
             def run() -> None:
                 try:
                     replay(sess, rec, geometry=args.geometry, mode="realtime",
-                           params={"nav_output_divider": args.divider})
+                           params={"nav_output_divider": args.divider}, ctrl=ctrl)
                 except BaseException as exc:  # shown by the main thread
                     err.append(exc)
                 finally:
@@ -162,6 +162,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         if out_dir is not None:
             cap.save(out_dir)
         sess.close()
+        if ctrl is not None:
+            ctrl.close()
         board.stop()
     if err:
         print(f"bench live: {err[0]}", file=sys.stderr)

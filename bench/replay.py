@@ -128,6 +128,20 @@ class Session:
         ch = SerialChannel(lk, cap) if link == "serial" else CanChannel(lk, cap)  # type: ignore[arg-type]
         return cls(ch, board, **kw)
 
+    @classmethod
+    def open_pair(cls, board: Board, link: str, **kw: Any) -> tuple["Session", "Session | None"]:
+        """(stream session, control session): over CAN the control session is the board's serial link, when it
+        has one (version, stream_config and status do not fit the CAN tunnel); over serial it is None."""
+        sess = cls.open(board, link, **kw)
+        ctrl = None
+        if link == "can" and board.serial_spec is not None:
+            try:
+                ctrl = cls.open(board, "serial")
+            except BaseException:
+                sess.close()
+                raise
+        return sess, ctrl
+
     @property
     def link_kind(self) -> str:
         return self.ch.kind

@@ -33,7 +33,7 @@ def _one(link: str, stream, *, mode: str, divider: int, log: Callable[[str], Non
     board = TwinBoard(serial="pty", can=(link == "can"))
     board.start()
     try:
-        sess = Session.open(board, link)
+        sess, ctrl = Session.open_pair(board, link)
         try:
             t0 = time.monotonic()
 
@@ -42,9 +42,11 @@ def _one(link: str, stream, *, mode: str, divider: int, log: Callable[[str], Non
                     el = time.monotonic() - t0
                     log(f"  {link} {mode}: {i}/{n} samples, {i / max(el, 1e-9):.0f} samples/s")
             res = replay(sess, None, stream=stream, geometry="triad", params={"nav_output_divider": divider},
-                         mode=mode, stall_s=15.0, progress=prog)
+                         mode=mode, stall_s=15.0, progress=prog, ctrl=ctrl)
         finally:
             sess.close()
+            if ctrl is not None:
+                ctrl.close()
     finally:
         board.stop()
     st = res.stats()

@@ -159,11 +159,8 @@ def run_device(scn: Scenario, rec, board, progress: Callable[[int, int], None] |
     """Replay into the board over the scenario's link. Over CAN, version/config/status go over the board's serial
     link when it has one (they do not fit the CAN tunnel)."""
     from bench.replay import Session, replay
-    sess = Session.open(board, scn.link)
-    ctrl = None
+    sess, ctrl = Session.open_pair(board, scn.link)
     try:
-        if scn.link == "can" and board.serial_spec is not None:
-            ctrl = Session.open(board, "serial")
         return replay(sess, rec, geometry=scn.geometry, params=device_params(scn), mode=scn.replay["mode"],
                       stall_s=scn.stall_s, timeout_s=scn.timeout_s, corrupt=int(scn.inject.get("crc_errors", 0)),
                       flow_window=scn.replay.get("window"), progress=progress, ctrl=ctrl)
