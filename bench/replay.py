@@ -38,6 +38,7 @@ from protocols import spec
 
 MODE = {"idle": 0, "live": 1, "replay": 2}
 GEOMETRY = {"paper": 0, "triad": 1}
+SAMPLE_FORMAT = {"full": 0, "compact": 1}
 STREAM = {"imu": 0x01, "mag": 0x02, "nav": 0x04, "status": 0x08}
 U32 = 1 << 32
 
@@ -319,20 +320,32 @@ def prepare_stream(rec: Any, with_mag: bool = True) -> Stream:
 
 
 def stream_config_fields(st: Stream, geometry: str, alpha_rad: float | None = None,
-                         calib_id: int = 0) -> dict[str, Any]:
-    return {"n_sensors": st.n_sensors, "geometry": GEOMETRY[geometry], "sample_format": 0, "reserved": 0,
+                         calib_id: int = 0, sample_format: str = "full") -> dict[str, Any]:
+    return {"n_sensors": st.n_sensors, "geometry": GEOMETRY[geometry],
+            "sample_format": SAMPLE_FORMAT[sample_format], "reserved": 0,
             "sample_rate": st.rate_hz, "mag_rate": st.mag_rate_hz,
             "alpha": math.atan(1 / math.sqrt(2)) if alpha_rad is None else alpha_rad,
             "accel_lsb": st.accel_lsb, "gyro_lsb": st.gyro_lsb, "mag_lsb": st.mag_lsb, "calib_id": calib_id}
 
 
-def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0) -> tuple[bytes, np.ndarray, np.ndarray]:
+def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0,
+                         sample_format: str = "full") -> tuple[bytes, np.ndarray, np.ndarray]:
     """All imu (+ mag) frames in time order as one byte string, the end offset of every imu frame and the list of
-    corrupted sample indices. `corrupt` frames get one payload byte flipped (CRC-error injection)."""
+    corrupted sample indices. `corrupt` frames get one payload byte flipped (CRC-error injection).
+    sample_format "compact": imu_compact frames (face-normal = sensor z axis only, paper geometry; for links that
+    carry only ~10-20 kB/s such as QEMU's emulated USART)."""
     t = (st.t_us & 0xFFFFFFFF).astype(np.int64)
-    imu = np.frombuffer(pserial.encode_batch("imu_sample", np.arange(st.n), t, accel=st.accel, gyro=st.gyro,
-                                             status=st.status), np.uint8)
-    fsz = pserial.frame_bytes("imu_sample")
+    if sample_format == "compact":
+        name = "imu_compact"
+        imu = np.frombuffer(pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel[:, :, 2],
+                                                 gyro=st.gyro[:, :, 2], status=st.status), np.uint8)
+    elif sample_format == "full":
+        name = "imu_sample"
+        imu = np.frombuffer(pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel, gyro=st.gyro,
+                                                 status=st.status), np.uint8)
+    else:
+        raise ReplayError(f"sample_format {sample_format!r}: expected 'full' or 'compact'")
+    fsz = pserial.frame_bytes(name)
     imu = imu.reshape(st.n, fsz).copy()
     bad = np.zeros(0, np.int64)
     if corrupt:
@@ -430,7 +443,7 @@ Progress = Callable[[int, int], None]
 
 
 def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], flow_window: int | None,
-              credit_every: int | None) -> dict[str, Any]:
+              credit_every: int | None, sample_format: str = "full") -> dict[str, Any]:
     sess.ping()
     sess.set_mode("idle")
     allp = dict(params)
@@ -441,7 +454,7 @@ def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], 
     for k, v in allp.items():
         sess.set_param(k, v)
     sess.set_mode("replay")
-    sess.send("stream_config", **stream_config_fields(st, geometry))
+    sess.send("stream_config", **stream_config_fields(st, geometry, sample_format=sample_format))
     status = sess.get_status()   # also orders: config consumed before the first sample
     streams = STREAM["nav"]
     sess.command("stream_start", streams=streams)
@@ -452,7 +465,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
            mode: str = "lockstep", stall_s: float = 10.0, timeout_s: float | None = None,
            corrupt: int = 0, progress: Progress | None = None, stream: Stream | None = None,
            flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16,
-           ctrl: Session | None = None) -> ReplayResult:
+           ctrl: Session | None = None, sample_format: str = "full") -> ReplayResult:
     """Stream `rec` (a Recording, or a prepared `stream`) into the board behind `sess`; see the module docstring.
 
     ctrl: a second session (e.g. serial next to a CAN stream) for what the stream link cannot carry: version,
@@ -469,7 +482,9 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window) // 4)
     divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
     version = ctrl.get_version()
-    status_before = configure(ctrl, st, geometry, params, flow_window, credit_every)
+    if sample_format == "compact" and (geometry != "paper" or sess.link_kind != "serial"):
+        raise ReplayError("compact samples carry the face-normal axis only: paper geometry over serial")
+    status_before = configure(ctrl, st, geometry, params, flow_window, credit_every, sample_format)
     if ctrl is not sess:
         sess.ping()
     cap = sess.capture
@@ -480,7 +495,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     deadline = time.monotonic() + timeout_s if timeout_s else None
 
     if sess.link_kind == "serial":
-        blob, ends, bad = encode_serial_stream(st, corrupt)
+        blob, ends, bad = encode_serial_stream(st, corrupt, sample_format=sample_format)
         view = memoryview(blob)
         can_frames = None
     else:

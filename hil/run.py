@@ -163,7 +163,8 @@ def run_device(scn: Scenario, rec, board, progress: Callable[[int, int], None] |
     try:
         return replay(sess, rec, geometry=scn.geometry, params=device_params(scn), mode=scn.replay["mode"],
                       stall_s=scn.stall_s, timeout_s=scn.timeout_s, corrupt=int(scn.inject.get("crc_errors", 0)),
-                      flow_window=scn.replay.get("window"), progress=progress, ctrl=ctrl)
+                      flow_window=scn.replay.get("window"), progress=progress, ctrl=ctrl,
+                      sample_format=scn.replay.get("format", "full"))
     finally:
         sess.close()
         if ctrl is not None:

@@ -18,7 +18,8 @@ Scenario file (one mapping; unknown keys are errors so typos do not silently dis
     closed_loop: false                  # true: the walk ends where it started (E_return from the start point)
     params: {nav_output_divider: 10}    # device parameters set before streaming (same config for the reference)
     replay: {mode: lockstep, window: 64}    # lockstep | realtime; window = device param flow_window
-                                        # (frames in flight; default its maximum)
+                                        # (frames in flight; default its maximum); format: full | compact
+                                        # (compact = imu_compact frames, paper geometry, for QEMU's slow USART)
     inject: {crc_errors: 0}             # corrupt N frames on the wire (link-health criteria then expect them)
     timeout_s: 300                      # whole scenario; a board that stops answering for `stall_s` is hung
     stall_s: 10
@@ -79,7 +80,7 @@ CRITERIA_KEYS: dict[str, dict[str, type]] = {
 TOP_KEYS = {"name", "description", "stream", "board", "link", "rate_hz", "geometry", "closed_loop", "params",
             "replay", "inject", "timeout_s", "stall_s", "retries", "criteria", "tags"}
 STREAM_KEYS = {"synth", "recording", "format", "max_duration_s", "faults"}
-REPLAY_KEYS = {"mode", "window", "chunk"}
+REPLAY_KEYS = {"mode", "window", "chunk", "format"}
 INJECT_KEYS = {"crc_errors"}
 
 
