@@ -56,19 +56,35 @@ def can_worst_bits(dlc: int = 8) -> int:
     return stuffed + (stuffed - 1) // 4 + 1 + 2 + 7 + 3
 
 
-def _synthetic_frames(rng: np.random.Generator, n: int = 200) -> dict[str, list]:
-    """CAN frames of a plausible walk: still-ish accel around 1 g on tilted faces, gyro bursts, nav drifting."""
+class _Lcg:
+    """Tiny deterministic generator (not numpy's, whose streams may change between versions: the budget table in
+    the docs must not)."""
+
+    def __init__(self, seed: int) -> None:
+        self.x = seed & 0xFFFFFFFF
+
+    def uniform(self, lo: float, hi: float, n: int) -> np.ndarray:
+        out = []
+        for _ in range(n):
+            self.x = (self.x * 1664525 + 1013904223) & 0xFFFFFFFF
+            out.append(lo + (hi - lo) * self.x / 2**32)
+        return np.array(out)
+
+
+def _synthetic_frames(rng: _Lcg, n: int = 200) -> dict[str, list]:
+    """CAN frames of a plausible walk: accel around 1 g on tilted faces, gyro swings, nav drifting."""
     imu, mag, nav = [], [], []
     base = np.array([[-1177, 0, 1665], [0, -1177, 1665], [1177, 0, 1665], [0, 1177, 1665]])
     for k in range(n):
-        acc = base + rng.normal(0, 300, (4, 3)).astype(int)
-        gyr = rng.normal(0, 800, (4, 3)).astype(int)
+        acc = base + rng.uniform(-500, 500, 12).reshape(4, 3).astype(int)
+        gyr = rng.uniform(-1500, 1500, 12).reshape(4, 3).astype(int)
         imu += pcan.imu_sample_to_frames(k, 1000 * k, acc, gyr, [0, 0, 0, 0])
-        mag += pcan.encode("mag_sample", k, 10000 * k, mag=rng.normal(0, 300, (4, 3)).astype(int), status=[0] * 4)
-        q = rng.normal(0, 1, 4)
-        nav += pcan.encode("nav_solution", k, 1000 * k, sample_seq=k, pos=rng.normal(0, 30, 3),
-                           vel=rng.normal(0, 1.5, 3), quat=q / np.linalg.norm(q), cov=np.abs(rng.normal(0, 1e-3, 9)),
-                           parity=abs(rng.normal(0, 3)), stance_bitmap=int(rng.integers(0, 2**32)),
+        mag += pcan.encode("mag_sample", k, 10000 * k, mag=rng.uniform(-500, 500, 12).reshape(4, 3).astype(int),
+                           status=[0] * 4)
+        q = rng.uniform(-1, 1, 4)
+        nav += pcan.encode("nav_solution", k, 1000 * k, sample_seq=k, pos=rng.uniform(-50, 50, 3),
+                           vel=rng.uniform(-3, 3, 3), quat=q / np.linalg.norm(q), cov=rng.uniform(0, 2e-3, 9),
+                           parity=float(rng.uniform(0, 6, 1)[0]), stance_bitmap=int(rng.uniform(0, 2**32, 1)[0]),
                            stance_count=10, stance=k % 2, fault_mask=0)
     return {"imu": imu, "mag": mag, "nav": nav}
 
@@ -105,7 +121,7 @@ def compute() -> dict:
                         "replay_out_Bps": replay_out, "replay_out_load": replay_out / SERIAL_BPS,
                         "fits_serial": max(live, replay_in, replay_out) <= LOAD_LIMIT * SERIAL_BPS,
                         "fits_qemu_input": replay_in <= QEMU_INPUT_BPS})
-    syn = _synthetic_frames(np.random.default_rng(7))
+    syn = _synthetic_frames(_Lcg(7))
     typ = {k: _typical_bits(v) for k, v in syn.items()}
     worst = can_worst_bits(8)
     n_imu, n_mag, n_nav = _frames_per("imu_sample"), _frames_per("mag_sample"), _frames_per("nav_solution")

@@ -62,12 +62,20 @@ def cmd_generate(args) -> int:
 def stale_report() -> list[str]:
     """Human-readable staleness problems (empty = all fresh)."""
     from protocols import codegen, golden
+    from protocols import serial
     problems = [f"{_rel(p)} is stale: run `pyranav protocol generate`" for p in codegen.stale()]
     if not golden.VECTORS.exists():
         problems.append(f"{_rel(golden.VECTORS)} missing: run `pyranav protocol vectors --write`")
-    elif golden.dumps(golden.build()) != golden.VECTORS.read_text():
-        problems.append(f"{_rel(golden.VECTORS)} differs from what the codec produces now: if the protocol change "
-                        "is intended run `pyranav protocol generate --vectors` and review the diff")
+        return problems
+    # The committed vectors are golden: they must still decode as recorded (the full two-way check is in
+    # tests/test_protocol_golden.py). Rebuilding them is not compared here: numpy's random streams may differ
+    # between versions; `pyranav protocol vectors` does that comparison on demand.
+    for v in golden.load()["serial"]:
+        item = serial.decode_one(bytes.fromhex(v["frame"])[:-1])
+        if not isinstance(item, serial.Frame) or item.name != v["name"] or \
+                serial.pack_payload(item.name, **item.fields).hex() != v["payload"]:
+            problems.append(f"{_rel(golden.VECTORS)}: vector {v['name']} ({v['desc']}) no longer decodes as "
+                            "recorded: the codec changed; if intended run `pyranav protocol generate --vectors`")
     return problems
 
 

@@ -50,8 +50,11 @@ PROTO_GEN_IN  := $(addprefix $(ROOT)/protocols/,messages.yaml params.yaml golden
 PROTO_GEN_OUT := $(addprefix $(FW)/core/,proto_gen.h proto_gen.c proto_can_gen.h proto_can_gen.c params_gen.h \
                    params_gen.c) $(FW)/tests/proto_vectors.h $(ROOT)/protocols/pyranav.dbc $(ROOT)/docs/protocol.md
 $(PROTO_GEN_OUT) &: $(PROTO_GEN_IN)
-	@echo "protocol: regenerating C codecs / params table / DBC from protocols/*.yaml"
-	cd $(ROOT) && $(PY) -c "from protocols import codegen; [print('  wrote', p) for p in codegen.write()]"
+	@if [ -x $(PY) ]; then \
+	  echo "protocol: regenerating C codecs / params table / DBC from protocols/*.yaml"; \
+	  cd $(ROOT) && $(PY) -c "from protocols import codegen; [print('  wrote', p) for p in codegen.write()]" \
+	    || exit 1; \
+	else echo "protocol: $(PY) missing (run make setup): building with the committed generated files"; fi
 	@touch $(PROTO_GEN_OUT)
 
 # The same golden-vector suite on the Cortex-M4F: built and run in QEMU through the stm32 fragment's on-target
