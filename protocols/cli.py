@@ -126,6 +126,9 @@ def _emit(items, args, out: list, counts: dict) -> None:
                 continue
             if not args.quiet:
                 print(f"{it.seq:10d} {it.t_us:12d} {it.name:14s} {_fmt_fields(it.fields)}")
+                if args.hex and not args.can:   # a valid frame re-encodes to exactly the bytes received
+                    from protocols import serial
+                    print(f"{'':24s} {serial.encode(it.name, it.seq, it.t_us, **it.fields).hex(' ')}")
             if args.json:
                 out.append({"name": it.name, "type_id": it.type_id, "seq": it.seq, "t_us": it.t_us,
                             "fields": it.fields})
@@ -140,7 +143,10 @@ def _emit(items, args, out: list, counts: dict) -> None:
 
 
 def cmd_decode(args) -> int:
-    from protocols import serial
+    from protocols import serial, spec
+    bad = [n for n in (args.only or []) if n not in spec.MESSAGES]
+    if bad:
+        raise CliError(f"--only: unknown message(s) {bad}; known: {', '.join(spec.MESSAGES)}")
     out: list = []
     counts = {"frames": 0, "errors": 0}
     if args.can:
@@ -244,7 +250,7 @@ def register(sub) -> None:
     d.add_argument("--count", type=int, default=0, help="stop --port after N frames")
     d.add_argument("--can", metavar="FILE", help="CAN log in a python-can format (.asc .blf .csv .log .trc)")
     d.add_argument("--only", nargs="+", metavar="NAME", help="print only these message names")
-    d.add_argument("--hex", action="store_true", help="show raw bytes of malformed frames")
+    d.add_argument("--hex", action="store_true", help="hex dump of every frame's bytes (and of malformed ones)")
     d.add_argument("--quiet", action="store_true", help="only the summary")
     d.add_argument("--allow-errors", action="store_true", help="exit 0 even if malformed frames were seen")
     d.add_argument("--json", metavar="OUT", help="write decoded frames and counts as JSON")
