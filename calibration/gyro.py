@@ -29,12 +29,14 @@ def gyro_matrix(p: np.ndarray) -> np.ndarray:
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def _qexp(theta: np.ndarray) -> np.ndarray:
@@ -93,7 +95,7 @@ def fit_gyro(t: np.ndarray, raw: np.ndarray, poses: list, dirs: np.ndarray, nomi
 
     dt = float(np.median(np.diff(t)))
     fs = 1.0 / dt
-    block = max(1, int(fs // 200))
+    block = max(1, int(fs // 100))      # 100 Hz increments: coning inside 10 ms is negligible for hand turns
     segs = []
     for k in range(len(poses) - 1):
         a, b = poses[k].stop, poses[k + 1].start

@@ -50,7 +50,7 @@ class MagFit:
 
 def fit_mag(samples: np.ndarray, *, nominal_scale: float = 1.0, field_uT: float | None = None,
             min_coverage: float = 0.5, max_axis_ratio: float = 2.0, max_rms_rel: float = 0.05,
-            max_points: int = 4000, what: str = "magnetometer") -> MagFit:
+            max_points: int = 2000, what: str = "magnetometer") -> MagFit:
     x = np.asarray(samples, float)
     x = x[np.all(np.isfinite(x), axis=1)]
     if len(x) < 50:

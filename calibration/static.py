@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 from calibration.errors import CalibrationError
 
@@ -55,20 +56,12 @@ class StaticParams:
 
 
 def _moving_var(x: np.ndarray, w: int) -> np.ndarray:
-    """Centered moving variance along axis 0 (same length, edges use the nearest full window)."""
-    n = len(x)
-    w = max(2, min(w, n))
-    c1 = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
-    c2 = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x * x]), axis=0)
-    s1 = c1[w:] - c1[:-w]
-    s2 = c2[w:] - c2[:-w]
-    var = np.maximum(s2 / w - (s1 / w) ** 2, 0.0)
-    out = np.empty_like(x, dtype=float)
-    half = w // 2
-    out[half:half + len(var)] = var
-    out[:half] = var[0]
-    out[half + len(var):] = var[-1]
-    return out
+    """Centered moving variance along axis 0 over w samples (same length; edges use the nearest value)."""
+    w = max(2, min(w, len(x)))
+    xc = x - x.mean(axis=0)                    # centred: keeps E[x^2] - E[x]^2 well conditioned
+    m1 = uniform_filter1d(xc, w, axis=0, mode="nearest")
+    m2 = uniform_filter1d(xc * xc, w, axis=0, mode="nearest")
+    return np.maximum(m2 - m1 * m1, 0.0)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
