@@ -17,7 +17,8 @@ STM32      := $(FW)/ports/stm32
 STM32_OUT  := $(BUILD)/stm32
 ARM_ARCH   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 GIT_HASH   := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)
-ARM_CFLAGS := $(ARM_ARCH) $(CSTD) $(WARN) -O2 -g -ffunction-sections -fdata-sections -fno-common \
+ARM_OPT    ?= -O3
+ARM_CFLAGS := $(ARM_ARCH) $(CSTD) $(WARN) $(ARM_OPT) -g -ffunction-sections -fdata-sections -fno-common \
               -I$(FW)/core -I$(FW) -I$(STM32) -DPN_GIT_HASH='"$(GIT_HASH)"'
 ARM_LDFLAGS := $(ARM_ARCH) -nostartfiles -Wl,--gc-sections -L$(STM32)/ld -Wl,--no-warn-rwx-segments
 ARM_LIBS   := --specs=nano.specs -Wl,--start-group -lc -lm -lgcc -Wl,--end-group
@@ -28,7 +29,7 @@ ARM_SEMI_LIBS := --specs=rdimon.specs -Wl,--start-group -lc -lm -lgcc -lrdimon -
 STM32_CORE_SRC := $(sort $(wildcard $(FW)/core/*.c))
 STM32_PORT_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/usart.c
 STM32_QEMU_SRC := $(STM32_PORT_SRC) $(STM32)/qemu_board.c
-STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h) $(STM32)/ld/sections.ld
+STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h) $(STM32)/ld/sections.ld $(FW)/mk/stm32.mk
 
 STM32_VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' $(ROOT)/pyproject.toml)
 STM32_APP_DEFS := -DPN_VERSION='"$(STM32_VERSION)"'
@@ -45,7 +46,7 @@ ALL += $(STM32_IMAGES)
 # size report: text+data is what goes to flash, data+bss what is taken from RAM (stack reserved on top)
 define stm32_size
 	@$(ARM_SIZE) $(1) | awk -v f=$(2) -v r=$(3) 'NR==2 {printf "  %-34s flash %7d B (%5.1f%% of %d KiB)  RAM %7d B (%5.1f%% of %d KiB)\n", \
-	  "$(notdir $(patsubst $(STM32_OUT)/%,%,$(1)))", $$1+$$2, 100*($$1+$$2)/(f*1024), f, $$2+$$3, 100*($$2+$$3)/(r*1024), r}'
+	  "$(patsubst $(STM32_OUT)/%,%,$(1))", $$1+$$2, 100*($$1+$$2)/(f*1024), f, $$2+$$3, 100*($$2+$$3)/(r*1024), r}'
 endef
 
 $(STM32_OUT)/qemu/echo.elf: $(STM32_QEMU_SRC) $(STM32)/boards/qemu_echo.c $(STM32_DEPS) $(STM32)/ld/stm32f405_qemu.ld
@@ -121,3 +122,20 @@ $(STM32_HT_OUT)/san/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/te
 .PHONY: stm32-test-host
 stm32-test-host: $(STM32_HT_BINS)
 	@fail=0; for t in $^; do echo "== cmocka $$t"; $$t || fail=1; done; test $$fail = 0
+
+# ---- instruction budget image (QEMU -icount shift=0 + semihosting; run by `pyranav bench firmware`)
+STM32_BUDGET := $(STM32_OUT)/qemu/budget.elf
+ifneq ($(wildcard $(FW)/core/app.c),)
+ALL += $(STM32_BUDGET)
+endif
+STM32_BUDGET_CFLAGS := $(ARM_CFLAGS) -I$(STM32)/target_test -I$(STM32)/budget '-DPN_NAV_MARK(b)=pn_budget_mark(b)' \
+                       -include $(STM32)/budget/budget.h
+$(STM32_BUDGET): $(STM32)/budget/budget_main.c $(STM32)/budget/budget.h $(STM32_SEMI_SRC) $(STM32_CORE_SRC) \
+                 $(STM32_DEPS) $(STM32)/ld/qemu_semihost.ld
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(STM32_BUDGET_CFLAGS) -Dpn_suite_main=pn_suite_main $(ARM_LDFLAGS) -T qemu_semihost.ld \
+	  -Wl,-Map=$(@:.elf=.map) $(STM32)/budget/budget_main.c $(STM32)/startup.c $(STM32)/stm32_sys.c \
+	  $(STM32)/target_test/semihost_main.c $(STM32_CORE_SRC) $(ARM_SEMI_LIBS) -o $@
+	$(call stm32_size,$@,1024,192)
+.PHONY: stm32-budget
+stm32-budget: $(STM32_BUDGET)
