@@ -397,3 +397,16 @@ def test_cli_inspect_and_int16_import(tmp_path, capsys):
     assert main(["import", str(out), "--int16", "--out", str(tmp_path / "q.rec"), "-q"]) == 0
     q = load(tmp_path / "q.rec")
     assert q.accel.dtype == np.int16 and np.allclose(q.si().accel, load(out).si().accel, atol=9.80665 / 2048)
+
+
+def test_optional_stance_sway():
+    """gait.stance_sway_*: the planted foot rocks a little (small but nonzero v and w in stance), still exactly
+    consistent: a stride's start and end stay still and the loop still closes."""
+    kw = dict(path="corridor", mode="single", mag_rate_hz=0, truth_every=1, **IDEAL)
+    rec = walk(gait={"stance_sway_deg": 0.3, "stance_sway_mm": 0.5}, **kw)
+    st = rec.truth.stance
+    v, w = np.abs(rec.truth.v[st]).max(), np.degrees(np.abs(rec.truth.w_b[st]).max())
+    assert 1e-4 < v < 0.01 and 0.1 < w < 5.0
+    assert np.linalg.norm(rec.truth.p[-1]) < 1e-9
+    ff = (np.array(rec.meta["synth"]["stride_events_s"]["foot_flat"]) * 1000).astype(int)
+    assert np.all(rec.truth.v[ff + 2] == 0)  # still right after foot-flat (the sway starts later)

@@ -257,6 +257,8 @@ class GaitParams:
     still_end_s: float = 3.0
     pauses: list = field(default_factory=list)  # [[after_s, duration_s], ...]: stand still at the first stance after
     phases: tuple = (0.15, 0.38, 0.08, 0.39)    # push-off, swing, loading, flat (fractions of the stride time)
+    stance_sway_deg: float = 0.0      # optional micro-motion of the planted foot: rocking amplitude (pitch, roll)
+    stance_sway_mm: float = 0.0       # ... and displacement amplitude (the foot is then not perfectly still)
 
 
 @dataclass
@@ -318,6 +320,7 @@ class Trajectory:
     gait: GaitParams
     roll_amp: np.ndarray    # (K,) rad
     impact_amp: np.ndarray  # (K,) m (vertical displacement pulse amplitude)
+    sway: np.ndarray | None = None  # (K+1, 5): stance micro-motion amplitudes pitch, roll (rad), x, y, z (m)
 
     @classmethod
     def build(cls, ev: Events, gait: GaitParams, rng: np.random.Generator) -> "Trajectory":
@@ -325,7 +328,18 @@ class Trajectory:
         roll = math.radians(gait.roll_deg) * rng.choice([-1.0, 1.0], K) * rng.uniform(0.6, 1.0, K)
         h = gait.impact_ms * 1e-3 / 2.0
         a_peak = gait.impact_g * 9.80665 * rng.uniform(0.7, 1.3, K)
-        return cls(ev, gait, roll, a_peak * h ** 2 / BUMP_CURVATURE)
+        sway = None
+        if gait.stance_sway_deg or gait.stance_sway_mm:
+            sway = np.concatenate([rng.uniform(-1, 1, (K + 1, 2)) * math.radians(gait.stance_sway_deg),
+                                   rng.uniform(-1, 1, (K + 1, 3)) * gait.stance_sway_mm * 1e-3], axis=1)
+        return cls(ev, gait, roll, a_peak * h ** 2 / BUMP_CURVATURE, sway)
+
+    def _stances(self):
+        """Flat-foot stance intervals (start, end): the standing start, between strides, the standing end."""
+        ev = self.ev
+        starts = np.r_[0.0, ev.t_ff]
+        ends = np.r_[ev.t_ho, ev.duration]
+        return starts, ends
 
     def evaluate(self, t: np.ndarray):
         """(p jets [x, y, z], euler jets [roll, pitch, yaw]) at times t (s)."""
@@ -356,6 +370,17 @@ class Trajectory:
                  + transitions(t, ev.t_hs, ev.t_ff, np.full(K, -th_hs), 0.0, "bell"))
         yaw = transitions(t, ev.t_ho, ev.t_hs, np.diff(H), H[0], "bell")
         roll = bumps(t, ev.t_to, ev.t_hs, self.roll_amp)
+        if self.sway is not None:
+            # micro-motion in the middle 80 % of every stance (compact bumps: the foot is still at its ends)
+            s0, s1 = self._stances()
+            d = s1 - s0
+            a0, a1 = s0 + 0.1 * d, s1 - 0.1 * d
+            pitch_sway = bumps(t, a0, a1, self.sway[:, 0])
+            roll = roll + bumps(t, a0, a1, self.sway[:, 1])
+            x = x + bumps(t, a0, a1, self.sway[:, 2])
+            y = y + bumps(t, a0, a1, self.sway[:, 3])
+        else:
+            pitch_sway = None
         # pitching about the toe (push-off) or heel (loading) lifts the centre by ~pivot |sin(pitch)|
         eps = math.sin(math.radians(3.0))
         r = g.pivot_m
@@ -373,10 +398,14 @@ class Trajectory:
             return r * ((c * c - s * s) / D - (s * c) ** 2 / D ** 3)
 
         z = z + pitch.apply(f, f1, f2)
+        if pitch_sway is not None:
+            pitch = pitch + pitch_sway
+            z = z + bumps(t, a0, a1, self.sway[:, 4])
         return [x, y, z], [roll, pitch, yaw]
 
     def stance(self, t: np.ndarray) -> np.ndarray:
-        """True where the foot is still (flat-foot stance, standing start/end and pauses)."""
+        """True where the foot is flat on the ground (still, unless stance sway is on): flat-foot stance, standing
+        start/end and pauses."""
         ev = self.ev
         idx = np.searchsorted(ev.t_ho, t, side="right") - 1
         moving = (idx >= 0) & (t < ev.t_ff[np.clip(idx, 0, None)])
