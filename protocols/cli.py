@@ -1,7 +1,7 @@
 """`pyranav protocol ...` subcommands (see pyranav/cli.py):
 
   generate   regenerate the C codecs, parameter table, DBC and C golden-vector include from the YAML
-  check      fail (exit 1) when a generated file or the golden vectors are stale
+  check      fail (exit 1) when a generated file is stale or a golden vector no longer decodes as recorded
   vectors    rebuild protocols/golden/vectors.json from the codec (--write), or show what would change
   decode     decode a raw serial byte log (FILE or --port URL) or a CAN log (--can FILE, any python-can format)
   budget     print the serial / CAN link budget computed from the definition
@@ -231,9 +231,9 @@ def register(sub) -> None:
                    help="also rebuild protocols/golden/vectors.json from the codec (after an intended change)")
     g.set_defaults(func=cmd_generate)
 
-    c = ps.add_parser("check", help="exit 1 when a generated file or the golden vectors are stale",
-                      description="Compares every generated file with what the definition produces now, and the "
-                                  "golden vectors with what the codec produces.")
+    c = ps.add_parser("check", help="exit 1 when a generated file is stale or a golden vector broke",
+                      description="Compares every generated file with what the definition produces now, and "
+                                  "decodes every golden serial vector (the full two-way check is the test suite).")
     c.set_defaults(func=cmd_check)
 
     v = ps.add_parser("vectors", help="rebuild or compare protocols/golden/vectors.json")
