@@ -1,0 +1,589 @@
+/* cmocka: the application layer through an in-memory port - commands and their ACK/NACK codes, modes, parameters,
+ * calibration upload and the A/B store through the app, replay (clock from the samples, determinism, flow credit,
+ * decimated nav output with stance bitmap), CAN tunnel, partial serial writes. */
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <cmocka.h>
+
+#include "app.h"
+#include "ramport.h"
+
+static ramport_t rp;
+static pn_port_t port;
+static app_t app;
+static size_t out_pos; /* how much of rp.out has been parsed */
+static proto_parser_t outp;
+
+#define MAXF 4096
+static proto_frame_t got[MAXF];
+static int n_got;
+
+static int setup(void **state)
+{
+    (void)state;
+    ramport_init(&rp, &port);
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    cfg.unit_id = 3;
+    assert_int_equal(app_init(&app, &port, &cfg), 0);
+    out_pos = 0;
+    n_got = 0;
+    proto_parser_init(&outp);
+    return 0;
+}
+
+/* Parse everything the app wrote since the last call into got[] (replacing its contents). */
+static void collect(void)
+{
+    n_got = 0;
+    for (; out_pos < rp.out_len; out_pos++) {
+        proto_frame_t f;
+        int rc = proto_parser_feed(&outp, rp.out[out_pos], &f);
+        assert_true(rc >= 0); /* the app never emits a malformed frame */
+        if (rc == 1 && n_got < MAXF) got[n_got++] = f;
+    }
+}
+
+static void send(const proto_msg_t *m, uint32_t seq, uint32_t t_us)
+{
+    uint8_t buf[PROTO_MAX_ENCODED_FRAME + 1];
+    size_t n = proto_frame_encode_msg(m, seq, t_us, buf, sizeof buf);
+    assert_true(n > 0);
+    app_on_serial_rx(&app, buf, n);
+}
+
+static void cmd0(uint8_t type, uint32_t seq)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = type;
+    send(&m, seq, 0);
+}
+
+/* The reply (ack or nack) to command type/seq among got[]: returns the nack code, 0 for ack; fails if none. */
+static int reply_code(uint8_t type, uint32_t seq)
+{
+    for (int i = 0; i < n_got; i++) {
+        proto_msg_t m;
+        if (proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &m) != PROTO_OK) continue;
+        if (m.type == PROTO_MSG_ACK && m.u.ack.cmd_type == type && m.u.ack.cmd_seq == seq) return 0;
+        if (m.type == PROTO_MSG_NACK && m.u.nack.cmd_type == type && m.u.nack.cmd_seq == seq) return m.u.nack.code;
+    }
+    fail_msg("no reply to command 0x%02x seq %u", type, seq);
+    return -1;
+}
+
+static int find(uint8_t type, proto_msg_t *out)
+{
+    for (int i = 0; i < n_got; i++)
+        if (got[i].type == type) {
+            proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, out);
+            return i;
+        }
+    return -1;
+}
+
+static void test_boot_hello_and_ping(void **state)
+{
+    (void)state;
+    collect();
+    proto_msg_t m;
+    assert_true(find(PROTO_MSG_HELLO, &m) >= 0);
+    assert_int_equal(m.u.hello.proto_version, PROTO_VERSION);
+    assert_int_equal(m.u.hello.mode, PROTO_MODE_IDLE);
+    assert_int_equal(m.u.hello.build_id, proto_crc32((const uint8_t *)"test-build", 10));
+    assert_int_equal(rp.n_can, 0); /* hello (8-byte payload) does not fit the 6-byte CAN tunnel */
+    cmd0(PROTO_MSG_PING, 41);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_PING, 41), 0);
+    assert_int_equal(got[0].seq, 41); /* reply header seq = command seq */
+}
+
+static void test_version_status_config(void **state)
+{
+    (void)state;
+    collect();
+    cmd0(PROTO_MSG_GET_VERSION, 1);
+    collect();
+    proto_msg_t m;
+    assert_true(find(PROTO_MSG_VERSION, &m) >= 0);
+    assert_string_equal(m.u.version.version, "0.1.0");
+    assert_string_equal(m.u.version.git_hash, "abc1234");
+    assert_string_equal(m.u.version.board, "test");
+    assert_int_equal(reply_code(PROTO_MSG_GET_VERSION, 1), 0);
+    cmd0(PROTO_MSG_GET_STATUS, 2);
+    collect();
+    assert_true(find(PROTO_MSG_STATUS, &m) >= 0);
+    assert_int_equal(m.u.status.frames_ok, 2);
+    assert_int_equal(m.u.status.mode, PROTO_MODE_IDLE);
+    assert_int_equal(m.u.status.calib_slot, APP_CALIB_NONE);
+    cmd0(PROTO_MSG_GET_CONFIG, 3);
+    collect();
+    assert_true(find(PROTO_MSG_STREAM_CONFIG, &m) >= 0);
+    assert_int_equal(m.u.stream_config.n_sensors, 4);
+}
+
+static void test_nack_codes(void **state)
+{
+    (void)state;
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_MODE;
+    m.u.set_mode.mode = 7;
+    send(&m, 10, 0);
+    m.u.set_mode.mode = PROTO_MODE_LIVE; /* ramport has no sensors */
+    send(&m, 11, 0);
+    m.type = PROTO_MSG_SET_PARAM;
+    m.u.set_param.param_id = 999;
+    m.u.set_param.value = 0;
+    send(&m, 12, 0);
+    m.u.set_param.param_id = PARAM_DETECTOR_WINDOW;
+    m.u.set_param.value = 500; /* max 32 */
+    send(&m, 13, 0);
+    m.type = PROTO_MSG_STREAM_START;
+    m.u.stream_start.streams = 0x80;
+    send(&m, 14, 0);
+    m.type = PROTO_MSG_CALIB_CHUNK;
+    m.u.calib_chunk.offset = 0;
+    m.u.calib_chunk.len = 4;
+    send(&m, 15, 0);
+    m.type = PROTO_MSG_CALIB_BEGIN;
+    m.u.calib_begin.total_len = PROTO_CALIB_BLOB_LEN + 1;
+    send(&m, 16, 0);
+    m.type = PROTO_MSG_SAVE;
+    m.u.save.what = 0;
+    send(&m, 17, 0);
+    m.type = PROTO_MSG_CALIB_READ;
+    m.u.calib_read.slot = 9;
+    send(&m, 18, 0);
+    /* a device->host message sent to the device is counted, not answered */
+    m.type = PROTO_MSG_ACK;
+    send(&m, 19, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SET_MODE, 10), PROTO_ERR_BAD_MODE);
+    assert_int_equal(reply_code(PROTO_MSG_SET_MODE, 11), PROTO_ERR_NOT_SUPPORTED);
+    assert_int_equal(reply_code(PROTO_MSG_SET_PARAM, 12), PROTO_ERR_BAD_PARAM_ID);
+    assert_int_equal(reply_code(PROTO_MSG_SET_PARAM, 13), PROTO_ERR_PARAM_OUT_OF_BOUNDS);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_START, 14), PROTO_ERR_BAD_ARGUMENT);
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_CHUNK, 15), PROTO_ERR_CALIB_SEQUENCE);
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_BEGIN, 16), PROTO_ERR_CALIB_TOO_LARGE);
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 17), PROTO_ERR_BAD_ARGUMENT);
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_READ, 18), PROTO_ERR_BAD_ARGUMENT);
+    assert_int_equal(app.h.frame_errors, 1);
+    assert_int_equal(app.mode, PROTO_MODE_IDLE);
+}
+
+static void test_param_roundtrip_and_bounds(void **state)
+{
+    (void)state;
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_PARAM;
+    m.u.set_param.param_id = PARAM_DETECTOR_GAMMA;
+    float g = 12345.5f;
+    memcpy(&m.u.set_param.value, &g, 4);
+    send(&m, 1, 0);
+    m.type = PROTO_MSG_GET_PARAM;
+    m.u.get_param.param_id = PARAM_DETECTOR_GAMMA;
+    send(&m, 2, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SET_PARAM, 1), 0);
+    assert_int_equal(reply_code(PROTO_MSG_GET_PARAM, 2), 0);
+    proto_msg_t r;
+    assert_true(find(PROTO_MSG_PARAM_VALUE, &r) >= 0);
+    float back;
+    memcpy(&back, &r.u.param_value.value, 4);
+    assert_true(back == 12345.5f);
+    assert_true(app.params.detector_gamma == 12345.5f);
+}
+
+/* Build a valid calibration blob with the given id and accel bias x. */
+static size_t make_blob(uint8_t *out, uint32_t calib_id, float bias)
+{
+    proto_calib_blob_t b;
+    memset(&b, 0, sizeof b);
+    b.magic = PROTO_CALIB_MAGIC;
+    b.schema_version = PROTO_CALIB_SCHEMA_VERSION;
+    b.n_sensors = 4;
+    b.calib_id = calib_id;
+    for (int s = 0; s < 4; s++) {
+        proto_calib_sensor_t *c = &b.sensor[s];
+        for (int i = 0; i < 3; i++) {
+            c->accel_matrix[4 * i] = c->gyro_matrix[4 * i] = c->mag_soft_iron[4 * i] = 1.0f;
+        }
+        c->accel_bias[0] = bias;
+        c->q_sb[0] = 1.0f;
+        c->noise[0] = 0.01f;
+        c->noise[1] = 0.001f;
+        c->noise[2] = 0.5f;
+    }
+    return proto_calib_pack(&b, out);
+}
+
+static void upload(const uint8_t *blob, size_t len, uint32_t crc, uint32_t seq0, int activate)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_BEGIN;
+    m.u.calib_begin.total_len = (uint32_t)len;
+    m.u.calib_begin.crc32 = crc;
+    m.u.calib_begin.slot = 0;
+    send(&m, seq0, 0);
+    for (size_t off = 0; off < len; off += PROTO_CALIB_CHUNK_MAX) {
+        memset(&m, 0, sizeof m);
+        m.type = PROTO_MSG_CALIB_CHUNK;
+        m.u.calib_chunk.offset = (uint32_t)off;
+        size_t n = len - off < PROTO_CALIB_CHUNK_MAX ? len - off : PROTO_CALIB_CHUNK_MAX;
+        m.u.calib_chunk.len = (uint8_t)n;
+        memcpy(m.u.calib_chunk.data, blob + off, n);
+        send(&m, seq0 + 1, 0);
+    }
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_END;
+    m.u.calib_end.activate = (uint8_t)activate;
+    send(&m, seq0 + 2, 0);
+}
+
+static void test_calib_upload_save_reboot(void **state)
+{
+    (void)state;
+    uint8_t blob[PROTO_CALIB_BLOB_LEN];
+    size_t n = make_blob(blob, 77, 0.25f);
+    upload(blob, n, proto_crc32(blob, n) ^ 1u, 100, 1); /* wrong transfer CRC */
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_END, 102), PROTO_ERR_CALIB_TRANSFER_CRC);
+    assert_int_equal(app.calib.valid, 0);
+    upload(blob, n, proto_crc32(blob, n), 200, 1);
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SAVE;
+    m.u.save.what = PROTO_SAVE_CALIB | PROTO_SAVE_PARAMS;
+    send(&m, 300, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_END, 202), 0);
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 300), 0);
+    assert_int_equal(app.calib.blob.calib_id, 77);
+    assert_int_equal(app.calib_slot, 0);
+    /* second calibration, saved: goes to slot B */
+    n = make_blob(blob, 88, 0.5f);
+    upload(blob, n, proto_crc32(blob, n), 400, 1);
+    send(&m, 500, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 500), 0);
+    assert_int_equal(app.calib_slot, 1);
+    /* reboot: newest (B, id 88) */
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib.valid, 1);
+    assert_int_equal(app.calib.blob.calib_id, 88);
+    assert_true(app.calib.blob.sensor[2].accel_bias[0] == 0.5f);
+    /* corrupt B's payload (the calib part), reboot: A (id 77) */
+    rp.mem[RP_SLOT + STORE_HDR_LEN + 4 + 6 * PARAMS_COUNT + 40] ^= 0x55u;
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib.blob.calib_id, 77);
+    assert_int_equal(app.calib_slot, 0);
+    assert_int_equal(app.store.state[1], STORE_BAD_CRC);
+    /* a power loss while saving (header never written) keeps A */
+    n = make_blob(blob, 99, 0.75f);
+    out_pos = rp.out_len;
+    upload(blob, n, proto_crc32(blob, n), 600, 1);
+    rp.writes = 0;
+    rp.fail_write_after = 1; /* payload written, header write fails */
+    send(&m, 700, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 700), PROTO_ERR_STORAGE_FAIL);
+    rp.fail_write_after = -1;
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib.blob.calib_id, 77);
+}
+
+static void test_calib_read_and_params_persist(void **state)
+{
+    (void)state;
+    uint8_t blob[PROTO_CALIB_BLOB_LEN];
+    size_t n = make_blob(blob, 5, 0.1f);
+    upload(blob, n, proto_crc32(blob, n), 1, 1);
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_PARAM;
+    m.u.set_param.param_id = PARAM_DETECTOR_WINDOW;
+    m.u.set_param.value = 7;
+    send(&m, 10, 0);
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SAVE;
+    m.u.save.what = PROTO_SAVE_PARAMS; /* params only: nothing stored before, so no calibration is stored */
+    send(&m, 11, 0);
+    m.type = PROTO_MSG_CALIB_READ;
+    m.u.calib_read.slot = APP_CALIB_ACTIVE;
+    m.u.calib_read.offset = 48;
+    m.u.calib_read.len = 48;
+    send(&m, 12, 0);
+    m.u.calib_read.slot = APP_CALIB_SLOT_A;
+    m.u.calib_read.offset = 0;
+    send(&m, 13, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 11), 0);
+    int seen = 0;
+    for (int i = 0; i < n_got; i++) {
+        proto_msg_t r;
+        if (got[i].type != PROTO_MSG_CALIB_DATA) continue;
+        proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &r);
+        if (got[i].seq == 12) {
+            assert_int_equal(r.u.calib_data.total_len, PROTO_CALIB_BLOB_LEN);
+            assert_int_equal(r.u.calib_data.len, 48);
+            assert_memory_equal(r.u.calib_data.data, blob + 48, 48);
+            seen |= 1;
+        } else {
+            assert_int_equal(r.u.calib_data.total_len, 0); /* slot A holds params only */
+            seen |= 2;
+        }
+    }
+    assert_int_equal(seen, 3);
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.params.detector_window, 7);
+    assert_int_equal(app.calib.valid, 0);
+}
+
+/* ---- replay ---- */
+static void stream_config(uint32_t seq, float rate)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_STREAM_CONFIG;
+    proto_stream_config_t *s = &m.u.stream_config;
+    s->n_sensors = 4;
+    s->geometry = PROTO_GEOMETRY_TRIAD;
+    s->sample_rate = rate;
+    s->alpha = 0.6154797f;
+    for (int i = 0; i < 4; i++) {
+        s->accel_lsb[i] = 2048.0f / 9.80665f;
+        s->gyro_lsb[i] = 939.65f;
+        s->mag_lsb[i] = 1.0f / 0.15f;
+    }
+    send(&m, seq, 0);
+}
+
+/* A still array: each sensor sees gravity along the body z through its mounting rotation, small gyro noise. */
+static void still_sample(uint32_t seq, uint32_t t_us, int wiggle)
+{
+    float C[4][9], r[4][3];
+    const float deg = PN_PI / 180.0f;
+    fu_pyramid(C, r, 4, 35.26439f * deg, 45.0f * deg, 0.012f, 0.0f);
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_IMU_SAMPLE;
+    for (int i = 0; i < 4; i++) {
+        const float g_b[3] = {0.0f, 0.0f, 9.81f};
+        float s[3];
+        m3t_mul_v(s, C[i], g_b); /* sensor axes */
+        for (int k = 0; k < 3; k++) {
+            m.u.imu_sample.accel[i][k] = (int16_t)(s[k] * 2048.0f / 9.80665f + (float)((seq * 7u + (unsigned)k) % 3u));
+            m.u.imu_sample.gyro[i][k] = (int16_t)(wiggle ? 400 * (k == 2) : (int)((seq + (unsigned)i) % 3u) - 1);
+        }
+    }
+    send(&m, seq, t_us);
+}
+
+static void start_replay(void)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_MODE;
+    m.u.set_mode.mode = PROTO_MODE_REPLAY;
+    send(&m, 900, 0);
+    stream_config(901, 1000.0f);
+}
+
+static void test_samples_ignored_when_idle(void **state)
+{
+    (void)state;
+    collect();
+    still_sample(0, 0, 0);
+    collect();
+    assert_int_equal(app.h.ignored_samples, 1);
+    assert_int_equal(n_got, 0);
+}
+
+static void test_replay_clock_credit_and_nav(void **state)
+{
+    (void)state;
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_PARAM;
+    m.u.set_param.param_id = PARAM_NAV_OUTPUT_DIVIDER;
+    m.u.set_param.value = 10;
+    send(&m, 1, 0);
+    m.u.set_param.param_id = PARAM_FLOW_CREDIT_EVERY;
+    m.u.set_param.value = 25;
+    send(&m, 2, 0);
+    start_replay();
+    collect();
+    /* 1.5 s still at 1 kHz, timestamps from 4294000000 so the u32 wire clock wraps mid-stream */
+    uint32_t t0 = 4294000000u;
+    for (uint32_t k = 0; k < 1500; k++) still_sample(k, t0 + 1000u * k, 0);
+    collect();
+    int n_nav = 0, n_credit = 0;
+    uint32_t last_credit = 0;
+    for (int i = 0; i < n_got; i++) {
+        proto_msg_t r;
+        proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &r);
+        if (r.type == PROTO_MSG_NAV_SOLUTION) {
+            n_nav++;
+            assert_int_equal(r.u.nav_solution.sample_seq, 10u * (uint32_t)n_nav - 1u);
+            assert_int_equal(got[i].seq, r.u.nav_solution.sample_seq);
+            assert_int_equal(got[i].t_us, t0 + 1000u * r.u.nav_solution.sample_seq); /* replay time, wrapped */
+            assert_int_equal(r.u.nav_solution.stance_count, 10);
+            assert_int_equal(r.u.nav_solution.stance_bitmap, 0x3FFu); /* still: stance on all 10 samples */
+            assert_int_equal(r.u.nav_solution.stance, 1);
+            /* standing still: position and velocity stay at zero to float precision */
+            for (int k = 0; k < 3; k++) {
+                assert_true(fabsf(r.u.nav_solution.pos[k]) < 1e-3f);
+                assert_true(fabsf(r.u.nav_solution.vel[k]) < 1e-3f);
+            }
+        } else if (r.type == PROTO_MSG_FLOW_CREDIT) {
+            n_credit++;
+            last_credit = r.u.flow_credit.last_seq;
+            assert_int_equal(r.u.flow_credit.window, app.params.flow_window);
+        }
+    }
+    assert_int_equal(n_nav, 150);
+    assert_int_equal(n_credit, 60);
+    assert_int_equal(last_credit, 1499);
+    assert_int_equal(app.h.seq_gaps, 0);
+    assert_int_equal(app.nav.k, 1500);
+    assert_true(app.t_now == (uint64_t)t0 + 1499000u); /* unwrapped */
+    /* a gap in seq is counted; an idle poll credits the rest */
+    still_sample(1502, t0 + 1502000u, 0);
+    app_poll(&app); /* input arrived since the last poll: no extra credit yet */
+    collect();
+    assert_int_equal(app.h.seq_gaps, 1);
+    assert_int_equal(find(PROTO_MSG_FLOW_CREDIT, &m), -1);
+    app_poll(&app);
+    collect();
+    assert_true(find(PROTO_MSG_FLOW_CREDIT, &m) >= 0);
+    assert_int_equal(m.u.flow_credit.last_seq, 1502);
+}
+
+static void run_stream(uint8_t *out, size_t *len)
+{
+    setup(NULL);
+    start_replay();
+    size_t from = rp.out_len;
+    for (uint32_t k = 0; k < 1200; k++) still_sample(k, 1000u * k, k > 900 && k < 1000);
+    *len = rp.out_len - from;
+    memcpy(out, rp.out + from, *len);
+}
+
+static uint8_t run_a[RP_OUT], run_b[RP_OUT];
+
+static void test_replay_output_is_deterministic(void **state)
+{
+    (void)state;
+    size_t la, lb;
+    run_stream(run_a, &la);
+    rp.now_us = 123456789u; /* a different port clock must not change the replay output */
+    run_stream(run_b, &lb);
+    assert_true(la > 1000u);
+    assert_int_equal(la, lb);
+    assert_memory_equal(run_a, run_b, la);
+}
+
+static void test_partial_serial_writes(void **state)
+{
+    (void)state;
+    rp.out_limit = 3; /* the port accepts 3 bytes per call: the app keeps the rest queued */
+    for (uint32_t s = 1; s <= 20; s++) cmd0(PROTO_MSG_PING, s);
+    for (int i = 0; i < 200; i++) app_poll(&app);
+    collect();
+    for (uint32_t s = 1; s <= 20; s++) assert_int_equal(reply_code(PROTO_MSG_PING, s), 0);
+    assert_int_equal(app.h.dropped, 0);
+}
+
+static void test_can_tunnel_commands(void **state)
+{
+    (void)state;
+    rp.n_can = 0;
+    /* ping over the CAN tunnel: [type][seq8][payload...] on id CMD */
+    uint8_t d[8] = {PROTO_MSG_PING, 9, 0, 0, 0, 0, 0, 0};
+    app_on_can_rx(&app, PROTO_CAN_ID_CMD, 0, 8, d);
+    assert_int_equal(rp.n_can, 1);
+    assert_int_equal(rp.can[0].id, PROTO_CAN_ID_REPLY);
+    proto_can_asm_t as;
+    proto_can_asm_init(&as);
+    proto_can_frame_t cf = {.id = (uint16_t)rp.can[0].id, .dlc = rp.can[0].dlc};
+    memcpy(cf.data, rp.can[0].data, 8);
+    proto_frame_t f;
+    assert_int_equal(proto_can_asm_feed(&as, &cf, &f), 1);
+    assert_int_equal(f.type, PROTO_MSG_ACK);
+    /* get_status has no CAN mapping for its reply: NACK not_supported on CAN */
+    d[0] = PROTO_MSG_GET_STATUS;
+    d[1] = 10;
+    app_on_can_rx(&app, PROTO_CAN_ID_CMD, 0, 8, d);
+    cf.id = (uint16_t)rp.can[1].id;
+    cf.dlc = rp.can[1].dlc;
+    memcpy(cf.data, rp.can[1].data, 8);
+    assert_int_equal(proto_can_asm_feed(&as, &cf, &f), 1);
+    assert_int_equal(f.type, PROTO_MSG_NACK);
+    proto_msg_t m;
+    proto_msg_unpack(f.type, f.payload, f.payload_len, &m);
+    assert_int_equal(m.u.nack.code, PROTO_ERR_NOT_SUPPORTED);
+    /* extended ids and unknown ids are counted as frame errors */
+    uint32_t before = app.h.frame_errors;
+    app_on_can_rx(&app, 0x1234567u, 1, 8, d);
+    app_on_can_rx(&app, 0x7FFu, 0, 8, d);
+    assert_int_equal(app.h.frame_errors, before + 2);
+}
+
+static void test_reset_command(void **state)
+{
+    (void)state;
+    cmd0(PROTO_MSG_RESET, 5);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_RESET, 5), 0);
+    assert_int_equal(rp.resets, 1);
+    /* without request_reset the core re-initialises itself and says hello with cause software */
+    port.request_reset = NULL;
+    cmd0(PROTO_MSG_RESET, 6);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_RESET, 6), 0);
+    proto_msg_t m;
+    assert_true(find(PROTO_MSG_HELLO, &m) >= 0);
+    assert_int_equal(m.u.hello.reset_cause, PROTO_RESET_CAUSE_SOFTWARE);
+}
+
+static void test_init_rejects_incomplete_port(void **state)
+{
+    (void)state;
+    pn_port_t bad = port;
+    bad.serial_write = NULL;
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    assert_int_equal(app_init(&app, &bad, &cfg), -1);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test_setup(test_boot_hello_and_ping, setup),
+        cmocka_unit_test_setup(test_version_status_config, setup),
+        cmocka_unit_test_setup(test_nack_codes, setup),
+        cmocka_unit_test_setup(test_param_roundtrip_and_bounds, setup),
+        cmocka_unit_test_setup(test_calib_upload_save_reboot, setup),
+        cmocka_unit_test_setup(test_calib_read_and_params_persist, setup),
+        cmocka_unit_test_setup(test_samples_ignored_when_idle, setup),
+        cmocka_unit_test_setup(test_replay_clock_credit_and_nav, setup),
+        cmocka_unit_test_setup(test_replay_output_is_deterministic, setup),
+        cmocka_unit_test_setup(test_partial_serial_writes, setup),
+        cmocka_unit_test_setup(test_can_tunnel_commands, setup),
+        cmocka_unit_test_setup(test_reset_command, setup),
+        cmocka_unit_test_setup(test_init_rejects_incomplete_port, setup),
+    };
+    return cmocka_run_group_tests_name("app", tests, NULL, NULL);
+}
