@@ -72,40 +72,44 @@ def test_rk4_integration_of_the_exact_rates_reproduces_the_truth():
 
 
 def test_recorded_walk_through_the_reference_strapdown():
-    """Noiseless, unquantised single-IMU walk read back from disk, through reference.ins.ins_step (SPEC 5) with a
-    perfect reset to the truth during each stance: every stride ends within 5 mm of the truth at 1 kHz (the SPEC's
-    first-order step with the end-of-step attitude; a mid-step attitude brings it to ~0.01 mm, asserted below)."""
+    """Noiseless, unquantised single-IMU 170 m loop read back from disk and integrated with reference.ins (SPEC 5
+    step, and the same step with the mid-step attitude for the specific force). Velocity and attitude are reset to
+    the truth in stance (a perfect ZUPT), position never: with the mid-step attitude the whole walk ends within 2 mm
+    of the truth; the SPEC v1 step (end-of-step attitude) loses < 5 mm per stride."""
     from reference.ins import ins_step, quat_exp, quat_mul, quat_to_rot
 
-    rec = walk(path="straight", length_m=12.0, mode="single", mag_rate_hz=0, **IDEAL)
+    rec = walk(path="loop170", mode="single", mag_rate_hz=0, **IDEAL)
     si = rec.si()
     tr = rec.truth
     dt = 1.0 / rec.meta["rate_hz"]
     w, f = si.gyro[:, 0], si.accel[:, 0]
     assert np.allclose(f, tr.f_b, atol=1e-6) and np.allclose(w, tr.w_b, atol=1e-6)
+    g = np.array([0.0, 0.0, 9.81])
 
     def run(mid):
         q, v, p, fn = tr.q[0].copy(), tr.v[0].copy(), tr.p[0].copy(), np.zeros(3)
-        errs = []
+        stride_err, last = [], np.zeros(3)
         for k in range(1, rec.n_samples):
             if tr.stance[k - 1]:
                 if k >= 2 and not tr.stance[k - 2]:
-                    errs.append(np.linalg.norm(p - tr.p[k - 1]))
-                q, v, p = tr.q[k - 1].copy(), tr.v[k - 1].copy(), tr.p[k - 1].copy()
+                    e = p - tr.p[k - 1]
+                    stride_err.append(np.linalg.norm(e - last))
+                    last = e
+                q, v = tr.q[k - 1].copy(), tr.v[k - 1].copy()
             if not mid:
                 ins_step(q, v, p, w[k], f[k], dt, 9.81, fn)
             else:
                 qn = quat_mul(q, quat_exp(w[k] * dt))
                 qn /= np.linalg.norm(qn)
-                an = 0.5 * (quat_to_rot(q) + quat_to_rot(qn)) @ f[k] - np.array([0, 0, 9.81])
-                vn = v + an * dt
+                vn = v + (0.5 * (quat_to_rot(q) + quat_to_rot(qn)) @ f[k] - g) * dt
                 p, v, q = p + 0.5 * (v + vn) * dt, vn, qn
-        return np.array(errs)
+        return np.array(stride_err), np.linalg.norm(p - tr.p[-1])
 
-    e_spec, e_mid = run(False), run(True)
-    assert len(e_spec) >= 7
-    assert e_spec.max() < 5e-3
-    assert e_mid.max() < 1e-4
+    spec_stride, _ = run(False)
+    mid_stride, mid_end = run(True)
+    assert len(spec_stride) == rec.meta["synth"]["n_strides"] > 100
+    assert spec_stride.max() < 5e-3
+    assert mid_end < 2e-3 and mid_stride.max() < 1e-4
 
 
 def test_lever_arm_physics_from_positions():
