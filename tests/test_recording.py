@@ -257,3 +257,16 @@ def test_openshoe_shared_walks_import():
         assert 40 < np.linalg.norm(field) < 60  # Earth field, uT
         assert math.degrees(math.atan2(-field[2], math.hypot(field[0], field[1]))) > 60  # Stockholm dip ~73 deg
         assert rec.meta["timing"]["dropped_samples"] == 0
+
+
+def test_datasets_location(monkeypatch, tmp_path):
+    monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "nowhere"))
+    with pytest.raises(datasets.DatasetsMissing, match=r"\$PYRANAV_DATASETS=.*nowhere is not a directory"):
+        datasets.datasets_root()
+    assert datasets.datasets_root(required=False) is None and datasets.openshoe_walks(required=False) == []
+    (tmp_path / "ds" / "openshoe").mkdir(parents=True)
+    monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "ds"))
+    with pytest.raises(datasets.DatasetsMissing, match="no OpenShoe walks"):
+        datasets.openshoe_walks()
+    (tmp_path / "ds" / "openshoe" / "walk_1.txt").write_text(openshoe_text())
+    assert [p.name for p in datasets.openshoe_walks()] == ["walk_1.txt"]
