@@ -225,7 +225,8 @@ class FrameAssembler:
             msg = spec.message(data[0])
             if len(data) < 2 + msg.payload_len:
                 return self._err("can_bad_dlc", f"{tun.name}/{msg.name}: dlc {len(data)}", data)
-            dec = database().get_message_by_frame_id(cid).decode(data.ljust(8, b"\0"), scaling=False)
+            dec = database().get_message_by_frame_id(cid).decode(data.ljust(8, b"\0"), scaling=False,
+                                                                 decode_choices=False)
             if dec["msg_type"] != data[0]:
                 raise AssertionError("DBC tunnel multiplexer mismatch")
             return self._ok(msg, data[1], 0, data[2:2 + msg.payload_len])

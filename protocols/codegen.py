@@ -544,6 +544,16 @@ def gen_dbc() -> str:
     for cid, name in floats:
         o.append(f"SIG_VALTYPE_ {cid} {name} : 1;")
     o.append("")
+    # value tables so CAN tools show names: modes and error codes
+    for t in canmap.TUNNELS:
+        names = {spec.message(x).name for x in t.types}
+        if "set_mode" in names:
+            vals = " ".join(f'{v} "{k}"' for k, v in spec.ENUMS["mode"].items())
+            o.append(f"VAL_ {t.id} set_mode_mode {vals} ;")
+        if "nack" in names:
+            vals = " ".join(f'{c} "{n}"' for c, n in sorted(spec.ERROR_NAMES.items()))
+            o.append(f"VAL_ {t.id} nack_code {vals} ;")
+    o.append("")
     return "\n".join(o)
 
 
