@@ -13,6 +13,8 @@
 #include "proto_frame.h"
 #include "proto_gen.h"
 
+/* A classic CAN data frame with an 11-bit id. Ports drop extended-id and remote frames before the assembler
+ * (the protocol uses neither); dlc > 8 is rejected as PROTO_ERR_CAN_BAD_DLC. */
 typedef struct {
     uint16_t id;
     uint8_t dlc;
