@@ -181,6 +181,38 @@ class Recording:
                     raise RecordingError(path, f"truth {name}", f"expected shape ({k},{w}), got {arr.shape}")
             _check_increasing(self.truth.t_us, path, "truth t_us")
 
+    def crop(self, t_start_s: float = 0.0, t_end_s: float | None = None) -> "Recording":
+        """The part from t_start_s to t_end_s (seconds from the first sample; end exclusive), truth and mag too.
+        The time stamps keep their values (t_us does not restart at 0)."""
+        t0 = int(self.t_us[0])
+        lo = t0 + int(round(t_start_s * 1e6))
+        hi = t0 + int(round(t_end_s * 1e6)) if t_end_s is not None else None
+
+        def sel(t):
+            m = t >= lo
+            return m if hi is None else m & (t < hi)
+
+        k = sel(self.t_us)
+        if not k.any():
+            raise ValueError(f"crop({t_start_s}, {t_end_s}) leaves no samples (recording is {self.duration_s:.3f} s)")
+        mk = sel(self.mag_t_us) if self.mag is not None else None
+        truth = None
+        if self.truth is not None:
+            tk = sel(self.truth.t_us)
+            tr = self.truth
+            truth = Truth(tr.t_us[tk], tr.p[tk], tr.v[tk], tr.q[tk], tr.stance[tk],
+                          None if tr.f_b is None else tr.f_b[tk], None if tr.w_b is None else tr.w_b[tk],
+                          None if tr.fault_mask is None else tr.fault_mask[tk])
+        meta = json.loads(json.dumps(_jsonable(self.meta)))
+        meta["notes"] = (meta.get("notes", "") + f" Cropped to [{t_start_s}, {t_end_s}) s.").strip()
+        if t_start_s > 0 or (t_end_s is not None and t_end_s < self.duration_s):
+            meta["closed_loop"] = False  # a part of a loop does not return to its start
+            meta["path_length_m"] = None
+        return Recording(self.t_us[k], self.seq[k], self.accel[k], self.gyro[k], self.status[k], meta,
+                         self.mag_t_us[mk] if mk is not None else self.mag_t_us,
+                         self.mag[mk] if mk is not None else None,
+                         self.mag_status[mk] if mk is not None else None, truth)
+
     def requantise(self, accel_fs_g: int = 16, gyro_fs_dps: int = 2000, mag_counts_per_uT: float = 1 / 0.15) -> "Recording":
         """A copy in int16 counts at MPU9250 scales (e.g. to replay an imported float recording to a board).
         Values beyond the range saturate and get STATUS_SATURATED."""

@@ -414,3 +414,20 @@ def test_optional_stance_sway():
     assert np.linalg.norm(rec.truth.p[-1]) < 1e-9
     ff = (np.array(rec.meta["synth"]["stride_events_s"]["foot_flat"]) * 1000).astype(int)
     assert np.all(rec.truth.v[ff + 2] == 0)  # still right after foot-flat (the sway starts later)
+
+
+def test_gap_fault_and_crop(tmp_path):
+    rec = walk(path="straight", length_m=8.0, seed=4, faults=[{"kind": "gap", "start_s": 6.0, "end_s": 6.25}])
+    rec = load(save(rec, tmp_path / "g.rec"))
+    d = np.diff(rec.seq)
+    assert list(np.unique(d)) == [1, 251] and np.diff(rec.t_us).max() == 251_000
+    assert len(rec.truth.t_us) == rec.n_samples + 250  # the truth is complete
+    assert np.all(np.diff(rec.mag_t_us)[np.diff(rec.mag_t_us) != 10_000] == 260_000)
+    assert rec.truth.fault_mask is None or not rec.truth.fault_mask.any()
+    part = rec.crop(2.0, 4.0)
+    assert part.n_samples == 2000 and part.t_us[0] == 2_000_000 and part.truth.t_us[-1] == 3_999_000
+    assert len(part.mag_t_us) == 200 and part.meta["closed_loop"] is False
+    with pytest.raises(ValueError, match="leaves no samples"):
+        rec.crop(100.0)
+    with pytest.raises(SpecError, match="end_s must be after"):
+        normalise_spec({"faults": [{"kind": "gap", "start_s": 3.0, "end_s": 2.0}]})

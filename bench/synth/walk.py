@@ -64,6 +64,8 @@ FAULT_KINDS = {
     "saturation": ({"sensor", "start_s"}, {"channel": "accel", "end_s": None, "level": None}),
     "dying": ({"sensor", "start_s"}, {"channel": "all", "end_s": None, "ramp_s": 5.0, "noise_factor": 30.0,
                                       "drift": None}),
+    # whole rows lost between sensor and recorder (link/bus loss): seq and t_us jump; the truth stays complete
+    "gap": ({"start_s", "end_s"}, {}),
 }
 CH_BITS = {"gyro": 0, "accel": 1, "mag": 2}  # SPEC fault-mask channel numbers (bit 4c + i)
 
@@ -114,6 +116,12 @@ def normalise_spec(spec: dict) -> dict:
         if extra:
             raise SpecError(f"faults[{i}] ({f['kind']}): unknown keys {sorted(extra)}")
         g = {**opt, **f}
+        if f["kind"] == "gap":
+            if g["end_s"] <= g["start_s"]:
+                raise SpecError(f"faults[{i}]: end_s must be after start_s")
+            g["sensor"], g["channel"] = None, "all"
+            faults.append(g)
+            continue
         if not isinstance(g["sensor"], int) or not 0 <= g["sensor"] < n:
             raise SpecError(f"faults[{i}].sensor: expected 0..{n - 1}, got {g['sensor']!r}")
         if g["channel"] not in ("all", *CH_BITS):
@@ -186,7 +194,7 @@ class _FaultRun:
         """SI-level faults on sensor s channel ch: y (n,3) modified in place; returns the saturation mask."""
         sat = np.zeros(len(t), bool)
         for f in self.f:
-            if f["sensor"] != s or ch not in self._chans(f):
+            if f["kind"] == "gap" or f["sensor"] != s or ch not in self._chans(f):
                 continue
             w = self.window(f, t)
             if not w.any():
@@ -212,7 +220,7 @@ class _FaultRun:
     def counts(self, s, ch, t, c, status):
         """Count-level faults: stuck (hold the first faulty sample), dropout, dead end of a dying sensor."""
         for k, f in enumerate(self.f):
-            if f["sensor"] != s or ch not in self._chans(f):
+            if f["kind"] == "gap" or f["sensor"] != s or ch not in self._chans(f):
                 continue
             w = self.window(f, t)
             if f["kind"] == "dying":
@@ -232,6 +240,8 @@ class _FaultRun:
         """SPEC fault-mask bits (4c + i) of the truth: which sensor/channel is faulty when."""
         m = np.zeros(len(t), np.uint16)
         for f in self.f:
+            if f["kind"] == "gap":
+                continue  # not a sensor fault: the rows are simply absent
             w = self.window(f, t)
             for ch in self._chans(f):
                 m[w] |= np.uint16(1 << (4 * CH_BITS[ch] + f["sensor"]))
@@ -338,7 +348,7 @@ def walk(progress=None, **spec) -> Recording:
     fault_truth = []
     for f in spec["faults"]:
         g = dict(f)
-        g["channels"] = list(_FaultRun._chans(f))
+        g["channels"] = [] if f["kind"] == "gap" else list(_FaultRun._chans(f))
         g["start_sample"] = int(math.ceil(f["start_s"] * rate))
         g["end_sample"] = None if f.get("end_s") is None else int(math.ceil(f["end_s"] * rate))
         if f["kind"] == "dying":
@@ -363,4 +373,15 @@ def walk(progress=None, **spec) -> Recording:
                                    "heel_strike": ev.t_hs.tolist(), "foot_flat": ev.t_ff.tolist()}},
     )
     mag_t = t_us[::dec] if mag_on else np.zeros(0, np.int64)
-    return Recording(t_us, np.arange(n, dtype=np.int64), accel, gyro, status, meta, mag_t, mag, mag_status, truth)
+    seq = np.arange(n, dtype=np.int64)
+    gaps = [f for f in spec["faults"] if f["kind"] == "gap"]
+    if gaps:
+        keep = np.ones(n, bool)
+        keep_m = np.ones(len(mag_t), bool)
+        for f in gaps:
+            keep &= ~((t_us >= f["start_s"] * 1e6) & (t_us < f["end_s"] * 1e6))
+            keep_m &= ~((mag_t >= f["start_s"] * 1e6) & (mag_t < f["end_s"] * 1e6))
+        t_us, seq, accel, gyro, status = t_us[keep], seq[keep], accel[keep], gyro[keep], status[keep]
+        if mag_on:
+            mag_t, mag, mag_status = mag_t[keep_m], mag[keep_m], mag_status[keep_m]
+    return Recording(t_us, seq, accel, gyro, status, meta, mag_t, mag, mag_status, truth)
