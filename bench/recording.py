@@ -576,7 +576,7 @@ def load(path, fmt: str | None = None, **options) -> Recording:
     """Read any supported recording. fmt: one of FORMATS or None to detect. options go to the importer
     (e.g. scales for a raw-count CSV, see bench.importers.csv)."""
     fmt = fmt or detect_format(path)
-    if fmt == "native":
+    if fmt in ("native", "pyranav", "rec"):  # aliases used by scenario files
         return load_native(path)
     if fmt == "openshoe":
         from bench.importers.openshoe import read_openshoe
