@@ -190,7 +190,7 @@ class _FaultRun:
         end = f["end_s"] if f.get("end_s") is not None else np.inf
         return (t >= f["start_s"]) & (t < end)
 
-    def si(self, s, ch, t, y, ce: sm.ChannelErrors, rng):
+    def si(self, s, ch, t, y, ce: sm.ChannelErrors, rng, rate=None):
         """SI-level faults on sensor s channel ch: y (n,3) modified in place; returns the saturation mask."""
         sat = np.zeros(len(t), bool)
         for f in self.f:
@@ -210,7 +210,7 @@ class _FaultRun:
             elif f["kind"] == "dying":
                 ramp = max(f["ramp_s"], 1e-9)
                 u = np.clip((t - f["start_s"]) / ramp, 0.0, 1.0)
-                extra_sigma = ce.sigma(self.rate) * (f["noise_factor"] - 1.0) * u
+                extra_sigma = ce.sigma(rate or self.rate) * (f["noise_factor"] - 1.0) * u
                 drift = f["drift"] if f["drift"] is not None else {"accel": 0.5 * sm.G0, "gyro": math.radians(20.0),
                                                                      "mag": 50.0}[ch]
                 y[w] += (extra_sigma[w, None] * rng.standard_normal((int(w.sum()), 3))
@@ -333,7 +333,7 @@ def walk(progress=None, **spec) -> Recording:
                 tm = t[msel]
                 xm = m_b @ C_true[i]
                 ym = sm.apply_channel(xm, errs[i].mag, rate / dec, rng_noise, states[i]["mag"])
-                sat_m = faults.si(i, "mag", tm, ym, errs[i].mag, rng_fault)
+                sat_m = faults.si(i, "mag", tm, ym, errs[i].mag, rng_fault, rate / dec)
                 ym = ym @ AK8963_TO_SENSOR.T  # MPU axes -> AK8963 axes (the matrix is its own inverse)
                 cm, qm = sm.quantise(ym, m_sc, dtype)
                 stm = np.where(sat_m | qm, STATUS_SATURATED, 0).astype(np.uint8)
