@@ -1,0 +1,29 @@
+"""Shared by tests/test_stm32_*.py and tests/test_qemu_*.py: the ARM images, rebuilt if the sources changed.
+
+A stale image is the classic way to test yesterday's firmware (the core changes under it), so the first test that
+needs an image runs `make -C firmware stm32 stm32-budget` (a no-op when everything is up to date)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from functools import lru_cache
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "build" / "stm32"
+QEMU_APP = OUT / "qemu" / "pyranav.elf"
+QEMU_ECHO = OUT / "qemu" / "echo.elf"
+QEMU_BUDGET = OUT / "qemu" / "budget.elf"
+DISCO_APP = OUT / "disco" / "pyranav.elf"
+TTEST_STORAGE = OUT / "qemu" / "ttest" / "test_storage.elf"
+STM32 = REPO / "firmware" / "ports" / "stm32"
+
+
+@lru_cache(maxsize=1)
+def build_images() -> None:
+    for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
+        assert shutil.which(tool), f"{tool} not installed: run `make setup`"
+    r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "stm32", "stm32-budget",
+                        str(TTEST_STORAGE)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, f"ARM build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
