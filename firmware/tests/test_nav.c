@@ -1,0 +1,308 @@
+/* cmocka: the navigation modules on their own with asserted numbers - pyramid geometry and LS/WLS fusion, FDI
+ * exclusion persistence, calibration application and geometry, quaternion helpers, compensated summation, the
+ * whole per-sample pipeline on a still and on a rotating input. (Reference agreement: test_golden.c.) */
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <cmocka.h>
+
+#include "calib.h"
+#include "fdi.h"
+#include "fusion.h"
+#include "nav.h"
+#include "pn_math.h"
+
+static const float DEG = PN_PI / 180.0f;
+
+static void pyramid_design(fu_design_t *d, int mode)
+{
+    float C[4][9], r[4][3];
+    fu_pyramid(C, r, 4, 35.26439f * DEG, 45.0f * DEG, 0.012f, 0.0f);
+    fu_design_build(d, 4, mode, (const float(*)[9])C, (const float(*)[3])r);
+}
+
+static void test_pyramid_paper_h(void **state)
+{
+    (void)state;
+    fu_design_t d;
+    pyramid_design(&d, FU_PAPER);
+    assert_int_equal(d.m, 4);
+    /* every entry of the paper-mode H is +-sqrt(3)/3 at the optimal tilt, and H^T H = 4/3 I */
+    for (int j = 0; j < 4; j++)
+        for (int k = 0; k < 3; k++) assert_true(fabsf(fabsf(d.h[j][k]) - 0.57735027f) < 1e-5f);
+    for (int a = 0; a < 3; a++)
+        for (int b = 0; b < 3; b++) {
+            float s = 0.0f;
+            for (int j = 0; j < 4; j++) s += d.h[j][a] * d.h[j][b];
+            assert_true(fabsf(s - (a == b ? 4.0f / 3.0f : 0.0f)) < 1e-5f);
+        }
+    /* the paper's eq. (2) sign pattern for beta = 45 deg */
+    const float sgn[4][3] = {{1, 1, 1}, {-1, 1, 1}, {-1, -1, 1}, {1, -1, 1}};
+    for (int j = 0; j < 4; j++)
+        for (int k = 0; k < 3; k++) assert_true(d.h[j][k] * sgn[j][k] > 0.0f);
+    /* lever arms: 12 mm from the axis at the face azimuths */
+    assert_true(fabsf(d.r[0][0] - 0.012f * cosf(45.0f * DEG)) < 1e-7f);
+    assert_true(fabsf(d.r[2][1] + 0.012f * sinf(45.0f * DEG)) < 1e-7f);
+}
+
+static void test_ls_wls_recover_vector(void **state)
+{
+    (void)state;
+    fu_design_t d;
+    pyramid_design(&d, FU_TRIAD);
+    assert_int_equal(d.m, 12);
+    const float x[3] = {1.5f, -2.0f, 9.81f};
+    float z[12], w[12], got[3];
+    for (unsigned j = 0; j < d.m; j++) {
+        z[j] = v3_dot(d.h[j], x);
+        w[j] = 1.0f;
+    }
+    assert_int_equal(fu_wls(&d, z, w, 0x0FFFu, got), 0);
+    for (int i = 0; i < 3; i++) assert_true(fabsf(got[i] - x[i]) < 1e-5f);
+    /* WLS: a badly biased sensor with a tiny weight hardly moves the estimate, with equal weights it does */
+    for (unsigned j = 0; j < d.m; j++)
+        if (d.sensor[j] == 1) {
+            z[j] += 0.4f;
+            w[j] = 1e-6f;
+        }
+    assert_int_equal(fu_wls(&d, z, w, 0x0FFFu, got), 0);
+    for (int i = 0; i < 3; i++) assert_true(fabsf(got[i] - x[i]) < 1e-5f);
+    for (unsigned j = 0; j < d.m; j++) w[j] = 1.0f;
+    assert_int_equal(fu_wls(&d, z, w, 0x0FFFu, got), 0);
+    float e = 0.0f;
+    for (int i = 0; i < 3; i++) e += fabsf(got[i] - x[i]);
+    assert_true(e > 0.05f);
+    /* paper mode with two sensors is rank deficient */
+    pyramid_design(&d, FU_PAPER);
+    assert_int_equal(fu_wls(&d, z, w, 0x3u, got), -1);
+    assert_true(isnan(got[0]));
+    assert_int_equal(fu_wls(&d, z, w, 0x7u, got), 0); /* three faces determine the vector */
+}
+
+static void test_fdi_excludes_dead_sensor_after_persist(void **state)
+{
+    (void)state;
+    fu_design_t d;
+    pyramid_design(&d, FU_TRIAD);
+    fdi_cfg_t c = {.enable = 1, .persist = 5, .zq = 4.75f, .rel = 0.0f};
+    fdi_state_t s;
+    fdi_reset(&s);
+    float sig2[12], z[12];
+    for (int j = 0; j < 12; j++) sig2[j] = 0.01f * 0.01f;
+    const float x[3] = {0.1f, 0.2f, -0.3f};
+    for (int k = 0; k < 8; k++) {
+        for (unsigned j = 0; j < d.m; j++) z[j] = v3_dot(d.h[j], x) + (d.sensor[j] == 3 ? 0.5f : 0.0f);
+        fdi_out_t o;
+        fdi_channel_step(&s, &c, &d, z, sig2, &o);
+        /* isolated on 5 consecutive samples, then excluded: afterwards the rest is consistent (no detection) */
+        assert_int_equal(o.detected, k < 5);
+        assert_int_equal(o.isolated, k < 5 ? 3 : -1);
+        assert_int_equal(s.excluded, k >= 4 ? 0x8 : 0x0);
+        for (int i = 0; i < 3; i++) assert_true(fabsf(o.x[i] - x[i]) < 1e-4f); /* fused without sensor 3 */
+        assert_int_equal(o.rows, 9);
+        assert_int_equal(fdi_sensor_bits(&s, &o), 0x8);
+    }
+    /* once excluded the sensor stays out even when it looks healthy again */
+    for (unsigned j = 0; j < d.m; j++) z[j] = v3_dot(d.h[j], x);
+    fdi_out_t o;
+    fdi_channel_step(&s, &c, &d, z, sig2, &o);
+    assert_int_equal(o.detected, 0);
+    assert_int_equal(s.excluded, 0x8);
+    assert_int_equal(o.rows, 9);
+    /* Wilson-Hilferty closed form d (1 - 2/(9d) + zq sqrt(2/(9d)))^3 (SPEC 3), values computed in double */
+    assert_true(fabsf(fdi_chi2_threshold(1, 4.75f) - 27.460220f) < 1e-4f);
+    assert_true(fabsf(fdi_chi2_threshold(9, 4.75f) - 45.931887f) < 1e-4f);
+}
+
+static void test_calib_apply_and_geometry(void **state)
+{
+    (void)state;
+    calib_t c;
+    calib_clear(&c);
+    const int16_t raw[3] = {2048, -1024, 0};
+    float out[3];
+    calib_apply(&c, 0, CAL_ACC, raw, 2048.0f / 9.80665f, out); /* no calibration: counts / lsb */
+    assert_true(fabsf(out[0] - 9.80665f) < 1e-5f && fabsf(out[1] + 4.903325f) < 1e-5f && out[2] == 0.0f);
+    c.valid = 1;
+    c.blob.n_sensors = 2;
+    proto_calib_sensor_t *s = &c.blob.sensor[1];
+    const float M[9] = {1.01f, 0.02f, 0.0f, 0.0f, 0.99f, 0.0f, 0.0f, 0.0f, 1.0f};
+    memcpy(s->accel_matrix, M, sizeof M);
+    s->accel_bias[0] = 0.1f;
+    s->q_sb[0] = 0.70710678f;
+    s->q_sb[3] = 0.70710678f; /* 90 deg about z */
+    s->lever_arm[1] = 0.02f;
+    calib_apply(&c, 1, CAL_ACC, raw, 2048.0f / 9.80665f, out);
+    /* M (v - b) */
+    assert_true(fabsf(out[0] - (1.01f * (9.80665f - 0.1f) + 0.02f * -4.903325f)) < 1e-4f);
+    assert_true(fabsf(out[1] - 0.99f * -4.903325f) < 1e-4f);
+    assert_true(fabsf(calib_apply_z(&c, 1, CAL_ACC, 300, 10.0f) - 30.0f) < 1e-5f);
+    /* geometry from q_sb / lever arms */
+    c.blob.sensor[0].q_sb[0] = 1.0f;
+    params_t p;
+    params_defaults(&p);
+    float C[4][9], r[4][3];
+    calib_geometry(&c, &p, 2, 0.0f, C, r);
+    assert_true(fabsf(C[1][1] + 1.0f) < 1e-6f && fabsf(C[1][3] - 1.0f) < 1e-6f); /* Rz(90): x -> y */
+    assert_true(r[1][1] == 0.02f);
+    /* three sensors but a two-sensor calibration: nominal pyramid */
+    calib_geometry(&c, &p, 3, 0.0f, C, r);
+    assert_true(fabsf(C[0][8] - cosf(0.5f * PN_PI - 35.26439f * DEG)) < 1e-6f);
+    /* one sensor, no calibration: the orthogonal single IMU */
+    calib_clear(&c);
+    calib_geometry(&c, &p, 1, 0.0f, C, r);
+    assert_true(C[0][0] == 1.0f && C[0][4] == 1.0f && C[0][8] == 1.0f && C[0][1] == 0.0f);
+    /* WLS weights: calibration noise only with fusion_mode 1 */
+    c.valid = 1;
+    c.blob.n_sensors = 1;
+    c.blob.sensor[0].noise[1] = 0.004f;
+    assert_true(calib_sigma(&c, &p, 0, CAL_GYRO) == p.fusion_sigma_gyro);
+    p.fusion_mode = 1;
+    assert_true(calib_sigma(&c, &p, 0, CAL_GYRO) == 0.004f);
+}
+
+static void test_quaternion_helpers(void **state)
+{
+    (void)state;
+    /* q_exp of a 90 deg z rotation (libm branch) and of a small step (series branch) */
+    float q[4], phi[3] = {0.0f, 0.0f, 0.5f * PN_PI};
+    q_exp(q, phi);
+    assert_true(fabsf(q[0] - 0.70710678f) < 1e-6f && fabsf(q[3] - 0.70710678f) < 1e-6f);
+    float small[3] = {0.01f, -0.02f, 0.005f}, qs[4];
+    q_exp(qs, small);
+    float th = v3_norm(small);
+    assert_true(fabsf(qs[0] - cosf(0.5f * th)) < 1e-7f);
+    assert_true(fabsf(qs[1] - sinf(0.5f * th) * small[0] / th) < 1e-8f);
+    /* R(q) of the 90 deg z rotation maps x to y */
+    float R[9], x[3] = {1.0f, 0.0f, 0.0f}, y[3];
+    q_to_r(R, q);
+    m3_mul_v(y, R, x);
+    assert_true(fabsf(y[0]) < 1e-6f && fabsf(y[1] - 1.0f) < 1e-6f);
+    /* Euler round trip */
+    float qe[4], ro, pi, ya;
+    q_from_euler(qe, 0.1f, -0.2f, 1.3f);
+    ins_euler(qe, &ro, &pi, &ya);
+    assert_true(fabsf(ro - 0.1f) < 1e-6f && fabsf(pi + 0.2f) < 1e-6f && fabsf(ya - 1.3f) < 1e-6f);
+}
+
+static void test_compensated_sum(void **state)
+{
+    (void)state;
+    /* 200k steps of 1 mm from 100 m: plain float32 drifts by centimetres, the compensated sum stays exact */
+    pn_ksum_t s;
+    ksum_set(&s, 100.0f);
+    float plain = 100.0f;
+    for (int i = 0; i < 200000; i++) {
+        ksum_add(&s, 0.001f);
+        plain += 0.001f;
+    }
+    double want = 100.0 + 200000.0 * (double)0.001f;
+    assert_true(fabs((double)ksum_value(&s) - want) < 3.1e-5); /* within one float32 ulp at 300 m */
+    assert_true(fabs((double)plain - want) > 1e-2);
+}
+
+static void nav_default(nav_t *nv, int mode)
+{
+    params_t p;
+    params_defaults(&p);
+    fu_design_t d;
+    pyramid_design(&d, mode);
+    float sig[3][4];
+    for (int i = 0; i < 4; i++) {
+        sig[0][i] = p.fusion_sigma_gyro;
+        sig[1][i] = p.fusion_sigma_acc;
+        sig[2][i] = p.fusion_sigma_mag;
+    }
+    nav_init(nv, &p, &d, (const float(*)[4])sig, 1000.0f);
+}
+
+static void rows_for(const nav_t *nv, const float f_b[3], const float w_b[3], nav_input_t *in)
+{
+    const fu_design_t *d = &nv->design;
+    for (unsigned j = 0; j < d->m; j++) {
+        in->z[NAV_CH_ACC][j] = v3_dot(d->h[j], f_b);
+        in->z[NAV_CH_GYRO][j] = v3_dot(d->h[j], w_b);
+        in->z[NAV_CH_MAG][j] = NAN;
+    }
+}
+
+static nav_t nv;
+
+static void test_pipeline_still_then_yaw_rotation(void **state)
+{
+    (void)state;
+    nav_default(&nv, FU_TRIAD);
+    nav_input_t in;
+    nav_output_t o;
+    const float f_still[3] = {0.0f, 0.0f, 9.81f}, w0[3] = {0.0f, 0.0f, 0.0f};
+    /* 2 s still: alignment lasts init_time_s, then continues until motion (none): stance, no drift */
+    for (int k = 0; k < 2000; k++) {
+        in.t_us = 1000u * (uint64_t)k;
+        rows_for(&nv, f_still, w0, &in);
+        nav_step(&nv, &in, &o);
+        assert_int_equal(o.stance, 1);
+    }
+    assert_true(nv.aligning == 1);
+    assert_true(o.status & NAV_ST_ALIGNING);
+    /* a 0.5 rad/s yaw rotation in place starts the navigation; after 1 s the heading moved 0.5 rad */
+    const float w_yaw[3] = {0.0f, 0.0f, 0.5f};
+    for (int k = 2000; k < 3000; k++) {
+        in.t_us = 1000u * (uint64_t)k;
+        rows_for(&nv, f_still, w_yaw, &in);
+        nav_step(&nv, &in, &o);
+    }
+    assert_int_equal(nv.aligning, 0);
+    assert_int_equal(nv.n_align, 2001); /* the W = 3 window at 2000 still averages in two still samples */
+    float ro, pi, ya;
+    ins_euler(o.q, &ro, &pi, &ya);
+    assert_true(fabsf(ya - 0.4995f) < 2e-3f); /* 999 rotating samples integrated */
+    assert_true(fabsf(ro) < 1e-4f && fabsf(pi) < 1e-4f);
+    /* gravity exactly cancelled: the position stays put */
+    for (int i = 0; i < 3; i++) assert_true(fabsf(o.p[i]) < 1e-3f);
+    assert_true(o.P_diag[EKF_ITH + 2] > 0.0f);
+    assert_true(!isnan(o.det_T) && o.det_T > nv.det_cfg.gamma); /* rotating: the detector sees motion */
+    assert_int_equal(o.stance, 0);
+}
+
+static void test_pipeline_invalid_inertial_sample_holds_state(void **state)
+{
+    (void)state;
+    nav_default(&nv, FU_PAPER);
+    nav_input_t in;
+    nav_output_t o;
+    const float f_b[3] = {0.0f, 0.0f, 9.81f}, w_b[3] = {0.0f, 0.0f, 0.5f};
+    for (int k = 0; k < 700; k++) { /* 0.5 s still, then rotation: navigation starts at 500 */
+        in.t_us = 1000u * (uint64_t)k;
+        rows_for(&nv, f_b, k < 500 ? (const float[3]){0, 0, 0} : w_b, &in);
+        nav_step(&nv, &in, &o);
+    }
+    float q_before[4];
+    memcpy(q_before, o.q, sizeof q_before);
+    /* two faces missing in paper mode: no fused rate, the state is held and the sample is not a stance */
+    in.t_us = 700000u;
+    rows_for(&nv, f_b, w_b, &in);
+    in.z[NAV_CH_GYRO][0] = in.z[NAV_CH_GYRO][1] = NAN;
+    nav_step(&nv, &in, &o);
+    assert_true(isnan(o.w[0]));
+    assert_int_equal(o.stance, 0);
+    assert_memory_equal(o.q, q_before, sizeof q_before);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_pyramid_paper_h),
+        cmocka_unit_test(test_ls_wls_recover_vector),
+        cmocka_unit_test(test_fdi_excludes_dead_sensor_after_persist),
+        cmocka_unit_test(test_calib_apply_and_geometry),
+        cmocka_unit_test(test_quaternion_helpers),
+        cmocka_unit_test(test_compensated_sum),
+        cmocka_unit_test(test_pipeline_still_then_yaw_rotation),
+        cmocka_unit_test(test_pipeline_invalid_inertial_sample_holds_state),
+    };
+    return cmocka_run_group_tests_name("nav", tests, NULL, NULL);
+}
