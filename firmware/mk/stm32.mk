@@ -114,10 +114,10 @@ TEST_RUNS += stm32-test-host
 
 $(STM32_HT_OUT)/plain/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
 	@mkdir -p $(dir $@)
-	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
+	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -I$(FW)/core -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
 $(STM32_HT_OUT)/san/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
 	@mkdir -p $(dir $@)
-	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
+	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -I$(FW)/core -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
 
 .PHONY: stm32-test-host
 stm32-test-host: $(STM32_HT_BINS)

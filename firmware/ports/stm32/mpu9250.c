@@ -3,6 +3,8 @@
 
 #include <string.h>
 
+#include "proto_gen.h"
+
 #define MPU_RESET_US     100000u  /* register map: wait 100 ms after H_RESET */
 #define MPU_WAKE_US      10000u
 #define AK_STEP_US       2000u    /* two I2C-master cycles: mag_init runs the master at the internal 1 kHz */
@@ -261,8 +263,11 @@ int mpu_read(mpu_dev_t *d, const mpu_bus_t *bus, mpu_sample_t *out)
     for (unsigned i = 0u; i < 3u; ++i) {
         out->acc[i] = be16(&b[1 + 2 * i]);
         out->gyr[i] = be16(&b[9 + 2 * i]);
-        if (out->acc[i] == 32767 || out->acc[i] == -32768 || out->gyr[i] == 32767 || out->gyr[i] == -32768) {
+        if (out->acc[i] == 32767 || out->acc[i] == -32768) {
             st |= MPU_ST_SATURATED;
+        }
+        if (out->gyr[i] == 32767 || out->gyr[i] == -32768) {
+            st |= MPU_ST_GYRO_SAT;
         }
     }
     out->temp = be16(&b[7]);
@@ -318,17 +323,27 @@ int mpu_array_ready(const mpu_array_t *a)
     return 1;
 }
 
-static uint8_t to_pn_status(uint8_t st)
+/* Driver status -> the protocol's per-sensor flags (what app.c puts on the wire for live samples). */
+static uint8_t to_wire_status(uint8_t st)
 {
-    uint8_t s = PN_SENS_OK;
-    if (st & (MPU_ST_MISSING | MPU_ST_BUS_ERROR)) {
-        s |= PN_SENS_MISSING;
+    uint8_t s = 0u;
+    if (st & MPU_ST_MISSING) {
+        s |= PROTO_SENSOR_STATUS_MISSING;
+    }
+    if (st & MPU_ST_BUS_ERROR) {
+        s |= PROTO_SENSOR_STATUS_BUS_ERROR;
     }
     if (st & MPU_ST_SATURATED) {
-        s |= PN_SENS_SATURATED;
+        s |= PROTO_SENSOR_STATUS_ACCEL_SAT;
+    }
+    if (st & MPU_ST_GYRO_SAT) {
+        s |= PROTO_SENSOR_STATUS_GYRO_SAT;
     }
     if (st & MPU_ST_STALE) {
-        s |= PN_SENS_STALE;
+        s |= PROTO_SENSOR_STATUS_STALE;
+    }
+    if (st & MPU_ST_MAG_OVERFLOW) {
+        s |= PROTO_SENSOR_STATUS_MAG_OVERFLOW;
     }
     return s;
 }
@@ -341,7 +356,7 @@ int mpu_array_read(mpu_array_t *a, uint64_t t_us, pn_raw_sample_t *out)
     for (unsigned i = 0u; i < a->n; ++i) {
         mpu_sample_t s;
         (void)mpu_read(&a->dev[i], &a->bus, &s);
-        out->status[i] = to_pn_status(s.status);
+        out->status[i] = to_wire_status(s.status);
         memcpy(out->acc[i], s.acc, sizeof s.acc);
         memcpy(out->gyr[i], s.gyr, sizeof s.gyr);
     }

@@ -93,12 +93,13 @@ typedef struct {
 
 /* Per-sensor status bits (beyond the PN_SENS_* bits the core understands). */
 #define MPU_ST_MISSING     0x01u  /* WHO_AM_I wrong or no answer: sensor skipped */
-#define MPU_ST_SATURATED   0x02u  /* a channel at full scale in the last sample */
+#define MPU_ST_SATURATED   0x02u  /* an accelerometer channel at full scale in the last sample */
 #define MPU_ST_STALE       0x04u  /* INT_STATUS said no new data */
 #define MPU_ST_BUS_ERROR   0x08u  /* SPI transfer failed or returned an impossible pattern */
 #define MPU_ST_CONFIG_FAIL 0x10u  /* configuration read-back mismatch */
 #define MPU_ST_MAG_MISSING 0x20u  /* AK8963 did not answer on the I2C master */
 #define MPU_ST_MAG_OVERFLOW 0x40u /* AK8963 HOFL: field beyond the measurement range */
+#define MPU_ST_GYRO_SAT    0x80u  /* a gyroscope channel at full scale in the last sample */
 
 #define MPU_FAIL_LIMIT 3u         /* consecutive failed reads before a sensor is declared missing */
 
@@ -155,7 +156,8 @@ typedef struct {
 unsigned mpu_array_init(mpu_array_t *a, const mpu_bus_t *bus, const mpu_cfg_t *cfg, unsigned n);
 /* 1 when every present sensor has signalled data-ready (or none is present). */
 int mpu_array_ready(const mpu_array_t *a);
-/* Read all sensors into one four-sensor sample; missing ones get PN_SENS_MISSING and zero counts.
+/* Read all sensors into one four-sensor sample with the protocol's per-sensor status flags (PROTO_SENSOR_STATUS_*:
+ * missing, accel_sat, gyro_sat, stale, bus_error, mag_overflow); missing sensors have zero counts.
  * Returns 1 (always produces a sample; status bits carry failures). */
 int mpu_array_read(mpu_array_t *a, uint64_t t_us, pn_raw_sample_t *out);
 void mpu_array_info(const mpu_array_t *a, pn_sensor_info_t *out);

@@ -9,6 +9,7 @@
 
 #include "fake_mpu9250.h"
 #include "mpu9250.h"
+#include "proto_gen.h"
 
 static fake_bus_t fb;
 static mpu_bus_t bus;
@@ -229,12 +230,12 @@ static void test_data_ready_and_stale(void **state)
     assert_int_equal(s.n_sensors, 4);
     assert_int_equal(s.t_us, 1234);
     for (unsigned i = 0; i < 4; ++i) {
-        assert_int_equal(s.status[i], PN_SENS_OK);
+        assert_int_equal(s.status[i], 0);
         assert_int_equal(s.acc[i][2], 2048); /* 1 g at +-16 g */
     }
     /* reading again without a new sample: INT_STATUS is clear -> stale */
     assert_int_equal(mpu_array_read(&arr, 1235, &s), 1);
-    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], PN_SENS_STALE);
+    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], PROTO_SENSOR_STATUS_STALE);
     pn_sensor_info_t info;
     mpu_array_info(&arr, &info);
     assert_int_equal(info.n_sensors, 4);
@@ -248,13 +249,16 @@ static void test_saturation(void **state)
     mpu_cfg_t cfg;
     mpu_cfg_default(&cfg);
     fb.chip[3].acc_g[0] = 20.0f; /* heel strike beyond +-16 g */
+    fb.chip[2].gyr_dps[1] = -2100.0f; /* spin beyond +-2000 deg/s */
     assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
     fake_bus_advance(&fb, 1000);
     pn_raw_sample_t s;
     mpu_array_read(&arr, 0, &s);
-    assert_int_equal(s.status[3], PN_SENS_SATURATED);
+    assert_int_equal(s.status[3], PROTO_SENSOR_STATUS_ACCEL_SAT);
     assert_int_equal(s.acc[3][0], 32767);
-    assert_int_equal(s.status[0], PN_SENS_OK);
+    assert_int_equal(s.status[2], PROTO_SENSOR_STATUS_GYRO_SAT);
+    assert_int_equal(s.gyr[2][1], -32768);
+    assert_int_equal(s.status[0], 0);
 }
 
 static void test_missing_sensor_reported_not_hung(void **state)
@@ -274,9 +278,9 @@ static void test_missing_sensor_reported_not_hung(void **state)
     assert_true(mpu_array_ready(&arr)); /* a missing sensor does not block data-ready */
     pn_raw_sample_t s;
     mpu_array_read(&arr, 0, &s);
-    assert_int_equal(s.status[2], PN_SENS_MISSING);
+    assert_int_equal(s.status[2], PROTO_SENSOR_STATUS_MISSING);
     assert_int_equal(s.acc[2][2], 0);
-    assert_int_equal(s.status[1], PN_SENS_OK);
+    assert_int_equal(s.status[1], 0);
     assert_int_equal(s.acc[1][2], 2048);
 }
 
@@ -292,8 +296,10 @@ static void test_sensor_failing_at_run_time(void **state)
         fake_bus_advance(&fb, 1000);
         assert_true(mpu_array_ready(&arr) || k < MPU_FAIL_LIMIT);
         mpu_array_read(&arr, k, &s);
-        assert_int_equal(s.status[1], PN_SENS_MISSING);
-        assert_int_equal(s.status[0], PN_SENS_OK);
+        /* bus errors first, declared missing after MPU_FAIL_LIMIT consecutive failures */
+        assert_true(s.status[1] & PROTO_SENSOR_STATUS_BUS_ERROR || s.status[1] == PROTO_SENSOR_STATUS_MISSING);
+        assert_int_equal((s.status[1] & PROTO_SENSOR_STATUS_MISSING) != 0, k + 1 >= MPU_FAIL_LIMIT);
+        assert_int_equal(s.status[0], 0);
         assert_int_equal(s.acc[0][2], 2048);
     }
     assert_true(arr.dev[1].status & MPU_ST_MISSING);
