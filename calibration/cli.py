@@ -311,7 +311,7 @@ def cmd_bench(args) -> int:
               f"{e['scale_ppm']['crb']:.1f}, x{e['scale_ppm']['ratio']:.2f}), non-orth "
               f"{e['nonorth_mrad']['rms_error']:.4f} mrad (CRB {e['nonorth_mrad']['crb']:.4f}, "
               f"x{e['nonorth_mrad']['ratio']:.2f}), mounting max {e['mount_mrad']['max']:.3f} mrad, "
-              f"solve max {e['solve_s']['max']:.2f} s")
+              f"solve max {e['solve_s']['cpu_max']:.2f} s CPU ({e['solve_s']['wall_max']:.2f} s wall)")
     print(f"bench calibration: {'PASS' if doc['pass'] else 'FAIL'} -> {args.json}")
     return 0 if doc["pass"] else 1
 

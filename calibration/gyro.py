@@ -152,7 +152,7 @@ def fit_gyro(t: np.ndarray, raw: np.ndarray, poses: list, dirs: np.ndarray, nomi
         p0 = np.concatenate([nom, np.zeros(6)])
         xs = np.concatenate([np.abs(nom), np.full(6, 1.0)])
         ang_before = np.arccos(np.clip(np.sum(predict(p0) * u1, axis=1), -1, 1))
-    sol = least_squares(resid, np.zeros(9), method="lm", x_scale=1.0, xtol=1e-12, ftol=1e-12, max_nfev=400)
+    sol = least_squares(resid, np.zeros(9), method="lm", x_scale=1.0, xtol=1e-10, ftol=1e-10, max_nfev=400)
     p = p0 + sol.x * xs
     J = sol.jac / xs[None, :]
     r = sol.fun

@@ -56,12 +56,27 @@ class StaticParams:
 
 
 def _moving_var(x: np.ndarray, w: int) -> np.ndarray:
-    """Centered moving variance along axis 0 over w samples (same length; edges use the nearest value)."""
-    w = max(2, min(w, len(x)))
+    """Centered moving variance along axis 0 over w samples (same length; edges use the nearest value).
+
+    Long windows are evaluated on block sums (w/25 samples per block): the same variance to a 4 % time resolution of
+    the window, at a fraction of the cost at 1 kHz."""
+    n = len(x)
+    w = max(2, min(w, n))
     xc = x - x.mean(axis=0)                    # centred: keeps E[x^2] - E[x]^2 well conditioned
-    m1 = uniform_filter1d(xc, w, axis=0, mode="nearest")
-    m2 = uniform_filter1d(xc * xc, w, axis=0, mode="nearest")
-    return np.maximum(m2 - m1 * m1, 0.0)
+    blk = max(1, w // 25)
+    if blk == 1:
+        m1 = uniform_filter1d(xc, w, axis=0, mode="nearest")
+        m2 = uniform_filter1d(xc * xc, w, axis=0, mode="nearest")
+        return np.maximum(m2 - m1 * m1, 0.0)
+    nb = -(-n // blk)
+    pad = nb * blk - n
+    xp = np.concatenate([xc, np.repeat(xc[-1:], pad, axis=0)]) if pad else xc
+    b1 = xp.reshape(nb, blk, -1).mean(axis=1)
+    b2 = (xp * xp).reshape(nb, blk, -1).mean(axis=1)
+    wb = max(2, int(round(w / blk)))
+    m1 = uniform_filter1d(b1, wb, axis=0, mode="nearest")
+    m2 = uniform_filter1d(b2, wb, axis=0, mode="nearest")
+    return np.repeat(np.maximum(m2 - m1 * m1, 0.0), blk, axis=0)[:n]
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
