@@ -38,6 +38,11 @@ def test_ngimu_sensors_csv(tmp_path):
     # held magnetometer readings become samples only when they change: 5 distinct readings
     assert len(rec.mag_t_us) == 5 and np.allclose(si.mag[:, 0, 0], [10, 11, 12, 13, 14])
     assert load(tmp_path).n_samples == 10  # the device directory works too
+    assert list(rec.seq) == list(range(10))
+    # a lost sample (a double interval) shows as a gap in seq
+    f.write_text("\n".join(l for i, l in enumerate(ngimu_rows().splitlines()) if i != 6) + "\n")
+    gap = load(f)
+    assert list(gap.seq) == [0, 1, 2, 3, 5, 6, 7, 8, 9]  # line 7 of the file held sample 4 and "About 1 samples missing" in gap.meta["notes"]
 
 
 def test_ximu3_directory_with_magnetometer(tmp_path):

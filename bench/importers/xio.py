@@ -8,7 +8,8 @@ Accepted inputs (one IMU, an array of N = 1):
   or an NGIMU device directory holding ``sensors.csv``. ``Inertial.csv`` given as a file also picks up its sibling
   ``Magnetometer.csv``.
 
-Details: rows that repeat the previous row's timestamp exactly are dropped (the Gait-Tracking files contain such
+Details: there is no sample counter, so seq numbers the samples on the nominal grid (lost samples = seq gaps);
+rows that repeat the previous row's timestamp exactly are dropped (the Gait-Tracking files contain such
 duplicates; their values are identical); a timestamp going backwards is an error. NGIMU logs repeat the last
 magnetometer reading on every row: only rows where the reading changes are kept as magnetometer samples. The x-IMU3
 magnetometer is in arbitrary units (a.u., ~uT after its factory calibration): stored as if uT and said so in the notes.
@@ -155,12 +156,21 @@ def read_xio(path, closed_loop: bool = False, path_length_m: float | None = None
     mag_rate = 1e6 / float(np.median(np.diff(mag_t))) if len(mag_t) > 1 else None
     jitter = float(np.percentile(np.abs(dts - np.median(dts)), 99)) if n > 2 else 0.0
     notes.append(f"Nominal rate {rate:.3f} Hz from the median sample interval; 99 % of intervals within {jitter:.0f} us of it.")
+    # x-io logs have no sample counter: number the samples on the nominal grid so that lost samples show as seq gaps
+    seq = np.arange(n, dtype=np.int64)
+    if n > 1:
+        grid = np.rint((t - t[0]) / np.median(dts)).astype(np.int64)
+        if np.all(np.diff(grid) >= 1):
+            seq = grid
+            lost = int(grid[-1] + 1 - n)
+            if lost:
+                notes.append(f"About {lost} samples missing (time gaps of whole sample intervals; seq has the gaps).")
     sens = sensor_meta("x-io", "x-io IMU", IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS,
                        IMPORT_MAG_COUNTS_PER_UT if mag is not None else None, None, None, None, "sensor")
     meta = make_meta(source="xio", sensors=[sens], rate_hz=rate, mag_rate_hz=mag_rate, geometry=single_geometry(),
                      count_dtype="int32", unit_id="x-io", closed_loop=closed_loop, path_length_m=path_length_m,
                      source_file=str(main.name), notes=" ".join(notes))
-    rec = Recording(t - t_all0, np.arange(n, dtype=np.int64), accel, gyro, np.zeros((n, 1), np.uint8), meta,
+    rec = Recording(t - t_all0, seq, accel, gyro, np.zeros((n, 1), np.uint8), meta,
                     mag_t - t_all0, mag, mag_status, None)
     rec.validate(main)
     return rec
