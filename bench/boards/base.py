@@ -260,6 +260,11 @@ class ProcessBoard(Board):
                 except ProcessLookupError:
                     pass
                 p.wait(5.0)
+        # the board's own session: also end any child it left behind (e.g. a wrapper's frozen child)
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
         for t in self._threads:
             t.join(1.0)
         self._threads = []

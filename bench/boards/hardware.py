@@ -35,19 +35,22 @@ class BenchConfigError(ValueError):
     """The bench config file is malformed; names the file and the entry."""
 
 
-def _merge(default: Any, unit: Any, parse: Any) -> Any:
+def _as_dict(value: Any, kind: str) -> dict[str, Any]:
+    """A link entry as the mapping of only the keys it states (so defaults are not overridden by parse defaults)."""
+    if isinstance(value, dict):
+        return dict(value)
+    if kind == "serial":
+        text = str(value).strip()
+        head, sep, tail = text.rpartition("@")
+        return {"url": head, "baudrate": int(tail)} if sep and tail.isdigit() and head else {"url": text}
+    return parse_can_spec(value).to_dict()
+
+
+def _merge(default: Any, unit: Any, kind: str) -> Any:
     if unit is None:
         return None
-    u = parse(unit)
-    if default:
-        d = parse(default) if not isinstance(default, dict) else default
-        if isinstance(d, dict):
-            base = dict(d)
-        else:
-            base = d.to_dict()
-        merged = {**base, **u.to_dict()}
-        return parse(merged)
-    return u
+    merged = {**(_as_dict(default, kind) if default else {}), **_as_dict(unit, kind)}
+    return parse_serial_spec(merged) if kind == "serial" else parse_can_spec(merged)
 
 
 def load_bench_config(path: str | Path) -> dict[int, dict[str, Any]]:
@@ -74,8 +77,8 @@ def load_bench_config(path: str | Path) -> dict[int, dict[str, Any]]:
         if not u.get("serial") and not u.get("can"):
             raise BenchConfigError(f"{where}: unit {uid} has neither 'serial' nor 'can'")
         try:
-            ser = _merge(defaults.get("serial"), u.get("serial"), parse_serial_spec)
-            can = _merge(defaults.get("can"), u.get("can"), parse_can_spec)
+            ser = _merge(defaults.get("serial"), u.get("serial"), "serial")
+            can = _merge(defaults.get("can"), u.get("can"), "can")
         except LinkError as exc:
             raise BenchConfigError(f"{where}: {exc}") from None
         units[uid] = {"unit_id": uid, "name": str(u.get("name") or f"unit{uid}"), "serial": ser, "can": can,
