@@ -132,10 +132,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from hil.report import atomic_write, git_hash
     from hil.run import exit_code, run_suite
     fw = Path(args.firmware).resolve()
-    if not fw.exists() or not os.access(fw, os.X_OK):
-        raise CliError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin)")
-    os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
-    board = TwinBoard(binary=fw)
+    if not fw.exists() or (fw.suffix != ".elf" and not os.access(fw, os.X_OK)):
+        raise CliError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin or "
+                       "an STM32 QEMU image build/stm32/qemu/pyranav.elf)")
+    qemu = fw.suffix == ".elf"
+    if qemu:   # an STM32 image: validated on the emulated board (the release suite's qemu scenarios)
+        from bench.boards.qemu import QemuBoard
+        os.environ["PYRANAV_QEMU_ELF"] = str(fw)
+        board = QemuBoard(elf=fw)
+    else:
+        os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
+        board = TwinBoard(binary=fw)
     try:
         board.start()
         sess = Session.open(board, "serial")
@@ -149,6 +156,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     finally:
         board.stop()
     suite, scenarios = _load_suite(args.suite)
+    kind = "qemu" if qemu else "twin"
+    scenarios = [s for s in scenarios if s.board.get("kind") == kind]
+    if not scenarios:
+        raise CliError(f"suite {suite} has no {kind} scenarios to validate {fw.name} with")
     report = Path(args.report)
     summary = run_suite(suite, scenarios, report, jobs=args.jobs)
     crit_lines = []
@@ -243,7 +254,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                       description="Runs the release suite against FIRMWARE (a twin build) and writes validation.json "
                                   "and VALIDATION.md: version/build id read over the protocol, git hash, date, every "
                                   "criterion with its figure and pass/fail.")
-    v.add_argument("firmware", help="path of the build (e.g. build/twin/pyranav-twin)")
+    v.add_argument("firmware", help="the build: a twin binary (build/twin/pyranav-twin) or a QEMU image (.elf, "
+                                    "validated with the suite's qemu scenarios)")
     v.add_argument("--suite", default="release")
     v.add_argument("--jobs", type=int, default=2)
     v.add_argument("--report", default="reports/release")
