@@ -47,3 +47,35 @@ shim: $(SHIM_SO)
 .PHONY: golden
 golden:
 	$(PY) $(FW)/tests/golden/gen.py --out $(FW)/tests/golden/fixtures.h
+
+# libFuzzer over the frame parser + command handler (clang); short bounded run in make test, long in make fuzz
+FUZZ_CC   ?= clang
+FUZZ_DIR  := $(BUILD)/fuzz
+FUZZ_BIN  := $(FUZZ_DIR)/fuzz_app
+FUZZ_SEED := $(FUZZ_DIR)/seed_gen
+FUZZ_CFLAGS := -std=c99 -ffp-contract=off -g -O1 -Wall -Wextra -Werror -I$(FW)/core -I$(FW)/tests -DRP_OUT=16384u -DRP_CAN_MAX=256u
+FUZZ_SHORT += fuzz-core-short
+FUZZ_LONG  += fuzz-core-long
+FUZZ_SHORT_S ?= 20
+FUZZ_LONG_S  ?= 900
+
+$(FUZZ_BIN): $(FW)/tests/fuzz/fuzz_app.c $(CORE_SRC) $(CORE_HDR) $(FW)/tests/ramport.h
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined -o $@ $< $(CORE_SRC) -lm
+
+$(FUZZ_SEED): $(FW)/tests/fuzz/fuzz_app.c $(CORE_SRC) $(CORE_HDR) $(FW)/tests/ramport.h
+	@mkdir -p $(dir $@)
+	$(CC) $(CSTD) -O1 -I$(FW)/core -I$(FW)/tests -DFUZZ_SEED_MAIN -o $@ $< $(CORE_SRC) -lm
+
+$(FUZZ_DIR)/corpus/.seeded: $(FUZZ_SEED)
+	@mkdir -p $(dir $@)
+	$(FUZZ_SEED) $(dir $@) && touch $@
+
+.PHONY: fuzz-core-short fuzz-core-long
+fuzz-core-short: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
+	@echo "== libFuzzer fuzz_app: $(FUZZ_SHORT_S) s"
+	@cd $(FUZZ_DIR) && rc=0; ./fuzz_app -max_total_time=$(FUZZ_SHORT_S) -seed=1 -print_final_stats=1 \
+	  -artifact_prefix=$(FUZZ_DIR)/ corpus > fuzz_short.log 2>&1 || rc=$$?; \
+	  grep -E "stat::number_of_executed_units|Done|ERROR|SUMMARY|crash-|Test unit written" fuzz_short.log; exit $$rc
+fuzz-core-long: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
+	cd $(FUZZ_DIR) && ./fuzz_app -max_total_time=$(FUZZ_LONG_S) -print_final_stats=1 -artifact_prefix=$(FUZZ_DIR)/ corpus

@@ -1,0 +1,143 @@
+/* libFuzzer harness over the serial frame parser, the CAN reassembler and the command/sample handlers of the app.
+ *   byte 0 selects the path: 0 = raw serial bytes (COBS + CRC parser in front), 1 = decoded frames straight into
+ *   app_handle_frame (skips the CRC so the command handler is reached with arbitrary fields), 2 = CAN frames
+ *   (11-byte records: id u16, dlc u8, data[8]).
+ * Every input starts from a fresh app and empty storage, so a crash reproduces from its input alone.
+ * Built with clang -fsanitize=fuzzer,address,undefined (mk/core.mk: fuzz-core-short / fuzz-core-long).
+ * With -DFUZZ_SEED_MAIN it is instead a program that writes a seed corpus of valid frames into a directory. */
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "app.h"
+#include "ramport.h"
+
+static ramport_t rp;
+static pn_port_t port;
+static app_t app;
+
+static void fresh(void)
+{
+    ramport_init(&rp, &port);
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    app_init(&app, &port, &cfg);
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    if (size < 1) return 0;
+    fresh();
+    uint8_t mode = data[0] % 3u;
+    data++;
+    size--;
+    if (mode == 0) {
+        /* split in two pushes so frames straddle app_on_serial_rx calls */
+        size_t half = size / 2;
+        app_on_serial_rx(&app, data, half);
+        app_poll(&app);
+        app_on_serial_rx(&app, data + half, size - half);
+    } else if (mode == 1) {
+        while (size >= 3) {
+            proto_frame_t f;
+            memset(&f, 0, sizeof f);
+            f.type = data[0];
+            f.seq = data[1];
+            size_t want = data[2];
+            data += 3;
+            size -= 3;
+            int pl = proto_payload_len(f.type);
+            size_t n = pl >= 0 ? (size_t)pl : (want % (PROTO_MAX_PAYLOAD + 1u));
+            if (n > size) n = size;
+            memcpy(f.payload, data, n);
+            f.payload_len = (uint16_t)(pl >= 0 ? (size_t)pl : n); /* known types get their full length */
+            data += n;
+            size -= n;
+            app_handle_frame(&app, &f, (uint8_t)(f.seq & 1u));
+            app_poll(&app);
+        }
+    } else {
+        while (size >= 11) {
+            uint32_t id = (uint32_t)data[0] | ((uint32_t)(data[1] & 0x07u) << 8);
+            uint8_t dlc = data[2] % 10u; /* 9 = invalid, must be rejected */
+            app_on_can_rx(&app, id, 0, dlc, data + 3);
+            data += 11;
+            size -= 11;
+        }
+        app_poll(&app);
+    }
+    /* invariants: queues within bounds, mode valid */
+    if (app.tx_len > APP_TX_CAP || app.can_len > APP_CAN_TXQ || app.mode > PROTO_MODE_REPLAY) __builtin_trap();
+    return 0;
+}
+
+#ifdef FUZZ_SEED_MAIN
+#include <stdio.h>
+
+static void put(const char *dir, int idx, uint8_t sel, const uint8_t *b, size_t n)
+{
+    char path[512];
+    snprintf(path, sizeof path, "%s/seed_%02d", dir, idx);
+    FILE *f = fopen(path, "wb");
+    if (!f) return;
+    fputc(sel, f);
+    fwrite(b, 1, n, f);
+    fclose(f);
+}
+
+int main(int argc, char **argv)
+{
+    if (argc < 2) return 2;
+    uint8_t buf[4096];
+    size_t n = 0;
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    const uint8_t cmds[] = {PROTO_MSG_PING, PROTO_MSG_GET_VERSION, PROTO_MSG_GET_STATUS, PROTO_MSG_GET_CONFIG};
+    for (unsigned i = 0; i < sizeof cmds; i++) {
+        m.type = cmds[i];
+        n += proto_frame_encode_msg(&m, i, 0, buf + n, sizeof buf - n);
+    }
+    put(argv[1], 0, 0, buf, n);
+    n = 0;
+    m.type = PROTO_MSG_SET_MODE;
+    m.u.set_mode.mode = PROTO_MODE_REPLAY;
+    n += proto_frame_encode_msg(&m, 1, 0, buf + n, sizeof buf - n);
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_STREAM_CONFIG;
+    m.u.stream_config.n_sensors = 4;
+    m.u.stream_config.geometry = 1;
+    m.u.stream_config.sample_rate = 1000.0f;
+    for (int i = 0; i < 4; i++) m.u.stream_config.accel_lsb[i] = m.u.stream_config.gyro_lsb[i] = 100.0f;
+    n += proto_frame_encode_msg(&m, 2, 0, buf + n, sizeof buf - n);
+    for (uint32_t k = 0; k < 8; k++) {
+        memset(&m, 0, sizeof m);
+        m.type = PROTO_MSG_IMU_SAMPLE;
+        for (int i = 0; i < 4; i++) m.u.imu_sample.accel[i][2] = 981;
+        n += proto_frame_encode_msg(&m, k, 1000u * k, buf + n, sizeof buf - n);
+    }
+    put(argv[1], 1, 0, buf, n);
+    n = 0;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_BEGIN;
+    m.u.calib_begin.total_len = PROTO_CALIB_BLOB_LEN;
+    n += proto_frame_encode_msg(&m, 1, 0, buf + n, sizeof buf - n);
+    m.type = PROTO_MSG_CALIB_CHUNK;
+    memset(&m.u, 0, sizeof m.u);
+    m.u.calib_chunk.len = 48;
+    n += proto_frame_encode_msg(&m, 2, 0, buf + n, sizeof buf - n);
+    m.type = PROTO_MSG_SAVE;
+    m.u.save.what = 3;
+    n += proto_frame_encode_msg(&m, 3, 0, buf + n, sizeof buf - n);
+    put(argv[1], 2, 0, buf, n);
+    /* direct frames: set_mode replay, set_param, calib_read */
+    const uint8_t direct[] = {PROTO_MSG_SET_MODE, 1, 1, 2, PROTO_MSG_SET_PARAM, 2, 6, 11, 0, 5, 0, 0, 0,
+                              PROTO_MSG_CALIB_READ, 3, 6, 2, 0, 0, 0, 0, 48};
+    put(argv[1], 3, 1, direct, sizeof direct);
+    const uint8_t can[] = {0x10, 0x00, 8, PROTO_MSG_PING, 1, 0, 0, 0, 0, 0, 0,
+                           0x08, 0x01, 8, 1, 0, 0, 0, 0, 0, 0, 0};
+    put(argv[1], 4, 2, can, sizeof can);
+    return 0;
+}
+#endif
