@@ -139,3 +139,16 @@ $(STM32_BUDGET): $(STM32)/budget/budget_main.c $(STM32)/budget/budget.h $(STM32_
 	$(call stm32_size,$@,1024,192)
 .PHONY: stm32-budget
 stm32-budget: $(STM32_BUDGET)
+
+# ---- flash the STM32F4-Discovery over its on-board ST-LINK/V2 with OpenOCD (installed on demand from Debian)
+OPENOCD ?= openocd
+OPENOCD_CFG ?= -f interface/stlink.cfg -f target/stm32f4x.cfg
+.PHONY: flash stm32-openocd
+stm32-openocd:
+	@command -v $(OPENOCD) >/dev/null 2>&1 || { \
+	  echo "flash: installing openocd (Debian package)"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get install -y -q --no-install-recommends openocd || \
+	  { $$SUDO apt-get update -q && $$SUDO apt-get install -y -q --no-install-recommends openocd; }; }
+flash: $(STM32_OUT)/disco/pyranav.elf stm32-openocd
+	$(OPENOCD) $(OPENOCD_CFG) -c "program $< verify reset exit"
