@@ -129,6 +129,12 @@ def build_document(res, *, unit_id: str | None = None, software: str = "") -> di
             mount = {"R_sb": _f(R), "q_sb": _quat(R), "error_from_nominal_mrad": _f(res.alignment.errors_mrad[j]),
                      "sigma_mrad": _f(res.alignment.sigma_mrad[j]),
                      "resid_rms_mrad": _rms(res.alignment.resid_mrad[j]), "measured": True}
+            rc = getattr(res, "rate_check", None)
+            if rc:
+                mount["rate_check"] = {"angle_mrad": rc["angle_mrad"][j], "resid_rms_radps": rc["resid_rms_radps"][j],
+                                       "samples": rc["samples"],
+                                       "note": "angle between this R_sb and the rotation that maps the sensor's "
+                                               "calibrated rates onto the fused body rate during the turns"}
         else:
             R = res.nominal[j]
             mount = {"R_sb": _f(R), "q_sb": _quat(R), "error_from_nominal_mrad": [0.0, 0.0, 0.0],

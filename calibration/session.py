@@ -82,6 +82,7 @@ class SolveResult:
     fs: float
     temperature_C: float | None
     noise_source: str
+    rate_check: dict | None = None
 
 
 def body_directions(means: np.ndarray, nominal: np.ndarray) -> np.ndarray:
@@ -317,11 +318,44 @@ def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
             "counts" if rec.meta.get("count_dtype") in ("int16",) or not opts.accel_scale_known else "counts",
             "counts", float(a_cps[s]), float(g_cps[s])))
     ali = None
+    rate_check = None
     if len(idx) > 1:
         prog("array alignment")
         D = np.array([r.dirs for r in results])
         sig = np.array([np.sqrt(np.mean(r.accel.pose_sigma ** 2)) / opts.gravity for r in results])
         ali = align(D, nominal, sig)
+        rate_check = _rate_check(t, gyr_all, poses, results, ali)
+    else:
+        rate_check = None
     temp = rec.meta.get("temperature_C")
     return SolveResult(rec.meta, opts, intervals, poses, dirs_body, results, ali, nominal,
-                       time.perf_counter() - t_start, warnings, fs, temp, noise_src)
+                       time.perf_counter() - t_start, warnings, fs, temp, noise_src, rate_check)
+
+
+def _rate_check(t, gyr_all, poses, results, ali) -> dict | None:
+    """Cross-check of the gravity-based mounting rotations with the angular rate shared by all sensors during the
+    turns: per sensor the Wahba rotation of its calibrated rates onto the fused body rate, and its angle to R_i."""
+    from calibration.alignment import wahba
+    if any(r.gyro is None or r.gyro.matrix is None for r in results):
+        return None
+    moving = np.ones(len(t), bool)
+    for p in poses:
+        moving[p.start:p.stop] = False
+    idx = np.flatnonzero(moving)
+    if idx.size < 50:
+        return None
+    step = max(1, idx.size // 5000)
+    idx = idx[::step]
+    W = np.array([(gyr_all[idx, j] - r.gyro.bias) @ r.gyro.matrix.T for j, r in enumerate(results)])
+    body = np.einsum("sij,snj->sni", ali.rotations, W)
+    v = body.mean(axis=0)
+    keep = np.linalg.norm(v, axis=1) > 0.2           # rad/s: turning, not settling
+    if keep.sum() < 20:
+        return None
+    out = {"samples": int(keep.sum()), "angle_mrad": [], "resid_rms_radps": []}
+    for j in range(len(results)):
+        Rr = wahba(v[keep], W[j][keep])
+        dR = Rr @ ali.rotations[j].T
+        out["angle_mrad"].append(float(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)) * 1e3))
+        out["resid_rms_radps"].append(float(np.sqrt(np.mean(np.sum((body[j][keep] - v[keep]) ** 2, axis=1)))))
+    return out

@@ -209,6 +209,9 @@ def test_array_alignment_against_truth(session36):
         assert np.linalg.norm(res.alignment.errors_mrad[i]) > 5.0
     # gauge: mean mounting error is zero
     assert np.abs(res.alignment.errors_mrad.mean(axis=0)).max() < 1e-6
+    # the angular rate shared by all sensors during the turns confirms the gravity-based rotations
+    assert res.rate_check["samples"] > 1000
+    assert max(res.rate_check["angle_mrad"]) < 0.5
 
 
 def test_alignment_recovers_rotation_about_gravity_from_multiple_poses():
