@@ -477,9 +477,11 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     mag_ratio = st.mag.shape[0] / st.n if st.mag is not None and st.n else 0.0
 
     def imu_window(w: int) -> int:
-        return max(1, int(w / (1.0 + mag_ratio)) - (1 if mag_ratio else 0))
+        return max(0, int(w / (1.0 + mag_ratio)) - (1 if mag_ratio else 0))
     flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
     credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window) // 4)
+    if imu_window(flow_window) < 1:
+        raise ReplayError(f"flow window {flow_window} frames cannot hold one sample plus its magnetometer frames")
     divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
     version = ctrl.get_version()
     if sample_format == "compact" and (geometry != "paper" or sess.link_kind != "serial"):

@@ -102,8 +102,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
             "board": args.board, "link": args.link, "geometry": args.geometry, "closed_loop": args.closed_loop,
             "params": {"nav_output_divider": args.divider}, "criteria": crit,
             "replay": {"mode": "realtime" if args.realtime else "lockstep"}}
-    if args.closed_loop:
-        data["criteria"]["device_vs_truth"] = {"max_e_return_pct": 100.0}
     scn = scenario_from_dict(data, str(rec_path))
     out_dir = Path(args.plots or Path(args.json).with_suffix("").as_posix() + "_plots")
     print(f"hil replay: {rec_path} -> {args.board} over {args.link} ({args.geometry})", flush=True)
@@ -111,10 +109,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     figs = res.get("figures", {})
     out = {"recording": str(rec_path), "board": args.board, "link": args.link, "geometry": args.geometry,
            "status": res["status"], "error": res.get("error"),
-           "device": figs.get("device_vs_truth"), "reference": figs.get("reference_vs_truth"),
+           "device": figs.get("device_metrics"), "reference": figs.get("reference_vs_truth"),
            "difference": figs.get("device_vs_reference"), "link_counters": figs.get("link_counters"),
            "replay": figs.get("replay"), "version": figs.get("version"), "criteria": res.get("criteria"),
            "plots": {k: str(out_dir.parent / v) for k, v in res.get("plots", {}).items()}}
+    dm, rm = out["device"] or {}, out["reference"] or {}
+    out["metrics_difference"] = {k: dm[k] - rm[k] for k in dm
+                                 if isinstance(dm.get(k), (int, float)) and isinstance(rm.get(k), (int, float))}
     _write_json(args.json, out)
     for c in res.get("criteria", []):
         from hil.report import criterion_message

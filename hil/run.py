@@ -244,10 +244,11 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
                         parity=nav.parity)
     counters = result.link_counters()
     tm = None
-    if "device_vs_truth" in scn.criteria and dev.n_outputs:
+    if dev.n_outputs > 1:
         tm = truth_metrics(wire, ref.t[np.clip(dev.sample_seq, 0, ref.t.size - 1)], dev.pos, scn.closed_loop)
     crits, figures = C.evaluate(scn.criteria, dev=dev, ref=ref, t_us=wire.t_us, truth_metrics_dev=tm, link=counters,
                                 expected_outputs=counters["expected_outputs"])
+    figures["device_metrics"] = tm
     figures["link_counters"] = counters
     figures["replay"] = result.stats()
     figures["version"] = result.version

@@ -113,6 +113,8 @@ def test_replay_command_writes_device_reference_and_difference(tmp_path):
     assert d["difference"]["outputs_compared"] == 700
     assert d["difference"]["max_position_m"] < 0.05
     assert d["reference"]["L_source"] == "truth" and d["reference"]["L_m"] > 1.0
+    assert d["device"]["L_m"] == d["reference"]["L_m"]
+    assert abs(d["metrics_difference"]["return_error_m"]) < 0.05
     assert d["link_counters"]["seq_gaps"] == 0
 
 
