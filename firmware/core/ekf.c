@@ -93,8 +93,15 @@ static void inv_small(int m, const float S[3][3], float O[3][3])
     O[2][2] = (a * e - b * d) / det;
 }
 
-float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
-                       const float r[9])
+#if defined(__GNUC__)
+#define EKF_INLINE static inline __attribute__((always_inline))
+#else
+#define EKF_INLINE static inline
+#endif
+
+/* The update with m known at compile time at both call sites (1 and 3): the small loops unroll. */
+EKF_INLINE float update_impl(ekf_t *e, int i0, const int m, float rvar, const float *y, ekf_nominal_t *nom,
+                             int lock_mode, const float r[9])
 {
     float (*P)[EKF_NX] = e->P;
     float S[3][3], Si[3][3], K[EKF_NX][3];
@@ -137,12 +144,15 @@ float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_
             for (int a = 0; a < m; a++) s += K[row][a] * P[i0 + a][c];
             AP[row][c] = P[row][c] - s;
         }
-    for (int row = 0; row < EKF_NX; row++)
+    for (int row = 0; row < EKF_NX; row++) {
+        float G[3]; /* rvar K - AP H^T of this row, hoisted out of the column loop (same values) */
+        for (int a = 0; a < m; a++) G[a] = rvar * K[row][a] - AP[row][i0 + a];
         for (int c = 0; c < EKF_NX; c++) {
             float s = 0.0f;
-            for (int a = 0; a < m; a++) s += (rvar * K[row][a] - AP[row][i0 + a]) * K[c][a];
+            for (int a = 0; a < m; a++) s += G[a] * K[c][a];
             P[row][c] = AP[row][c] + s;
         }
+    }
     for (int row = 0; row < EKF_NX; row++)
         for (int c = row + 1; c < EKF_NX; c++) {
             float s = 0.5f * (P[row][c] + P[c][row]);
@@ -162,4 +172,11 @@ float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_
     q_mul(ins->q, dq, ins->q);
     q_normalize(ins->q);
     return nis;
+}
+
+float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
+                       const float r[9])
+{
+    if (m == 3) return update_impl(e, i0, 3, rvar, y, nom, lock_mode, r);
+    return update_impl(e, i0, 1, rvar, y, nom, lock_mode, r);
 }

@@ -79,3 +79,12 @@ fuzz-core-short: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
 	  grep -E "stat::number_of_executed_units|Done|ERROR|SUMMARY|crash-|Test unit written" fuzz_short.log; exit $$rc
 fuzz-core-long: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
 	cd $(FUZZ_DIR) && ./fuzz_app -max_total_time=$(FUZZ_LONG_S) -print_final_stats=1 -artifact_prefix=$(FUZZ_DIR)/ corpus
+
+# per-block cost benchmark binary (pyranav bench firmware runs it natively and under callgrind)
+BENCH_BLOCKS := $(BUILD)/bench/bench_blocks
+ALL += $(BENCH_BLOCKS)
+$(BENCH_BLOCKS): $(FW)/tests/bench/bench_blocks.c $(CORE_SRC) $(CORE_HDR)
+	@mkdir -p $(dir $@)
+	$(CC) $(CSTD) $(WARN) -O2 -g -I$(FW)/core -o $@ $< $(CORE_SRC) $(HOST_LIBS)
+.PHONY: bench-blocks
+bench-blocks: $(BENCH_BLOCKS)
