@@ -8,7 +8,7 @@ Blocks: fusion (gyro + accel channels with FDI), ins (strapdown step), detector 
 ekf_update (one ZUPT), pipeline (a whole sample, nav_step, still/moving mix). ns are the best of several runs of
 build/bench/bench_blocks on this host; instructions are counted by valgrind --tool=callgrind with collection
 toggled on the block's loop only, so they are repeatable.
-Extension: a module `bench.qemu_bench` (the STM32 port's) with `measure(progress) -> dict` is called if present and
+Extension: a module `bench.boards.qemu_bench` (the STM32 port's) with `measure(progress) -> dict` is called if present and
 its result stored under "qemu" (Cortex-M4F instructions per sample under QEMU -icount).
 """
 
@@ -122,7 +122,7 @@ def _cmd_bench_firmware(args) -> int:
     if not args.no_accuracy:
         out["accuracy"] = {f"{args.path}_{g}": accuracy(g, args.path) for g in ("triad", "paper")}
     try:
-        q = importlib.import_module("bench.qemu_bench")
+        q = importlib.import_module("bench.boards.qemu_bench")
     except ModuleNotFoundError:
         q = None
     if q is not None and hasattr(q, "measure") and not args.no_qemu:

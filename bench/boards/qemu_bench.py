@@ -217,3 +217,13 @@ def qemu_section(log: Callable[[str], None] = print, *, seconds: float = 12.0) -
     out["serial_input"] = measure_serial_throughput(log=log)
     out["ok"] = out["budget"]["ok"]
     return out
+
+
+def measure(progress: Callable[[str], None] = print) -> dict[str, Any]:
+    """Hook called by `pyranav bench firmware` (bench/twin_cli.py): builds the ARM images, then qemu_section()."""
+    progress("building the STM32 images (make -C firmware stm32 stm32-budget)")
+    r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "stm32", "stm32-budget"], capture_output=True,
+                       text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"ARM build failed: {(r.stderr or r.stdout)[-1500:]}")
+    return qemu_section(progress)
