@@ -59,6 +59,16 @@ static int unlock(flash_t *f)
 
 static void lock(void) { FLASH_CR = FLASH_CR_LOCK; }
 
+/* The ART data cache may still hold lines of an erased or reprogrammed sector (RM0090 3.5.2): reset it, which is
+ * only allowed while it is disabled. */
+static void data_cache_reset(void)
+{
+    uint32_t acr = FLASH_ACR;
+    FLASH_ACR = acr & ~FLASH_ACR_DCEN;
+    FLASH_ACR = (acr & ~FLASH_ACR_DCEN) | FLASH_ACR_DCRST;
+    FLASH_ACR = acr & ~FLASH_ACR_DCRST;
+}
+
 int flash_slot_read(const flash_t *f, unsigned slot, uint32_t off, uint8_t *buf, size_t n)
 {
     (void)f;
@@ -79,6 +89,7 @@ int flash_slot_erase(flash_t *f, unsigned slot)
     FLASH_CR |= FLASH_CR_STRT;
     int rc = wait_idle(f, FLASH_ERASE_SPINS);
     lock();
+    data_cache_reset();
     return rc;
 }
 
@@ -127,5 +138,6 @@ int flash_slot_write(flash_t *f, unsigned slot, uint32_t off, const uint8_t *buf
         }
     }
     lock();
+    data_cache_reset();
     return rc;
 }

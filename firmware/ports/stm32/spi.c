@@ -59,12 +59,3 @@ int spi_xfer(spi_bus_t *s, unsigned cs, const uint8_t *tx, uint8_t *rx, size_t n
     }
     return rc;
 }
-
-void spi_delay_us(const spi_bus_t *s, uint32_t us)
-{
-    /* SysTick-independent busy wait (used during sensor bring-up only): ~4 cycles per iteration */
-    volatile uint32_t n = us * (s->core_hz / 4000000u);
-    while (n > 0u) {
-        n = n - 1u;
-    }
-}

@@ -15,7 +15,6 @@ typedef struct {
     uint32_t cs_pin[SPI_MAX_CS];
     unsigned n_cs;
     uint32_t br_slow, br_fast;      /* CR1.BR codes: f_pclk / 2^(BR+1) */
-    uint32_t core_hz;               /* for delay_us */
     uint32_t errors;
 } spi_bus_t;
 
@@ -23,6 +22,5 @@ typedef struct {
 void spi_init(spi_bus_t *s);
 int spi_xfer(spi_bus_t *s, unsigned cs, const uint8_t *tx, uint8_t *rx, size_t n);
 void spi_set_fast(spi_bus_t *s, int fast);
-void spi_delay_us(const spi_bus_t *s, uint32_t us);
 
 #endif

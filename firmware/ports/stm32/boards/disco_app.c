@@ -121,10 +121,18 @@ static void d_request_reset(void *ctx)
 
 static int mpu_xfer(void *ctx, unsigned cs, const uint8_t *tx, uint8_t *rx, size_t n)
 {
-    return spi_xfer(ctx, cs, tx, rx, n);
+    return spi_xfer(&((disco_t *)ctx)->spi, cs, tx, rx, n);
 }
-static void mpu_delay(void *ctx, uint32_t us) { spi_delay_us(ctx, us); iwdg_kick(); }
-static void mpu_fast(void *ctx, int fast) { spi_set_fast(ctx, fast); }
+/* Sensor bring-up delays (100 ms after H_RESET) on the SysTick clock, reloading the watchdog meanwhile. */
+static void mpu_delay(void *ctx, uint32_t us)
+{
+    disco_t *b = ctx;
+    uint64_t t0 = sys_tick_us(&b->tick);
+    while (sys_tick_us(&b->tick) - t0 < us) {
+        iwdg_kick();
+    }
+}
+static void mpu_fast(void *ctx, int fast) { spi_set_fast(&((disco_t *)ctx)->spi, fast); }
 
 static uint8_t reset_cause(void)
 {
@@ -176,7 +184,6 @@ static void board_init(disco_t *b)
     }
     b->spi.br_slow = 5u; /* 42 MHz / 64 = 656 kHz (register writes: <= 1 MHz) */
     b->spi.br_fast = 2u; /* 42 MHz / 8 = 5.25 MHz (sensor/interrupt registers: <= 20 MHz) */
-    b->spi.core_hz = b->clk.sysclk_hz;
     spi_init(&b->spi);
 
     /* data-ready lines: PE11..PE14 inputs with pull-down, EXTI rising edge */
@@ -212,7 +219,7 @@ int main(void)
     (void)usart_write(&board.usart, (const uint8_t *)banner, sizeof banner - 1u);
     (void)usart_write(&board.usart, &delim, 1u);
 
-    mpu_bus_t bus = {&board.spi, mpu_xfer, mpu_delay, mpu_fast};
+    mpu_bus_t bus = {&board, mpu_xfer, mpu_delay, mpu_fast};
     mpu_cfg_t mcfg;
     mpu_cfg_default(&mcfg);
     board.sensors_found = mpu_array_init(&board.mpu, &bus, &mcfg, PN_MAX_SENSORS);
