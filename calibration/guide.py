@@ -132,7 +132,7 @@ class CaptureGuide:
             self.poses.append((t0, float(T[iv.stop - 1]), d))
             miss = self.missing()
             out.append(self._emit("pose", float(T[iv.stop - 1]),
-                                  f"pose {len(self.poses)} accepted ({iv.duration:.1f} s still, body "
+                                  f"pose {len(self.poses)} accepted ({iv.duration + self.params.window_s + 2 * self.params.trim_s:.1f} s still, body "
                                   f"[{d[0]:+.2f} {d[1]:+.2f} {d[2]:+.2f}] up); {len(self.poses)}/{self.min_poses} "
                                   f"poses; missing: {', '.join(miss) if miss else 'none'}"))
         if not self.done and self.sufficient():

@@ -178,8 +178,10 @@ def detect_static(t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None
         if n_still < 3:
             continue
         iv = StaticInterval(start, stop, float(t[start]), float(t[stop - 1]), mask)
-        # the hold time counts the pose's span: a bridged bump does not reset it (its samples are left out)
-        still_s = min(iv.duration + dt, n_still * dt + (len(group) - 1) * (bump_n + w) * dt)
+        # the hold time counts the pose's span plus what the window and the trim cut off at its ends (the unit was
+        # still there too); a bridged bump does not reset it (its samples are left out)
+        edges = (w + 2 * trim) * dt
+        still_s = min(iv.duration + dt, n_still * dt + (len(group) - 1) * (bump_n + w) * dt) + edges
         if still_s < p.hold_s:
             iv.accepted = False
             iv.reason = f"still for {still_s:.2f} s of the {p.hold_s:g} s hold time (motion during the pose)"
