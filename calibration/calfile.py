@@ -120,7 +120,10 @@ def build_document(res, *, unit_id: str | None = None, software: str = "") -> di
         mag = None
         if sr.mag is not None:
             m = sr.mag
+            ak = meta["sensors"][sr.index].get("mag_axes", "sensor") == "ak8963"
             mag = {"input_unit": "counts", "output_unit": "uT", "equation": "m = S_m (r - h)",
+                   "axes": "sensor (the accel/gyro axes; AK8963 readings remapped x=y_ak, y=x_ak, z=-z_ak)"
+                   if ak else "sensor",
                    "hard_iron": {"value": _f(m.hard_iron), "unit": "counts"}, "soft_iron": _f(m.soft_iron),
                    "soft_iron_unit": "uT/count", "field_uT": m.field_uT, "coverage": m.coverage,
                    "rms_rel": m.rms_rel, "axis_ratio": m.axis_ratio, "samples": m.n_samples}

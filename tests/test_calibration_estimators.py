@@ -270,3 +270,23 @@ def test_pooled_noise_sees_correlated_noise():
     v = pooled_mean_cov(segs)
     # variance of a mean of n samples = v / n; white-equivalent is 1.0 (sum of the filter taps squared x 16)
     assert 0.7 < v[0] < 1.3
+
+
+def test_temperature_drift_session_still_calibrates_and_records_temperature():
+    from calibration import calfile
+    rec = calibration_session(18, seed=5, rate_hz=200, temp_drift=True)
+    res = solve(rec)
+    doc = calfile.build_document(res)
+    lo, hi = rec.meta["calibration_truth"]["temperature_C"]
+    assert lo < doc["temperature_C"] < hi and hi - lo > 3.0
+    for sr in res.sensors:
+        e = _truth(rec, sr.index)["est"]
+        D = sr.gyro.matrix @ np.linalg.inv(np.array(e["gyro_C"])) - np.eye(3)
+        assert np.abs(D).max() < 2e-3          # the per-pose bias interpolation follows the drift
+        # the per-pose biases follow the thermal drift of the truth (first vs last pose)
+        t = _truth(rec, sr.index)
+        mid = np.array([(p.t0 + p.t1) / 2 for p in (res.poses[0], res.poses[-1])])
+        temp = 25.0 + 8.0 * (1 - np.exp(-mid / 120.0))
+        want = np.array(t["gyro_tempco_radps_per_C"]) * (temp[1] - temp[0]) * sr.gyro_cps
+        got = sr.gyro.bias_per_pose[-1] - sr.gyro.bias_per_pose[0]
+        np.testing.assert_allclose(got, want, atol=1.2)             # counts: drift up to ~3, noise 0.35 rms
