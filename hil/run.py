@@ -209,13 +209,14 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
                 else:
                     log(f"{scn.name}: restarting board after: {errors[-1].splitlines()[0]}")
                     board.reset()
-                last = [0.0]
+                last = [0.0, False]   # time of the last progress line, final line printed
 
                 def prog(i: int, n: int) -> None:
                     now = time.monotonic()
-                    if now - last[0] > 5.0 or i == n:
-                        last[0] = now
-                        log(f"{scn.name}: {100.0 * i / max(1, n):5.1f} % ({i}/{n} samples)")
+                    if last[1] or not (now - last[0] > 5.0 or i == n):
+                        return
+                    last[0], last[1] = now, i == n
+                    log(f"{scn.name}: {100.0 * i / max(1, n):5.1f} % ({i}/{n} samples)")
                 result = run_device(scn, wire, board, prog)
                 break
             except ReplayError as exc:   # the board refused the set-up: retrying cannot help
@@ -309,7 +310,11 @@ def run_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, jobs: 
         elif r["status"] in ("error", "skipped") and r.get("error"):
             for ln in str(r["error"]).splitlines()[:6]:
                 print(f"        {ln}", file=out, flush=True)
-    dicts = [s.to_dict() for s in scenarios]
+    # longest first, so parallel jobs finish together (rough cost: stream seconds x link/board slowness)
+    def cost(s: Scenario) -> float:
+        secs = float(s.stream.get("max_duration_s") or s.stream.get("synth", {}).get("duration_s") or 150.0)
+        return secs * (8.0 if s.board.get("kind") == "qemu" else 1.0) * (3.0 if s.link == "can" else 1.0)
+    dicts = [s.to_dict() for s in sorted(scenarios, key=cost, reverse=True)]
     if jobs <= 1 or n <= 1:
         for d in dicts:
             print(f"  start {d['name']}", file=out, flush=True)
