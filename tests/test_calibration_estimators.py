@@ -282,7 +282,10 @@ def test_temperature_drift_session_still_calibrates_and_records_temperature():
     for sr in res.sensors:
         e = _truth(rec, sr.index)["est"]
         D = sr.gyro.matrix @ np.linalg.inv(np.array(e["gyro_C"])) - np.eye(3)
-        assert np.abs(D).max() < 2e-3          # the per-pose bias interpolation follows the drift
+        assert np.abs(np.diag(D)).max() < 1e-3     # the per-pose bias interpolation follows the gyro drift
+        # the accelerometer bias drifts too (datasheet tempco, no temperature model): the gravity directions move
+        # by a few mrad, which shows as a gyro-to-accel misalignment of that size
+        assert np.abs(D).max() < 5e-3
         # the per-pose biases follow the thermal drift of the truth (first vs last pose)
         t = _truth(rec, sr.index)
         mid = np.array([(p.t0 + p.t1) / 2 for p in (res.poses[0], res.poses[-1])])

@@ -204,8 +204,8 @@ def test_raw_counts_in_si_columns_of_a_csv_are_refused(tmp_path):
 
 
 def test_capture_guide_accepts_counts_warns_and_stops_when_sufficient():
-    from bench.synth.calibration import fibonacci_dirs
-    d = fibonacci_dirs(14)
+    from calibration.session import TARGETS
+    d = np.array([np.array(v, float) / np.linalg.norm(v) for v in TARGETS.values()])
     dirs = np.vstack([d[:5], d[4:5], d[5:]])                       # pose 6 repeats pose 5
     rec = calibration_session(15, seed=51, rate_hz=200, hold_s=3.5, dirs=dirs)
     g = CaptureGuide(nominal_rotations(rec.meta, 4), min_poses=12)

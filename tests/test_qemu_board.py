@@ -93,3 +93,39 @@ def test_qemu_agrees_with_twin_on_the_same_stream():
         # not bit-identical: newlib's sinf/cosf/asinf differ from glibc's by 1 ulp for ~10 % of arguments
         assert np.max(np.abs(np.asarray(fa["pos"], float) - np.asarray(fq["pos"], float))) < 1e-4
         assert np.max(np.abs(np.asarray(fa["quat"], float) - np.asarray(fq["quat"], float))) < 1e-5
+
+
+def test_reset_command_keeps_saved_params_and_the_stream_clean():
+    """`reset` reboots the emulated MCU (SYSRESETREQ); the A/B slots live in RAM that start-up does not clear, so
+    saved parameters survive, and the reboot is announced by hello only (no banner text mid-session)."""
+    import time
+    b = QemuBoard()
+    b.start()
+    try:
+        s = Session.open(b, "serial")
+        try:
+            default = s.get_param("detector_gamma")
+            s.set_param("detector_gamma", default * 2)
+            s.command("save", what=0x01)
+            s.command("reset")
+            t0 = time.monotonic()
+            while not s.capture.hello and time.monotonic() - t0 < 5:
+                s.poll(0.05)
+            assert s.capture.hello and s.capture.hello[-1]["reset_cause"] == 1   # software
+            assert s.capture.host_decode_errors == 0
+            assert s.get_param("detector_gamma") == pytest.approx(default * 2)
+        finally:
+            s.close()
+    finally:
+        b.stop()
+    # a fresh QEMU starts from erased slots: the default again
+    b = QemuBoard()
+    b.start()
+    try:
+        s = Session.open(b, "serial")
+        try:
+            assert s.get_param("detector_gamma") == pytest.approx(default)
+        finally:
+            s.close()
+    finally:
+        b.stop()

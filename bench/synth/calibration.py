@@ -5,11 +5,11 @@ lattice with a random yaw each), held `hold_s` seconds each, and turned between 
 raised-cosine speed profile over `move_s` seconds (about the array centre: each sensor also sees the centripetal and
 tangential accelerations at its lever arm). The session starts with an extra `init_s` still seconds.
 
-Per sensor (MPU9250-like, SI before quantisation):
+Per sensor, the MPU9250/AK8963 error model of reference.sensors (apply_channel) on the true sensor-frame signals
     a = M_a R_i^T f_b(+lever arm terms) + b_a + n_a,   w = M_g R_i^T w_b + b_g + n_g,   m = M_m R_i^T m_b + h + n_m
-with R_i = C_nom_i dR_i (sensor -> body; dR_i a random mounting error), M = I + diag(scale) + cross-axis. White
-noise densities are datasheet-style (sigma = n sqrt(fs / 2), the bandwidth being fs/2). Counts are int16 at the
-given full scales (saturating, STATUS_SATURATED set). Optional temperature drift of the biases.
+with R_i = C_nom_i dR_i (sensor -> body; dR_i a random mounting error). White noise densities are datasheet-style
+(sigma = n sqrt(fs / 2)). Counts are int16 at the given full scales (saturating, STATUS_SATURATED set). Optional
+temperature drift of the biases (the profile's temperature coefficients over a warm-up of +8 K).
 
 Truth (meta["calibration_truth"], JSON): per sensor the SI error model AND the same truth expressed as the
 calibration/ estimators parameterise it (raw-count bias, imu_tk T K, mounting rotation of the calibrated frame).
@@ -24,10 +24,10 @@ from scipy.spatial.transform import Rotation
 
 from bench.recording import (G0, STATUS_SATURATED, Recording, Truth, make_meta, mpu9250_sensor_meta)
 from reference.geometry import pyramid
+from reference.sensors import apply_channel, draw_errors
 
 ACCEL_DENSITY_G = 300e-6          # MPU9250: 300 ug/sqrt(Hz)
 GYRO_DENSITY_DPS = 0.01           # MPU9250: 0.01 deg/s/sqrt(Hz)
-MAG_NOISE_UT = 0.3                # per sample (AK8963 16-bit)
 
 
 def fibonacci_dirs(n: int) -> np.ndarray:
@@ -74,13 +74,6 @@ def _attitude_for_up(d: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]]) @ R
 
 
-def _error_matrix(rng, scale: float, cross: float) -> np.ndarray:
-    M = np.eye(3) + np.diag(rng.uniform(-scale, scale, 3))
-    off = rng.uniform(-cross, cross, (3, 3))
-    np.fill_diagonal(off, 0.0)
-    return M + off
-
-
 def _qr_pos(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """C = Q U, Q a rotation, U upper triangular with positive diagonal."""
     Q, U = np.linalg.qr(C)
@@ -95,14 +88,15 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
                         rate_hz: float = 1000.0, mag_rate_hz: float | None = 100.0, n_sensors: int = 4,
                         seed: int = 0, accel_density_g: float = ACCEL_DENSITY_G,
                         gyro_density_dps: float = GYRO_DENSITY_DPS, accel_fs_g: int = 4, gyro_fs_dps: int = 500,
-                        bias_mg: float = 40.0, scale_err: float = 0.03, cross_err: float = 0.02,
-                        mount_err_deg: float = 1.0, gyro_bias_dps: float = 2.0, gyro_scale_err: float = 0.03,
-                        gyro_cross_err: float = 0.02, hard_iron_uT: float = 30.0, soft_iron: float = 0.05,
+                        profile: str = "datasheet", mount_err_deg: float = 1.0, bias_noise: bool = False,
                         field_uT: float = 50.0, inclination_deg: float = 60.0,
                         temp_drift: bool = False, dirs: np.ndarray | None = None,
                         gravity: float = G0, unit_id: str = "synth-unit", unit_seed: int | None = None) -> Recording:
     """A Recording (int16 counts at MPU9250 scales) with meta["calibration_truth"]. `dirs` overrides the body-frame
-    up directions of the poses (e.g. a degenerate set)."""
+    up directions of the poses (e.g. a degenerate set). The sensor errors are reference.sensors' `profile`
+    (datasheet: +-60 mg, +-5 deg/s, +-3 % scale, +-2 % cross-axis, magnetometer +-20 uT / 5 %), the mounting errors
+    `mount_err_deg` per axis (1-sigma); noise is white only unless `bias_noise` (then bias instability and random
+    walk too, which a static calibration cannot separate from the bias: the CRB assumes white noise)."""
     rng = np.random.default_rng(seed)
     urng = np.random.default_rng([seed if unit_seed is None else unit_seed, 7])  # independent of the noise
     geom = pyramid(present=tuple(range(n_sensors))) if n_sensors <= 4 else None
@@ -154,31 +148,34 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
     sens_meta, truth_sensors = [], []
     acc = np.zeros((n, n_sensors, 3))
     gyr = np.zeros((n, n_sensors, 3))
-    sa = np.sqrt(rate_hz / 2.0) * accel_density_g * G0
+    sa = np.sqrt(rate_hz / 2.0) * accel_density_g * G0            # reference.sensors: sigma = white sqrt(fs/2)
     sg = np.sqrt(rate_hz / 2.0) * math.radians(gyro_density_dps)
     mag_idx = np.arange(0, n, int(round(rate_hz / mag_rate_hz))) if mag_rate_hz else np.zeros(0, int)
     mag = np.zeros((len(mag_idx), n_sensors, 3))
     for i in range(n_sensors):
         sid = f"s{i}"
+        err = draw_errors(urng, profile, noise=True)
         dR = _rotvec_to_matrix(urng.normal(size=3) * math.radians(mount_err_deg))
         R_i = geom.C[i] @ dR
-        Ma = _error_matrix(urng, scale_err, cross_err)
-        Mg = _error_matrix(urng, gyro_scale_err, gyro_cross_err)
-        ba = urng.uniform(-bias_mg, bias_mg, 3) * 1e-3 * G0
-        bg = np.radians(urng.uniform(-gyro_bias_dps, gyro_bias_dps, 3))
-        ka = urng.uniform(-0.5, 0.5, 3) * 1e-3 * G0 if temp_drift else np.zeros(3)   # m/s^2 per degC
-        kg = np.radians(urng.uniform(-0.01, 0.01, 3)) if temp_drift else np.zeros(3)  # rad/s per degC
+        err.accel.white = accel_density_g * G0
+        err.gyro.white = math.radians(gyro_density_dps)
+        if not bias_noise:
+            for ch in (err.accel, err.gyro, err.mag):
+                ch.bias_instability = 0.0
+                ch.random_walk = 0.0
+        if not temp_drift:
+            err.accel.temp_coeff = np.zeros(3)
+            err.gyro.temp_coeff = np.zeros(3)
+        Ma, Mg, Mm = err.accel.M, err.gyro.M, err.mag.M
+        ba, bg, hard = err.accel.bias, err.gyro.bias, err.mag.bias
+        ka, kg = err.accel.temp_coeff, err.gyro.temp_coeff
         r = geom.r[i]
         lever = np.cross(al_b, r) + np.cross(w_b, np.cross(w_b, r))
-        fs_ = (f_b + lever) @ R_i                                       # R_i^T (.)
-        ws_ = w_b @ R_i
-        acc[:, i] = fs_ @ Ma.T + ba + np.outer(temp - 25.0, ka) + rng.normal(0, sa, (n, 3))
-        gyr[:, i] = ws_ @ Mg.T + bg + np.outer(temp - 25.0, kg) + rng.normal(0, sg, (n, 3))
-        hard = urng.uniform(-hard_iron_uT, hard_iron_uT, 3)
-        A = urng.uniform(-soft_iron, soft_iron, (3, 3))
-        Mm = np.eye(3) + (A + A.T) / 2
+        dT = temp - 25.0
+        acc[:, i] = apply_channel((f_b + lever) @ R_i, err.accel, rate_hz, rng, temp_delta=dT)   # R_i^T (.)
+        gyr[:, i] = apply_channel(w_b @ R_i, err.gyro, rate_hz, rng, temp_delta=dT)
         if len(mag_idx):
-            mag[:, i] = (m_b[mag_idx] @ R_i) @ Mm.T + hard + rng.normal(0, MAG_NOISE_UT, (len(mag_idx), 3))
+            mag[:, i] = apply_channel(m_b[mag_idx] @ R_i, err.mag, mag_rate_hz, rng)
         meta_i = mpu9250_sensor_meta(sid, accel_fs_g=accel_fs_g, gyro_fs_dps=gyro_fs_dps)
         meta_i["mag_axes"] = "sensor"
         sens_meta.append(meta_i)
