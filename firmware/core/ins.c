@@ -47,10 +47,19 @@ void ins_align(ins_state_t *s, const float f_bar[3], const float w_bar[3], const
     *mag_dip = atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
 }
 
-void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g)
+void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g, const float *w_prev,
+              int order)
 {
     float phi[3], dq[4], r[9];
-    v3_scale(phi, w_hat, dt);
+    if (order == 1 && w_prev && pn_isfinite(w_prev[0])) {
+        float a[3], b[3];
+        v3_scale(a, w_prev, dt);
+        v3_scale(b, w_hat, dt);
+        phi[0] = 0.5f * (a[0] + b[0]) + (a[1] * b[2] - a[2] * b[1]) / 12.0f;
+        phi[1] = 0.5f * (a[1] + b[1]) + (a[2] * b[0] - a[0] * b[2]) / 12.0f;
+        phi[2] = 0.5f * (a[2] + b[2]) + (a[0] * b[1] - a[1] * b[0]) / 12.0f;
+    } else
+        v3_scale(phi, w_hat, dt);
     q_exp(dq, phi);
     q_mul(s->q, s->q, dq);
     q_normalize(s->q);

@@ -17,8 +17,11 @@ typedef struct {
 void ins_align(ins_state_t *s, const float f_bar[3], const float w_bar[3], const float m_bar[3], int use_mag,
                int est_gyro_bias, float bg_out[3], float *mag_norm, float *mag_dip);
 
-/* Strapdown step (SPEC 5) with bias-corrected w_hat, f_hat. */
-void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g);
+/* Strapdown step (SPEC 5) with bias-corrected w_hat, f_hat. order 0: rotation vector w_hat dt; order 1: the
+ * rates are samples of a linearly varying rate: phi = (w_prev + w_hat)/2 dt + (w_prev dt) x (w_hat dt) / 12
+ * (trapezoid + coning term); w_prev = the previous step's w_hat (NULL or NaN: order 0 for this step). */
+void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g, const float *w_prev,
+              int order);
 
 /* Yaw of a body-frame field m leveled with roll/pitch (nav y = magnetic north). */
 float ins_level_heading(const float m[3], float roll, float pitch);

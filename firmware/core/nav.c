@@ -77,6 +77,26 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->mag_rd = p->mag_reject_dip;
     n->mag_gate = p->mag_gate;
     n->mag_delay = p->mag_stance_delay;
+#ifdef PARAM_INIT_GAMMA
+    n->init_gamma = p->init_gamma;
+#else
+    n->init_gamma = 1e9f; /* default of init_gamma until params_gen carries it */
+#endif
+#ifdef PARAM_DETECTOR_ADAPT
+    n->det_adapt = p->detector_adapt;
+    n->det_gamma_max = p->detector_gamma_max;
+#else
+    n->det_adapt = 0.0f; /* defaults until params_gen carries them */
+    n->det_gamma_max = 3e5f;
+#endif
+#ifdef PARAM_INS_ORDER
+    n->ins_order = (uint8_t)p->ins_order;
+#else
+    n->ins_order = 0;
+#endif
+    n->in_low = 0;
+    n->run_min = INFINITY;
+    n->prev_min = NAN;
     /* state */
     for (int r = 0; r < EKF_NX; r++)
         for (int c = 0; c < EKF_NX; c++) n->ekf.P[r][c] = 0.0f;
@@ -91,6 +111,7 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
         n->ins.f_n[i] = 0.0f;
         n->bg[i] = n->ba[i] = 0.0f;
         n->w_prev[i] = NAN;
+        n->what_prev[i] = NAN;
         ksum_set(&n->sf[i], 0.0f);
         ksum_set(&n->sw[i], 0.0f);
         ksum_set(&n->sm[i], 0.0f);
@@ -175,6 +196,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     v3_copy(out->f, f);
     PN_NAV_MARK(NAV_MARK_FUSION);
     uint8_t status = 0;
+    out->det_gamma = NAN;
     if (n->aligning) {
         /* ---- 2. alignment: at least na samples, then until the detector sees motion (or na_max) */
         float Ta = NAN;
@@ -204,7 +226,9 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             if (n->mag_norm_param > 0.0f) n->mag_ref_norm = n->mag_norm_param;
             ekf_init(&n->ekf, &n->ekf_cfg, n->dt_nom);
         } else {
-            if (pn_isfinite(w[0]) && pn_isfinite(f[0])) {
+            /* only quiet samples enter the means: fidgeting before the first step must not bias them */
+            int quiet = !pn_isfinite(Ta) || Ta < n->init_gamma;
+            if (pn_isfinite(w[0]) && pn_isfinite(f[0]) && quiet) {
                 for (int i = 0; i < 3; i++) {
                     ksum_add(&n->sf[i], f[i]);
                     ksum_add(&n->sw[i], w[i]);
@@ -233,12 +257,31 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         float what[3], fhat[3];
         v3_sub(what, w, n->bg);
         v3_sub(fhat, f, n->ba);
-        ins_step(&n->ins, what, fhat, dt, n->g);
+        ins_step(&n->ins, what, fhat, dt, n->g, n->what_prev, n->ins_order);
+        v3_copy(n->what_prev, what);
         PN_NAV_MARK(NAV_MARK_INS);
         /* ---- 4. detector */
         float T = det_step(&n->det, &n->det_cfg, fhat, what);
         out->det_T = T;
-        int stance = det_decide(&n->det_cfg, T);
+        float gam = n->det_cfg.gamma;
+        if (n->det_adapt > 0.0f) {
+            /* adaptive threshold (SPEC 6): c x the minimum statistic of the previous low region, clamped */
+            if (pn_isfinite(n->prev_min)) {
+                float a = n->det_adapt * n->prev_min;
+                gam = a > n->det_cfg.gamma ? a : n->det_cfg.gamma;
+                if (gam > n->det_gamma_max) gam = n->det_gamma_max;
+            }
+            if (pn_isfinite(T) && T < n->det_gamma_max) {
+                n->in_low = 1;
+                if (T < n->run_min) n->run_min = T;
+            } else if (n->in_low) {
+                n->in_low = 0;
+                n->prev_min = n->run_min;
+                n->run_min = INFINITY;
+            }
+        }
+        out->det_gamma = gam;
+        int stance = !pn_isfinite(T) || T < gam;
         PN_NAV_MARK(NAV_MARK_DETECTOR);
         /* ---- 5. predict */
         float R[9];

@@ -30,6 +30,7 @@ typedef struct {
     float w[3], f[3];
     float fdi_T[3];
     float det_T;
+    float det_gamma;  /* threshold in force (NaN while aligning) */
     uint16_t fault;   /* SPEC 3: bit 4c+i sensor i excluded/isolated on channel c, bit 12+c detected */
     uint8_t status;   /* NAV_ST_* */
     uint8_t stance;
@@ -47,6 +48,7 @@ typedef struct {
     uint8_t use_bg, use_ba, init_bg, init_mag, lever, lock_mode, aru, mag_on, use_off;
     float sigma_zupt, sigma_aru, sigma_mag, mag_norm_param, mag_rn, mag_rd, mag_gate;
     uint32_t mag_delay;
+    float init_gamma, det_adapt, det_gamma_max;
     /* state */
     fdi_state_t fdi[3];
     det_state_t det;
@@ -54,6 +56,8 @@ typedef struct {
     ins_state_t ins;
     float bg[3], ba[3];
     float w_prev[3];
+    float what_prev[3];   /* previous INS step's bias-corrected rate (ins_order 1) */
+    uint8_t ins_order;
     pn_ksum_t sf[3], sw[3], sm[3];
     pn_ksum_t szg[FU_MAX_ROWS], sza[FU_MAX_ROWS];   /* still-start row sums (SPEC 4 row offsets) */
     float off_g[FU_MAX_ROWS], off_a[FU_MAX_ROWS];
@@ -62,6 +66,8 @@ typedef struct {
     uint32_t stance_run;
     uint8_t mag_done;
     uint8_t aligning;
+    uint8_t in_low;       /* adaptive detector: inside a low-statistic region */
+    float run_min, prev_min;
     uint32_t n_align;   /* sample index where the alignment ended */
     uint64_t k;
     uint64_t t_prev_us;

@@ -81,7 +81,7 @@ static void test_ins_step(void **state)
             s.v[i] = g_ins_v0[3 * k + i];
             ksum_set(&s.p[i], g_ins_p0[3 * k + i]);
         }
-        ins_step(&s, &g_ins_w[3 * k], &g_ins_f[3 * k], 0.001f, 9.81f);
+        ins_step(&s, &g_ins_w[3 * k], &g_ins_f[3 * k], 0.001f, 9.81f, &g_ins_wp[3 * k], k % 2); /* gen.py: odd = order 1 */
         float p[3];
         ins_pos(&s, p);
         for (int i = 0; i < 4; i++) near(s.q[i], g_ins_q[4 * k + i], 2e-6, "ins_q", k);

@@ -95,7 +95,7 @@ void bench_run_ins(long n)
 {
     const float w[3] = {0.3f, 4.0f, -0.2f}, f[3] = {2.0f, -1.0f, 12.0f};
     for (long k = 0; k < n; k++) {
-        ins_step(&B.ins, w, f, 0.001f, 9.81f);
+        ins_step(&B.ins, w, f, 0.001f, 9.81f, w, 1);
         B.sink = B.ins.q[0];
         if ((k & 1023) == 0) B.ins.v[0] = B.ins.v[1] = B.ins.v[2] = 0.0f; /* keep the numbers bounded */
     }

@@ -99,21 +99,25 @@ def gen_fusion(rng, out):
 
 def gen_ins(rng, out):
     n = 8
-    q0, v0, p0, wh, fh, qo, vo, po, fno = [], [], [], [], [], [], [], [], []
-    for _ in range(n):
+    q0, v0, p0, wh, fh, qo, vo, po, fno, wp = [], [], [], [], [], [], [], [], [], []
+    for k in range(n):
+        order = k % 2                       # even cases rectangular, odd cases trapezoid + coning (ins_order 1)
         q = rng.normal(size=4)
         q = f32(q / np.linalg.norm(q))
         v = f32(rng.normal(0, 2, 3))
         p = f32(rng.normal(0, 30, 3))
         w = f32(rng.normal(0, 4, 3))
         f = f32(rng.normal(0, 15, 3))
+        w_prev = f32(w + rng.normal(0, 0.5, 3)) if k != 7 else np.full(3, np.nan)  # NaN: first step, order 0
         qq, vv, pp, fn = q.copy(), v.copy(), p.copy(), np.empty(3)
-        ins.ins_step(qq, vv, pp, w, f, 0.001, 9.81, fn)
-        for lst, val in zip((q0, v0, p0, wh, fh, qo, vo, po, fno), (q, v, p, w, f, qq, vv, pp, fn)):
+        ins.ins_step(qq, vv, pp, w, f, 0.001, 9.81, fn, w_prev, order)
+        for lst, val in zip((q0, v0, p0, wh, fh, qo, vo, po, fno, wp), (q, v, p, w, f, qq, vv, pp, fn, w_prev)):
             lst.append(val)
     out.append(f"#define G_INS_N {n}\n")
-    for name, lst in zip(("q0", "v0", "p0", "w", "f", "q", "v", "p", "fn"), (q0, v0, p0, wh, fh, qo, vo, po, fno)):
+    for name, lst in zip(("q0", "v0", "p0", "w", "f", "wp"), (q0, v0, p0, wh, fh, wp)):
         out.append(c_arr(f"g_ins_{name}", np.stack(lst)))
+    for name, lst in zip(("q", "v", "p", "fn"), (qo, vo, po, fno)):
+        out.append(c_arr(f"g_ins_{name}", np.stack(lst), "double"))
     # alignment from window means
     fb = f32([0.8, -0.5, 9.7])
     wb = f32([0.01, -0.02, 0.005])
