@@ -20,6 +20,9 @@ def capture(sess, out, *, min_poses: int = 12, hold_s: float = 3.0, init_s: floa
     """Stream from the board over a bench.replay.Session, guide the operator, save the recording when sufficient."""
     from bench import recording as R
     from calibration.session import nominal_rotations
+    if getattr(sess, "link_kind", "serial") != "serial":
+        raise CalibrationError("capture needs the serial link: stream_config (the samples' scaling) has no CAN "
+                               "mapping; use --port")
     sess.command("set_mode", mode=MODE_LIVE)
     sess.command("get_config")
     cfg = sess.capture.stream_config
