@@ -214,10 +214,12 @@ int main(void)
     (void)iwdg_start(WDG_MS);
     sys_irq_enable_all();
 
-    static const char banner[] = "pyranav stm32-disco " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
-    const uint8_t delim = 0u;
-    (void)usart_write(&board.usart, (const uint8_t *)banner, sizeof banner - 1u);
-    (void)usart_write(&board.usart, &delim, 1u);
+    if (cause != PROTO_RESET_CAUSE_SOFTWARE) { /* after the `reset` command only the hello frame announces it */
+        static const char banner[] = "pyranav stm32-disco " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
+        const uint8_t delim = 0u;
+        (void)usart_write(&board.usart, (const uint8_t *)banner, sizeof banner - 1u);
+        (void)usart_write(&board.usart, &delim, 1u);
+    }
 
     mpu_bus_t bus = {&board, mpu_xfer, mpu_delay, mpu_fast};
     mpu_cfg_t mcfg;

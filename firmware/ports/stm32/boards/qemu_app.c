@@ -2,8 +2,8 @@
  * CAN, no sensors, calibration slots in RAM that survive a `reset` command (not a QEMU restart).
  *
  * Boot: banner line "pyranav stm32-qemu <version> <git> unit <id>\r\n" followed by a 0x00 byte (so a COBS reader
- * that starts mid-banner resynchronises), then app_init(). The bench waits for the banner before streaming,
- * because bytes sent before the USART is enabled are dropped. */
+ * that starts mid-banner resynchronises), then app_init() (which sends hello); no banner after a software reset.
+ * The bench waits for the banner before streaming, because bytes sent before the USART is enabled are dropped. */
 #include <stdint.h>
 #include <string.h>
 
@@ -86,10 +86,14 @@ static void q_request_reset(void *ctx)
 int main(void)
 {
     qemu_board_init(&board);
-    static const char banner[] = "pyranav stm32-qemu " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
-    qemu_board_write_all(&board, (const uint8_t *)banner, sizeof banner - 1u);
-    const uint8_t delim = 0u;
-    qemu_board_write_all(&board, &delim, 1u);
+    /* The banner only at power-on: after the `reset` command the bench is mid-session and expects frames only
+     * (the hello frame then announces the reboot). */
+    if (board.store->resets == 0u) {
+        static const char banner[] = "pyranav stm32-qemu " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
+        qemu_board_write_all(&board, (const uint8_t *)banner, sizeof banner - 1u);
+        const uint8_t delim = 0u;
+        qemu_board_write_all(&board, &delim, 1u);
+    }
 
     static pn_port_t port;
     memset(&port, 0, sizeof port);
