@@ -97,6 +97,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -201,8 +202,9 @@ def _plots(outdir: Path, rec, res, err_along) -> None:
     def save(fig, name):
         fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=outdir)
         os.close(fd)
-        fig.savefig(tmp, dpi=110)
+        fig.savefig(tmp, dpi=110, format="png")
         plt.close(fig)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, outdir / name)
 
     fig, ax = plt.subplots(figsize=(7, 7))
@@ -235,7 +237,9 @@ def _plots(outdir: Path, rec, res, err_along) -> None:
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     ax[0].semilogy(res.t, np.where(np.isfinite(res.det_T), res.det_T, np.nan), lw=0.5)
+    ax[0].plot(res.t, res.det_gamma, "r", lw=0.6, label="threshold")
     ax[0].set_ylabel("detector T")
+    ax[0].legend(loc="upper right")
     ax[1].fill_between(res.t, 0, res.stance.astype(float), step="mid", alpha=0.6, label="stance (detected)")
     if rec.truth is not None:
         tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6

@@ -20,6 +20,7 @@ MEASUREMENT_MODES = {"triad": 0, "paper": 1}
 class NavConfig:
     # nav / init
     gravity: float
+    ins_order: int
     init_time_s: float
     init_gyro_bias: int
     init_use_mag: int
@@ -31,6 +32,8 @@ class NavConfig:
     detector_gamma: float
     detector_sigma_a: float
     detector_sigma_g: float
+    detector_adapt: float
+    detector_gamma_max: float
     # EKF
     ekf_sigma_acc: float
     ekf_sigma_gyro: float

@@ -124,11 +124,22 @@ def align(f_bar, w_bar, m_bar, use_mag, est_gyro_bias, q_out, bg_out):
 
 
 @njit
-def ins_step(q, v, p, w_hat, f_hat, dt, g, f_n_out):
-    """Strapdown step (SPEC 5), in place on q, v, p; writes the nav-frame specific force f_n_out."""
+def ins_step(q, v, p, w_hat, f_hat, dt, g, f_n_out, w_prev, order):
+    """Strapdown step (SPEC 5), in place on q, v, p; writes the nav-frame specific force f_n_out.
+
+    order 0: rotation vector w^_k dt (rectangular). order 1: the rates are point samples of a linearly varying rate:
+    phi = (w_prev + w^_k)/2 dt + (1/12) (w_prev dt) x (w^_k dt) (trapezoid + the coning term of that motion);
+    w_prev = the previous step's w^ (NaN: use order 0 for this step)."""
     phi = np.empty(3)
-    for i in range(3):
-        phi[i] = w_hat[i] * dt
+    if order == 1 and math.isfinite(w_prev[0]):
+        a0, a1, a2 = w_prev[0] * dt, w_prev[1] * dt, w_prev[2] * dt
+        b0, b1, b2 = w_hat[0] * dt, w_hat[1] * dt, w_hat[2] * dt
+        phi[0] = 0.5 * (a0 + b0) + (a1 * b2 - a2 * b1) / 12.0
+        phi[1] = 0.5 * (a1 + b1) + (a2 * b0 - a0 * b2) / 12.0
+        phi[2] = 0.5 * (a2 + b2) + (a0 * b1 - a1 * b0) / 12.0
+    else:
+        for i in range(3):
+            phi[i] = w_hat[i] * dt
     qn = quat_mul(q, quat_exp(phi))
     quat_normalize(qn)
     for i in range(4):

@@ -30,10 +30,10 @@ _PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector
            "ekf_init_sigma_acc_bias", "ekf_zupt_yaw_lock", "ekf_aru", "ekf_sigma_aru", "mag_enable",
            "mag_sigma_heading", "mag_field_norm", "mag_reject_norm", "mag_reject_dip", "mag_gate", "mag_stance_delay",
            "lever_arm_comp", "fdi_enable", "fdi_threshold", "fdi_persist", "fdi_rel_gyro", "fdi_rel_acc",
-           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets")
+           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets", "detector_adapt", "detector_gamma_max", "ins_order")
 (P_G, P_INIT_T, P_INIT_BG, P_INIT_MAG, P_DTYPE, P_DWIN, P_GAMMA, P_DSA, P_DSG, P_QA, P_QG, P_ZUPT, P_P0P, P_P0V,
  P_P0A, P_P0Y, P_BIAS, P_QBA, P_QBG, P_P0BG, P_P0BA, P_YAWLOCK, P_ARU, P_SARU, P_MAG, P_SMAG, P_MNORM, P_MRN,
- P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF) = range(len(_PNAMES))
+ P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF, P_ADAPT, P_GMAX, P_INS_ORDER) = range(len(_PNAMES))
 
 # output status bits (per sample)
 ST_STANCE = 1
@@ -54,6 +54,7 @@ class NavResult:
     stance: np.ndarray     # (K,) bool
     status: np.ndarray     # (K,) int ST_* bits
     det_T: np.ndarray      # (K,) detector statistic
+    det_gamma: np.ndarray  # (K,) the threshold in force (NaN while aligning)
     P_diag: np.ndarray     # (K,15)
     w: np.ndarray          # (K,3) fused angular rate (body)
     f: np.ndarray          # (K,3) fused specific force (body)
@@ -76,7 +77,7 @@ def _euler_all(q, out):
 
 @njit
 def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate,
-            o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault):
+            o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault, o_gamma):
     K = t.shape[0]
     triad = prm[P_MODE] == 0
     fdi_on = prm[P_FDI] != 0
@@ -111,6 +112,7 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     ba = np.zeros(3)
     f_n = np.zeros(3)
     what = np.zeros(3)
+    what_prev = np.full(3, math.nan)
     fhat = np.zeros(3)
     P = np.zeros((NX, NX))
     qd = process_noise(1.0 / rate, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA], use_bg, use_ba)
@@ -128,6 +130,9 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     dcnt = np.zeros(2, dtype=np.int64)
     stance_run = 0
     mag_done = False
+    in_low = False
+    run_min = math.inf
+    prev_min = math.nan
     y3 = np.zeros(3)
     y1 = np.zeros(1)
     for k in range(K):
@@ -224,11 +229,26 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             for i in range(3):
                 what[i] = w[i] - bg[i]
                 fhat[i] = f[i] - ba[i]
-            ins_step(q, v, p, what, fhat, dt, g, f_n)
+            ins_step(q, v, p, what, fhat, dt, g, f_n, what_prev, int(prm[P_INS_ORDER]))
+            for i in range(3):
+                what_prev[i] = what[i]
             # ---- 4. detector
             T = detector_step(ring_f, ring_w, dcnt, fhat, what, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
             o_detT[k] = T
-            stance = (not math.isfinite(T)) or T < prm[P_GAMMA]
+            gam = prm[P_GAMMA]
+            if prm[P_ADAPT] > 0:
+                # adaptive threshold (SPEC 6): c x the minimum statistic of the previous low region, clamped
+                if math.isfinite(prev_min):
+                    gam = min(prm[P_GMAX], max(prm[P_GAMMA], prm[P_ADAPT] * prev_min))
+                if math.isfinite(T) and T < prm[P_GMAX]:
+                    in_low = True
+                    run_min = min(run_min, T)
+                elif in_low:
+                    in_low = False
+                    prev_min = run_min
+                    run_min = math.inf
+            o_gamma[k] = gam
+            stance = (not math.isfinite(T)) or T < gam
             # ---- 5. predict
             R = quat_to_rot(q)
             qdk = qd if dt == 1.0 / rate else process_noise(dt, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA],
@@ -367,8 +387,9 @@ def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: 
     o_detT = np.empty(K)
     o_P = np.empty((K, NX))
     o_fault = np.empty(K, np.int64)
+    o_gamma = np.full(K, np.nan)
     n_align = _kernel(t, Zg, Za, Zm, np.ascontiguousarray(H), rs, row_r, sig2["gyro"], sig2["acc"], sig2["mag"], N,
             _param_vector(cfg), float(rate), out["p"], out["v"], o_q, out["bg"], out["ba"], o_status, o_detT, o_P,
-            out["w"], out["f"], out["fdiT"], o_fault)
-    return NavResult(t, out["p"], out["v"], o_q, out["bg"], out["ba"], (o_status & ST_STANCE) != 0, o_status, o_detT,
+            out["w"], out["f"], out["fdiT"], o_fault, o_gamma)
+    return NavResult(t, out["p"], out["v"], o_q, out["bg"], out["ba"], (o_status & ST_STANCE) != 0, o_status, o_detT, o_gamma,
                      o_P, out["w"], out["f"], out["fdiT"], o_fault, int(n_align))

@@ -46,16 +46,44 @@ def test_strapdown_constant_rate_and_acceleration():
     p = np.zeros(3)
     fn = np.empty(3)
     dt = 0.001
-    for _ in range(1000):  # 1 s of 0.5 rad/s about z, 1 m/s^2 forward in nav x... body specific force
-        R = ins.quat_to_rot(q)
-        ins.ins_step(q, v, p, np.array([0, 0, 0.5]), np.array([0, 0, G]), dt, G, fn)
-    assert abs(ins.rot_to_euler(ins.quat_to_rot(q))[2] - 0.5) < 1e-12
-    np.testing.assert_allclose(v, 0, atol=1e-12)
+    nan3 = np.full(3, np.nan)
+    for order in (0, 1):
+        q = np.array([1.0, 0, 0, 0])
+        v[:] = 0
+        wp = nan3.copy()
+        for _ in range(1000):  # 1 s of 0.5 rad/s about z, standing: yaw 0.5 rad, no velocity
+            ins.ins_step(q, v, p, np.array([0, 0, 0.5]), np.array([0, 0, G]), dt, G, fn, wp, order)
+            wp[:] = [0, 0, 0.5]
+        assert abs(ins.rot_to_euler(ins.quat_to_rot(q))[2] - 0.5) < 1e-12
+        np.testing.assert_allclose(v, 0, atol=1e-12)
+    # coning motion w(t) = a [cos(W t), sin(W t), 0]: both updates track a 100x finer integration (at these rates
+    # the coning term is small; order 1 is exact to second order for linearly varying rates)
+    a_, W_ = 0.5, 2 * np.pi * 2.0
+    dt2 = 0.004
+    errs = {}
+    for order in (0, 1):
+        q = np.array([1.0, 0, 0, 0])
+        wp = nan3.copy()
+        for k in range(1, 251):
+            w = a_ * np.array([np.cos(W_ * k * dt2), np.sin(W_ * k * dt2), 0.0])
+            ins.ins_step(q, np.zeros(3), np.zeros(3), w, np.zeros(3), dt2, G, fn, wp, order)
+            wp[:] = w
+        errs[order] = q
+    # reference: fine integration at 100x the rate
+    q = np.array([1.0, 0, 0, 0])
+    wp = nan3.copy()
+    for k in range(1, 25001):
+        w = a_ * np.array([np.cos(W_ * k * dt2 / 100), np.sin(W_ * k * dt2 / 100), 0.0])
+        ins.ins_step(q, np.zeros(3), np.zeros(3), w, np.zeros(3), dt2 / 100, G, fn, wp, 1)
+        wp[:] = w
+    e0 = np.linalg.norm(errs[0] - q)
+    e1 = np.linalg.norm(errs[1] - q)
+    assert e0 < 1e-4 and e1 < 1e-4
     q = np.array([1.0, 0, 0, 0])
     v[:] = 0
     p[:] = 0
     for _ in range(1000):
-        ins.ins_step(q, v, p, np.zeros(3), np.array([1.0, 0, G]), dt, G, fn)
+        ins.ins_step(q, v, p, np.zeros(3), np.array([1.0, 0, G]), dt, G, fn, nan3, 0)
     np.testing.assert_allclose(v, [1.0, 0, 0], atol=1e-12)
     np.testing.assert_allclose(p, [0.5, 0, 0], atol=1e-9)  # trapezoid: exact for constant acceleration
 
