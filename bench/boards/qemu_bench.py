@@ -132,7 +132,12 @@ def summarise(raw: dict[str, Any], info: dict[str, Any], wall_s: float, argv: li
         "pipeline": {"instr_mean": pipe["mean"], "instr_p50": pipe["p50"], "instr_p99": pipe["p99"],
                      "instr_max": pipe["max"], "pct_168mhz_1khz_mean": round(pct_of_core(pipe["mean"]), 2),
                      "pct_168mhz_1khz_max": round(pct_of_core(worst), 2),
-                     "aligning_instr_mean": raw["pipeline_aligning"]["mean"]},
+                     "aligning_instr_mean": raw["pipeline_aligning"]["mean"],
+                     "app_on_serial_rx_instr_mean": raw["app_on_serial_rx"]["mean"],
+                     "app_poll_instr_mean": raw["app_poll"]["mean"],
+                     "frame_decode_instr_mean": raw["frame_decode"]["mean"],
+                     "other_instr_mean": round(pipe["mean"] - raw["nav_step"]["mean"] - raw["frame_decode"]["mean"],
+                                               1)},
         "target_instr_per_sample": TARGET_INSTR_PER_SAMPLE,
         "target_pct": round(pct_of_core(TARGET_INSTR_PER_SAMPLE), 2),
     }
@@ -148,6 +153,8 @@ def format_report(r: dict[str, Any]) -> str:
         lines.append(f"  {b:12s} {x['instr_per_sample']:9.0f} instr/sample ({x['pct_168mhz_1khz']:.2f} %), "
                      f"{x['instr_mean_when_run']:.0f} when run, max {x['instr_max']}")
     p = r["pipeline"]
+    lines.append(f"  {'nav_step':12s} {r['nav_step']['instr_mean']:9.0f} instr/sample; outside it: frame decode "
+                 f"{p['frame_decode_instr_mean']:.0f}, calibration + app {p['other_instr_mean']:.0f}")
     lines.append(f"  {'pipeline':12s} {p['instr_mean']:9.0f} instr/sample mean ({p['pct_168mhz_1khz_mean']:.2f} % "
                  f"of 168 MHz at 1 kHz), p99 {p['instr_p99']}, max {p['instr_max']} "
                  f"({p['pct_168mhz_1khz_max']:.2f} %); target <= {r['target_instr_per_sample']} "

@@ -6,7 +6,8 @@
  * commands, then a four-sensor walk) from QEMU's working directory, feeds it frame by frame into the core
  * (app_on_serial_rx + app_poll, exactly as the board's main loop does) and attributes instructions
  *   - per block of nav_step through the PN_NAV_MARK hooks (fusion+FDI, INS, detector, EKF predict, EKF update),
- *   - per sample for the whole pipeline (frame decode, calibration, nav_step, output encoding),
+ *   - per sample for the whole pipeline (frame decode, calibration, nav_step, output encoding), split into
+ *     app_on_serial_rx and app_poll,
  * then prints one JSON object on stdout and exits with 0 (or 1 when the input could not be processed). */
 #include <stdint.h>
 #include <stdio.h>
@@ -34,6 +35,8 @@ typedef struct {
     acc_t nav;               /* nav_step total, samples that ran the INS (navigating) */
     acc_t pipe;              /* whole pipeline per sample (navigating samples) */
     acc_t pipe_align;        /* whole pipeline per sample while aligning */
+    acc_t rx, poll;          /* navigating samples: app_on_serial_rx (parse, decode) and app_poll (the rest) */
+    acc_t decode;            /* the same frame through a scratch proto_parser_t: COBS + CRC + header check */
     uint32_t per_sample[MAX_SAMPLES];
     uint32_t n_per_sample;
 } budget_t;
@@ -91,6 +94,8 @@ static void print_acc(const char *name, const acc_t *a, int comma)
 
 static app_t app;
 static uint8_t frame[1024];
+static proto_parser_t scratch;
+static proto_frame_t scratch_frame;
 
 int pn_suite_main(void)
 {
@@ -128,6 +133,7 @@ int pn_suite_main(void)
     port.build.git_hash = PN_GIT_HASH;
     port.build.build_id = "stm32-budget";
     port.build.target = "stm32-qemu";
+    proto_parser_init(&scratch);
     app_cfg_t cfg;
     app_cfg_default(&cfg);
     if (app_init(&app, &port, &cfg) < 0) {
@@ -146,13 +152,20 @@ int pn_suite_main(void)
         }
         /* one complete frame: measure it from reception to the end of app_poll */
         uint32_t before_samples = app.h.samples;
+        uint32_t d0 = now();
+        for (size_t i = 0u; i < len; ++i) {
+            (void)proto_parser_feed(&scratch, frame[i], &scratch_frame);
+        }
+        uint32_t t_decode = now() - d0;
         memset(B.cur, 0, sizeof B.cur);
         memset(B.hit, 0, sizeof B.hit);
         uint32_t t0 = now();
         app_on_serial_rx(&app, frame, len);
+        uint32_t t1 = now();
         while (app_poll(&app) > 0) {
         }
         uint32_t total = now() - t0;
+        uint32_t t_rx = t1 - t0;
         len = 0u;
         frames++;
         if (app.h.samples == before_samples) {
@@ -164,6 +177,9 @@ int pn_suite_main(void)
             continue;
         }
         acc_add(&B.pipe, total);
+        acc_add(&B.rx, t_rx);
+        acc_add(&B.decode, t_decode);
+        acc_add(&B.poll, total - t_rx);
         if (B.n_per_sample < MAX_SAMPLES) {
             B.per_sample[B.n_per_sample++] = total;
         }
@@ -198,6 +214,9 @@ int pn_suite_main(void)
     printf("}, ");
     print_acc("nav_step", &B.nav, 1);
     print_acc("pipeline_aligning", &B.pipe_align, 1);
+    print_acc("app_on_serial_rx", &B.rx, 1);
+    print_acc("app_poll", &B.poll, 1);
+    print_acc("frame_decode", &B.decode, 1);
     printf("\"pipeline\": {\"n\": %lu, \"mean\": %.1f, \"p50\": %lu, \"p99\": %lu, \"max\": %lu}}\n",
            (unsigned long)B.pipe.n, (double)B.pipe.sum / (double)B.pipe.n, (unsigned long)p50, (unsigned long)p99,
            (unsigned long)B.pipe.max);
