@@ -10,10 +10,7 @@
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +117,10 @@ def cmd_solve(args) -> int:
     calfile.save(doc, out)
     for w in res.warnings:
         print(f"calibrate: warning: {w}", file=sys.stderr)
+    if not args.quiet:
+        for k, iv in enumerate(res.intervals):
+            print(f"  still {iv.t0:8.2f} - {iv.t1:8.2f} s ({iv.duration:5.2f} s): "
+                  f"{'pose accepted' if iv.accepted else 'rejected: ' + iv.reason}", file=sys.stderr)
     print(f"calibration {doc['calib_id']:#010x} of unit {doc['unit_id']}: {len(res.poses)} poses, "
           f"{len(res.sensors)} sensor(s), solved in {res.solve_time_s:.2f} s -> {out}")
     for s in doc["sensors"]:
@@ -133,6 +134,7 @@ def cmd_solve(args) -> int:
     if args.json:
         _write_json(args.json, {"calibration": str(out), "calib_id": doc["calib_id"], "n_poses": len(res.poses),
                                 "solve_time_s": res.solve_time_s, "warnings": res.warnings,
+                                "intervals": [iv.as_dict() for iv in res.intervals],
                                 "sensors": [{"id": s["id"], "accel_rms_after_mps2":
                                              s["accel"]["residuals"]["after_rms_mps2"]} for s in doc["sensors"]]})
     return 0

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from calibration.errors import CalibrationError
 
 NAMES = ["k_x", "k_y", "k_z", "t_xy", "t_xz", "t_yx", "t_yz", "t_zx", "t_zy"]
 
