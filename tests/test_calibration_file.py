@@ -228,3 +228,44 @@ def test_capture_guide_accepts_counts_warns_and_stops_when_sufficient():
     # every accepted pose after its hold time (the detector's window and trim hide 0.7 s of it at the edges)
     for e, p in zip(poses, g.poses):
         assert e.t - p[0] >= 3.0 - 0.7 - 1e-6
+
+
+def test_noise_from_a_separate_still_recording_in_stated_units():
+    from calibration import calfile
+    still = calibration_session(1, seed=81, unit_seed=82, rate_hz=200, hold_s=120.0, init_s=0.0)
+    sess = calibration_session(12, seed=83, unit_seed=82, rate_hz=200)
+    res = solve(sess, SolveOptions(noise_recording=still))
+    doc = calfile.build_document(res)
+    nz = doc["sensors"][0]["noise"]
+    assert nz["source"].startswith("separate still recording (120 s)")
+    # generator: per-sample sigma = n sqrt(fs/2) with n = 300 ug/sqrt(Hz); Allan white N = sigma / sqrt(fs) = n/sqrt(2)
+    n = 300e-6 * 9.80665
+    for s in doc["sensors"]:
+        a = s["noise"]["accel"]
+        np.testing.assert_allclose(a["white_density"], n / np.sqrt(2), rtol=0.1)
+        np.testing.assert_allclose(a["sigma_sample"], n * np.sqrt(100.0), rtol=0.1)
+        g = s["noise"]["gyro"]
+        np.testing.assert_allclose(g["white_density"], np.radians(0.01) / np.sqrt(2), rtol=0.1)
+        assert g["white_density_unit"] == "rad/s/sqrt(Hz)" and a["bias_instability_unit"] == "m/s^2"
+        assert len(a["allan"]["tau_s"]) >= 10
+
+
+def test_full_cross_coupling_model_through_the_cli_and_blob(tmp_path):
+    rec = calibration_session(14, seed=91, unit_seed=92, rate_hz=100)
+    fresh = calibration_session(12, seed=93, unit_seed=92, rate_hz=100)
+    save_rec(rec, tmp_path / "a.rec")
+    save_rec(fresh, tmp_path / "b.rec")
+    cal = tmp_path / "full.cal.json"
+    r = subprocess.run(PYRANAV + ["calibrate", "solve", str(tmp_path / "a.rec"), "--model", "full", "-o", str(cal),
+                                  "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    doc = calfile.load(cal)
+    assert doc["model"]["accel"] == "full"
+    for s in doc["sensors"]:
+        C = np.asarray(s["accel"]["matrix"])
+        np.testing.assert_allclose(C, C.T, atol=1e-15)
+        assert len(s["accel"]["matrix_params"]["sigma"]) == 6
+    assert len(device.doc_to_blob(doc)) == cb.BLOB_LEN
+    v = subprocess.run(PYRANAV + ["calibrate", "verify", str(cal), str(tmp_path / "b.rec")], capture_output=True,
+                       text=True, timeout=300)
+    assert v.returncode == 0 and "verify: PASS" in v.stdout, v.stdout
