@@ -154,3 +154,20 @@ def test_exit_code_only_for_failures_and_errors():
     assert exit_code({"counts": {"passed": 3, "failed": 0, "error": 0, "skipped": 2}}) == 0
     assert exit_code({"counts": {"passed": 3, "failed": 1, "error": 0, "skipped": 0}}) == 1
     assert exit_code({"counts": {"passed": 3, "failed": 0, "error": 1, "skipped": 0}}) == 1
+
+
+def test_absent_dataset_is_skipped_with_the_reason(tmp_path, monkeypatch):
+    from hil.run import run_scenario
+    monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "no-datasets"))
+    scn = scenario_from_dict({"stream": {"recording": "${datasets}/openshoe/walk_100521_2.txt"},
+                              "criteria": {"link": {"max_crc_errors": 0}}}, "absent.yaml")
+    res = run_scenario(scn, tmp_path)
+    assert res["status"] == "skipped"
+    assert "no-datasets/openshoe/walk_100521_2.txt not found" in res["error"]
+
+
+def test_cli_unknown_suite_is_a_clear_error(capsys):
+    from pyranav.cli import main
+    assert main(["hil", "run", "no_such_suite"]) == 2
+    err = capsys.readouterr().err
+    assert "no suite or scenario 'no_such_suite'" in err and "nightly" in err
