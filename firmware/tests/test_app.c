@@ -558,6 +558,86 @@ static void test_reset_command(void **state)
     assert_int_equal(m.u.hello.reset_cause, PROTO_RESET_CAUSE_SOFTWARE);
 }
 
+
+/* ---- live mode with a fake sensor port: four still sensors at 1 kHz, magnetometer every 10th sample ---- */
+static uint32_t live_n;
+
+static int fake_info(void *ctx, pn_sensor_info_t *o)
+{
+    (void)ctx;
+    o->acc_lsb = 9.80665f / 2048.0f;
+    o->gyr_lsb = 1.0f / 939.65f;
+    o->mag_lsb = 0.15f;
+    o->rate_hz = 1000;
+    o->n_sensors = 4;
+    return 0;
+}
+
+static int fake_read(void *ctx, pn_raw_sample_t *r)
+{
+    ramport_t *rr = ctx;
+    if (live_n >= 40) return 0; /* 40 samples available per test */
+    float C[4][9], lv[4][3];
+    fu_pyramid(C, lv, 4, 35.26439f * PN_PI / 180.0f, 0.25f * PN_PI, 0.012f, 0.0f);
+    memset(r, 0, sizeof *r);
+    r->t_us = rr->now_us + 1000u * live_n;
+    r->n_sensors = 4;
+    r->mag_valid = (live_n % 10u) == 0;
+    for (int i = 0; i < 4; i++) {
+        const float g_b[3] = {0.0f, 0.0f, 9.81f};
+        float sv[3];
+        m3t_mul_v(sv, C[i], g_b);
+        for (int k = 0; k < 3; k++) {
+            r->acc[i][k] = (int16_t)(sv[k] * 2048.0f / 9.80665f);
+            r->mag[i][k] = (int16_t)(100 * (k + 1));
+        }
+    }
+    live_n++;
+    return 1;
+}
+
+static void test_live_mode(void **state)
+{
+    (void)state;
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SET_MODE;
+    m.u.set_mode.mode = PROTO_MODE_LIVE;
+    send(&m, 1, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SET_MODE, 1), PROTO_ERR_NOT_SUPPORTED); /* no sensors on this port */
+    port.sensors_read = fake_read;
+    port.sensor_info = fake_info;
+    live_n = 0;
+    send(&m, 2, 0);
+    m.type = PROTO_MSG_STREAM_START;
+    m.u.stream_start.streams = PROTO_STREAM_IMU | PROTO_STREAM_MAG | PROTO_STREAM_NAV;
+    send(&m, 3, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SET_MODE, 2), 0);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_START, 3), 0);
+    assert_int_equal(app.mode, PROTO_MODE_LIVE);
+    int total = 0;
+    for (int i = 0; i < 5; i++) total += app_poll(&app);
+    assert_int_equal(total, 40); /* bounded work per poll (16), all 40 samples taken */
+    collect();
+    int n_imu = 0, n_mag = 0, n_nav = 0;
+    for (int i = 0; i < n_got; i++) {
+        if (got[i].type == PROTO_MSG_IMU_SAMPLE) {
+            assert_int_equal(got[i].seq, (uint32_t)n_imu);
+            n_imu++;
+        }
+        n_mag += got[i].type == PROTO_MSG_MAG_SAMPLE;
+        n_nav += got[i].type == PROTO_MSG_NAV_SOLUTION;
+    }
+    assert_int_equal(n_imu, 40);
+    assert_int_equal(n_mag, 4);
+    assert_int_equal(n_nav, 40);
+    assert_int_equal(app.nav.k, 40);
+    assert_int_equal(app.scfg.sample_rate, 1000);
+    assert_int_equal(app.last_out.stance, 1);
+}
+
 static void test_init_rejects_incomplete_port(void **state)
 {
     (void)state;
@@ -583,6 +663,7 @@ int main(void)
         cmocka_unit_test_setup(test_partial_serial_writes, setup),
         cmocka_unit_test_setup(test_can_tunnel_commands, setup),
         cmocka_unit_test_setup(test_reset_command, setup),
+        cmocka_unit_test_setup(test_live_mode, setup),
         cmocka_unit_test_setup(test_init_rejects_incomplete_port, setup),
     };
     return cmocka_run_group_tests_name("app", tests, NULL, NULL);
