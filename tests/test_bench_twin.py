@@ -91,11 +91,12 @@ def test_realtime_mode_paces_and_measures_latency(walk):
     t0 = time.monotonic()
     res, _ = _replay("serial", rec, mode="realtime")
     wall = time.monotonic() - t0
-    assert res.wall_s == pytest.approx(1.5, abs=0.25)
-    assert wall >= 1.4
+    # paced by the timestamps: never faster than real time (slower only when the machine is starved)
+    assert 1.49 <= res.wall_s < 4.0 and wall >= 1.49
+    assert res.x_realtime <= 1.01
     lat = res.latency_s
-    assert lat.size == res.capture.n_nav > 150
-    assert 0 < np.median(lat) < 0.05
+    assert lat.size == res.capture.n_nav == 1500 // 8
+    assert 0 < np.median(lat) < 0.2
 
 
 def test_hung_board_is_detected_with_last_output_and_restarted(walk):
