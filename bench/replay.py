@@ -407,6 +407,7 @@ class ReplayResult:
     latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     corrupted: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     divider: int = 1
+    encode_s: float = 0.0      # pre-encoding of the stream (before the timed replay)
 
     @property
     def samples_per_s(self) -> float:
@@ -431,7 +432,9 @@ class ReplayResult:
     def stats(self) -> dict[str, Any]:
         out = {"samples": self.n_samples, "mode": self.mode, "link": self.link, "wall_s": round(self.wall_s, 4),
                "stream_s": round(self.stream_s, 4), "samples_per_s": round(self.samples_per_s, 1),
-               "x_realtime": round(self.x_realtime, 2), "counters": self.link_counters()}
+               "x_realtime": round(self.x_realtime, 2), "encode_s": round(self.encode_s, 4),
+               "x_realtime_incl_encode": round(self.stream_s / (self.wall_s + self.encode_s), 2)
+               if self.wall_s + self.encode_s > 0 else None, "counters": self.link_counters()}
         if self.latency_s.size:
             lat = self.latency_s * 1e3
             out["latency_ms"] = {"mean": float(lat.mean()), "p50": float(np.percentile(lat, 50)),
@@ -496,6 +499,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     send_time = np.zeros(n)
     deadline = time.monotonic() + timeout_s if timeout_s else None
 
+    t_enc = time.monotonic()
     if sess.link_kind == "serial":
         blob, ends, bad = encode_serial_stream(st, corrupt, sample_format=sample_format)
         view = memoryview(blob)
@@ -508,6 +512,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     sent = 0
     sent_bytes = 0
     t_start = time.monotonic()
+    encode_s = t_start - t_enc
     last_progress_t = t_start
     last_credit = -1
     next_report = 0
@@ -586,4 +591,4 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         ok = (nav.sample_seq >= 0) & (nav.sample_seq < n)
         lat = nav.rx_time[ok] - send_time[nav.sample_seq[ok]]
     return ReplayResult(cap, n, mode, sess.link_kind, wall, st.duration_s, version, status_before, status_after,
-                        lat, bad, divider)
+                        lat, bad, divider, encode_s)
