@@ -13,11 +13,14 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {5u, PARAM_T_U32, "init_use_mag", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {6u, PARAM_T_F32, "init_max_s", {.f = 30.0f}, {.f = 0.01f}, {.f = 600.0f}},
     {7u, PARAM_T_U32, "init_row_offsets", {.u = 1u}, {.u = 0u}, {.u = 1u}},
+    {9u, PARAM_T_U32, "ins_order", {.u = 0u}, {.u = 0u}, {.u = 1u}},
     {10u, PARAM_T_U32, "detector_type", {.u = 0u}, {.u = 0u}, {.u = 3u}},
     {11u, PARAM_T_U32, "detector_window", {.u = 3u}, {.u = 1u}, {.u = 32u}},
     {12u, PARAM_T_F32, "detector_gamma", {.f = 30000.0f}, {.f = 0.0f}, {.f = 1e+09f}},
     {13u, PARAM_T_F32, "detector_sigma_a", {.f = 0.01f}, {.f = 1e-05f}, {.f = 10.0f}},
     {14u, PARAM_T_F32, "detector_sigma_g", {.f = 0.0017453292f}, {.f = 1e-06f}, {.f = 1.0f}},
+    {15u, PARAM_T_F32, "detector_adapt", {.f = 0.0f}, {.f = 0.0f}, {.f = 1000.0f}},
+    {16u, PARAM_T_F32, "detector_gamma_max", {.f = 300000.0f}, {.f = 0.0f}, {.f = 1e+09f}},
     {20u, PARAM_T_F32, "ekf_sigma_acc", {.f = 0.1f}, {.f = 1e-06f}, {.f = 100.0f}},
     {21u, PARAM_T_F32, "ekf_sigma_gyro", {.f = 0.0001f}, {.f = 1e-08f}, {.f = 1.0f}},
     {22u, PARAM_T_F32, "ekf_sigma_zupt", {.f = 0.01f}, {.f = 1e-05f}, {.f = 10.0f}},
@@ -73,55 +76,58 @@ void params_defaults(params_t *p)
     p->init_use_mag = params_table[4].def.u;
     p->init_max_s = params_table[5].def.f;
     p->init_row_offsets = params_table[6].def.u;
-    p->detector_type = params_table[7].def.u;
-    p->detector_window = params_table[8].def.u;
-    p->detector_gamma = params_table[9].def.f;
-    p->detector_sigma_a = params_table[10].def.f;
-    p->detector_sigma_g = params_table[11].def.f;
-    p->ekf_sigma_acc = params_table[12].def.f;
-    p->ekf_sigma_gyro = params_table[13].def.f;
-    p->ekf_sigma_zupt = params_table[14].def.f;
-    p->ekf_init_sigma_pos = params_table[15].def.f;
-    p->ekf_init_sigma_vel = params_table[16].def.f;
-    p->ekf_init_sigma_att = params_table[17].def.f;
-    p->ekf_bias_states = params_table[18].def.u;
-    p->ekf_sigma_acc_bias = params_table[19].def.f;
-    p->ekf_sigma_gyro_bias = params_table[20].def.f;
-    p->ekf_init_sigma_yaw = params_table[21].def.f;
-    p->mag_enable = params_table[22].def.u;
-    p->mag_sigma_heading = params_table[23].def.f;
-    p->mag_field_norm = params_table[24].def.f;
-    p->mag_reject_norm = params_table[25].def.f;
-    p->mag_reject_dip = params_table[26].def.f;
-    p->mag_gate = params_table[27].def.f;
-    p->mag_stance_delay = params_table[28].def.u;
-    p->mag_max_age_s = params_table[29].def.f;
-    p->fusion_mode = params_table[30].def.u;
-    p->lever_arm_comp = params_table[31].def.u;
-    p->fdi_enable = params_table[32].def.u;
-    p->fdi_threshold = params_table[33].def.f;
-    p->fdi_persist = params_table[34].def.u;
-    p->measurement_mode = params_table[35].def.u;
-    p->fusion_sigma_gyro = params_table[36].def.f;
-    p->fusion_sigma_acc = params_table[37].def.f;
-    p->fusion_sigma_mag = params_table[38].def.f;
-    p->fdi_rel_gyro = params_table[39].def.f;
-    p->geom_alpha_deg = params_table[40].def.f;
-    p->geom_azimuth0_deg = params_table[41].def.f;
-    p->geom_radius_m = params_table[42].def.f;
-    p->geom_height_m = params_table[43].def.f;
-    p->fdi_rel_acc = params_table[44].def.f;
-    p->fdi_rel_mag = params_table[45].def.f;
-    p->nav_output_divider = params_table[46].def.u;
-    p->flow_window = params_table[47].def.u;
-    p->flow_credit_every = params_table[48].def.u;
-    p->status_period_ms = params_table[49].def.u;
-    p->sample_rate = params_table[50].def.f;
-    p->ekf_init_sigma_gyro_bias = params_table[51].def.f;
-    p->ekf_init_sigma_acc_bias = params_table[52].def.f;
-    p->ekf_zupt_yaw_lock = params_table[53].def.u;
-    p->ekf_aru = params_table[54].def.u;
-    p->ekf_sigma_aru = params_table[55].def.f;
+    p->ins_order = params_table[7].def.u;
+    p->detector_type = params_table[8].def.u;
+    p->detector_window = params_table[9].def.u;
+    p->detector_gamma = params_table[10].def.f;
+    p->detector_sigma_a = params_table[11].def.f;
+    p->detector_sigma_g = params_table[12].def.f;
+    p->detector_adapt = params_table[13].def.f;
+    p->detector_gamma_max = params_table[14].def.f;
+    p->ekf_sigma_acc = params_table[15].def.f;
+    p->ekf_sigma_gyro = params_table[16].def.f;
+    p->ekf_sigma_zupt = params_table[17].def.f;
+    p->ekf_init_sigma_pos = params_table[18].def.f;
+    p->ekf_init_sigma_vel = params_table[19].def.f;
+    p->ekf_init_sigma_att = params_table[20].def.f;
+    p->ekf_bias_states = params_table[21].def.u;
+    p->ekf_sigma_acc_bias = params_table[22].def.f;
+    p->ekf_sigma_gyro_bias = params_table[23].def.f;
+    p->ekf_init_sigma_yaw = params_table[24].def.f;
+    p->mag_enable = params_table[25].def.u;
+    p->mag_sigma_heading = params_table[26].def.f;
+    p->mag_field_norm = params_table[27].def.f;
+    p->mag_reject_norm = params_table[28].def.f;
+    p->mag_reject_dip = params_table[29].def.f;
+    p->mag_gate = params_table[30].def.f;
+    p->mag_stance_delay = params_table[31].def.u;
+    p->mag_max_age_s = params_table[32].def.f;
+    p->fusion_mode = params_table[33].def.u;
+    p->lever_arm_comp = params_table[34].def.u;
+    p->fdi_enable = params_table[35].def.u;
+    p->fdi_threshold = params_table[36].def.f;
+    p->fdi_persist = params_table[37].def.u;
+    p->measurement_mode = params_table[38].def.u;
+    p->fusion_sigma_gyro = params_table[39].def.f;
+    p->fusion_sigma_acc = params_table[40].def.f;
+    p->fusion_sigma_mag = params_table[41].def.f;
+    p->fdi_rel_gyro = params_table[42].def.f;
+    p->geom_alpha_deg = params_table[43].def.f;
+    p->geom_azimuth0_deg = params_table[44].def.f;
+    p->geom_radius_m = params_table[45].def.f;
+    p->geom_height_m = params_table[46].def.f;
+    p->fdi_rel_acc = params_table[47].def.f;
+    p->fdi_rel_mag = params_table[48].def.f;
+    p->nav_output_divider = params_table[49].def.u;
+    p->flow_window = params_table[50].def.u;
+    p->flow_credit_every = params_table[51].def.u;
+    p->status_period_ms = params_table[52].def.u;
+    p->sample_rate = params_table[53].def.f;
+    p->ekf_init_sigma_gyro_bias = params_table[54].def.f;
+    p->ekf_init_sigma_acc_bias = params_table[55].def.f;
+    p->ekf_zupt_yaw_lock = params_table[56].def.u;
+    p->ekf_aru = params_table[57].def.u;
+    p->ekf_sigma_aru = params_table[58].def.f;
 }
 
 const param_desc_t *params_find(uint16_t id)
@@ -150,11 +156,14 @@ int params_set(params_t *p, uint16_t id, uint32_t bits)
     case 5u: p->init_use_mag = bits; break;
     case 6u: memcpy(&p->init_max_s, &bits, 4); break;
     case 7u: p->init_row_offsets = bits; break;
+    case 9u: p->ins_order = bits; break;
     case 10u: p->detector_type = bits; break;
     case 11u: p->detector_window = bits; break;
     case 12u: memcpy(&p->detector_gamma, &bits, 4); break;
     case 13u: memcpy(&p->detector_sigma_a, &bits, 4); break;
     case 14u: memcpy(&p->detector_sigma_g, &bits, 4); break;
+    case 15u: memcpy(&p->detector_adapt, &bits, 4); break;
+    case 16u: memcpy(&p->detector_gamma_max, &bits, 4); break;
     case 20u: memcpy(&p->ekf_sigma_acc, &bits, 4); break;
     case 21u: memcpy(&p->ekf_sigma_gyro, &bits, 4); break;
     case 22u: memcpy(&p->ekf_sigma_zupt, &bits, 4); break;
@@ -214,11 +223,14 @@ int params_get(const params_t *p, uint16_t id, uint32_t *bits)
     case 5u: *bits = p->init_use_mag; return PROTO_OK;
     case 6u: memcpy(bits, &p->init_max_s, 4); return PROTO_OK;
     case 7u: *bits = p->init_row_offsets; return PROTO_OK;
+    case 9u: *bits = p->ins_order; return PROTO_OK;
     case 10u: *bits = p->detector_type; return PROTO_OK;
     case 11u: *bits = p->detector_window; return PROTO_OK;
     case 12u: memcpy(bits, &p->detector_gamma, 4); return PROTO_OK;
     case 13u: memcpy(bits, &p->detector_sigma_a, 4); return PROTO_OK;
     case 14u: memcpy(bits, &p->detector_sigma_g, 4); return PROTO_OK;
+    case 15u: memcpy(bits, &p->detector_adapt, 4); return PROTO_OK;
+    case 16u: memcpy(bits, &p->detector_gamma_max, 4); return PROTO_OK;
     case 20u: memcpy(bits, &p->ekf_sigma_acc, 4); return PROTO_OK;
     case 21u: memcpy(bits, &p->ekf_sigma_gyro, 4); return PROTO_OK;
     case 22u: memcpy(bits, &p->ekf_sigma_zupt, 4); return PROTO_OK;

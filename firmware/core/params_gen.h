@@ -16,11 +16,14 @@
 #define PARAM_INIT_USE_MAG 5u   /* u32 [] 1 = initial heading from the magnetometer when present (else yaw 0) */
 #define PARAM_INIT_MAX_S 6u   /* f32 [s] the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s */
 #define PARAM_INIT_ROW_OFFSETS 7u   /* u32 [] 1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4) */
+#define PARAM_INS_ORDER 9u   /* u32 [] attitude update: 0 rectangular (w dt), 1 trapezoid + coning term of a linearly varying rate (SPEC 5) */
 #define PARAM_DETECTOR_TYPE 10u   /* u32 [] 0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6) */
 #define PARAM_DETECTOR_WINDOW 11u   /* u32 [sample] detector window length W */
 #define PARAM_DETECTOR_GAMMA 12u   /* f32 [] detector threshold gamma */
 #define PARAM_DETECTOR_SIGMA_A 13u   /* f32 [m/s^2] accelerometer noise sigma in the detector */
 #define PARAM_DETECTOR_SIGMA_G 14u   /* f32 [rad/s] gyro noise sigma in the detector (0.1 deg/s) */
+#define PARAM_DETECTOR_ADAPT 15u   /* f32 [] adaptive threshold: gamma = clamp(detector_adapt x min T of the previous low region, detector_gamma, detector_gamma_max); 0 = fixed gamma (SPEC 6) */
+#define PARAM_DETECTOR_GAMMA_MAX 16u   /* f32 [] upper clamp of the adaptive threshold; T below it delimits a low region (a stance candidate) */
 #define PARAM_EKF_SIGMA_ACC 20u   /* f32 [m/s^2/sqrt(Hz)] process noise density on dv: Q_v = ekf_sigma_acc^2 dt per step (SPEC 7) */
 #define PARAM_EKF_SIGMA_GYRO 21u   /* f32 [rad/s/sqrt(Hz)] process noise density on dtheta: Q_th = ekf_sigma_gyro^2 dt per step */
 #define PARAM_EKF_SIGMA_ZUPT 22u   /* f32 [m/s] ZUPT pseudo-measurement sigma */
@@ -65,7 +68,7 @@
 #define PARAM_EKF_ZUPT_YAW_LOCK 72u   /* u32 [] ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias */
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
-#define PARAMS_COUNT 56u
+#define PARAMS_COUNT 59u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -85,11 +88,14 @@ typedef struct {
     uint32_t init_use_mag;
     float init_max_s;
     uint32_t init_row_offsets;
+    uint32_t ins_order;
     uint32_t detector_type;
     uint32_t detector_window;
     float detector_gamma;
     float detector_sigma_a;
     float detector_sigma_g;
+    float detector_adapt;
+    float detector_gamma_max;
     float ekf_sigma_acc;
     float ekf_sigma_gyro;
     float ekf_sigma_zupt;

@@ -344,7 +344,7 @@ static const pv_calib_t pv_calib[PV_N_CALIB] = {
     {"one byte short", pv_k11_blob, 755u, 26},
 };
 
-#define PV_N_PARAMS 261u
+#define PV_N_PARAMS 275u
 static const pv_param_t pv_params[PV_N_PARAMS] = {
     {1u, 0x411CF5C3u, 0},   /* gravity default */
     {1u, 0x411B3333u, 0},   /* gravity min */
@@ -377,6 +377,10 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {7u, 0x00000000u, 0},   /* init_row_offsets min */
     {7u, 0x00000001u, 0},   /* init_row_offsets max */
     {7u, 0x00000002u, 17},   /* init_row_offsets max + 1 */
+    {9u, 0x00000000u, 0},   /* ins_order default */
+    {9u, 0x00000000u, 0},   /* ins_order min */
+    {9u, 0x00000001u, 0},   /* ins_order max */
+    {9u, 0x00000002u, 17},   /* ins_order max + 1 */
     {10u, 0x00000000u, 0},   /* detector_type default */
     {10u, 0x00000000u, 0},   /* detector_type min */
     {10u, 0x00000003u, 0},   /* detector_type max */
@@ -400,6 +404,16 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {14u, 0x3F800000u, 0},   /* detector_sigma_g max */
     {14u, 0x3F800001u, 17},   /* detector_sigma_g next float above max */
     {14u, 0x7FC00000u, 17},   /* detector_sigma_g NaN */
+    {15u, 0x00000000u, 0},   /* detector_adapt default */
+    {15u, 0x00000000u, 0},   /* detector_adapt min */
+    {15u, 0x447A0000u, 0},   /* detector_adapt max */
+    {15u, 0x447A0001u, 17},   /* detector_adapt next float above max */
+    {15u, 0x7FC00000u, 17},   /* detector_adapt NaN */
+    {16u, 0x48927C00u, 0},   /* detector_gamma_max default */
+    {16u, 0x00000000u, 0},   /* detector_gamma_max min */
+    {16u, 0x4E6E6B28u, 0},   /* detector_gamma_max max */
+    {16u, 0x4E6E6B29u, 17},   /* detector_gamma_max next float above max */
+    {16u, 0x7FC00000u, 17},   /* detector_gamma_max NaN */
     {20u, 0x3DCCCCCDu, 0},   /* ekf_sigma_acc default */
     {20u, 0x358637BDu, 0},   /* ekf_sigma_acc min */
     {20u, 0x42C80000u, 0},   /* ekf_sigma_acc max */
