@@ -255,26 +255,51 @@ def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def bench_openshoe(cfg=None, progress=_progress) -> dict:
+OPENSHOE_LIKE = dict(ekf_bias_states=0, ekf_zupt_yaw_lock=0, ekf_aru=0, init_gyro_bias=0, init_row_offsets=0,
+                     ekf_sigma_acc=0.0316, ekf_sigma_gyro=5.5e-4)  # OpenShoe's 9-state filter in this pipeline
+SENSITIVITY = ("ekf_sigma_gyro", "ekf_sigma_acc", "ekf_init_sigma_gyro_bias", "ekf_sigma_zupt", "detector_gamma")
+
+
+def _openshoe_E(recs, cfg) -> list[float]:
+    return [metrics_of(rec, run_recording(rec, cfg), True).E_return_pct for rec in recs]
+
+
+def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> dict:
     from bench.datasets import openshoe_walks
     from bench.recording import load
+    from reference.config import defaults
+    cfg = cfg or defaults()
     walks = openshoe_walks()
+    recs = [load(w) for w in walks]
     rows = []
-    for w in walks:
-        rec = load(w)
+    for w, rec in zip(walks, recs):
         res = run_recording(rec, cfg)
         m = metrics_of(rec, res, True)
         rows.append({"walk": w.name, "E_return_pct": m.E_return_pct, "return_error_m": m.return_error_m,
                      "L_m": m.L_m, "L_source": m.L_source})
         progress(f"  openshoe {w.name}: E_return {m.E_return_pct:.3f} % ({m.return_error_m:.3f} m of {m.L_m:.1f} m)")
     E = [r["E_return_pct"] for r in rows]
-    return {"walks": rows, "mean_E_return_pct": float(np.mean(E)), "max_E_return_pct": float(np.max(E)),
-            "note": "closed loops: true end = start; L = the solution's own path length (no true length known)",
-            "targets": {"mean_le": 0.22, "each_le": 0.35},
-            "pass": bool(np.mean(E) <= 0.22 and np.max(E) <= 0.35)}
+    out = {"walks": rows, "mean_E_return_pct": float(np.mean(E)), "max_E_return_pct": float(np.max(E)),
+           "note": "closed loops: true end = start; L = the solution's own path length (no true length known)",
+           "targets": {"mean_le": 0.22, "each_le": 0.35},
+           "pass": bool(np.mean(E) <= 0.22 and np.max(E) <= 0.35)}
+    if sensitivity:
+        base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))
+        out["openshoe_like_9state"] = {"config": OPENSHOE_LIKE, "E_return_pct": base, "mean": float(np.mean(base))}
+        progress(f"  OpenShoe-like 9-state filter in this pipeline: mean {np.mean(base):.3f} %")
+        sens = []
+        for name in SENSITIVITY:
+            for f in (0.5, 2.0):
+                v = getattr(cfg, name) * f
+                Ei = _openshoe_E(recs, cfg.replace(**{name: v}))
+                sens.append({"param": name, "factor": f, "value": v, "E_return_pct": Ei, "mean": float(np.mean(Ei)),
+                             "max": float(np.max(Ei))})
+                progress(f"  sensitivity {name} x{f}: mean {np.mean(Ei):.3f} %, max {np.max(Ei):.3f} %")
+        out["sensitivity"] = sens
+    return out
 
 
-def bench_table1(seeds: int = 10, path: str = "loop170", cfg=None, progress=_progress) -> dict:
+def bench_table1(seeds: int = 10, path: str = "loop170", cfg=None, progress=_progress, errors: str = "datasheet") -> dict:
     """The paper's Table 1 on synthetic walks: single orthogonal IMU vs array paper/triad, without/with mag."""
     from bench.synth import walk
     from reference.metrics import e_dist, e_return
@@ -283,7 +308,8 @@ def bench_table1(seeds: int = 10, path: str = "loop170", cfg=None, progress=_pro
     systems = {"single": dict(mode="single"), "array_paper": dict(mode="array"), "array_triad": dict(mode="array")}
     per = {f"{s}{'_mag' if mg else ''}": [] for s in systems for mg in (False, True)}
     for seed in range(seeds):
-        recs = {"single": walk(path=path, mode="single", seed=seed), "array": walk(path=path, mode="array", seed=seed)}
+        recs = {"single": walk(path=path, mode="single", seed=seed, errors=errors),
+                "array": walk(path=path, mode="array", seed=seed, errors=errors)}
         for sname, spec in systems.items():
             rec = recs[spec["mode"]]
             mode = "paper" if sname == "array_paper" else "triad"
@@ -302,7 +328,8 @@ def bench_table1(seeds: int = 10, path: str = "loop170", cfg=None, progress=_pro
         Lm = np.array([x["L_meas_m"] for x in rows])
         table[k] = {"E_return_pct": e_return(r, L), "e_dist_pct": e_dist(L, Lm), "n": len(rows), "runs": rows}
     ratio = table["array_triad"]["E_return_pct"] / table["single"]["E_return_pct"]
-    return {"path": path, "seeds": seeds, "table": table, "triad_over_single": ratio,
+    return {"path": path, "seeds": seeds, "errors": errors, "table": table, "triad_over_single": ratio,
+            "paper_over_single": table["array_paper"]["E_return_pct"] / table["single"]["E_return_pct"],
             "target": {"triad_over_single_le": 0.6}, "pass": bool(ratio <= 0.6)}
 
 
@@ -342,8 +369,8 @@ def _cmd_bench_nav(args) -> int:
             out["openshoe"] = {"error": str(exc)}
             _progress(f"  skipped: {exc}")
     if not args.skip_table1:
-        _progress(f"bench nav: Table 1 on synthetic {args.path} walks, {args.seeds} seeds ...")
-        out["table1"] = bench_table1(args.seeds, args.path, cfg)
+        _progress(f"bench nav: Table 1 on synthetic {args.path} walks, {args.seeds} seeds, {args.errors} errors ...")
+        out["table1"] = bench_table1(args.seeds, args.path, cfg, errors=args.errors)
         t1 = out["table1"]["table"]
         for k, v in t1.items():
             _progress(f"  {k:18s} E_return {v['E_return_pct']:.3f} %  e_dist {v['e_dist_pct']:.3f} %")
@@ -384,6 +411,9 @@ def register_bench(sub) -> None:
     p.add_argument("--json", metavar="FILE", help="write all figures as JSON (atomically)")
     p.add_argument("--seeds", type=int, default=10, help="synthetic walks per system (default 10)")
     p.add_argument("--path", default="loop170", help="synthetic path preset (default loop170, the paper's ~170 m loop)")
+    p.add_argument("--errors", default="datasheet", choices=("datasheet", "residual", "ideal"),
+                   help="sensor error profile of the synthetic walks (default datasheet = uncalibrated MPU9250s; "
+                        "residual = after calibration)")
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--skip-table1", action="store_true")
     p.add_argument("--skip-openshoe", action="store_true")
