@@ -120,14 +120,17 @@ struct app_cfg;
  * Returns 0, or < 0 if the port lacks a REQUIRED function. `port` must outlive `app`. */
 int app_init(struct app *app, const pn_port_t *port, const struct app_cfg *cfg);
 
-/* Push received serial bytes (any chunking; frames are COBS-delimited by 0x00). Never blocks. */
+/* Push received serial bytes (any chunking; frames are COBS-delimited by 0x00). Never blocks; complete frames are
+ * handled at once (commands answered, replay samples run through the navigation). */
 void app_on_serial_rx(struct app *app, const uint8_t *buf, size_t n);
 
 /* Push one received CAN frame. */
 void app_on_can_rx(struct app *app, uint32_t id, int extended, uint8_t dlc, const uint8_t *data);
 
-/* Do pending work: in LIVE mode read sensors; run the navigation on queued samples; flush output queues.
- * Returns the number of samples processed (0 when idle). Call it often (every main-loop turn). */
+/* Do pending work: in LIVE mode read sensors (at most 16 samples per call) and run the navigation on them; credit
+ * a replay stream when no input arrived since the previous call; periodic status; flush output queues.
+ * Returns the number of live samples processed. Replay samples are processed as they arrive, inside
+ * app_on_serial_rx / app_on_can_rx. Call it every main-loop turn. */
 int app_poll(struct app *app);
 
 #ifdef __cplusplus
