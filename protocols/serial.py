@@ -271,9 +271,7 @@ def _batch_rows(name: str, seq, t_us, arrays: dict) -> tuple[spec.Message, np.nd
     unknown = set(arrays) - {f.name for f in msg.fields}
     if unknown:
         raise EncodeError(f"{name}: unknown field(s) {sorted(unknown)}")
-    hdr = [("type", "u1"), ("seq", "<u4"), ("t_us", "<u4")]
-    dt = np.dtype(hdr + [(f"p_{f.name}", TYPES[f.type][2] if f.type != "char" else f"S{f.count}",
-                          f.shape if (f.shape and f.type != "char") else ()) for f in msg.fields])
+    dt = _record_dtype(msg)
     rec = np.zeros(n, dtype=dt)
     rec["type"], rec["seq"], rec["t_us"] = msg.type_id, seq, t_us
     for f in msg.fields:
@@ -287,7 +285,7 @@ def _batch_rows(name: str, seq, t_us, arrays: dict) -> tuple[spec.Message, np.nd
             lo, hi = _LIMITS[f.type]
             if a.size and (a.min() < lo or a.max() > hi):
                 raise EncodeError(f"{name}.{f.name}: values outside {f.type} range [{lo}, {hi}]")
-        rec[f"p_{f.name}"] = a
+        rec[f.name] = a
     return msg, seq, t_us, rec.view(np.uint8).reshape(n, dt.itemsize)
 
 
@@ -327,9 +325,8 @@ class Batch:
 
 
 def _record_dtype(msg: spec.Message) -> np.dtype:
-    return np.dtype([("type", "u1"), ("seq", "<u4"), ("t_us", "<u4")] +
-                    [(f.name, TYPES[f.type][2] if f.type != "char" else f"S{f.count}",
-                      f.shape if (f.shape and f.type != "char") else ()) for f in msg.fields])
+    """Header + payload of one frame as a packed numpy record (field names as in the definition)."""
+    return np.dtype([("type", "u1"), ("seq", "<u4"), ("t_us", "<u4")] + msg.dtype.descr)
 
 
 def _cobs_decode_rows(enc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -130,6 +130,9 @@ def _load_messages(doc) -> tuple[dict[str, Message], dict[int, Message]]:
         if name in by_name or tid in by_id:
             raise SpecError(f"message {name} (id {tid:#x}): duplicate name or id")
         fields, plen = _layout(my.get("fields"), f"message {name}")
+        clash = {f.name for f in fields} & {"type", "seq", "t_us", "frame_index"}
+        if clash:
+            raise SpecError(f"message {name}: field name(s) {sorted(clash)} are reserved for the frame header")
         if plen > maxp:
             raise SpecError(f"message {name}: payload {plen} bytes > max_payload {maxp}")
         st = struct.Struct("<" + "".join(f.struct_code for f in fields))
