@@ -11,8 +11,10 @@ from __future__ import annotations
 import json
 import os
 import struct
+import zlib
 
 import numpy as np
+from cobs import cobs as _cobs
 
 from protocols import calib_blob, can as pcan, canmap, params, serial, spec
 
@@ -105,10 +107,8 @@ def _malformed(good: list[dict]) -> list[dict]:
     ok0 = {"ok": good[0]["type_id"], "seq": good[0]["seq"]}
     ping = serial.encode("ping", 5, 6)
     okp = {"ok": spec.MESSAGES["ping"].type_id, "seq": 5}
-    from cobs import cobs as _c
-
     def raw_frame(body: bytes) -> bytes:      # COBS-frame an arbitrary body (no CRC fixing)
-        return _c.encode(body) + b"\0"
+        return _cobs.encode(body) + b"\0"
 
     def with_crc(body: bytes) -> bytes:
         return raw_frame(body + struct.pack("<H", serial.crc16(body)))
@@ -333,9 +333,9 @@ def build() -> dict:
     rng = np.random.default_rng(20261212)
     good = _serial(rng)
     can_ok, can_bad = _can(rng)
-    crc = [{"data": d.hex(), "crc16": serial.crc16(d), "crc32": __import__("zlib").crc32(d)}
+    crc = [{"data": d.hex(), "crc16": serial.crc16(d), "crc32": zlib.crc32(d)}
            for d in (b"123456789", b"", b"\x00" * 7, bytes(range(256)))]
-    cobs = [{"data": d.hex(), "encoded": __import__("cobs.cobs", fromlist=["cobs"]).encode(d).hex()}
+    cobs = [{"data": d.hex(), "encoded": _cobs.encode(d).hex()}
             for d in (b"", b"\x00", b"\x00\x00", b"\x11\x22\x00\x33", b"\x01" * 254, b"\x01" * 255,
                       bytes(range(1, 256)), b"\x00" + b"\x01" * 253 + b"\x00")]
     return {"protocol_version": spec.PROTOCOL_VERSION, "serial": good, "serial_malformed": _malformed(good),
