@@ -144,3 +144,18 @@ def test_live_view_headless_on_the_twin(tmp_path):
     import pandas as pd
     nav = pd.read_parquet(tmp_path / "cap" / "nav.parquet")
     assert len(nav) == 300
+
+
+def test_replay_openshoe_closed_loop(tmp_path):
+    from hil.scenario import datasets_dir
+    walk = datasets_dir() / "openshoe" / "walk_100521_3.txt"
+    if not walk.exists():
+        pytest.skip(f"dataset absent: {walk} (set PYRANAV_DATASETS)")
+    out = tmp_path / "os.json"
+    p = cli("hil", "replay", str(walk), "--board", "twin", "--link", "serial", "--closed-loop", "--divider", "5",
+            "--json", str(out))
+    assert p.returncode == 0, p.stdout + p.stderr
+    d = json.loads(out.read_text())
+    assert d["device"]["L_source"] == "solution" and d["device"]["E_return_pct"] < 1.0
+    assert abs(d["metrics_difference"]["E_return_pct"]) < 0.05
+    assert d["difference"]["stance_agreement_pct"] >= 99.5
