@@ -57,9 +57,5 @@ $(PROTO_GEN_OUT) &: $(PROTO_GEN_IN)
 	else echo "protocol: $(PY) missing (run make setup): building with the committed generated files"; fi
 	@touch $(PROTO_GEN_OUT)
 
-# The same golden-vector suite on the Cortex-M4F: built and run in QEMU through the stm32 fragment's on-target
-# runner (its public knob STM32_TTESTS), so C on the target is checked against the vectors too.
-TEST_RUNS += protocol-test-target
-.PHONY: protocol-test-target
-protocol-test-target: $(PROTO_GEN_OUT)
-	$(MAKE) --no-print-directory STM32_TTESTS=test_protocol stm32-test-target
+# On the Cortex-M4F the same suite runs in QEMU through the stm32 fragment's on-target runner: test_protocol is in
+# its STM32_TTESTS list (stm32-test-target), so it is not repeated here.
