@@ -81,11 +81,21 @@ def metrics_of(rec, res, closed_loop: bool | None = None):
 
 
 def _to_truth_frame(rec, res):
-    """The solution in the truth's nav frame: both are ENU; the solution's origin is the position at alignment."""
+    """The solution in the truth's frame: both are ENU, the solution's origin is its position at the end of the
+    alignment. It is placed at the truth position and heading at that instant (heading is unobservable without a
+    magnetometer, and an initial heading offset is not navigation error)."""
+    from reference.ins import quat_to_rot, rot_to_euler
     tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6
-    k = res.n_align
+    k = min(res.n_align, len(res.t) - 1)
+    j = int(np.clip(np.searchsorted(tt, res.t[k]), 0, len(tt) - 1))
+    yaw_t = rot_to_euler(quat_to_rot(rec.truth.q[j]))[2]
+    yaw_s = rot_to_euler(quat_to_rot(res.q[k]))[2]
+    d = yaw_t - yaw_s
+    c, s_ = np.cos(d), np.sin(d)
+    p = res.p - res.p[k]
+    rot = np.c_[c * p[:, 0] - s_ * p[:, 1], s_ * p[:, 0] + c * p[:, 1], p[:, 2]]
     off = np.array([np.interp(res.t[k], tt, rec.truth.p[:, i]) for i in range(3)])
-    return res.p + off
+    return rot + off
 
 
 # ------------------------------------------------------------------------------------------------------ CLI: nav
