@@ -129,3 +129,26 @@ def test_reset_command_keeps_saved_params_and_the_stream_clean():
             s.close()
     finally:
         b.stop()
+
+
+def test_real_board_image_boots_on_the_emulated_f405():
+    """The Discovery image on QEMU, where RCC, flash, CAN and GPIO are stubs and no MPU9250 answers on SPI2: every
+    wait is bounded, so it still boots, answers on USART6, reports itself, and refuses to save to the (read-only)
+    flash with a NACK instead of hanging."""
+    from stm32_build import DISCO_APP
+    b = QemuBoard(elf=DISCO_APP, usart=6, banner_timeout=10.0)
+    b.start()
+    try:
+        assert b.banner.startswith("pyranav stm32-disco ")
+        s = Session.open(b, "serial")
+        try:
+            s.ping()
+            assert s.get_version()["board"] == "stm32-disco"
+            assert s.capture.hello == [] or s.capture.hello[-1]["proto_version"] == 1
+            with pytest.raises(Exception, match="storage_fail"):
+                s.command("save", what=0x01, timeout=10.0)
+            s.ping()  # still alive after the failed flash write
+        finally:
+            s.close()
+    finally:
+        b.stop()

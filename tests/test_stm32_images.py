@@ -40,7 +40,7 @@ def symbol(elf: Path, name: str) -> int:
 @pytest.mark.parametrize("elf,flash_kib,ram_top", [
     (QEMU_APP, 1024, 0x20020000),     # 128 KiB SRAM as on a real F405 (QEMU maps 192)
     (QEMU_ECHO, 1024, 0x20020000),
-    (DISCO_APP, 768, 0x10010000),     # sectors 0-9; stack at the top of the 64 KiB CCM
+    (DISCO_APP, 768, 0x20020000),     # sectors 0-9 (10, 11 = calibration)
 ])
 def test_image_fits_and_vector_table(elf, flash_kib, ram_top):
     s = sections(elf)

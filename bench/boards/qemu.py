@@ -14,6 +14,8 @@ elf:    firmware image; default $PYRANAV_QEMU_ELF or <repo>/build/stm32/qemu/pyr
 icount: None (fast, not deterministic in wall time) or a QEMU -icount value such as "shift=3,sleep=off"
         (~125 MIPS, a stand-in for a 168 MHz Cortex-M4) or "shift=0" (1 instruction = 1 ns, for counting).
 qemu:   the binary, default $PYRANAV_QEMU or qemu-system-arm.
+usart:  which STM32 USART is the link (1 for the qemu image; 6 runs the Discovery image, whose link is USART6,
+        as a smoke test: QEMU's serial ports map to USART1, 2, 3, UART4, 5, USART6 in order).
 
 Limits of the emulated board (../shared/NOTES-platform.md): no CAN, no sensors (replay only), USART input of only
 ~10-18 kB/s (QEMU hands the USART one byte per event-loop turn), so QEMU scenarios use 200-250 Hz streams.
@@ -33,7 +35,7 @@ from bench.boards.base import BoardCrashed, BoardError, BoardTimeout, ProcessBoa
 from bench.transport import parse_serial_spec
 
 REPO = Path(__file__).resolve().parents[2]
-BANNER_PREFIX = b"pyranav stm32-qemu"
+BANNER_PREFIX = b"pyranav stm32-"   # stm32-qemu, or stm32-disco when the real-board image runs in QEMU
 
 
 def default_elf() -> Path:
@@ -52,10 +54,10 @@ def free_port() -> int:
 
 
 def qemu_argv(elf: str | Path, *, serial: str, qemu: str | None = None, icount: str | None = None,
-              semihosting: bool = False, extra: list[str] | None = None) -> list[str]:
+              semihosting: bool = False, extra: list[str] | None = None, usart: int = 1) -> list[str]:
     """The qemu-system-arm command line for an image on the netduinoplus2 (shared with the budget runner)."""
-    argv = [qemu or default_qemu(), "-M", "netduinoplus2", "-kernel", str(elf), "-nographic", "-monitor", "none",
-            "-serial", serial]
+    argv = [qemu or default_qemu(), "-M", "netduinoplus2", "-kernel", str(elf), "-nographic", "-monitor", "none"]
+    argv += ["-serial", "null"] * (usart - 1) + ["-serial", serial]
     if icount:
         argv += ["-icount", icount]
     if semihosting:
@@ -68,7 +70,8 @@ class QemuBoard(ProcessBoard):
     links_offered = ("serial",)
 
     def __init__(self, *, elf: str | Path | None = None, icount: str | None = None, qemu: str | None = None,
-                 extra_args: list[str] | None = None, banner_timeout: float | None = None, **kwargs: Any):
+                 extra_args: list[str] | None = None, banner_timeout: float | None = None, usart: int = 1,
+                 **kwargs: Any):
         kwargs.setdefault("start_timeout", 15.0)
         kwargs.setdefault("stop_timeout", 5.0)
         super().__init__(**kwargs)
@@ -79,6 +82,9 @@ class QemuBoard(ProcessBoard):
         self.port = 0
         self.banner = ""
         self.banner_timeout = banner_timeout
+        if usart not in (1, 2, 3, 4, 5, 6):
+            raise BoardError(f"usart {usart}: QEMU's netduinoplus2 has USART1..6")
+        self.usart = usart
 
     def command(self) -> list[str]:
         if not self.elf.exists():
@@ -87,7 +93,7 @@ class QemuBoard(ProcessBoard):
             raise BoardError(f"{self.qemu} not found: install qemu-system-arm (`make setup`)")
         self.port = free_port()
         return qemu_argv(self.elf, serial=f"tcp:127.0.0.1:{self.port},server=on,nodelay=on", qemu=self.qemu,
-                         icount=self.icount, extra=self.extra_args)
+                         icount=self.icount, extra=self.extra_args, usart=self.usart)
 
     def _note(self, line: str) -> None:
         with self._lock:

@@ -90,6 +90,15 @@ int flash_slot_erase(flash_t *f, unsigned slot)
     int rc = wait_idle(f, FLASH_ERASE_SPINS);
     lock();
     data_cache_reset();
+    /* verify the part of the sector we use: a failed or ignored erase (write-protected sector, or an emulator
+     * whose flash controller is a stub) must not pass for an empty slot */
+    const volatile uint32_t *w = (const volatile uint32_t *)(uintptr_t)slot_addr(slot);
+    for (uint32_t i = 0u; rc == 0 && i < FLASH_SLOT_SIZE / 4u; ++i) {
+        if (w[i] != 0xFFFFFFFFu) {
+            f->errors++;
+            rc = -1;
+        }
+    }
     return rc;
 }
 

@@ -56,9 +56,20 @@ size_t usart_write(usart_t *u, const uint8_t *buf, size_t n)
     sys_dsb();
     u->tx_head = head + (uint32_t)k;
     if (k > 0u) {
-        /* Read-modify-write of CR1 races with the ISR clearing TXEIE: do it with interrupts masked. */
+        /* Start sending from here while the data register is free, then let the TXE interrupt do the rest. On
+         * the real part TXE drops after a byte or two, so this loop is short; QEMU keeps TXE set and never
+         * raises a TX interrupt, so there everything goes out here. Masked: the ISR also moves tx_tail and
+         * read-modify-writes CR1. */
         uint32_t pm = sys_irq_save();
-        USART_CR1(u->base) |= USART_CR1_TXEIE;
+        uint32_t tail = u->tx_tail;
+        while (tail != u->tx_head && (USART_SR(u->base) & USART_SR_TXE)) {
+            USART_DR(u->base) = u->tx[tail & (USART_TX_RING - 1u)];
+            tail++;
+        }
+        u->tx_tail = tail;
+        if (tail != u->tx_head) {
+            USART_CR1(u->base) |= USART_CR1_TXEIE;
+        }
         sys_irq_restore(pm);
     }
     return k;
