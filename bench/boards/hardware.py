@@ -114,7 +114,7 @@ class HardwareBoard(Board):
             self._error = ""
         except LinkError as exc:
             self._error = str(exc)
-            raise BoardCrashed(f"{self.name}: {exc}", self._error) from exc
+            raise BoardCrashed(f"{self.name}: {exc}") from exc
 
     def start(self) -> None:
         import time
