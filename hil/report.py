@@ -159,7 +159,8 @@ figure{{margin:4px}} .small{{color:#555;font-size:90%}} pre.err{{background:#fee
 <h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>
 <p>{c['passed']} passed, {c['failed']} failed, {c['error']} errors, {c['skipped']} skipped of {c['total']}
 &middot; git {html.escape(str(meta.get('git')))} &middot; {html.escape(str(meta.get('date')))} &middot;
-host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}</p>
+host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}
+&middot; <a href="junit.xml">junit.xml</a> &middot; <a href="summary.json">summary.json</a></p>
 <table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th></tr>{''.join(rows)}</table>
 {''.join(sections)}</body></html>
 """
