@@ -324,6 +324,15 @@ int mpu_array_ready(const mpu_array_t *a)
 }
 
 /* Driver status -> the protocol's per-sensor flags (what app.c puts on the wire for live samples). */
+unsigned mpu_array_present(const mpu_array_t *a)
+{
+    unsigned k = 0u;
+    for (unsigned i = 0u; i < a->n; ++i) {
+        k += !(a->dev[i].status & MPU_ST_MISSING);
+    }
+    return k;
+}
+
 static uint8_t to_wire_status(uint8_t st)
 {
     uint8_t s = 0u;

@@ -154,8 +154,10 @@ typedef struct {
 
 /* Initialise n sensors on chip selects 0..n-1. Returns the number of sensors found (0..n). */
 unsigned mpu_array_init(mpu_array_t *a, const mpu_bus_t *bus, const mpu_cfg_t *cfg, unsigned n);
-/* 1 when every present sensor has signalled data-ready (or none is present). */
+/* 1 when every present sensor has signalled data-ready (or none is present: pace by time then). */
 int mpu_array_ready(const mpu_array_t *a);
+/* Number of sensors not (yet) declared missing. */
+unsigned mpu_array_present(const mpu_array_t *a);
 /* Read all sensors into one four-sensor sample with the protocol's per-sensor status flags (PROTO_SENSOR_STATUS_*:
  * missing, accel_sat, gyro_sat, stale, bus_error, mag_overflow); missing sensors have zero counts.
  * Returns 1 (always produces a sample; status bits carry failures). */

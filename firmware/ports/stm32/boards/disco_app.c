@@ -99,8 +99,9 @@ static int d_sensors_read(void *ctx, pn_raw_sample_t *out)
     /* normally all data-ready lines have fired; a sensor that stops pulsing must not stop the others, so after
      * 1.5 periods read anyway (the late one is reported stale or missing) */
     int late = now - b->last_sample_us >= b->period_us + b->period_us / 2u;
-    if (!mpu_array_ready(&b->mpu) && !late) {
-        return 0;
+    int ready = mpu_array_present(&b->mpu) > 0u && mpu_array_ready(&b->mpu);
+    if (!ready && !late) {
+        return 0; /* with no sensor left, samples (all flagged missing) come at the nominal rate, not a flood */
     }
     b->last_sample_us = now;
     return mpu_array_read(&b->mpu, now, out);
@@ -279,7 +280,8 @@ int main(void)
         if (!busy) {
             /* sleep until the next interrupt (SysTick, data-ready, USART, CAN); PRIMASK closes the race */
             uint32_t pm = sys_irq_save();
-            if (board.usart.rx_head == board.usart.rx_tail && !mpu_array_ready(&board.mpu) &&
+            if (board.usart.rx_head == board.usart.rx_tail &&
+                !(mpu_array_present(&board.mpu) > 0u && mpu_array_ready(&board.mpu)) &&
                 board.can.rx_head == board.can.rx_tail) {
                 sys_wfi();
             }

@@ -269,6 +269,7 @@ static void test_missing_sensor_reported_not_hung(void **state)
     fb.chip[2].present = 0;     /* nothing on chip select 2 */
     fb.chip[1].mag_present = 0; /* sensor 1's AK8963 dead */
     assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 3);
+    assert_int_equal(mpu_array_present(&arr), 3);
     assert_true(arr.dev[2].status & MPU_ST_MISSING);
     assert_int_equal(arr.dev[1].status, MPU_ST_MAG_MISSING);
     /* bounded: the whole four-sensor bring-up waits well under a second of (fake) time */
@@ -304,6 +305,7 @@ static void test_sensor_failing_at_run_time(void **state)
     }
     assert_true(arr.dev[1].status & MPU_ST_MISSING);
     assert_int_equal(arr.dev[1].bus_errors, MPU_FAIL_LIMIT);
+    assert_int_equal(mpu_array_present(&arr), 3);
     /* once declared missing, it no longer holds up the array's data-ready */
     fake_bus_advance(&fb, 1000);
     assert_true(mpu_array_ready(&arr));
