@@ -152,3 +152,11 @@ def test_real_board_image_boots_on_the_emulated_f405():
             s.close()
     finally:
         b.stop()
+
+
+def test_usart_rings_lose_nothing_under_a_full_window():
+    """8 KiB through the echo image with 1 KiB in flight: the RXNE-interrupt ring and the TX path return every byte
+    in order (measure_serial_throughput raises on the first wrong byte or a timeout)."""
+    from bench.boards import qemu_bench
+    r = qemu_bench.measure_serial_throughput(n_bytes=8192, chunk=1024, log=lambda s: None)
+    assert r["bytes"] == 8192 and r["input_bytes_per_s"] > 0
