@@ -12,7 +12,7 @@ import pytest
 from bench.boards.base import BoardError
 from bench.boards.qemu import QemuBoard
 from bench.replay import Session, prepare_stream, replay
-from stm32_build import QEMU_APP, TTEST_STORAGE, build_images
+from stm32_build import TTEST_STORAGE, build_images
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -25,8 +25,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import numpy as np
-
 from bench.boards.qemu import REPO, default_qemu, qemu_argv
 
 CORE_HZ = 168_000_000
@@ -160,12 +158,6 @@ def format_report(r: dict[str, Any]) -> str:
                  f"({p['pct_168mhz_1khz_max']:.2f} %); target <= {r['target_instr_per_sample']} "
                  f"({r['target_pct']} %): {'OK' if r['ok'] else 'OVER'}")
     return "\n".join(lines)
-
-
-def _np_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o))
 
 
 def default_echo_elf() -> Path:
