@@ -2,11 +2,11 @@
 #
 #   build/stm32/qemu/pyranav.elf   the core app on QEMU's netduinoplus2 (replay over USART1)
 #   build/stm32/qemu/echo.elf      banner + echo, for bring-up and link throughput
-#   build/stm32/qemu/selftest.elf  semihosting test image: core self-tests on target, exit code = failures
+#   build/stm32/qemu/ttest/*.elf   semihosting test images: the core's cmocka suites on target, exit code = failures
 #   build/stm32/qemu/budget.elf    semihosting instruction-budget image (pyranav bench firmware, -icount shift=0)
 #   build/stm32/disco/pyranav.elf  STM32F4-Discovery image (+ .bin/.hex for flashing)
-# Targets: stm32 (all images), stm32-test-host (cmocka MPU9250 driver tests), stm32-test-target (selftest in QEMU),
-#          flash (openocd, installed on demand).
+# Targets: stm32 (the images), stm32-budget, stm32-test-host (cmocka MPU9250 driver tests, plain + sanitized),
+#          stm32-test-target (the core's suites in QEMU), flash (openocd, installed on demand). Docs: docs/stm32.md.
 
 ARM_PREFIX ?= arm-none-eabi-
 ARM_CC     := $(ARM_PREFIX)gcc
@@ -16,7 +16,7 @@ QEMU_ARM   ?= qemu-system-arm
 STM32      := $(FW)/ports/stm32
 STM32_OUT  := $(BUILD)/stm32
 ARM_ARCH   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
-GIT_HASH   := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)
+GIT_HASH   := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)$(shell cd $(ROOT) && git diff --quiet HEAD -- firmware 2>/dev/null || echo -dirty)
 ARM_OPT    ?= -O3
 ARM_CFLAGS := $(ARM_ARCH) $(CSTD) $(WARN) $(ARM_OPT) -g -ffunction-sections -fdata-sections -fno-common \
               -I$(FW)/core -I$(FW) -I$(STM32) -DPN_GIT_HASH='"$(GIT_HASH)"'
@@ -25,7 +25,7 @@ ARM_LIBS   := --specs=nano.specs -Wl,--start-group -lc -lm -lgcc -Wl,--end-group
 # semihosting images: newlib's rdimon routes printf to QEMU's stdout and exit(n) to QEMU's exit code
 ARM_SEMI_LIBS := --specs=rdimon.specs -Wl,--start-group -lc -lm -lgcc -lrdimon -Wl,--end-group
 
-# The portable core, built for ARM (everything H4/H1 put in firmware/core/*.c).
+# The portable core, built for ARM (every firmware/core/*.c).
 STM32_CORE_SRC := $(sort $(wildcard $(FW)/core/*.c))
 STM32_PORT_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/usart.c
 STM32_QEMU_SRC := $(STM32_PORT_SRC) $(STM32)/qemu_board.c
