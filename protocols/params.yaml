@@ -36,8 +36,9 @@ params:
   - {id: 70, name: ekf_init_sigma_gyro_bias, type: f32, default: 1.0e-4, min: 0.0, max: 1.0, unit: rad/s, doc: initial gyro bias sigma (after the alignment estimate)}
   - {id: 71, name: ekf_init_sigma_acc_bias, type: f32, default: 0.05, min: 0.0, max: 10.0, unit: m/s^2, doc: initial accel bias sigma}
   - {id: 72, name: ekf_zupt_yaw_lock, type: u32, default: 3, min: 0, max: 3, unit: "", doc: "ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias"}
-  - {id: 73, name: ekf_aru, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = angular-rate (zero rotation) update in stance (SPEC 7.2)"}
+  - {id: 73, name: ekf_aru, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = angular-rate (zero rotation) update in stance (SPEC 7.2)"}
   - {id: 74, name: ekf_sigma_aru, type: f32, default: 0.0087266463, min: 1.0e-6, max: 1.0, unit: rad/s, doc: angular-rate update sigma}
+  - {id: 75, name: ekf_aru_min_still_s, type: f32, default: 1.0, min: 0.0, max: 60.0, unit: s, doc: "the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample"}
   # ---- magnetometer heading update ----
   - {id: 30, name: mag_enable, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = magnetometer heading updates"}
   - {id: 31, name: mag_sigma_heading, type: f32, default: 0.1, min: 1.0e-4, max: 3.2, unit: rad, doc: heading measurement sigma}

@@ -50,6 +50,7 @@ class NavConfig:
     ekf_zupt_yaw_lock: int
     ekf_aru: int
     ekf_sigma_aru: float
+    ekf_aru_min_still_s: float
     # magnetometer
     mag_enable: int
     mag_sigma_heading: float

@@ -30,10 +30,10 @@ _PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector
            "ekf_init_sigma_acc_bias", "ekf_zupt_yaw_lock", "ekf_aru", "ekf_sigma_aru", "mag_enable",
            "mag_sigma_heading", "mag_field_norm", "mag_reject_norm", "mag_reject_dip", "mag_gate", "mag_stance_delay",
            "lever_arm_comp", "fdi_enable", "fdi_threshold", "fdi_persist", "fdi_rel_gyro", "fdi_rel_acc",
-           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets", "detector_adapt", "detector_gamma_max", "ins_order")
+           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets", "detector_adapt", "detector_gamma_max", "ins_order", "ekf_aru_min_still_s")
 (P_G, P_INIT_T, P_INIT_BG, P_INIT_MAG, P_DTYPE, P_DWIN, P_GAMMA, P_DSA, P_DSG, P_QA, P_QG, P_ZUPT, P_P0P, P_P0V,
  P_P0A, P_P0Y, P_BIAS, P_QBA, P_QBG, P_P0BG, P_P0BA, P_YAWLOCK, P_ARU, P_SARU, P_MAG, P_SMAG, P_MNORM, P_MRN,
- P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF, P_ADAPT, P_GMAX, P_INS_ORDER) = range(len(_PNAMES))
+ P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF, P_ADAPT, P_GMAX, P_INS_ORDER, P_ARU_MIN) = range(len(_PNAMES))
 
 # output status bits (per sample)
 ST_STANCE = 1
@@ -262,7 +262,7 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                     y3[i] = -v[i]
                 update_block(P, IV, 3, prm[P_ZUPT] ** 2, y3, q, v, p, bg, ba, int(prm[P_YAWLOCK]),
                              quat_to_rot(q))
-                if prm[P_ARU] != 0 and use_bg:
+                if prm[P_ARU] != 0 and use_bg and stance_run > prm[P_ARU_MIN] * rate:
                     for i in range(3):
                         y3[i] = w[i] - bg[i]
                     update_block(P, IBG, 3, prm[P_SARU] ** 2, y3, q, v, p, bg, ba, 0, R)

@@ -34,6 +34,12 @@ def test_pipeline_stance_matches_truth(short_walks):
     agree = np.mean(res.stance[k:] == truth_st[k:])
     assert agree > 0.85
     assert res.n_align > 0.5 * array.meta["rate_hz"]
+    # gyro bias: not moved by ZUPTs (ekf_zupt_yaw_lock bit1); the ARU runs only after >= 1 s of standing still,
+    # i.e. in the final still phase of the walk
+    moving = np.flatnonzero(~truth_st[k:]) + k
+    last_move = moving[-1]
+    np.testing.assert_array_equal(res.bg[k:last_move], np.broadcast_to(res.bg[k], (last_move - k, 3)))
+    assert np.abs(res.bg[-1] - res.bg[last_move]).max() > 0
 
 
 def test_pipeline_excludes_dying_sensor():
