@@ -95,6 +95,9 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     off_a = np.zeros(H.shape[0])
     szg = np.zeros(H.shape[0])
     sza = np.zeros(H.shape[0])
+    off_m = np.zeros(H.shape[0])
+    szm = np.zeros(H.shape[0])
+    snm = np.zeros(H.shape[0])
     W = int(prm[P_DWIN])
     # fusion state
     excl = np.zeros((3, nsens), dtype=np.bool_)
@@ -141,9 +144,11 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
         fault = 0
         zg = Zg[k]
         zar = Za[k]
+        zm = Zm[k]
         if use_off and not aligning:
             zg = Zg[k] - off_g
             zar = Za[k] - off_a
+            zm = Zm[k] - off_m
         fdi_k = fdi_on and not aligning
         Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, excl[0], cnt[0], fdi_k, triad, prm[P_RELG],
                                           zq, persist, w)
@@ -158,7 +163,7 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             za = lever_arm_correct(H, row_r, zar, w, dw)
         Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, excl[1], cnt[1], fdi_k, triad, prm[P_RELA],
                                           zq, persist, f)
-        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, Zm[k], excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
+        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, zm, excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
                                           zq, persist, m)
         for i in range(3):
             w_prev[i] = w[i]
@@ -198,6 +203,11 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                         off_a[j] = sza[j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
                     for i in range(3):
                         wb[i] = 0.0
+                if use_off and nm > 0:
+                    # magnetometer rows: the mean residual (sensor-to-sensor hard-iron differences)
+                    for j in range(H.shape[0]):
+                        if snm[j] > 0:
+                            off_m[j] = szm[j] / snm[j] - (H[j, 0] * mb[0] + H[j, 1] * mb[1] + H[j, 2] * mb[2])
                 mag_ref_norm, mag_ref_dip = align(fb, wb, mb, prm[P_INIT_MAG] != 0, prm[P_INIT_BG] != 0, q, bg)
                 if prm[P_MNORM] > 0:
                     mag_ref_norm = prm[P_MNORM]
@@ -216,6 +226,10 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                     for i in range(3):
                         sm[i] += m[i]
                     nm += 1
+                    for j in range(H.shape[0]):
+                        if math.isfinite(Zm[k, j]):
+                            szm[j] += Zm[k, j]
+                            snm[j] += 1
                 status = ST_STANCE | ST_ALIGNING
                 o_detT[k] = Ta_
         if aligning:
