@@ -27,3 +27,12 @@ def build_images() -> None:
     r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "stm32", "stm32-budget",
                         str(TTEST_STORAGE)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, f"ARM build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+
+
+@lru_cache(maxsize=1)
+def build_twin() -> None:
+    """The host twin from the same core sources (for QEMU-vs-twin comparisons; a stale twin would compare two
+    different cores)."""
+    r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "twin"], capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, f"twin build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"

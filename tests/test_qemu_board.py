@@ -12,7 +12,7 @@ import pytest
 from bench.boards.base import BoardError
 from bench.boards.qemu import QemuBoard
 from bench.replay import Session, prepare_stream, replay
-from stm32_build import TTEST_STORAGE, build_images
+from stm32_build import TTEST_STORAGE, build_images, build_twin
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -68,6 +68,7 @@ def test_image_without_banner_times_out_and_is_killed():
 
 def test_qemu_agrees_with_twin_on_the_same_stream():
     from bench.boards.twin import TwinBoard
+    build_twin()
     from bench.synth import walk
     rec = walk(path="straight", length_m=6.0, seed=3, rate_hz=250.0, mag_rate_hz=50.0, errors="residual")
     st = prepare_stream(rec)
