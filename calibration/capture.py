@@ -15,16 +15,31 @@ STREAM_IMU, STREAM_MAG = 0x01, 0x02
 MODE_LIVE = 1
 
 
+def stream_config_from(n_sensors: int, rate_hz: float, accel_lsb: float, gyro_lsb: float,
+                       mag_lsb: float = 0.0, mag_rate_hz: float = 0.0) -> dict:
+    """A stream_config (the samples' scaling) given by the user: over CAN the unit cannot send its own."""
+    return {"n_sensors": n_sensors, "geometry": 1, "sample_format": 0, "reserved": 0, "sample_rate": rate_hz,
+            "mag_rate": mag_rate_hz, "alpha": float(np.arctan(1 / np.sqrt(2))), "accel_lsb": [accel_lsb] * 4,
+            "gyro_lsb": [gyro_lsb] * 4, "mag_lsb": [mag_lsb] * 4, "calib_id": 0}
+
+
 def capture(sess, out, *, min_poses: int = 12, hold_s: float = 3.0, init_s: float = 2.0, max_s: float = 900.0,
-            printer=print) -> Path:
-    """Stream from the board over a bench.replay.Session, guide the operator, save the recording when sufficient."""
+            printer=print, stream_config: dict | None = None) -> Path:
+    """Stream from the board over a bench.replay.Session, guide the operator, save the recording when sufficient.
+    Over serial the unit's stream_config gives the scaling; over CAN (no stream_config mapping) pass
+    `stream_config` (stream_config_from)."""
     from bench import recording as R
     from calibration.session import nominal_rotations
-    if getattr(sess, "link_kind", "serial") != "serial":
-        raise CalibrationError("capture needs the serial link: stream_config (the samples' scaling) has no CAN "
-                               "mapping; use --port")
     sess.command("set_mode", mode=MODE_LIVE)
-    sess.command("get_config")
+    if getattr(sess, "link_kind", "serial") == "can":
+        if stream_config is None:
+            raise CalibrationError("over CAN the unit cannot send its stream_config (no CAN mapping): give the "
+                                   "scaling with --accel-lsb, --gyro-lsb, --rate and --n-sensors, or use --port")
+        sess.capture.stream_config = dict(stream_config)
+    elif stream_config is not None:
+        sess.capture.stream_config = dict(stream_config)
+    else:
+        sess.command("get_config")
     cfg = sess.capture.stream_config
     if cfg is None:
         raise CalibrationError("the board sent no stream_config: cannot interpret its samples")

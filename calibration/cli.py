@@ -287,12 +287,20 @@ def cmd_verify(args) -> int:
 
 def cmd_capture(args) -> int:
     from bench.boards.base import BoardError
-    from calibration.capture import capture
+    from calibration.capture import capture, stream_config_from
+    cfg = None
+    if args.accel_lsb or args.gyro_lsb:
+        if not (args.accel_lsb and args.gyro_lsb and args.rate):
+            raise _err(CalibrationError("give --accel-lsb, --gyro-lsb and --rate together"))
+        cfg = stream_config_from(args.n_sensors, args.rate, args.accel_lsb, args.gyro_lsb)
+    elif args.can:
+        raise _err(CalibrationError("over CAN the unit cannot send its stream_config (no CAN mapping): give the "
+                                    "scaling with --accel-lsb, --gyro-lsb, --rate and --n-sensors"))
     board = _open_board(args)
     try:
         sess = _session(board, args)
         out = capture(sess, args.output, min_poses=args.min_poses, hold_s=args.hold, init_s=args.init,
-                      max_s=args.max_time, printer=lambda s: print(s, flush=True))
+                      max_s=args.max_time, printer=lambda s: print(s, flush=True), stream_config=cfg)
     except (BoardError, CalibrationError) as exc:
         raise _err(exc) from None
     finally:
@@ -380,6 +388,11 @@ def register(sub) -> None:
     c.add_argument("--hold", type=float, default=3.0, help="hold time per pose in s (default 3)")
     c.add_argument("--init", type=float, default=2.0, help="initial still period in s (default 2)")
     c.add_argument("--max-time", type=float, default=900.0, help="give up after this many seconds (default 900)")
+    g = c.add_argument_group("scaling (needed over CAN, where the unit cannot send its stream_config)")
+    g.add_argument("--accel-lsb", type=float, help="accelerometer counts per m/s^2 (MPU9250 +-16 g: 208.8)")
+    g.add_argument("--gyro-lsb", type=float, help="gyroscope counts per rad/s (MPU9250 +-2000 deg/s: 939.7)")
+    g.add_argument("--rate", type=float, help="sample rate in Hz")
+    g.add_argument("--n-sensors", type=int, default=4, help="sensors in the stream (default 4)")
     c.set_defaults(func=cmd_capture)
 
     u = cs.add_parser("upload", help="send a calibration file to a unit and read it back")

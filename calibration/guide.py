@@ -59,6 +59,15 @@ class CaptureGuide:
 
     def feed(self, t: np.ndarray, acc: np.ndarray, gyro: np.ndarray | None = None) -> list[GuideEvent]:
         """t (n,) s; acc (n,S,3) and gyro (n,S,3) raw. Returns the new events."""
+        t = np.asarray(t, float)
+        if len(t) > 1 and t[-1] - t[0] > 1.0:
+            # a big block (a fast link, a replayed file): take it a second at a time, as if it were live
+            cuts = np.searchsorted(t, np.arange(t[0] + 1.0, t[-1], 1.0))
+            out = []
+            for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+                if b > a and not self.done:
+                    out += self.feed(t[a:b], acc[a:b], None if gyro is None else gyro[a:b])
+            return out
         out: list[GuideEvent] = []
         self._t.append(np.asarray(t, float))
         self._a.append(np.asarray(acc, float).reshape(len(t), -1))

@@ -112,3 +112,113 @@ def test_capture_guides_stops_when_sufficient_and_saves_a_solvable_session(tmp_p
     res = solve(cap)
     assert len(res.poses) >= 12
     assert max(np.sqrt(np.mean(s.accel.resid_after ** 2)) for s in res.sensors) < 0.5e-3 * 9.80665
+
+
+class SocketcandUnit(threading.Thread):
+    """The same unit on CAN: a socketcand text-protocol server on 127.0.0.1 (python-can's socketcand interface
+    connects to it), commands and ACKs through the protocol's tunnel ids, samples as the protocol's frame groups."""
+
+    def __init__(self, rec):
+        super().__init__(daemon=True)
+        import socket
+        self.rec = rec
+        self.srv = socket.socket()
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.port = self.srv.getsockname()[1]
+        self.stop_flag = False
+        self.sent = 0
+        self.streaming = False
+
+    @staticmethod
+    def _line(m) -> bytes:
+        data = "".join(f"{b:02X}" for b in bytes(m.data))     # one hex string, as socketcand sends it
+        return f"< frame {m.arbitration_id:03X} {time.time():.6f} {data} >".encode()
+
+    def run(self):
+        self.srv.settimeout(0.2)
+        while not self.stop_flag:              # the board's probe connects first and closes: serve each in turn
+            try:
+                conn, _ = self.srv.accept()
+            except TimeoutError:
+                continue
+            self.serve(conn)
+        self.srv.close()
+
+    def serve(self, conn):
+        import can
+        from protocols import can as pcan
+        import select
+        conn.settimeout(None)                   # blocking sends (the client may be busy); reads polled by select
+        conn.sendall(b"< hi >")
+        asm = pcan.FrameAssembler()
+        batch = pcan.encode_batch("imu_sample", np.arange(self.rec.n_samples), self.rec.t_us,
+                                  accel=self.rec.accel, gyro=self.rec.gyro, status=self.rec.status)
+        buf = b""
+        while not self.stop_flag:
+            try:
+                if select.select([conn], [], [], 0.002 if self.streaming else 0.01)[0]:
+                    chunk = conn.recv(65536)
+                    if not chunk:
+                        conn.close()
+                        return
+                    buf += chunk
+            except OSError:
+                return
+            while b">" in buf:
+                msg, buf = buf.split(b">", 1)
+                words = msg.decode().strip().lstrip("<").split()
+                if not words:
+                    continue
+                if words[0] in ("open", "rawmode"):
+                    conn.sendall(b"< ok >")
+                elif words[0] == "send":
+                    cid, n = int(words[1], 16), int(words[2], 16)
+                    data = bytes(int(x, 16) for x in words[3:3 + n])
+                    for fr in asm.feed(can.Message(arbitration_id=cid, data=data, is_extended_id=False)):
+                        if not hasattr(fr, "fields"):
+                            continue
+                        if fr.name == "stream_start":
+                            self.streaming = True
+                        if fr.name == "stream_stop":
+                            self.streaming = False
+                        for m in pcan.encode("ack", fr.seq, 0, cmd_type=spec.message(fr.name).type_id,
+                                             cmd_seq=fr.seq):
+                            conn.sendall(self._line(m))
+            if self.streaming and self.sent < self.rec.n_samples:
+                k = min(self.rec.n_samples, self.sent + 50)
+                conn.sendall(b"".join(self._line(m) for i in range(self.sent, k) for m in batch[i]))
+                self.sent = k
+        conn.close()
+
+
+def test_capture_over_can_with_given_scaling(tmp_path):
+    import logging
+    logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+    from calibration.capture import stream_config_from
+    from calibration.session import TARGETS
+    targets = np.array([np.array(v, float) / np.linalg.norm(v) for v in TARGETS.values()])
+    # 50 Hz and quick turns keep the frame count small: python-can's socketcand client parses ~10k frames/s
+    rec = calibration_session(len(targets) + 2, seed=72, rate_hz=50, hold_s=3.5, move_s=1.0,
+                              dirs=np.vstack([targets, targets[:2] * -1 + 0.3]))
+    unit = SocketcandUnit(rec)
+    unit.start()
+    board = HardwareBoard(can=f"socketcand:can0,host=127.0.0.1,port={unit.port}")
+    board.start()
+    a_cps, g_cps, _ = rec.scales()
+    lines = []
+    try:
+        sess = Session.open(board, "can")
+        cfg = stream_config_from(4, 50.0, float(a_cps[0]), float(g_cps[0]))
+        out = capture(sess, tmp_path / "can.rec", min_poses=12, hold_s=3.0, max_s=120, printer=lines.append,
+                      stream_config=cfg)
+        sess.close()
+    finally:
+        unit.stop_flag = True
+        board.stop()
+        unit.join(5)
+    assert "session sufficient" in lines[-1]
+    cap = load(out)
+    np.testing.assert_array_equal(cap.accel, rec.accel[:cap.n_samples])
+    np.testing.assert_allclose(cap.scales()[0], a_cps, rtol=1e-6)
+    assert len(solve(cap).poses) >= 12

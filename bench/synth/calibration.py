@@ -150,7 +150,9 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
     gyr = np.zeros((n, n_sensors, 3))
     sa = np.sqrt(rate_hz / 2.0) * accel_density_g * G0            # reference.sensors: sigma = white sqrt(fs/2)
     sg = np.sqrt(rate_hz / 2.0) * math.radians(gyro_density_dps)
-    mag_idx = np.arange(0, n, int(round(rate_hz / mag_rate_hz))) if mag_rate_hz else np.zeros(0, int)
+    mag_step = max(1, int(round(rate_hz / mag_rate_hz))) if mag_rate_hz else 0
+    mag_rate_hz = rate_hz / mag_step if mag_step else None      # at most the IMU rate
+    mag_idx = np.arange(0, n, mag_step) if mag_step else np.zeros(0, int)
     mag = np.zeros((len(mag_idx), n_sensors, 3))
     for i in range(n_sensors):
         sid = f"s{i}"
