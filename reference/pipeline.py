@@ -89,6 +89,8 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     na = max(1, int(round(prm[P_INIT_T] * rate)))
     na_max = max(na, int(round(prm[P_INIT_MAX] * rate)))
     aligning = True
+    just_aligned = False
+    Ta_ = math.nan
     n_align = 0
     use_off = prm[P_INIT_OFF] != 0
     off_g = np.zeros(H.shape[0])
@@ -191,6 +193,7 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             moving = math.isfinite(Ta_) and Ta_ >= prm[P_GAMMA]
             if (k >= na and moving) or k >= na_max:
                 aligning = False
+                just_aligned = True
                 n_align = k
                 fb = sf / max(nf, 1)
                 wb = sw / max(nf, 1)
@@ -247,7 +250,12 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             for i in range(3):
                 what_prev[i] = what[i]
             # ---- 4. detector
-            T = detector_step(ring_f, ring_w, dcnt, fhat, what, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
+            if just_aligned:
+                # this sample was pushed (raw) by the alignment and ended it: its statistic stands
+                T = Ta_
+                just_aligned = False
+            else:
+                T = detector_step(ring_f, ring_w, dcnt, fhat, what, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
             o_detT[k] = T
             gam = prm[P_GAMMA]
             if prm[P_ADAPT] > 0:
