@@ -5,14 +5,14 @@
 
 static void rot_y(float o[9], float a)
 {
-    float c = cosf(a), s = sinf(a);
+    float c = pn_cosf(a), s = pn_sinf(a);
     float m[9] = {c, 0.0f, s, 0.0f, 1.0f, 0.0f, -s, 0.0f, c};
     for (int i = 0; i < 9; i++) o[i] = m[i];
 }
 
 static void rot_z(float o[9], float a)
 {
-    float c = cosf(a), s = sinf(a);
+    float c = pn_cosf(a), s = pn_sinf(a);
     float m[9] = {c, -s, 0.0f, s, c, 0.0f, 0.0f, 0.0f, 1.0f};
     for (int i = 0; i < 9; i++) o[i] = m[i];
 }
@@ -25,8 +25,8 @@ void fu_pyramid(float C[][9], float r[][3], int n, float alpha, float az0, float
         rot_z(rz, b);
         rot_y(ry, 0.5f * PN_PI - alpha);
         m3_mul(C[i], rz, ry); /* C_i = Rz(b_i) Ry(pi/2 - alpha) */
-        r[i][0] = rho * cosf(b);
-        r[i][1] = rho * sinf(b);
+        r[i][0] = rho * pn_cosf(b);
+        r[i][1] = rho * pn_sinf(b);
         r[i][2] = h;
     }
 }

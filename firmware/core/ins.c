@@ -3,12 +3,12 @@
 
 float ins_level_heading(const float m[3], float roll, float pitch)
 {
-    float cr = cosf(roll), sr = sinf(roll);
-    float cp = cosf(pitch), sp = sinf(pitch);
+    float cr = pn_cosf(roll), sr = pn_sinf(roll);
+    float cp = pn_cosf(pitch), sp = pn_sinf(pitch);
     float y1 = cr * m[1] - sr * m[2];
     float z1 = sr * m[1] + cr * m[2];
     float mlx = cp * m[0] + sp * z1;
-    return atan2f(mlx, y1);
+    return pn_atan2f(mlx, y1);
 }
 
 void ins_euler(const float q[4], float *roll, float *pitch, float *yaw)
@@ -16,16 +16,16 @@ void ins_euler(const float q[4], float *roll, float *pitch, float *yaw)
     float r[9];
     q_to_r(r, q);
     float s = r[6] > 1.0f ? 1.0f : (r[6] < -1.0f ? -1.0f : r[6]);
-    *roll = atan2f(r[7], r[8]);
-    *pitch = -asinf(s);
-    *yaw = atan2f(r[3], r[0]);
+    *roll = pn_atan2f(r[7], r[8]);
+    *pitch = -pn_asinf(s);
+    *yaw = pn_atan2f(r[3], r[0]);
 }
 
 void ins_align(ins_state_t *s, const float f_bar[3], const float w_bar[3], const float m_bar[3], int use_mag,
                int est_gyro_bias, float bg_out[3], float *mag_norm, float *mag_dip)
 {
-    float roll = atan2f(f_bar[1], f_bar[2]);
-    float pitch = atan2f(-f_bar[0], sqrtf(f_bar[1] * f_bar[1] + f_bar[2] * f_bar[2]));
+    float roll = pn_atan2f(f_bar[1], f_bar[2]);
+    float pitch = pn_atan2f(-f_bar[0], sqrtf(f_bar[1] * f_bar[1] + f_bar[2] * f_bar[2]));
     int mag_fin = pn_isfinite(m_bar[0]) && pn_isfinite(m_bar[1]) && pn_isfinite(m_bar[2]);
     float yaw = (use_mag && mag_fin) ? ins_level_heading(m_bar, roll, pitch) : 0.0f;
     q_from_euler(s->q, roll, pitch, yaw);
@@ -44,7 +44,7 @@ void ins_align(ins_state_t *s, const float f_bar[3], const float w_bar[3], const
     q_to_r(r, s->q);
     m3_mul_v(mn, r, m_bar);
     *mag_norm = v3_norm(mn);
-    *mag_dip = atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
+    *mag_dip = pn_atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
 }
 
 void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float dt, float g, const float *w_prev,

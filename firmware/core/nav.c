@@ -67,7 +67,9 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     for (unsigned j = 0; j < FU_MAX_ROWS; j++) {
         ksum_set(&n->szg[j], 0.0f);
         ksum_set(&n->sza[j], 0.0f);
-        n->off_g[j] = n->off_a[j] = 0.0f;
+        ksum_set(&n->szm[j], 0.0f);
+        n->snm[j] = 0;
+        n->off_g[j] = n->off_a[j] = n->off_m[j] = 0.0f;
     }
     n->sigma_zupt = p->ekf_sigma_zupt;
     n->sigma_aru = p->ekf_sigma_aru;
@@ -77,11 +79,7 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->mag_rd = p->mag_reject_dip;
     n->mag_gate = p->mag_gate;
     n->mag_delay = p->mag_stance_delay;
-#ifdef PARAM_INIT_GAMMA
-    n->init_gamma = p->init_gamma;
-#else
-    n->init_gamma = 1e9f; /* default of init_gamma until params_gen carries it */
-#endif
+    n->aru_min_samples = p->ekf_aru_min_still_s * rate;
 #ifdef PARAM_DETECTOR_ADAPT
     n->det_adapt = p->detector_adapt;
     n->det_gamma_max = p->detector_gamma_max;
@@ -141,7 +139,7 @@ static void mag_update(nav_t *n, const float m[3], uint8_t *status)
     ins_euler(n->ins.q, &roll, &pitch, &yaw);
     m3_mul_v(mn, R, m);
     float nrm = v3_norm(mn);
-    float dip = atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
+    float dip = pn_atan2f(-mn[2], sqrtf(mn[0] * mn[0] + mn[1] * mn[1]));
     float y = wrap_pi(ins_level_heading(m, roll, pitch) - yaw);
     float rv = n->sigma_mag * n->sigma_mag;
     float S = ekf_scalar_s(&n->ekf, EKF_ITH + 2, rv);
@@ -162,11 +160,12 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
     fdi_out_t og, oa, om;
     unsigned mrows = n->design.m;
-    float zg[FU_MAX_ROWS], za[FU_MAX_ROWS];
+    float zg[FU_MAX_ROWS], za[FU_MAX_ROWS], zm[FU_MAX_ROWS];
     int off = n->use_off && !n->aligning;
     for (unsigned j = 0; j < mrows; j++) {
         zg[j] = off ? in->z[NAV_CH_GYRO][j] - n->off_g[j] : in->z[NAV_CH_GYRO][j];
         za[j] = off ? in->z[NAV_CH_ACC][j] - n->off_a[j] : in->z[NAV_CH_ACC][j];
+        zm[j] = off ? in->z[NAV_CH_MAG][j] - n->off_m[j] : in->z[NAV_CH_MAG][j];
     }
     /* no isolation/exclusion while aligning (the still start defines the row offsets) */
     fdi_cfg_t fc[3];
@@ -181,7 +180,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         for (int i = 0; i < 3; i++) dw[i] = (w[i] - n->w_prev[i]) / dt;
     if (n->lever && pn_isfinite(w[0])) fu_lever_arm(&n->design, za, w, dw);
     fdi_channel_step(&n->fdi[NAV_CH_ACC], &fc[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC], &oa);
-    fdi_channel_step(&n->fdi[NAV_CH_MAG], &fc[NAV_CH_MAG], &n->design, in->z[NAV_CH_MAG], n->sig2[NAV_CH_MAG], &om);
+    fdi_channel_step(&n->fdi[NAV_CH_MAG], &fc[NAV_CH_MAG], &n->design, zm, n->sig2[NAV_CH_MAG], &om);
     const float *f = oa.x, *m = om.x;
     v3_copy(n->w_prev, w);
     const fdi_out_t *oc[3] = {&og, &oa, &om};
@@ -222,13 +221,17 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
                 }
                 v3_set(wb, 0.0f, 0.0f, 0.0f);
             }
+            if (n->use_off && n->nm > 0) /* magnetometer rows: the mean residual (hard-iron differences) */
+                for (unsigned j = 0; j < mrows; j++)
+                    if (n->snm[j] > 0) {
+                        const float *h = n->design.h[j];
+                        n->off_m[j] = ksum_value(&n->szm[j]) / (float)n->snm[j] - (h[0] * mb[0] + h[1] * mb[1] + h[2] * mb[2]);
+                    }
             ins_align(&n->ins, fb, wb, mb, n->init_mag, n->init_bg, n->bg, &n->mag_ref_norm, &n->mag_ref_dip);
             if (n->mag_norm_param > 0.0f) n->mag_ref_norm = n->mag_norm_param;
             ekf_init(&n->ekf, &n->ekf_cfg, n->dt_nom);
         } else {
-            /* only quiet samples enter the means: fidgeting before the first step must not bias them */
-            int quiet = !pn_isfinite(Ta) || Ta < n->init_gamma;
-            if (pn_isfinite(w[0]) && pn_isfinite(f[0]) && quiet) {
+            if (pn_isfinite(w[0]) && pn_isfinite(f[0])) {
                 for (int i = 0; i < 3; i++) {
                     ksum_add(&n->sf[i], f[i]);
                     ksum_add(&n->sw[i], w[i]);
@@ -243,6 +246,11 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             if (pn_isfinite(m[0])) {
                 for (int i = 0; i < 3; i++) ksum_add(&n->sm[i], m[i]);
                 n->nm++;
+                for (unsigned j = 0; j < mrows; j++)
+                    if (pn_isfinite(in->z[NAV_CH_MAG][j])) {
+                        ksum_add(&n->szm[j], in->z[NAV_CH_MAG][j]);
+                        n->snm[j]++;
+                    }
             }
             status = NAV_ST_STANCE | NAV_ST_ALIGNING;
             out->det_T = Ta;
@@ -310,7 +318,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             for (int i = 0; i < 3; i++) y3[i] = -n->ins.v[i];
             q_to_r(Rz, n->ins.q);
             ekf_update_block(&n->ekf, EKF_IV, 3, n->sigma_zupt * n->sigma_zupt, y3, &nom, n->lock_mode, Rz);
-            if (n->aru && n->use_bg) {
+            if (n->aru && n->use_bg && (float)n->stance_run > n->aru_min_samples) { /* ARU in long stances only */
                 for (int i = 0; i < 3; i++) y3[i] = w[i] - n->bg[i];
                 ekf_update_block(&n->ekf, EKF_IBG, 3, n->sigma_aru * n->sigma_aru, y3, &nom, 0, R);
             }

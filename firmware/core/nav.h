@@ -48,7 +48,7 @@ typedef struct {
     uint8_t use_bg, use_ba, init_bg, init_mag, lever, lock_mode, aru, mag_on, use_off;
     float sigma_zupt, sigma_aru, sigma_mag, mag_norm_param, mag_rn, mag_rd, mag_gate;
     uint32_t mag_delay;
-    float init_gamma, det_adapt, det_gamma_max;
+    float det_adapt, det_gamma_max, aru_min_samples;
     /* state */
     fdi_state_t fdi[3];
     det_state_t det;
@@ -60,7 +60,9 @@ typedef struct {
     uint8_t ins_order;
     pn_ksum_t sf[3], sw[3], sm[3];
     pn_ksum_t szg[FU_MAX_ROWS], sza[FU_MAX_ROWS];   /* still-start row sums (SPEC 4 row offsets) */
-    float off_g[FU_MAX_ROWS], off_a[FU_MAX_ROWS];
+    float off_g[FU_MAX_ROWS], off_a[FU_MAX_ROWS], off_m[FU_MAX_ROWS];
+    pn_ksum_t szm[FU_MAX_ROWS];   /* magnetometer row sums and counts over the alignment */
+    uint32_t snm[FU_MAX_ROWS];
     uint32_t nf, nm;
     float mag_ref_norm, mag_ref_dip;
     uint32_t stance_run;

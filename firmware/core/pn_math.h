@@ -1,6 +1,7 @@
 /* pn_math.h - float32 vector, matrix and quaternion helpers for the core (header-only, static inline).
  * Conventions (reference/SPEC.md section 0): column 3-vectors, row-major 3x3, quaternions Hamilton [w, x, y, z],
- * q_nb rotates body -> nav. No libm calls except sqrtf/atan2f/sinf/cosf (available on the host and newlib). */
+ * q_nb rotates body -> nav. The only libm call is sqrtf (IEEE, identical everywhere); sin/cos/atan2/asin are the
+ * core's own (pn_trig.c), so the twin and the board produce the same bits. */
 #ifndef PYRANAV_PN_MATH_H
 #define PYRANAV_PN_MATH_H
 
@@ -8,6 +9,12 @@
 #include <stdint.h>
 
 #define PN_PI 3.14159265358979323846f
+
+/* pn_trig.c */
+float pn_sinf(float x);
+float pn_cosf(float x);
+float pn_atan2f(float y, float x);
+float pn_asinf(float x);
 
 static inline void v3_set(float o[3], float x, float y, float z)
 {
@@ -99,7 +106,7 @@ static inline void q_normalize(float q[4])
     q[3] *= s;
 }
 /* Quaternion exponential of a rotation vector (SPEC 0), normalised. For the small angles of one sample step a
- * Taylor series is used instead of sinf/cosf, so host (glibc) and board (newlib) give the same bits. */
+ * Taylor series is used (cheaper than the general pn_sinf/pn_cosf). */
 static inline void q_exp(float o[4], const float phi[3])
 {
     float t2 = v3_dot(phi, phi);
@@ -114,8 +121,8 @@ static inline void q_exp(float o[4], const float phi[3])
         c = 1.0f - h2 * (0.5f - h2 * (1.0f / 24.0f - h2 * (1.0f / 720.0f)));
         s = 0.5f * (1.0f - h2 * (1.0f / 6.0f - h2 * (1.0f / 120.0f - h2 * (1.0f / 5040.0f))));
     } else {
-        c = cosf(0.5f * theta);
-        s = sinf(0.5f * theta) / theta;
+        c = pn_cosf(0.5f * theta);
+        s = pn_sinf(0.5f * theta) / theta;
     }
     o[0] = c;
     o[1] = s * phi[0];
@@ -140,9 +147,9 @@ static inline void q_to_r(float r[9], const float q[4])
 /* Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) */
 static inline void q_from_euler(float q[4], float roll, float pitch, float yaw)
 {
-    float cr = cosf(0.5f * roll), sr = sinf(0.5f * roll);
-    float cp = cosf(0.5f * pitch), sp = sinf(0.5f * pitch);
-    float cy = cosf(0.5f * yaw), sy = sinf(0.5f * yaw);
+    float cr = pn_cosf(0.5f * roll), sr = pn_sinf(0.5f * roll);
+    float cp = pn_cosf(0.5f * pitch), sp = pn_sinf(0.5f * pitch);
+    float cy = pn_cosf(0.5f * yaw), sy = pn_sinf(0.5f * yaw);
     q[0] = cy * cp * cr + sy * sp * sr;
     q[1] = cy * cp * sr - sy * sp * cr;
     q[2] = cy * sp * cr + sy * cp * sr;

@@ -205,6 +205,33 @@ static void test_compensated_sum(void **state)
     assert_true(fabs((double)plain - want) > 1e-2);
 }
 
+
+static void test_own_trig_accuracy(void **state)
+{
+    (void)state;
+    /* the core's sin/cos/atan2/asin against double libm: within ~2 ulp over the ranges the core uses */
+    double es = 0, ec = 0, ea = 0, ei = 0;
+    for (int i = -200000; i <= 200000; i++) {
+        float x = (float)i * 5e-5f; /* [-10, 10] rad */
+        es = fmax(es, fabs((double)pn_sinf(x) - sin((double)x)));
+        ec = fmax(ec, fabs((double)pn_cosf(x) - cos((double)x)));
+    }
+    for (int i = 0; i < 400; i++)
+        for (int j = 0; j < 400; j++) {
+            float y = (float)(i - 200) * 0.37f + 0.001f, x = (float)(j - 200) * 0.29f - 0.002f;
+            ea = fmax(ea, fabs((double)pn_atan2f(y, x) - atan2((double)y, (double)x)));
+        }
+    for (int i = -100000; i <= 100000; i++) {
+        float x = (float)i * 1e-5f;
+        ei = fmax(ei, fabs((double)pn_asinf(x) - asin((double)x)));
+    }
+    print_message("trig max abs error: sin %.3g cos %.3g atan2 %.3g asin %.3g\n", es, ec, ea, ei);
+    assert_true(es < 2.5e-7 && ec < 2.5e-7);
+    assert_true(ea < 5e-7 && ei < 5e-7);
+    assert_true(pn_atan2f(0.0f, -1.0f) == PN_PI && pn_atan2f(-1.0f, 0.0f) == -0.5f * PN_PI);
+    assert_true(isnan(pn_asinf(1.5f)) && isnan(pn_atan2f(NAN, 1.0f)));
+}
+
 static void nav_default(nav_t *nv, int mode)
 {
     params_t p;
@@ -301,6 +328,7 @@ int main(void)
         cmocka_unit_test(test_calib_apply_and_geometry),
         cmocka_unit_test(test_quaternion_helpers),
         cmocka_unit_test(test_compensated_sum),
+        cmocka_unit_test(test_own_trig_accuracy),
         cmocka_unit_test(test_pipeline_still_then_yaw_rotation),
         cmocka_unit_test(test_pipeline_invalid_inertial_sample_holds_state),
     };
