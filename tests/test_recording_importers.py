@@ -116,6 +116,9 @@ def test_plain_csv_raw_counts_two_sensors(tmp_path):
     ("t_s,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps\n0,0,0,1,0,0,0\n0,0,0,1,0,0,0\n", "line 3 column 1 (t_s): time must"),
     ("# colour: blue\nt_s,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps\n0,0,0,1,0,0,0\n", "line 1: unknown metadata key"),
     ("ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps\n0,0,1,0,0,0\n", "no time column"),
+    # raw counts written into an SI column would wrap the int32 store: refused, not imported wrong
+    ("t_s,ax_mps2,ay_mps2,az_mps2,gx_dps,gy_dps,gz_dps\n0,0,0,9.8,0,0,0\n0.01,0,0,33000,0,0,0\n",
+     "line 3 column 4 (az_mps2): value 33000 is out of range"),
 ])
 def test_plain_csv_malformed(tmp_path, text, expect):
     f = tmp_path / "bad.csv"

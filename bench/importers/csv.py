@@ -168,6 +168,16 @@ def read_csv(path, **options) -> Recording:
     gyr[missing] = 0.0
     if raw and all(units[q] is None for q in units) and np.abs(np.r_[acc.ravel(), gyr.ravel()]).max(initial=0) <= 32767:
         dtype = np.int16  # genuine int16 raw data stays int16
+    # values past the count type would wrap silently (typically raw counts in a column declared as SI units)
+    limit = np.iinfo(dtype).max
+    for q, arr in (("a", acc), ("g", gyr)):
+        over = np.argwhere(np.abs(arr) > limit)
+        if over.size:
+            r, s_, k = (int(x) for x in over[0])
+            j = cols[(q, s_, "xyz"[k])]
+            raise RecordingError(path, f"line {line_of[r]} column {j + 1} ({header[j]})",
+                                 f"value {d[r, j]:g} is out of range for its declared unit; raw ADC counts "
+                                 "belong in columns without a unit suffix (with a scale line)")
     accel = np.rint(acc).astype(dtype)
     gyro = np.rint(gyr).astype(dtype)
     status = np.zeros((n, S), np.uint8)
