@@ -309,7 +309,7 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
     return out
 
 
-def bench_table1(seeds: int = 10, path: str = "loop170", cfg=None, progress=_progress, errors: str = "datasheet") -> dict:
+def bench_table1(seeds: int = 30, path: str = "loop170", cfg=None, progress=_progress, errors: str = "datasheet") -> dict:
     """The paper's Table 1 on synthetic walks: single orthogonal IMU vs array paper/triad, without/with mag."""
     from bench.synth import walk
     from reference.metrics import e_dist, e_return
@@ -419,7 +419,9 @@ def register_bench(sub) -> None:
         description="(a) the paper's Table 1 on synthetic closed loops (single IMU vs array paper/triad mode, "
                     "without/with magnetometer), (b) E_return on the OpenShoe walks, (c) pipeline samples/s.")
     p.add_argument("--json", metavar="FILE", help="write all figures as JSON (atomically)")
-    p.add_argument("--seeds", type=int, default=10, help="synthetic walks per system (default 10)")
+    p.add_argument("--seeds", type=int, default=30,
+                   help="synthetic walks per system (default 30: the single-IMU E_return scatters 0.1-2.7 %% between "
+                        "seeds, so 10 seeds leave the triad/single ratio uncertain by about +-0.1)")
     p.add_argument("--path", default="loop170", help="synthetic path preset (default loop170, the paper's ~170 m loop)")
     p.add_argument("--errors", default="datasheet", choices=("datasheet", "residual", "ideal"),
                    help="sensor error profile of the synthetic walks (default datasheet = uncalibrated MPU9250s; "
