@@ -74,3 +74,24 @@ def test_openshoe_walks_meet_targets():
         assert m.L_source == "solution" and 75 < m.L_m < 110
         E.append(m.E_return_pct)
     assert np.mean(E) <= 0.22 and max(E) <= 0.35, E
+
+
+def test_magnetometer_heading_update_rejects_disturbed_field():
+    cfg = defaults().replace(mag_enable=1, init_use_mag=1)
+    kw = dict(path="straight", length_m=20.0, seed=4, mode="array", errors="residual")
+    clean = walk(**kw)
+    disturbed = walk(**kw, disturbances=[{"center": [10.0, 0.0, 0.0], "radius_m": 2.0, "field_uT": [30.0, 0.0, 0.0]}])
+    rc = run_recording(clean, cfg, "triad")
+    rd = run_recording(disturbed, cfg, "triad")
+    used_c, rej_c = np.flatnonzero(rc.status & 8), np.flatnonzero(rc.status & 16)
+    used_d, rej_d = np.flatnonzero(rd.status & 8), np.flatnonzero(rd.status & 16)
+    assert len(used_c) >= 10 and len(rej_c) == 0          # one heading update per stance in a clean field
+    assert len(rej_d) >= 3                                 # the anomaly at x = 10 m is rejected ...
+    assert np.all(np.abs(rd.p[rej_d, 0] - 10.0) < 4.0)     # ... only near it
+    assert len(used_d) + len(rej_d) == len(used_c)
+    # the heading stays right: the disturbed walk ends where the clean one does
+    assert np.linalg.norm(rd.p[-1, :2] - rc.p[-1, :2]) < 0.05
+    # and the rejection matters: accepting every heading measurement bends the path at the anomaly
+    loose = cfg.replace(mag_reject_norm=100.0, mag_reject_dip=3.2, mag_gate=1e6)
+    rl = run_recording(disturbed, loose, "triad")
+    assert np.linalg.norm(rl.p[-1, :2] - rc.p[-1, :2]) > 2 * np.linalg.norm(rd.p[-1, :2] - rc.p[-1, :2])
