@@ -68,7 +68,8 @@
 #define PARAM_EKF_ZUPT_YAW_LOCK 72u   /* u32 [] ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias */
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
-#define PARAMS_COUNT 59u
+#define PARAM_EKF_ARU_MIN_STILL_S 75u   /* f32 [s] the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample */
+#define PARAMS_COUNT 60u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -140,6 +141,7 @@ typedef struct {
     uint32_t ekf_zupt_yaw_lock;
     uint32_t ekf_aru;
     float ekf_sigma_aru;
+    float ekf_aru_min_still_s;
 } params_t;
 
 extern const param_desc_t params_table[PARAMS_COUNT];
