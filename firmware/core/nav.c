@@ -119,6 +119,8 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->stance_run = 0;
     n->mag_done = 0;
     n->aligning = 1;
+    n->just_aligned = 0;
+    n->Ta_end = NAN;
     n->n_align = 0;
     n->k = 0;
     n->t_prev_us = 0;
@@ -203,6 +205,8 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         int moving = pn_isfinite(Ta) && Ta >= n->det_cfg.gamma;
         if ((n->k >= n->na && moving) || n->k >= n->na_max) {
             n->aligning = 0;
+            n->just_aligned = 1;
+            n->Ta_end = Ta;
             n->n_align = (uint32_t)n->k;
             float fb[3], wb[3], mb[3];
             float nf = (float)(n->nf > 0 ? n->nf : 1u);
@@ -269,7 +273,12 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         v3_copy(n->what_prev, what);
         PN_NAV_MARK(NAV_MARK_INS);
         /* ---- 4. detector */
-        float T = det_step(&n->det, &n->det_cfg, fhat, what);
+        float T;
+        if (n->just_aligned) { /* pushed (raw) by the alignment, which it ended: its statistic stands (SPEC v6) */
+            T = n->Ta_end;
+            n->just_aligned = 0;
+        } else
+            T = det_step(&n->det, &n->det_cfg, fhat, what);
         out->det_T = T;
         float gam = n->det_cfg.gamma;
         if (n->det_adapt > 0.0f) {

@@ -68,6 +68,8 @@ typedef struct {
     uint32_t stance_run;
     uint8_t mag_done;
     uint8_t aligning;
+    uint8_t just_aligned; /* the sample that ended the alignment was pushed into the detector already */
+    float Ta_end;         /* its detector statistic */
     uint8_t in_low;       /* adaptive detector: inside a low-statistic region */
     float run_min, prev_min;
     uint32_t n_align;   /* sample index where the alignment ended */
