@@ -5,7 +5,7 @@
 CORE_DIR   := $(FW)/core
 CORE_SRC   := $(sort $(wildcard $(CORE_DIR)/*.c))
 CORE_HDR   := $(wildcard $(CORE_DIR)/*.h)
-CORE_TESTS := $(filter-out test_protocol%,$(notdir $(basename $(wildcard $(FW)/tests/test_*.c))))
+CORE_TESTS := $(filter-out test_protocol% test_twin_io,$(notdir $(basename $(wildcard $(FW)/tests/test_*.c))))
 CORE_TDIR  := $(BUILD)/core-tests
 # Only the host build links libm; the core itself uses float builtins (sqrtf, sinf ...) available on both targets.
 HOST_LIBS  := -lm

@@ -14,3 +14,18 @@ $(TWIN_BIN): $(TWIN_SRC) $(wildcard $(TWIN_DIR)/*.h) $(CORE_SRC) $(CORE_HDR)
 
 .PHONY: twin
 twin: $(TWIN_BIN)
+
+# cmocka suite of the twin port's POSIX pieces (socketcand parser, FIFO, storage file), plain and sanitized
+TWIN_TEST_SRC := $(FW)/tests/test_twin_io.c $(TWIN_DIR)/twin_io.c
+TWIN_TESTS := $(BUILD)/core-tests/plain/test_twin_io $(BUILD)/core-tests/san/test_twin_io
+ALL += $(TWIN_TESTS)
+TEST_RUNS += twin-io-test
+$(BUILD)/core-tests/plain/test_twin_io: $(TWIN_TEST_SRC) $(TWIN_DIR)/twin_io.h
+	@mkdir -p $(dir $@)
+	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(TWIN_DIR) -o $@ $(TWIN_TEST_SRC) $(CMOCKA_LIBS)
+$(BUILD)/core-tests/san/test_twin_io: $(TWIN_TEST_SRC) $(TWIN_DIR)/twin_io.h
+	@mkdir -p $(dir $@)
+	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(TWIN_DIR) -o $@ $(TWIN_TEST_SRC) $(CMOCKA_LIBS)
+.PHONY: twin-io-test
+twin-io-test: $(TWIN_TESTS)
+	@fail=0; for t in $^; do echo "== cmocka $$t"; $$t || fail=1; done; test $$fail = 0
