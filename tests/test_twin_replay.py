@@ -86,5 +86,6 @@ def test_replay_is_deterministic(binary, short_walk):
             logs.append(res.capture.nav_log(rec.n_samples))
             sess.close()
     a, b = logs
+    assert a.sample_seq.size == rec.n_samples and np.abs(a.pos).max() > 1.0   # a real, moving trajectory
     for name in ("sample_seq", "t_us", "pos", "vel", "quat", "cov", "parity", "stance", "fault_mask"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), f"{name} differs between identical replays"
