@@ -193,7 +193,8 @@ def _cmd_nav(args) -> int:
         progress.close()
     if not args.quiet:
         m = out["metrics"]
-        print(f"{path.name}: {n} samples, {rec.n_sensors} sensor(s), {elapsed:.2f} s ({n / elapsed:,.0f} samples/s)")
+        print(f"{path.name}: {n} samples, {rec.n_sensors} sensor(s), pipeline {elapsed:.2f} s wall time "
+              f"(incl. conversion and JIT cache load; `pyranav bench nav` measures speed)")
         print(f"  stance {out['stance_fraction'] * 100:.1f} %, end position {np.round(res.p[-1], 3).tolist()} m")
         if m:
             print(f"  return error {m['return_error_m']:.3f} m, L = {m['L_m']:.2f} m ({out['metrics_note']}), "
