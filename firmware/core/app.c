@@ -514,7 +514,7 @@ static void on_stream_config(app_t *a, const proto_frame_t *f)
     proto_stream_config_t s;
     proto_unpack_stream_config(f->payload, f->payload_len, &s);
     int ok = s.n_sensors >= 1 && s.n_sensors <= 4 && s.geometry <= PROTO_GEOMETRY_TRIAD &&
-             s.sample_format <= PROTO_SAMPLE_FORMAT_COMPACT && pn_isfinite(s.sample_rate) && s.sample_rate > 0.0f &&
+             s.sample_format <= PROTO_SAMPLE_FORMAT_COMPACT && s.sample_rate >= 1.0f && s.sample_rate <= 100000.0f &&
              pn_isfinite(s.alpha) && s.alpha >= 0.0f && s.alpha < 1.6f;
     for (int i = 0; i < s.n_sensors && ok && i < 4; i++)
         ok = pn_isfinite(s.accel_lsb[i]) && s.accel_lsb[i] > 0.0f && pn_isfinite(s.gyro_lsb[i]) &&

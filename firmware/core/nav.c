@@ -51,6 +51,8 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
 #endif
     /* round half up; the reference's round() (half to even) differs only at exactly .5 */
     float na = p->init_time_s * rate + 0.5f, na_max = init_max * rate + 0.5f;
+    if (!(na < 4e9f)) na = 4e9f; /* absurd rates or times must not overflow the sample counts */
+    if (!(na_max < 4e9f)) na_max = 4e9f;
     n->na = na < 1.0f ? 1u : (uint32_t)na;
     n->na_max = na_max < (float)n->na ? n->na : (uint32_t)na_max;
     n->init_bg = (uint8_t)(p->init_gyro_bias != 0u);

@@ -411,6 +411,21 @@ static void test_samples_ignored_when_idle(void **state)
     assert_int_equal(n_got, 0);
 }
 
+static void test_bad_stream_config_rejected(void **state)
+{
+    (void)state;
+    /* found by the fuzzer: an absurd sample rate must not reach the navigation (sample counts overflowed) */
+    start_replay();
+    uint32_t before = app.h.frame_errors;
+    stream_config(902, 7.9e25f);
+    stream_config(903, 0.0f);
+    stream_config(904, NAN);
+    assert_int_equal(app.h.frame_errors, before + 3);
+    assert_true(app.scfg.sample_rate == 1000.0f); /* the last valid configuration stays */
+    still_sample(0, 0, 0);
+    assert_int_equal(app.nav.k, 1);
+}
+
 static void test_replay_clock_credit_and_nav(void **state)
 {
     (void)state;
@@ -658,6 +673,7 @@ int main(void)
         cmocka_unit_test_setup(test_calib_upload_save_reboot, setup),
         cmocka_unit_test_setup(test_calib_read_and_params_persist, setup),
         cmocka_unit_test_setup(test_samples_ignored_when_idle, setup),
+        cmocka_unit_test_setup(test_bad_stream_config_rejected, setup),
         cmocka_unit_test_setup(test_replay_clock_credit_and_nav, setup),
         cmocka_unit_test_setup(test_replay_output_is_deterministic, setup),
         cmocka_unit_test_setup(test_partial_serial_writes, setup),
