@@ -97,7 +97,7 @@ def test_recorded_walk_through_the_reference_strapdown():
                     last = e
                 q, v = tr.q[k - 1].copy(), tr.v[k - 1].copy()
             if not mid:
-                ins_step(q, v, p, w[k], f[k], dt, 9.81, fn)
+                ins_step(q, v, p, w[k], f[k], dt, 9.81, fn, np.full(3, np.nan), 0)  # SPEC 5 order 0
             else:
                 qn = quat_mul(q, quat_exp(w[k] * dt))
                 qn /= np.linalg.norm(qn)
