@@ -56,7 +56,8 @@ FUZZ_SEED := $(FUZZ_DIR)/seed_gen
 FUZZ_CFLAGS := -std=c99 -ffp-contract=off -g -O1 -Wall -Wextra -Werror -I$(FW)/core -I$(FW)/tests -DRP_OUT=16384u -DRP_CAN_MAX=256u
 FUZZ_SHORT += fuzz-core-short
 FUZZ_LONG  += fuzz-core-long
-FUZZ_SHORT_S ?= 20
+# short run: a fixed number of inputs from a fixed seed, so make test does the same work on every machine
+FUZZ_SHORT_RUNS ?= 60000
 FUZZ_LONG_S  ?= 900
 
 $(FUZZ_BIN): $(FW)/tests/fuzz/fuzz_app.c $(CORE_SRC) $(CORE_HDR) $(FW)/tests/ramport.h
@@ -73,8 +74,8 @@ $(FUZZ_DIR)/corpus/.seeded: $(FUZZ_SEED)
 
 .PHONY: fuzz-core-short fuzz-core-long
 fuzz-core-short: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
-	@echo "== libFuzzer fuzz_app: $(FUZZ_SHORT_S) s"
-	@cd $(FUZZ_DIR) && rc=0; ./fuzz_app -max_total_time=$(FUZZ_SHORT_S) -seed=1 -print_final_stats=1 \
+	@echo "== libFuzzer fuzz_app: $(FUZZ_SHORT_RUNS) inputs, seed 1"
+	@cd $(FUZZ_DIR) && rc=0; ./fuzz_app -runs=$(FUZZ_SHORT_RUNS) -seed=1 -print_final_stats=1 \
 	  -artifact_prefix=$(FUZZ_DIR)/ corpus > fuzz_short.log 2>&1 || rc=$$?; \
 	  grep -E "stat::number_of_executed_units|Done|ERROR|SUMMARY|crash-|Test unit written" fuzz_short.log; exit $$rc
 fuzz-core-long: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
