@@ -32,42 +32,43 @@ static inline float skew_row(const float f[3], int i, float x0, float x1, float 
 
 void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
 {
-    /* F P: only the dp, dv, dth rows change (block structure of A). Same operation order as the reference. */
-    float FP[EKF_NX][EKF_NX];
+    /* F = I + dt A with A nonzero only in the dp, dv, dth rows (dp <- dv, dv <- -[f x] dth - R dba,
+     * dth <- -R dbg), so F P F^T + Q is done by blocks: FP differs from P in rows 0..8 only, and of
+     * (FP) F^T only the upper triangle is computed, then mirrored (P stays exactly symmetric). */
+    float FP[9][EKF_NX];
     float (*P)[EKF_NX] = e->P;
-    for (int a = 0; a < EKF_NX; a++)
-        for (int c = 0; c < EKF_NX; c++) FP[a][c] = P[a][c];
     for (int c = 0; c < EKF_NX; c++) {
         for (int i = 0; i < 3; i++) {
-            FP[EKF_IP + i][c] += dt * P[EKF_IV + i][c];
+            FP[EKF_IP + i][c] = P[EKF_IP + i][c] + dt * P[EKF_IV + i][c];
             float s = skew_row(f_n, i, P[EKF_ITH][c], P[EKF_ITH + 1][c], P[EKF_ITH + 2][c]);
             float s2 = r[3 * i] * P[EKF_IBA][c] + r[3 * i + 1] * P[EKF_IBA + 1][c] + r[3 * i + 2] * P[EKF_IBA + 2][c];
-            FP[EKF_IV + i][c] += dt * (-s - s2);
+            FP[EKF_IV + i][c] = P[EKF_IV + i][c] + dt * (-s - s2);
             float s3 = r[3 * i] * P[EKF_IBG][c] + r[3 * i + 1] * P[EKF_IBG + 1][c] + r[3 * i + 2] * P[EKF_IBG + 2][c];
-            FP[EKF_ITH + i][c] -= dt * s3;
+            FP[EKF_ITH + i][c] = P[EKF_ITH + i][c] - dt * s3;
         }
     }
-    /* (F P) F^T: the same operations on the columns, written into P (rows read from FP only). */
-    for (int a = 0; a < EKF_NX; a++) {
+    /* (F P) F^T, upper triangle: row a of FP with the column operations of F^T on columns c >= a.
+     * Rows 9..14 of FP are rows of P and the bias columns of F^T are identity: that block is unchanged. */
+    for (int a = 0; a < 9; a++) {
         const float *x = FP[a];
         float *o = P[a];
-        for (int c = 0; c < EKF_NX; c++) o[c] = x[c];
         for (int i = 0; i < 3; i++) {
-            o[EKF_IP + i] += dt * x[EKF_IV + i];
-            float s = skew_row(f_n, i, x[EKF_ITH], x[EKF_ITH + 1], x[EKF_ITH + 2]);
-            float s2 = r[3 * i] * x[EKF_IBA] + r[3 * i + 1] * x[EKF_IBA + 1] + r[3 * i + 2] * x[EKF_IBA + 2];
-            o[EKF_IV + i] += dt * (-s - s2);
-            float s3 = r[3 * i] * x[EKF_IBG] + r[3 * i + 1] * x[EKF_IBG + 1] + r[3 * i + 2] * x[EKF_IBG + 2];
-            o[EKF_ITH + i] -= dt * s3;
+            if (EKF_IP + i >= a) o[EKF_IP + i] = x[EKF_IP + i] + dt * x[EKF_IV + i];
+            if (EKF_IV + i >= a) {
+                float s = skew_row(f_n, i, x[EKF_ITH], x[EKF_ITH + 1], x[EKF_ITH + 2]);
+                float s2 = r[3 * i] * x[EKF_IBA] + r[3 * i + 1] * x[EKF_IBA + 1] + r[3 * i + 2] * x[EKF_IBA + 2];
+                o[EKF_IV + i] = x[EKF_IV + i] + dt * (-s - s2);
+            }
+            if (EKF_ITH + i >= a) {
+                float s3 = r[3 * i] * x[EKF_IBG] + r[3 * i + 1] * x[EKF_IBG + 1] + r[3 * i + 2] * x[EKF_IBG + 2];
+                o[EKF_ITH + i] = x[EKF_ITH + i] - dt * s3;
+            }
         }
+        for (int c = EKF_IBG; c < EKF_NX; c++) o[c] = x[c];
     }
     for (int a = 0; a < EKF_NX; a++) P[a][a] += e->qdiag[a];
     for (int a = 0; a < EKF_NX; a++)
-        for (int c = a; c < EKF_NX; c++) {
-            float s = 0.5f * (P[a][c] + P[c][a]);
-            P[a][c] = s;
-            P[c][a] = s;
-        }
+        for (int c = a + 1; c < EKF_NX; c++) P[c][a] = P[a][c];
 }
 
 /* Inverse of a 1x1 or 3x3 matrix (cofactors, as reference/ekf.py inv_small). */
