@@ -137,29 +137,29 @@ EKF_INLINE float update_impl(ekf_t *e, int i0, const int m, float rvar, const fl
         for (int a = 0; a < m; a++) s += K[row][a] * y[a];
         dx[row] = s;
     }
-    /* Joseph form: AP = P - K (H P); P = AP - (AP H^T) K^T + rvar K K^T */
-    float AP[EKF_NX][EKF_NX];
-    for (int row = 0; row < EKF_NX; row++)
-        for (int c = 0; c < EKF_NX; c++) {
-            float s = 0.0f;
-            for (int a = 0; a < m; a++) s += K[row][a] * P[i0 + a][c];
-            AP[row][c] = P[row][c] - s;
-        }
+    /* Joseph form, H = selection of states i0..i0+m-1: AP = P - K (H P); P = AP + (rvar K - AP H^T) K^T.
+     * The result is symmetric: only its upper triangle is computed (row by row, in place), then mirrored.
+     * H P = rows i0.. of P, copied first because the in-place rows overwrite them. */
+    float PH[3][EKF_NX];
+    for (int a = 0; a < m; a++)
+        for (int c = 0; c < EKF_NX; c++) PH[a][c] = P[i0 + a][c];
     for (int row = 0; row < EKF_NX; row++) {
-        float G[3]; /* rvar K - AP H^T of this row, hoisted out of the column loop (same values) */
-        for (int a = 0; a < m; a++) G[a] = rvar * K[row][a] - AP[row][i0 + a];
-        for (int c = 0; c < EKF_NX; c++) {
+        const float *k = K[row];
+        float G[3]; /* rvar K - AP H^T of this row (P[row][i0+a] not yet overwritten: read before the row) */
+        for (int a = 0; a < m; a++) {
             float s = 0.0f;
-            for (int a = 0; a < m; a++) s += G[a] * K[c][a];
-            P[row][c] = AP[row][c] + s;
+            for (int b = 0; b < m; b++) s += k[b] * PH[b][i0 + a];
+            G[a] = rvar * k[a] - (P[row][i0 + a] - s);
+        }
+        for (int c = row; c < EKF_NX; c++) {
+            float s = 0.0f, s2 = 0.0f;
+            for (int a = 0; a < m; a++) s += k[a] * PH[a][c];
+            for (int a = 0; a < m; a++) s2 += G[a] * K[c][a];
+            P[row][c] = (P[row][c] - s) + s2;
         }
     }
     for (int row = 0; row < EKF_NX; row++)
-        for (int c = row + 1; c < EKF_NX; c++) {
-            float s = 0.5f * (P[row][c] + P[c][row]);
-            P[row][c] = s;
-            P[c][row] = s;
-        }
+        for (int c = row + 1; c < EKF_NX; c++) P[c][row] = P[row][c];
     /* Injection and reset (SPEC 7.4) */
     ins_state_t *ins = nom->ins;
     for (int i = 0; i < 3; i++) {
