@@ -1,8 +1,18 @@
 """Upload / download / verify round trip with the REAL twin process (build/twin/pyranav-twin over a pty):
-the calibration is validated and stored by the firmware, survives a restart, and changes the navigation output."""
+the calibration is validated and stored by the firmware, survives a restart, and changes the navigation output; a
+calibration built from the synthetic truth, and the solved one, bring the twin's tilt in the still poses of a fresh
+session of the same unit to the sensor-noise floor (< 1.5 mrad), where the uncalibrated unit is 4-160 mrad off, and
+the twin agrees with the Python reference given the same calibrated inputs (the blob convention is the reference's).
+
+Session artefacts the accuracy test removes on purpose (measured, docs/calibration.md "Navigation check"): the
+alignment lasts until the detector sees motion, and the walking-tuned threshold (detector_gamma 30000) sees the slow
+raised-cosine start of the first turn only 0.235 s late, after 24 mrad of tilt: init_max_s = 5 s ends it in the
+first still pose. The same threshold keeps stance (ZUPT) on the slow start and end of every turn, which costs 2-19
+mrad of tilt after the turns with IDEAL sensors: detector_gamma = 300 brings that floor to 0.15-1 mrad."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -15,6 +25,10 @@ from bench.synth.calibration import calibration_session
 from calibration import calfile, device
 from calibration.session import solve
 from protocols import calib_blob as cb
+from reference import geometry as geo
+from reference import pipeline
+from reference.config import defaults
+from scipy.spatial.transform import Rotation
 
 PYRANAV = [sys.executable, "-m", "pyranav"]
 
@@ -34,7 +48,7 @@ def unit():
     return doc, device.doc_to_blob(doc), walk
 
 
-def _run(storage, walk, blob=None):
+def _run(storage, walk, blob=None, *, geometry="triad", params=None):
     with TwinBoard(serial="pty", storage=str(storage)) as board:
         sess = Session.open(board, "serial")
         try:
@@ -46,7 +60,7 @@ def _run(storage, walk, blob=None):
             except Exception as exc:  # noqa: BLE001 - no calibration yet is a valid answer here
                 back = exc
             status = sess.get_status()
-            nav = replay(sess, walk).capture.nav_log()
+            nav = replay(sess, walk, geometry=geometry, params=params).capture.nav_log()
         finally:
             sess.close()
     return back, status, nav
@@ -115,3 +129,110 @@ def test_cli_upload_download_verify(twin_binary, unit, tmp_path):
     c = subprocess.run(PYRANAV + ["calibrate", "upload", str(cal), "--can", "socketcand:127.0.0.1:1:can0"],
                        capture_output=True, text=True, timeout=60)
     assert c.returncode == 2 and "needs a serial link" in c.stderr
+
+
+# Alignment inside the first still pose, and a detector that ends stance as soon as a turn starts (module docstring).
+NAV_CHECK = {"init_max_s": 5.0, "detector_gamma": 300.0}
+
+
+def _truth_blob(rec) -> bytes:
+    """The blob of the TRUE errors of the synthetic unit: a = M R^T f + b  ->  R M^-1 (a - b), q_sb = R (the same
+    for the gyro, and the magnetometer with its hard iron as b)."""
+    tr = rec.meta["calibration_truth"]["sensors"]
+    b = cb.identity(n_sensors=len(tr), unit_id=62, calib_id=0x7E57)
+    for i, s in enumerate(tr):
+        d = b["sensors"][i]
+        d["accel_bias"] = np.asarray(s["accel_bias_mps2"], np.float32)
+        d["accel_matrix"] = np.linalg.inv(np.asarray(s["accel_M"])).ravel().astype(np.float32)
+        d["gyro_bias"] = np.asarray(s["gyro_bias_radps"], np.float32)
+        d["gyro_matrix"] = np.linalg.inv(np.asarray(s["gyro_M"])).ravel().astype(np.float32)
+        d["mag_hard_iron"] = np.asarray(s["mag_hard_uT"], np.float32)
+        d["mag_soft_iron"] = np.linalg.inv(np.asarray(s["mag_M"])).ravel().astype(np.float32)
+        x, y, z, w = Rotation.from_matrix(np.asarray(s["mount_R"])).as_quat()
+        d["q_sb"] = np.array([w, x, y, z], np.float32)
+        d["lever_arm"] = np.asarray(rec.meta["geometry"]["lever_arms_m"][i], np.float32)
+    assert cb.validate(b) == 0
+    return cb.pack(b)
+
+
+def _solver_frame(doc, rec) -> np.ndarray:
+    """D: truth body frame -> the solver's body frame (the unobservable common rotation, fixed by the solver's
+    convention 'mean mounting error zero'); per sensor R_solved = D R_true(calibrated frame)."""
+    tr = rec.meta["calibration_truth"]["sensors"]
+    d = []
+    for s, t in zip(doc["sensors"], tr):
+        w, x, y, z = s["mounting"]["q_sb"]
+        d.append((Rotation.from_quat([x, y, z, w]) * Rotation.from_matrix(np.asarray(t["est"]["mount_R"])).inv())
+                 .as_rotvec())
+    d = np.array(d)
+    # the solver gets the RELATIVE mountings right: one common rotation explains all four to < 0.5 mrad
+    assert np.abs(d - d.mean(axis=0)).max() < 0.5e-3, d
+    return Rotation.from_rotvec(d.mean(axis=0)).as_matrix()
+
+
+def _pose_tilt(rec, t_s, quat, D=np.eye(3)) -> np.ndarray:
+    """Mean tilt error (mrad) over the last second of each still pose, against the truth seen in frame D."""
+    tr = rec.truth
+    idx = np.searchsorted(tr.t_us, np.rint(np.asarray(t_s) * 1e6).astype(np.int64)).clip(0, len(tr.t_us) - 1)
+    up_true = Rotation.from_quat(tr.q[idx][:, [1, 2, 3, 0]]).inv().apply([0.0, 0.0, 1.0]) @ D.T
+    up_est = Rotation.from_quat(np.asarray(quat)[:, [1, 2, 3, 0]]).inv().apply([0.0, 0.0, 1.0])
+    ang = np.arccos(np.clip(np.sum(up_true * up_est, axis=1), -1.0, 1.0)) * 1e3
+    out = []
+    for a, b in rec.meta["calibration_truth"]["poses_s"]:
+        sel = (t_s > b - 1.0) & (t_s <= b - 0.05)
+        assert sel.sum() > 10, (a, b)
+        out.append(ang[sel].mean())
+    return np.array(out)
+
+
+def _twin_tilt(tmp_path, walk, blob, geometry, D=np.eye(3)):
+    _, _, nav = _run(tmp_path / f"nav-{geometry}.bin", walk, blob, geometry=geometry, params=NAV_CHECK)
+    (tmp_path / f"nav-{geometry}.bin").unlink(missing_ok=True)
+    return _pose_tilt(walk, walk.t_us[nav.sample_seq] * 1e-6, nav.quat, D), nav
+
+
+def test_calibration_levels_the_twin_in_still_poses(twin_binary, unit, tmp_path):
+    doc, solved, walk = unit
+    truth = _truth_blob(walk)
+    D = _solver_frame(doc, walk)
+    for geometry in ("triad", "paper"):
+        raw, nav0 = _twin_tilt(tmp_path, walk, None, geometry)
+        tru, nav1 = _twin_tilt(tmp_path, walk, truth, geometry)
+        sol, _ = _twin_tilt(tmp_path, walk, solved, geometry, D)
+        msg = f"{geometry}: tilt mrad per pose uncalibrated {raw.round(2)}, truth {tru.round(2)}, solved {sol.round(2)}"
+        # measured (triad / paper): uncalibrated 4.6-42 / 48-159, truth 0.09-0.93 / 0.14-0.69,
+        # solved (in its own body frame) 0.14-0.73 / 0.11-0.65
+        assert tru.max() < 1.5 and sol.max() < 1.5, msg
+        assert raw.min() > 3.0 and raw.mean() > 10.0 * tru.mean() and raw.mean() > 10.0 * sol.mean(), msg
+        assert nav0.n_outputs == nav1.n_outputs > 400
+    # the solver's body frame is the mean-mounting frame: against the truth's own body frame the same solved
+    # navigation shows that common rotation (21 mrad here), not a navigation error
+    sol_truth_frame, _ = _twin_tilt(tmp_path, walk, solved, "triad")
+    assert sol_truth_frame.min() > 5.0
+
+
+def test_twin_and_reference_agree_on_calibrated_inputs(twin_binary, unit, tmp_path):
+    """The firmware applies the blob exactly as the reference is fed: SI = M (raw/lsb - b) in the sensor frame, the
+    mounting R_sb = q_sb as the sensor -> body rotation of the design (reference geometry C)."""
+    _, _, walk = unit
+    tru, nav = _twin_tilt(tmp_path, walk, _truth_blob(walk), "triad")
+    sm, tr = walk.meta["sensors"], walk.meta["calibration_truth"]["sensors"]
+    acc = walk.accel / np.array([s["accel_counts_per_mps2"] for s in sm])[None, :, None]
+    gyr = walk.gyro / np.array([s["gyro_counts_per_radps"] for s in sm])[None, :, None]
+    mag = walk.mag / np.array([s["mag_counts_per_uT"] for s in sm])[None, :, None]
+    for i, s in enumerate(tr):
+        acc[:, i] = (acc[:, i] - s["accel_bias_mps2"]) @ np.linalg.inv(np.asarray(s["accel_M"])).T
+        gyr[:, i] = (gyr[:, i] - s["gyro_bias_radps"]) @ np.linalg.inv(np.asarray(s["gyro_M"])).T
+        mag[:, i] = (mag[:, i] - s["mag_hard_uT"]) @ np.linalg.inv(np.asarray(s["mag_M"])).T
+    g = dataclasses.replace(geo.pyramid(), C=np.array([s["mount_R"] for s in tr]),
+                            r=np.asarray(walk.meta["geometry"]["lever_arms_m"]))
+    t = walk.t_us * 1e-6
+    res = pipeline.run(t, gyr, acc, mag, mag_t=walk.mag_t_us * 1e-6, geometry=g, cfg=defaults().replace(**NAV_CHECK), mode="triad")
+    ref = _pose_tilt(walk, t, res.q)
+    np.testing.assert_allclose(tru, ref, atol=0.05, err_msg=f"twin {tru.round(3)} vs reference {ref.round(3)} mrad")
+    # and the same attitude (heading from the calibrated magnetometer included) sample by sample (float32 firmware
+    # vs float64 reference)
+    aligned = walk.t_us[nav.sample_seq] > NAV_CHECK["init_max_s"] * 1e6 + 50_000
+    dq = np.abs(np.sum(res.q[nav.sample_seq[aligned]] * nav.quat[aligned], axis=1))
+    err = np.arccos(np.clip(dq, -1.0, 1.0)) * 2e3
+    assert aligned.sum() > 3000 and err.max() < 1.0, f"twin vs reference attitude up to {err.max():.3f} mrad"
