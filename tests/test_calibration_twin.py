@@ -198,13 +198,18 @@ def test_calibration_levels_the_twin_in_still_poses(twin_binary, unit, tmp_path)
     for geometry in ("triad", "paper"):
         raw, nav0 = _twin_tilt(tmp_path, walk, None, geometry)
         tru, nav1 = _twin_tilt(tmp_path, walk, truth, geometry)
-        sol, _ = _twin_tilt(tmp_path, walk, solved, geometry, D)
+        sol, nav2 = _twin_tilt(tmp_path, walk, solved, geometry, D)
         msg = f"{geometry}: tilt mrad per pose uncalibrated {raw.round(2)}, truth {tru.round(2)}, solved {sol.round(2)}"
         # measured (triad / paper): uncalibrated 4.6-42 / 48-159, truth 0.09-0.93 / 0.14-0.69,
         # solved (in its own body frame) 0.14-0.73 / 0.11-0.65
         assert tru.max() < 1.5 and sol.max() < 1.5, msg
         assert raw.min() > 3.0 and raw.mean() > 10.0 * tru.mean() and raw.mean() > 10.0 * sol.mean(), msg
         assert nav0.n_outputs == nav1.n_outputs > 400
+        if geometry == "triad":
+            # the unit turns about the array centre, which stays at the origin: measured end |p| 0.95 m
+            # uncalibrated, 3.2 mm truth, 2.5 mm solved
+            end = [float(np.linalg.norm(n.pos[-1])) for n in (nav0, nav1, nav2)]
+            assert end[1] < 0.02 and end[2] < 0.02 and end[0] > 10.0 * max(end[1], end[2]), end
     # the solver's body frame is the mean-mounting frame: against the truth's own body frame the same solved
     # navigation shows that common rotation (21 mrad here), not a navigation error
     sol_truth_frame, _ = _twin_tilt(tmp_path, walk, solved, "triad")
