@@ -16,17 +16,28 @@ float fdi_chi2_threshold(int d, float zq)
     return (float)d * t * t * t;
 }
 
-/* WLS + weighted residual sum; rows with NaN z are dropped from `use` first. */
-static int wls_t(const fu_design_t *d, const float *z, const float *w, uint16_t use, float x[3], float *T, int *rows)
+/* Rows (bit j) whose z is finite: z is the same for every WLS of a channel step, so this is done once. */
+static uint16_t finite_rows(const fu_design_t *d, const float *z)
 {
     uint16_t u = 0;
-    int n = 0;
     for (unsigned j = 0; j < d->m; j++)
-        if ((use & (1u << j)) && pn_isfinite(z[j])) {
-            u = (uint16_t)(u | (1u << j));
-            n++;
-        }
-    *rows = n;
+        if (pn_isfinite(z[j])) u = (uint16_t)(u | (1u << j));
+    return u;
+}
+
+static int popcount16(uint16_t u)
+{
+    unsigned v = u;
+    v = v - ((v >> 1) & 0x5555u);
+    v = (v & 0x3333u) + ((v >> 2) & 0x3333u);
+    v = (v + (v >> 4)) & 0x0F0Fu;
+    return (int)((v + (v >> 8)) & 0x1Fu);
+}
+
+/* WLS + weighted residual sum over the rows in u (rows with NaN z already dropped by the caller). */
+static int wls_t(const fu_design_t *d, const float *z, const float *w, uint16_t u, float x[3], float *T, int *rows)
+{
+    *rows = popcount16(u);
     if (fu_wls(d, z, w, u, x) < 0) {
         *T = NAN;
         return -1;
@@ -48,6 +59,7 @@ void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, 
     uint16_t use = 0;
     for (unsigned j = 0; j < m; j++)
         if (!(s->excluded & (1u << d->sensor[j]))) use = (uint16_t)(use | (1u << j));
+    use = (uint16_t)(use & finite_rows(d, z)); /* rows with NaN z take part in no WLS */
     float w1[FU_MAX_ROWS], w2[FU_MAX_ROWS], x[3], T0;
     int rows;
     for (unsigned j = 0; j < m; j++) w1[j] = 1.0f / sig2[j];
