@@ -838,8 +838,10 @@ void app_on_serial_rx(app_t *a, const uint8_t *buf, size_t n)
 {
     proto_frame_t f;
     a->rx_since_poll = 1;
-    for (size_t i = 0; i < n; i++) {
-        int rc = proto_parser_feed(&a->parser, buf[i], &f);
+    for (size_t i = 0; i < n;) {
+        size_t used;
+        int rc = proto_parser_feed_buf(&a->parser, buf + i, n - i, &used, &f); /* up to the next delimiter */
+        i += used;
         if (rc == 1) app_handle_frame(a, &f, APP_LINK_SERIAL);
         else if (rc == -PROTO_ERR_BAD_CRC) a->h.crc_errors++;
         else if (rc == -PROTO_ERR_OVERSIZE) a->h.overruns++;

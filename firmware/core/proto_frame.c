@@ -238,3 +238,21 @@ int proto_parser_feed(proto_parser_t *p, uint8_t byte, proto_frame_t *f)
     p->n_err[rc]++;
     return -rc;
 }
+
+int proto_parser_feed_buf(proto_parser_t *p, const uint8_t *buf, size_t n, size_t *used, proto_frame_t *f)
+{
+    size_t i = 0, len = p->len;
+    while (i < n) {
+        uint8_t b = buf[i++];
+        if (b == 0) {
+            p->len = (uint16_t)len;
+            *used = i;
+            return proto_parser_feed(p, 0, f);
+        }
+        if (len < sizeof p->buf) p->buf[len++] = b;
+        else p->overflow = 1;
+    }
+    p->len = (uint16_t)len;
+    *used = i;
+    return 0;
+}

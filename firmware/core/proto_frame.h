@@ -56,5 +56,9 @@ void proto_parser_init(proto_parser_t *p);
 /* Returns 0: need more bytes; 1: *f holds a valid frame; -code: a malformed frame ended at this 0x00
  * (code = PROTO_ERR_*). Empty frames (consecutive 0x00) return 0. */
 int proto_parser_feed(proto_parser_t *p, uint8_t byte, proto_frame_t *f);
+/* The same as feeding buf[0..] one byte at a time, up to and including the first 0x00 (or all n bytes if there is
+ * none): *used = bytes consumed, the return value is that of the last byte's proto_parser_feed. One call per frame
+ * instead of one per byte (the collect loop is ~5 instructions a byte). */
+int proto_parser_feed_buf(proto_parser_t *p, const uint8_t *buf, size_t n, size_t *used, proto_frame_t *f);
 
 #endif

@@ -285,6 +285,67 @@ static void test_params(void **state)
     assert_null(params_find(0xFFFFu));
 }
 
+/* proto_parser_feed_buf on chunks of any size gives exactly the per-byte parser's outcomes, frames and counters
+ * (garbage with delimiters, oversize runs and the good frames of the vectors mixed in). */
+static void test_feed_buf_matches_bytes(void **state)
+{
+    (void)state;
+    static proto_parser_t pb, pc;
+    static proto_frame_t fb, fc;
+    static uint8_t stream[60000];
+    size_t n = 0;
+    uint32_t x = 777u;
+    while (n + 2u * PROTO_MAX_ENCODED_FRAME + 2u < sizeof stream) {
+        x = x * 1664525u + 1013904223u;
+        if ((x >> 28) < 6u) { /* a good frame */
+            const pv_serial_t *v = &pv_serial[(x >> 8) % PV_N_SERIAL];
+            memcpy(stream + n, v->frame, v->frame_len);
+            n += v->frame_len;
+        } else if ((x >> 24) == 0x9Fu) { /* now and then a run longer than any frame: oversize */
+            memset(stream + n, 0x5A, PROTO_MAX_ENCODED_FRAME + 1u);
+            n += PROTO_MAX_ENCODED_FRAME + 1u;
+        } else {
+            uint8_t b = (uint8_t)(x >> 16);
+            if ((x & 0x1Fu) == 0u) b = 0;
+            stream[n++] = b;
+        }
+    }
+    proto_parser_init(&pb);
+    proto_parser_init(&pc);
+    size_t k = 0, oks = 0;
+    for (size_t i = 0; i < n;) {
+        x = x * 1664525u + 1013904223u;
+        size_t chunk = 1u + (x >> 20) % 300u;
+        if (chunk > n - i) chunk = n - i;
+        size_t end = i + chunk;
+        while (i < end) {
+            size_t used = 0;
+            int rc = proto_parser_feed_buf(&pc, stream + i, end - i, &used, &fc);
+            assert_true(used >= 1u && used <= end - i);
+            int want = 0;
+            for (size_t j = 0; j < used; j++, k++) {
+                want = proto_parser_feed(&pb, stream[k], &fb);
+                if (j + 1u < used) assert_int_equal(want, 0);
+            }
+            assert_int_equal(rc, want);
+            if (rc == 1) {
+                oks++;
+                assert_int_equal(fc.type, fb.type);
+                assert_int_equal(fc.seq, fb.seq);
+                assert_int_equal(fc.payload_len, fb.payload_len);
+                assert_memory_equal(fc.payload, fb.payload, fb.payload_len);
+            }
+            i += used;
+        }
+    }
+    assert_int_equal(k, n);
+    assert_true(oks > 100u);
+    assert_int_equal(pc.n_ok, pb.n_ok);
+    assert_int_equal(pc.len, pb.len);
+    assert_memory_equal(pc.n_err, pb.n_err, sizeof pb.n_err);
+    assert_true(pb.n_err[PROTO_ERR_OVERSIZE] > 0u);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -294,6 +355,7 @@ int main(void)
         cmocka_unit_test(test_malformed),
         cmocka_unit_test(test_corruption_exhaustive),
         cmocka_unit_test(test_random_garbage),
+        cmocka_unit_test(test_feed_buf_matches_bytes),
         cmocka_unit_test(test_can_vectors),
         cmocka_unit_test(test_can_malformed),
         cmocka_unit_test(test_calib_blob),

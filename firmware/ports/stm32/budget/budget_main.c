@@ -153,8 +153,10 @@ int pn_suite_main(void)
         /* one complete frame: measure it from reception to the end of app_poll */
         uint32_t before_samples = app.h.samples;
         uint32_t d0 = now();
-        for (size_t i = 0u; i < len; ++i) {
-            (void)proto_parser_feed(&scratch, frame[i], &scratch_frame);
+        for (size_t i = 0u; i < len;) { /* the app's path: proto_parser_feed_buf */
+            size_t used = 0u;
+            (void)proto_parser_feed_buf(&scratch, frame + i, len - i, &used, &scratch_frame);
+            i += used;
         }
         uint32_t t_decode = now() - d0;
         memset(B.cur, 0, sizeof B.cur);
