@@ -37,12 +37,15 @@ void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
      * (FP) F^T only the upper triangle is computed, then mirrored (P stays exactly symmetric). */
     float FP[9][EKF_NX];
     float (*P)[EKF_NX] = e->P;
+    /* Only the FP entries the upper triangle below reads: rows 3..5 from column 3 on, rows 6..8 from column 6 on. */
     for (int c = 0; c < EKF_NX; c++) {
         for (int i = 0; i < 3; i++) {
             FP[EKF_IP + i][c] = P[EKF_IP + i][c] + dt * P[EKF_IV + i][c];
+            if (c < EKF_IV) continue;
             float s = skew_row(f_n, i, P[EKF_ITH][c], P[EKF_ITH + 1][c], P[EKF_ITH + 2][c]);
             float s2 = r[3 * i] * P[EKF_IBA][c] + r[3 * i + 1] * P[EKF_IBA + 1][c] + r[3 * i + 2] * P[EKF_IBA + 2][c];
             FP[EKF_IV + i][c] = P[EKF_IV + i][c] + dt * (-s - s2);
+            if (c < EKF_ITH) continue;
             float s3 = r[3 * i] * P[EKF_IBG][c] + r[3 * i + 1] * P[EKF_IBG + 1][c] + r[3 * i + 2] * P[EKF_IBG + 2][c];
             FP[EKF_ITH + i][c] = P[EKF_ITH + i][c] - dt * s3;
         }
