@@ -34,6 +34,24 @@ static int popcount16(uint16_t u)
     return (int)((v + (v >> 8)) & 0x1Fu);
 }
 
+#if defined(__GNUC__)
+#define FDI_INLINE static inline __attribute__((always_inline))
+#else
+#define FDI_INLINE static inline
+#endif
+
+/* sum_j w_j (z_j - h_j x)^2 over the rows u; `all` (compile-time 1 at one call site) drops the mask test. */
+FDI_INLINE float wsum_r2(const fu_design_t *d, const float *z, const float *w, uint16_t u, const float x[3], int all)
+{
+    float t = 0.0f;
+    for (unsigned j = 0; j < d->m; j++) {
+        if (!all && !(u & (1u << j))) continue;
+        float r = z[j] - (d->h[j][0] * x[0] + d->h[j][1] * x[1] + d->h[j][2] * x[2]);
+        t += w[j] * r * r;
+    }
+    return t;
+}
+
 /* WLS + weighted residual sum over the rows in u (rows with NaN z already dropped by the caller). */
 static int wls_t(const fu_design_t *d, const float *z, const float *w, uint16_t u, float x[3], float *T, int *rows)
 {
@@ -42,13 +60,7 @@ static int wls_t(const fu_design_t *d, const float *z, const float *w, uint16_t 
         *T = NAN;
         return -1;
     }
-    float t = 0.0f;
-    for (unsigned j = 0; j < d->m; j++) {
-        if (!(u & (1u << j))) continue;
-        float r = z[j] - (d->h[j][0] * x[0] + d->h[j][1] * x[1] + d->h[j][2] * x[2]);
-        t += w[j] * r * r;
-    }
-    *T = t;
+    *T = (d->m < 16u && u == (uint16_t)((1u << d->m) - 1u)) ? wsum_r2(d, z, w, u, x, 1) : wsum_r2(d, z, w, u, x, 0);
     return 0;
 }
 

@@ -57,13 +57,26 @@ void fu_design_build(fu_design_t *d, int n_sensors, int mode, const float C[][9]
     for (int i = n_sensors; i < (int)PN_MAX_SENSORS; i++) d->rows_of[i] = 0;
 }
 
-int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3])
+#if defined(__GNUC__)
+#define FU_INLINE static inline __attribute__((always_inline))
+#else
+#define FU_INLINE static inline
+#endif
+
+typedef struct {
+    float n00, n01, n02, n11, n12, n22, b0, b1, b2;
+    int n;
+} fu_acc_t;
+
+/* H^T W H and H^T W z over the rows; `all` (compile-time 1 at one call site) drops the per-row mask test. */
+FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float *w, uint16_t rows, int all,
+                              fu_acc_t *o)
 {
     float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
     float b0 = 0.0f, b1 = 0.0f, b2 = 0.0f;
     int n = 0;
     for (unsigned j = 0; j < d->m; j++) {
-        if (!(rows & (1u << j))) continue;
+        if (!all && !(rows & (1u << j))) continue;
         n++;
         const float *h = d->h[j];
         float wj = w[j];
@@ -78,6 +91,26 @@ int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, 
         b1 += wz * h[1];
         b2 += wz * h[2];
     }
+    o->n00 = n00;
+    o->n01 = n01;
+    o->n02 = n02;
+    o->n11 = n11;
+    o->n12 = n12;
+    o->n22 = n22;
+    o->b0 = b0;
+    o->b1 = b1;
+    o->b2 = b2;
+    o->n = n;
+}
+
+int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3])
+{
+    fu_acc_t s;
+    if (d->m < 16u && rows == (uint16_t)((1u << d->m) - 1u)) wls_accumulate(d, z, w, rows, 1, &s);
+    else wls_accumulate(d, z, w, rows, 0, &s);
+    float n00 = s.n00, n01 = s.n01, n02 = s.n02, n11 = s.n11, n12 = s.n12, n22 = s.n22;
+    float b0 = s.b0, b1 = s.b1, b2 = s.b2;
+    int n = s.n;
     /* symmetric 3x3 inverse by cofactors */
     float A = n11 * n22 - n12 * n12;
     float B = n02 * n12 - n01 * n22;
