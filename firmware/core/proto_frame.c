@@ -209,6 +209,27 @@ int proto_frame_check(const uint8_t *body, size_t len, proto_frame_t *f)
 
 void proto_parser_init(proto_parser_t *p) { memset(p, 0, sizeof *p); }
 
+/* A delimiter ended the n collected bytes `enc` (over: some were dropped): decode, check, count. */
+static int parser_judge(proto_parser_t *p, const uint8_t *enc, size_t n, uint8_t over, proto_frame_t *f)
+{
+    int rc;
+    if (over) {
+        rc = PROTO_ERR_OVERSIZE;
+    } else if (n == 0) {
+        return 0;
+    } else {
+        size_t blen = 0;
+        rc = proto_cobs_decode(enc, n, p->body, sizeof p->body, &blen);
+        if (rc == PROTO_OK) rc = proto_frame_check(p->body, blen, f);
+    }
+    if (rc == PROTO_OK) {
+        p->n_ok++;
+        return 1;
+    }
+    p->n_err[rc]++;
+    return -rc;
+}
+
 int proto_parser_feed(proto_parser_t *p, uint8_t byte, proto_frame_t *f)
 {
     if (byte != 0) {
@@ -221,26 +242,20 @@ int proto_parser_feed(proto_parser_t *p, uint8_t byte, proto_frame_t *f)
     uint8_t over = p->overflow;
     p->len = 0;
     p->overflow = 0;
-    int rc;
-    if (over) {
-        rc = PROTO_ERR_OVERSIZE;
-    } else if (n == 0) {
-        return 0;
-    } else {
-        size_t blen = 0;
-        rc = proto_cobs_decode(p->buf, n, p->body, sizeof p->body, &blen);
-        if (rc == PROTO_OK) rc = proto_frame_check(p->body, blen, f);
-    }
-    if (rc == PROTO_OK) {
-        p->n_ok++;
-        return 1;
-    }
-    p->n_err[rc]++;
-    return -rc;
+    return parser_judge(p, p->buf, n, over, f);
 }
 
 int proto_parser_feed_buf(proto_parser_t *p, const uint8_t *buf, size_t n, size_t *used, proto_frame_t *f)
 {
+    if (p->len == 0 && !p->overflow) {
+        /* nothing collected yet: a frame that lies whole in buf is decoded in place, without the copy */
+        size_t k = 0;
+        while (k < n && buf[k] != 0) k++;
+        if (k < n && k <= sizeof p->buf) {
+            *used = k + 1u;
+            return parser_judge(p, buf, k, 0, f);
+        }
+    }
     size_t i = 0, len = p->len;
     while (i < n) {
         uint8_t b = buf[i++];
