@@ -344,7 +344,7 @@ static const pv_calib_t pv_calib[PV_N_CALIB] = {
     {"one byte short", pv_k11_blob, 755u, 26},
 };
 
-#define PV_N_PARAMS 275u
+#define PV_N_PARAMS 280u
 static const pv_param_t pv_params[PV_N_PARAMS] = {
     {1u, 0x411CF5C3u, 0},   /* gravity default */
     {1u, 0x411B3333u, 0},   /* gravity min */
@@ -611,7 +611,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {72u, 0x00000000u, 0},   /* ekf_zupt_yaw_lock min */
     {72u, 0x00000003u, 0},   /* ekf_zupt_yaw_lock max */
     {72u, 0x00000004u, 17},   /* ekf_zupt_yaw_lock max + 1 */
-    {73u, 0x00000000u, 0},   /* ekf_aru default */
+    {73u, 0x00000001u, 0},   /* ekf_aru default */
     {73u, 0x00000000u, 0},   /* ekf_aru min */
     {73u, 0x00000001u, 0},   /* ekf_aru max */
     {73u, 0x00000002u, 17},   /* ekf_aru max + 1 */
@@ -620,6 +620,11 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {74u, 0x3F800000u, 0},   /* ekf_sigma_aru max */
     {74u, 0x3F800001u, 17},   /* ekf_sigma_aru next float above max */
     {74u, 0x7FC00000u, 17},   /* ekf_sigma_aru NaN */
+    {75u, 0x3F800000u, 0},   /* ekf_aru_min_still_s default */
+    {75u, 0x00000000u, 0},   /* ekf_aru_min_still_s min */
+    {75u, 0x42700000u, 0},   /* ekf_aru_min_still_s max */
+    {75u, 0x42700001u, 17},   /* ekf_aru_min_still_s next float above max */
+    {75u, 0x7FC00000u, 17},   /* ekf_aru_min_still_s NaN */
     {65535u, 0x00000000u, 16},   /*  unknown id */
 };
 
