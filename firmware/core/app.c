@@ -1,23 +1,10 @@
 /* app.c - modes, commands, parameter/calibration store, sample handling and outputs (see app.h). */
 #include "app.h"
+#include "pn_bytes.h"
 
 #include "pn_math.h"
 
 /* ------------------------------------------------------------------------------------------ small helpers */
-static void put_u16(uint8_t *p, uint16_t v)
-{
-    p[0] = (uint8_t)v;
-    p[1] = (uint8_t)(v >> 8);
-}
-static void put_u32(uint8_t *p, uint32_t v)
-{
-    for (int i = 0; i < 4; i++) p[i] = (uint8_t)(v >> (8 * i));
-}
-static uint16_t get_u16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
-static uint32_t get_u32(const uint8_t *p)
-{
-    return (uint32_t)p[0] | ((uint32_t)p[1] << 8) | ((uint32_t)p[2] << 16) | ((uint32_t)p[3] << 24);
-}
 static void copy_str(char *dst, size_t n, const char *src)
 {
     size_t i = 0;
