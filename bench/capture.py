@@ -14,8 +14,6 @@ DIR/live.rec (bench.recording format).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +22,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from protocols import serial as pserial
+from pyranav.files import atomic_path, atomic_write
 
 
 @dataclass
@@ -61,10 +60,7 @@ class NavLog:
 
 
 def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    atomic_write(path, data)
 
 
 class Capture:
@@ -240,10 +236,8 @@ class Capture:
 
 
 def _parquet(df, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        df.to_parquet(tmp, index=False)
 
 
 def _jsonable(o: Any) -> Any:

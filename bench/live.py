@@ -73,12 +73,8 @@ class View:
             self.plt.pause(0.001)
 
     def snapshot(self, path: Path) -> None:
-        import tempfile
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-        os.close(fd)
-        self.fig.savefig(tmp, dpi=80)
-        os.replace(tmp, path)
+        from pyranav.files import save_figure
+        save_figure(self.fig, path, dpi=80)
 
 
 def cmd_live(args: argparse.Namespace) -> int:

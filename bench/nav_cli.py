@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from pyranav.cli import CliError
+from pyranav.files import atomic_write, save_figure
 
 
 # ------------------------------------------------------------------------------------------------ recording -> nav
@@ -101,19 +100,7 @@ def _to_truth_frame(rec, res):
 # ------------------------------------------------------------------------------------------------------ CLI: nav
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
+    atomic_write(path, text)
 
 def _parse_sets(sets):
     from reference.config import defaults
@@ -211,12 +198,8 @@ def _plots(outdir: Path, rec, res, err_along) -> None:
     outdir.mkdir(parents=True, exist_ok=True)
 
     def save(fig, name):
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=outdir)
-        os.close(fd)
-        fig.savefig(tmp, dpi=110, format="png")
+        save_figure(fig, outdir / name, dpi=110)
         plt.close(fig)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, outdir / name)
 
     fig, ax = plt.subplots(figsize=(7, 7))
     sol = _to_truth_frame(rec, res) if rec.truth is not None else res.p

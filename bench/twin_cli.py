@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from pyranav.cli import CliError
+from pyranav.files import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_BIN = REPO / "build" / "bench" / "bench_blocks"
@@ -99,12 +100,7 @@ def accuracy(geometry: str, path: str = "loop170", seed: int = 1, progress=_prog
 
 
 def _atomic_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.write("\n")
-    os.replace(tmp, path)
+    write_json(path, obj, indent=2)
 
 
 def _cmd_bench_firmware(args) -> int:

@@ -8,13 +8,10 @@ bound (calibration.accel.accel_crb at the true parameters, the session's pose di
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import platform
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -139,9 +136,5 @@ def run(pose_counts=(12, 18, 36), seeds: int = 8, hold_s: float = 4.0, progress=
 
 
 def write_json(doc: dict, path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(doc, fh, indent=1)
-    os.replace(tmp, path)
+    from pyranav.files import write_json as _write
+    _write(path, doc)

@@ -10,8 +10,6 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-import os
-import tempfile
 import zlib
 from pathlib import Path
 
@@ -179,17 +177,8 @@ def calib_id(doc: dict) -> int:
 def save(doc: dict, path) -> Path:
     path = Path(path)
     validate(doc, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from pyranav.files import atomic_write
+    atomic_write(path, json.dumps(doc, indent=1) + "\n")
     return path
 
 

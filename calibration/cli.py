@@ -250,12 +250,8 @@ def cmd_download(args) -> int:
         js["sensors"] = [{k: np.asarray(v, float).tolist() for k, v in s.items()} for s in blob["sensors"]]
         _write_json(out, js)
     else:
-        import os
-        import tempfile
-        fd, tmp = tempfile.mkstemp(prefix=out.name + ".", dir=out.parent if str(out.parent) else ".")
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, out)
+        from pyranav.files import atomic_write
+        atomic_write(out, data)
     if args.compare:
         from calibration import calfile
         diffs = device.compare_blob(device.doc_to_blob(calfile.load(args.compare)), data)

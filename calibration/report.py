@@ -5,8 +5,6 @@ Allan curves), so a report can be made at any time from the file alone."""
 from __future__ import annotations
 
 import html
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -16,14 +14,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from calibration.session import TARGET_CONE_DEG, TARGETS  # noqa: E402
+from pyranav.files import atomic_write, save_figure  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".png", dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=90)
+    save_figure(fig, path, dpi=90)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_residuals(doc: dict, path: Path) -> None:
@@ -143,8 +139,5 @@ gravity {doc['gravity_mps2']} m/s^2.</p>
 <h2>Allan deviation</h2>{'<img src="allan.png">' if has_allan else '<p>no noise data</p>'}
 </body></html>
 """
-    fd, tmp = tempfile.mkstemp(prefix="index.html.", dir=out)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(page)
-    os.replace(tmp, out / "index.html")
+    atomic_write(out / "index.html", page)
     return out / "index.html"

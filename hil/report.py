@@ -13,31 +13,18 @@ from __future__ import annotations
 import datetime as _dt
 import html
 import json
-import os
 import shutil
 import socket
 import subprocess
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Iterable
 
+from pyranav.files import atomic_write, json_default
+
 STATUSES = ("passed", "failed", "error", "skipped")
 
 
-def atomic_write(path: Path, data: str | bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def git_hash(repo: Path | None = None) -> str:
@@ -176,13 +163,7 @@ def write_report(out_dir: Path, suite: str, results: list[dict[str, Any]], meta:
     return summary
 
 
-def _json_default(o: Any) -> Any:
-    import numpy as np
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+_json_default = json_default
 
 
 class MergeError(ValueError):

@@ -20,6 +20,8 @@ import math
 import re
 from pathlib import Path
 
+from pyranav.files import atomic_path
+
 import numpy as np
 
 from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
@@ -223,8 +225,6 @@ def read_csv(path, **options) -> Recording:
 
 def write_csv(rec: Recording, path, si_units: bool = True) -> Path:
     """Export a recording as plain CSV (the inverse of read_csv; SI columns or raw counts + scale comments)."""
-    import os
-    import tempfile
 
     path = Path(path)
     S = rec.n_sensors
@@ -259,13 +259,7 @@ def write_csv(rec: Recording, path, si_units: bool = True) -> Path:
             if len(axes) != 1:
                 raise ValueError("write_csv raw: sensors with different mag_axes cannot share one '# mag_axes' line")
             head.append(f"# mag_axes: {axes.pop()}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write("\n".join(head) + "\n")
-            df.to_csv(fh, index=False, float_format="%.9g", na_rep="")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as fh:
+        fh.write("\n".join(head) + "\n")
+        df.to_csv(fh, index=False, float_format="%.9g", na_rep="")
     return path
