@@ -356,13 +356,26 @@ def stack_rows(S: np.ndarray, row_sensor: np.ndarray, row_axis: np.ndarray) -> n
     return np.ascontiguousarray(S[:, row_sensor, row_axis])
 
 
-def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
-        rate: float | None = None, mode: str | None = None, sigma: dict | None = None,
-        mag_t=None) -> NavResult:
-    """Run the pipeline on arrays: t (K,) s; gyro rad/s, acc m/s^2, mag uT (K, N, 3) in each sensor's frame.
+@dataclass(frozen=True)
+class PreparedInputs:
+    """What run() (and the C-core comparison shim) derive from its arguments, so both step the same inputs."""
+    t: np.ndarray
+    cfg: object
+    geometry: object
+    H: np.ndarray
+    rs: np.ndarray
+    ra: np.ndarray
+    rows: tuple            # (Zg, Za, Zm): stacked measurement rows per channel
+    sigma: dict            # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
+    rate: float
+    mode: str
+    K: int
+    N: int
 
-    mag may be None, or (M, N, 3) with its own times mag_t (held per SPEC 2), or (K, N, 3) aligned to t.
-    sigma: optional per-sensor noise sigmas {"gyro": (N,), "acc": (N,), "mag": (N,)} for WLS (fusion_mode 1)."""
+
+def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None,
+                   mag_t=None) -> PreparedInputs:
+    """Validate run()'s arguments and derive geometry, design matrix, measurement rows and noise sigmas."""
     from reference.config import defaults
     cfg = cfg or defaults()
     t = np.asarray(t, float)
@@ -384,7 +397,6 @@ def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: 
         mode = "paper" if cfg.measurement_mode == 1 else "triad"
     cfg = cfg.replace(measurement_mode=1 if mode == "paper" else 0)
     H, rs, ra = geo.design_matrix(geometry, mode)
-    row_r = np.ascontiguousarray(geometry.r[rs])
     if mag is None:
         M = np.full((K, N, 3), np.nan)
     else:
@@ -396,13 +408,29 @@ def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: 
         else:
             raise ValueError(f"mag must be (K, N, 3) like gyro or come with mag_t; got {mag.shape}")
     base = {"gyro": cfg.fusion_sigma_gyro, "acc": cfg.fusion_sigma_acc, "mag": cfg.fusion_sigma_mag}
-    sig2 = {}
+    sigma_n = {}
     for ch, s0 in base.items():
         s = np.full(N, s0)
         if cfg.fusion_mode == 1 and sigma and sigma.get(ch) is not None:
             s = np.broadcast_to(np.asarray(sigma[ch], float), (N,)).copy()
-        sig2[ch] = np.ascontiguousarray(s[rs] ** 2)
-    Zg, Za, Zm = stack_rows(gyro, rs, ra), stack_rows(acc, rs, ra), stack_rows(M, rs, ra)
+        sigma_n[ch] = s
+    rows = (stack_rows(gyro, rs, ra), stack_rows(acc, rs, ra), stack_rows(M, rs, ra))
+    return PreparedInputs(t, cfg, geometry, H, rs, ra, rows, sigma_n, float(rate), mode, K, N)
+
+
+def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
+        rate: float | None = None, mode: str | None = None, sigma: dict | None = None,
+        mag_t=None) -> NavResult:
+    """Run the pipeline on arrays: t (K,) s; gyro rad/s, acc m/s^2, mag uT (K, N, 3) in each sensor's frame.
+
+    mag may be None, or (M, N, 3) with its own times mag_t (held per SPEC 2), or (K, N, 3) aligned to t.
+    sigma: optional per-sensor noise sigmas {"gyro": (N,), "acc": (N,), "mag": (N,)} for WLS (fusion_mode 1)."""
+    pi = prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t)
+    t, cfg, H, rs, rate, geometry = pi.t, pi.cfg, pi.H, pi.rs, pi.rate, pi.geometry
+    K, N = pi.K, pi.N
+    row_r = np.ascontiguousarray(geometry.r[rs])
+    sig2 = {ch: np.ascontiguousarray(s[rs] ** 2) for ch, s in pi.sigma.items()}
+    Zg, Za, Zm = pi.rows
     out = {k: np.empty((K, 3)) for k in ("p", "v", "bg", "ba", "w", "f", "fdiT")}
     o_q = np.empty((K, 4))
     o_status = np.empty(K, np.int64)

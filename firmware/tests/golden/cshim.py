@@ -9,7 +9,6 @@ tests/test_golden_pipeline.py and the firmware benchmark.
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,36 +61,12 @@ class CNavResult:
 
 def prepare(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None, mag_t=None):
     """The same preparation as reference.pipeline.run: returns (cfg, H, rows (Zg, Za, Zm), C, r, sig (3,4), rate, mode)."""
-    from reference import geometry as geo
     from reference import pipeline as pl
-    from reference.config import defaults
-    cfg = cfg or defaults()
-    t = np.asarray(t, float)
-    gyro = np.asarray(gyro, float)
-    acc = np.asarray(acc, float)
-    K, N, _ = gyro.shape
-    if geometry is None:
-        geometry = geo.single() if N == 1 else pl.geometry_from_config(cfg, tuple(range(N)))
-    if rate is None:
-        rate = float((K - 1) / (t[-1] - t[0]))
-    if mode is None:
-        mode = "paper" if cfg.measurement_mode == 1 else "triad"
-    cfg = cfg.replace(measurement_mode=1 if mode == "paper" else 0)
-    H, rs, ra = geo.design_matrix(geometry, mode)
-    if mag is None:
-        M = np.full((K, N, 3), np.nan)
-    else:
-        mag = np.asarray(mag, float)
-        M = pl.hold_mag(t, np.asarray(mag_t, float), mag, cfg.mag_max_age_s) if mag_t is not None else mag
-    base = {"gyro": cfg.fusion_sigma_gyro, "acc": cfg.fusion_sigma_acc, "mag": cfg.fusion_sigma_mag}
+    pi = pl.prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t)
     sig = np.ones((3, 4), np.float32)
-    for c, (ch, s0) in enumerate(base.items()):
-        s = np.full(N, s0)
-        if cfg.fusion_mode == 1 and sigma and sigma.get(ch) is not None:
-            s = np.broadcast_to(np.asarray(sigma[ch], float), (N,)).copy()
-        sig[c, :N] = s
-    rows = [pl.stack_rows(x, rs, ra) for x in (gyro, acc, M)]
-    return cfg, H, rows, geometry.C, geometry.r, sig, float(rate), mode
+    for c, ch in enumerate(("gyro", "acc", "mag")):
+        sig[c, :pi.N] = pi.sigma[ch]
+    return pi.cfg, pi.H, list(pi.rows), pi.geometry.C, pi.geometry.r, sig, pi.rate, pi.mode
 
 
 def run_c(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None, mag_t=None,
