@@ -22,7 +22,8 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from protocols import serial as pserial
-from pyranav.files import atomic_path, atomic_write
+from common.files import atomic_path, atomic_write, write_json
+from common.jsonio import to_jsonable
 
 
 @dataclass
@@ -182,7 +183,7 @@ class Capture:
 
     def events(self) -> dict[str, Any]:
         return {"acks": self.acks, "nacks": self.nacks, "version": self.version, "hello": self.hello,
-                "logs": self.logs, "params": self.params, "stream_config": _jsonable(self.stream_config),
+                "logs": self.logs, "params": self.params, "stream_config": to_jsonable(self.stream_config),
                 "host_decode_errors": self.errors, "frames": self.n_frames, "bytes_rx": self.bytes_rx,
                 "other_frames": self.other, "n_nav": self.n_nav, "n_imu": len(self.imu), "n_mag": len(self.mag)}
 
@@ -228,7 +229,7 @@ class Capture:
         if self.status:
             import pandas as pd
             _parquet(pd.DataFrame(self.status), out / "status.parquet")
-        _atomic_bytes(out / "events.json", (json.dumps(self.events(), indent=1, default=_jsonable) + "\n").encode())
+        write_json(out / "events.json", self.events(), indent=1)
         if self.imu and self.stream_config is not None:
             from bench import recording as R
             R.save(self.to_recording(), out / "live.rec")
@@ -238,13 +239,3 @@ class Capture:
 def _parquet(df, path: Path) -> None:
     with atomic_path(path) as tmp:
         df.to_parquet(tmp, index=False)
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {k: _jsonable(v) for k, v in o.items()}
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    return o

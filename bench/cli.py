@@ -11,8 +11,8 @@ from pathlib import Path
 
 
 def _cli_error(msg: str):
-    from pyranav.cli import CliError
-    return CliError(msg)
+    from common.errors import UsageError
+    return UsageError(msg)
 
 
 def _parse_value(text: str):
@@ -24,7 +24,7 @@ def _parse_value(text: str):
 
 
 def _write_json(path: str, data: dict) -> None:
-    from pyranav.files import write_json
+    from common.files import write_json
     write_json(path, data)
 
 

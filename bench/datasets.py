@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import os
 from pathlib import Path
 
@@ -9,7 +11,7 @@ REPO = Path(__file__).resolve().parent.parent
 ENV_VAR = "PYRANAV_DATASETS"
 
 
-class DatasetsMissing(FileNotFoundError):
+class DatasetsMissing(UserError, FileNotFoundError):
     """The shared datasets (or a part of them) are not on this machine."""
 
 

@@ -73,12 +73,12 @@ class View:
             self.plt.pause(0.001)
 
     def snapshot(self, path: Path) -> None:
-        from pyranav.files import save_figure
+        from common.files import save_figure
         save_figure(self.fig, path, dpi=80)
 
 
 def cmd_live(args: argparse.Namespace) -> int:
-    from pyranav.cli import CliError
+    from common.errors import UsageError
     from bench.boards.base import BoardError
     from bench.replay import STREAM, Session, replay
     gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -91,7 +91,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         try:
             rec = R.load(args.replay)
         except Exception as exc:
-            raise CliError(f"--replay {args.replay}: {exc}") from None
+            raise UsageError(f"--replay {args.replay}: {exc}") from None
     board = _board(args)
     view = View(gui)
     snap = Path(args.snapshot)
@@ -100,7 +100,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         board.start()
         sess, ctrl = Session.open_pair(board, link, keep_raw=out_dir is not None)
     except BoardError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     cap = sess.capture
     err: list[BaseException] = []
     done = threading.Event()

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pyranav.cli import CliError
-from pyranav.files import atomic_write, save_figure
+from common.errors import UsageError
+from common.files import atomic_write, save_figure
 
 
 # ------------------------------------------------------------------------------------------------ recording -> nav
@@ -25,7 +25,7 @@ def geometry_of(rec):
     n = rec.n_sensors
     if g.get("mode") == "single":
         if n != 1:
-            raise CliError(f"recording geometry is 'single' but it has {n} sensors")
+            raise UsageError(f"recording geometry is 'single' but it has {n} sensors")
         return geo.single()
     rot = g.get("rotations")
     la = g.get("lever_arms_m")
@@ -108,29 +108,29 @@ def _parse_sets(sets):
     known = defaults().as_dict()
     for s in sets or []:
         if "=" not in s:
-            raise CliError(f"--set expects NAME=VALUE, got {s!r}")
+            raise UsageError(f"--set expects NAME=VALUE, got {s!r}")
         k, v = s.split("=", 1)
         if k not in known:
-            raise CliError(f"--set: unknown parameter {k!r}; known: {', '.join(sorted(known))}")
+            raise UsageError(f"--set: unknown parameter {k!r}; known: {', '.join(sorted(known))}")
         try:
             kw[k] = type(known[k])(float(v)) if isinstance(known[k], int) else float(v)
         except ValueError:
-            raise CliError(f"--set {k}: expected a number, got {v!r}") from None
+            raise UsageError(f"--set {k}: expected a number, got {v!r}") from None
     try:
         return defaults().replace(**kw)
     except ValueError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 def _cmd_nav(args) -> int:
     from bench.recording import RecordingError, load
     path = Path(args.recording)
     if not path.exists():
-        raise CliError(f"{path}: no such file or directory")
+        raise UsageError(f"{path}: no such file or directory")
     try:
         rec = load(path, args.format)
     except RecordingError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     cfg = _parse_sets(args.set)
     n = rec.n_samples
     progress = None

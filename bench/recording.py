@@ -23,6 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from common.errors import UserError
+from common.jsonio import to_jsonable
+
 FORMAT_NAME = "pyranav-recording"
 FORMAT_VERSION = 1
 G0 = 9.80665  # standard gravity: the "g" of every g-unit source (m/s^2)
@@ -54,7 +57,7 @@ TRUTH_COLUMNS = ("px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz")
 TRUTH_OPTIONAL = ("fx", "fy", "fz", "wx", "wy", "wz")
 
 
-class RecordingError(ValueError):
+class RecordingError(UserError, ValueError):
     """A malformed or inconsistent recording/input file. The message names the file, the place and what was expected."""
 
     def __init__(self, path, where: str | None, problem: str):
@@ -203,7 +206,7 @@ class Recording:
             truth = Truth(tr.t_us[tk], tr.p[tk], tr.v[tk], tr.q[tk], tr.stance[tk],
                           None if tr.f_b is None else tr.f_b[tk], None if tr.w_b is None else tr.w_b[tk],
                           None if tr.fault_mask is None else tr.fault_mask[tk])
-        meta = json.loads(json.dumps(_jsonable(self.meta)))
+        meta = json.loads(json.dumps(to_jsonable(self.meta)))
         meta["notes"] = (meta.get("notes", "") + f" Cropped to [{t_start_s}, {t_end_s}) s.").strip()
         if t_start_s > 0 or (t_end_s is not None and t_end_s < self.duration_s):
             meta["closed_loop"] = False  # a part of a loop does not return to its start
@@ -423,7 +426,7 @@ def save(rec: Recording, path, overwrite: bool = True) -> Path:
         meta["has_mag"] = rec.mag is not None
         meta["has_truth"] = rec.truth is not None
         meta["n_samples"] = rec.n_samples
-        (tmp / "meta.json").write_text(json.dumps(_jsonable(meta), indent=1) + "\n")
+        (tmp / "meta.json").write_text(json.dumps(to_jsonable(meta), indent=1) + "\n")
         if path.exists():
             old = path.with_name(f".{path.name}.old.{os.getpid()}")
             os.replace(path, old)
@@ -435,20 +438,6 @@ def save(rec: Recording, path, overwrite: bool = True) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _read_table(path: Path, required: list[str], int_cols: dict[str, tuple]):

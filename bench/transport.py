@@ -24,6 +24,8 @@ Both kinds also come from a bench config file (bench.boards.hardware) as mapping
 
 from __future__ import annotations
 
+from common.errors import DeviceError
+
 import logging
 import os
 import select
@@ -40,7 +42,7 @@ DEFAULT_BAUD = 921600
 logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
 
 
-class LinkError(Exception):
+class LinkError(DeviceError):
     """A link cannot be opened or used; the message names the link."""
 
 

@@ -26,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from pyranav.cli import CliError
-from pyranav.files import write_json
+from common.errors import UsageError
+from common.files import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_BIN = REPO / "build" / "bench" / "bench_blocks"
@@ -41,20 +41,20 @@ def _progress(msg: str) -> None:
 def _build(targets: list[str]) -> None:
     r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), *targets], capture_output=True, text=True)
     if r.returncode != 0:
-        raise CliError(f"building {' '.join(targets)} failed:\n{r.stdout[-2000:]}{r.stderr[-2000:]}")
+        raise UsageError(f"building {' '.join(targets)} failed:\n{r.stdout[-2000:]}{r.stderr[-2000:]}")
 
 
 def host_ns(n: int = 20000, reps: int = 5) -> dict[str, float]:
     r = subprocess.run([str(BENCH_BIN), "--n", str(n), "--reps", str(reps)], capture_output=True, text=True,
                        timeout=600)
     if r.returncode != 0:
-        raise CliError(f"{BENCH_BIN} failed: {r.stderr.strip()}")
+        raise UsageError(f"{BENCH_BIN} failed: {r.stderr.strip()}")
     return {k: round(v, 1) for k, v in json.loads(r.stdout)["ns_per_call"].items()}
 
 
 def host_instructions(n: int = 2000, progress=_progress) -> dict[str, float]:
     if shutil.which("valgrind") is None:
-        raise CliError("valgrind not found (apt package valgrind, installed by `make setup`)")
+        raise UsageError("valgrind not found (apt package valgrind, installed by `make setup`)")
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as td:
         for b in BLOCKS:
@@ -65,7 +65,7 @@ def host_instructions(n: int = 2000, progress=_progress) -> dict[str, float]:
                                 "--block", b], capture_output=True, text=True, timeout=900)
             m = re.search(r"Collected : (\d+)", r.stderr)
             if r.returncode != 0 or not m:
-                raise CliError(f"callgrind run of {b} failed: {r.stderr[-1000:]}")
+                raise UsageError(f"callgrind run of {b} failed: {r.stderr[-1000:]}")
             out[b] = round(int(m.group(1)) / n, 1)
     return out
 

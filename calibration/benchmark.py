@@ -136,5 +136,5 @@ def run(pose_counts=(12, 18, 36), seeds: int = 8, hold_s: float = 4.0, progress=
 
 
 def write_json(doc: dict, path) -> None:
-    from pyranav.files import write_json as _write
+    from common.files import write_json as _write
     _write(path, doc)

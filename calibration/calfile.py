@@ -177,7 +177,7 @@ def calib_id(doc: dict) -> int:
 def save(doc: dict, path) -> Path:
     path = Path(path)
     validate(doc, str(path))
-    from pyranav.files import atomic_write
+    from common.files import atomic_write
     atomic_write(path, json.dumps(doc, indent=1) + "\n")
     return path
 

@@ -24,8 +24,8 @@ threshold. Raw counts of unknown scale (e.g. an ADC CSV without a scale line) ar
 
 
 def _err(exc: Exception):
-    from pyranav.cli import CliError
-    return CliError(str(exc))
+    from common.errors import UsageError
+    return UsageError(str(exc))
 
 
 def _progress(quiet: bool):
@@ -250,7 +250,7 @@ def cmd_download(args) -> int:
         js["sensors"] = [{k: np.asarray(v, float).tolist() for k, v in s.items()} for s in blob["sensors"]]
         _write_json(out, js)
     else:
-        from pyranav.files import atomic_write
+        from common.files import atomic_write
         atomic_write(out, data)
     if args.compare:
         from calibration import calfile

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from calibration.session import TARGET_CONE_DEG, TARGETS  # noqa: E402
-from pyranav.files import atomic_write, save_figure  # noqa: E402
+from common.files import atomic_write, save_figure  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pyranav.cli import CliError
+from common.errors import UsageError
 
 
 def _load_suite(name: str):
@@ -26,7 +26,7 @@ def _load_suite(name: str):
     try:
         return load_suite(name)
     except ScenarioError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -36,16 +36,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         k, n = parse_shard(args.shard)
     except ScenarioError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if args.only:
         want = set(args.only.split(","))
         unknown = want - {s.name for s in scenarios}
         if unknown:
-            raise CliError(f"--only: no scenario(s) {', '.join(sorted(unknown))} in suite {suite}")
+            raise UsageError(f"--only: no scenario(s) {', '.join(sorted(unknown))} in suite {suite}")
         scenarios = [s for s in scenarios if s.name in want]
     picked = select_shard(scenarios, k, n)
     if args.jobs < 1:
-        raise CliError("--jobs must be >= 1")
+        raise UsageError("--jobs must be >= 1")
     report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
     summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}")
     return exit_code(summary)
@@ -57,7 +57,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
     try:
         summary = merge_reports(Path(args.report), [Path(d) for d in args.inputs])
     except MergeError as exc:
-        raise CliError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     c = summary["counts"]
     print(f"hil merge: {c['total']} scenarios ({c['passed']} passed, {c['failed']} failed, {c['error']} errors, "
           f"{c['skipped']} skipped) -> {args.report}")
@@ -81,8 +81,8 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def _write_json(path: str, data: Any) -> None:
-    from hil.report import _json_default, atomic_write
-    atomic_write(Path(path), json.dumps(data, indent=2, default=_json_default) + "\n")
+    from common.files import write_json
+    write_json(path, data, indent=2)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -95,7 +95,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                             "link": {"max_crc_errors": 0, "max_seq_gaps": 0, "max_host_decode_errors": 0}}
     rec_path = Path(args.recording)
     if not rec_path.exists():
-        raise CliError(f"recording {rec_path} does not exist")
+        raise UsageError(f"recording {rec_path} does not exist")
     data = {"name": rec_path.stem.replace(".", "_"), "description": f"replay of {rec_path}",
             "stream": {"recording": str(rec_path.resolve()), "format": args.format,
                        **({"max_duration_s": args.max_duration} if args.max_duration else {})},
@@ -134,7 +134,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from hil.run import exit_code, run_suite
     fw = Path(args.firmware).resolve()
     if not fw.exists() or (fw.suffix != ".elf" and not os.access(fw, os.X_OK)):
-        raise CliError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin or "
+        raise UsageError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin or "
                        "an STM32 QEMU image build/stm32/qemu/pyranav.elf)")
     qemu = fw.suffix == ".elf"
     if qemu:   # an STM32 image: validated on the emulated board (the release suite's qemu scenarios)
@@ -153,14 +153,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
         finally:
             sess.close()
     except Exception as exc:
-        raise CliError(f"cannot read the version from {fw}: {exc}") from None
+        raise UsageError(f"cannot read the version from {fw}: {exc}") from None
     finally:
         board.stop()
     suite, scenarios = _load_suite(args.suite)
     kind = "qemu" if qemu else "twin"
     scenarios = [s for s in scenarios if s.board.get("kind") == kind]
     if not scenarios:
-        raise CliError(f"suite {suite} has no {kind} scenarios to validate {fw.name} with")
+        raise UsageError(f"suite {suite} has no {kind} scenarios to validate {fw.name} with")
     report = Path(args.report)
     summary = run_suite(suite, scenarios, report, jobs=args.jobs)
     crit_lines = []

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hil import criteria as C  # noqa: E402
-from pyranav.files import save_figure  # noqa: E402
+from common.files import save_figure  # noqa: E402
 
 
 def _save(fig, path: Path) -> str:

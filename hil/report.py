@@ -20,7 +20,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Iterable
 
-from pyranav.files import atomic_write, json_default
+from common.errors import UserError
+from common.files import atomic_write, write_json
 
 STATUSES = ("passed", "failed", "error", "skipped")
 
@@ -157,16 +158,14 @@ def write_report(out_dir: Path, suite: str, results: list[dict[str, Any]], meta:
     out_dir = Path(out_dir)
     results = sorted(results, key=lambda r: r["name"])
     summary = {"meta": meta, "counts": counts(results), "scenarios": results}
-    atomic_write(out_dir / "summary.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    write_json(out_dir / "summary.json", summary, indent=2)
     atomic_write(out_dir / "junit.xml", junit_xml(suite, results, meta))
     atomic_write(out_dir / "index.html", html_page(suite, results, meta))
     return summary
 
 
-_json_default = json_default
 
-
-class MergeError(ValueError):
+class MergeError(UserError, ValueError):
     pass
 
 

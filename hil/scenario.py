@@ -51,6 +51,8 @@ Suite file:  {name: nightly, description: ..., scenarios: [loop170_triad_serial,
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import os
 import re
 from dataclasses import dataclass, field
@@ -65,7 +67,7 @@ SCENARIO_DIR = HIL_DIR / "scenarios"
 SUITE_DIR = HIL_DIR / "suites"
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UserError, ValueError):
     """A scenario or suite file is malformed; the message names the file and the field."""
 
 

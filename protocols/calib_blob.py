@@ -14,6 +14,8 @@ noise[3] (accel m/s^2, gyro rad/s, mag uT). Unused sensor records (index >= n_se
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import struct
 import zlib
 
@@ -34,7 +36,7 @@ HEADER_FIELDS = tuple(f.name for f in _HDR)
 SENSOR_FIELDS = {f.name: f.count for f in _SEN}
 
 
-class CalibBlobError(ValueError):
+class CalibBlobError(UserError, ValueError):
     def __init__(self, code: int, detail: str):
         super().__init__(f"calibration blob: {spec.ERROR_NAMES[code]}: {detail}")
         self.code = code

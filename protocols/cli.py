@@ -16,23 +16,12 @@ import sys
 import time
 from pathlib import Path
 
-from pyranav.cli import CliError
-from pyranav.files import write_json
+from common.errors import UsageError
+from common.files import write_json
 
 
 def _write_json(path: str, obj) -> None:
     write_json(path, obj, indent=1)
-
-
-def _jsonable(o):
-    import numpy as np
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.integer, np.floating)):
-        return o.item()
-    if isinstance(o, bytes):
-        return o.hex()
-    raise TypeError(type(o).__name__)
 
 
 def _rel(p: Path) -> str:
@@ -142,7 +131,7 @@ def cmd_decode(args) -> int:
     from protocols import serial, spec
     bad = [n for n in (args.only or []) if n not in spec.MESSAGES]
     if bad:
-        raise CliError(f"--only: unknown message(s) {bad}; known: {', '.join(spec.MESSAGES)}")
+        raise UsageError(f"--only: unknown message(s) {bad}; known: {', '.join(spec.MESSAGES)}")
     out: list = []
     counts = {"frames": 0, "errors": 0}
     if args.can:
@@ -150,12 +139,12 @@ def cmd_decode(args) -> int:
         from protocols import can as pcan
         path = Path(args.can)
         if not path.exists():
-            raise CliError(f"{path}: no such CAN log")
+            raise UsageError(f"{path}: no such CAN log")
         asm = pcan.FrameAssembler()
         try:
             reader = can.LogReader(str(path))
         except ValueError as exc:
-            raise CliError(f"{path}: {exc} (use a python-can log format: .asc .blf .csv .log .trc)") from None
+            raise UsageError(f"{path}: {exc} (use a python-can log format: .asc .blf .csv .log .trc)") from None
         for msg in reader:
             _emit(asm.feed(msg), args, out, counts)
     elif args.port:
@@ -164,7 +153,7 @@ def cmd_decode(args) -> int:
         try:
             port = pyserial.serial_for_url(args.port, baudrate=args.baud, timeout=0.1)
         except (pyserial.SerialException, ValueError) as exc:
-            raise CliError(f"cannot open {args.port}: {exc}") from None
+            raise UsageError(f"cannot open {args.port}: {exc}") from None
         t_end = time.monotonic() + args.duration if args.duration else None
         try:
             while t_end is None or time.monotonic() < t_end:
@@ -179,10 +168,10 @@ def cmd_decode(args) -> int:
             port.close()
     else:
         if not args.file:
-            raise CliError("give a FILE, --port URL or --can FILE")
+            raise UsageError("give a FILE, --port URL or --can FILE")
         path = Path(args.file)
         if not path.exists():
-            raise CliError(f"{path}: no such file")
+            raise UsageError(f"{path}: no such file")
         dec = serial.Decoder()
         with open(path, "rb") as fh:
             while chunk := fh.read(1 << 16):

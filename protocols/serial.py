@@ -16,6 +16,8 @@ scalars are int or float.
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import struct
 from dataclasses import dataclass, field
 
@@ -30,7 +32,7 @@ crc16 = crcmod.mkCrcFun(0x11021, initCrc=0xFFFF, rev=False, xorOut=0x0000)
 _CRC = struct.Struct("<H")
 
 
-class EncodeError(ValueError):
+class EncodeError(UserError, ValueError):
     """A value given to encode() does not fit the definition (names message, field and the problem)."""
 
 

@@ -13,6 +13,8 @@ Everything here is derived from the YAML at import; nothing is hand-copied.
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import math
 import struct
 from dataclasses import dataclass, field
@@ -44,7 +46,7 @@ CAN_TYPES = {
 }
 
 
-class SpecError(ValueError):
+class SpecError(UserError, ValueError):
     """The definition file is inconsistent (names the message/field and what is wrong)."""
 
 

@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 
+from common.errors import DeviceError, UserError
 from pyranav import __version__
 
 COMMAND_MODULES = (
@@ -23,10 +24,6 @@ COMMAND_MODULES = (
     "calibration.cli",   # pyranav calibrate ...
     "hil.cli",           # pyranav hil ..., bench hil
 )
-
-
-class CliError(Exception):
-    """An error the user can fix: printed as `pyranav: error: ...` with exit code 2, no traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,9 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except CliError as exc:
+    except UserError as exc:
         print(f"pyranav: error: {exc}", file=sys.stderr)
         return 2
+    except DeviceError as exc:
+        print(f"pyranav: device error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("pyranav: interrupted", file=sys.stderr)
         return 130

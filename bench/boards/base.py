@@ -34,6 +34,8 @@ Interface (all times in seconds):
 
 from __future__ import annotations
 
+from common.errors import DeviceError
+
 import collections
 import os
 import signal
@@ -46,7 +48,7 @@ from typing import Any
 from bench.transport import CanLink, CanSpec, LinkError, SerialLink, SerialSpec
 
 
-class BoardError(Exception):
+class BoardError(DeviceError):
     """A board failed; `last_output` holds what it printed last (for the report)."""
 
     def __init__(self, message: str, last_output: str = ""):

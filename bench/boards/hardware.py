@@ -21,6 +21,8 @@ the protocol-level reset command is sent by the replay driver (Session.command("
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import os
 from pathlib import Path
 from typing import Any
@@ -31,7 +33,7 @@ from bench.boards.base import Board, BoardCrashed, BoardError
 from bench.transport import CanLink, LinkError, SerialLink, parse_can_spec, parse_serial_spec
 
 
-class BenchConfigError(ValueError):
+class BenchConfigError(UserError, ValueError):
     """The bench config file is malformed; names the file and the entry."""
 
 

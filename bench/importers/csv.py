@@ -20,7 +20,7 @@ import math
 import re
 from pathlib import Path
 
-from pyranav.files import atomic_path
+from common.files import atomic_path
 
 import numpy as np
 

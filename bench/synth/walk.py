@@ -10,6 +10,8 @@ adding a fault does not change the noise). See docs/recordings.md ("Synthetic wa
 
 from __future__ import annotations
 
+from common.errors import UserError
+
 import copy
 import json
 import math
@@ -70,7 +72,7 @@ FAULT_KINDS = {
 CH_BITS = {"gyro": 0, "accel": 1, "mag": 2}  # SPEC fault-mask channel numbers (bit 4c + i)
 
 
-class SpecError(ValueError):
+class SpecError(UserError, ValueError):
     """An invalid synthetic-walk spec; the message names the key and what was expected."""
 
 

@@ -1,0 +1,134 @@
+"""Output files: every result, report, plot and table the tools write goes through here.
+
+A regular file is written to a temporary name in its own directory and moved into place with os.replace, so a
+reader never sees a half-written file and an interrupted run leaves the previous version intact.
+
+What is not a regular file is never replaced:
+- ``-`` means standard output;
+- a symlink is followed: its target is written (atomically, when the target is a regular file or does not exist);
+- a device, FIFO or socket (``/dev/stdout``, ``/dev/null``, a named pipe) is written through, in place;
+- a directory is refused with a UserError.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import stat
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+from common.errors import UserError
+from common.jsonio import dumps
+
+STDOUT = "-"
+
+
+def is_stdout(path: str | os.PathLike | None) -> bool:
+    return path is not None and str(path) == STDOUT
+
+
+def _target(path: str | os.PathLike) -> tuple[Path, bool]:
+    """(where to write, write through in place?) for an output path; refuses directories."""
+    p = Path(path)
+    real = Path(os.path.realpath(p)) if p.is_symlink() else p
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        return real, False
+    if stat.S_ISDIR(st.st_mode):
+        raise UserError(f"{path}: is a directory; expected a file name to write")
+    if stat.S_ISREG(st.st_mode):
+        return real, False
+    return real, True   # character/block device, FIFO, socket: write through, never replace
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a temporary path for a writer that wants a file name (pandas, matplotlib). When the block ends
+    without an exception the result replaces `path` (or is copied into stdout / a device); otherwise it is
+    removed and `path` is untouched."""
+    through = is_stdout(path)
+    if not through:
+        target, through = _target(path)
+    if through:
+        fd, tmp = tempfile.mkstemp(prefix=".pyranav-out.", suffix=suffix)
+        os.close(fd)
+        try:
+            yield Path(tmp)
+            with open(tmp, "rb") as src:
+                _write_through(path, src.read())
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+        return
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=suffix)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_through(path: str | os.PathLike, data: bytes) -> None:
+    if is_stdout(path):
+        out = sys.stdout.buffer if hasattr(sys.stdout, "buffer") else None
+        if out is None:
+            sys.stdout.write(data.decode())
+        else:
+            out.write(data)
+        sys.stdout.flush()
+        return
+    with open(path, "wb") as fh:   # a device or pipe: opened for writing, not replaced
+        fh.write(data)
+
+
+def atomic_write(path: str | os.PathLike, data: str | bytes) -> Path:
+    """Write text (UTF-8) or bytes to `path` (see the module doc for '-', symlinks and devices); returns the path."""
+    raw = data.encode() if isinstance(data, str) else data
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(raw)
+    return Path(path)
+
+
+def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 1) -> Path:
+    """Write `obj` as strict JSON (common.jsonio policy: NaN -> null, numpy-aware) with a trailing newline."""
+    return atomic_write(path, dumps(obj, indent=indent) + "\n")
+
+
+def save_figure(fig: Any, path: str | os.PathLike, **savefig_kw: Any) -> Path:
+    """Render a matplotlib figure (PNG unless `format` says otherwise) and write it atomically."""
+    buf = io.BytesIO()
+    savefig_kw.setdefault("format", Path(path).suffix.lstrip(".") or "png")
+    fig.savefig(buf, **savefig_kw)
+    return atomic_write(path, buf.getvalue())
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary directory beside `path` that replaces the directory `path` when the block succeeds."""
+    target = Path(path)
+    if target.exists() and not target.is_dir():
+        raise UserError(f"{path}: exists and is not a directory")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        os.chmod(tmp, 0o755)
+        yield tmp
+        if target.exists():
+            old = target.with_name(f".{target.name}.old.{os.getpid()}")
+            os.replace(target, old)
+            os.replace(tmp, target)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
