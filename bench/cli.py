@@ -43,15 +43,26 @@ def _save(rec, out):
         raise _cli_error(str(exc)) from None
 
 
-def _summary(rec, path=None) -> dict:
+def _summary(rec, path=None, gap_max_periods: float | None = None) -> dict:
     m = rec.meta
     out = {"path": str(path) if path else None, "source": m["source"], "n_sensors": rec.n_sensors,
            "n_samples": rec.n_samples, "duration_s": round(rec.duration_s, 6), "rate_hz": m["rate_hz"],
            "mag_rate_hz": m.get("mag_rate_hz"), "n_mag_samples": int(len(rec.mag_t_us)) if rec.mag is not None else 0,
            "count_dtype": m["count_dtype"], "geometry": m["geometry"]["mode"], "closed_loop": m["closed_loop"],
            "path_length_m": m.get("path_length_m"), "has_truth": rec.truth is not None,
-           "faults": m.get("faults", []), "notes": m.get("notes", "")}
+           "faults": m.get("faults", []), "notes": m.get("notes", ""),
+           "import_warnings": list(m.get("import_warnings") or []), "gaps": rec.gap_summary(gap_max_periods),
+           "alignment": _alignment(rec)}
     return out
+
+
+def _alignment(rec) -> dict:
+    """Whether the recording is long enough for the still-start alignment (SPEC 4: at least
+    round(init_time_s x rate) samples, then the sample that ends it), at the default init_time_s."""
+    from protocols import params
+    init_s = float(params.get("init_time_s").default)
+    need = int(round(init_s * float(rec.meta["rate_hz"]))) + 1
+    return {"init_time_s": init_s, "min_samples": need, "n_samples": rec.n_samples, "ok": rec.n_samples >= need}
 
 
 def _print_summary(s: dict) -> None:
@@ -60,6 +71,21 @@ def _print_summary(s: dict) -> None:
           f"{s['duration_s']:.1f} s at {s['rate_hz']:.3f} Hz, mag {s['n_mag_samples']} samples, "
           f"closed loop {s['closed_loop']}, path length {L}, truth {'yes' if s['has_truth'] else 'no'}, "
           f"{len(s['faults'])} fault(s)")
+    g = s["gaps"]
+    if g["count"]:
+        first = ", ".join(f"{x['duration_s']:.3f} s at {x['t_start_s']:.3f} s (sample {x['index']})"
+                          for x in g["gaps"][:5])
+        print(f"  GAPS: {g['count']} time gap(s) longer than {g['max_periods']:g} sample periods, "
+              f"{g['total_s']:.3f} s in all (longest {g['longest_s']:.3f} s, {g['missing_samples']} samples "
+              f"missing): {first}{', ...' if g['count'] > 5 else ''}")
+    else:
+        print(f"  gaps: none (no interval longer than {g['max_periods']:g} sample periods)")
+    a = s["alignment"]
+    if not a["ok"]:
+        print(f"  TOO SHORT TO ALIGN: {a['n_samples']} samples; the still-start alignment needs at least "
+              f"{a['min_samples']} ({a['init_time_s']:g} s, parameter init_time_s)")
+    for w in s["import_warnings"]:
+        print(f"  import warning: {w}")
 
 
 # ----------------------------------------------------------------------------------------------------- synth
@@ -134,11 +160,23 @@ def cmd_synth(args) -> int:
 # ---------------------------------------------------------------------------------------------- import / info
 
 def _load(path, fmt, **opts):
+    """Load any recording; import warnings (a dropped final line, ...) go to stderr once, as "warning: ..."."""
+    import warnings
+
+    from bench.importers.text import RecordingWarning
     from bench.recording import RecordingError, load
     try:
-        return load(path, None if fmt in (None, "auto") else fmt, **opts)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RecordingWarning)
+            rec = load(path, None if fmt in (None, "auto") else fmt, **opts)
     except RecordingError as exc:
         raise _cli_error(str(exc)) from None
+    for w in caught:
+        if issubclass(w.category, RecordingWarning):
+            print(f"pyranav: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return rec
 
 
 def cmd_import(args) -> int:
@@ -183,8 +221,11 @@ def _detect(path):
 
 
 def cmd_inspect(args) -> int:
+    from reference.gaps import DEFAULT_MAX_PERIODS
+    if args.gap_max_periods is not None and not args.gap_max_periods > 1:
+        raise _cli_error(f"--gap-max-periods: expected a number of periods > 1, got {args.gap_max_periods}")
     rec = _load(args.recording, args.format)
-    s = _summary(rec, args.recording)
+    s = _summary(rec, args.recording, args.gap_max_periods or DEFAULT_MAX_PERIODS)
     s["format"] = _detect(args.recording) if args.format in (None, "auto") else args.format
     s["sensors"] = rec.meta["sensors"]
     s["calibration_id"] = rec.meta.get("calibration_id")
@@ -211,6 +252,25 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_datasets(args) -> int:
+    from bench import datasets
+    root, source = datasets.location()
+    checks = datasets.verify(root) if root.is_dir() else []
+    ok = root.is_dir() and all(c["ok"] for c in checks)
+    out = {"root": str(root), "source": source, "exists": root.is_dir(), "files": checks, "ok": ok}
+    if args.json != "-":
+        print(f"datasets: {root} ({source})" + ("" if root.is_dir() else ": NOT A DIRECTORY"))
+        for c in checks:
+            state = "ok" if c["ok"] else ("MISSING" if c["path"] is None else "SHA-256 DIFFERS")
+            print(f"  {c['name']}: {state}" + (f" ({c['path']})" if c["path"] else ""))
+    if args.json:
+        _write_json(args.json, out)
+    if not ok:
+        raise _cli_error(f"datasets in {root} ({source}): " + ("not a directory" if not root.is_dir() else
+                         ", ".join(c["name"] for c in checks if not c["ok"]) + " missing or not the original bytes"))
+    return 0
+
+
 FORMAT_CHOICES = ("auto", "native", "openshoe", "xio", "csv")
 
 
@@ -224,6 +284,8 @@ def _bool(text: str) -> bool:
 
 
 def register(sub) -> None:
+    from bench.synth.walk import FAULT_KINDS
+
     p = sub.add_parser(
         "synth", help="generate a synthetic walk with truth (a recording)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -258,7 +320,8 @@ def register(sub) -> None:
     p.add_argument("--no-quantise", action="store_true", help="int32 counts at 1e-6 SI (no int16 quantisation)")
     p.add_argument("--fault", action="append", metavar="JSON",
                    help="add a fault, e.g. '{\"kind\": \"stuck\", \"sensor\": 1, \"start_s\": 40, \"channel\": \"gyro\"}' "
-                        "(kinds: stuck, bias_jump, dropout, saturation, dying)")
+                        f"(kinds: {', '.join(FAULT_KINDS)}; 'gap' removes whole rows: "
+                        "{\"kind\": \"gap\", \"start_s\": 30, \"end_s\": 30.5}; keys in docs/recordings.md)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any spec key (JSON values), gait.X for gait")
     p.add_argument("--out", required=True, metavar="DIR.rec", help="output recording directory (written atomically)")
     p.add_argument("--json", metavar="FILE", help="write a JSON summary (incl. generation time)")
@@ -288,9 +351,14 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_import)
 
     p = sub.add_parser("inspect", help="summarise a recording (any supported format)",
-                       description="Print what a recording holds: sensors, scales, rates, duration, truth, faults.")
+                       description="Print what a recording holds: sensors, scales, rates, duration, truth, faults; "
+                                   "its time gaps, whether it is long enough to align, and what the import "
+                                   "dropped (a final line cut mid-write).")
     p.add_argument("recording")
     p.add_argument("--format", choices=FORMAT_CHOICES, default="auto")
+    p.add_argument("--gap-max-periods", type=float, metavar="P",
+                   help="a gap is an interval longer than P nominal sample periods (default: parameter "
+                        "gap_max_periods, 5)")
     p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     p.set_defaults(func=cmd_inspect)
 
@@ -303,6 +371,14 @@ def register(sub) -> None:
     p.add_argument("--raw", action="store_true", help="raw counts instead of SI units")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("datasets", help="where the real walks are, and check them",
+                       description="The real datasets (OpenShoe walks): the repository's datasets/ folder, or "
+                                   "$PYRANAV_DATASETS when set. Lists the walks and checks the SHA-256 of every "
+                                   "decompressed file against datasets/SHA256SUMS; exit 2 when one is missing or "
+                                   "differs.")
+    p.add_argument("--json", metavar="FILE", help="write the listing and checks as JSON ('-' for stdout)")
+    p.set_defaults(func=cmd_datasets)
 
 
 # ------------------------------------------------------------------------------------------------- benchmark

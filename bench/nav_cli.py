@@ -19,25 +19,8 @@ from common.files import atomic_write, save_figure
 # ------------------------------------------------------------------------------------------------ recording -> nav
 
 def geometry_of(rec):
-    """reference.geometry.ArrayGeometry from a recording's meta['geometry']."""
-    from reference import geometry as geo
-    g = rec.meta["geometry"]
-    n = rec.n_sensors
-    if g.get("mode") == "single":
-        if n != 1:
-            raise UsageError(f"recording geometry is 'single' but it has {n} sensors")
-        return geo.single()
-    rot = g.get("rotations")
-    la = g.get("lever_arms_m")
-    if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
-        C = np.asarray(rot, float)
-        r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
-        return geo.ArrayGeometry(C, r, tuple(range(n)), "array", g.get("alpha_deg"), tuple(g.get("azimuths_deg") or ()))
-    alpha = g.get("alpha_deg") or geo.ALPHA_OPT_DEG
-    az = g.get("azimuths_deg") or [45.0 + 90.0 * i for i in range(n)]
-    C = np.stack([geo.mounting_rotation(np.radians(alpha), np.radians(b)) for b in az])
-    r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
-    return geo.ArrayGeometry(C, r, tuple(range(n)), "array", alpha, tuple(az))
+    """reference.geometry.ArrayGeometry from a recording's meta['geometry']: Recording.geometry()."""
+    return rec.geometry()
 
 
 def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None):

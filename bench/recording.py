@@ -158,8 +158,60 @@ class Recording:
             mst = np.zeros((0, self.n_sensors), np.uint8)
         return SIData(self.t_us * 1e-6, acc, gyr, self.status, mag_t, mag, mst)
 
+    # ------------------------------------------------------------------------------------- derived, the one place
+
+    @property
+    def needs_requantise(self) -> bool:
+        """True when the wire (int16 counts in sensor axes) needs requantise() first: counts that are not int16, or
+        a magnetometer in AK8963 axes."""
+        return self.meta.get("count_dtype") != "int16" or (
+            self.mag is not None and any(s.get("mag_axes") == "ak8963" for s in self.meta["sensors"]))
+
+    def geometry(self):
+        """The nominal mounting of the recording's sensors as a reference.geometry.ArrayGeometry, from
+        meta["geometry"]: its rotations when given, else the pyramid of alpha_deg (default ALPHA_OPT_DEG) and
+        azimuths_deg (default the pyramid's); lever arms from lever_arms_m (default 0)."""
+        from reference import geometry as geo
+        g = self.meta["geometry"]
+        n = self.n_sensors
+        where = self.meta.get("source_file") or "<recording>"
+        if g.get("mode") == "single":
+            if n != 1:
+                raise RecordingError(where, "meta geometry.mode", f"'single' needs 1 sensor, the recording has {n}")
+            return geo.single()
+        la = g.get("lever_arms_m")
+        r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
+        rot = g.get("rotations")
+        if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
+            return geo.ArrayGeometry(np.asarray(rot, float), r, tuple(range(n)), "array", g.get("alpha_deg"),
+                                     tuple(g.get("azimuths_deg") or ()))
+        alpha = g.get("alpha_deg") or geo.ALPHA_OPT_DEG
+        az = g.get("azimuths_deg")
+        if not az:
+            if n > 4:
+                raise RecordingError(where, "meta geometry.rotations", f"{n} sensors: give rotations or azimuths_deg "
+                                     "(the nominal pyramid has 4 faces)")
+            az = list(geo.pyramid(alpha, present=tuple(range(n))).azimuth_deg)
+        if len(az) != n:
+            raise RecordingError(where, "meta geometry.azimuths_deg", f"expected {n} azimuths, got {len(az)}")
+        C = np.stack([geo.mounting_rotation(np.radians(alpha), np.radians(b)) for b in az])
+        return geo.ArrayGeometry(C, r, tuple(range(n)), "array", alpha, tuple(az))
+
+    def gaps(self, max_periods: float | None = None) -> list:
+        """Time gaps of the accel/gyro stream (reference.gaps.find_gaps): intervals longer than max_periods nominal
+        periods (default: parameter gap_max_periods). Times on the recording's time base, t_us / 1e6 (= SIData.t)."""
+        from reference.gaps import DEFAULT_MAX_PERIODS, find_gaps
+        return find_gaps(self.t_us * 1e-6, float(self.meta["rate_hz"]),
+                         DEFAULT_MAX_PERIODS if max_periods is None else max_periods)
+
+    def gap_summary(self, max_periods: float | None = None) -> dict:
+        """reference.gaps.gap_summary of gaps(max_periods), with the threshold used: what meta["gaps"] holds."""
+        from reference.gaps import DEFAULT_MAX_PERIODS, gap_summary
+        mp = DEFAULT_MAX_PERIODS if max_periods is None else float(max_periods)
+        return {**gap_summary(self.gaps(mp)), "max_periods": mp, "rate_hz": float(self.meta["rate_hz"])}
+
     def validate(self, path="<recording>") -> None:
-        """Raise RecordingError if arrays and meta disagree (shapes, dtypes, monotonic time, scales)."""
+        """Raise RecordingError if arrays and meta disagree (shapes, dtypes, monotonic time, scales, truth)."""
         validate_meta(self.meta, path)
         n, s = self.accel.shape[:2]
         if self.accel.shape != (n, s, 3) or self.gyro.shape != (n, s, 3):
@@ -178,15 +230,34 @@ class Recording:
             if m:
                 _check_increasing(self.mag_t_us, path, "mag t_us")
         if self.truth is not None:
-            k = len(self.truth.t_us)
-            for name, arr, w in (("p", self.truth.p, 3), ("v", self.truth.v, 3), ("q", self.truth.q, 4)):
-                if arr.shape != (k, w):
-                    raise RecordingError(path, f"truth {name}", f"expected shape ({k},{w}), got {arr.shape}")
-            _check_increasing(self.truth.t_us, path, "truth t_us")
+            tr = self.truth
+            k = len(tr.t_us)
+            for name, arr, shape in (("t_us", tr.t_us, (k,)), ("p", tr.p, (k, 3)), ("v", tr.v, (k, 3)),
+                                     ("q", tr.q, (k, 4)), ("stance", tr.stance, (k,)), ("f_b", tr.f_b, (k, 3)),
+                                     ("w_b", tr.w_b, (k, 3)), ("fault_mask", tr.fault_mask, (k,))):
+                if arr is not None and np.shape(arr) != shape:
+                    raise RecordingError(path, f"truth {name}", f"expected shape {shape} (one per truth row, "
+                                                                f"{k} rows), got {np.shape(arr)}")
+            _check_increasing(tr.t_us, path, "truth t_us")
+
+    # ------------------------------------------------------------------------------------------- cutting, the one way
+
+    def head(self, n: int) -> "Recording":
+        """The first n samples; magnetometer and truth (fault_mask included) up to the last kept sample's time.
+        The recording itself when it has no more than n samples."""
+        n = int(n)
+        if n < 1:
+            raise ValueError(f"head({n}) leaves no samples")
+        if n >= self.n_samples:
+            return self
+        t_end = int(self.t_us[n - 1])
+        return self._subset(np.arange(n), self.mag_t_us <= t_end,
+                            None if self.truth is None else self.truth.t_us <= t_end,
+                            f"Cut to the first {n} samples.", True)
 
     def crop(self, t_start_s: float = 0.0, t_end_s: float | None = None) -> "Recording":
-        """The part from t_start_s to t_end_s (seconds from the first sample; end exclusive), truth and mag too.
-        The time stamps keep their values (t_us does not restart at 0)."""
+        """The part from t_start_s to t_end_s (seconds from the first sample; end exclusive), magnetometer and truth
+        (fault_mask included) too. The time stamps keep their values (t_us does not restart at 0)."""
         t0 = int(self.t_us[0])
         lo = t0 + int(round(t_start_s * 1e6))
         hi = t0 + int(round(t_end_s * 1e6)) if t_end_s is not None else None
@@ -195,26 +266,31 @@ class Recording:
             m = t >= lo
             return m if hi is None else m & (t < hi)
 
-        k = sel(self.t_us)
-        if not k.any():
+        k = np.flatnonzero(sel(self.t_us))
+        if not k.size:
             raise ValueError(f"crop({t_start_s}, {t_end_s}) leaves no samples (recording is {self.duration_s:.3f} s)")
-        mk = sel(self.mag_t_us) if self.mag is not None else None
+        shortened = t_start_s > 0 or (t_end_s is not None and t_end_s < self.duration_s)
+        return self._subset(k, sel(self.mag_t_us), None if self.truth is None else sel(self.truth.t_us),
+                            f"Cropped to [{t_start_s}, {t_end_s}) s.", shortened)
+
+    def _subset(self, k: np.ndarray, mk: np.ndarray, tk: np.ndarray | None, note: str, shortened: bool) -> "Recording":
+        """Rows k of every table: imu rows k, magnetometer rows mk, truth rows tk (every truth column)."""
         truth = None
         if self.truth is not None:
-            tk = sel(self.truth.t_us)
             tr = self.truth
-            truth = Truth(tr.t_us[tk], tr.p[tk], tr.v[tk], tr.q[tk], tr.stance[tk],
-                          None if tr.f_b is None else tr.f_b[tk], None if tr.w_b is None else tr.w_b[tk],
-                          None if tr.fault_mask is None else tr.fault_mask[tk])
+            truth = Truth(*(None if a is None else a[tk] for a in (tr.t_us, tr.p, tr.v, tr.q, tr.stance, tr.f_b, tr.w_b,
+                                                                    tr.fault_mask)))
         meta = json.loads(json.dumps(to_jsonable(self.meta)))
-        meta["notes"] = (meta.get("notes", "") + f" Cropped to [{t_start_s}, {t_end_s}) s.").strip()
-        if t_start_s > 0 or (t_end_s is not None and t_end_s < self.duration_s):
+        meta["notes"] = (meta.get("notes", "") + " " + note).strip()
+        if shortened:
             meta["closed_loop"] = False  # a part of a loop does not return to its start
             meta["path_length_m"] = None
-        return Recording(self.t_us[k], self.seq[k], self.accel[k], self.gyro[k], self.status[k], meta,
-                         self.mag_t_us[mk] if mk is not None else self.mag_t_us,
-                         self.mag[mk] if mk is not None else None,
-                         self.mag_status[mk] if mk is not None else None, truth)
+        has_mag = self.mag is not None
+        rec = Recording(self.t_us[k], self.seq[k], self.accel[k], self.gyro[k], self.status[k], meta,
+                        self.mag_t_us[mk] if has_mag else self.mag_t_us, self.mag[mk] if has_mag else None,
+                        self.mag_status[mk] if has_mag else None, truth)
+        rec.meta["gaps"] = rec.gap_summary()
+        return rec
 
     def requantise(self, accel_fs_g: int = 16, gyro_fs_dps: int = 2000, mag_counts_per_uT: float = 1 / 0.15) -> "Recording":
         """A copy in int16 counts at MPU9250 scales (e.g. to replay an imported float recording to a board).
@@ -426,6 +502,7 @@ def save(rec: Recording, path, overwrite: bool = True) -> Path:
         meta["has_mag"] = rec.mag is not None
         meta["has_truth"] = rec.truth is not None
         meta["n_samples"] = rec.n_samples
+        meta["gaps"] = rec.gap_summary()  # always what the data shows (the default gap_max_periods)
         (tmp / "meta.json").write_text(json.dumps(to_jsonable(meta), indent=1) + "\n")
         if path.exists():
             old = path.with_name(f".{path.name}.old.{os.getpid()}")
@@ -526,6 +603,7 @@ def load_native(path) -> Recording:
     rec = Recording(d["t_us"].astype(np.int64), d["seq"].astype(np.int64), accel, gyro, status, meta, mag_t, mag,
                     mag_status, truth)
     rec.validate(path)
+    rec.meta["gaps"] = rec.gap_summary()  # recordings written before gaps were stored, or edited by hand
     return rec
 
 
@@ -548,9 +626,12 @@ def detect_format(path) -> str:
         if (path / "Inertial.csv").is_file() or (path / "sensors.csv").is_file():
             return "xio"
         raise RecordingError(path, None, "directory is neither a recording (meta.json) nor an x-io log (Inertial.csv / sensors.csv)")
-    with open(path, "r", errors="replace") as fh:
-        head = [fh.readline() for _ in range(8)]
-    text = "".join(head)
+    from bench.importers.text import head_text
+    try:
+        head = head_text(path)
+    except OSError as exc:
+        raise RecordingError(path, None, f"cannot read ({exc.strerror or exc})") from None
+    text = "\n".join(head)
     if "Inertial data" in text or "Filtered ts" in text:
         return "openshoe"
     first = next((h for h in head if h.strip() and not h.startswith("#")), "")

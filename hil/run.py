@@ -62,22 +62,8 @@ def build_recording(scn: Scenario):
 
 
 def cut(rec, n: int):
-    """First n samples of a recording (magnetometer and truth cut at the same time)."""
-    from dataclasses import replace
-    if n >= rec.n_samples:
-        return rec
-    t_end = int(rec.t_us[n - 1])
-    kw: dict[str, Any] = dict(t_us=rec.t_us[:n], seq=rec.seq[:n], accel=rec.accel[:n], gyro=rec.gyro[:n],
-                              status=rec.status[:n])
-    if rec.mag is not None:
-        m = rec.mag_t_us <= t_end
-        kw.update(mag_t_us=rec.mag_t_us[m], mag=rec.mag[m], mag_status=rec.mag_status[m])
-    if rec.truth is not None:
-        tr = rec.truth
-        m = tr.t_us <= t_end
-        kw["truth"] = replace(tr, t_us=tr.t_us[m], p=tr.p[m], v=tr.v[m], q=tr.q[m], stance=tr.stance[m],
-                              f_b=None if tr.f_b is None else tr.f_b[m], w_b=None if tr.w_b is None else tr.w_b[m])
-    return replace(rec, **kw)
+    """First n samples of a recording: Recording.head (every table, truth and fault_mask included)."""
+    return rec.head(n)
 
 
 # ------------------------------------------------------------------------------------------------ reference
@@ -105,8 +91,7 @@ def run_reference(rec, scn: Scenario):
 
 
 def _needs_requantise(rec) -> bool:
-    return rec.meta.get("count_dtype") != "int16" or (
-        rec.mag is not None and any(s.get("mag_axes") == "ak8963" for s in rec.meta["sensors"]))
+    return bool(rec.needs_requantise)
 
 
 def ref_track(res) -> C.RefTrack:

@@ -53,7 +53,6 @@ from __future__ import annotations
 
 from common.errors import UserError
 
-import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,8 +112,9 @@ class Scenario:
 
 
 def datasets_dir() -> Path:
-    env = os.environ.get("PYRANAV_DATASETS")
-    return Path(env) if env else REPO.parent / "shared" / "datasets"
+    """The repository's datasets/, or $PYRANAV_DATASETS (bench.datasets)."""
+    from bench import datasets
+    return datasets.location()[0]
 
 
 def expand(text: str) -> str:
@@ -125,7 +125,11 @@ def expand(text: str) -> str:
         if key == "repo":
             return str(REPO)
         raise ScenarioError(f"unknown variable ${{{key}}} (known: ${{datasets}}, ${{repo}})")
-    return re.sub(r"\$\{(\w+)\}", sub, text)
+    out = re.sub(r"\$\{(\w+)\}", sub, text)
+    if "${datasets}" in text:  # walk.txt may be stored as walk.txt.xz (datasets/README.md)
+        from bench import datasets
+        out = str(datasets.resolve(out))
+    return out
 
 
 def _check_keys(where: str, got: dict[str, Any], allowed: set[str]) -> None:

@@ -14,6 +14,8 @@ params:
   - {id: 6, name: init_max_s, type: f32, default: 30.0, min: 0.01, max: 600.0, unit: s, doc: "the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s"}
   - {id: 7, name: init_row_offsets, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4)"}
   - {id: 9, name: ins_order, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "attitude update: 0 rectangular (w dt), 1 trapezoid + coning term of a linearly varying rate (SPEC 5)"}
+  # ---- time gaps (reference/gaps.py: import, inspect, nav, replay) ----
+  - {id: 80, name: gap_max_periods, type: f32, default: 5.0, min: 1.5, max: 10000.0, unit: period, doc: "a sample interval longer than this many nominal sample periods is a time gap: never integrated through silently (found on import, reported by inspect, nav and replay)"}
   # ---- zero-velocity detector ----
   - {id: 10, name: detector_type, type: u32, default: 0, min: 0, max: 3, unit: "", doc: "0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6)"}
   - {id: 11, name: detector_window, type: u32, default: 3, min: 1, max: 32, unit: sample, doc: detector window length W}

@@ -10,7 +10,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-DEFAULT_MAX_PERIODS = 5.0   # more than 5 nominal periods without a sample is a gap (jitter of real loggers is < 2)
+from protocols import params as _params
+
+# parameter gap_max_periods (protocols/params.yaml, default 5): real loggers jitter by < 2 periods, a lost sample or
+# two is 2-3 periods; more than 5 periods without a sample is a gap
+DEFAULT_MAX_PERIODS = float(_params.get("gap_max_periods").default)
 
 
 @dataclass(frozen=True)

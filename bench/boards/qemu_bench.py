@@ -38,7 +38,8 @@ def default_budget_elf() -> Path:
 
 
 def _cut(st: Any, n: int) -> Any:
-    """First n samples of a bench.replay.Stream (magnetometer samples up to the last one's time)."""
+    """First n samples of a bench.replay.Stream (magnetometer samples up to the last one's time). Unused: cut the
+    Recording with Recording.head(n) before prepare_stream (the one way to cut); kept for branches that call it."""
     if n >= st.n:
         return st
     kw: dict[str, Any] = dict(n=n, t_us=st.t_us[:n], accel=st.accel[:n], gyro=st.gyro[:n], status=st.status[:n])
@@ -57,7 +58,7 @@ def budget_input(seconds: float = 12.0, seed: int = 5, divider: int = 10) -> tup
 
     rec = walk(path="straight", length_m=20.0, seed=seed, rate_hz=float(SAMPLE_HZ), mag_rate_hz=100.0,
                errors="residual")
-    st = _cut(prepare_stream(rec), int(seconds * SAMPLE_HZ))
+    st = prepare_stream(rec.head(int(seconds * SAMPLE_HZ)))
     seq = iter(range(1, 1000))
     cmds = [pserial.encode("set_mode", next(seq), 0, mode=MODE["idle"]),
             pserial.encode("set_param", next(seq), 0, param_id=pparams.get("nav_output_divider").id,

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
-
-from common.files import atomic_path
 
 import numpy as np
 
+from bench.importers import finish_import
+from bench.importers.text import data_rows, read_text
 from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
                              STATUS_MISSING, Recording, RecordingError, make_meta, sensor_meta, single_geometry)
 
@@ -38,10 +39,56 @@ _META_KEYS = {"rate_hz", "mag_rate_hz", "unit_id", "closed_loop", "path_length_m
 def read_csv(path, **options) -> Recording:
     """options override the ``# key: value`` metadata (same keys)."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(path, None, f"cannot read as text ({exc})") from None
+    tf = read_text(path)
+    meta_kv, i = _metadata_lines(path, tf.lines)
+    for k, v in options.items():
+        if v is not None:
+            if k not in _META_KEYS:
+                raise TypeError(f"read_csv: unknown option {k!r}")
+            meta_kv[k] = str(v) if not isinstance(v, (list, tuple)) else " ".join(map(str, v))
+    if i >= len(tf.lines):
+        raise RecordingError(path, f"line {i + 1}", "no header row (expected e.g. 't_s,ax_mps2,ay_mps2,...')")
+    hd = _Header.parse(path, tf.lines[i], i + 1)
+    d, line_of = _data(tf, i + 1, hd)
+    tcol = hd.tcol
+    t_us = np.rint(d[:, hd.names.index(tcol)] * (1.0 if tcol == "t_us" else 1e6)).astype(np.int64)
+    bad = np.flatnonzero(np.diff(t_us) <= 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        raise RecordingError(path, f"line {line_of[r]} column {hd.names.index(tcol) + 1} ({tcol})",
+                             f"time must strictly increase, got {t_us[r - 1]} then {t_us[r]} us")
+    n, S = len(t_us), hd.n_sensors
+    seq = d[:, hd.names.index("seq")].astype(np.int64) if "seq" in hd.names else np.arange(n, dtype=np.int64)
+    scales = _scales(path, hd, meta_kv)
+    acc, gyr = hd.counts(d, "a", scales), hd.counts(d, "g", scales)
+    missing = np.any(np.isnan(acc) | np.isnan(gyr), axis=2)
+    acc[missing] = 0.0
+    gyr[missing] = 0.0
+    raw = all(u is None for u in hd.units.values())
+    genuine16 = raw and np.abs(np.r_[acc.ravel(), gyr.ravel()]).max(initial=0) <= 32767
+    dtype = np.int16 if genuine16 else np.int32  # genuine int16 raw data stays int16
+    _check_range(path, hd, d, line_of, acc, gyr, dtype)
+    status = np.zeros((n, S), np.uint8)
+    for s, j in hd.status_cols.items():
+        if s < S:
+            status[:, s] = d[:, j].astype(np.uint8)
+    status[missing] |= STATUS_MISSING
+    mag = mag_status = None
+    mag_t = np.zeros(0, np.int64)
+    if hd.has_mag:
+        m = hd.counts(d, "m", scales)
+        valid = np.all(np.isfinite(m), axis=(1, 2))
+        mag_t = t_us[valid]
+        mag = np.rint(m[valid]).astype(dtype)
+        mag_status = np.zeros((len(mag_t), S), np.uint8)
+    meta = _meta(path, hd, meta_kv, scales, t_us, mag_t, dtype)
+    rec = Recording(t_us, seq, np.rint(acc).astype(dtype), np.rint(gyr).astype(dtype), status, meta, mag_t, mag,
+                    mag_status, None)
+    return finish_import(rec, path, tf.warnings)
+
+
+def _metadata_lines(path: Path, lines: list[str]) -> tuple[dict[str, str], int]:
+    """The leading '# key: value' lines (and blank lines): the metadata and the index of the header line."""
     meta_kv: dict[str, str] = {}
     i = 0
     while i < len(lines) and (lines[i].startswith("#") or not lines[i].strip()):
@@ -54,61 +101,80 @@ def read_csv(path, **options) -> Recording:
                 raise RecordingError(path, f"line {i + 1}", f"unknown metadata key '{k}'; expected one of {sorted(_META_KEYS)}")
             meta_kv[k] = v
         i += 1
-    for k, v in options.items():
-        if v is not None:
-            if k not in _META_KEYS:
-                raise TypeError(f"read_csv: unknown option {k!r}")
-            meta_kv[k] = str(v) if not isinstance(v, (list, tuple)) else " ".join(map(str, v))
-    if i >= len(lines):
-        raise RecordingError(path, f"line {i + 1}", "no header row (expected e.g. 't_s,ax_mps2,ay_mps2,...')")
-    hline = i + 1
-    header = [h.strip() for h in lines[i].split(",")]
-    tcol = "t_us" if "t_us" in header else "t_s" if "t_s" in header else None
-    if tcol is None:
-        raise RecordingError(path, f"line {hline}", "no time column: expected 't_us' or 't_s'")
-    cols: dict[tuple[str, int, str], int] = {}
-    units: dict[str, str | None] = {}
-    status_cols: dict[int, int] = {}
-    for j, h in enumerate(header):
-        if h in ("t_us", "t_s", "seq"):
-            continue
-        ms = re.match(r"^status(\d*)$", h)
-        if ms:
-            status_cols[int(ms.group(1) or 0)] = j
-            continue
-        m = _NAME.match(h)
-        if not m:
-            raise RecordingError(path, f"line {hline} column {j + 1}", f"unknown column '{h}' (see docs/recordings.md, Plain CSV)")
-        q, ax, idx, unit = m.groups()
-        if unit is not None and unit not in _UNIT[q]:
-            raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"unit '_{unit}' is not a unit of this quantity; expected {sorted(_UNIT[q])}")
-        if q in units and units[q] != unit:
-            raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"mixed units for one quantity ('{units[q]}' and '{unit}')")
-        units[q] = unit
-        cols[(q, int(idx or 0), ax)] = j
-    sensors = sorted({s for (q, s, _) in cols})
-    if not sensors or sensors != list(range(len(sensors))):
-        raise RecordingError(path, f"line {hline}", f"sensor indices must be 0..S-1, got {sensors}")
-    S = len(sensors)
-    for s in range(S):
-        for q in "ag":
-            for ax in "xyz":
-                if (q, s, ax) not in cols:
-                    raise RecordingError(path, f"line {hline}", f"missing column '{q}{ax}{s}' (every sensor needs ax ay az gx gy gz)")
-    has_mag = any(q == "m" for (q, _, _) in cols)
-    if has_mag:
+    return meta_kv, i
+
+
+@dataclass
+class _Header:
+    """The header row: time column, per (quantity, sensor, axis) the column index, units, status columns."""
+
+    line: int
+    names: list[str]
+    tcol: str
+    cols: dict[tuple[str, int, str], int]
+    units: dict[str, str | None]
+    status_cols: dict[int, int]
+    n_sensors: int
+    has_mag: bool
+
+    @classmethod
+    def parse(cls, path: Path, text: str, hline: int) -> "_Header":
+        header = [h.strip() for h in text.split(",")]
+        tcol = "t_us" if "t_us" in header else "t_s" if "t_s" in header else None
+        if tcol is None:
+            raise RecordingError(path, f"line {hline}", "no time column: expected 't_us' or 't_s'")
+        cols: dict[tuple[str, int, str], int] = {}
+        units: dict[str, str | None] = {}
+        status_cols: dict[int, int] = {}
+        for j, h in enumerate(header):
+            if h in ("t_us", "t_s", "seq"):
+                continue
+            ms = re.match(r"^status(\d*)$", h)
+            if ms:
+                status_cols[int(ms.group(1) or 0)] = j
+                continue
+            m = _NAME.match(h)
+            if not m:
+                raise RecordingError(path, f"line {hline} column {j + 1}", f"unknown column '{h}' (see docs/recordings.md, Plain CSV)")
+            q, ax, idx, unit = m.groups()
+            if unit is not None and unit not in _UNIT[q]:
+                raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"unit '_{unit}' is not a unit of this quantity; expected {sorted(_UNIT[q])}")
+            if q in units and units[q] != unit:
+                raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"mixed units for one quantity ('{units[q]}' and '{unit}')")
+            units[q] = unit
+            cols[(q, int(idx or 0), ax)] = j
+        sensors = sorted({s for (q, s, _) in cols})
+        if not sensors or sensors != list(range(len(sensors))):
+            raise RecordingError(path, f"line {hline}", f"sensor indices must be 0..S-1, got {sensors}")
+        S = len(sensors)
+        has_mag = any(q == "m" for (q, _, _) in cols)
         for s in range(S):
-            for ax in "xyz":
-                if ("m", s, ax) not in cols:
-                    raise RecordingError(path, f"line {hline}", f"missing column 'm{ax}{s}' (magnetometer columns are all-or-none)")
-    # data
-    rows, line_of = [], []
-    for k in range(i + 1, len(lines)):
-        if not lines[k].strip():
-            continue
-        parts = lines[k].split(",")
+            for q in ("ag" + ("m" if has_mag else "")):
+                for ax in "xyz":
+                    if (q, s, ax) not in cols:
+                        why = ("every sensor needs ax ay az gx gy gz" if q != "m"
+                               else "magnetometer columns are all-or-none")
+                        raise RecordingError(path, f"line {hline}", f"missing column '{q}{ax}{s}' ({why})")
+        return cls(hline, header, tcol, cols, units, status_cols, S, has_mag)
+
+    def counts(self, d: np.ndarray, q: str, scales: dict[str, list[float]]) -> np.ndarray:
+        """(n, S, 3) float counts of quantity q ('a', 'g', 'm'); physical units converted at the import scale."""
+        out = np.empty((len(d), self.n_sensors, 3))
+        unit = self.units[q]
+        for s in range(self.n_sensors):
+            for k, ax in enumerate("xyz"):
+                v = d[:, self.cols[(q, s, ax)]]
+                out[:, s, k] = v if unit is None else v * _UNIT[q][unit] * scales[q][s]
+        return out
+
+
+def _data(tf, first: int, hd: _Header) -> tuple[np.ndarray, list[int]]:
+    """The data rows as floats (NaN = an empty sensor cell), with their line numbers."""
+    path, header = tf.path, hd.names
+
+    def parse(n: int, parts: list[str]) -> list[float]:
         if len(parts) != len(header):
-            raise RecordingError(path, f"line {k + 1}", f"expected {len(header)} values (as the header), got {len(parts)}")
+            raise RecordingError(path, f"line {n}", f"expected {len(header)} values (as the header), got {len(parts)}")
         vals = []
         for j, p in enumerate(parts):
             p = p.strip()
@@ -116,111 +182,86 @@ def read_csv(path, **options) -> Recording:
                 if header[j][0] in "agm" and not header[j].startswith("status"):
                     vals.append(np.nan)  # no reading: mag row absent / accel-gyro sample MISSING
                     continue
-                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", "empty value (only sensor value cells may be empty)")
+                raise RecordingError(path, f"line {n} column {j + 1} ({header[j]})", "empty value (only sensor value cells may be empty)")
             try:
                 vals.append(float(p))
             except ValueError:
-                raise RecordingError(path, f"line {k + 1} column {j + 1} ({header[j]})", f"expected a number, got {p!r}") from None
-        rows.append(vals)
-        line_of.append(k + 1)
-    if not rows:
-        raise RecordingError(path, f"line {hline + 1}", "no data rows")
-    d = np.array(rows)
-    t_us = np.rint(d[:, header.index(tcol)] * (1.0 if tcol == "t_us" else 1e6)).astype(np.int64)
-    bad = np.flatnonzero(np.diff(t_us) <= 0)
-    if bad.size:
-        r = int(bad[0]) + 1
-        raise RecordingError(path, f"line {line_of[r]} column {header.index(tcol) + 1} ({tcol})", f"time must strictly increase, got {t_us[r - 1]} then {t_us[r]} us")
-    n = len(t_us)
-    seq = d[:, header.index("seq")].astype(np.int64) if "seq" in header else np.arange(n, dtype=np.int64)
+                raise RecordingError(path, f"line {n} column {j + 1} ({header[j]})", f"expected a number, got {p!r}") from None
+        return vals
 
-    raw = any(units[q] is None for q in units)
-    dtype = np.int32
+    def complete(fields: list[str], prev: list[str]) -> bool:
+        # an unterminated last line that ends in an empty cell where the line before has a value was cut there
+        return bool(fields[-1].strip()) or not prev[-1].strip()
+
+    rows, line_of = data_rows(tf, first, lambda line: line.split(","), parse, len(header), complete)
+    if not rows:
+        raise RecordingError(path, f"line {hd.line + 1}", "no data rows")
+    return np.array(rows), line_of
+
+
+def _scales(path: Path, hd: _Header, meta_kv: dict[str, str]) -> dict[str, list[float]]:
+    """Per quantity the per-sensor counts per SI unit: given (raw-count columns) or the import scale."""
+    S = hd.n_sensors
     scales: dict[str, list[float]] = {}
     for q in ("a", "g", "m"):
-        if q not in units:
+        if q not in hd.units:
             continue
-        if units[q] is None:
-            key = _SCALE_KEY[q]
-            if key not in meta_kv:
-                raise RecordingError(path, f"line {hline}", f"raw-count columns for '{q}' need the scale '{key}' (a '# {key}: ...' line or option)")
-            try:
-                vals = [float(x) for x in meta_kv[key].split()]
-            except ValueError:
-                raise RecordingError(path, f"metadata '{key}'", f"expected numbers, got {meta_kv[key]!r}") from None
-            if len(vals) == 1:
-                vals *= S
-            if len(vals) != S or min(vals) <= 0:
-                raise RecordingError(path, f"metadata '{key}'", f"expected 1 or {S} positive numbers, got {meta_kv[key]!r}")
-            scales[q] = vals
-        else:
+        if hd.units[q] is not None:
             scales[q] = [_IMPORT_SCALE[q]] * S
+            continue
+        key = _SCALE_KEY[q]
+        if key not in meta_kv:
+            raise RecordingError(path, f"line {hd.line}", f"raw-count columns for '{q}' need the scale '{key}' (a '# {key}: ...' line or option)")
+        try:
+            vals = [float(x) for x in meta_kv[key].split()]
+        except ValueError:
+            raise RecordingError(path, f"metadata '{key}'", f"expected numbers, got {meta_kv[key]!r}") from None
+        if len(vals) == 1:
+            vals *= S
+        if len(vals) != S or min(vals) <= 0:
+            raise RecordingError(path, f"metadata '{key}'", f"expected 1 or {S} positive numbers, got {meta_kv[key]!r}")
+        scales[q] = vals
+    return scales
 
-    def counts(q):
-        out = np.empty((n, S, 3))
-        for s in range(S):
-            for k, ax in enumerate("xyz"):
-                v = d[:, cols[(q, s, ax)]]
-                out[:, s, k] = v if units[q] is None else v * _UNIT[q][units[q]] * scales[q][s]
-        return out
 
-    acc, gyr = counts("a"), counts("g")
-    missing = np.any(np.isnan(acc) | np.isnan(gyr), axis=2)
-    acc[missing] = 0.0
-    gyr[missing] = 0.0
-    if raw and all(units[q] is None for q in units) and np.abs(np.r_[acc.ravel(), gyr.ravel()]).max(initial=0) <= 32767:
-        dtype = np.int16  # genuine int16 raw data stays int16
-    # values past the count type would wrap silently (typically raw counts in a column declared as SI units)
+def _check_range(path: Path, hd: _Header, d: np.ndarray, line_of: list[int], acc, gyr, dtype) -> None:
+    """Values past the count type would wrap silently (typically raw counts in a column declared as SI units)."""
     limit = np.iinfo(dtype).max
     for q, arr in (("a", acc), ("g", gyr)):
         over = np.argwhere(np.abs(arr) > limit)
         if over.size:
             r, s_, k = (int(x) for x in over[0])
-            j = cols[(q, s_, "xyz"[k])]
-            raise RecordingError(path, f"line {line_of[r]} column {j + 1} ({header[j]})",
+            j = hd.cols[(q, s_, "xyz"[k])]
+            raise RecordingError(path, f"line {line_of[r]} column {j + 1} ({hd.names[j]})",
                                  f"value {d[r, j]:g} is out of range for its declared unit; raw ADC counts "
                                  "belong in columns without a unit suffix (with a scale line)")
-    accel = np.rint(acc).astype(dtype)
-    gyro = np.rint(gyr).astype(dtype)
-    status = np.zeros((n, S), np.uint8)
-    for s, j in status_cols.items():
-        if s < S:
-            status[:, s] = d[:, j].astype(np.uint8)
-    status[missing] |= STATUS_MISSING
-    mag = mag_status = None
-    mag_t = np.zeros(0, np.int64)
-    if has_mag:
-        m = counts("m")
-        valid = np.all(np.isfinite(m), axis=(1, 2))
-        mag_t = t_us[valid]
-        mag = np.rint(m[valid]).astype(dtype)
-        mag_status = np.zeros((len(mag_t), S), np.uint8)
+
+
+def _meta(path: Path, hd: _Header, meta_kv: dict[str, str], scales, t_us, mag_t, dtype) -> dict:
+    S, n = hd.n_sensors, len(t_us)
     rate = float(meta_kv["rate_hz"]) if "rate_hz" in meta_kv else (1e6 / float(np.median(np.diff(t_us))) if n > 1 else 1.0)
     mag_rate = float(meta_kv["mag_rate_hz"]) if "mag_rate_hz" in meta_kv else (
         1e6 / float(np.median(np.diff(mag_t))) if len(mag_t) > 1 else None)
     mag_axes = meta_kv.get("mag_axes", "sensor")
-    sens = [sensor_meta(f"csv{s}", "unknown", scales["a"][s], scales["g"][s], scales["m"][s] if has_mag else None,
+    sens = [sensor_meta(f"csv{s}", "unknown", scales["a"][s], scales["g"][s], scales["m"][s] if hd.has_mag else None,
                         None, None, None, mag_axes) for s in range(S)]
     if S == 1:
         geometry = single_geometry()
     else:
         from reference.geometry import pyramid
-        geo = pyramid(present=tuple(range(S))) if S <= 4 else None
-        if geo is None:
-            raise RecordingError(path, f"line {hline}", f"{S} sensors: only 1..4 (single IMU or pyramid) are supported")
+        if S > 4:
+            raise RecordingError(path, f"line {hd.line}", f"{S} sensors: only 1..4 (single IMU or pyramid) are supported")
+        geo = pyramid(present=tuple(range(S)))
         geometry = {"mode": "array", "alpha_deg": geo.alpha_deg, "azimuths_deg": list(geo.azimuth_deg),
                     "lever_arms_m": geo.r.tolist(), "rotations": "nominal"}
     cl = meta_kv.get("closed_loop", "false").lower()
     if cl not in ("true", "false", "1", "0", "yes", "no"):
         raise RecordingError(path, "metadata 'closed_loop'", f"expected true/false, got {cl!r}")
-    meta = make_meta(source="csv", sensors=sens, rate_hz=rate, mag_rate_hz=mag_rate, geometry=geometry,
+    return make_meta(source="csv", sensors=sens, rate_hz=rate, mag_rate_hz=mag_rate, geometry=geometry,
                      count_dtype="int16" if dtype is np.int16 else "int32", unit_id=meta_kv.get("unit_id", ""),
                      calibration_id=meta_kv.get("calibration_id"), closed_loop=cl in ("true", "1", "yes"),
                      path_length_m=float(meta_kv["path_length_m"]) if "path_length_m" in meta_kv else None,
                      source_file=path.name, notes=f"Imported from plain CSV {path.name}.")
-    rec = Recording(t_us, seq, accel, gyro, status, meta, mag_t, mag, mag_status, None)
-    rec.validate(path)
-    return rec
 
 
 def write_csv(rec: Recording, path, si_units: bool = True) -> Path:
@@ -259,6 +300,7 @@ def write_csv(rec: Recording, path, si_units: bool = True) -> Path:
             if len(axes) != 1:
                 raise ValueError("write_csv raw: sensors with different mag_axes cannot share one '# mag_axes' line")
             head.append(f"# mag_axes: {axes.pop()}")
+    from common.files import atomic_path
     with atomic_path(path) as tmp, open(tmp, "w") as fh:
         fh.write("\n".join(head) + "\n")
         df.to_csv(fh, index=False, float_format="%.9g", na_rep="")

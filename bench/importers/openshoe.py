@@ -12,10 +12,13 @@ t_us = (Nr - Nr_0) * T, with T the least-squares slope of filtered_ts against Nr
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 
+from bench.importers import finish_import
+from bench.importers.text import data_rows, read_text
 from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
                              STATUS_MISSING, STATUS_SOURCE, Recording, RecordingError, make_meta, sensor_meta,
                              single_geometry)
@@ -29,39 +32,37 @@ GAUSS_TO_UT = 100.0
 def read_openshoe(path, closed_loop: bool = True, path_length_m: float | None = None) -> Recording:
     """Read an OpenShoe data_inert.txt into a single-sensor Recording (int32 counts, see bench.recording IMPORT_*)."""
     path = Path(path)
-    try:
-        lines = path.read_text(errors="strict").splitlines()
-    except UnicodeDecodeError as exc:
-        raise RecordingError(path, f"byte {exc.start}", "not a text file (expected an OpenShoe data_inert.txt)") from None
+    tf = read_text(path)
+    lines = tf.lines
     start = next((i for i, line in enumerate(lines[:50]) if line.lstrip().startswith("Header:")), None)
     if start is None:
         raise RecordingError(path, "lines 1-50", "no 'Header:' line found (expected an OpenShoe data_inert.txt)")
-    rows, status, checks, line_no = [], [], [], []
-    for i in range(start + 1, len(lines)):
-        parts = lines[i].split()
-        if not parts:
-            continue
+
+    def parse(n: int, parts: list[str]) -> tuple[int, int, list[float]]:
         if len(parts) != N_COLUMNS:
-            raise RecordingError(path, f"line {i + 1}", f"expected {N_COLUMNS} whitespace-separated columns, got {len(parts)}")
+            raise RecordingError(path, f"line {n}", f"expected {N_COLUMNS} whitespace-separated columns, got {len(parts)}")
         try:
-            status.append(int(parts[0], 16))
+            st = int(parts[0], 16)
         except ValueError:
-            raise RecordingError(path, f"line {i + 1} column 1 (status)", f"expected a hex byte like 0xcb, got {parts[0]!r}") from None
+            raise RecordingError(path, f"line {n} column 1 (status)", f"expected a hex byte like 0xcb, got {parts[0]!r}") from None
         try:
-            checks.append(int(parts[8], 16))
+            ck = int(parts[8], 16)
         except ValueError:
-            raise RecordingError(path, f"line {i + 1} column 9 (checksum)", f"expected a hex number, got {parts[8]!r}") from None
+            raise RecordingError(path, f"line {n} column 9 (checksum)", f"expected a hex number, got {parts[8]!r}") from None
         vals = []
         for c in (1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14, 15, 16):
             try:
                 v = float(parts[c])
             except ValueError:
-                raise RecordingError(path, f"line {i + 1} column {c + 1} ({COLUMN_NAMES[c]})", f"expected a number, got {parts[c]!r}") from None
+                raise RecordingError(path, f"line {n} column {c + 1} ({COLUMN_NAMES[c]})", f"expected a number, got {parts[c]!r}") from None
             if c < 14 and not np.isfinite(v):
-                raise RecordingError(path, f"line {i + 1} column {c + 1} ({COLUMN_NAMES[c]})", f"expected a finite number, got {parts[c]!r}")
+                raise RecordingError(path, f"line {n} column {c + 1} ({COLUMN_NAMES[c]})", f"expected a finite number, got {parts[c]!r}")
             vals.append(v)
-        rows.append(vals)
-        line_no.append(i + 1)
+        return st, ck, vals
+
+    parsed, line_no = data_rows(tf, start + 1, str.split, parse, N_COLUMNS, _same_digits)
+    status = [p[0] for p in parsed]
+    rows = [p[2] for p in parsed]
     if len(rows) < 2:
         raise RecordingError(path, f"line {start + 2}", "expected sample rows after the header, found fewer than 2")
     d = np.array(rows)
@@ -104,5 +105,14 @@ def read_openshoe(path, closed_loop: bool = True, path_length_m: float | None = 
                "(STATUS_MISSING in mag). Sensor frame = body frame (z up at rest)."),
     )
     rec = Recording(t_us, nr.astype(np.int64), accel, gyro, imu_status, meta, t_us.copy(), mag, mag_status, None)
-    rec.validate(path)
-    return rec
+    return finish_import(rec, path, tf.warnings)
+
+
+_DECIMALS = re.compile(r"^[+-]?\d*\.(\d+)$")
+
+
+def _same_digits(fields: list[str], prev: list[str]) -> bool:
+    """The logger prints every number with a fixed count of decimals: an unterminated last line whose last number
+    has fewer decimals than the line before was cut inside that number."""
+    a, b = _DECIMALS.match(fields[-1]), _DECIMALS.match(prev[-1])
+    return a is None or b is None or len(a.group(1)) >= len(b.group(1))

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.importers import finish_import
+from bench.importers.text import data_rows, read_text
 from bench.recording import (G0, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
                              Recording, RecordingError, make_meta, sensor_meta, single_geometry)
 
@@ -31,27 +33,26 @@ _MAGFILE_COL = re.compile(r"^([XYZ]) Axis \(([^)]*)\)$")
 _UNITS = {"Gyroscope": {"deg/s": math.pi / 180.0}, "Accelerometer": {"g": G0}, "Magnetometer": {"uT": 1.0, "a.u.": 1.0}}
 
 
-def _read_numeric_csv(path: Path):
-    """Header names + float matrix; errors name the line and column of the first non-number."""
-    try:
-        lines = path.read_text().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(path, None, f"cannot read as text ({exc})") from None
+def _read_numeric_csv(path: Path, warned: list[str]):
+    """Header names + float matrix; errors name the line and column of the first non-number. A final line cut
+    mid-write is dropped (bench.importers.text) and its warning appended to `warned`."""
+    tf = read_text(path)
+    lines = tf.lines
     if not lines:
         raise RecordingError(path, "line 1", "empty file, expected an x-io CSV header")
     header = [h.strip() for h in lines[0].split(",")]
-    rows = []
-    for i, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        parts = line.split(",")
+
+    def parse(n: int, parts: list[str]) -> list[float]:
         if len(parts) != len(header):
-            raise RecordingError(path, f"line {i}", f"expected {len(header)} comma-separated values (as the header), got {len(parts)}")
+            raise RecordingError(path, f"line {n}", f"expected {len(header)} comma-separated values (as the header), got {len(parts)}")
         try:
-            rows.append([float(p) for p in parts])
+            return [float(p) for p in parts]
         except ValueError:
             j = next(j for j, p in enumerate(parts) if not _isfloat(p))
-            raise RecordingError(path, f"line {i} column {j + 1} ({header[j]})", f"expected a number, got {parts[j]!r}") from None
+            raise RecordingError(path, f"line {n} column {j + 1} ({header[j]})", f"expected a number, got {parts[j]!r}") from None
+
+    rows, _ = data_rows(tf, 1, lambda line: line.split(","), parse, len(header))
+    warned.extend(tf.warnings)
     if not rows:
         raise RecordingError(path, "line 2", "no data rows after the header")
     return header, np.array(rows, dtype=float)
@@ -97,7 +98,8 @@ def read_xio(path, closed_loop: bool = False, path_length_m: float | None = None
         main = path
         if path.name == "Inertial.csv":
             mag_file = path.with_name("Magnetometer.csv")
-    header, d = _read_numeric_csv(main)
+    warned: list[str] = []
+    header, d = _read_numeric_csv(main, warned)
     cols: dict[tuple[str, str], tuple[int, float]] = {}
     for j, h in enumerate(header):
         m = _COL.match(h)
@@ -132,7 +134,7 @@ def read_xio(path, closed_loop: bool = False, path_length_m: float | None = None
         mag_t, m_si = t[new], m_si[new]
         mag_units = header[cols[("Magnetometer", "X")][0]].split("(")[-1].rstrip(")")
     elif mag_file is not None and mag_file.is_file():
-        mh, md = _read_numeric_csv(mag_file)
+        mh, md = _read_numeric_csv(mag_file, warned)
         idx = {}
         for j, h in enumerate(mh):
             m = _MAGFILE_COL.match(h) or _COL.match(h)
@@ -172,5 +174,4 @@ def read_xio(path, closed_loop: bool = False, path_length_m: float | None = None
                      source_file=str(main.name), notes=" ".join(notes))
     rec = Recording(t - t_all0, seq, accel, gyro, np.zeros((n, 1), np.uint8), meta,
                     mag_t - t_all0, mag, mag_status, None)
-    rec.validate(main)
-    return rec
+    return finish_import(rec, main, warned)

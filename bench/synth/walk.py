@@ -110,6 +110,8 @@ def normalise_spec(spec: dict) -> dict:
     for i, f in enumerate(out["faults"]):
         if not isinstance(f, dict) or f.get("kind") not in FAULT_KINDS:
             raise SpecError(f"faults[{i}]: expected a mapping with kind in {sorted(FAULT_KINDS)}, got {f!r}")
+        if f["kind"] == "gap":  # specs saved by earlier versions carry sensor None / channel "all" on a gap
+            f = {k: v for k, v in f.items() if not ((k == "sensor" and v is None) or (k == "channel" and v == "all"))}
         req, opt = FAULT_KINDS[f["kind"]]
         missing = req - set(f)
         if missing:
@@ -118,10 +120,14 @@ def normalise_spec(spec: dict) -> dict:
         if extra:
             raise SpecError(f"faults[{i}] ({f['kind']}): unknown keys {sorted(extra)}")
         g = {**opt, **f}
+        for key in ("start_s", "end_s"):
+            if g.get(key) is not None and (not isinstance(g[key], (int, float)) or isinstance(g[key], bool)
+                                           or not math.isfinite(g[key]) or g[key] < 0):
+                raise SpecError(f"faults[{i}].{key}: expected a number of seconds >= 0, got {g[key]!r}")
         if f["kind"] == "gap":
+            # not a sensor fault: whole rows are lost (no sensor, no channel; the spec stays re-normalisable)
             if g["end_s"] <= g["start_s"]:
                 raise SpecError(f"faults[{i}]: end_s must be after start_s")
-            g["sensor"], g["channel"] = None, "all"
             faults.append(g)
             continue
         if not isinstance(g["sensor"], int) or not 0 <= g["sensor"] < n:
@@ -267,17 +273,8 @@ def walk(progress=None, **spec) -> Recording:
     n = int(math.floor(ev.duration * rate)) + 1
     mag_on = bool(spec["mag_rate_hz"])
     dec = int(round(rate / spec["mag_rate_hz"])) if mag_on else 0
-    if spec["quantise"]:
-        sens_meta = [mpu9250_sensor_meta(f"synth-{i}", spec["accel_fs_g"], spec["gyro_fs_dps"]) for i in range(S)]
-        dtype = np.int16
-    else:
-        sens_meta = [sensor_meta(f"synth-{i}", "MPU9250 (synthetic, unquantised)", IMPORT_ACCEL_COUNTS_PER_MPS2,
-                                 IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT, None, None, None, "ak8963")
-                     for i in range(S)]
-        dtype = np.int32
-    a_sc = sens_meta[0]["accel_counts_per_mps2"]
-    g_sc = sens_meta[0]["gyro_counts_per_radps"]
-    m_sc = sens_meta[0]["mag_counts_per_uT"]
+    sens_meta, dtype = _sensor_meta(spec, S)
+    scales = tuple(sens_meta[0][k] for k in ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT"))
 
     accel = np.empty((n, S, 3), dtype)
     gyro = np.empty((n, S, 3), dtype)
@@ -308,66 +305,34 @@ def walk(progress=None, **spec) -> Recording:
         ti = kk[sel] // te
         tr["p"][ti], tr["v"][ti], tr["q"][ti], tr["f"][ti], tr["w"][ti] = p[sel], v[sel], q[sel], f_b[sel], w_b[sel]
         tr_stance[ti] = traj.stance(t[sel])
-        msel = (kk % dec == 0) if mag_on else None
+        mchunk = None
         if mag_on:
-            m_n = _field(spec, p[msel])
-            m_b = np.einsum("nji,nj->ni", R[msel], m_n)
-            mi = kk[msel] // dec
+            msel = kk % dec == 0
+            mchunk = (t[msel], np.einsum("nji,nj->ni", R[msel], _field(spec, p[msel])), kk[msel] // dec)
         temp = (t / max(t_end, 1e-9)) * drift_C if drift_C else None
         for i in range(S):
-            r = geom.r[i]
-            # specific force at the lever arm: f + dw x r + w x (w x r)
-            f_i = f_b + np.cross(dw_b, r) + np.cross(w_b, np.cross(w_b, r))
-            # body -> true sensor frame: x_s = C^T x_b  (row vectors: x_b @ C)
-            xa = f_i @ C_true[i]
-            xg = w_b @ C_true[i]
-            ya = sm.apply_channel(xa, errs[i].accel, rate, rng_noise, states[i]["accel"], temp)
-            yg = sm.apply_channel(xg, errs[i].gyro, rate, rng_noise, states[i]["gyro"], temp)
-            sat_a = faults.si(i, "accel", t, ya, errs[i].accel, rng_fault)
-            sat_g = faults.si(i, "gyro", t, yg, errs[i].gyro, rng_fault)
-            ca, qa = sm.quantise(ya, a_sc, dtype)
-            cg, qg = sm.quantise(yg, g_sc, dtype)
-            st = np.where(sat_a | sat_g | qa | qg, STATUS_SATURATED, 0).astype(np.uint8)
-            faults.counts(i, "accel", t, ca, st)
-            faults.counts(i, "gyro", t, cg, st)
+            ca, cg, st, cm, stm = _sensor_chunk(i, geom.r[i], C_true[i], errs[i], states[i], faults, t, f_b, w_b,
+                                                dw_b, mchunk, rate, dec, scales, dtype, temp, rng_noise, rng_fault)
             accel[k0:k1, i], gyro[k0:k1, i], status[k0:k1, i] = ca, cg, st
-            if mag_on and len(mi):
-                tm = t[msel]
-                xm = m_b @ C_true[i]
-                ym = sm.apply_channel(xm, errs[i].mag, rate / dec, rng_noise, states[i]["mag"])
-                sat_m = faults.si(i, "mag", tm, ym, errs[i].mag, rng_fault, rate / dec)
-                ym = ym @ AK8963_TO_SENSOR.T  # MPU axes -> AK8963 axes (the matrix is its own inverse)
-                cm, qm = sm.quantise(ym, m_sc, dtype)
-                stm = np.where(sat_m | qm, STATUS_SATURATED, 0).astype(np.uint8)
-                faults.counts(i, "mag", tm, cm, stm)
-                mag[mi, i], mag_status[mi, i] = cm, stm
+            if cm is not None:
+                mag[mchunk[2], i], mag_status[mchunk[2], i] = cm, stm
         if progress:
             progress(k1, n)
     t_us = np.rint(np.arange(n) * (1e6 / rate)).astype(np.int64)
     t_tr = t_us[::te]
     truth = Truth(t_tr, tr["p"], tr["v"], tr["q"], tr_stance, tr["f"], tr["w"],
                   fault_mask=faults.mask(t_tr * 1e-6, S) if spec["faults"] else None)
-    fault_truth = []
-    for f in spec["faults"]:
-        g = dict(f)
-        g["channels"] = [] if f["kind"] == "gap" else list(_FaultRun._chans(f))
-        g["start_sample"] = int(math.ceil(f["start_s"] * rate))
-        g["end_sample"] = None if f.get("end_s") is None else int(math.ceil(f["end_s"] * rate))
-        if f["kind"] == "dying":
-            g["dead_from_s"] = f["start_s"] + f["ramp_s"]
-        fault_truth.append(g)
     geometry = {"mode": spec["mode"], "alpha_deg": geom.alpha_deg, "azimuths_deg": list(geom.azimuth_deg) or None,
                 "lever_arms_m": geom.r.tolist(), "rotations": geom.C.tolist(), "sensor_positions": list(geom.sensor_ids),
                 "radius_m": spec["radius_m"] if spec["mode"] == "array" else 0.0,
                 "height_m": spec["height_m"] if spec["mode"] == "array" else 0.0}
-    spec_out = dict(spec)
     meta = make_meta(
         source="synth", sensors=sens_meta, rate_hz=rate, mag_rate_hz=rate / dec if mag_on else None, geometry=geometry,
         count_dtype="int16" if dtype is np.int16 else "int32", unit_id=spec["unit_id"], closed_loop=path.closed,
-        path_length_m=path_len, faults=fault_truth,
+        path_length_m=path_len, faults=_fault_truth(spec["faults"], rate),
         notes=(f"Synthetic {spec['path']} walk ({path.length:.1f} m path x {len(ev.t_ho)} strides, seed {spec['seed']}, "
                f"errors {spec['errors']}). Truth = array centre; true sensor errors in synth.sensor_errors."),
-        synth={"spec": spec_out, "n_strides": int(len(ev.t_ho)), "path_design_length_m": path.length,
+        synth={"spec": dict(spec), "n_strides": int(len(ev.t_ho)), "path_design_length_m": path.length,
                "sensor_errors": [e.to_dict() for e in errs],
                "true_rotations": C_true.tolist(),
                "field_nav_uT": _field(spec, np.zeros((1, 3)))[0].tolist(),
@@ -375,15 +340,80 @@ def walk(progress=None, **spec) -> Recording:
                                    "heel_strike": ev.t_hs.tolist(), "foot_flat": ev.t_ff.tolist()}},
     )
     mag_t = t_us[::dec] if mag_on else np.zeros(0, np.int64)
-    seq = np.arange(n, dtype=np.int64)
-    gaps = [f for f in spec["faults"] if f["kind"] == "gap"]
-    if gaps:
-        keep = np.ones(n, bool)
-        keep_m = np.ones(len(mag_t), bool)
-        for f in gaps:
-            keep &= ~((t_us >= f["start_s"] * 1e6) & (t_us < f["end_s"] * 1e6))
-            keep_m &= ~((mag_t >= f["start_s"] * 1e6) & (mag_t < f["end_s"] * 1e6))
-        t_us, seq, accel, gyro, status = t_us[keep], seq[keep], accel[keep], gyro[keep], status[keep]
-        if mag_on:
-            mag_t, mag, mag_status = mag_t[keep_m], mag[keep_m], mag_status[keep_m]
-    return Recording(t_us, seq, accel, gyro, status, meta, mag_t, mag, mag_status, truth)
+    rec = Recording(t_us, np.arange(n, dtype=np.int64), accel, gyro, status, meta, mag_t, mag, mag_status, truth)
+    rec = _drop_gap_rows(rec, [f for f in spec["faults"] if f["kind"] == "gap"])
+    rec.meta["gaps"] = rec.gap_summary()
+    return rec
+
+
+def _sensor_meta(spec, S: int) -> tuple[list[dict], type]:
+    """Per-sensor meta (scales) and the count type: MPU9250 int16 at the spec's full scales, or int32 at 1e-6 SI."""
+    if spec["quantise"]:
+        return [mpu9250_sensor_meta(f"synth-{i}", spec["accel_fs_g"], spec["gyro_fs_dps"]) for i in range(S)], np.int16
+    return [sensor_meta(f"synth-{i}", "MPU9250 (synthetic, unquantised)", IMPORT_ACCEL_COUNTS_PER_MPS2,
+                        IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT, None, None, None, "ak8963")
+            for i in range(S)], np.int32
+
+
+def _sensor_chunk(i, r, C, err, state, faults, t, f_b, w_b, dw_b, mchunk, rate, dec, scales, dtype, temp,
+                  rng_noise, rng_fault):
+    """One sensor over one chunk: rigid-body signals at its lever arm and true mounting, its error model, faults,
+    counts. Returns accel, gyro counts and status, and (mag counts, mag status) or (None, None)."""
+    a_sc, g_sc, m_sc = scales
+    # specific force at the lever arm: f + dw x r + w x (w x r); body -> true sensor frame: x_s = C^T x_b
+    f_i = f_b + np.cross(dw_b, r) + np.cross(w_b, np.cross(w_b, r))
+    ya = sm.apply_channel(f_i @ C, err.accel, rate, rng_noise, state["accel"], temp)
+    yg = sm.apply_channel(w_b @ C, err.gyro, rate, rng_noise, state["gyro"], temp)
+    sat_a = faults.si(i, "accel", t, ya, err.accel, rng_fault)
+    sat_g = faults.si(i, "gyro", t, yg, err.gyro, rng_fault)
+    ca, qa = sm.quantise(ya, a_sc, dtype)
+    cg, qg = sm.quantise(yg, g_sc, dtype)
+    st = np.where(sat_a | sat_g | qa | qg, STATUS_SATURATED, 0).astype(np.uint8)
+    faults.counts(i, "accel", t, ca, st)
+    faults.counts(i, "gyro", t, cg, st)
+    if mchunk is None or not len(mchunk[2]):
+        return ca, cg, st, None, None
+    tm, m_b, _ = mchunk
+    ym = sm.apply_channel(m_b @ C, err.mag, rate / dec, rng_noise, state["mag"])
+    sat_m = faults.si(i, "mag", tm, ym, err.mag, rng_fault, rate / dec)
+    ym = ym @ AK8963_TO_SENSOR.T  # MPU axes -> AK8963 axes (the matrix is its own inverse)
+    cm, qm = sm.quantise(ym, m_sc, dtype)
+    stm = np.where(sat_m | qm, STATUS_SATURATED, 0).astype(np.uint8)
+    faults.counts(i, "mag", tm, cm, stm)
+    return ca, cg, st, cm, stm
+
+
+def _fault_truth(faults, rate: float) -> list[dict]:
+    """meta["faults"]: each fault as given, with its channels and first/last sample numbers."""
+    out = []
+    for f in faults:
+        g = dict(f)
+        g["channels"] = [] if f["kind"] == "gap" else list(_FaultRun._chans(f))
+        g["start_sample"] = int(math.ceil(f["start_s"] * rate))
+        g["end_sample"] = None if f.get("end_s") is None else int(math.ceil(f["end_s"] * rate))
+        if f["kind"] == "dying":
+            g["dead_from_s"] = f["start_s"] + f["ramp_s"]
+        if f["kind"] == "gap":
+            g["rows_removed"] = g["end_sample"] - g["start_sample"]
+        out.append(g)
+    return out
+
+
+def _drop_gap_rows(rec: Recording, gaps: list[dict]) -> Recording:
+    """Gap faults: the accel/gyro and magnetometer rows in [start_s, end_s) are lost between sensor and recorder, so
+    seq and t_us jump over them. Nothing else changes: the kept rows are those of the same walk without the gap, and
+    the truth stays complete (what the foot did meanwhile), so a consumer's handling of the gap can be measured."""
+    if not gaps:
+        return rec
+    keep = np.ones(rec.n_samples, bool)
+    keep_m = np.ones(len(rec.mag_t_us), bool)
+    for f in gaps:
+        lo, hi = f["start_s"] * 1e6, f["end_s"] * 1e6
+        keep &= ~((rec.t_us >= lo) & (rec.t_us < hi))
+        keep_m &= ~((rec.mag_t_us >= lo) & (rec.mag_t_us < hi))
+    if not keep.any():
+        raise SpecError(f"faults: the gaps remove every sample of the {rec.duration_s:.3f} s walk")
+    has_mag = rec.mag is not None
+    return Recording(rec.t_us[keep], rec.seq[keep], rec.accel[keep], rec.gyro[keep], rec.status[keep], rec.meta,
+                     rec.mag_t_us[keep_m], rec.mag[keep_m] if has_mag else None,
+                     rec.mag_status[keep_m] if has_mag else None, rec.truth)
