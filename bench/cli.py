@@ -148,7 +148,7 @@ def cmd_synth(args) -> int:
     s = _summary(rec, out)
     s["generate_s"] = round(gen_s, 3)
     s["total_s"] = round(time.perf_counter() - t0, 3)
-    if not args.quiet:
+    if not args.quiet and args.json != "-":
         _print_summary(s)
         print(f"generated in {gen_s:.2f} s ({rec.n_samples * rec.n_sensors / gen_s / 1e6:.2f} M sensor-samples/s), "
               f"written in {s['total_s'] - gen_s:.2f} s")
@@ -205,7 +205,7 @@ def cmd_import(args) -> int:
         rec = rec.requantise()
     out = _save(rec, args.out)
     s = _summary(rec, out)
-    if not args.quiet:
+    if not args.quiet and args.json != "-":
         _print_summary(s)
     if args.json:
         _write_json(args.json, s)
@@ -230,17 +230,22 @@ def cmd_inspect(args) -> int:
     s["sensors"] = rec.meta["sensors"]
     s["calibration_id"] = rec.meta.get("calibration_id")
     s["timing"] = rec.meta.get("timing")
+    if args.json != "-":  # '-': the JSON alone on stdout
+        _print_inspect(s)
+    if args.json:
+        _write_json(args.json, s)
+    return 0
+
+
+def _print_inspect(s: dict) -> None:
     _print_summary(s)
     print(f"format {s['format']}, counts {s['count_dtype']}, calibration {s['calibration_id']}")
-    for i, sens in enumerate(rec.meta["sensors"]):
+    for i, sens in enumerate(s["sensors"]):
         print(f"  sensor {i} {sens['id']} ({sens.get('model', '?')}): {sens['accel_counts_per_mps2']:.6g} counts/(m/s^2), "
               f"{sens['gyro_counts_per_radps']:.6g} counts/(rad/s), mag {sens.get('mag_counts_per_uT')} counts/uT "
               f"({sens.get('mag_axes', 'sensor')} axes)")
     if s["notes"]:
         print(f"  notes: {s['notes']}")
-    if args.json:
-        _write_json(args.json, s)
-    return 0
 
 
 def cmd_export(args) -> int:
@@ -324,7 +329,7 @@ def register(sub) -> None:
                         "{\"kind\": \"gap\", \"start_s\": 30, \"end_s\": 30.5}; keys in docs/recordings.md)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any spec key (JSON values), gait.X for gait")
     p.add_argument("--out", required=True, metavar="DIR.rec", help="output recording directory (written atomically)")
-    p.add_argument("--json", metavar="FILE", help="write a JSON summary (incl. generation time)")
+    p.add_argument("--json", metavar="FILE", help="write a JSON summary (incl. generation time; '-': stdout, alone)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=cmd_synth)
 
@@ -346,7 +351,7 @@ def register(sub) -> None:
     p.add_argument("--mag-axes", choices=("sensor", "ak8963"), help="plain CSV: magnetometer axis convention")
     p.add_argument("--rate", dest="rate_hz", type=float, metavar="HZ", help="plain CSV: nominal sample rate")
     p.add_argument("--int16", action="store_true", help="requantise to int16 MPU9250 scales")
-    p.add_argument("--json", metavar="FILE", help="write a JSON summary")
+    p.add_argument("--json", metavar="FILE", help="write a JSON summary ('-': stdout, alone)")
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=cmd_import)
 
@@ -359,7 +364,7 @@ def register(sub) -> None:
     p.add_argument("--gap-max-periods", type=float, metavar="P",
                    help="a gap is an interval longer than P nominal sample periods (default: parameter "
                         "gap_max_periods, 5)")
-    p.add_argument("--json", metavar="FILE", help="write the summary as JSON")
+    p.add_argument("--json", metavar="FILE", help="write the summary as JSON ('-': stdout, alone)")
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("export", help="write a recording as plain CSV",

@@ -147,10 +147,9 @@ def test_live_view_headless_on_the_twin(tmp_path):
 
 
 def test_replay_openshoe_closed_loop(tmp_path):
-    from hil.scenario import datasets_dir
-    walk = datasets_dir() / "openshoe" / "walk_100521_3.txt"
-    if not walk.exists():
-        pytest.skip(f"dataset absent: {walk} (set PYRANAV_DATASETS)")
+    from bench.datasets import resolve
+    walk = resolve("openshoe/walk_100521_3.txt")  # the repository's datasets/ (xz), or $PYRANAV_DATASETS
+    assert walk.is_file(), walk
     out = tmp_path / "os.json"
     p = cli("hil", "replay", str(walk), "--board", "twin", "--link", "serial", "--closed-loop", "--divider", "5",
             "--json", str(out))

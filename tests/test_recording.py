@@ -228,25 +228,20 @@ def test_openshoe_malformed(tmp_path, mutation, where):
     assert where in str(err.value) and "bad.txt" in str(err.value)
 
 
-def openshoe_walks():
-    try:
-        return datasets.openshoe_walks()
-    except datasets.DatasetsMissing as exc:
-        pytest.skip(f"shared datasets absent: {exc}")
-
-
-@pytest.mark.datasets
-def test_openshoe_shared_walks_import():
-    walks = openshoe_walks()
-    assert len(walks) >= 4
+def test_openshoe_repository_walks_import():
+    """The four OpenShoe walks in the repository's datasets/ (xz), read directly: every row, on the device grid."""
+    from bench.importers.text import read_text
+    walks = datasets.openshoe_walks()
+    assert [datasets.logical_name(w) for w in walks] == [f"walk_100521_{k}.txt" for k in (2, 3, 30, 44)]
     for w in walks:
         rec = load(w)
-        lines = [l for l in w.read_text().splitlines()[4:] if l.strip()]
+        lines = [l for l in read_text(w).lines[4:] if l.strip()]
         nan_rows = sum("nan" in l for l in lines)
-        assert rec.n_samples == len(lines)
+        assert rec.n_samples == len(lines) and rec.meta["import_warnings"] == []
         assert 249.5 < rec.meta["rate_hz"] < 250.0  # device clock ~250 Hz, measured against the host clock
         dt = np.diff(rec.t_us)
         assert dt.min() >= 4003 and dt.max() <= 4005  # uniform grid
+        assert rec.meta["gaps"]["count"] == 0 and rec.gaps() == []
         assert int(((rec.mag_status[:, 0] & STATUS_MISSING) != 0).sum()) == nan_rows > 0
         si = rec.si()
         rest = si.accel[:200, 0]
@@ -260,7 +255,10 @@ def test_openshoe_shared_walks_import():
 
 
 def test_datasets_location(monkeypatch, tmp_path):
+    monkeypatch.delenv("PYRANAV_DATASETS", raising=False)
+    assert datasets.location() == (datasets.REPO_DATASETS, "repository datasets/")
     monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "nowhere"))
+    assert datasets.location()[1] == "$PYRANAV_DATASETS"
     with pytest.raises(datasets.DatasetsMissing, match=r"\$PYRANAV_DATASETS=.*nowhere is not a directory"):
         datasets.datasets_root()
     assert datasets.datasets_root(required=False) is None and datasets.openshoe_walks(required=False) == []
@@ -270,3 +268,121 @@ def test_datasets_location(monkeypatch, tmp_path):
         datasets.openshoe_walks()
     (tmp_path / "ds" / "openshoe" / "walk_1.txt").write_text(openshoe_text())
     assert [p.name for p in datasets.openshoe_walks()] == ["walk_1.txt"]
+    # an override may hold the walks plain or compressed; the plain file wins when both are there
+    import lzma
+    (tmp_path / "ds" / "openshoe" / "walk_2.txt.xz").write_bytes(lzma.compress(openshoe_text(n=7).encode()))
+    assert [p.name for p in datasets.openshoe_walks()] == ["walk_1.txt", "walk_2.txt.xz"]
+    assert datasets.resolve("openshoe/walk_2.txt").name == "walk_2.txt.xz"
+    assert datasets.resolve("openshoe/walk_1.txt").name == "walk_1.txt"
+    assert load(datasets.resolve("openshoe/walk_2.txt")).n_samples == 7
+
+
+# ------------------------------------------------------------------------------- one recording API (issue 12)
+
+FAULTS = [{"kind": "stuck", "sensor": 1, "channel": "gyro", "start_s": 3.0, "end_s": 5.0},
+          {"kind": "dying", "sensor": 2, "start_s": 6.0, "ramp_s": 1.0}]
+
+
+@pytest.fixture(scope="module")
+def faulty_walk():
+    from bench.synth import walk
+    return walk(path="straight", length_m=6.0, seed=5, faults=FAULTS, errors="residual")
+
+
+def test_head_and_crop_cut_the_fault_mask_too(faulty_walk, tmp_path):
+    """Regression: hil.run.cut shortened the truth but not truth.fault_mask (7,028 truth rows, 14,057 mask entries),
+    validate passed it and save() failed. Every cutter now goes through Recording.head/crop."""
+    from hil.run import cut
+    rec = faulty_walk
+    n = rec.n_samples // 2
+    assert rec.truth.fault_mask.shape == rec.truth.t_us.shape and rec.truth.fault_mask.any()
+    for part in (rec.head(n), cut(rec, n), rec.crop(0.0, n / 1000.0)):
+        tr = part.truth
+        assert part.n_samples == n and len(tr.t_us) == n and tr.t_us[-1] == part.t_us[-1]
+        for arr in (tr.p, tr.v, tr.q, tr.stance, tr.f_b, tr.w_b, tr.fault_mask):
+            assert len(arr) == n
+        assert np.array_equal(tr.fault_mask, rec.truth.fault_mask[:n])
+        assert part.mag_t_us[-1] <= part.t_us[-1] and len(part.mag_t_us) == len(rec.mag_t_us[rec.mag_t_us <= part.t_us[-1]])
+        part.validate()
+        back = load(save(part, tmp_path / "half.rec"))
+        assert np.array_equal(back.truth.fault_mask, tr.fault_mask)
+        assert part.meta["closed_loop"] is False and part.meta["path_length_m"] is None
+    late = rec.crop(4.0, 7.0)  # a middle part keeps its absolute times and its mask
+    k = (rec.truth.t_us >= 4_000_000) & (rec.truth.t_us < 7_000_000)
+    assert np.array_equal(late.truth.fault_mask, rec.truth.fault_mask[k]) and late.t_us[0] == 4_000_000
+    assert rec.head(rec.n_samples + 5) is rec
+    with pytest.raises(ValueError, match="leaves no samples"):
+        rec.head(0)
+
+
+@pytest.mark.parametrize("column, width", [("stance", None), ("f_b", 3), ("w_b", 3), ("fault_mask", None),
+                                           ("p", 3), ("q", 4)])
+def test_validate_checks_every_truth_column(faulty_walk, column, width):
+    from dataclasses import replace
+    tr = faulty_walk.truth
+    short = getattr(tr, column)[:-1]
+    bad = replace(faulty_walk, truth=replace(tr, **{column: short}))
+    with pytest.raises(RecordingError) as err:
+        bad.validate("w.rec")
+    k = len(tr.t_us)
+    assert f"w.rec, truth {column}: expected shape ({k}{',' if width is None else ', ' + str(width)})" in str(err.value)
+    assert f"got ({k - 1}" in str(err.value)
+
+
+def test_geometry_is_derived_in_one_place(faulty_walk, tmp_path):
+    from reference import geometry as geo
+    g = faulty_walk.geometry()
+    assert np.array_equal(g.C, np.array(faulty_walk.meta["geometry"]["rotations"])) and g.n == 4
+    assert np.array_equal(g.r, np.array(faulty_walk.meta["geometry"]["lever_arms_m"]))
+    # nominal rotations: the pyramid of reference.geometry, alpha defaulting to ALPHA_OPT_DEG (never a literal)
+    rec = small_recording(s=2)
+    rec.meta["geometry"]["alpha_deg"] = None
+    rec.meta["geometry"]["azimuths_deg"] = None
+    nom = rec.geometry()
+    ref = geo.pyramid(geo.ALPHA_OPT_DEG, present=(0, 1))
+    assert nom.alpha_deg == geo.ALPHA_OPT_DEG and np.allclose(nom.C, ref.C, atol=1e-15)
+    assert np.array_equal(nom.r, [[0.01, 0.0, 0.0]] * 2)
+    rec.meta["geometry"]["alpha_deg"] = 30.0
+    rec.meta["geometry"]["azimuths_deg"] = [10.0, 100.0]
+    assert np.allclose(rec.geometry().C[1], geo.mounting_rotation(np.radians(30.0), np.radians(100.0)))
+    from bench.nav_cli import geometry_of  # the old name is a wrapper
+    assert np.array_equal(geometry_of(rec).C, rec.geometry().C)
+    (tmp_path / "one.txt").write_text(openshoe_text())
+    one = load(tmp_path / "one.txt")
+    assert one.geometry().name == "single" and np.array_equal(one.geometry().C, [np.eye(3)])
+    two = small_recording(s=2)
+    two.meta["geometry"] = single_geometry()
+    with pytest.raises(RecordingError, match="'single' needs 1 sensor, the recording has 2"):
+        two.geometry()
+
+
+def test_needs_requantise(faulty_walk):
+    from hil.run import _needs_requantise
+    assert faulty_walk.meta["count_dtype"] == "int16"
+    assert faulty_walk.needs_requantise  # int16, but the magnetometer is in AK8963 axes
+    wire = faulty_walk.requantise()
+    assert not wire.needs_requantise and _needs_requantise(faulty_walk) and not _needs_requantise(wire)
+    no_mag = small_recording()
+    no_mag.mag = no_mag.mag_status = None
+    no_mag.mag_t_us = np.zeros(0, np.int64)
+    assert not no_mag.needs_requantise
+    no_mag.meta["count_dtype"] = "int32"
+    assert no_mag.needs_requantise
+
+
+def test_gaps_stored_and_recomputed(tmp_path):
+    """meta["gaps"] always describes the data: on save, on load, after a cut; Recording.gaps(max_periods)."""
+    rec = small_recording(n=500)
+    keep = np.r_[0:200, 207:300, 303:500]  # 7 samples lost (8 periods: a gap), then 3 lost (4 periods: not one)
+    rec = rec._subset(keep, np.ones(len(rec.mag_t_us), bool), keep, "lost samples", False)
+    g = rec.meta["gaps"]
+    assert g["count"] == 1 and g["max_periods"] == 5.0 and g["missing_samples"] == 7
+    assert g["gaps"][0] == {"index": 200, "t_start_s": pytest.approx(1.199), "duration_s": pytest.approx(0.008),
+                            "missing": 7}
+    assert [x.index for x in rec.gaps(3.0)] == [200, 293] and rec.gaps(10.0) == []
+    assert rec.gap_summary(3.0)["count"] == 2
+    back = load(save(rec, tmp_path / "g.rec"))
+    assert back.meta["gaps"] == g
+    raw = json.loads((tmp_path / "g.rec" / "meta.json").read_text())
+    assert raw["gaps"]["count"] == 1
+    assert back.head(150).meta["gaps"]["count"] == 0

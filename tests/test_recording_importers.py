@@ -136,3 +136,211 @@ def test_csv_export_round_trip_si(tmp_path):
     a, b = rec.si(), back.si()
     assert np.allclose(np.nan_to_num(a.accel), np.nan_to_num(b.accel), atol=1e-6)
     assert np.allclose(a.mag, b.mag, atol=1e-3) and np.array_equal(back.status, rec.status)
+
+
+# ------------------------------------------------------------- cut final lines, BOM, compression, gaps (issue 10)
+
+from bench.importers.text import RecordingWarning  # noqa: E402
+
+CSV_SI = ("t_s,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps,mx_uT,my_uT,mz_uT\n"
+          + "".join(f"{i * 0.004:.3f},0.01,-0.02,1.001,0.5,-0.25,{i * 0.125},12.5,-3.25,-45.5\n" for i in range(12)))
+
+
+def _openshoe(n=12):
+    from tests.test_recording import openshoe_text
+    return openshoe_text(n=n)
+
+
+TEXTS = {"openshoe": _openshoe, "xio": lambda: ngimu_rows(12), "csv": lambda: CSV_SI}
+
+
+def _last_line_start(text: str) -> int:
+    return text.rstrip("\n").rfind("\n") + 1
+
+
+def _load_warned(path, fmt):
+    with pytest.warns(RecordingWarning) as rec_w:
+        rec = load(path, fmt=fmt)
+    return rec, [str(w.message) for w in rec_w]
+
+
+@pytest.mark.parametrize("fmt", sorted(TEXTS))
+def test_cut_final_line_is_dropped_with_a_warning(tmp_path, fmt):
+    """A logger stopped mid-write: the file ends inside its last line. That line (only that one) is dropped, with a
+    warning naming file and line that is also in meta["import_warnings"]; everything before is imported as is."""
+    text = TEXTS[fmt]()
+    full = load(_write(tmp_path / "full.txt", text), fmt=fmt)
+    start = _last_line_start(text)
+    last_line_no = text[:start].count("\n") + 1
+    last = text[start:].rstrip("\n")
+    # cut positions in every field but the last (for CSV/x-io a number cut short inside the last column still
+    # parses and cannot be told from a complete one; OpenShoe's fixed decimals show it, tested separately)
+    sep = " " if fmt == "openshoe" else ","
+    cuts = [k for k in range(1, len(last)) if sep in last[k:].strip()]
+    assert len(cuts) > 20
+    for k in cuts:
+        f = _write(tmp_path / f"cut_{fmt}.txt", text[:start + k])
+        rec, msgs = _load_warned(f, fmt)
+        assert rec.n_samples == full.n_samples - 1, (fmt, k)
+        assert np.array_equal(rec.accel, full.accel[:-1]) and np.array_equal(rec.seq, full.seq[:-1])
+        assert fmt == "openshoe" or np.array_equal(rec.t_us, full.t_us[:-1])  # OpenShoe: period fitted to the rows
+        assert msgs == rec.meta["import_warnings"] and len(msgs) == 1
+        assert msgs[0].startswith(f"{f}: line {last_line_no}: final line cut mid-write") and "dropped" in msgs[0]
+    # the complete file, with or without its final newline, keeps every row and warns about nothing
+    for t in (text, text.rstrip("\n")):
+        rec = load(_write(tmp_path / "whole.txt", t), fmt=fmt)
+        assert rec.n_samples == full.n_samples and rec.meta["import_warnings"] == []
+
+
+def test_openshoe_cut_inside_the_last_number(tmp_path):
+    """OpenShoe prints every number with fixed decimals: a last line cut anywhere before the end of its last number
+    is dropped, however it is cut; cut after it (trailing blank, CR LF lost) it is complete and kept."""
+    text = _openshoe(12).replace("\n", " \r\n")  # the real logger's line ends
+    full = load(_write(tmp_path / "full.txt", text))
+    start = _last_line_start(text)
+    last = text[start:].rstrip("\r\n")
+    end_of_number = len(last.rstrip())
+    for k in range(1, len(last) + 2):
+        f = _write(tmp_path / "cut.txt", text[:start + k])
+        if k < end_of_number:
+            with pytest.warns(RecordingWarning, match="line 16: final line cut mid-write"):
+                rec = load(f, fmt="openshoe")
+            assert rec.n_samples == full.n_samples - 1, k
+        else:
+            rec = load(f, fmt="openshoe")
+            assert rec.n_samples == full.n_samples and rec.meta["import_warnings"] == [], k
+
+
+@pytest.mark.parametrize("fmt, mutate, expect", [
+    # a short line in the middle is malformed, not cut: still an error naming it, nothing dropped
+    ("openshoe", lambda t: _cut_line(t, 7, 30), "line 8: expected 17 whitespace-separated columns, got"),
+    ("xio", lambda t: _cut_line(t, 5, 20), "line 6: expected 11 comma-separated values (as the header), got"),
+    ("csv", lambda t: _cut_line(t, 4, 12), "line 5: expected 10 values (as the header), got"),
+    # a final line with a bad field before its end was not cut mid-write: an error too
+    ("openshoe", lambda t: t[:_last_line_start(t)] + t[_last_line_start(t):].replace("+0.15", "+0.1x5", 1),
+     "line 16 column 3 (a_y): expected a number"),
+    ("xio", lambda t: t[:_last_line_start(t)] + t[_last_line_start(t):].replace(",-2.0,", ",-2.x,", 1),
+     "line 14 column 3 (Gyroscope Y (deg/s)): expected a number"),
+    ("csv", lambda t: t[:_last_line_start(t)] + t[_last_line_start(t):].replace(",-0.02,", ",-0.0.2,", 1),
+     "line 13 column 3 (ay_g): expected a number"),
+    # more fields than a row has: not a cut either
+    ("csv", lambda t: t.rstrip("\n") + ",7,8", "line 13: expected 10 values (as the header), got 12"),
+])
+def test_malformed_line_elsewhere_is_still_an_error(tmp_path, fmt, mutate, expect):
+    f = _write(tmp_path / "bad.txt", mutate(TEXTS[fmt]()))
+    with pytest.raises(RecordingError) as err:
+        load(f, fmt=fmt)
+    assert str(err.value).startswith(f"{f}, ") and expect in str(err.value)
+
+
+def _cut_line(text: str, index: int, keep: int) -> str:
+    lines = text.split("\n")
+    lines[index] = lines[index][:keep]
+    return "\n".join(lines)
+
+
+def _write(path, text, prefix=b""):
+    path.write_bytes(prefix + (text.encode() if isinstance(text, str) else text))
+    return path
+
+
+@pytest.mark.parametrize("fmt", sorted(TEXTS))
+def test_bom_compression_and_a_crash_tail(tmp_path, fmt):
+    """A UTF-8 BOM (spreadsheet export) is accepted; xz/gzip/bzip2 files are read directly whatever their name; NUL
+    bytes after a crash are the cut tail of the file."""
+    import bz2
+    import gzip
+    import lzma
+    text = TEXTS[fmt]()
+    ref = load(_write(tmp_path / "plain.txt", text))
+    variants = {"bom.txt": b"\xef\xbb\xbf" + text.encode(), "w.txt.xz": lzma.compress(text.encode()),
+                "w.gz": gzip.compress(text.encode()), "w.bz2": bz2.compress(b"\xef\xbb\xbf" + text.encode()),
+                "named.txt": lzma.compress(text.encode())}
+    for name, data in variants.items():
+        f = _write(tmp_path / name, data)
+        assert detect_format(f) == fmt, name
+        rec = load(f)
+        assert np.array_equal(rec.accel, ref.accel) and np.array_equal(rec.t_us, ref.t_us), name
+        assert rec.meta["import_warnings"] == []
+    f = _write(tmp_path / "crash.txt", text.encode() + b"\x00" * 512)
+    rec, msgs = _load_warned(f, fmt)
+    assert rec.n_samples == ref.n_samples  # the NULs follow a complete line: nothing is cut
+    assert msgs == [f"{f}: 512 NUL bytes after the last line (a crash while writing?) ignored"]
+    start = _last_line_start(text)
+    f = _write(tmp_path / "crash2.txt", text[:start + 9].encode() + b"\x00" * 512)
+    rec, msgs = _load_warned(f, fmt)
+    assert rec.n_samples == ref.n_samples - 1 and "final line cut mid-write" in msgs[0]
+    broken = lzma.compress(text.encode())[:-40]
+    with pytest.raises(RecordingError, match="xz-compressed, but cannot be decompressed"):
+        load(_write(tmp_path / "broken.txt.xz", broken), fmt=fmt)
+
+
+def test_not_utf8_in_the_middle_names_the_line(tmp_path):
+    lines = CSV_SI.encode().split(b"\n")
+    lines[4] = lines[4].replace(b"12.5", b"12\xff5")
+    data = b"\n".join(lines)
+    with pytest.raises(RecordingError, match=r"x.csv, line 5: not UTF-8 text"):
+        load(_write(tmp_path / "x.csv", data))
+    # a multi-byte character cut at the very end is a cut final line
+    data = CSV_SI.encode() + "0.048,0.01,\u00b5".encode()[:-1]
+    rec, msgs = _load_warned(_write(tmp_path / "y.csv", data), "csv")
+    assert rec.n_samples == 12 and "line 14: final line cut mid-write" in msgs[0]
+
+
+def _head_and_rows(fmt: str, n: int) -> tuple[str, list[str]]:
+    """A fixture file of format fmt as its head (up to the header line) and n data rows (no duplicate rows)."""
+    if fmt == "openshoe":
+        lines = _openshoe(n).splitlines()
+        return "\n".join(lines[:-n]) + "\n", lines[-n:]
+    if fmt == "xio":
+        lines = ngimu_rows(n).splitlines()
+        rows = lines[1:]
+        del rows[3]  # the fixture's duplicate row
+        return lines[0] + "\n", rows
+    lines = ("t_s,ax_g,ay_g,az_g,gx_dps,gy_dps,gz_dps\n"
+             + "".join(f"{i * 0.004:.3f},0.01,-0.02,1.001,0.5,-0.25,{i * 0.125}\n" for i in range(n))).splitlines()
+    return lines[0] + "\n", lines[1:]
+
+
+@pytest.mark.parametrize("fmt", sorted(TEXTS))
+def test_gaps_found_on_import(tmp_path, fmt):
+    """Rows missing for more than gap_max_periods (5) nominal periods are a gap in meta["gaps"]; fewer are not."""
+    head, rows = _head_and_rows(fmt, 40)
+    # samples 12, 13 lost (3 periods: no gap), then 20..25 (7 periods: a gap)
+    kept = [r for i, r in enumerate(rows) if i not in (12, 13) and not 20 <= i <= 25]
+    rec = load(_write(tmp_path / "g.txt", head + "\n".join(kept) + "\n"), fmt=fmt)
+    g = rec.meta["gaps"]
+    period = 1.0 / rec.meta["rate_hz"]
+    assert g["count"] == 1 and g["max_periods"] == 5.0, g
+    assert g["gaps"][0]["duration_s"] == pytest.approx(7 * period, rel=0.01) and g["gaps"][0]["missing"] == 6
+    assert g["gaps"][0]["index"] == 18 and rec.gaps()[0].index == 18
+    assert fmt == "csv" or rec.seq[18] - rec.seq[17] == 7  # a plain CSV without a seq column numbers its rows
+    assert [x.index for x in rec.gaps(2.5)] == [12, 18] and rec.gaps(8.0) == []
+
+
+def test_inspect_reports_gaps_cut_lines_and_too_short(tmp_path, capsys):
+    import json
+
+    from pyranav.cli import main
+    head, rows = _head_and_rows("openshoe", 40)
+    kept = [r for i, r in enumerate(rows) if not 20 <= i <= 25]
+    f = _write(tmp_path / "data_inert.txt", head + "\n".join(kept) + "\n" + rows[0][:25])
+    assert main(["inspect", str(f), "--json", str(tmp_path / "i.json")]) == 0
+    cap = capsys.readouterr()
+    line = len(head.splitlines()) + len(kept) + 1
+    assert f"pyranav: warning: {f}: line {line}: final line cut mid-write" in cap.err
+    assert "GAPS: 1 time gap(s) longer than 5 sample periods" in cap.out and "6 samples missing" in cap.out
+    assert f"import warning: {f}: line {line}: final line cut mid-write" in cap.out
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert info["n_samples"] == 34 and info["gaps"]["count"] == 1 and info["gaps"]["gaps"][0]["missing"] == 6
+    assert len(info["import_warnings"]) == 1 and f"line {line}" in info["import_warnings"][0]
+    rate = info["rate_hz"]
+    need = round(0.5 * rate) + 1  # SPEC 4: round(init_time_s x rate) samples, then the one that ends it
+    assert info["alignment"] == {"init_time_s": 0.5, "min_samples": need, "n_samples": 34, "ok": False}
+    assert f"TOO SHORT TO ALIGN: 34 samples; the still-start alignment needs at least {need}" in cap.out
+    # the gap threshold is a parameter: at 10 periods this is no gap
+    assert main(["inspect", str(f), "--gap-max-periods", "10", "--json", str(tmp_path / "j.json")]) == 0
+    assert "gaps: none (no interval longer than 10 sample periods)" in capsys.readouterr().out
+    assert json.loads((tmp_path / "j.json").read_text())["gaps"]["count"] == 0
+    assert main(["inspect", str(f), "--gap-max-periods", "0.5"]) == 2
+    assert "--gap-max-periods: expected a number of periods > 1" in capsys.readouterr().err

@@ -57,14 +57,10 @@ def test_pipeline_excludes_dying_sensor():
     assert m.E_return_pct < 5.0
 
 
-@pytest.mark.datasets
 def test_openshoe_walks_meet_targets():
-    from bench.datasets import DatasetsMissing, openshoe_walks
+    from bench.datasets import openshoe_walks
     from bench.recording import load
-    try:
-        walks = openshoe_walks()
-    except DatasetsMissing as exc:
-        pytest.skip(f"shared datasets absent: {exc}")
+    walks = openshoe_walks()  # the repository's datasets/ (xz), or $PYRANAV_DATASETS: never skipped
     assert len(walks) == 4
     E = []
     for w in walks:

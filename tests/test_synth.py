@@ -431,3 +431,132 @@ def test_gap_fault_and_crop(tmp_path):
         rec.crop(100.0)
     with pytest.raises(SpecError, match="end_s must be after"):
         normalise_spec({"faults": [{"kind": "gap", "start_s": 3.0, "end_s": 2.0}]})
+
+
+# ------------------------------------------------------------------ every fault kind from the CLI; gaps (issue 11)
+
+def _window(rec, f):
+    t = rec.t_us * 1e-6
+    return (t >= f["start_s"]) & (t < (f.get("end_s") or np.inf))
+
+
+def _stuck(rec, f):
+    w = _window(rec, f)
+    return np.all(rec.gyro[w, 1] == rec.gyro[np.flatnonzero(w)[0], 1]) and np.ptp(rec.gyro[~w, 1, 2]) > 10
+
+
+def _bias_jump(rec, f):
+    # the same motion on sensors 0 and 1: the bias step shows in their stance-mean difference, in sensor axes
+    si, st = rec.si(), rec.truth.stance
+    t = rec.t_us * 1e-6
+    C = np.array(rec.meta["synth"]["true_rotations"])
+    body = np.einsum("sij,nsj->nsi", C, si.gyro)
+    d = lambda m: body[m, 1].mean(0) - body[m, 0].mean(0)
+    step = d(st & (t > f["start_s"] + 0.5)) - d(st & (t < f["start_s"]) & (t > 0.5))
+    return np.linalg.norm(step - C[1] @ np.array(f["value"])) < 0.01
+
+
+def _dropout(rec, f):
+    w = _window(rec, f)
+    return bool(np.all(rec.status[w, 1] & STATUS_MISSING) and not np.any(rec.status[~w, 1] & STATUS_MISSING))
+
+
+def _saturation(rec, f):
+    w = _window(rec, f)
+    a = np.abs(rec.si().accel)
+    return a[w, 1].max() <= f["level"] + 0.01 and a[w, 0].max() > f["level"] + 1 and np.any(rec.status[w, 1] & STATUS_SATURATED)
+
+
+def _dying(rec, f):
+    dead = rec.t_us * 1e-6 >= f["start_s"] + f["ramp_s"]
+    return bool(np.all(rec.status[dead, 1] & STATUS_MISSING) and not np.any(rec.status[~dead, 1] & STATUS_MISSING))
+
+
+def _gap(rec, f):
+    lo, hi = f["start_s"] * 1e6, f["end_s"] * 1e6
+    return (not np.any((rec.t_us >= lo) & (rec.t_us < hi)) and rec.meta["gaps"]["count"] == 1
+            and len(rec.truth.t_us) == rec.n_samples + int((hi - lo) / 1000))
+
+
+FAULT_CASES = {
+    "stuck": ({"kind": "stuck", "sensor": 1, "channel": "gyro", "start_s": 2.0, "end_s": 3.0}, _stuck),
+    "bias_jump": ({"kind": "bias_jump", "sensor": 1, "channel": "gyro", "start_s": 3.0, "value": [0.0, 0.04, 0.0]},
+                  _bias_jump),
+    "dropout": ({"kind": "dropout", "sensor": 1, "start_s": 2.0, "end_s": 2.5}, _dropout),
+    "saturation": ({"kind": "saturation", "sensor": 1, "channel": "accel", "start_s": 1.0, "level": 12.0}, _saturation),
+    "dying": ({"kind": "dying", "sensor": 1, "start_s": 2.0, "ramp_s": 1.0}, _dying),
+    "gap": ({"kind": "gap", "start_s": 2.0, "end_s": 2.4}, _gap),
+}
+
+
+def test_every_fault_kind_has_a_cli_case():
+    from bench.synth import FAULT_KINDS
+    assert set(FAULT_CASES) == set(FAULT_KINDS)
+
+
+@pytest.mark.parametrize("kind", sorted(FAULT_CASES))
+def test_cli_makes_every_fault_kind(tmp_path, capsys, kind):
+    """`pyranav synth --fault JSON` makes each documented kind; the recording shows it and the truth says it."""
+    from pyranav.cli import main
+    fault, visible = FAULT_CASES[kind]
+    out = tmp_path / f"{kind}.rec"
+    assert main(["synth", "--path", "straight", "--length", "3", "--seed", "3", "--errors", "residual",
+                 "--fault", json.dumps(fault), "--out", str(out), "-q"]) == 0, capsys.readouterr().err
+    rec = load(out)
+    assert [f["kind"] for f in rec.meta["faults"]] == [kind]
+    assert visible(rec, fault), kind
+    if kind == "gap":
+        assert rec.truth.fault_mask is None or not rec.truth.fault_mask.any()  # rows lost, no sensor at fault
+    else:
+        bits = rec.truth.fault_mask[np.searchsorted(rec.truth.t_us, rec.t_us)]
+        assert np.any(bits & (1 << (4 * {"gyro": 0, "accel": 1}.get(fault.get("channel"), 0) + 1)))
+
+
+def test_cli_gap_in_a_subprocess(tmp_path):
+    """The case of the issue: a documented kind the CLI could not make (exit 2 before, a traceback with a spec file)."""
+    import subprocess
+    import sys
+    spec = tmp_path / "g.yaml"
+    spec.write_text("path: straight\nlength_m: 3\nfaults: [{kind: gap, start_s: 2.0, end_s: 2.4}]\n")
+    out = tmp_path / "g.rec"
+    cli = subprocess.run([sys.executable, "-m", "pyranav", "synth", "--spec", str(spec), "--fault",
+                          '{"kind": "gap", "start_s": 4.0, "end_s": 4.1}', "--out", str(out), "-q"],
+                         capture_output=True, text=True, timeout=300)
+    assert cli.returncode == 0 and "Traceback" not in cli.stderr, cli.stderr
+    assert load(out).meta["gaps"]["count"] == 2
+
+
+def test_gapped_walk_truth_is_consistent():
+    """A gap removes rows and nothing else: the kept rows are exactly those of the same walk without it, the truth is
+    that walk's complete truth (what the foot did during the gap), and meta/gaps() say where rows are missing."""
+    kw = dict(path="straight", length_m=6.0, seed=11, errors="residual",
+              faults=[{"kind": "dropout", "sensor": 2, "start_s": 1.0, "end_s": 1.5}])
+    full = walk(**kw)
+    gapped = walk(**{**kw, "faults": kw["faults"] + [{"kind": "gap", "start_s": 3.0, "end_s": 3.5},
+                                                     {"kind": "gap", "start_s": 6.0, "end_s": 6.1}]})
+    t = full.t_us
+    keep = ~(((t >= 3_000_000) & (t < 3_500_000)) | ((t >= 6_000_000) & (t < 6_100_000)))
+    assert gapped.n_samples == full.n_samples - 600 == int(keep.sum())
+    for name in ("t_us", "seq", "accel", "gyro", "status"):
+        assert np.array_equal(getattr(gapped, name), getattr(full, name)[keep]), name
+    mk = ~(((full.mag_t_us >= 3_000_000) & (full.mag_t_us < 3_500_000))
+           | ((full.mag_t_us >= 6_000_000) & (full.mag_t_us < 6_100_000)))
+    assert np.array_equal(gapped.mag, full.mag[mk]) and np.array_equal(gapped.mag_t_us, full.mag_t_us[mk])
+    for name in ("t_us", "p", "v", "q", "stance", "f_b", "w_b", "fault_mask"):
+        assert np.array_equal(getattr(gapped.truth, name), getattr(full.truth, name)), name
+    gapped.validate()
+    g = gapped.meta["gaps"]
+    assert g["count"] == 2 and g["missing_samples"] == 600 and g["total_s"] == pytest.approx(0.602)
+    assert [(x.index, x.missing) for x in gapped.gaps()] == [(3000, 500), (5500, 100)]
+    assert [f.get("rows_removed") for f in gapped.meta["faults"]] == [None, 500, 100]
+    # truth at the first sample after the gap: where the foot really is, 0.5 s of walking later
+    k = gapped.gaps()[0].index
+    j = np.searchsorted(gapped.truth.t_us, gapped.t_us[k])
+    assert gapped.truth.t_us[j] == gapped.t_us[k] == 3_500_000
+    with pytest.raises(SpecError, match="the gaps remove every sample"):
+        walk(path="straight", length_m=2.0, faults=[{"kind": "gap", "start_s": 0.0, "end_s": 1000.0}])
+    with pytest.raises(SpecError, match=r"faults\[0\].start_s: expected a number of seconds >= 0"):
+        normalise_spec({"faults": [{"kind": "gap", "start_s": "soon", "end_s": 2.0}]})
+    # a spec saved by an earlier version (sensor None / channel all on a gap) still normalises
+    assert normalise_spec({"faults": [{"kind": "gap", "start_s": 1.0, "end_s": 2.0, "sensor": None,
+                                       "channel": "all"}]})["faults"] == [{"kind": "gap", "start_s": 1.0, "end_s": 2.0}]

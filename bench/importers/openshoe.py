@@ -115,4 +115,6 @@ def _same_digits(fields: list[str], prev: list[str]) -> bool:
     """The logger prints every number with a fixed count of decimals: an unterminated last line whose last number
     has fewer decimals than the line before was cut inside that number."""
     a, b = _DECIMALS.match(fields[-1]), _DECIMALS.match(prev[-1])
-    return a is None or b is None or len(a.group(1)) >= len(b.group(1))
+    if b is None:
+        return True  # the line before has no decimals there (nan): nothing to compare with
+    return a is not None and len(a.group(1)) >= len(b.group(1))

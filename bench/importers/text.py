@@ -90,8 +90,9 @@ def read_text(path) -> TextFile:
     path = Path(path)
     data = read_bytes(path).removeprefix(BOM)
     stripped = data.rstrip(b"\x00")
-    cut = len(stripped) != len(data)
+    n_nul = len(data) - len(stripped)
     data = stripped
+    cut = n_nul > 0 and not data.endswith((b"\n", b"\r"))  # the crash came inside the last line
     last_nl = data.rfind(b"\n")
     try:
         text = data.decode("utf-8")
@@ -101,7 +102,10 @@ def read_text(path) -> TextFile:
             raise RecordingError(path, f"line {line}", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
         text = data[:last_nl + 1].decode("utf-8") + data[last_nl + 1:].decode("utf-8", errors="replace")
         cut = True
-    return TextFile(path, text.splitlines(), text.endswith(("\n", "\r")), cut_tail=cut)
+    tf = TextFile(path, text.splitlines(), text.endswith(("\n", "\r")), cut_tail=cut)
+    if n_nul and not cut:
+        tf.warn(f"{path}: {n_nul} NUL bytes after the last line (a crash while writing?) ignored")
+    return tf
 
 
 def data_rows(tf: TextFile, first: int, split: Callable[[str], list[str]], parse: Callable[[int, list[str]], list],
