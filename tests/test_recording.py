@@ -1,10 +1,10 @@
-"""Recording format: round trip, validation errors, SI conversion, OpenShoe import of the shared walks."""
+"""Recording format: round trip, validation errors, SI conversion, the one recording API (cut, validate, geometry,
+gaps), OpenShoe import of the repository walks."""
 
 from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
