@@ -288,9 +288,11 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
 
 
-def register(sub) -> None:
-    from bench.synth.walk import FAULT_KINDS
+SYNTH_FAULT_KINDS = ("stuck", "bias_jump", "dropout", "saturation", "dying", "gap")  # = bench.synth.FAULT_KINDS (a
+# test keeps them equal; not imported here so that building the parser stays cheap for every command)
 
+
+def register(sub) -> None:
     p = sub.add_parser(
         "synth", help="generate a synthetic walk with truth (a recording)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -325,7 +327,7 @@ def register(sub) -> None:
     p.add_argument("--no-quantise", action="store_true", help="int32 counts at 1e-6 SI (no int16 quantisation)")
     p.add_argument("--fault", action="append", metavar="JSON",
                    help="add a fault, e.g. '{\"kind\": \"stuck\", \"sensor\": 1, \"start_s\": 40, \"channel\": \"gyro\"}' "
-                        f"(kinds: {', '.join(FAULT_KINDS)}; 'gap' removes whole rows: "
+                        f"(kinds: {', '.join(SYNTH_FAULT_KINDS)}; 'gap' removes whole rows: "
                         "{\"kind\": \"gap\", \"start_s\": 30, \"end_s\": 30.5}; keys in docs/recordings.md)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="any spec key (JSON values), gait.X for gait")
     p.add_argument("--out", required=True, metavar="DIR.rec", help="output recording directory (written atomically)")

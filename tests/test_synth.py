@@ -490,8 +490,9 @@ FAULT_CASES = {
 
 
 def test_every_fault_kind_has_a_cli_case():
+    from bench.cli import SYNTH_FAULT_KINDS
     from bench.synth import FAULT_KINDS
-    assert set(FAULT_CASES) == set(FAULT_KINDS)
+    assert set(FAULT_CASES) == set(FAULT_KINDS) == set(SYNTH_FAULT_KINDS)  # the tests and `synth --help`
 
 
 @pytest.mark.parametrize("kind", sorted(FAULT_CASES))
