@@ -154,6 +154,7 @@ def cmd_decode(args) -> int:
             port = pyserial.serial_for_url(args.port, baudrate=args.baud, timeout=0.1)
         except (pyserial.SerialException, ValueError) as exc:
             raise UsageError(f"cannot open {args.port}: {exc}") from None
+        print(f"decode: listening on {args.port}", file=sys.stderr, flush=True)
         t_end = time.monotonic() + args.duration if args.duration else None
         try:
             while t_end is None or time.monotonic() < t_end:

@@ -93,7 +93,9 @@ def test_cli_decode_live_pty_and_can_log(tmp_path):
     proc = subprocess.Popen([PYRANAV, "protocol", "decode", "--port", name, "--count", "3", "--duration", "20",
                              "--json", str(tmp_path / "live.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    _time.sleep(1.5)                  # let the decoder open the port
+    # wait until the decoder says it has the port open (start-up takes seconds on a loaded machine)
+    line = proc.stderr.readline()
+    assert "listening on" in line, line
     for i in range(3):
         os.write(master, serial.encode("flow_credit", i, 10 * i, last_seq=i, window=16))
     out, err = proc.communicate(timeout=30)
