@@ -14,6 +14,7 @@ DIR/live.rec (bench.recording format).
 from __future__ import annotations
 
 import json
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +67,9 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
 
 class Capture:
     def __init__(self, raw_log: BinaryIO | None = None, keep_raw: bool = False):
+        # The feeder (the session's reader thread) records each frame under this lock; a reader in another thread
+        # (bench live's view) takes its snapshot under it: nav_snapshot().
+        self.lock = threading.Lock()
         self.decoder = pserial.Decoder()
         self.raw_log = raw_log
         self._raw = bytearray() if keep_raw else None
@@ -108,6 +112,10 @@ class Capture:
         return len(items)
 
     def feed_frame(self, name: str, seq: int, t_us: int, fields: dict[str, Any], rx_time: float | None = None) -> None:
+        with self.lock:
+            self._record(name, seq, t_us, fields, rx_time)
+
+    def _record(self, name: str, seq: int, t_us: int, fields: dict[str, Any], rx_time: float | None) -> None:
         self.n_frames += 1
         t = time.monotonic() if rx_time is None else rx_time
         if name == "nav_solution":
@@ -151,6 +159,11 @@ class Capture:
 
     def last_status(self) -> dict[str, Any] | None:
         return self.status[-1] if self.status else None
+
+    def nav_snapshot(self, n_samples: int | None = None) -> NavLog:
+        """nav_log() taken under the lock: consistent while another thread feeds the capture."""
+        with self.lock:
+            return self.nav_log(n_samples)
 
     def nav_log(self, n_samples: int | None = None) -> NavLog:
         k = len(self._nav)
@@ -220,6 +233,7 @@ class Capture:
         return rec
 
     def save(self, out_dir: str | Path, n_samples: int | None = None) -> Path:
+        """Write the capture (call it when no thread feeds it any more, or hold `lock`)."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         if self._raw is not None:

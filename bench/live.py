@@ -25,13 +25,24 @@ from typing import Any
 import numpy as np
 
 
-def _board(args: argparse.Namespace):
+def _board(args: argparse.Namespace, link: str):
+    """The board to watch; an impossible board/link pair or a hardware board without its bench config is a
+    usage error, found before anything starts."""
+    from bench.boards.base import BoardError
     from bench.boards.hardware import HardwareBoard, make_board
+    from common.errors import UsageError
     from hil.scenario import parse_board
     if args.port or args.can:
         return HardwareBoard(serial=args.port, can=args.can, name="live")
     desc = parse_board("--board", args.board)
-    return make_board(desc, link="can" if args.link == "can" else "serial", bench_config=args.bench_config)
+    try:
+        board = make_board(desc, link=link, bench_config=args.bench_config)
+    except BoardError as exc:   # raised before any device is touched: what was asked cannot be built
+        raise UsageError(f"--board {args.board}: {exc}") from None
+    if link not in board.links_offered:
+        raise UsageError(f"--board {args.board} --link {link}: this board offers "
+                         f"{' and '.join(board.links_offered) or 'no link'}")
+    return board
 
 
 class View:
@@ -77,22 +88,40 @@ class View:
         save_figure(self.fig, path, dpi=80)
 
 
+def _load_replay(args: argparse.Namespace):
+    from bench import recording as R
+    from common.errors import UsageError
+    try:
+        rec = R.load(args.replay)
+    except R.RecordingError:
+        raise
+    except Exception as exc:
+        raise UsageError(f"--replay {args.replay}: {exc}") from None
+    if args.duration:   # replay only what will be watched, so the stream ends with the run
+        rec = rec.crop(0.0, args.duration)
+    return rec
+
+
 def cmd_live(args: argparse.Namespace) -> int:
     from common.errors import UsageError
     from bench.boards.base import BoardError
     from bench.replay import STREAM, Session, replay
+    if args.duration is not None and args.duration <= 0:
+        raise UsageError(f"--duration {args.duration}: expected a positive number of seconds")
+    if args.snapshot_every <= 0:
+        raise UsageError(f"--snapshot-every {args.snapshot_every}: expected a positive number of seconds")
+    if args.divider < 1:
+        raise UsageError(f"--divider {args.divider}: expected an integer >= 1")
+    if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UsageError(f"--out {args.out}: exists and is not a directory; expected a capture directory")
+    if Path(args.snapshot).is_dir():
+        raise UsageError(f"--snapshot {args.snapshot}: is a directory; expected a PNG file name")
     gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if not gui and not args.no_gui:
         print("bench live: no display: running headless (Agg), snapshots to", args.snapshot, file=sys.stderr)
     link = "can" if (args.can or args.link == "can") else "serial"
-    rec = None
-    if args.replay:
-        from bench import recording as R
-        try:
-            rec = R.load(args.replay)
-        except Exception as exc:
-            raise UsageError(f"--replay {args.replay}: {exc}") from None
-    board = _board(args)
+    rec = _load_replay(args) if args.replay else None
+    board = _board(args, link)
     view = View(gui)
     snap = Path(args.snapshot)
     out_dir = Path(args.out) if args.out else None
@@ -100,10 +129,14 @@ def cmd_live(args: argparse.Namespace) -> int:
         board.start()
         sess, ctrl = Session.open_pair(board, link, keep_raw=out_dir is not None)
     except BoardError as exc:
-        raise UsageError(str(exc)) from None
+        board.stop()
+        if args.port or args.can:   # the port or CAN channel the user named cannot be opened
+            raise UsageError(f"{'--port ' + args.port if args.port else '--can ' + args.can}: {exc}") from None
+        raise
     cap = sess.capture
     err: list[BaseException] = []
     done = threading.Event()
+    stopping = threading.Event()   # set before the session closes: the worker's errors after that are ours
     worker = None
     t0 = time.monotonic()
     try:
@@ -114,7 +147,8 @@ def cmd_live(args: argparse.Namespace) -> int:
                     replay(sess, rec, geometry=args.geometry, mode="realtime",
                            params={"nav_output_divider": args.divider}, ctrl=ctrl)
                 except BaseException as exc:  # shown by the main thread
-                    err.append(exc)
+                    if not stopping.is_set():
+                        err.append(exc)
                 finally:
                     done.set()
             worker = threading.Thread(target=run, daemon=True)
@@ -128,9 +162,9 @@ def cmd_live(args: argparse.Namespace) -> int:
             if worker is None:
                 sess.poll(0.2)
             else:
-                time.sleep(0.2)
+                done.wait(0.2)
             now = time.monotonic()
-            nav = cap.nav_log()
+            nav = cap.nav_snapshot()    # the worker thread feeds the capture meanwhile
             dist = float(np.sum(np.linalg.norm(np.diff(nav.pos[:, :2], axis=0), axis=1))) if nav.n_outputs > 1 else 0
             title = (f"{board.name} over {link}: {nav.n_outputs} fixes, path {dist:.1f} m, "
                      f"{now - t0:.0f} s")
@@ -138,7 +172,8 @@ def cmd_live(args: argparse.Namespace) -> int:
             if now - last_snap >= args.snapshot_every:
                 view.snapshot(snap)
                 last_snap = now
-            if args.duration and now - t0 >= args.duration:
+            # with --replay the cropped recording ends the run; a live stream ends here
+            if worker is None and args.duration and now - t0 >= args.duration:
                 break
     except KeyboardInterrupt:
         pass
@@ -153,17 +188,19 @@ def cmd_live(args: argparse.Namespace) -> int:
                 pass
         elif worker.is_alive():
             done.wait(5.0)
-        view.update(cap.nav_log(), f"{board.name}: {cap.n_nav} fixes (final)")
+        stopping.set()
+        view.update(cap.nav_snapshot(), f"{board.name}: {cap.n_nav} fixes (final)")
         view.snapshot(snap)
-        if out_dir is not None:
-            cap.save(out_dir)
         sess.close()
         if ctrl is not None:
             ctrl.close()
         board.stop()
+        if worker is not None:
+            worker.join(5.0)
+        if out_dir is not None:
+            cap.save(out_dir)
     if err:
-        print(f"bench live: {err[0]}", file=sys.stderr)
-        return 1
+        raise err[0]    # a BoardError is the device's message (exit 1); anything else is a bug
     print(f"bench live: {cap.n_nav} navigation fixes; snapshot {snap}" + (f"; capture in {out_dir}" if out_dir else ""))
     return 0
 

@@ -27,9 +27,33 @@ from common.jsonio import dumps
 
 STDOUT = "-"
 
+# Where '-' writes go. Normally sys.stdout; while `results_on_stdout()` is active (the CLI does this when an
+# output option is '-'), the real stdout is reserved for results and sys.stdout points at stderr instead, so a
+# command's human summary and progress cannot mix into the JSON or table a pipe is reading.
+_RESULT_STREAMS: list[Any] = []
+
 
 def is_stdout(path: str | os.PathLike | None) -> bool:
     return path is not None and str(path) == STDOUT
+
+
+def result_stream() -> Any:
+    """The stream '-' outputs are written to."""
+    return _RESULT_STREAMS[-1] if _RESULT_STREAMS else sys.stdout
+
+
+@contextlib.contextmanager
+def results_on_stdout() -> Iterator[Any]:
+    """Reserve the real stdout for '-' outputs: inside the block sys.stdout is sys.stderr (human output), and
+    atomic_write('-', ...) still reaches the real stdout (yielded)."""
+    real = sys.stdout
+    _RESULT_STREAMS.append(real)
+    sys.stdout = sys.stderr
+    try:
+        yield real
+    finally:
+        sys.stdout = real
+        _RESULT_STREAMS.pop()
 
 
 def _target(path: str | os.PathLike) -> tuple[Path, bool]:
@@ -79,12 +103,15 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
 
 def _write_through(path: str | os.PathLike, data: bytes) -> None:
     if is_stdout(path):
-        out = sys.stdout.buffer if hasattr(sys.stdout, "buffer") else None
+        stream = result_stream()
+        stream.flush()                      # text already written must come first
+        out = getattr(stream, "buffer", None)
         if out is None:
-            sys.stdout.write(data.decode())
+            stream.write(data.decode())
         else:
             out.write(data)
-        sys.stdout.flush()
+            out.flush()
+        stream.flush()
         return
     with open(path, "wb") as fh:   # a device or pipe: opened for writing, not replaced
         fh.write(data)
@@ -113,8 +140,13 @@ def save_figure(fig: Any, path: str | os.PathLike, **savefig_kw: Any) -> Path:
 
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary directory beside `path` that replaces the directory `path` when the block succeeds."""
+    """Yield a temporary directory beside `path` that replaces the directory `path` when the block succeeds.
+    A symlink to a directory is followed (its target is replaced, the link stays); '-' is refused."""
+    if is_stdout(path):
+        raise UserError("-: a directory output cannot go to standard output; give a directory name")
     target = Path(path)
+    if target.is_symlink():
+        target = Path(os.path.realpath(target))
     if target.exists() and not target.is_dir():
         raise UserError(f"{path}: exists and is not a directory")
     target.parent.mkdir(parents=True, exist_ok=True)

@@ -127,8 +127,24 @@ def _emit(items, args, out: list, counts: dict) -> None:
                 out.append({"error": it.code, "name": it.name, "detail": it.detail})
 
 
+def _input_file(name: str, what: str) -> Path:
+    """An existing regular file (or a device / FIFO to read from), else a UsageError that says what was expected."""
+    path = Path(name)
+    if not path.exists():
+        raise UsageError(f"{path}: no such file; expected a {what}")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory; expected a {what} file")
+    return path
+
+
 def cmd_decode(args) -> int:
     from protocols import serial, spec
+    for opt, val, ok in (("--baud", args.baud, args.baud > 0), ("--duration", args.duration, args.duration >= 0),
+                         ("--count", args.count, args.count >= 0)):
+        if not ok:
+            raise UsageError(f"{opt} {val}: expected a {'positive' if opt == '--baud' else 'non-negative'} number")
+    if sum(x is not None for x in (args.file, args.port, args.can)) > 1:
+        raise UsageError("give one input: a FILE, --port URL or --can FILE")
     bad = [n for n in (args.only or []) if n not in spec.MESSAGES]
     if bad:
         raise UsageError(f"--only: unknown message(s) {bad}; known: {', '.join(spec.MESSAGES)}")
@@ -137,16 +153,19 @@ def cmd_decode(args) -> int:
     if args.can:
         import can
         from protocols import can as pcan
-        path = Path(args.can)
-        if not path.exists():
-            raise UsageError(f"{path}: no such CAN log")
+        path = _input_file(args.can, "CAN log")
         asm = pcan.FrameAssembler()
         try:
             reader = can.LogReader(str(path))
         except ValueError as exc:
             raise UsageError(f"{path}: {exc} (use a python-can log format: .asc .blf .csv .log .trc)") from None
-        for msg in reader:
-            _emit(asm.feed(msg), args, out, counts)
+        try:
+            for msg in reader:
+                _emit(asm.feed(msg), args, out, counts)
+        except (ValueError, KeyError, IndexError, EOFError) as exc:   # python-can readers' parse errors
+            raise UsageError(f"{path}: not a readable {path.suffix or 'CAN'} log after {counts['frames']} frames "
+                             f"({type(exc).__name__}: {exc}); use a python-can log format: .asc .blf .csv .log "
+                             ".trc") from None
     elif args.port:
         import serial as pyserial
         dec = serial.Decoder()
@@ -169,9 +188,7 @@ def cmd_decode(args) -> int:
     else:
         if not args.file:
             raise UsageError("give a FILE, --port URL or --can FILE")
-        path = Path(args.file)
-        if not path.exists():
-            raise UsageError(f"{path}: no such file")
+        path = _input_file(args.file, "raw serial byte log")
         dec = serial.Decoder()
         with open(path, "rb") as fh:
             while chunk := fh.read(1 << 16):
@@ -232,7 +249,7 @@ def register(sub) -> None:
     d.add_argument("--port", help="pyserial URL or device (e.g. /dev/ttyUSB0, socket://127.0.0.1:5000)")
     d.add_argument("--baud", type=int, default=921600, help="baud rate for --port (default 921600)")
     d.add_argument("--duration", type=float, default=0.0, help="stop --port after SECONDS (default: Ctrl-C)")
-    d.add_argument("--count", type=int, default=0, help="stop --port after N frames")
+    d.add_argument("--count", type=int, default=0, help="stop --port after N frames (default 0: no limit)")
     d.add_argument("--can", metavar="FILE", help="CAN log in a python-can format (.asc .blf .csv .log .trc)")
     d.add_argument("--only", nargs="+", metavar="NAME", help="print only these message names")
     d.add_argument("--hex", action="store_true", help="hex dump of every frame's bytes (and of malformed ones)")
@@ -258,6 +275,8 @@ def cmd_bench(args) -> int:
     import numpy as np
 
     from protocols import can as pcan, codegen, serial
+    if args.samples < 1:
+        raise UsageError(f"--samples {args.samples}: expected a positive number of samples")
     rng = np.random.default_rng(1)
     n = args.samples
     acc = rng.integers(-4000, 4000, (n, 4, 3))
