@@ -4,7 +4,8 @@ A regular file is written to a temporary name in its own directory and moved int
 reader never sees a half-written file and an interrupted run leaves the previous version intact.
 
 What is not a regular file is never replaced:
-- ``-`` means standard output;
+- ``-`` means standard output, and so do ``/dev/stdout``, ``/dev/fd/1`` and ``/proc/self/fd/1``; any
+  ``/dev/fd/N`` (``/dev/stderr``, or a symlink to one of these) is written to that open descriptor;
 - a symlink is followed: its target is written (atomically, when the target is a regular file or does not exist);
 - a device, FIFO or socket (``/dev/stdout``, ``/dev/null``, a named pipe) is written through, in place;
 - a directory is refused with a UserError.
@@ -15,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import re
 import shutil
 import stat
 import sys
@@ -33,8 +35,35 @@ STDOUT = "-"
 _RESULT_STREAMS: list[Any] = []
 
 
+_FD_LINK = re.compile(r"^/(?:proc/self|dev)/fd/(\d+)$")
+_STD_NAMES = {"/dev/stdin": 0, "/dev/stdout": 1, "/dev/stderr": 2}
+
+
+def fd_of(path: str | os.PathLike | None) -> int | None:
+    """The open descriptor a path names (``-`` is 1; /dev/stdout, /dev/stderr, /dev/fd/N, /proc/self/fd/N, or a
+    symlink to one of them), else None. Such an output is written to the descriptor itself: resolving the link
+    would name the pipe or terminal it holds, beside which no temporary file can be made."""
+    if path is None:
+        return None
+    p = str(path)
+    if p == STDOUT:
+        return 1
+    p = os.path.abspath(p)
+    for _ in range(8):   # symlink hops
+        if p in _STD_NAMES:
+            return _STD_NAMES[p]
+        m = _FD_LINK.match(p)
+        if m:
+            return int(m.group(1))
+        if not os.path.islink(p):
+            return None
+        p = os.path.normpath(os.path.join(os.path.dirname(p), os.readlink(p)))
+    return None
+
+
 def is_stdout(path: str | os.PathLike | None) -> bool:
-    return path is not None and str(path) == STDOUT
+    """True for '-' and the other names of standard output (/dev/stdout, /dev/fd/1, /proc/self/fd/1)."""
+    return fd_of(path) == 1
 
 
 def result_stream() -> Any:
@@ -76,7 +105,7 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
     """Yield a temporary path for a writer that wants a file name (pandas, matplotlib). When the block ends
     without an exception the result replaces `path` (or is copied into stdout / a device); otherwise it is
     removed and `path` is untouched."""
-    through = is_stdout(path)
+    through = fd_of(path) is not None
     if not through:
         target, through = _target(path)
     if through:
@@ -102,8 +131,9 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
 
 
 def _write_through(path: str | os.PathLike, data: bytes) -> None:
-    if is_stdout(path):
-        stream = result_stream()
+    fd = fd_of(path)
+    if fd in (1, 2):
+        stream = result_stream() if fd == 1 else sys.stderr
         stream.flush()                      # text already written must come first
         out = getattr(stream, "buffer", None)
         if out is None:
@@ -112,6 +142,11 @@ def _write_through(path: str | os.PathLike, data: bytes) -> None:
             out.write(data)
             out.flush()
         stream.flush()
+        return
+    if fd is not None:   # another open descriptor (a shell's 3>file): write to it, never reopen or replace
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
         return
     with open(path, "wb") as fh:   # a device or pipe: opened for writing, not replaced
         fh.write(data)
