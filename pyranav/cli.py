@@ -135,9 +135,10 @@ def write_crash_log(exc: BaseException, argv: list[str]) -> Path | None:
     for d in crash_log_dirs():
         try:
             d.mkdir(parents=True, exist_ok=True)
-            path = d / f"crash-{stamp}-{os.getpid()}.log"
-            files.atomic_write(path, text)
-            return path
+            fd, name = tempfile.mkstemp(dir=d, prefix=f"crash-{stamp}-{os.getpid()}-", suffix=".log", text=True)
+            with os.fdopen(fd, "w") as fh:   # a new file of our own: nothing to replace atomically
+                fh.write(text)
+            return Path(name)
         except OSError:
             continue
     return None
@@ -199,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             args = parser.parse_args(argv)
         except SystemExit as exc:   # --help, --version, usage errors: argparse has printed its message
+            sys.stdout.flush()
             return exc.code if isinstance(exc.code, int) else EXIT_USAGE
         if not getattr(args, "func", None):
             parser.print_help()
