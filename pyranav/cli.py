@@ -151,6 +151,12 @@ def _say(msg: str) -> None:
         pass
 
 
+def _type_name(exc: BaseException) -> str:
+    """ZeroDivisionError, struct.error, numpy.UFuncTypeError: the package names what a bare 'error' is."""
+    mod = type(exc).__module__.split(".")[0]
+    return type(exc).__qualname__ if mod == "builtins" else f"{mod}.{type(exc).__qualname__}"
+
+
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or "(no message)"
 
@@ -233,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
 def _internal(exc: BaseException, argv: list[str]) -> int:
     log = write_crash_log(exc, argv)
     where = f"traceback in {log}" if log else "no writable log directory for the traceback"
-    _say(f"pyranav: internal error: {type(exc).__name__}: {_one_line(exc)} ({where})")
+    _say(f"pyranav: internal error: {_type_name(exc)}: {_one_line(exc)} ({where})")
     if log is None:
         _say("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)).rstrip())
     return EXIT_FAILED

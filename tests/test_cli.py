@@ -20,7 +20,7 @@ from protocols import serial
 from pyranav.cli import EXIT_BROKEN_PIPE, build_parser, main, output_actions
 
 PYRANAV = [sys.executable, "-m", "pyranav"]
-INTERNAL = re.compile(r"^pyranav: internal error: (\w+): (.*) \(traceback in (.+)\)$")
+INTERNAL = re.compile(r"^pyranav: internal error: ([\w.]+): (.*) \(traceback in (.+)\)$")
 
 
 def _raising(exc: BaseException):
@@ -60,7 +60,8 @@ def test_internal_error_is_one_line_and_the_traceback_goes_to_a_log(monkeypatch,
     assert out == "" and len(err.splitlines()) == 1 and "Traceback" not in err, err
     m = INTERNAL.match(err.strip())
     assert m, err
-    assert m.group(1) == type(exc).__name__ and m.group(2) == " ".join(str(exc).split())
+    name = type(exc).__name__ if isinstance(exc, ZeroDivisionError) else f"common.{type(exc).__name__}"
+    assert m.group(1) == name and m.group(2) == " ".join(str(exc).split())
     log = Path(m.group(3))
     assert log.parent == state_home
     text = log.read_text()
