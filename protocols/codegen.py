@@ -7,7 +7,6 @@ Generated files: firmware/core/proto_gen.{h,c}, proto_can_gen.{h,c}, params_gen.
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
@@ -589,15 +588,14 @@ def stale() -> list[Path]:
 
 
 def write() -> list[Path]:
-    """Write changed files (tmp + os.replace); returns the paths written."""
+    """Write changed files atomically (common.files: a unique temporary name, so parallel makes cannot collide);
+    returns the paths written."""
+    from common.files import atomic_write
     written = []
     for path, text in generate().items():
         if path.exists() and path.read_text() == text:
             continue
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")   # parallel makes must not share a tmp
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write(path, text)
         written.append(path)
     return written
 

@@ -9,7 +9,6 @@ every vector in both directions.
 from __future__ import annotations
 
 import json
-import os
 import struct
 import zlib
 
@@ -356,8 +355,6 @@ def write() -> bool:
     text = dumps(build())
     if VECTORS.exists() and VECTORS.read_text() == text:
         return False
-    VECTORS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = VECTORS.with_suffix(".json.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, VECTORS)
+    from common.files import atomic_write
+    atomic_write(VECTORS, text)
     return True

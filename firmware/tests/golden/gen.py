@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +21,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[2]))
 
+from common.files import atomic_write  # noqa: E402
 from reference import detectors, ekf, fusion, geometry as geo, ins  # noqa: E402
 
 F32 = np.float32
@@ -196,10 +195,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     text = generate()
     out = Path(args.out)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, out)
+    atomic_write(out, text)
     print(f"golden: wrote {out} ({len(text)} bytes)")
     return 0
 
