@@ -114,6 +114,10 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise UsageError(f"--divider {args.divider}: expected an integer >= 1")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a directory; expected a capture directory")
+    from common.files import is_stdout
+    if is_stdout(args.snapshot):
+        raise UsageError(f"--snapshot {args.snapshot}: the view is rewritten every --snapshot-every seconds; "
+                         "give a PNG file name, not standard output")
     if Path(args.snapshot).is_dir():
         raise UsageError(f"--snapshot {args.snapshot}: is a directory; expected a PNG file name")
     gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

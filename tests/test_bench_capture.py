@@ -62,3 +62,37 @@ def test_live_samples_become_a_recording(tmp_path):
     p = R.save(rec, tmp_path / "live.rec")
     back = R.load(p)
     np.testing.assert_array_equal(back.gyro, gyr)
+
+
+def test_snapshots_are_consistent_while_another_thread_feeds():
+    """bench live draws from the capture while the replay thread feeds it: every snapshot must be whole (this
+    used to fail with "cannot reshape array" when a frame landed between the passes over the list)."""
+    import threading
+    fields = {"pos": [0.0, 0.0, 0.5], "vel": [0.0] * 3, "quat": [1.0, 0, 0, 0], "cov": [0.1] * 9, "parity": 0.0,
+              "stance_bitmap": 1, "stance_count": 1, "stance": 1, "fault_mask": 0}
+    cap = Capture()
+    n_frames = 20_000
+    stop = threading.Event()
+
+    def feed() -> None:
+        for i in range(n_frames):
+            if stop.is_set():
+                return
+            cap.feed_frame("nav_solution", i, i * 1000, {**fields, "sample_seq": i, "pos": [i * 0.01, 0.0, 0.5]})
+    t = threading.Thread(target=feed)
+    t.start()
+    sizes = []
+    try:
+        while t.is_alive():
+            nav = cap.nav_snapshot()
+            k = nav.n_outputs
+            assert nav.pos.shape == (k, 3) and nav.cov.shape == (k, 9) and nav.t_us.shape == (k,)
+            np.testing.assert_array_equal(nav.sample_seq, np.arange(k))       # a prefix: nothing torn or skipped
+            np.testing.assert_allclose(nav.pos[:, 0], np.arange(k) * 0.01)
+            sizes.append(k)
+    finally:
+        stop.set()
+        t.join()
+    assert len(sizes) >= 2 and sizes == sorted(sizes), "snapshots must grow"
+    assert any(0 < s < n_frames for s in sizes), "no snapshot was taken while the feeder ran"
+    assert cap.nav_snapshot().n_outputs == n_frames

@@ -155,6 +155,7 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("live-out-is-a-file", ["bench", "live", "--no-gui", "--out", "one.csv", "--duration", "1"], None),
     ("live-snapshot-directory", ["bench", "live", "--no-gui", "--snapshot", W, "--duration", "1"], None),
     ("live-out-dash", ["bench", "live", "--no-gui", "--out", "-"], None),
+    ("live-snapshot-dash", ["bench", "live", "--no-gui", "--snapshot", "-"], None),
     # benchmarks
     ("bench-nav-seeds-not-int", ["bench", "nav", "--seeds", "x"], None),
     ("bench-nav-errors-unknown", ["bench", "nav", "--errors", "nosuch"], None),
