@@ -49,6 +49,9 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("protocol-decode-json-directory", ["protocol", "decode", "raw.bin", "--json", W], None),
     ("protocol-budget-json-directory", ["protocol", "budget", "--json", W], None),
     ("protocol-vectors-unknown-option", ["protocol", "vectors", "--bogus"], None),
+    ("protocol-generate-unknown-option", ["protocol", "generate", "--bogus"], None),
+    ("protocol-check-extra-argument", ["protocol", "check", "messages.yaml"], None),
+    ("protocol-list-extra-argument", ["protocol", "list", "imu_sample"], None),
     ("bench-protocol-negative-samples", ["bench", "protocol", "--samples", "-5"], None),
     ("bench-protocol-json-directory", ["bench", "protocol", "--samples", "10", "--json", W], None),
     # synth
@@ -159,6 +162,9 @@ CASES: list[tuple[str, list[str], str | None]] = [
     # benchmarks
     ("bench-nav-seeds-not-int", ["bench", "nav", "--seeds", "x"], None),
     ("bench-nav-errors-unknown", ["bench", "nav", "--errors", "nosuch"], None),
+    ("bench-firmware-n-not-int", ["bench", "firmware", "--n", "many"], None),
+    ("bench-hil-without-json", ["bench", "hil"], None),
+    ("bench-hil-seconds-not-a-number", ["bench", "hil", "--json", "o.json", "--serial-seconds", "long"], None),
 ]
 
 # through the real entry point: `pyranav twin` execs the twin (it would replace the test process in-process)
@@ -261,9 +267,7 @@ def test_the_sweep_covers_every_subcommand():
             if " ".join(words[:k]) in leaves:
                 covered.add(" ".join(words[:k]))
                 break
-    # commands whose every bad line is already an argparse error or that only regenerate committed files
-    exempt = {"protocol generate", "protocol check", "protocol list", "bench firmware", "bench hil"}
-    assert leaves - covered - exempt == set(), sorted(leaves - covered - exempt)
+    assert leaves - covered == set(), sorted(leaves - covered)
     assert len(CASES) + len(SUBPROCESS) >= 50
 
 
