@@ -39,7 +39,8 @@ def test_user_device_and_file_errors_are_one_line_with_their_exit_codes(monkeypa
     cases = [
         (RecordingError(tmp_path / "walk.csv", "line 3 column 2 (ax0)", "expected a number, got 'x'"), 2,
          f"pyranav: error: {tmp_path / 'walk.csv'}, line 3 column 2 (ax0): expected a number, got 'x'"),
-        (BoardCrashed("twin: board died (exit code -11)"), 1, "pyranav: device error: twin: board died (exit code -11)"),
+        (BoardCrashed("twin: board died (exit code -11)"), 1,
+         "pyranav: device error: twin: board died (exit code -11)"),
         (FileNotFoundError(2, "No such file or directory", str(tmp_path / "cfg.yaml")), 2,
          f"pyranav: error: {tmp_path / 'cfg.yaml'}: No such file or directory"),
         (KeyboardInterrupt(), 130, ""),

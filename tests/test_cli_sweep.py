@@ -26,6 +26,7 @@ RECS = "fixed on branch recs"
 HILSUITE = "fixed on branch hilsuite"
 FW = "fixed on branch fw"
 OPEN = "open: not fixed on any branch yet"
+OPEN_CAL = OPEN + " (calibration/cli.py)"
 
 # (id, argv, xfail reason or None). Paths are relative to the workspace, which is the working directory.
 CASES: list[tuple[str, list[str], str | None]] = [
@@ -104,14 +105,14 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-unknown-action", ["calibrate", "nosuch"], None),
     ("calibrate-solve-missing", ["calibrate", "solve", "nosuch.rec"], None),
     ("calibrate-solve-too-few-poses", ["calibrate", "solve", "small.rec", "-o", "c.json", "--quiet"], None),
-    ("calibrate-solve-sensors-not-numbers", ["calibrate", "solve", "small.rec", "--sensors", "a"], OPEN + " (calibration/cli.py)"),
+    ("calibrate-solve-sensors-not-numbers", ["calibrate", "solve", "small.rec", "--sensors", "a"], OPEN_CAL),
     ("calibrate-solve-sensor-missing", ["calibrate", "solve", "small.rec", "--sensors", "9", "--quiet"], None),
-    ("calibrate-solve-scale-not-a-number", ["calibrate", "solve", "small.rec", "--accel-scale", "abc"], OPEN + " (calibration/cli.py)"),
+    ("calibrate-solve-scale-not-a-number", ["calibrate", "solve", "small.rec", "--accel-scale", "abc"], OPEN_CAL),
     ("calibrate-report-missing", ["calibrate", "report", "nosuch.json", "--out", "r"], None),
     ("calibrate-report-not-json", ["calibrate", "report", "bad.yaml", "--out", "r"], None),
     ("calibrate-report-out-is-a-file", ["calibrate", "report", "cal.json", "--out", "existing.png"], None),
-    ("calibrate-synth-zero-poses", ["calibrate", "synth", "-o", "x.rec", "--poses", "0"], OPEN + " (calibration/cli.py)"),
-    ("calibrate-synth-nine-sensors", ["calibrate", "synth", "-o", "x.rec", "--sensors", "9"], OPEN + " (calibration/cli.py)"),
+    ("calibrate-synth-zero-poses", ["calibrate", "synth", "-o", "x.rec", "--poses", "0"], OPEN_CAL),
+    ("calibrate-synth-nine-sensors", ["calibrate", "synth", "-o", "x.rec", "--sensors", "9"], OPEN_CAL),
     ("calibrate-upload-no-device", ["calibrate", "upload", "cal.json"], None),
     ("calibrate-upload-missing", ["calibrate", "upload", "nosuch.json", "--board", "twin"], None),
     ("calibrate-upload-not-json", ["calibrate", "upload", "bad.yaml", "--board", "twin"], None),
@@ -126,7 +127,7 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-verify-missing-recording", ["calibrate", "verify", "cal.json", "nosuch.rec"], None),
     ("calibrate-verify-missing-calibration", ["calibrate", "verify", "nosuch.json", "small.rec"], None),
     ("calibrate-verify-not-json", ["calibrate", "verify", "bad.yaml", "small.rec"], None),
-    ("bench-calibration-poses-not-numbers", ["bench", "calibration", "--json", "o.json", "--poses", "a,b"], OPEN + " (calibration/cli.py)"),
+    ("bench-calibration-poses-not-numbers", ["bench", "calibration", "--json", "o.json", "--poses", "a,b"], OPEN_CAL),
     # hil
     ("hil-unknown-action", ["hil", "nosuch"], None),
     ("hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], HILSUITE),
