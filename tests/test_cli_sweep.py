@@ -61,14 +61,17 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("synth-fault-not-json", ["synth", "--out", "x.rec", "--fault", "notjson"], None),
     ("synth-fault-unknown-kind", ["synth", "--out", "x.rec", "--fault", '{"kind": "nosuch"}'], None),
     ("synth-fault-time-not-a-number", ["synth", "--path", "straight", "--length", "4", "--out", "x.rec", "-q",
-                                       "--fault", '{"kind": "stuck", "sensor": 1, "start_s": "x"}'], OPEN + " (recs)"),
+                                       "--fault", '{"kind": "stuck", "sensor": 1, "start_s": "x"}'], None),
     ("synth-set-unknown-key", ["synth", "--out", "x.rec", "--set", "nope=1"], None),
     ("synth-set-without-value", ["synth", "--out", "x.rec", "--set", "novalue"], None),
     ("synth-path-unknown", ["synth", "--out", "x.rec", "--path", "nosuch"], None),
     ("synth-seed-not-int", ["synth", "--out", "x.rec", "--seed", "abc"], None),
     ("synth-rate-zero", ["synth", "--out", "x.rec", "--rate", "0"], None),
     ("synth-duration-negative", ["synth", "--path", "straight", "--length", "4", "--out", "x.rec", "-q",
-                                 "--duration", "-5"], OPEN + " (recs)"),
+                                 "--duration", "-5"], None),
+    ("synth-laps-zero", ["synth", "--path", "straight", "--length", "4", "--out", "x.rec", "-q", "--laps", "0"],
+     None),
+    ("datasets-json-directory", ["datasets", "--json", W], None),
     ("synth-spec-missing", ["synth", "--out", "x.rec", "--spec", "nosuch.yaml"], None),
     ("synth-spec-invalid-yaml", ["synth", "--out", "x.rec", "--spec", "bad.yaml"], None),
     ("synth-out-is-a-file", ["synth", "--out", "one.csv"], None),
@@ -272,7 +275,6 @@ def test_the_sweep_covers_every_subcommand():
     assert len(CASES) + len(SUBPROCESS) >= 50
 
 
-@pytest.mark.xfail(strict=True, reason=RECS)
 def test_synth_makes_a_documented_gap_fault(workspace, monkeypatch, capsys):
     """The inverse check of the sweep: `--fault '{"kind": "gap", ...}'` is documented, so it must work."""
     monkeypatch.chdir(workspace)

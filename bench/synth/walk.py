@@ -92,6 +92,11 @@ def normalise_spec(spec: dict) -> dict:
     for k in ("rate_hz", "gravity", "field_uT"):
         if not isinstance(out[k], (int, float)) or out[k] <= 0:
             raise SpecError(f"{k}: expected a positive number, got {out[k]!r}")
+    for k in ("duration_s", "length_m"):
+        if out.get(k) is not None and (not isinstance(out[k], (int, float)) or out[k] <= 0):
+            raise SpecError(f"{k}: expected a positive number (or none), got {out[k]!r}")
+    if not isinstance(out["laps"], int) or isinstance(out["laps"], bool) or out["laps"] < 1:
+        raise SpecError(f"laps: expected a whole number >= 1, got {out['laps']!r}")
     if out["mag_rate_hz"]:
         dec = out["rate_hz"] / out["mag_rate_hz"]
         if abs(dec - round(dec)) > 1e-9 or dec < 1:
