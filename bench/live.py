@@ -27,7 +27,7 @@ import numpy as np
 
 def _board(args: argparse.Namespace):
     from bench.boards.hardware import HardwareBoard, make_board
-    from hil.scenario import parse_board
+    from bench.boards import parse_board
     if args.port or args.can:
         return HardwareBoard(serial=args.port, can=args.can, name="live")
     desc = parse_board("--board", args.board)

@@ -32,6 +32,7 @@ import numpy as np
 from bench.boards.base import Board, BoardCrashed, BoardError, BoardTimeout
 from bench.capture import Capture
 from bench.transport import CanLink, LinkError, LinkTimeout, SerialLink
+from common.errors import UserError
 from protocols import params as pparams
 from protocols import serial as pserial
 from protocols import spec
@@ -45,6 +46,35 @@ U32 = 1 << 32
 
 class ReplayError(BoardError):
     """The board refused something (NACK) or the stream cannot be sent."""
+
+
+class FlowConfigError(UserError, ValueError):
+    """Flow-control settings that cannot work: the bench would wait for a credit the device never sends."""
+
+
+def imu_window(window: int, mag_ratio: float) -> int:
+    """Samples the bench may keep in flight in a device window of `window` input frames, when `mag_ratio`
+    magnetometer frames accompany each sample (they share the window; one is kept spare for a mag frame)."""
+    return max(0, int(window / (1.0 + mag_ratio)) - (1 if mag_ratio else 0))
+
+
+def flow_plan(window: int, credit_every: int, mag_ratio: float = 0.0) -> int:
+    """Check flow_window / flow_credit_every for a stream; return the samples in flight.
+
+    The device sends flow_credit after every `credit_every` consumed samples (app.c after_sample) and the bench
+    stops at the window. If the credit interval does not fit in the window's samples, the bench waits for a credit
+    that only the device's idle-time credits (which depend on pacing) would send: a deadlock, blamed on the board.
+    So: credit_every <= imu_window(window) (for any stream, credit_every < window)."""
+    inflight = imu_window(window, mag_ratio)
+    if inflight < 1:
+        raise FlowConfigError(f"flow_window {window} frames cannot hold one sample plus its magnetometer frames "
+                              f"({mag_ratio:.3g} per sample)")
+    if credit_every > inflight:
+        mag = " with their magnetometer frames" if mag_ratio else ""
+        raise FlowConfigError(f"flow_credit_every {credit_every} does not fit flow_window {window}: the window "
+                              f"holds {inflight} sample(s){mag} but the device credits only every {credit_every} "
+                              f"samples, so the replay would deadlock (need flow_credit_every <= {inflight})")
+    return inflight
 
 
 # ------------------------------------------------------------------------------------------------ channels
@@ -478,13 +508,14 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
     params = dict(params or {})
     # The device's window counts input frames; magnetometer frames share it with the imu samples.
     mag_ratio = st.mag.shape[0] / st.n if st.mag is not None and st.n else 0.0
-
-    def imu_window(w: int) -> int:
-        return max(0, int(w / (1.0 + mag_ratio)) - (1 if mag_ratio else 0))
+    # Device parameters win over the arguments (configure sets them), so the bench plans with what the device does.
+    if params.get("flow_window") is not None:
+        flow_window = int(params["flow_window"])
+    if params.get("flow_credit_every") is not None:
+        credit_every = int(params["flow_credit_every"])
     flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
-    credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window) // 4)
-    if imu_window(flow_window) < 1:
-        raise ReplayError(f"flow window {flow_window} frames cannot hold one sample plus its magnetometer frames")
+    credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window, mag_ratio) // 4)
+    flow_plan(flow_window, credit_every, mag_ratio)
     divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
     version = ctrl.get_version()
     if sample_format == "compact" and (geometry != "paper" or sess.link_kind != "serial"):
@@ -520,9 +551,9 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         now = time.monotonic()
         if mode == "lockstep":
             if cap.credit_seq >= 0:
-                allowed = cap.credit_seq + 1 + imu_window(cap.credit_window)
+                allowed = cap.credit_seq + 1 + imu_window(cap.credit_window, mag_ratio)
             else:
-                allowed = imu_window(flow_window)
+                allowed = imu_window(flow_window, mag_ratio)
             allowed = min(n, allowed)
         else:
             allowed = min(n, int(np.searchsorted(st.t_us, (now - t_start) * 1e6, side="right")))

@@ -165,9 +165,16 @@ def _open_board(args):
         raise _err(CalibrationError("give exactly one of --port URL, --can SPEC, --board twin"))
     try:
         if args.board:
-            if args.board != "twin":
-                raise CalibrationError(f"--board {args.board}: only 'twin' can be spawned here; use --port for others")
-            board = TwinBoard(serial="pty", storage=args.storage, unit_id=args.unit_number)
+            from bench.boards import parse_board
+            from bench.boards.hardware import make_board
+            desc = parse_board("--board", args.board)
+            if desc["kind"] == "hardware":   # a unit of the bench config's hardware map
+                board = make_board(desc, link="serial", bench_config=args.bench_config)
+            elif desc["kind"] != "twin":
+                raise CalibrationError(f"--board {args.board}: only 'twin' or 'hardware:UNIT' here; use --port "
+                                       "for others")
+            else:
+                board = TwinBoard(serial="pty", storage=args.storage, unit_id=args.unit_number)
         elif args.port:
             board = HardwareBoard(serial=args.port, unit_id=args.unit_number)
         else:
@@ -191,7 +198,11 @@ def _add_device_args(p):
     g.add_argument("--port", help="serial port or pyserial URL of the unit (e.g. /dev/ttyUSB0, socket://host:port)")
     g.add_argument("--can", help="python-can channel spec (e.g. socketcand:127.0.0.1:29536:can0); calibration "
                                  "transfer needs serial (the CAN mapping has no calibration messages)")
-    g.add_argument("--board", choices=("twin",), help="spawn the host twin (build/twin/pyranav-twin)")
+    g.add_argument("--board", help="twin (spawn the host twin, build/twin/pyranav-twin) or hardware:UNIT (a unit "
+                                   "of --bench-config)")
+    p.add_argument("--bench-config", default=None, metavar="FILE",
+                   help="with --board hardware:UNIT: the bench config file (hardware map); default "
+                        "$PYRANAV_BENCH_CONFIG")
     p.add_argument("--storage", help="with --board twin: its calibration storage file (kept across restarts)")
     p.add_argument("--unit-number", type=int, default=1, help="numeric unit id of the board (default 1)")
 

@@ -1,10 +1,13 @@
 """`pyranav hil ...` and `pyranav bench hil` (see pyranav/cli.py).
 
-    pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR]     run a suite (quick, nightly, release) or a scenario
+    pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR] [--allow-skip] [--bench-config FILE]
+                                                                       run a suite (quick, nightly, release) or a scenario
     pyranav hil merge --report OUT DIR [DIR ...]                       merge per-shard report folders
     pyranav hil list [SUITE]                                           suites and scenarios
-    pyranav hil replay RECORDING --board twin --link serial|can [--closed-loop] --json OUT
-    pyranav hil validate FIRMWARE [--report DIR]                       release suite against that build
+    pyranav hil replay RECORDING --board twin|qemu|hardware:UNIT [--bench-config FILE] --link serial|can
+                       [--closed-loop] --json OUT
+    pyranav hil validate FIRMWARE [--board hardware:UNIT --bench-config FILE] [--report DIR]
+                                                                       release suite against that build
     pyranav bench hil --json FILE                                      replay throughput and latency
 """
 
@@ -30,7 +33,7 @@ def _load_suite(name: str):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from hil.run import exit_code, run_suite
+    from hil.run import exit_code, preflight_boards, run_suite
     from hil.scenario import ScenarioError, parse_shard, select_shard
     suite, scenarios = _load_suite(args.suite)
     try:
@@ -46,21 +49,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     picked = select_shard(scenarios, k, n)
     if args.jobs < 1:
         raise UsageError("--jobs must be >= 1")
+    preflight_boards(picked, args.bench_config)
     report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
-    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}")
+    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}", allow_skip=args.allow_skip)
+    if summary["meta"].get("interrupted"):
+        print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
+              f"scenarios in {report}", file=sys.stderr)
     return exit_code(summary)
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
-    from hil.report import MergeError, merge_reports
+    from hil.report import MergeError, counts_text, merge_reports
     from hil.run import exit_code
     try:
         summary = merge_reports(Path(args.report), [Path(d) for d in args.inputs])
     except MergeError as exc:
         raise UsageError(str(exc)) from None
     c = summary["counts"]
-    print(f"hil merge: {c['total']} scenarios ({c['passed']} passed, {c['failed']} failed, {c['error']} errors, "
-          f"{c['skipped']} skipped) -> {args.report}")
+    print(f"hil merge: {c['total']} scenarios ({counts_text(c)}) -> {args.report}")
     return exit_code(summary)
 
 
@@ -87,7 +93,7 @@ def _write_json(path: str, data: Any) -> None:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """One recording through board and reference; device/reference metrics and their difference."""
-    from hil.run import run_scenario
+    from hil.run import preflight_boards, run_scenario
     from hil.scenario import scenario_from_dict
     crit: dict[str, Any] = {"device_vs_reference": {"max_position_m": args.max_position_m,
                                                     "max_attitude_deg": args.max_attitude_deg,
@@ -103,6 +109,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             "params": {"nav_output_divider": args.divider}, "criteria": crit,
             "replay": {"mode": "realtime" if args.realtime else "lockstep"}}
     scn = scenario_from_dict(data, str(rec_path))
+    preflight_boards([scn], args.bench_config)
     out_dir = Path(args.plots or Path(args.json).with_suffix("").as_posix() + "_plots")
     print(f"hil replay: {rec_path} -> {args.board} over {args.link} ({args.geometry})", flush=True)
     res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True))
@@ -126,41 +133,64 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if res["status"] == "passed" else 1
 
 
-def cmd_validate(args: argparse.Namespace) -> int:
-    """Release suite against a given twin build; summary with build identity read over the protocol."""
-    from bench.boards.twin import TwinBoard
-    from bench.replay import Session
-    from hil.report import atomic_write, git_hash
-    from hil.run import exit_code, run_suite
-    fw = Path(args.firmware).resolve()
+def _validation_board(args: argparse.Namespace, fw: Path):
+    """(board to read the build identity from, scenario board kind): a twin binary, a QEMU image, or with
+    --board hardware:UNIT the unit FIRMWARE was flashed to (bench config from --bench-config)."""
+    from bench.boards import parse_board
+    from bench.boards.hardware import make_board
+    if args.board:
+        desc = parse_board("--board", args.board)
+        if desc["kind"] != "hardware":
+            raise UsageError(f"--board {args.board}: only a hardware unit is named here (a twin binary or a QEMU "
+                             "image is validated on its own emulated board)")
+        return make_board(desc, link="serial", bench_config=args.bench_config), desc
     if not fw.exists() or (fw.suffix != ".elf" and not os.access(fw, os.X_OK)):
         raise UsageError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin or "
-                       "an STM32 QEMU image build/stm32/qemu/pyranav.elf)")
-    qemu = fw.suffix == ".elf"
-    if qemu:   # an STM32 image: validated on the emulated board (the release suite's qemu scenarios)
+                         "an STM32 QEMU image build/stm32/qemu/pyranav.elf)")
+    if fw.suffix == ".elf":   # an STM32 image: validated on the emulated board (the release suite's qemu scenarios)
         from bench.boards.qemu import QemuBoard
         os.environ["PYRANAV_QEMU_ELF"] = str(fw)
-        board = QemuBoard(elf=fw)
-    else:
-        os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
-        board = TwinBoard(binary=fw)
+        return QemuBoard(elf=fw), {"kind": "qemu"}
+    from bench.boards.twin import TwinBoard
+    os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
+    return TwinBoard(binary=fw), {"kind": "twin"}
+
+
+def _read_version(board, fw: Path) -> dict[str, Any]:
+    from bench.replay import Session
     try:
         board.start()
         sess = Session.open(board, "serial")
         try:
             sess.ping()
-            version = sess.get_version()
+            return sess.get_version()
         finally:
             sess.close()
     except Exception as exc:
         raise UsageError(f"cannot read the version from {fw}: {exc}") from None
     finally:
         board.stop()
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Release suite against a given build; summary with build identity read over the protocol."""
+    from common.files import atomic_write
+    from hil.report import git_hash
+    from hil.run import exit_code, preflight_boards, run_suite
+    fw = Path(args.firmware).resolve()
+    if args.bench_config and not args.board:
+        raise UsageError("--bench-config is the hardware map for --board hardware:UNIT; give --board too")
+    board, desc = _validation_board(args, fw)
     suite, scenarios = _load_suite(args.suite)
-    kind = "qemu" if qemu else "twin"
+    kind = desc["kind"]
     scenarios = [s for s in scenarios if s.board.get("kind") == kind]
     if not scenarios:
         raise UsageError(f"suite {suite} has no {kind} scenarios to validate {fw.name} with")
+    for s in scenarios:   # the named unit, whatever unit the suite's scenarios were written for
+        if kind == "hardware":
+            s.board["unit_id"] = desc.get("unit_id", 1)
+    preflight_boards(scenarios, args.bench_config)
+    version = _read_version(board, fw)
     report = Path(args.report)
     summary = run_suite(suite, scenarios, report, jobs=args.jobs)
     crit_lines = []
@@ -178,7 +208,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
              f"- firmware: {fw}", f"- version {version.get('version')} build id {version.get('build_id')} "
              f"git {version.get('git_hash')} board {version.get('board')} protocol {version.get('proto_version')}",
              f"- bench git {val['bench_git']}, date {val['date']}, host {val['host']}", f"- suite {suite}: "
-             f"{summary['counts']['passed']}/{summary['counts']['total']} passed", ""]
+             f"{summary['counts']['passed'] + summary['counts']['flaky']}/{summary['counts']['total']} passed "
+             f"({summary['counts']['flaky']} of them flaky: passed on retry)", ""]
     for s in crit_lines:
         lines.append(f"## {s['scenario']}: {s['status'].upper()}")
         for c in s["criteria"]:
@@ -204,39 +235,36 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0 if out.get("ok") else 1
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("hil", help="HIL regression suites on twin / QEMU / real boards",
-                       description="Scenarios (hil/scenarios/*.yaml) replay streams into boards and check device vs "
-                                   "reference, device vs truth, link health and fault handling. See docs/hil.md.")
-    hs = p.add_subparsers(dest="hil_command", metavar="HIL")
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+BENCH_CONFIG_HELP = ("bench config file (hardware map with unit ids, see bench/boards/hardware.py) for hardware "
+                     "boards; default $PYRANAV_BENCH_CONFIG")
 
+
+def _register_run(hs: argparse._SubParsersAction) -> None:
     r = hs.add_parser("run", help="run a suite (quick | nightly | release) or one scenario",
-                      description="Run a suite; writes junit.xml, summary.json and index.html (+ PNGs) to --report. "
-                                  "Exit code 1 iff a scenario failed or errored.")
+                      description="Run a suite; writes junit.xml, summary.json and index.html (+ PNGs) to --report, "
+                                  "rewritten after every finished scenario (a killed run keeps them). Exit code 1 "
+                                  "iff a scenario failed, errored (a missing recording too) or did not finish; "
+                                  "128+N when stopped by signal N (SIGTERM: boards stopped, the unfinished "
+                                  "scenarios reported as interrupted). A pass on a retry is reported as flaky.")
     r.add_argument("suite", help="suite name (hil/suites/NAME.yaml), suite file, or scenario name/file")
     r.add_argument("--jobs", type=int, default=1, help="scenarios run in parallel (default 1)")
     r.add_argument("--shard", default=None, metavar="K/N",
                    help="run only shard K of N (scenarios sorted by name, every N-th); merge with `hil merge`")
     r.add_argument("--report", default=None, metavar="DIR", help="report folder (default reports/SUITE)")
     r.add_argument("--only", default=None, metavar="A,B", help="only these scenarios of the suite")
+    r.add_argument("--allow-skip", action="store_true",
+                   help="a scenario whose recording is missing is SKIPPED (saying why) instead of an ERROR")
+    r.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     r.set_defaults(func=cmd_run)
 
-    m = hs.add_parser("merge", help="merge per-shard report folders into one report",
-                      description="Reads summary.json of every input folder; writes the joint JUnit/JSON/HTML.")
-    m.add_argument("inputs", nargs="+", metavar="DIR", help="shard report folders")
-    m.add_argument("--report", required=True, metavar="OUT", help="merged report folder")
-    m.set_defaults(func=cmd_merge)
 
-    ls = hs.add_parser("list", help="list suites and scenarios")
-    ls.add_argument("suite", nargs="?", default=None)
-    ls.set_defaults(func=cmd_list)
-
+def _register_replay(hs: argparse._SubParsersAction) -> None:
     rp = hs.add_parser("replay", help="replay one recording into a board and compare with the reference",
                        description="Replays RECORDING (pyranav .rec, OpenShoe, x-io or CSV) into the board and writes "
                                    "device and reference metrics and their difference as JSON.")
     rp.add_argument("recording")
     rp.add_argument("--board", default="twin", help="twin | qemu | hardware:UNIT (default twin)")
+    rp.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     rp.add_argument("--link", choices=("serial", "can"), default="serial")
     rp.add_argument("--geometry", choices=("paper", "triad"), default="triad")
     rp.add_argument("--format", default="auto", help="recording format (default: detect)")
@@ -251,16 +279,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--json", required=True, metavar="OUT")
     rp.set_defaults(func=cmd_replay)
 
+
+def _register_validate(hs: argparse._SubParsersAction) -> None:
     v = hs.add_parser("validate", help="release validation of a firmware build",
-                      description="Runs the release suite against FIRMWARE (a twin build) and writes validation.json "
-                                  "and VALIDATION.md: version/build id read over the protocol, git hash, date, every "
-                                  "criterion with its figure and pass/fail.")
-    v.add_argument("firmware", help="the build: a twin binary (build/twin/pyranav-twin) or a QEMU image (.elf, "
-                                    "validated with the suite's qemu scenarios)")
+                      description="Runs the release suite against FIRMWARE and writes validation.json and "
+                                  "VALIDATION.md: version/build id read over the protocol, git hash, date, every "
+                                  "criterion with its figure and pass/fail. A twin binary is validated with the "
+                                  "suite's twin scenarios, a QEMU image (.elf) with its qemu ones, and with --board "
+                                  "hardware:UNIT the unit FIRMWARE was flashed to, with the suite's hardware "
+                                  "scenarios.")
+    v.add_argument("firmware", help="the build: a twin binary (build/twin/pyranav-twin), a QEMU image (.elf), or "
+                                    "the image flashed to --board")
+    v.add_argument("--board", default=None, metavar="hardware:UNIT", help="validate this real unit")
+    v.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     v.add_argument("--suite", default="release")
     v.add_argument("--jobs", type=int, default=2)
     v.add_argument("--report", default="reports/release")
     v.set_defaults(func=cmd_validate)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("hil", help="HIL regression suites on twin / QEMU / real boards",
+                       description="Scenarios (hil/scenarios/*.yaml) replay streams into boards and check device vs "
+                                   "reference, device vs truth, link health and fault handling. See docs/hil.md.")
+    hs = p.add_subparsers(dest="hil_command", metavar="HIL")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+    _register_run(hs)
+
+    m = hs.add_parser("merge", help="merge per-shard report folders into one report",
+                      description="Reads summary.json of every input folder; writes the joint JUnit/JSON/HTML.")
+    m.add_argument("inputs", nargs="+", metavar="DIR", help="shard report folders")
+    m.add_argument("--report", required=True, metavar="OUT", help="merged report folder")
+    m.set_defaults(func=cmd_merge)
+
+    ls = hs.add_parser("list", help="list suites and scenarios")
+    ls.add_argument("suite", nargs="?", default=None)
+    ls.set_defaults(func=cmd_list)
+    _register_replay(hs)
+    _register_validate(hs)
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:

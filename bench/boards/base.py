@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from common.errors import DeviceError
 
+import abc
 import collections
 import os
 import signal
@@ -84,8 +85,8 @@ class BoardHealth:
                 "restarts": self.restarts, "last_output": self.last_output}
 
 
-class Board:
-    """Base class; see the module docstring."""
+class Board(abc.ABC):
+    """Base class; see the module docstring. Adapters implement start, stop and is_alive."""
 
     kind = "board"
     links_offered: tuple[str, ...] = ()
@@ -101,15 +102,18 @@ class Board:
         self.restarts = 0
         self._started_at: float | None = None
 
-    # -- lifecycle (override start/stop/is_alive) --
+    # -- lifecycle --
+    @abc.abstractmethod
     def start(self) -> None:
-        raise NotImplementedError
+        """Bring the board up (BoardTimeout / BoardCrashed when it does not come up)."""
 
+    @abc.abstractmethod
     def stop(self) -> None:
-        raise NotImplementedError
+        """Shut it down; idempotent, never raises."""
 
+    @abc.abstractmethod
     def is_alive(self) -> bool:
-        raise NotImplementedError
+        """Whether the board is still running."""
 
     def exit_code(self) -> int | None:
         return None
@@ -187,8 +191,9 @@ class ProcessBoard(Board):
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
 
+    @abc.abstractmethod
     def command(self) -> list[str]:
-        raise NotImplementedError
+        """argv of the board process."""
 
     def env(self) -> dict[str, str] | None:
         return None

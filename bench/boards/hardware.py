@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from bench.boards.base import Board, BoardCrashed, BoardError
+from bench.boards.base import Board, BoardCrashed
 from bench.transport import CanLink, LinkError, SerialLink, parse_can_spec, parse_serial_spec
 
 
@@ -140,23 +140,32 @@ class HardwareBoard(Board):
 
 def make_board(desc: dict[str, Any], *, link: str | None = None, bench_config: str | None = None,
                **kwargs: Any) -> Board:
-    """Board from a scenario/CLI description {kind: twin|qemu|hardware, unit_id, ...}."""
+    """Board from a scenario/CLI description {kind: twin|qemu|hardware, unit_id, ...} (see bench.boards.parse_board).
+
+    Nothing is started. A pair that cannot work (a link the board lacks, a hardware unit without a bench config or
+    not in it) raises a UserError here, before anything runs. bench_config: the hardware map (a description's own
+    `bench_config` wins, then this argument, then $PYRANAV_BENCH_CONFIG)."""
+    from bench.boards import BoardSpecError, check_link
     kind = desc.get("kind", "twin")
     opts = {k: v for k, v in desc.items() if k != "kind"}
     opts.update(kwargs)
+    if link is not None:
+        check_link("board", desc, link)
     if kind == "twin":
         from bench.boards.twin import TwinBoard
         return TwinBoard(can=(link == "can") or bool(opts.pop("can", False)), **opts)
     if kind == "qemu":
-        try:
-            from bench.boards.qemu import QemuBoard  # added by the STM32 work
-        except ImportError as exc:
-            raise BoardError(f"QEMU board adapter not available: {exc}") from None
+        from bench.boards.qemu import QemuBoard
         return QemuBoard(**opts)
     if kind == "hardware":
         cfg = opts.pop("bench_config", None) or bench_config or os.environ.get("PYRANAV_BENCH_CONFIG")
-        if not cfg:
-            raise BoardError("hardware board needs a bench config file (--bench-config FILE or PYRANAV_BENCH_CONFIG)")
         uid = int(opts.pop("unit_id", 1))
-        return HardwareBoard.from_config(cfg, uid, **opts)
-    raise BoardError(f"unknown board kind {kind!r} (twin, qemu, hardware)")
+        if not cfg:
+            raise BenchConfigError(f"board hardware:{uid} needs a bench config file (the hardware map, see "
+                                   "bench/boards/hardware.py): give --bench-config FILE or set PYRANAV_BENCH_CONFIG")
+        board = HardwareBoard.from_config(cfg, uid, **opts)
+        if link is not None and link not in board.links_offered:
+            raise BenchConfigError(f"{cfg}: unit {uid} ({board.name}) has no {link} link in the bench config "
+                                   f"(it lists {', '.join(board.links_offered) or 'none'})")
+        return board
+    raise BoardSpecError(f"unknown board kind {kind!r} (twin, qemu, hardware)")
