@@ -464,12 +464,12 @@ def _print_result(r: dict[str, Any], i: int, n: int, out) -> None:
 
 
 def run_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, jobs: int = 1, shard: str = "1/1",
-              out=sys.stdout, allow_skip: bool = False) -> dict[str, Any]:
+              out=None, allow_skip: bool = False) -> dict[str, Any]:
     """Run the scenarios; the report folder is rewritten (atomically) after every finished scenario, so a killed
     run keeps what finished (unfinished scenarios stay listed as "pending"). SIGTERM / SIGINT stop the boards,
     mark the unfinished scenarios "interrupted" and return (summary["meta"]["interrupted"] names the signal)."""
-    from hil.report import summary_line, write_report
-    from hil.report import run_meta
+    from hil.report import run_meta, summary_line, write_report
+    out = out or sys.stdout
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
     meta = run_meta(suite, shard)

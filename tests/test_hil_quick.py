@@ -30,9 +30,10 @@ def test_quick_suite_passes_and_writes_reports(tmp_path):
     rep = tmp_path / "quick"
     p = cli("hil", "run", "quick", "--jobs", "2", "--report", str(rep))
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "[3/3]" in p.stdout and "3 passed, 0 failed, 0 errors" in p.stdout
+    assert "[3/3]" in p.stdout and "3 passed, 0 flaky (passed on retry), 0 failed, 0 errors" in p.stdout
     summary = json.loads((rep / "summary.json").read_text())
-    assert summary["counts"] == {"passed": 3, "failed": 0, "error": 0, "skipped": 0, "total": 3}
+    assert summary["counts"] == {"passed": 3, "flaky": 0, "failed": 0, "error": 0, "skipped": 0, "interrupted": 0,
+                                 "pending": 0, "total": 3}
     by = {r["name"]: r for r in summary["scenarios"]}
     assert {r["link"] for r in by.values()} == {"serial", "can"}
     serial = by["quick_serial_triad"]

@@ -39,11 +39,67 @@ def test_every_repo_suite_and_scenario_loads():
     ({"board": "hardware:x"}, "unit id"),
     ({"replay": {"mode": "fast"}}, "replay.mode"),
     ({"colour": "red"}, "unknown key\\(s\\) colour"),
+    ({"timeout_s": -5}, "timeout_s = -5: must be > 0"),
+    ({"stall_s": 0}, "stall_s = 0: must be > 0"),
+    ({"timeout_s": "soon"}, "timeout_s = 'soon': expected a finite number"),
+    ({"retries": -1}, "retries = -1: must be >= 0"),
+    ({"retries": 1.5}, "retries = 1.5: expected a finite integer"),
+    ({"rate_hz": 0}, "rate_hz = 0: must be > 0"),
+    ({"params": {"nav_output_divder": 10}}, "params.nav_output_divder: not a device parameter"),
+    ({"params": {"nav_output_divider": 0}}, "params.nav_output_divider = 0: outside the parameter's bounds"),
+    ({"params": {"flow_window": 65}}, "params.flow_window = 65: outside the parameter's bounds \\[1, 64\\]"),
+    ({"params": {"nav_output_divider": 2.5}}, "params.nav_output_divider = 2.5: expected a finite integer"),
+    ({"params": {"nav_output_divider": True}}, "expected a finite integer"),
+    ({"params": {"flow_window": 1, "flow_credit_every": 64}}, "flow_credit_every 64 does not fit flow_window 1"),
+    ({"params": {"flow_window": 16, "flow_credit_every": 16}}, "holds 13 sample.*need flow_credit_every <= 13"),
+    ({"params": {"flow_window": 8}, "replay": {"window": 16}}, "disagree"),
+    ({"replay": {"window": 0}}, "replay.window = 0: must be >= 1"),
+    ({"replay": {"chunk": 4096}}, "unknown key\\(s\\) chunk"),
+    ({"replay": {"format": "compact"}}, "compact .* needs geometry paper and link serial"),
+    ({"board": "qemu", "link": "can"}, "a qemu board has no can link"),
+    ({"board": {"kind": "twin", "binry": "x"}}, "unknown option\\(s\\) binry for a twin board"),
+    ({"board": "usb"}, "board kind 'usb'"),
+    ({"link": "can", "inject": {"crc_errors": 5}}, "crc_errors corrupts serial frames"),
+    ({"inject": {"crc_errors": -1}}, "crc_errors = -1: must be >= 0"),
+    ({"stream": {"synth": {"path": "loop170", "sed": 3}}}, "stream.synth: unknown synth key 'sed'"),
+    ({"stream": {"synth": {"path": "loop170"}, "max_duration_s": -1}}, "max_duration_s = -1: must be > 0"),
+    ({"stream": {"recording": "x.txt", "format": "csvv"}}, "stream.format 'csvv'"),
+    ({"criteria": {"fault": {"sensor": 7, "at_s": 1.0}}}, "fault.sensor = 7: expected 0..3"),
+    ({"criteria": {"fault": {"sensor": 1, "at_s": 1.0, "excluded": "yes"}}}, "excluded = 'yes' is not a bool"),
+    ({"criteria": {"device_vs_truth": {"max_e_dist_pct": float("nan")}}}, "max_e_dist_pct = nan"),
+    ({"closed_loop": "yes"}, "closed_loop = 'yes'"),
+    ({"name": "../escape"}, "name '../escape'"),
 ])
 def test_scenario_errors_name_the_field(patch, message):
     data = {**BASE, **patch}
     with pytest.raises(ScenarioError, match=message):
         scenario_from_dict(data, "hil/scenarios/bad.yaml")
+
+
+def test_flow_rule_counts_the_magnetometer_frames_of_a_synthetic_walk():
+    # 1 kHz with a 100 Hz magnetometer: a window of 8 frames holds int(8 / 1.1) - 1 = 6 samples
+    ok = scenario_from_dict({**BASE, "params": {"flow_window": 8, "flow_credit_every": 6}}, "ok.yaml")
+    assert ok.replay["window"] == 8
+    with pytest.raises(ScenarioError, match="holds 6 sample\\(s\\) with their magnetometer frames"):
+        scenario_from_dict({**BASE, "params": {"flow_window": 8, "flow_credit_every": 7}}, "mag.yaml")
+    nomag = {"synth": {"path": "loop170", "mag_rate_hz": 0}}
+    assert scenario_from_dict({**BASE, "stream": nomag, "params": {"flow_window": 8, "flow_credit_every": 7}},
+                              "nomag.yaml").params["flow_credit_every"] == 7
+
+
+def test_invalid_yaml_names_file_line_and_column(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("description: x\nstream:\n  synth: {path: loop170\ncriteria: {link: {max_crc_errors: 0}}\n")
+    with pytest.raises(ScenarioError, match=r"bad\.yaml:4:\d+: not valid YAML"):
+        load_suite(str(bad))
+    suite = tmp_path / "s.yaml"
+    suite.write_text("scenarios: [quick_serial_triad\n  - x: : y\n")
+    with pytest.raises(ScenarioError, match=r"s\.yaml:2:\d+: not valid YAML"):
+        load_suite(str(suite))
+    tab = tmp_path / "tab.yaml"
+    tab.write_text("stream:\n\tsynth: {}\n")
+    with pytest.raises(ScenarioError, match=r"tab\.yaml:2:1: not valid YAML"):
+        load_suite(str(tab))
 
 
 def test_shards_partition_the_suite():
@@ -136,7 +192,8 @@ def test_junit_json_html_and_merge(tmp_path):
     assert "max_position_m: 0.07 m (limit <= 0.05), off by 0.02 m FAILED" in fail.get("message")
     out = tmp_path / "merged"
     summary = merge_reports(out, [a, b])
-    assert summary["counts"] == {"passed": 1, "failed": 1, "error": 1, "skipped": 0, "total": 3}
+    assert summary["counts"] == {"passed": 1, "flaky": 0, "failed": 1, "error": 1, "skipped": 0, "interrupted": 0,
+                                 "pending": 0, "total": 3}
     assert (out / "s1" / "top.png").read_bytes() == b"png"
     root = ET.parse(out / "junit.xml").getroot()
     assert [c.get("name") for c in root.findall(".//testcase")] == ["s1", "s2", "s3"]
@@ -151,19 +208,88 @@ def test_junit_json_html_and_merge(tmp_path):
 
 
 def test_exit_code_only_for_failures_and_errors():
-    assert exit_code({"counts": {"passed": 3, "failed": 0, "error": 0, "skipped": 2}}) == 0
+    assert exit_code({"counts": {"passed": 3, "flaky": 1, "failed": 0, "error": 0, "skipped": 2}}) == 0
     assert exit_code({"counts": {"passed": 3, "failed": 1, "error": 0, "skipped": 0}}) == 1
     assert exit_code({"counts": {"passed": 3, "failed": 0, "error": 1, "skipped": 0}}) == 1
+    assert exit_code({"counts": {"passed": 3, "pending": 1}}) == 1
+    assert exit_code({"counts": {"passed": 1, "interrupted": 1}, "meta": {"interrupted": "SIGTERM"}}) == 143
 
 
-def test_absent_dataset_is_skipped_with_the_reason(tmp_path, monkeypatch):
+def test_flaky_pending_and_interrupted_in_junit_json_html(tmp_path):
+    ok = C.check("device_vs_reference.max_position_m", 0.01, 0.05, "<=", "m")
+    flaky = {**_result("f1", "flaky", [ok]), "attempts": 2,
+             "flaky": "passed on attempt 2 of 2 after: board stopped consuming the stream"}
+    pend = {**_result("p1", "pending"), "error": "not finished"}
+    intr = {**_result("i1", "interrupted"), "error": "interrupted by SIGTERM before this scenario finished"}
+    summary = write_report(tmp_path, "q", [_result("a1", "passed", [ok]), flaky, pend, intr],
+                           {"suite": "q", "interrupted": "SIGTERM"})
+    assert summary["counts"]["flaky"] == 1 and summary["counts"]["passed"] == 1
+    assert summary["counts"]["pending"] == 1 and summary["counts"]["interrupted"] == 1
+    root = ET.parse(tmp_path / "junit.xml").getroot()
+    assert root.get("errors") == "2" and root.get("failures") == "0" and root.get("tests") == "4"
+    f1 = root.find(".//testcase[@name='f1']")
+    assert f1.find("failure") is None and f1.find("error") is None and f1.find("skipped") is None
+    assert f1.find("properties/property[@name='flaky']").get("value").startswith("passed on attempt 2")
+    assert "FLAKY: passed on attempt 2" in f1.find("system-out").text
+    assert root.find(".//testcase[@name='p1']/error").get("type") == "pending"
+    assert root.find(".//testcase[@name='i1']/error").get("type") == "interrupted"
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert {r["name"]: r["status"] for r in s["scenarios"]} == {"a1": "passed", "f1": "flaky", "p1": "pending",
+                                                                 "i1": "interrupted"}
+    html = (tmp_path / "index.html").read_text()
+    assert "1 flaky (passed on retry)" in html and "FLAKY: passed on attempt 2" in html
+    assert "run interrupted by SIGTERM" in html
+    assert exit_code(summary) == 143
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "summary.json").write_text(json.dumps({"scenarios": [{"name": "x", "status": "green"}]}))
+    with pytest.raises(Exception, match="status other than"):
+        merge_reports(tmp_path / "m", [bad])
+
+
+def test_absent_recording_is_an_error_unless_skipping_is_allowed(tmp_path, monkeypatch):
     from hil.run import run_scenario
     monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "no-datasets"))
     scn = scenario_from_dict({"stream": {"recording": "${datasets}/openshoe/walk_100521_2.txt"},
                               "criteria": {"link": {"max_crc_errors": 0}}}, "absent.yaml")
-    res = run_scenario(scn, tmp_path)
+
+    def no_board(s):
+        raise AssertionError("a scenario without its recording must not start a board")
+    res = run_scenario(scn, tmp_path, board_factory=no_board)
+    assert res["status"] == "error"
+    assert "no-datasets/openshoe/walk_100521_2.txt not found" in res["error"] and "--allow-skip" in res["error"]
+    res = run_scenario(scn, tmp_path, board_factory=no_board, allow_skip=True)
     assert res["status"] == "skipped"
     assert "no-datasets/openshoe/walk_100521_2.txt not found" in res["error"]
+
+
+def test_recording_flow_rule_is_checked_before_the_board_starts(tmp_path):
+    from bench import recording, synth
+    from hil.run import run_scenario
+    rec = synth.walk(path="straight", length_m=3, seed=2, errors="residual")   # 1 kHz, 100 Hz magnetometer
+    path = recording.save(rec, tmp_path / "w.rec")
+    # a recording's magnetometer rate is unknown at load: window 8 with a credit every 7 passes the load check
+    scn = scenario_from_dict({"stream": {"recording": str(path)}, "params": {"flow_window": 8,
+                              "flow_credit_every": 7}, "criteria": {"link": {"max_crc_errors": 0}}}, "rec.yaml")
+
+    def no_board(s):
+        raise AssertionError("flow settings that cannot work must not start a board")
+    res = run_scenario(scn, tmp_path, board_factory=no_board)
+    assert res["status"] == "error" and res["attempts"] == 0
+    assert "flow_credit_every 7 does not fit flow_window 8" in res["error"] and "deadlock" in res["error"]
+
+
+def test_bench_imports_nothing_from_hil():
+    import ast
+    from pathlib import Path
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    offenders = []
+    for f in bench.rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{f.relative_to(bench.parent)}: {n}" for n in names if n == "hil" or n.startswith("hil.")]
+    assert offenders == []
 
 
 def test_cli_unknown_suite_is_a_clear_error(capsys):
@@ -171,3 +297,63 @@ def test_cli_unknown_suite_is_a_clear_error(capsys):
     assert main(["hil", "run", "no_such_suite"]) == 2
     err = capsys.readouterr().err
     assert "no suite or scenario 'no_such_suite'" in err and "nightly" in err
+
+
+def _write(path, data):
+    import yaml
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def test_bad_command_lines_exit_2_naming_the_problem(tmp_path, capsys):
+    from bench import recording, synth
+    from bench.boards.twin import default_binary
+    from pyranav.cli import main
+    bad_yaml = tmp_path / "bad.yaml"
+    bad_yaml.write_text("stream:\n  synth: {path: loop170\ncriteria: {}\n")
+    bad_suite = tmp_path / "suite.yaml"
+    bad_suite.write_text("scenarios: [a, b\n")
+    rec = str(recording.save(synth.walk(path="straight", length_m=2, seed=1), tmp_path / "w.rec"))
+    cases = [
+        (["hil", "run", str(bad_yaml)], "bad.yaml:3:9: not valid YAML"),
+        (["hil", "run", str(bad_suite)], "suite.yaml:2:1: not valid YAML"),
+        (["hil", "run", _write(tmp_path / "neg.yaml", {**BASE, "timeout_s": -1})], "timeout_s = -1: must be > 0"),
+        (["hil", "run", _write(tmp_path / "p.yaml", {**BASE, "params": {"gravity": 1e9}})], "params.gravity"),
+        (["hil", "run", _write(tmp_path / "u.yaml", {**BASE, "params": {"gravty": 9.8}})], "not a device parameter"),
+        (["hil", "run", _write(tmp_path / "f.yaml", {**BASE, "params": {"flow_window": 1, "flow_credit_every": 64}})],
+         "would deadlock"),
+        (["hil", "run", _write(tmp_path / "q.yaml", {**BASE, "board": "qemu", "link": "can"})], "no can link"),
+        (["hil", "run", _write(tmp_path / "h.yaml", {**BASE, "board": "hardware:3"})], "--bench-config FILE"),
+        (["hil", "replay", rec, "--board", "qemu", "--link", "can", "--json", str(tmp_path / "o.json")],
+         "a qemu board has no can link"),
+        (["hil", "replay", rec, "--board", "hardware:3", "--json", str(tmp_path / "o.json")], "--bench-config FILE"),
+        (["hil", "replay", rec, "--board", "hardware:3", "--bench-config", str(tmp_path / "none.yaml"),
+          "--json", str(tmp_path / "o.json")], "none.yaml: cannot read bench config"),
+        (["hil", "validate", str(default_binary()), "--board", "qemu"], "only a hardware unit"),
+        (["hil", "validate", str(default_binary()), "--bench-config", "x.yaml"], "give --board too"),
+        (["calibrate", "download", "--board", "hardware:3", "-o", str(tmp_path / "c.json")], "--bench-config FILE"),
+        (["calibrate", "download", "--board", "qemu", "-o", str(tmp_path / "c.json")], "only 'twin' or 'hardware"),
+        (["bench", "live", "--board", "hardware:2", "--no-gui"], "--bench-config FILE"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (argv, err)
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_missing_recording_fails_the_run_unless_skipping_is_allowed(tmp_path, capsys, monkeypatch):
+    import xml.etree.ElementTree as ET
+    from pyranav.cli import main
+    monkeypatch.setenv("PYRANAV_DATASETS", str(tmp_path / "nothing"))
+    scn = _write(tmp_path / "walk.yaml", {"stream": {"recording": "${datasets}/openshoe/walk_typo.txt"},
+                                          "criteria": {"link": {"max_crc_errors": 0}}})
+    assert main(["hil", "run", scn, "--report", str(tmp_path / "r1")]) == 1
+    out = capsys.readouterr().out
+    assert "ERROR   walk" in out and "walk_typo.txt not found" in out
+    assert ET.parse(tmp_path / "r1" / "junit.xml").getroot().find(".//testcase[@name='walk']/error") is not None
+    assert main(["hil", "run", scn, "--allow-skip", "--report", str(tmp_path / "r2")]) == 0
+    out = capsys.readouterr().out
+    assert "SKIPPED walk" in out and "walk_typo.txt not found" in out and "1 skipped" in out
+    skipped = ET.parse(tmp_path / "r2" / "junit.xml").getroot().find(".//testcase[@name='walk']/skipped")
+    assert "walk_typo.txt not found" in skipped.get("message")

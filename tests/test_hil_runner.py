@@ -3,10 +3,14 @@ and the run goes on; hardware map from a bench config file."""
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import stat
+import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -15,6 +19,8 @@ import yaml
 
 from bench.boards.hardware import BenchConfigError, HardwareBoard, load_bench_config, make_board
 from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.base import Board
+from hil.report import write_report
 from hil.run import exit_code, run_scenario, run_suite
 from hil.scenario import scenario_from_dict
 
@@ -28,7 +34,8 @@ def twin_built():
 
 def _scn(name: str, **over):
     d = yaml.safe_load((REPO / "hil/scenarios/quick_serial_triad.yaml").read_text())
-    d["stream"]["max_duration_s"] = 6
+    d["stream"] = {"synth": {"path": "straight", "length_m": 4, "seed": 11, "errors": "residual"},
+                   "max_duration_s": 6}
     d.update({"name": name, "stall_s": 1.5, **over})
     return scenario_from_dict(d, f"{name}.yaml")
 
@@ -50,13 +57,28 @@ class HangOnceTwin(TwinBoard):
         return link
 
 
-def test_hung_board_is_restarted_and_the_scenario_retried(tmp_path):
+def test_hung_board_is_restarted_and_a_pass_on_retry_is_flaky(tmp_path):
     scn = _scn("hang_once", retries=1)
     res = run_scenario(scn, tmp_path, board_factory=lambda s: HangOnceTwin())
-    assert res["status"] == "passed", res.get("error")
+    assert res["status"] == "flaky", res.get("error")
     assert res["attempts"] == 2
     assert "no flow credit for 1.5 s" in res["recovered_from"][0] or "ACK" in res["recovered_from"][0]
+    assert res["flaky"].startswith("passed on attempt 2 of 2 after: ")
     assert res["figures"]["board_health"]["restarts"] == 1
+    assert all(c["passed"] for c in res["criteria"])
+    write_report(tmp_path / "rep", "mini", [res], {"suite": "mini"})
+    case = ET.parse(tmp_path / "rep" / "junit.xml").getroot().find(".//testcase[@name='hang_once']")
+    assert case.find("failure") is None and case.find("error") is None
+    assert case.find("properties/property[@name='flaky']") is not None
+
+
+def test_flow_rule_boundary_works_on_the_twin(tmp_path):
+    # 1 kHz + 100 Hz magnetometer: 8 frames hold 6 samples; a credit every 6 is the largest that can work
+    scn = _scn("flow_edge", params={"nav_output_divider": 10, "flow_window": 8, "flow_credit_every": 6},
+               retries=0)
+    res = run_scenario(scn, tmp_path)
+    assert res["status"] == "passed", res.get("error")
+    assert res["figures"]["link_counters"]["seq_gaps"] == 0
 
 
 def test_always_hanging_board_is_an_error_and_the_suite_goes_on(tmp_path):
@@ -111,3 +133,118 @@ def test_bench_config_hardware_map(tmp_path):
     gone = HardwareBoard(serial="/dev/does-not-exist-h7", name="gone")
     with pytest.raises(Exception, match="does-not-exist-h7"):
         gone.start()
+
+
+def test_board_is_an_abstract_base_class():
+    with pytest.raises(TypeError, match="abstract"):
+        Board()
+
+    class NoAlive(Board):
+        def start(self):
+            pass
+
+        def stop(self):
+            pass
+    with pytest.raises(TypeError, match="is_alive"):
+        NoAlive()
+
+
+# ------------------------------------------------------------------------------------------------ kill mid-suite
+
+def _twin_pids(binary: Path) -> list[int]:
+    """Live processes running exactly this twin binary (zombies have no exe and do not count)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if os.readlink(d / "exe") == str(binary):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, 1), (signal.SIGKILL, 1), (signal.SIGTERM, 2)])
+def test_killed_suite_keeps_the_report_of_what_finished(tmp_path, sig, jobs):
+    # a private copy of the twin, so its processes can be told from other runs on this machine
+    twin = tmp_path / "twin-under-test"
+    shutil.copy2(default_binary(), twin)
+    short = _scenario_dict("a_first", max_duration_s=3)
+    # real time: still streaming when the first has finished, even when both run at once (--jobs 2)
+    long = _scenario_dict("b_second", max_duration_s=40, replay={"mode": "realtime"}, timeout_s=300)
+    files = []
+    for d in (short, long):
+        files.append(tmp_path / f"{d['name']}.yaml")
+        files[-1].write_text(yaml.safe_dump(d))
+    suite = tmp_path / "two.yaml"
+    suite.write_text(yaml.safe_dump({"scenarios": [str(f) for f in files]}))
+    rep = tmp_path / "rep"
+    proc = subprocess.Popen([sys.executable, "-m", "pyranav", "hil", "run", str(suite), "--jobs", str(jobs),
+                             "--report", str(rep)], cwd=REPO, env=dict(os.environ, PYRANAV_TWIN=str(twin)),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    out = []
+    try:
+        for line in proc.stdout:   # kill once the first finished and the second is streaming into its twin
+            out.append(line)
+            if any(x.startswith("[1/2] PASSED  a_first") for x in out) and any("b_second:" in x for x in out):
+                assert _twin_pids(twin), "the second scenario's twin should be running"
+                proc.send_signal(sig)
+                break
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    text = "".join(out) + (rest or "")
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -9), text
+    root = ET.parse(rep / "junit.xml").getroot()    # a valid JUnit file, whatever the kill
+    cases = {c.get("name"): c for c in root.iter("testcase")}
+    assert set(cases) == {"a_first", "b_second"}, text
+    first = cases["a_first"]
+    assert first.find("failure") is None and first.find("error") is None
+    assert "device_vs_reference.max_position_m" in first.find("system-out").text
+    err = cases["b_second"].find("error")
+    assert err.get("type") == ("interrupted" if sig == signal.SIGTERM else "pending")
+    summary = json.loads((rep / "summary.json").read_text())
+    assert {r["name"]: r["status"] for r in summary["scenarios"]}["a_first"] == "passed"
+    assert (rep / "index.html").read_text().count("a_first") >= 2
+    if sig == signal.SIGTERM:
+        assert "interrupted by SIGTERM" in text and summary["meta"]["interrupted"] == "SIGTERM"
+    deadline = time.monotonic() + 10.0
+    while _twin_pids(twin) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _twin_pids(twin) == [], "a twin process outlived the killed suite"
+
+
+def _scenario_dict(name: str, max_duration_s: float, **over) -> dict:
+    d = yaml.safe_load((REPO / "hil/scenarios/quick_serial_triad.yaml").read_text())
+    d["stream"] = {"synth": {"path": "straight", "length_m": 4 if max_duration_s < 10 else 60, "seed": 11,
+                             "errors": "residual"}, "max_duration_s": max_duration_s}
+    d.update(name=name, **over)
+    return d
+
+
+# ------------------------------------------------------------------------------------------------ --bench-config
+
+def test_bench_config_reaches_a_real_link_in_hil_replay_and_calibrate(tmp_path):
+    """A hardware unit of a bench config: here the real twin behind its TCP serial port, as a networked board."""
+    from bench import recording, synth
+    rec = recording.save(synth.walk(path="straight", length_m=3, seed=2, errors="residual"), tmp_path / "w.rec")
+    unit = TwinBoard(serial="tcp")
+    unit.start()
+    try:
+        cfg = tmp_path / "bench.yaml"
+        cfg.write_text(yaml.safe_dump({"units": [{"unit_id": 3, "name": "proto-a", "serial": unit.serial_spec.url}]}))
+        out = tmp_path / "r.json"
+        p = subprocess.run([sys.executable, "-m", "pyranav", "hil", "replay", str(rec), "--board", "hardware:3",
+                            "--bench-config", str(cfg), "--max-duration", "4", "--json", str(out)], cwd=REPO, capture_output=True,
+                           text=True, timeout=300)
+        assert p.returncode == 0, p.stdout + p.stderr
+        d = json.loads(out.read_text())
+        assert d["status"] == "passed" and d["difference"]["max_position_m"] < 0.05
+        assert d["version"]["board"] == "twin"
+        p = subprocess.run([sys.executable, "-m", "pyranav", "calibrate", "download", "--board", "hardware:3",
+                            "--bench-config", str(cfg), "-o", str(tmp_path / "cal.json")], cwd=REPO,
+                           capture_output=True, text=True, timeout=120)
+        assert "holds no calibration" in p.stderr, p.stdout + p.stderr   # the unit answered over the mapped link
+        assert unit.is_alive()
+    finally:
+        unit.stop()
