@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bench.boards.base import BoardError
+from bench.boards.base import BoardError, die_with_parent
 from bench.replay import ReplayError
 from hil import criteria as C
 from hil.scenario import Scenario, ScenarioError, expand, scenario_from_dict
@@ -359,15 +359,6 @@ def stop_live_boards() -> None:
         LIVE_BOARDS.discard(b)
 
 
-def _die_with_parent() -> None:
-    """A worker gets SIGTERM (and so stops its board) when the suite process dies, even by SIGKILL."""
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _worker(scn_dict: dict[str, Any], out_dir: str, allow_skip: bool = False) -> dict[str, Any]:
     scn = scenario_from_dict({k: v for k, v in scn_dict.items() if k != "path"}, scn_dict["path"])
 
@@ -385,7 +376,7 @@ def _child(scn_dict: dict[str, Any], out_dir: str, allow_skip: bool, results: An
     """Entry of a --jobs worker process: one scenario, its result on the queue."""
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))   # run finally: blocks (stop the board)
     signal.signal(signal.SIGINT, signal.SIG_IGN)               # the suite process decides and sends SIGTERM
-    _die_with_parent()
+    die_with_parent()   # SIGTERM (so the board is stopped) when the suite process dies, even by SIGKILL
     results.put(_worker(scn_dict, out_dir, allow_skip))
 
 

@@ -158,7 +158,13 @@ def parse_board(where: str, value: Any) -> dict[str, Any]:
 
 def _number(where: str, value: Any, *, integer: bool = False, minimum: float | None = None,
             positive: bool = False) -> float | int:
-    """A YAML number (not a bool, not a string), finite, optionally an integer, > 0 or >= minimum."""
+    """A YAML number (not a bool), finite, optionally an integer, > 0 or >= minimum. A string that reads as a
+    number is one: YAML 1.1 (PyYAML) reads 1e-3, without a dot, as a string."""
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if ok and integer and float(value) != int(value):
         ok = False
@@ -310,13 +316,12 @@ def _check_criteria(path: str, crit_in: Any) -> dict[str, dict[str, Any]]:
                 if not isinstance(v, bool):
                     raise ScenarioError(f"{path}: criteria.{group}.{k} = {v!r} is not a bool (true / false)")
                 conv[k] = v
-            elif isinstance(v, bool) or not isinstance(v, (int, float, str)):
-                raise ScenarioError(f"{path}: criteria.{group}.{k} = {v!r} is not a {typ.__name__}")
-            else:
+            else:   # an int criterion given 2.5 is refused, not truncated
                 try:
-                    conv[k] = _number(f"{path}: criteria.{group}.{k}", typ(v), integer=typ is int)
-                except (TypeError, ValueError):
-                    raise ScenarioError(f"{path}: criteria.{group}.{k} = {v!r} is not a {typ.__name__}") from None
+                    conv[k] = _number(f"{path}: criteria.{group}.{k}", v, integer=typ is int)
+                except ScenarioError:
+                    raise ScenarioError(f"{path}: criteria.{group}.{k} = {v!r} is not a finite "
+                                        f"{'integer' if typ is int else 'number'}") from None
         criteria[group] = conv
     fault = criteria.get("fault")
     if fault is not None:

@@ -33,7 +33,7 @@ def test_every_repo_suite_and_scenario_loads():
     ({"link": "usb"}, "link 'usb' is not"),
     ({"geometry": "cube"}, "geometry 'cube'"),
     ({"criteria": {"link": {"max_crc_error": 0}}}, "unknown key\\(s\\) max_crc_error"),
-    ({"criteria": {"device_vs_reference": {"max_position_m": "far"}}}, "max_position_m = 'far' is not a float"),
+    ({"criteria": {"device_vs_reference": {"max_position_m": "far"}}}, "max_position_m = 'far' is not a finite number"),
     ({"criteria": {"fault": {"at_s": 3}}}, "needs 'sensor'"),
     ({"criteria": {}}, "no criteria"),
     ({"board": "hardware:x"}, "unit id"),
@@ -42,6 +42,7 @@ def test_every_repo_suite_and_scenario_loads():
     ({"timeout_s": -5}, "timeout_s = -5: must be > 0"),
     ({"stall_s": 0}, "stall_s = 0: must be > 0"),
     ({"timeout_s": "soon"}, "timeout_s = 'soon': expected a finite number"),
+    ({"timeout_s": "-1e3"}, "timeout_s = -1000.0: must be > 0"),
     ({"retries": -1}, "retries = -1: must be >= 0"),
     ({"retries": 1.5}, "retries = 1.5: expected a finite integer"),
     ({"rate_hz": 0}, "rate_hz = 0: must be > 0"),
@@ -67,6 +68,7 @@ def test_every_repo_suite_and_scenario_loads():
     ({"criteria": {"fault": {"sensor": 7, "at_s": 1.0}}}, "fault.sensor = 7: expected 0..3"),
     ({"criteria": {"fault": {"sensor": 1, "at_s": 1.0, "excluded": "yes"}}}, "excluded = 'yes' is not a bool"),
     ({"criteria": {"device_vs_truth": {"max_e_dist_pct": float("nan")}}}, "max_e_dist_pct = nan"),
+    ({"criteria": {"link": {"max_seq_gaps": 2.5}}}, "max_seq_gaps = 2.5 is not a finite integer"),
     ({"closed_loop": "yes"}, "closed_loop = 'yes'"),
     ({"name": "../escape"}, "name '../escape'"),
 ])
@@ -74,6 +76,16 @@ def test_scenario_errors_name_the_field(patch, message):
     data = {**BASE, **patch}
     with pytest.raises(ScenarioError, match=message):
         scenario_from_dict(data, "hil/scenarios/bad.yaml")
+
+
+def test_yaml_1_1_exponents_without_a_dot_are_numbers(tmp_path):
+    import yaml
+    text = ("stream: {synth: {path: loop170}}\ntimeout_s: 1e3\n"
+            "criteria: {device_vs_reference: {max_position_m: 5e-2}, link: {max_crc_errors: 0}}\n")
+    assert isinstance(yaml.safe_load(text)["timeout_s"], str)     # PyYAML reads 1e3 as a string
+    (tmp_path / "e.yaml").write_text(text)
+    _, [scn] = load_suite(str(tmp_path / "e.yaml"))
+    assert scn.timeout_s == 1000.0 and scn.criteria["device_vs_reference"]["max_position_m"] == 0.05
 
 
 def test_flow_rule_counts_the_magnetometer_frames_of_a_synthetic_walk():

@@ -163,8 +163,9 @@ class Board(abc.ABC):
         self.stop()
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM it when the bench process dies, so no orphaned board keeps running."""
+def die_with_parent() -> None:
+    """SIGTERM this process when its parent dies (PR_SET_PDEATHSIG), so no orphaned board keeps running: called in
+    a board's child before exec, and by the HIL suite's worker processes."""
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -225,7 +226,7 @@ class ProcessBoard(Board):
         try:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.PIPE, env=self.env(), start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+                                         preexec_fn=die_with_parent)
         except OSError as exc:
             raise BoardCrashed(f"{self.name}: cannot start {argv[0]}: {exc}") from exc
         self._started_at = time.monotonic()
