@@ -30,8 +30,8 @@ def _board(args: argparse.Namespace, link: str):
     usage error, found before anything starts."""
     from bench.boards.base import BoardError
     from bench.boards.hardware import HardwareBoard, make_board
+    from bench.boards import parse_board
     from common.errors import UsageError
-    from hil.scenario import parse_board
     if args.port or args.can:
         return HardwareBoard(serial=args.port, can=args.can, name="live")
     desc = parse_board("--board", args.board)

@@ -12,7 +12,6 @@ import platform
 import time
 from typing import Any, Callable
 
-import numpy as np
 
 TARGET_SERIAL_X = 50.0
 TARGET_CAN_X = 5.0

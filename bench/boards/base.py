@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from common.errors import DeviceError
 
+import abc
 import collections
 import os
 import signal
@@ -84,8 +85,8 @@ class BoardHealth:
                 "restarts": self.restarts, "last_output": self.last_output}
 
 
-class Board:
-    """Base class; see the module docstring."""
+class Board(abc.ABC):
+    """Base class; see the module docstring. Adapters implement start, stop and is_alive."""
 
     kind = "board"
     links_offered: tuple[str, ...] = ()
@@ -101,15 +102,18 @@ class Board:
         self.restarts = 0
         self._started_at: float | None = None
 
-    # -- lifecycle (override start/stop/is_alive) --
+    # -- lifecycle --
+    @abc.abstractmethod
     def start(self) -> None:
-        raise NotImplementedError
+        """Bring the board up (BoardTimeout / BoardCrashed when it does not come up)."""
 
+    @abc.abstractmethod
     def stop(self) -> None:
-        raise NotImplementedError
+        """Shut it down; idempotent, never raises."""
 
+    @abc.abstractmethod
     def is_alive(self) -> bool:
-        raise NotImplementedError
+        """Whether the board is still running."""
 
     def exit_code(self) -> int | None:
         return None
@@ -159,8 +163,9 @@ class Board:
         self.stop()
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM it when the bench process dies, so no orphaned board keeps running."""
+def die_with_parent() -> None:
+    """SIGTERM this process when its parent dies (PR_SET_PDEATHSIG), so no orphaned board keeps running: called in
+    a board's child before exec, and by the HIL suite's worker processes."""
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -187,8 +192,9 @@ class ProcessBoard(Board):
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
 
+    @abc.abstractmethod
     def command(self) -> list[str]:
-        raise NotImplementedError
+        """argv of the board process."""
 
     def env(self) -> dict[str, str] | None:
         return None
@@ -220,7 +226,7 @@ class ProcessBoard(Board):
         try:
             self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                          stderr=subprocess.PIPE, env=self.env(), start_new_session=True,
-                                         preexec_fn=_die_with_parent)
+                                         preexec_fn=die_with_parent)
         except OSError as exc:
             raise BoardCrashed(f"{self.name}: cannot start {argv[0]}: {exc}") from exc
         self._started_at = time.monotonic()
