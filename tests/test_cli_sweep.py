@@ -133,7 +133,7 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("bench-calibration-poses-not-numbers", ["bench", "calibration", "--json", "o.json", "--poses", "a,b"], OPEN_CAL),
     # hil
     ("hil-unknown-action", ["hil", "nosuch"], None),
-    ("hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], HILSUITE),
+    ("hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], None),
     ("hil-run-unknown-suite", ["hil", "run", "nosuchsuite"], None),
     ("hil-run-zero-jobs", ["hil", "run", "quick", "--jobs", "0"], None),
     ("hil-run-bad-shard", ["hil", "run", "quick", "--shard", "3/2"], None),
@@ -142,9 +142,9 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("hil-list-unknown", ["hil", "list", "nosuch"], None),
     ("hil-replay-missing", ["hil", "replay", "nosuch.rec", "--json", "o.json"], None),
     ("hil-replay-hardware-without-bench-config", ["hil", "replay", "small.rec", "--json", "o.json", "--board",
-                                                  "hardware:3"], HILSUITE),
+                                                  "hardware:3"], None),
     ("hil-replay-qemu-over-can", ["hil", "replay", "small.rec", "--json", "o.json", "--board", "qemu", "--link",
-                                  "can"], HILSUITE),
+                                  "can"], None),
     ("hil-replay-unknown-board", ["hil", "replay", "small.rec", "--json", "o.json", "--board", "nosuch"], None),
     ("hil-replay-unit-not-a-number", ["hil", "replay", "small.rec", "--json", "o.json", "--board", "hardware:x"],
      None),
@@ -178,7 +178,7 @@ SUBPROCESS: list[tuple[str, list[str], str | None]] = [
     ("entry-protocol-decode-directory", ["protocol", "decode", W], None),
     ("entry-synth-out-dash", ["synth", "--out", "-", "-q"], None),
     ("entry-nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], NAV),
-    ("entry-hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], HILSUITE),
+    ("entry-hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], None),
 ]
 
 
