@@ -84,34 +84,44 @@ def _qr_pos(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Q, U
 
 
-def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float = 2.0, init_s: float = 2.0,
-                        rate_hz: float = 1000.0, mag_rate_hz: float | None = 100.0, n_sensors: int = 4,
-                        seed: int = 0, accel_density_g: float = ACCEL_DENSITY_G,
-                        gyro_density_dps: float = GYRO_DENSITY_DPS, accel_fs_g: int = 4, gyro_fs_dps: int = 500,
-                        profile: str = "datasheet", mount_err_deg: float = 1.0, bias_noise: bool = False,
-                        field_uT: float = 50.0, inclination_deg: float = 60.0,
-                        temp_drift: bool = False, dirs: np.ndarray | None = None,
-                        gravity: float = G0, unit_id: str = "synth-unit", unit_seed: int | None = None) -> Recording:
-    """A Recording (int16 counts at MPU9250 scales) with meta["calibration_truth"]. `dirs` overrides the body-frame
-    up directions of the poses (e.g. a degenerate set). The sensor errors are reference.sensors' `profile`
-    (datasheet: +-60 mg, +-5 deg/s, +-3 % scale, +-2 % cross-axis, magnetometer +-20 uT / 5 %), the mounting errors
-    `mount_err_deg` per axis (1-sigma); noise is white only unless `bias_noise` (then bias instability and random
-    walk too, which a static calibration cannot separate from the bias: the CRB assumes white noise)."""
-    rng = np.random.default_rng(seed)
-    urng = np.random.default_rng([seed if unit_seed is None else unit_seed, 7])  # independent of the noise
-    geom = pyramid(present=tuple(range(n_sensors))) if n_sensors <= 4 else None
-    if geom is None:
-        raise ValueError("n_sensors must be 1..4 (pyramid faces)")
-    up = fibonacci_dirs(n_poses) if dirs is None else np.asarray(dirs, float)
-    if dirs is None:
-        # random overall orientation of the lattice so each seed sees a different pose set
-        up = up @ Rotation.random(random_state=rng).as_matrix().T
-    att = [_attitude_for_up(d, rng.uniform(-math.pi, math.pi)) for d in up]
-    dt = 1.0 / rate_hz
-    # time line: init + hold, then (move, hold) per further pose
-    n_hold0 = int(round((init_s + hold_s) * rate_hz))
-    n_hold = int(round(hold_s * rate_hz))
-    n_move = int(round(move_s * rate_hz))
+def _turn_profile(angle: float, move_s: float, w_max: float, rate_hz: float):
+    """Fraction s (0..1] of a turn of `angle` rad and its first and second time derivatives, sampled after each
+    sample period. A raised-cosine speed over `move_s` (smooth start and stop, peak 2 angle / move_s); if that peak
+    exceeds `w_max` (a gyro of small full scale) the speed rises over move_s / 2 to w_max, cruises, and falls again
+    over move_s / 2, so the turn takes longer instead of saturating the gyro."""
+    if angle <= 0 or 2 * angle / move_s <= w_max:
+        n = int(round(move_s * rate_hz))
+        tau = (np.arange(n) + 1) / n
+        s = tau - np.sin(2 * math.pi * tau) / (2 * math.pi)
+        sd = (1 - np.cos(2 * math.pi * tau)) / move_s
+        sdd = 2 * math.pi * np.sin(2 * math.pi * tau) / move_s ** 2
+        return s, sd, sdd
+    tr = move_s / 2                                     # ramp time; each ramp turns w_max tr / 2
+    tc = angle / w_max - tr                             # cruise time
+    total = 2 * tr + tc
+    t = (np.arange(int(round(total * rate_hz))) + 1) / rate_hz
+    t[-1] = total
+    up, down = t < tr, t > tr + tc
+    w = np.where(up, 0.5 * w_max * (1 - np.cos(math.pi * t / tr)), w_max)
+    td = t - tr - tc
+    w = np.where(down, 0.5 * w_max * (1 + np.cos(math.pi * td / tr)), w)
+    wd = np.where(up, 0.5 * w_max * math.pi / tr * np.sin(math.pi * t / tr), 0.0)
+    wd = np.where(down, -0.5 * w_max * math.pi / tr * np.sin(math.pi * td / tr), wd)
+    ang = np.where(up, 0.5 * w_max * (t - tr / math.pi * np.sin(math.pi * t / tr)), 0.5 * w_max * tr + w_max * (t - tr))
+    ang = np.where(down, 0.5 * w_max * tr + w_max * tc + 0.5 * w_max * (td + tr / math.pi * np.sin(math.pi * td / tr)),
+                   ang)
+    return ang / angle, w / angle, wd / angle
+
+
+def pose_attitudes(up: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    """R_nb per pose: body-frame up direction `up[k]`, then a random yaw about the vertical."""
+    return [_attitude_for_up(d, rng.uniform(-math.pi, math.pi)) for d in up]
+
+
+def _timeline(att: list[np.ndarray], *, hold_s: float, move_s: float, init_s: float, rate_hz: float,
+              w_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """init + hold, then (turn, hold) per further pose: R_nb (n,3,3), body rate w_b and angular acceleration al_b
+    (n,3), still flags (n,). Turns follow the geodesic between the attitudes (_turn_profile)."""
     R_list, w_list, al_list, still = [], [], [], []
 
     def hold(R, n):
@@ -120,116 +130,173 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
         al_list.append(np.zeros((n, 3)))
         still.append(np.ones(n, bool))
 
-    hold(att[0], n_hold0)
+    hold(att[0], int(round((init_s + hold_s) * rate_hz)))
     for k in range(1, len(att)):
         Ra, Rb = att[k - 1], att[k]
         phi = _matrix_to_rotvec(Ra.T @ Rb)               # body-frame rotation vector
-        tau = (np.arange(n_move) + 1) / n_move            # 0..1
-        s = tau - np.sin(2 * math.pi * tau) / (2 * math.pi)   # smooth start and stop
-        sd = (1 - np.cos(2 * math.pi * tau)) / move_s
-        sdd = 2 * math.pi * np.sin(2 * math.pi * tau) / move_s ** 2
+        s, sd, sdd = _turn_profile(float(np.linalg.norm(phi)), move_s, w_max, rate_hz)
         R_list.append(Ra[None] @ _rotvec_to_matrix(s[:, None] * phi[None]))
         w_list.append(sd[:, None] * phi[None])
         al_list.append(sdd[:, None] * phi[None])
-        still.append(np.zeros(n_move, bool))
-        hold(Rb, n_hold)
-    R_nb = np.concatenate(R_list)
-    w_b = np.concatenate(w_list)
-    al_b = np.concatenate(al_list)
-    stance = np.concatenate(still)
+        still.append(np.zeros(len(s), bool))
+        hold(Rb, int(round(hold_s * rate_hz)))
+    return np.concatenate(R_list), np.concatenate(w_list), np.concatenate(al_list), np.concatenate(still)
+
+
+def _sensor_meta(sid: str, accel_fs_g: int, gyro_fs_dps: int, accel_lsb: float | None,
+                 gyro_lsb: float | None) -> dict:
+    """MPU9250 scales at the given full scales, or a 16-bit device of the given LSB sizes (SI units per count)."""
+    m = mpu9250_sensor_meta(sid, accel_fs_g=accel_fs_g, gyro_fs_dps=gyro_fs_dps)
+    m["mag_axes"] = "sensor"
+    if accel_lsb is not None:
+        m.update(model="16-bit IMU", accel_counts_per_mps2=1.0 / accel_lsb, accel_fs_mps2=32767 * accel_lsb)
+    if gyro_lsb is not None:
+        m.update(model="16-bit IMU", gyro_counts_per_radps=1.0 / gyro_lsb, gyro_fs_radps=32767 * gyro_lsb)
+    return m
+
+
+def _truth_sensor(sid: str, err, R_i: np.ndarray, C_nom: np.ndarray, meta_i: dict) -> dict:
+    """One sensor's truth: the SI error model and the same truth as the estimators parameterise it (raw-count
+    bias, imu_tk T K, mounting rotation of the calibrated frame)."""
+    cpa, cpg, cpm = meta_i["accel_counts_per_mps2"], meta_i["gyro_counts_per_radps"], meta_i["mag_counts_per_uT"]
+    Ma, Mg = err.accel.M, err.gyro.M
+    Ca = np.linalg.inv(Ma) / cpa
+    Q, U = _qr_pos(Ca)
+    K = np.diag(U).copy()
+    T = U / K[None, :]
+    return {
+        "id": sid,
+        "accel_M": Ma.tolist(), "accel_bias_mps2": err.accel.bias.tolist(), "gyro_M": Mg.tolist(),
+        "gyro_bias_radps": err.gyro.bias.tolist(), "mount_R": R_i.tolist(), "nominal_R": C_nom.tolist(),
+        "accel_tempco_mps2_per_C": err.accel.temp_coeff.tolist(),
+        "gyro_tempco_radps_per_C": err.gyro.temp_coeff.tolist(),
+        "mag_hard_uT": err.mag.bias.tolist(), "mag_M": err.mag.M.tolist(),
+        "accel_lsb_si": 1.0 / cpa, "gyro_lsb_si": 1.0 / cpg,
+        "est": {
+            "accel_bias_counts": (err.accel.bias * cpa).tolist(),
+            "accel_k": K.tolist(), "accel_t": [T[0, 1], T[0, 2], T[1, 2]],
+            "accel_C": Ca.tolist(),
+            "mount_R": (R_i @ Q).tolist(),
+            "gyro_bias_counts": (err.gyro.bias * cpg).tolist(),
+            "gyro_C": (Q.T @ np.linalg.inv(Mg) / cpg).tolist(),
+            "mag_hard_counts": (err.mag.bias * cpm).tolist(),
+        },
+    }
+
+
+def _draw_sensor(urng: np.random.Generator, profile: str, mount_err_deg: float, accel_density_g: float,
+                 gyro_density_dps: float, bias_noise: bool, temp_drift: bool):
+    """One sensor's error model and its mounting error rotation."""
+    err = draw_errors(urng, profile, noise=True)
+    dR = _rotvec_to_matrix(urng.normal(size=3) * math.radians(mount_err_deg))
+    err.accel.white = accel_density_g * G0
+    err.gyro.white = math.radians(gyro_density_dps)
+    if not bias_noise:
+        for ch in (err.accel, err.gyro, err.mag):
+            ch.bias_instability = 0.0
+            ch.random_walk = 0.0
+    if not temp_drift:
+        err.accel.temp_coeff = np.zeros(3)
+        err.gyro.temp_coeff = np.zeros(3)
+    return err, dR
+
+
+def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float = 2.0, init_s: float = 2.0,
+                        rate_hz: float = 1000.0, mag_rate_hz: float | None = 100.0, n_sensors: int = 4,
+                        seed: int = 0, accel_density_g: float = ACCEL_DENSITY_G,
+                        gyro_density_dps: float = GYRO_DENSITY_DPS, accel_fs_g: int = 4, gyro_fs_dps: int = 500,
+                        profile: str = "datasheet", mount_err_deg: float = 1.0, bias_noise: bool = False,
+                        field_uT: float = 50.0, inclination_deg: float = 60.0,
+                        temp_drift: bool = False, dirs: np.ndarray | None = None,
+                        attitudes: list[np.ndarray] | None = None,
+                        accel_lsb: float | None = None, gyro_lsb: float | None = None, declare_scales: bool = True,
+                        gravity: float = G0, unit_id: str = "synth-unit", unit_seed: int | None = None) -> Recording:
+    """A Recording (int16 counts) with meta["calibration_truth"].
+
+    Scales: an MPU9250 at accel_fs_g / gyro_fs_dps, or any 16-bit device with `accel_lsb` (m/s^2 per count) /
+    `gyro_lsb` (rad/s per count); turns are slowed so the gyro does not saturate.
+    `declare_scales=False` writes raw counts of undeclared scale (the meta says 1 count per SI unit, like a raw
+    ADC CSV; the true LSB sizes are in the truth as accel_lsb_si / gyro_lsb_si).
+    Poses: `dirs` overrides the body-frame up directions (e.g. a degenerate set), `attitudes` the whole R_nb of
+    each pose (e.g. turns about chosen axes only). The sensor errors are reference.sensors' `profile` (datasheet:
+    +-60 mg, +-5 deg/s, +-3 % scale, +-2 % cross-axis, magnetometer +-20 uT / 5 %), the mounting errors
+    `mount_err_deg` per axis (1-sigma); noise is white only unless `bias_noise` (then bias instability and random
+    walk too, which a static calibration cannot separate from the bias: the CRB assumes white noise)."""
+    rng = np.random.default_rng(seed)
+    urng = np.random.default_rng([seed if unit_seed is None else unit_seed, 7])  # independent of the noise
+    if not 1 <= n_sensors <= 4:
+        raise ValueError("n_sensors must be 1..4 (pyramid faces)")
+    geom = pyramid(present=tuple(range(n_sensors)))
+    if attitudes is not None:
+        att = [np.asarray(R, float) for R in attitudes]
+        up = np.array([R[2] for R in att])                 # R_nb^T e_z
+    else:
+        up = fibonacci_dirs(n_poses) if dirs is None else np.asarray(dirs, float)
+        if dirs is None:
+            # random overall orientation of the lattice so each seed sees a different pose set
+            up = up @ Rotation.random(random_state=rng).as_matrix().T
+        att = pose_attitudes(up, rng)
+    metas = [_sensor_meta(f"s{i}", accel_fs_g, gyro_fs_dps, accel_lsb, gyro_lsb) for i in range(n_sensors)]
+    # turn rates the gyro can measure: full scale less the largest bias and 5 sigma noise, through scale/cross-axis
+    sg = np.sqrt(rate_hz / 2.0) * math.radians(gyro_density_dps)
+    fs_g = metas[0]["gyro_fs_radps"]
+    w_max = max((fs_g - math.radians(5.0) - 5 * sg) / 1.08, 0.1 * fs_g)
+    R_nb, w_b, al_b, stance = _timeline(att, hold_s=hold_s, move_s=move_s, init_s=init_s, rate_hz=rate_hz,
+                                        w_max=w_max)
     n = len(R_nb)
-    t = np.arange(n) * dt
-    f_n = np.array([0.0, 0.0, gravity])                 # specific force at rest, ENU
-    f_b = np.einsum("nji,j->ni", R_nb, f_n)
+    t = np.arange(n) / rate_hz
+    f_b = np.einsum("nji,j->ni", R_nb, np.array([0.0, 0.0, gravity]))     # specific force at rest, ENU
     m_n = field_uT * np.array([0.0, math.cos(math.radians(inclination_deg)), -math.sin(math.radians(inclination_deg))])
     m_b = np.einsum("nji,j->ni", R_nb, m_n)
     temp = 25.0 + (8.0 * (1 - np.exp(-t / 120.0)) if temp_drift else 0.0 * t)
-
-    sens_meta, truth_sensors = [], []
-    acc = np.zeros((n, n_sensors, 3))
-    gyr = np.zeros((n, n_sensors, 3))
-    sa = np.sqrt(rate_hz / 2.0) * accel_density_g * G0            # reference.sensors: sigma = white sqrt(fs/2)
-    sg = np.sqrt(rate_hz / 2.0) * math.radians(gyro_density_dps)
     mag_step = max(1, int(round(rate_hz / mag_rate_hz))) if mag_rate_hz else 0
     mag_rate_hz = rate_hz / mag_step if mag_step else None      # at most the IMU rate
     mag_idx = np.arange(0, n, mag_step) if mag_step else np.zeros(0, int)
+    acc, gyr = np.zeros((n, n_sensors, 3)), np.zeros((n, n_sensors, 3))
     mag = np.zeros((len(mag_idx), n_sensors, 3))
+    truth_sensors = []
     for i in range(n_sensors):
-        sid = f"s{i}"
-        err = draw_errors(urng, profile, noise=True)
-        dR = _rotvec_to_matrix(urng.normal(size=3) * math.radians(mount_err_deg))
+        err, dR = _draw_sensor(urng, profile, mount_err_deg, accel_density_g, gyro_density_dps, bias_noise,
+                               temp_drift)
         R_i = geom.C[i] @ dR
-        err.accel.white = accel_density_g * G0
-        err.gyro.white = math.radians(gyro_density_dps)
-        if not bias_noise:
-            for ch in (err.accel, err.gyro, err.mag):
-                ch.bias_instability = 0.0
-                ch.random_walk = 0.0
-        if not temp_drift:
-            err.accel.temp_coeff = np.zeros(3)
-            err.gyro.temp_coeff = np.zeros(3)
-        Ma, Mg, Mm = err.accel.M, err.gyro.M, err.mag.M
-        ba, bg, hard = err.accel.bias, err.gyro.bias, err.mag.bias
-        ka, kg = err.accel.temp_coeff, err.gyro.temp_coeff
         r = geom.r[i]
         lever = np.cross(al_b, r) + np.cross(w_b, np.cross(w_b, r))
-        dT = temp - 25.0
-        acc[:, i] = apply_channel((f_b + lever) @ R_i, err.accel, rate_hz, rng, temp_delta=dT)   # R_i^T (.)
-        gyr[:, i] = apply_channel(w_b @ R_i, err.gyro, rate_hz, rng, temp_delta=dT)
+        acc[:, i] = apply_channel((f_b + lever) @ R_i, err.accel, rate_hz, rng, temp_delta=temp - 25.0)  # R_i^T
+        gyr[:, i] = apply_channel(w_b @ R_i, err.gyro, rate_hz, rng, temp_delta=temp - 25.0)
         if len(mag_idx):
             mag[:, i] = apply_channel(m_b[mag_idx] @ R_i, err.mag, mag_rate_hz, rng)
-        meta_i = mpu9250_sensor_meta(sid, accel_fs_g=accel_fs_g, gyro_fs_dps=gyro_fs_dps)
-        meta_i["mag_axes"] = "sensor"
-        sens_meta.append(meta_i)
-        cpa, cpg, cpm = meta_i["accel_counts_per_mps2"], meta_i["gyro_counts_per_radps"], meta_i["mag_counts_per_uT"]
-        # truth in the estimators' parameterisation (raw counts -> calibrated frame -> body)
-        Ca = np.linalg.inv(Ma) / cpa
-        Q, U = _qr_pos(Ca)
-        K = np.diag(U).copy()
-        T = U / K[None, :]
-        truth_sensors.append({
-            "id": sid,
-            "accel_M": Ma.tolist(), "accel_bias_mps2": ba.tolist(), "gyro_M": Mg.tolist(),
-            "gyro_bias_radps": bg.tolist(), "mount_R": R_i.tolist(), "nominal_R": geom.C[i].tolist(),
-            "accel_tempco_mps2_per_C": ka.tolist(), "gyro_tempco_radps_per_C": kg.tolist(),
-            "mag_hard_uT": hard.tolist(), "mag_M": Mm.tolist(),
-            "est": {
-                "accel_bias_counts": (ba * cpa).tolist(),
-                "accel_k": K.tolist(), "accel_t": [T[0, 1], T[0, 2], T[1, 2]],
-                "accel_C": Ca.tolist(),
-                "mount_R": (R_i @ Q).tolist(),
-                "gyro_bias_counts": (bg * cpg).tolist(),
-                "gyro_C": (Q.T @ np.linalg.inv(Mg) / cpg).tolist(),
-                "mag_hard_counts": (hard * cpm).tolist(),
-            },
-        })
-    a_c, sat_a = _quantise(acc * np.array([s["accel_counts_per_mps2"] for s in sens_meta])[None, :, None])
-    g_c, sat_g = _quantise(gyr * np.array([s["gyro_counts_per_radps"] for s in sens_meta])[None, :, None])
-    status = (STATUS_SATURATED * (sat_a | sat_g)).astype(np.uint8)
-    mq, msat = _quantise(mag * np.array([s["mag_counts_per_uT"] for s in sens_meta])[None, :, None])
+        truth_sensors.append(_truth_sensor(f"s{i}", err, R_i, geom.C[i], metas[i]))
+    scale = {k: np.array([s[k] for s in metas])[None, :, None]
+             for k in ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT")}
+    a_c, sat_a = _quantise(acc * scale["accel_counts_per_mps2"])
+    g_c, sat_g = _quantise(gyr * scale["gyro_counts_per_radps"])
+    mq, msat = _quantise(mag * scale["mag_counts_per_uT"])
+    if not declare_scales:
+        for s in metas:
+            s.update(model="raw ADC (scale undeclared)", accel_counts_per_mps2=1.0, gyro_counts_per_radps=1.0,
+                     accel_fs_mps2=None, gyro_fs_radps=None)
     geometry = {"mode": "array", "alpha_deg": geom.alpha_deg, "azimuths_deg": list(geom.azimuth_deg),
                 "lever_arms_m": geom.r.tolist(), "rotations": "nominal"}
-    poses = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], stance.astype(int), [0]])))
-    for a, b in zip(edges[0::2], edges[1::2]):
-        poses.append([float(t[a]), float(t[b - 1])])
-    meta = make_meta(source=f"synth calibration_session(n_poses={n_poses}, seed={seed})", sensors=sens_meta,
+    poses = [[float(t[a]), float(t[b - 1])] for a, b in zip(edges[0::2], edges[1::2])]
+    meta = make_meta(source=f"synth calibration_session(n_poses={n_poses if attitudes is None else len(att)}, seed={seed})", sensors=metas,
                      rate_hz=rate_hz, mag_rate_hz=mag_rate_hz, geometry=geometry, count_dtype="int16",
                      unit_id=unit_id, calibration_truth={
                          "gravity_mps2": gravity, "field_uT": field_uT, "sensors": truth_sensors,
-                         "poses_s": poses, "up_dirs_body": up.tolist(),
-                         "accel_sigma_sample_mps2": sa, "gyro_sigma_sample_radps": sg,
+                         "poses_s": poses, "up_dirs_body": up.tolist(), "scales_declared": bool(declare_scales),
+                         "accel_sigma_sample_mps2": np.sqrt(rate_hz / 2.0) * accel_density_g * G0,
+                         "gyro_sigma_sample_radps": sg,
                          "temperature_C": [float(temp.min()), float(temp.max())]},
                      temperature_C=float(np.mean(temp)))
     t_us = np.rint(t * 1e6).astype(np.int64)
-    q = np.array([_quat(R) for R in R_nb[:: max(1, int(rate_hz // 100))]])
-    tt = t_us[:: max(1, int(rate_hz // 100))]
-    truth = Truth(tt, np.zeros((len(tt), 3)), np.zeros((len(tt), 3)), q, stance[:: max(1, int(rate_hz // 100))])
-    rec = Recording(t_us, np.arange(n, dtype=np.int64), a_c, g_c, status, meta,
-                    mag_t_us=t_us[mag_idx] if len(mag_idx) else np.zeros(0, np.int64),
-                    mag=mq if len(mag_idx) else None,
-                    mag_status=(STATUS_SATURATED * msat).astype(np.uint8) if len(mag_idx) else None, truth=truth)
-    return rec
+    dec = max(1, int(rate_hz // 100))
+    truth = Truth(t_us[::dec], np.zeros((len(t_us[::dec]), 3)), np.zeros((len(t_us[::dec]), 3)),
+                  np.array([_quat(R) for R in R_nb[::dec]]), stance[::dec])
+    return Recording(t_us, np.arange(n, dtype=np.int64), a_c, g_c,
+                     (STATUS_SATURATED * (sat_a | sat_g)).astype(np.uint8), meta,
+                     mag_t_us=t_us[mag_idx] if len(mag_idx) else np.zeros(0, np.int64),
+                     mag=mq if len(mag_idx) else None,
+                     mag_status=(STATUS_SATURATED * msat).astype(np.uint8) if len(mag_idx) else None, truth=truth)
 
 
 def _quantise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
