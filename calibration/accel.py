@@ -113,8 +113,11 @@ def pooled_mean_cov(segments: list[np.ndarray], blocks: int = 8) -> np.ndarray:
 
 
 def fit_accel(means: np.ndarray, counts: np.ndarray, noise_v: np.ndarray, *, model: str = "imutk",
-              gravity: float = G0, nominal_scale: float | np.ndarray = 1.0, what: str = "accelerometer") -> AccelFit:
-    """Fit the model to pose means (n,3) in raw units; counts (n,) samples per pose; noise_v from pooled_mean_cov."""
+              gravity: float = G0, nominal_scale: float | np.ndarray | None = 1.0,
+              what: str = "accelerometer") -> AccelFit:
+    """Fit the model to pose means (n,3) in raw units; counts (n,) samples per pose; noise_v from pooled_mean_cov.
+    nominal_scale: the declared scale for the 'before' residuals; None (raw counts of unknown scale): the best
+    common scale without bias."""
     names = param_names(model)
     means = np.asarray(means, dtype=float)
     counts = np.asarray(counts, dtype=float)
@@ -165,7 +168,9 @@ def fit_accel(means: np.ndarray, counts: np.ndarray, noise_v: np.ndarray, *, mod
     cov = np.linalg.inv(JTJ)
     a = (means - p[:3]) @ C.T
     after = np.linalg.norm(a, axis=1) - gravity
-    before = np.linalg.norm(means * np.asarray(nominal_scale, dtype=float), axis=1) - gravity
+    norms = np.linalg.norm(means, axis=1)
+    before = (norms * np.asarray(nominal_scale, dtype=float) if nominal_scale is not None
+              else norms * gravity / norms.mean()) - gravity
     dof = max(n - 9, 1)
     chi2 = float(np.sum((after / sig) ** 2) / dof)
     return AccelFit(model, p[:3].copy(), C, p, cov, gravity, sig, before, after, chi2, int(sol.nfev), names)

@@ -162,6 +162,7 @@ def build_document(res, *, unit_id: str | None = None, software: str = "") -> di
                     "rejected": [iv.as_dict() for iv in res.intervals if not iv.accepted],
                     "pose_up_body": _f(res.pose_dirs_body)},
         "sensors": sensors, "warnings": list(res.warnings),
+        "acceptance": getattr(res, "acceptance", None),   # calibration.acceptance: checks, limits, pass / fail
     }
     doc["calib_id"] = calib_id(doc)
     return doc

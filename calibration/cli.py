@@ -20,7 +20,12 @@ from calibration.errors import CalibrationError
 EPILOG_SOLVE = """Poses: put the unit down still in many orientations (>= 12, covering all faces up and down and
 some corners), each held for the hold time, after an initial still period of --init seconds that sets the still
 threshold. Raw counts of unknown scale (e.g. an ADC CSV without a scale line) are accepted: give
---accel-scale unknown (the default when the CSV lacks the scale)."""
+--accel-scale unknown / --gyro-scale unknown (the default when the CSV lacks the scale); the scales are then found
+from the poses and the turns. Turn about every axis between poses (> 20 deg each).
+
+Every solution is checked (accelerometer |a| - g, matrix conditioning, gyro rotation coverage per axis, how well the
+calibrated gyro predicts each turn, gyro scale search): if a check fails, solve writes no calibration file, names
+the check and exits 2; --json and --report are written either way."""
 
 
 def _err(exc: Exception):
@@ -75,7 +80,38 @@ def _solve_opts(args, known_a: bool, known_g: bool):
     sensors = [int(x) for x in args.sensors.split(",")] if args.sensors else None
     return SolveOptions(model=args.model, gravity=args.gravity, min_poses=args.min_poses, static=sp, sensors=sensors,
                         accel_scale_known=known_a, gyro_scale_known=known_g, field_uT=args.field,
-                        progress=_progress(args.quiet))
+                        progress=_progress(args.quiet), limits=_limits(getattr(args, "limit", None) or []),
+                        gyro_scale_range=_scale_range(getattr(args, "gyro_scale_range", None)))
+
+
+def _scale_range(text: str | None) -> tuple[float, float]:
+    from calibration.gyro import SCALE_RANGE
+    if not text:
+        return SCALE_RANGE
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise _err(CalibrationError(f"--gyro-scale-range {text}: expected LO,HI in rad/s per count, e.g. "
+                                    "1e-6,1e-1")) from None
+    if not 0 < lo < hi:
+        raise _err(CalibrationError(f"--gyro-scale-range {text}: expected 0 < LO < HI"))
+    return lo, hi
+
+
+def _limits(items: list[str]):
+    """--limit NAME=VALUE (repeatable) over the AcceptanceLimits defaults."""
+    from calibration.acceptance import AcceptanceLimits
+    lim = AcceptanceLimits()
+    names = AcceptanceLimits.names()
+    for item in items:
+        name, sep, val = item.partition("=")
+        if not sep or name not in names:
+            raise _err(CalibrationError(f"--limit {item}: expected NAME=VALUE with NAME one of {', '.join(names)}"))
+        try:
+            setattr(lim, name, float(val))
+        except ValueError:
+            raise _err(CalibrationError(f"--limit {item}: {val!r} is not a number")) from None
+    return lim
 
 
 def _add_static_args(p):
@@ -102,6 +138,7 @@ def _add_model_args(p):
 
 def cmd_solve(args) -> int:
     from calibration import calfile
+    from calibration.acceptance import failure_message
     from calibration.session import solve
     from pyranav import __version__
     try:
@@ -114,30 +151,65 @@ def cmd_solve(args) -> int:
     except CalibrationError as exc:
         raise _err(exc) from None
     out = Path(args.output or (Path(args.recording).with_suffix("").name + ".cal.json"))
-    calfile.save(doc, out)
+    acc = res.acceptance
+    if acc["pass"]:
+        calfile.save(doc, out)
     for w in res.warnings:
         print(f"calibrate: warning: {w}", file=sys.stderr)
     if not args.quiet:
         for k, iv in enumerate(res.intervals):
             print(f"  still {iv.t0:8.2f} - {iv.t1:8.2f} s ({iv.duration:5.2f} s): "
                   f"{'pose accepted' if iv.accepted else 'rejected: ' + iv.reason}", file=sys.stderr)
+    stream = sys.stdout if acc["pass"] else sys.stderr
     print(f"calibration {doc['calib_id']:#010x} of unit {doc['unit_id']}: {len(res.poses)} poses, "
-          f"{len(res.sensors)} sensor(s), solved in {res.solve_time_s:.2f} s -> {out}")
-    for s in doc["sensors"]:
-        r = s["accel"]["residuals"]
-        print(f"  {s['id']}: |a|-g rms {r['before_rms_mps2'] / 9.80665 * 1e3:.2f} mg -> "
-              f"{r['after_rms_mps2'] / 9.80665 * 1e3:.4f} mg; mounting error vs nominal "
-              f"{np.round(s['mounting']['error_from_nominal_mrad'], 2).tolist()} mrad")
+          f"{len(res.sensors)} sensor(s), solved in {res.solve_time_s:.2f} s -> "
+          f"{out if acc['pass'] else 'not written (acceptance failed)'}", file=stream)
+    for line in _residual_lines(doc):
+        print(line, file=stream)
     if args.report:
         from calibration.report import write_report
-        print(f"report: {write_report(doc, args.report)}")
+        print(f"report: {write_report(doc, args.report)}", file=stream)
     if args.json:
-        _write_json(args.json, {"calibration": str(out), "calib_id": doc["calib_id"], "n_poses": len(res.poses),
-                                "solve_time_s": res.solve_time_s, "warnings": res.warnings,
-                                "intervals": [iv.as_dict() for iv in res.intervals],
-                                "sensors": [{"id": s["id"], "accel_rms_after_mps2":
-                                             s["accel"]["residuals"]["after_rms_mps2"]} for s in doc["sensors"]]})
+        _write_json(args.json, _solve_summary(res, doc, out if acc["pass"] else None))
+    if not acc["pass"]:
+        raise _err(CalibrationError(failure_message(acc) + ". No calibration file written; every check with its "
+                                    "limit is in --json / --report (limits: --limit NAME=VALUE)"))
     return 0
+
+
+def _residual_lines(doc: dict) -> list[str]:
+    lines = []
+    for s in doc["sensors"]:
+        r = s["accel"]["residuals"]
+        line = (f"  {s['id']}: |a|-g rms {r['before_rms_mps2'] / 9.80665 * 1e3:.2f} mg -> "
+                f"{r['after_rms_mps2'] / 9.80665 * 1e3:.4f} mg; mounting error vs nominal "
+                f"{np.round(s['mounting']['error_from_nominal_mrad'], 2).tolist()} mrad")
+        turn = [c for c in doc["acceptance"]["checks"] if c["sensor"] == s["id"] and c["name"] == "gyro_turn_residual"]
+        if turn and turn[0]["value"] is not None:
+            d = turn[0]["detail"]
+            line += (f"; gyro turn residual {d['no_rotation_rms_rad'] * 1e3:.1f} -> {d['after_rms_rad'] * 1e3:.3f} "
+                     "mrad rms")
+        lines.append(line)
+    failed = doc["acceptance"]["failed"]
+    n = len(doc["acceptance"]["checks"])
+    lines.append(f"  acceptance: {n - len(failed)} of {n} checks pass" + (f"; FAILED: {', '.join(failed)}" if failed
+                                                                          else ""))
+    return lines
+
+
+def _solve_summary(res, doc: dict, out) -> dict:
+    sensors = []
+    for s in doc["sensors"]:
+        g = s.get("gyro") or {}
+        sensors.append({"id": s["id"], "accel_rms_before_mps2": s["accel"]["residuals"]["before_rms_mps2"],
+                        "accel_rms_after_mps2": s["accel"]["residuals"]["after_rms_mps2"],
+                        "accel_scale": (s["accel"].get("scale") or {}).get("value"),
+                        "gyro_scale": (g.get("scale") or {}).get("value"),
+                        "gyro_residuals": g.get("residuals")})
+    return {"calibration": None if out is None else str(out), "calib_id": doc["calib_id"],
+            "pass": doc["acceptance"]["pass"], "n_poses": len(res.poses), "solve_time_s": res.solve_time_s,
+            "warnings": res.warnings, "intervals": [iv.as_dict() for iv in res.intervals], "sensors": sensors,
+            "acceptance": doc["acceptance"]}
 
 
 def _write_json(path, obj) -> None:
@@ -351,7 +423,15 @@ def register(sub) -> None:
     s.add_argument("--unit-id", help="unit id to store (default: the recording's)")
     s.add_argument("--noise", help="a separate long still recording for the Allan noise figures")
     s.add_argument("--report", help="also write the HTML report into this directory")
-    s.add_argument("--json", help="machine-readable summary")
+    s.add_argument("--json", help="machine-readable summary: residuals and every acceptance check (written on "
+                                  "failure too)")
+    s.add_argument("--limit", action="append", metavar="NAME=VALUE",
+                   help="change an acceptance limit (repeatable): accel_rms_mg, accel_max_mg, accel_cond_max, "
+                        "gyro_coverage_min_deg, gyro_turn_ratio_max, gyro_cond_max, gyro_frame_max_deg, "
+                        "gyro_scale_sigma_max (defaults and their reasons: docs/calibration.md)")
+    s.add_argument("--gyro-scale-range", metavar="LO,HI",
+                   help="with --gyro-scale unknown: rad/s per count searched (default 1e-7,1: every 16-bit gyro); "
+                        "a best fit at an edge fails the gyro_scale_search check")
     _add_model_args(s)
     _add_static_args(s)
     s.set_defaults(func=cmd_solve)

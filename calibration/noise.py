@@ -55,8 +55,9 @@ def read_out(curve: AllanCurve, fs: float) -> list[AxisNoise]:
     lt = np.log(curve.taus)
     for a in range(curve.adev.shape[1]):
         ad = curve.adev[:, a]
-        la = np.log(ad)
-        slope = np.gradient(la, lt) if len(lt) > 2 else np.full(len(lt), -0.5)
+        with np.errstate(divide="ignore", invalid="ignore"):   # zero where the noise is below one count
+            la = np.log(ad)
+            slope = np.gradient(la, lt) if len(lt) > 2 else np.full(len(lt), -0.5)
         white_region = np.abs(slope + 0.5) < 0.15
         idx = np.flatnonzero(white_region)
         if idx.size == 0:

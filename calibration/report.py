@@ -1,5 +1,5 @@
-"""HTML report with PNG plots for a calibration file: residuals per pose before/after, orientation coverage on a
-sphere, Allan deviation. Everything is read from the calibration document (it carries the per-pose residuals and the
+"""HTML report with PNG plots for a calibration file: the acceptance checks (value, limit, pass/fail), residuals per
+pose before/after and per turn (gyro), orientation coverage on a sphere, Allan deviation. Everything is read from the calibration document (it carries the per-pose residuals and the
 Allan curves), so a report can be made at any time from the file alone."""
 
 from __future__ import annotations
@@ -90,6 +90,57 @@ def plot_allan(doc: dict, path: Path) -> bool:
     return any_curve
 
 
+def plot_turns(doc: dict, path: Path) -> bool:
+    """Gyro: per turn, the angle between predicted and measured gravity after the fit, against the turn's tilt
+    (what predicting no rotation leaves)."""
+    checks = [c for c in (doc.get("acceptance") or {}).get("checks", []) if c["name"] == "gyro_turn_residual"
+              and (c.get("detail") or {}).get("per_turn_after_rad") is not None]
+    if not checks:
+        return False
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    for c in checks:
+        d = c["detail"]
+        k = np.arange(1, len(d["per_turn_after_rad"]) + 1)
+        ax.semilogy(k, np.asarray(d["per_turn_after_rad"]) * 1e3, "o-", label=f"{c['sensor']} after")
+    d = checks[0]["detail"]
+    ax.semilogy(np.arange(1, len(d["per_turn_no_rotation_rad"]) + 1), np.asarray(d["per_turn_no_rotation_rad"]) * 1e3,
+                "k--", label="tilt of the turn (no-rotation prediction)")
+    ax.set_xlabel("turn")
+    ax.set_ylabel("gravity direction error (mrad)")
+    ax.set_title("Gyroscope: how well the calibrated rate predicts each turn")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+    return True
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v:.4g}"
+
+
+def acceptance_table(doc: dict) -> str:
+    acc = doc.get("acceptance")
+    if not acc:
+        return "<p>This file carries no acceptance checks (made before they existed).</p>"
+    rows = []
+    for c in acc["checks"]:
+        verdict = {True: "PASS", False: "FAIL", None: "n/a"}[c["pass"]]
+        colour = {True: "#dfd", False: "#fbb", None: "#eee"}[c["pass"]]
+        lim = "-" if c["limit"] is None else f"{c['relation']} {c['limit']:g} {c['unit']}"
+        rows.append(f"<tr style='background:{colour}'><td>{html.escape(c['sensor'])}</td><td>{c['name']}</td>"
+                    f"<td>{_fmt(c['value'])} {c['unit'] if c['value'] is not None else ''}</td><td>{lim}</td>"
+                    f"<td>{verdict}</td><td>{html.escape(c['message'])}</td></tr>")
+    head = ("<p><b>All acceptance checks pass.</b></p>" if acc["pass"] else
+            f"<p style='color:#b00'><b>FAILED: {html.escape(', '.join(acc['failed']))}</b></p>")
+    return (head + "<table><tr><th>sensor</th><th>check</th><th>value</th><th>limit</th><th>result</th>"
+            "<th>detail</th></tr>" + "".join(rows) + "</table>")
+
+
 def _vec(v, f=1.0, fmt="{:.4g}") -> str:
     return "[" + ", ".join(fmt.format(x * f) for x in v) + "]" if v is not None else "-"
 
@@ -100,6 +151,7 @@ def write_report(doc: dict, out_dir) -> Path:
     plot_residuals(doc, out / "residuals.png")
     plot_coverage(doc, out / "coverage.png")
     has_allan = plot_allan(doc, out / "allan.png")
+    has_turns = plot_turns(doc, out / "turns.png")
     rows = []
     for s in doc["sensors"]:
         a = s["accel"]
@@ -117,6 +169,7 @@ def write_report(doc: dict, out_dir) -> Path:
             f"<td>{r['before_rms_mps2'] / 9.80665 * 1e3:.2f} &rarr; {r['after_rms_mps2'] / 9.80665 * 1e3:.4f} mg"
             f" (chi2/dof {r['chi2_per_dof']:.2f})</td>"
             f"<td>{_vec(g.get('bias', {}).get('value_si'), 180 / np.pi, '{:.3f}')} deg/s</td>"
+            f"<td>{_vec((g.get('scale') or {}).get('value'), 1, '{:.5g}')}</td>"
             f"<td>{_vec(m['error_from_nominal_mrad'], 1, '{:.2f}')} &plusmn; {_vec(m['sigma_mrad'], 1, '{:.3f}')}"
             f" mrad</td>"
             f"<td>{magtxt}</td></tr>")
@@ -131,10 +184,12 @@ solve {doc['session']['solve_time_s']:.2f} s, temperature {doc.get('temperature_
 gravity {doc['gravity_mps2']} m/s^2.</p>
 <p><small>{html.escape(doc['frame'])}</small></p>
 <table><tr><th>sensor</th><th>accel bias</th><th>accel scale ((m/s^2)/count)</th><th>non-orthogonality</th>
-<th>|a|-g rms before &rarr; after</th><th>gyro bias</th><th>mounting error vs nominal</th><th>magnetometer</th></tr>
+<th>|a|-g rms before &rarr; after</th><th>gyro bias</th><th>gyro scale ((rad/s)/count)</th><th>mounting error vs nominal</th><th>magnetometer</th></tr>
 {''.join(rows)}</table>
+<h2>Acceptance checks</h2>{acceptance_table(doc)}
 <h2>Warnings</h2><ul>{warn}</ul>
 <h2>Residuals per pose</h2><img src="residuals.png">
+{'<h2>Gyroscope residual per turn</h2><img src="turns.png">' if has_turns else ''}
 <h2>Orientation coverage</h2><img src="coverage.png">
 <h2>Allan deviation</h2>{'<img src="allan.png">' if has_allan else '<p>no noise data</p>'}
 </body></html>

@@ -15,11 +15,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.recording import STATUS_MISSING, STATUS_SATURATED, Recording
+from calibration import acceptance
 from calibration import accel as accel_mod
+from calibration.acceptance import AcceptanceLimits
 from calibration.accel import AccelFit, fit_accel, pooled_mean_cov
 from calibration.alignment import Alignment, align
 from calibration.errors import CalibrationError
-from calibration.gyro import GyroFit, fit_gyro
+from calibration.gyro import SCALE_RANGE, GyroFit, fit_gyro
 from calibration.mag import MagFit, fit_mag
 from calibration.noise import AllanCurve, AxisNoise, allan, read_out
 from calibration.static import StaticInterval, StaticParams, detect_static
@@ -41,11 +43,13 @@ class SolveOptions:
     static: StaticParams = field(default_factory=StaticParams)
     sensors: list[int] | None = None          # indices to use (default all)
     accel_scale_known: bool = True            # False: raw counts of unknown scale (skip the units check)
-    gyro_scale_known: bool = True             # False: search the gyro scale (raw counts of unknown scale)
+    gyro_scale_known: bool = True             # False: find the gyro scale from the turns (raw counts, unknown)
+    gyro_scale_range: tuple[float, float] = SCALE_RANGE   # rad/s per count searched when the scale is unknown
     min_spread: float = 0.12                  # smallest eigenvalue of the pose-direction scatter (1/3 = isotropic)
     field_uT: float | None = None
     noise_recording: Recording | None = None
     progress: callable = None
+    limits: AcceptanceLimits = field(default_factory=AcceptanceLimits)
 
 
 @dataclass
@@ -83,6 +87,11 @@ class SolveResult:
     temperature_C: float | None
     noise_source: str
     rate_check: dict | None = None
+    acceptance: dict | None = None            # acceptance.summary(): pass, failed, limits, checks
+
+    @property
+    def accepted(self) -> bool:
+        return bool(self.acceptance and self.acceptance["pass"])
 
 
 def body_directions(means: np.ndarray, nominal: np.ndarray) -> np.ndarray:
@@ -131,8 +140,8 @@ def nominal_rotations(meta: dict, n: int) -> np.ndarray:
     if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
         return np.array(rot, float)
     if geo.get("mode") == "array":
-        from reference.geometry import mounting_rotation
-        a = math.radians(geo.get("alpha_deg") or 35.26438968)
+        from reference.geometry import ALPHA_OPT_DEG, mounting_rotation
+        a = math.radians(geo.get("alpha_deg") or ALPHA_OPT_DEG)
         az = geo.get("azimuths_deg") or [45.0 + 90.0 * i for i in range(n)]
         return np.stack([mounting_rotation(a, math.radians(b)) for b in az[:n]])
     return np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
@@ -198,7 +207,119 @@ def _check_saturation(rec: Recording, s: int, poses: list[StaticInterval], scale
             "the pose means; use a larger full-scale range (accel_fs) or check the sensor")
 
 
+def _pose_set_checks(rec: Recording, idx: list[int], opts: SolveOptions, poses: list[StaticInterval],
+                     rejected: list[StaticInterval], means: np.ndarray, dirs_body: np.ndarray,
+                     warnings: list[str]) -> None:
+    """Units, pose count, spread, saturation; warnings for rejected candidates, repeats and missing orientations."""
+    a_cps = rec.scales()[0]
+    for j, s in enumerate(idx):
+        if opts.accel_scale_known and len(poses):
+            _check_units(rec.meta["sensor_ids"][s], means[j] / a_cps[s], opts.gravity, a_cps[s])
+    miss = missing_orientations(dirs_body)
+    if len(poses) < opts.min_poses:
+        more = opts.min_poses - len(poses)
+        msg = (f"too few poses: {len(poses)} accepted, at least {opts.min_poses} needed ({more} more). "
+               f"Missing orientations: {', '.join(miss[:max(more, 6)]) if miss else 'none (repeat poses in new yaw)'}.")
+        if rejected:
+            msg += f" {len(rejected)} candidate pose(s) were rejected: " + "; ".join(
+                f"t={iv.t0:.1f} s: {iv.reason}" for iv in rejected[:4])
+        raise CalibrationError(msg)
+    lam, axis = spread(dirs_body)
+    if lam < opts.min_spread:
+        raise CalibrationError(
+            f"degenerate pose set: the {len(poses)} gravity directions lie close to one plane (spread {lam:.3f}, "
+            f"need >= {opts.min_spread}; the poses turn about one axis, body {_axis_name(axis)}). Scale and bias along "
+            f"that axis are not observable: add poses with the body {_axis_name(axis)} axis up and down. Missing: "
+            f"{', '.join(miss) if miss else '-'}")
+    for s in idx:
+        _check_saturation(rec, s, poses, opts.accel_scale_known)
+    for iv in rejected:
+        warnings.append(f"candidate pose at t={iv.t0:.1f}-{iv.t1:.1f} s rejected: {iv.reason}")
+    # repeated poses (same direction within 5 deg) only inflate one orientation's weight: warn
+    cosm = dirs_body @ dirs_body.T
+    rep = [(a, b) for a in range(len(poses)) for b in range(a + 1, len(poses)) if cosm[a, b] > math.cos(math.radians(5))]
+    if rep:
+        warnings.append(f"{len(rep)} pair(s) of poses repeat the same orientation within 5 deg "
+                        f"(e.g. poses {rep[0][0] + 1} and {rep[0][1] + 1})")
+    if miss:
+        warnings.append("orientations not covered (within 30 deg): " + ", ".join(miss))
+
+
+def _fit_mag(rec: Recording, s: int, opts: SolveOptions, warnings: list[str]) -> tuple[MagFit | None, str]:
+    if rec.mag is None or not len(rec.mag_t_us):
+        return None, ""
+    sid = rec.meta["sensor_ids"][s]
+    m_cps = rec.scales()[2]
+    raw_m = rec.mag[:, s].astype(float)
+    ok = (rec.mag_status[:, s] & STATUS_MISSING) == 0
+    if rec.meta["sensors"][s].get("mag_axes", "sensor") == "ak8963":
+        from bench.recording import AK8963_TO_SENSOR
+        raw_m = raw_m @ AK8963_TO_SENSOR.T
+    try:
+        return fit_mag(raw_m[ok], nominal_scale=m_cps[s] if np.isfinite(m_cps[s]) else 1.0,
+                       field_uT=opts.field_uT, what=f"sensor {sid} magnetometer"), ""
+    except CalibrationError as exc:
+        warnings.append(f"magnetometer not calibrated: {exc}")
+        return None, str(exc)
+
+
+def _solve_sensor(rec: Recording, j: int, s: int, ctx: dict, opts: SolveOptions, warnings: list[str]) -> SensorResult:
+    """Accelerometer, gyroscope, magnetometer and noise of one sensor (column j of ctx's arrays, index s)."""
+    sid = rec.meta["sensor_ids"][s]
+    a_cps, g_cps, _ = rec.scales()
+    poses, acc_all, gyr_all, t, fs = ctx["poses"], ctx["acc"], ctx["gyr"], ctx["t"], ctx["fs"]
+    prog = opts.progress or (lambda msg: None)
+    prog(f"sensor {sid}: accelerometer")
+    segs = [acc_all[p.start:p.stop, j][p.mask] for p in poses]
+    fit = fit_accel(ctx["means"][j], np.array([len(x) for x in segs], float), pooled_mean_cov(segs),
+                    model=opts.model, gravity=opts.gravity,
+                    nominal_scale=1.0 / a_cps[s] if opts.accel_scale_known else None,
+                    what=f"sensor {sid} accelerometer")
+    a_cal = fit.apply(ctx["means"][j])
+    dirs = a_cal / np.linalg.norm(a_cal, axis=1, keepdims=True)
+    gfit = None
+    if ctx["has_gyro"]:
+        prog(f"sensor {sid}: gyroscope")
+        gfit = fit_gyro(t, gyr_all[:, j], poses, dirs, 1.0 / g_cps[s], scale_search=not opts.gyro_scale_known,
+                        scale_range=opts.gyro_scale_range, what=f"sensor {sid} gyroscope")
+        if gfit.note:
+            warnings.append(f"sensor {sid}: {gfit.note}")
+    if rec.mag is not None and len(rec.mag_t_us):
+        prog(f"sensor {sid}: magnetometer")
+    mfit, mnote = _fit_mag(rec, s, opts, warnings)
+    # noise (Allan) in SI with the fitted scales
+    g_matrix = gfit.matrix if gfit is not None and gfit.matrix is not None else np.eye(3) / g_cps[s]
+    nrec = opts.noise_recording
+    if nrec is not None:
+        xa = (nrec.accel[:, s].astype(float) - fit.bias) @ fit.matrix.T
+        xg = nrec.gyro[:, s].astype(float) @ g_matrix.T
+        fsn = 1.0 / float(np.median(np.diff(nrec.t_us * 1e-6)))
+    else:
+        longest = ctx["longest"]
+        seg = slice(longest.start, longest.stop)
+        xa = fit.apply(acc_all[seg, j][longest.mask])
+        xg = gyr_all[seg, j][longest.mask] @ g_matrix.T
+        fsn = fs
+    ca = allan(xa, fsn)
+    cg = allan(xg, fsn) if ctx["has_gyro"] else None
+    return SensorResult(s, sid, fit, gfit, mfit, mnote, dirs, read_out(ca, fsn), read_out(cg, fsn) if cg else None,
+                        ca, cg, "counts", "counts", float(a_cps[s]), float(g_cps[s]))
+
+
+def evaluate_acceptance(res: "SolveResult", limits: AcceptanceLimits) -> dict:
+    """The acceptance checks (calibration.acceptance) of every sensor of a solution."""
+    checks = []
+    for j, sr in enumerate(res.sensors):
+        checks += acceptance.accel_checks(sr.sensor_id, sr.accel, limits)
+        if sr.gyro is not None:
+            R = res.alignment.rotations[j] if res.alignment is not None else res.nominal[j]
+            checks += acceptance.gyro_checks(sr.sensor_id, sr.gyro, limits, axes_body=R)
+    return acceptance.summary(checks, limits)
+
+
 def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
+    """Calibrate every sensor of a static multi-pose session. Raises CalibrationError for sessions that cannot be
+    used; a solution always carries its acceptance checks (result.acceptance; result.accepted)."""
     opts = opts or SolveOptions()
     t_start = time.perf_counter()
     warnings: list[str] = []
@@ -219,117 +340,31 @@ def solve(rec: Recording, opts: SolveOptions | None = None) -> SolveResult:
                               opts.static)
     poses = [iv for iv in intervals if iv.accepted]
     rejected = [iv for iv in intervals if not iv.accepted]
-    nominal_all = nominal_rotations(rec.meta, S)
-    nominal = nominal_all[idx]
+    nominal = nominal_rotations(rec.meta, S)[idx]
     means = np.array([[acc_all[p.start:p.stop, j][p.mask].mean(axis=0) for p in poses] for j in range(len(idx))]) \
         if poses else np.zeros((len(idx), 0, 3))
     dirs_body = body_directions(_centred(means, opts.accel_scale_known), nominal) if poses else np.zeros((0, 3))
-    # pose-set checks
-    a_cps, g_cps, m_cps = rec.scales()
-    for j, s in enumerate(idx):
-        if opts.accel_scale_known and len(poses):
-            _check_units(rec.meta["sensor_ids"][s], means[j] / a_cps[s], opts.gravity, a_cps[s])
-    miss = missing_orientations(dirs_body)
-    if len(poses) < opts.min_poses:
-        more = opts.min_poses - len(poses)
-        msg = (f"too few poses: {len(poses)} accepted, at least {opts.min_poses} needed ({more} more). "
-               f"Missing orientations: {', '.join(miss[:max(more, 6)]) if miss else 'none (repeat poses in new yaw)'}.")
-        if rejected:
-            msg += f" {len(rejected)} candidate pose(s) were rejected: " + "; ".join(
-                f"t={iv.t0:.1f} s: {iv.reason}" for iv in rejected[:4])
-        raise CalibrationError(msg)
-    lam, axis = spread(dirs_body)
-    if lam < opts.min_spread:
-        raise CalibrationError(
-            f"degenerate pose set: the {len(poses)} gravity directions lie close to one plane (spread {lam:.3f}, "
-            f"need >= {opts.min_spread}; the poses turn about one axis, body {_axis_name(axis)}). Scale and bias along "
-            f"that axis are not observable: add poses with the body {_axis_name(axis)} axis up and down. Missing: "
-            f"{', '.join(miss) if miss else '-'}")
-    for j, s in enumerate(idx):
-        _check_saturation(rec, s, poses, opts.accel_scale_known)
-    for iv in rejected:
-        warnings.append(f"candidate pose at t={iv.t0:.1f}-{iv.t1:.1f} s rejected: {iv.reason}")
-    # repeated poses (same direction within 5 deg) only inflate one orientation's weight: warn
-    cosm = dirs_body @ dirs_body.T
-    rep = [(a, b) for a in range(len(poses)) for b in range(a + 1, len(poses)) if cosm[a, b] > math.cos(math.radians(5))]
-    if rep:
-        warnings.append(f"{len(rep)} pair(s) of poses repeat the same orientation within 5 deg "
-                        f"(e.g. poses {rep[0][0] + 1} and {rep[0][1] + 1})")
-    if miss:
-        warnings.append("orientations not covered (within 30 deg): " + ", ".join(miss))
-
-    # noise source
+    _pose_set_checks(rec, idx, opts, poses, rejected, means, dirs_body, warnings)
+    longest = max(poses, key=lambda p: p.mask.sum())
     if opts.noise_recording is not None:
-        nrec = opts.noise_recording
-        noise_src = f"separate still recording ({nrec.duration_s:.0f} s)"
+        noise_src = f"separate still recording ({opts.noise_recording.duration_s:.0f} s)"
     else:
-        nrec = None
-        longest = max(poses, key=lambda p: p.mask.sum())
         noise_src = f"longest still pose ({longest.mask.sum() / fs:.1f} s at t={longest.t0:.1f} s)"
-
-    results: list[SensorResult] = []
-    for j, s in enumerate(idx):
-        sid = rec.meta["sensor_ids"][s]
-        prog(f"sensor {sid}: accelerometer")
-        segs = [acc_all[p.start:p.stop, j][p.mask] for p in poses]
-        counts = np.array([len(x) for x in segs], float)
-        nv = pooled_mean_cov(segs)
-        fit = fit_accel(means[j], counts, nv, model=opts.model, gravity=opts.gravity,
-                        nominal_scale=1.0 / a_cps[s], what=f"sensor {sid} accelerometer")
-        a_cal = fit.apply(means[j])
-        dirs = a_cal / np.linalg.norm(a_cal, axis=1, keepdims=True)
-        gfit = None
-        if has_gyro:
-            prog(f"sensor {sid}: gyroscope")
-            gfit = fit_gyro(t, gyr_all[:, j], poses, dirs, 1.0 / g_cps[s], scale_search=not opts.gyro_scale_known,
-                            what=f"sensor {sid} gyroscope")
-            if gfit.note:
-                warnings.append(f"sensor {sid}: {gfit.note}")
-        mfit, mnote = None, ""
-        if rec.mag is not None and len(rec.mag_t_us):
-            prog(f"sensor {sid}: magnetometer")
-            raw_m = rec.mag[:, s].astype(float)
-            ok = (rec.mag_status[:, s] & STATUS_MISSING) == 0
-            if rec.meta["sensors"][s].get("mag_axes", "sensor") == "ak8963":
-                from bench.recording import AK8963_TO_SENSOR
-                raw_m = raw_m @ AK8963_TO_SENSOR.T
-            try:
-                mfit = fit_mag(raw_m[ok], nominal_scale=m_cps[s] if np.isfinite(m_cps[s]) else 1.0,
-                               field_uT=opts.field_uT, what=f"sensor {sid} magnetometer")
-            except CalibrationError as exc:
-                mnote = str(exc)
-                warnings.append(f"magnetometer not calibrated: {exc}")
-        # noise (Allan) in SI with the fitted scales
-        src = nrec if nrec is not None else None
-        if src is not None:
-            xa = (src.accel[:, s].astype(float) - fit.bias) @ fit.matrix.T
-            xg = src.gyro[:, s].astype(float) / g_cps[s]
-            fsn = 1.0 / float(np.median(np.diff(src.t_us * 1e-6)))
-        else:
-            seg = slice(longest.start, longest.stop)
-            xa = fit.apply(acc_all[seg, j][longest.mask])
-            xg = gyr_all[seg, j][longest.mask] @ (gfit.matrix.T if gfit and gfit.matrix is not None
-                                                  else np.eye(3) / g_cps[s])
-            fsn = fs
-        ca = allan(xa, fsn)
-        cg = allan(xg, fsn) if has_gyro else None
-        results.append(SensorResult(
-            s, sid, fit, gfit, mfit, mnote, dirs, read_out(ca, fsn), read_out(cg, fsn) if cg else None, ca, cg,
-            "counts" if rec.meta.get("count_dtype") in ("int16",) or not opts.accel_scale_known else "counts",
-            "counts", float(a_cps[s]), float(g_cps[s])))
-    ali = None
-    rate_check = None
+    ctx = {"poses": poses, "acc": acc_all, "gyr": gyr_all, "t": t, "fs": fs, "means": means, "has_gyro": has_gyro,
+           "longest": longest}
+    results = [_solve_sensor(rec, j, s, ctx, opts, warnings) for j, s in enumerate(idx)]
+    ali = rate_check = None
     if len(idx) > 1:
         prog("array alignment")
         D = np.array([r.dirs for r in results])
         sig = np.array([np.sqrt(np.mean(r.accel.pose_sigma ** 2)) / opts.gravity for r in results])
         ali = align(D, nominal, sig)
         rate_check = _rate_check(t, gyr_all, poses, results, ali)
-    else:
-        rate_check = None
-    temp = rec.meta.get("temperature_C")
-    return SolveResult(rec.meta, opts, intervals, poses, dirs_body, results, ali, nominal,
-                       time.perf_counter() - t_start, warnings, fs, temp, noise_src, rate_check)
+    res = SolveResult(rec.meta, opts, intervals, poses, dirs_body, results, ali, nominal,
+                      time.perf_counter() - t_start, warnings, fs, rec.meta.get("temperature_C"), noise_src,
+                      rate_check)
+    res.acceptance = evaluate_acceptance(res, opts.limits)
+    return res
 
 
 def _rate_check(t, gyr_all, poses, results, ali) -> dict | None:

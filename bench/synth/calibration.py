@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from bench.recording import (G0, STATUS_SATURATED, Recording, Truth, make_meta, mpu9250_sensor_meta)
 from reference.geometry import pyramid
-from reference.sensors import apply_channel, draw_errors
+from reference.sensors import PROFILES, apply_channel, draw_errors
 
 ACCEL_DENSITY_G = 300e-6          # MPU9250: 300 ug/sqrt(Hz)
 GYRO_DENSITY_DPS = 0.01           # MPU9250: 0.01 deg/s/sqrt(Hz)
@@ -237,10 +237,12 @@ def calibration_session(n_poses: int = 12, *, hold_s: float = 4.0, move_s: float
             up = up @ Rotation.random(random_state=rng).as_matrix().T
         att = pose_attitudes(up, rng)
     metas = [_sensor_meta(f"s{i}", accel_fs_g, gyro_fs_dps, accel_lsb, gyro_lsb) for i in range(n_sensors)]
-    # turn rates the gyro can measure: full scale less the largest bias and 5 sigma noise, through scale/cross-axis
+    # turn rates the gyro can measure: full scale less the profile's largest bias and 5 sigma noise, through
+    # scale and cross-axis errors
     sg = np.sqrt(rate_hz / 2.0) * math.radians(gyro_density_dps)
     fs_g = metas[0]["gyro_fs_radps"]
-    w_max = max((fs_g - math.radians(5.0) - 5 * sg) / 1.08, 0.1 * fs_g)
+    b_max, sc, cr = PROFILES[profile]["gyro"][:3] if profile in PROFILES else (0.0, 0.0, 0.0)
+    w_max = max((fs_g - b_max - 5 * sg) / (1 + sc + 2 * cr + 0.01), 0.1 * fs_g)
     R_nb, w_b, al_b, stance = _timeline(att, hold_s=hold_s, move_s=move_s, init_s=init_s, rate_hz=rate_hz,
                                         w_max=w_max)
     n = len(R_nb)
