@@ -39,14 +39,15 @@ def _truth_frame(tr_sensors, nominal):
     return np.einsum("ij,sjk->sik", G, Rt)
 
 
-def run_one(n_poses: int, seed: int, hold_s: float = 4.0, lsb: tuple[float, float] | None = None) -> dict:
+def run_one(n_poses: int, seed: int, hold_s: float = 4.0, lsb: tuple[float, float] | None = None,
+            **session) -> dict:
     """One session: declared MPU9250 scales at 1 kHz, or (lsb = (gyro, accel) SI per count) undeclared raw counts
-    at 100 Hz."""
+    at 100 Hz; `session` overrides calibration_session arguments."""
     if lsb is None:
-        rec = calibration_session(n_poses, hold_s=hold_s, seed=seed)
+        rec = calibration_session(n_poses, **{"hold_s": hold_s, "seed": seed, **session})
     else:
-        rec = calibration_session(n_poses, hold_s=hold_s, seed=seed, rate_hz=100.0, gyro_lsb=lsb[0],
-                                  accel_lsb=lsb[1], declare_scales=False)
+        rec = calibration_session(n_poses, **{"hold_s": hold_s, "seed": seed, "rate_hz": 100.0, "gyro_lsb": lsb[0],
+                                              "accel_lsb": lsb[1], "declare_scales": False, **session})
     tr = rec.meta["calibration_truth"]
     t0, c0 = time.perf_counter(), time.process_time()
     res = solve(rec, SolveOptions(gravity=tr["gravity_mps2"], min_poses=min(12, n_poses),
@@ -95,6 +96,24 @@ def run_one(n_poses: int, seed: int, hold_s: float = 4.0, lsb: tuple[float, floa
     out["solve_cpu_s"] = cpu
     out["n_poses_found"] = len(res.poses)
     out["acceptance_failed"] = list(res.acceptance["failed"])
+    out["checks"] = [(c["name"], c["value"], c["limit"], c["relation"]) for c in res.acceptance["checks"]
+                     if isinstance(c["value"], float)]
+    return out
+
+
+def worst_checks(checks: list[tuple]) -> dict:
+    """Per acceptance check: the worst value seen (max for '<=' limits, min for '>='), the limit and the margin
+    (limit / worst, or worst / limit for '>='; for condition numbers the excess over 1)."""
+    out: dict[str, dict] = {}
+    for name, v, lim, rel in checks:
+        w = out.get(name)
+        if w is None or (v < w["worst"] if rel == ">=" else v > w["worst"]):
+            out[name] = {"worst": v, "limit": lim, "relation": rel}
+    for name, w in out.items():
+        v, lim = w["worst"], w["limit"]
+        if name.endswith("conditioning"):
+            v, lim = v - 1.0, lim - 1.0
+        w["margin"] = (v / lim if w["relation"] == ">=" else lim / v) if v > 0 else None
     return out
 
 
@@ -122,7 +141,8 @@ def _entry(acc: dict, n: int) -> tuple[dict, bool]:
                      else None,
                      "misalign_rms_mrad": _rms(acc["gyro_misalign_mrad"])}
     entry["mag_hard_iron_rms_uT"] = _rms(acc["mag_hard_iron_uT"])
-    entry["acceptance"] = {"failed": acc["acceptance_failed"], "pass": not acc["acceptance_failed"]}
+    entry["acceptance"] = {"failed": acc["acceptance_failed"], "pass": not acc["acceptance_failed"],
+                           "worst": worst_checks(acc["checks"])}
     ok &= entry["acceptance"]["pass"]
     return entry, bool(ok)
 
@@ -151,6 +171,32 @@ def run_unknown(lsbs=UNKNOWN_LSB, seeds: int = 4, n_poses: int = 12, hold_s: flo
         entry["pass"] = bool(ok and entry["scales_within_target"])
         out[f"gyro {lsb[0]:g} / accel {lsb[1]:g}"] = entry
     return out
+
+
+# the wider set of sessions the acceptance limits were chosen on (docs/calibration.md "Acceptance checks")
+STUDY_CASES = (
+    [("declared", n, {"rate_hz": 200.0}, None) for n in (12, 18, 36) for _ in range(3)]
+    + [("declared 1 kHz", 12, {}, None)] * 2
+    + [("bias instability + warm-up", 12, {"rate_hz": 200.0, "bias_noise": True, "temp_drift": True}, None)] * 2
+    + [("3 s holds, 1.5 s turns", 12, {"rate_hz": 200.0, "hold_s": 3.0, "move_s": 1.5}, None)] * 2
+    + [(f"unknown gyro {g:g} accel {a:g}", n, {}, (g, a)) for g, a in
+       ((1e-5, 5e-4), (1e-4, 5e-3), (1e-3, 5e-2), (1e-2, 5e-3), (3e-4, 1e-3)) for n in (12, 18)])
+
+
+def acceptance_study(progress=print) -> dict:
+    """Every STUDY_CASES session (4 sensors), solved end to end: the worst value of each acceptance check, the
+    largest scale errors against truth, and any failure."""
+    checks, failed, g_err, a_err = [], [], [], []
+    for i, (tag, n, kw, lsb) in enumerate(STUDY_CASES):
+        r = run_one(n, 3000 + i, kw.get("hold_s", 4.0), lsb=lsb, **{k: v for k, v in kw.items() if k != "hold_s"})
+        checks += r["checks"]
+        failed += [f"{tag} (seed {3000 + i}): {f}" for f in r["acceptance_failed"]]
+        g_err += r["gyro_scale_ppm"]
+        a_err += r["scale_ppm"]
+        progress(f"acceptance study {i + 1}/{len(STUDY_CASES)}: {tag}, {n} poses")
+    return {"cases": len(STUDY_CASES), "solutions": 4 * len(STUDY_CASES), "worst": worst_checks(checks),
+            "failed": failed, "gyro_scale_max_abs_ppm": float(np.max(np.abs(g_err))),
+            "accel_scale_max_abs_ppm": float(np.max(np.abs(a_err)))}
 
 
 def run(pose_counts=(12, 18, 36), seeds: int = 8, hold_s: float = 4.0, progress=print,

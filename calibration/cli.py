@@ -380,8 +380,12 @@ def cmd_capture(args) -> int:
 def cmd_bench(args) -> int:
     from calibration.benchmark import run, write_json
     counts = tuple(int(x) for x in args.poses.split(","))
-    doc = run(counts, seeds=args.seeds, hold_s=args.hold_s,
-              progress=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True)))
+    progress = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    doc = run(counts, seeds=args.seeds, hold_s=args.hold_s, progress=progress)
+    if args.acceptance_study:
+        from calibration.benchmark import acceptance_study
+        doc["acceptance_study"] = acceptance_study(progress)
+        doc["pass"] = doc["pass"] and not doc["acceptance_study"]["failed"]
     write_json(doc, args.json)
     for n, e in doc["results"].items():
         print(f"{n:>3} poses: bias {e['bias_mg']['rms_error']:.4f} mg (CRB {e['bias_mg']['crb']:.4f}, "
@@ -390,6 +394,15 @@ def cmd_bench(args) -> int:
               f"{e['nonorth_mrad']['rms_error']:.4f} mrad (CRB {e['nonorth_mrad']['crb']:.4f}, "
               f"x{e['nonorth_mrad']['ratio']:.2f}), mounting max {e['mount_mrad']['max']:.3f} mrad, "
               f"solve max {e['solve_s']['cpu_max']:.2f} s CPU ({e['solve_s']['wall_max']:.2f} s wall)")
+    for name, e in doc.get("unknown_scale", {}).items():
+        print(f"unknown scales ({name} SI per count): gyro scale max {e['gyro']['scale_max_abs_ppm']:.0f} ppm, "
+              f"accel scale max {e['accel_scale_max_abs_ppm']:.0f} ppm (target "
+              f"{doc['targets']['unknown_scale_max_ppm']:.0f}), accel scale x{e['scale_ppm']['ratio']:.2f} CRB, "
+              f"acceptance {'pass' if e['acceptance']['pass'] else 'FAILED ' + ', '.join(e['acceptance']['failed'])}")
+    worst = doc["acceptance_study"]["worst"] if "acceptance_study" in doc else None
+    for name, w in (worst or {}).items():
+        print(f"acceptance study: {name} worst {w['worst']:.4g} (limit {w['relation']} {w['limit']:g}, margin "
+              f"{w['margin']:.1f}x)" if w["margin"] else f"acceptance study: {name} worst {w['worst']:.4g}")
     print(f"bench calibration: {'PASS' if doc['pass'] else 'FAIL'} -> {args.json}")
     return 0 if doc["pass"] else 1
 
@@ -406,13 +419,7 @@ def cmd_synth(args) -> int:
     return 0
 
 
-def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="calibration: capture, solve, upload, download, verify, report",
-                       description="Per-sensor accelerometer / gyroscope / magnetometer calibration and array "
-                                   "alignment from static multi-pose sessions; the calibration file; upload/verify.")
-    cs = p.add_subparsers(dest="calib_command", metavar="ACTION")
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
-
+def _register_solve(cs) -> None:
     s = cs.add_parser("solve", help="estimate a calibration from a recording",
                       description="Detect the still poses of a static multi-pose session and fit every sensor "
                                   "(accel bias/scale/misalignment, gyro bias and scale/misalignment from the turns, "
@@ -435,6 +442,16 @@ def register(sub) -> None:
     _add_model_args(s)
     _add_static_args(s)
     s.set_defaults(func=cmd_solve)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="calibration: capture, solve, upload, download, verify, report",
+                       description="Per-sensor accelerometer / gyroscope / magnetometer calibration and array "
+                                   "alignment from static multi-pose sessions; the calibration file; upload/verify.")
+    cs = p.add_subparsers(dest="calib_command", metavar="ACTION")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    _register_solve(cs)
 
     y = cs.add_parser("synth", help="write a synthetic static multi-pose session with truth",
                       description="A four-sensor MPU9250-like session (bench.synth.calibration) with known errors.")
@@ -508,10 +525,16 @@ def register_bench(sub) -> None:
     b = sub.add_parser("calibration", help="calibration accuracy vs truth and the Cramer-Rao bound, solve time",
                        description="Synthetic four-sensor sessions at each pose count (MPU9250 noise, 4 s per pose): "
                                    "RMS error of bias, scale, non-orthogonality vs the CRB, mounting-rotation error, "
-                                   "gyro and magnetometer errors, solve time. Exit 1 if a target is missed.")
+                                   "gyro and magnetometer errors, solve time; then raw counts of unknown scale at "
+                                   "three LSB sizes (scales vs truth, acceptance checks). Exit 1 if a target is "
+                                   "missed.")
     b.add_argument("--json", required=True, help="output JSON")
     b.add_argument("--poses", default="12,18,36", help="pose counts (default 12,18,36)")
     b.add_argument("--seeds", type=int, default=8, help="sessions per pose count (default 8)")
     b.add_argument("--hold-s", type=float, default=4.0, help="hold time per pose (default 4)")
+    b.add_argument("--acceptance-study", action="store_true",
+                   help="also solve the wider session set the acceptance limits were chosen on (34 four-sensor "
+                        "sessions: 200 Hz, warm-up, short holds, five LSB sizes; ~5 min) and report the worst value "
+                        "of each check against its limit")
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=cmd_bench)

@@ -188,7 +188,7 @@ def refine_scale(cost, s0: float, scale_range: tuple[float, float] = SCALE_RANGE
     lo, hi = max(c - np.log(BRACKET), lo_lim), min(c + np.log(BRACKET), hi_lim)
     ext = 0
     while True:
-        grid = np.linspace(lo, hi, max(9, int(np.ceil((hi - lo) / 0.08)) + 1))   # 8 % steps
+        grid = np.linspace(lo, hi, max(9, int(np.ceil((hi - lo) / 0.12)) + 1))   # 12 % steps
         costs = np.array([cost(np.exp(x)) for x in grid])
         i = int(np.argmin(costs))
         edge_lo, edge_hi = i == 0, i == len(grid) - 1
@@ -203,11 +203,16 @@ def refine_scale(cost, s0: float, scale_range: tuple[float, float] = SCALE_RANGE
     return float(np.exp(r.x)), (float(np.exp(lo)), float(np.exp(hi))), ext, False
 
 
-def coverage(INC: np.ndarray, A: np.ndarray, u0: np.ndarray) -> np.ndarray:
+def coverage(INC: np.ndarray, A: np.ndarray, u0: np.ndarray, block: int = 5) -> np.ndarray:
     """Per gyro axis j (degrees): sum over the turns' increments of |rotation about axis j| x sin(angle between
     axis j and gravity) - the rotation about that axis that moved gravity, which is all the accelerometer-derived
-    poses can see of it (a turn about an axis while it is vertical teaches nothing about that axis' scale)."""
-    th = INC @ A.T                                           # calibrated increments (rad), sensor frame
+    poses can see of it (a turn about an axis while it is vertical teaches nothing about that axis' scale).
+    Increments are summed over `block` 10 ms steps (a few % of coverage is all the check needs)."""
+    L = INC.shape[1] // block * block
+    inc = INC[:, :L].reshape(INC.shape[0], -1, block, 3).sum(axis=2)
+    if INC.shape[1] > L:
+        inc = np.concatenate([inc, INC[:, L:].sum(axis=1, keepdims=True)], axis=1)
+    th = inc @ A.T                                           # calibrated increments (rad), sensor frame
     u = np.array(u0, float)
     cov = np.zeros(3)
     for n in range(th.shape[1]):
@@ -259,14 +264,13 @@ def fit_gyro(t: np.ndarray, raw: np.ndarray, poses: list, dirs: np.ndarray, nomi
     res.search = _search(INC, u0, u1, lambda f: float(np.sum((predict(common(f)) - u1) ** 2)),
                          None if scale_search else float(np.mean(nom)), scale_range)
     s_best = res.search.refined if res.search.refined is not None else (None if scale_search else float(np.mean(nom)))
-    if s_best is not None:
-        res.coverage_deg = coverage(INC, np.eye(3) * s_best, u0)
     if np.count_nonzero(res.rotations_deg > min_rotation_deg) < 3:
         res.note = (f"fewer than 3 rotations larger than {min_rotation_deg:g} deg between poses: "
                     "gyro scale and misalignment not estimated (bias only)")
-        return res
-    if scale_search and (res.search.at_edge or s_best is None):
+    elif scale_search and (res.search.at_edge or s_best is None):
         res.note = "gyro scale not found: " + res.search.note
+    if res.note:
+        res.coverage_deg = None if s_best is None else coverage(INC, np.eye(3) * s_best, u0)
         return res
     # start from the declared scale unless the turns say it is more than 25 % off (a wrong full-scale setting)
     if not scale_search and s_best is not None and abs(s_best / np.mean(nom) - 1) > 0.25:
@@ -286,6 +290,9 @@ def _search(INC, u0, u1, cost, declared: float | None, scale_range: tuple[float,
         out.at_edge = declared is None
         out.note = ("no turn tilts gravity enough to measure its angle (each turn needs a rotation axis away from "
                     "the vertical)")
+        return out
+    if declared is not None and abs(s0 / declared - 1) <= 0.25:
+        out.refined = s0          # the declared scale is confirmed: the fit starts from it, no search needed
         return out
     out.refined, out.bracket, out.extensions, out.at_edge = refine_scale(cost, s0, scale_range)
     if out.at_edge:
@@ -310,6 +317,7 @@ def _fit_matrix(res: GyroFit, predict, INC, u0, u1, nom: np.ndarray, n_seg: int)
     if np.linalg.cond(sol.jac.T @ sol.jac) > 1e12:
         res.note = ("rotations between poses do not excite all gyro axes: scale and misalignment not estimated "
                     "(bias only)")
+        res.coverage_deg = coverage(INC, np.eye(3) * float(np.mean(nom)), u0)
         return res
     res.matrix = gyro_matrix(p)
     res.params = p
