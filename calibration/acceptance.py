@@ -87,12 +87,15 @@ def accel_checks(sid: str, fit, lim: AcceptanceLimits) -> list[dict]:
     cond = _cond(fit.matrix)
     return [
         _check("accel_norm_rms", sid, rms, lim.accel_rms_mg, "<=", "mg",
-               f"|a| - g rms {rms:.3f} mg over {len(after)} poses (limit {lim.accel_rms_mg:g} mg)",
+               f"|a| - g rms {rms:.3f} mg over {len(after)} poses (limit {lim.accel_rms_mg:g} mg)"
+               + ("" if rms <= lim.accel_rms_mg else ": the model does not fit these poses (moved, saturated, "
+                                                     "disturbed, or a wrong --model)"),
                {"per_pose_after_mg": after.round(6).tolist(),
                 "per_pose_before_mg": (np.asarray(fit.resid_before, float) / G0 * 1e3).round(6).tolist()}),
         _check("accel_norm_max", sid, mx, lim.accel_max_mg, "<=", "mg",
                f"largest pose |a| - g {mx:.3f} mg (pose {int(np.argmax(np.abs(after))) + 1}; limit "
-               f"{lim.accel_max_mg:g} mg): a pose the model does not explain moved, saturated or is disturbed"),
+               f"{lim.accel_max_mg:g} mg)" + ("" if mx <= lim.accel_max_mg else
+                                             ": a pose the model does not explain moved, saturated or is disturbed")),
         _check("accel_conditioning", sid, cond, lim.accel_cond_max, "<=", "",
                f"accelerometer axes: condition number {cond:.4f} of the matrix with unit columns (limit "
                f"{lim.accel_cond_max:g}; 1 = orthogonal axes)"),

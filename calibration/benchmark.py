@@ -180,7 +180,8 @@ STUDY_CASES = (
     + [("bias instability + warm-up", 12, {"rate_hz": 200.0, "bias_noise": True, "temp_drift": True}, None)] * 2
     + [("3 s holds, 1.5 s turns", 12, {"rate_hz": 200.0, "hold_s": 3.0, "move_s": 1.5}, None)] * 2
     + [(f"unknown gyro {g:g} accel {a:g}", n, {}, (g, a)) for g, a in
-       ((1e-5, 5e-4), (1e-4, 5e-3), (1e-3, 5e-2), (1e-2, 5e-3), (3e-4, 1e-3)) for n in (12, 18)])
+       ((1e-5, 5e-4), (1e-4, 5e-3), (3e-4, 1e-3), (1e-3, 5e-2), (2.2e-3, 5e-3)) for n in (12, 18)])
+# 2.2e-3 rad/s per count: +-4000 deg/s, the widest 16-bit gyros made; coarser ones: docs/calibration.md "Limits"
 
 
 def acceptance_study(progress=print) -> dict:

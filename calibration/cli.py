@@ -533,7 +533,7 @@ def register_bench(sub) -> None:
     b.add_argument("--seeds", type=int, default=8, help="sessions per pose count (default 8)")
     b.add_argument("--hold-s", type=float, default=4.0, help="hold time per pose (default 4)")
     b.add_argument("--acceptance-study", action="store_true",
-                   help="also solve the wider session set the acceptance limits were chosen on (34 four-sensor "
+                   help="also solve the wider session set the acceptance limits were chosen on (25 four-sensor "
                         "sessions: 200 Hz, warm-up, short holds, five LSB sizes; ~5 min) and report the worst value "
                         "of each check against its limit")
     b.add_argument("--quiet", action="store_true")

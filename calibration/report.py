@@ -133,7 +133,8 @@ def acceptance_table(doc: dict) -> str:
         colour = {True: "#dfd", False: "#fbb", None: "#eee"}[c["pass"]]
         lim = "-" if c["limit"] is None else f"{c['relation']} {c['limit']:g} {c['unit']}"
         rows.append(f"<tr style='background:{colour}'><td>{html.escape(c['sensor'])}</td><td>{c['name']}</td>"
-                    f"<td>{_fmt(c['value'])} {c['unit'] if c['value'] is not None else ''}</td><td>{lim}</td>"
+                    f"<td>{_fmt(c['value'])} {c['unit'] if c['value'] is not None else ''}</td>"
+                    f"<td>{html.escape(lim)}</td>"
                     f"<td>{verdict}</td><td>{html.escape(c['message'])}</td></tr>")
     head = ("<p><b>All acceptance checks pass.</b></p>" if acc["pass"] else
             f"<p style='color:#b00'><b>FAILED: {html.escape(', '.join(acc['failed']))}</b></p>")
