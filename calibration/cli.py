@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.errors import CalibrationError
+from common.argtypes import float_range, int_list, int_range, scale_or_unknown
 
 EPILOG_SOLVE = """Poses: put the unit down still in many orientations (>= 12, covering all faces up and down and
 some corners), each held for the hold time, after an initial still period of --init seconds that sets the still
@@ -77,7 +78,7 @@ def _solve_opts(args, known_a: bool, known_g: bool):
     from calibration.session import SolveOptions
     from calibration.static import StaticParams
     sp = StaticParams(init_s=args.init, window_s=args.window, k=args.k, hold_s=args.hold, bump_s=args.bump)
-    sensors = [int(x) for x in args.sensors.split(",")] if args.sensors else None
+    sensors = list(args.sensors) if args.sensors else None
     return SolveOptions(model=args.model, gravity=args.gravity, min_poses=args.min_poses, static=sp, sensors=sensors,
                         accel_scale_known=known_a, gyro_scale_known=known_g, field_uT=args.field,
                         progress=_progress(args.quiet), limits=_limits(getattr(args, "limit", None) or []),
@@ -128,10 +129,11 @@ def _add_model_args(p):
                    help="accelerometer model: imutk = T K (r - b), T upper-unitriangular (default); full = symmetric "
                         "cross-coupling matrix (its rotation part goes into the mounting rotation)")
     p.add_argument("--gravity", type=float, default=9.80665, help="local gravity magnitude in m/s^2 (default 9.80665)")
-    p.add_argument("--min-poses", type=int, default=12, help="poses required (default 12)")
-    p.add_argument("--sensors", help="comma-separated sensor indices to calibrate (default all)")
-    p.add_argument("--accel-scale", help="counts per m/s^2 of raw accel columns, or 'unknown' (raw ADC counts)")
-    p.add_argument("--gyro-scale", help="counts per rad/s of raw gyro columns, or 'unknown'")
+    p.add_argument("--min-poses", type=int_range(1), default=12, help="poses required (default 12)")
+    p.add_argument("--sensors", type=int_list(0, 15, unique=True),
+                   help="comma-separated sensor indices to calibrate (default all)")
+    p.add_argument("--accel-scale", type=scale_or_unknown, help="counts per m/s^2 of raw accel columns, or 'unknown' (raw ADC counts)")
+    p.add_argument("--gyro-scale", type=scale_or_unknown, help="counts per rad/s of raw gyro columns, or 'unknown'")
     p.add_argument("--field", type=float, help="local magnetic field magnitude in uT (default: fitted)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -390,7 +392,7 @@ def cmd_capture(args) -> int:
 
 def cmd_bench(args) -> int:
     from calibration.benchmark import run, write_json
-    counts = tuple(int(x) for x in args.poses.split(","))
+    counts = tuple(args.poses)
     progress = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
     doc = run(counts, seeds=args.seeds, hold_s=args.hold_s, progress=progress)
     if args.acceptance_study:
@@ -467,11 +469,11 @@ def register(sub) -> None:
     y = cs.add_parser("synth", help="write a synthetic static multi-pose session with truth",
                       description="A four-sensor MPU9250-like session (bench.synth.calibration) with known errors.")
     y.add_argument("-o", "--output", required=True, help="recording to write (NAME.rec)")
-    y.add_argument("--poses", type=int, default=18)
-    y.add_argument("--hold-s", type=float, default=4.0)
-    y.add_argument("--move-s", type=float, default=2.0)
-    y.add_argument("--rate", type=float, default=1000.0, help="sample rate in Hz")
-    y.add_argument("--sensors", type=int, default=4)
+    y.add_argument("--poses", type=int_range(1, 1000), default=18)
+    y.add_argument("--hold-s", type=float_range(0.0, lo_open=True), default=4.0)
+    y.add_argument("--move-s", type=float_range(0.0, lo_open=True), default=2.0)
+    y.add_argument("--rate", type=float_range(0.0, 100_000.0, lo_open=True), default=1000.0, help="sample rate in Hz")
+    y.add_argument("--sensors", type=int_range(1, 4), default=4, help="sensors on the pyramid (1..4, default 4)")
     y.add_argument("--seed", type=int, default=0, help="poses and noise")
     y.add_argument("--unit-seed", type=int, help="the unit's errors (default: --seed); same unit, new session")
     y.add_argument("--accel-noise-ug", type=float, default=300.0, help="accel noise density in ug/sqrt(Hz)")
@@ -488,7 +490,7 @@ def register(sub) -> None:
                                   "missing orientations, repeated-pose warnings; stops when the session suffices.")
     _add_device_args(c)
     c.add_argument("-o", "--output", required=True, help="recording to write (NAME.rec)")
-    c.add_argument("--min-poses", type=int, default=12)
+    c.add_argument("--min-poses", type=int_range(1), default=12)
     c.add_argument("--hold", type=float, default=3.0, help="hold time per pose in s (default 3)")
     c.add_argument("--init", type=float, default=2.0, help="initial still period in s (default 2)")
     c.add_argument("--max-time", type=float, default=900.0, help="give up after this many seconds (default 900)")
@@ -525,8 +527,8 @@ def register(sub) -> None:
     v.add_argument("--tol-max", type=float, default=3.0, help="and every pose within this many mg (default 3)")
     v.add_argument("--tol-align", type=float, default=1.0,
                    help="and sensors agree on gravity within this many mrad rms (default 1)")
-    v.add_argument("--accel-scale")
-    v.add_argument("--gyro-scale")
+    v.add_argument("--accel-scale", type=scale_or_unknown)
+    v.add_argument("--gyro-scale", type=scale_or_unknown)
     v.add_argument("--json")
     _add_static_args(v)
     v.set_defaults(func=cmd_verify)
@@ -540,8 +542,8 @@ def register_bench(sub) -> None:
                                    "three LSB sizes (scales vs truth, acceptance checks). Exit 1 if a target is "
                                    "missed.")
     b.add_argument("--json", required=True, help="output JSON")
-    b.add_argument("--poses", default="12,18,36", help="pose counts (default 12,18,36)")
-    b.add_argument("--seeds", type=int, default=8, help="sessions per pose count (default 8)")
+    b.add_argument("--poses", type=int_list(1, 1000), default=[12, 18, 36], help="pose counts (default 12,18,36)")
+    b.add_argument("--seeds", type=int_range(1), default=8, help="sessions per pose count (default 8)")
     b.add_argument("--hold-s", type=float, default=4.0, help="hold time per pose (default 4)")
     b.add_argument("--acceptance-study", action="store_true",
                    help="also solve the wider session set the acceptance limits were chosen on (25 four-sensor "

@@ -1,6 +1,6 @@
 """A sweep of bad command lines across every `pyranav` subcommand: each must exit 2 with a message and never show
 a traceback. Each case is one test id. Cases whose fix lives on another engineer's branch are strict xfails naming
-the branch (an unexpected pass fails, so the marks cannot outlive the fix); OPEN marks a bug no branch fixes yet.
+the branch (an unexpected pass fails, so the marks cannot outlive the fix).
 
 The cases run in-process through pyranav.cli.main (fast); SUBPROCESS cases go through `python -m pyranav` to prove
 the real entry point (and `pyranav twin`, which execs the twin binary)."""
@@ -22,11 +22,7 @@ from pyranav.cli import main
 W = "{W}"          # the workspace (a directory), substituted in the argv
 
 NAV = "fixed on branch nav"
-RECS = "fixed on branch recs"
-HILSUITE = "fixed on branch hilsuite"
 FW = "fixed on branch fw"
-OPEN = "open: not fixed on any branch yet"
-OPEN_CAL = OPEN + " (calibration/cli.py)"
 
 # (id, argv, xfail reason or None). Paths are relative to the workspace, which is the working directory.
 CASES: list[tuple[str, list[str], str | None]] = [
@@ -108,14 +104,14 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-unknown-action", ["calibrate", "nosuch"], None),
     ("calibrate-solve-missing", ["calibrate", "solve", "nosuch.rec"], None),
     ("calibrate-solve-too-few-poses", ["calibrate", "solve", "small.rec", "-o", "c.json", "--quiet"], None),
-    ("calibrate-solve-sensors-not-numbers", ["calibrate", "solve", "small.rec", "--sensors", "a"], OPEN_CAL),
+    ("calibrate-solve-sensors-not-numbers", ["calibrate", "solve", "small.rec", "--sensors", "a"], None),
     ("calibrate-solve-sensor-missing", ["calibrate", "solve", "small.rec", "--sensors", "9", "--quiet"], None),
-    ("calibrate-solve-scale-not-a-number", ["calibrate", "solve", "small.rec", "--accel-scale", "abc"], OPEN_CAL),
+    ("calibrate-solve-scale-not-a-number", ["calibrate", "solve", "small.rec", "--accel-scale", "abc"], None),
     ("calibrate-report-missing", ["calibrate", "report", "nosuch.json", "--out", "r"], None),
     ("calibrate-report-not-json", ["calibrate", "report", "bad.yaml", "--out", "r"], None),
     ("calibrate-report-out-is-a-file", ["calibrate", "report", "cal.json", "--out", "existing.png"], None),
-    ("calibrate-synth-zero-poses", ["calibrate", "synth", "-o", "x.rec", "--poses", "0"], OPEN_CAL),
-    ("calibrate-synth-nine-sensors", ["calibrate", "synth", "-o", "x.rec", "--sensors", "9"], OPEN_CAL),
+    ("calibrate-synth-zero-poses", ["calibrate", "synth", "-o", "x.rec", "--poses", "0"], None),
+    ("calibrate-synth-nine-sensors", ["calibrate", "synth", "-o", "x.rec", "--sensors", "9"], None),
     ("calibrate-upload-no-device", ["calibrate", "upload", "cal.json"], None),
     ("calibrate-upload-missing", ["calibrate", "upload", "nosuch.json", "--board", "twin"], None),
     ("calibrate-upload-not-json", ["calibrate", "upload", "bad.yaml", "--board", "twin"], None),
@@ -130,7 +126,7 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-verify-missing-recording", ["calibrate", "verify", "cal.json", "nosuch.rec"], None),
     ("calibrate-verify-missing-calibration", ["calibrate", "verify", "nosuch.json", "small.rec"], None),
     ("calibrate-verify-not-json", ["calibrate", "verify", "bad.yaml", "small.rec"], None),
-    ("bench-calibration-poses-not-numbers", ["bench", "calibration", "--json", "o.json", "--poses", "a,b"], OPEN_CAL),
+    ("bench-calibration-poses-not-numbers", ["bench", "calibration", "--json", "o.json", "--poses", "a,b"], None),
     # hil
     ("hil-unknown-action", ["hil", "nosuch"], None),
     ("hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], None),
