@@ -32,6 +32,7 @@ import numpy as np
 from bench.boards.base import Board, BoardCrashed, BoardError, BoardTimeout
 from bench.capture import Capture
 from bench.transport import CanLink, LinkError, LinkTimeout, SerialLink
+from protocols import bounds as pbounds
 from protocols import params as pparams
 from protocols import serial as pserial
 from protocols import spec
@@ -321,11 +322,15 @@ def prepare_stream(rec: Any, with_mag: bool = True) -> Stream:
 
 def stream_config_fields(st: Stream, geometry: str, alpha_rad: float | None = None,
                          calib_id: int = 0, sample_format: str = "full") -> dict[str, Any]:
-    return {"n_sensors": st.n_sensors, "geometry": GEOMETRY[geometry],
-            "sample_format": SAMPLE_FORMAT[sample_format], "reserved": 0,
-            "sample_rate": st.rate_hz, "mag_rate": st.mag_rate_hz,
-            "alpha": math.atan(1 / math.sqrt(2)) if alpha_rad is None else alpha_rad,
-            "accel_lsb": st.accel_lsb, "gyro_lsb": st.gyro_lsb, "mag_lsb": st.mag_lsb, "calib_id": calib_id}
+    """The stream_config of a prepared stream; raises protocols.bounds.BoundsError (a UserError) naming the field
+    when a value is outside the bounds of protocols/*.yaml (the board would NACK bad_config)."""
+    fields = {"n_sensors": st.n_sensors, "geometry": GEOMETRY[geometry],
+              "sample_format": SAMPLE_FORMAT[sample_format], "reserved": 0,
+              "sample_rate": st.rate_hz, "mag_rate": st.mag_rate_hz,
+              "alpha": math.atan(1 / math.sqrt(2)) if alpha_rad is None else alpha_rad,
+              "accel_lsb": st.accel_lsb, "gyro_lsb": st.gyro_lsb, "mag_lsb": st.mag_lsb, "calib_id": calib_id}
+    pbounds.check("stream_config", fields)
+    return fields
 
 
 def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0,
@@ -457,8 +462,13 @@ def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], 
     for k, v in allp.items():
         sess.set_param(k, v)
     sess.set_mode("replay")
-    sess.send("stream_config", **stream_config_fields(st, geometry, sample_format=sample_format))
-    status = sess.get_status()   # also orders: config consumed before the first sample
+    n_nack = len(sess.capture.nacks)
+    cfg_seq = sess.send("stream_config", **stream_config_fields(st, geometry, sample_format=sample_format))
+    status = sess.get_status()   # also orders: config consumed (or refused) before the first sample
+    for t, s, code in sess.capture.nacks[n_nack:]:
+        if t == spec.message("stream_config").type_id and s == cfg_seq:
+            raise ReplayError(f"stream_config refused by the board: NACK {spec.ERROR_NAMES.get(code, code)} "
+                              f"(code {code})", sess._last_output())
     streams = STREAM["nav"]
     sess.command("stream_start", streams=streams)
     return status

@@ -110,6 +110,7 @@ def gen_proto_h() -> str:
           "/* generic: PROTO_OK, PROTO_ERR_UNKNOWN_TYPE or PROTO_ERR_BAD_LENGTH */",
           "int proto_msg_unpack(uint8_t type, const uint8_t *payload, size_t len, proto_msg_t *m);",
           ""]
+    o += _checks_h()
     o += _calib_h()
     o += ["#endif", ""]
     return "\n".join(o)
@@ -246,8 +247,61 @@ def gen_proto_c() -> str:
     for m in spec.MESSAGES.values():
         o.append(f"    case PROTO_MSG_{_up(m.name)}: return proto_unpack_{m.name}(payload, len, &m->u.{m.name});")
     o += ["    default: return PROTO_ERR_UNKNOWN_TYPE;", "    }", "}", ""]
+    o += _checks_c()
     o += _calib_c()
     return "\n".join(o)
+
+
+# ------------------------------------------------------------------------------------------------ field bounds
+def _checked_messages() -> list[spec.Message]:
+    from protocols import bounds
+    return [m for m in spec.MESSAGES.values() if bounds.ranges(m.name)]
+
+
+def _checks_h() -> list[str]:
+    o = ["/* ---- field bounds (messages.yaml `range`; the same numbers as protocols.bounds) ----",
+         "   proto_check_<message>: 0 when every ranged field is inside its bounds, else 1 + the index (in the",
+         "   message's field order) of the first field outside (NaN / inf are outside). */"]
+    for m in _checked_messages():
+        o.append(f"int proto_check_{m.name}(const proto_{m.name}_t *m);")
+        for i, f in enumerate(m.fields):
+            o.append(f"#define PROTO_FIELD_{_up(m.name)}_{_up(f.name)} {i + 1}")
+    return o + [""]
+
+
+def _checks_c() -> list[str]:
+    from protocols import bounds
+    o = ["/* ---- field bounds ---- */"]
+    for m in _checked_messages():
+        has_n = any(f.name == "n_sensors" for f in m.fields)
+        o += [f"int proto_check_{m.name}(const proto_{m.name}_t *m)", "{"]
+        o.append(f"    size_t n = {'m->n_sensors > ' + str(spec.MAX_SENSORS) + 'u ? ' + str(spec.MAX_SENSORS) + 'u : m->n_sensors' if has_n else str(spec.MAX_SENSORS) + 'u'};")
+        o.append("    (void)n;")
+        for b in bounds.ranges(m.name).values():
+            f = m.field(b.field)
+            idx = [i for i, x in enumerate(m.fields) if x.name == f.name][0] + 1
+            if f.type == "f32":
+                lo, hi = _c_float(b.lo), _c_float(b.hi)
+                zero = "0.0f"
+            else:
+                lo, hi = f"{int(b.lo)}", f"{int(b.hi)}"
+                zero = "0"
+            def cond(v: str) -> str:
+                if f.type != "f32" and int(b.lo) == 0:   # unsigned >= 0 is always true (-Wtype-limits)
+                    c = f"{v} > {hi}"
+                else:
+                    c = f"!({v} >= {lo} && {v} <= {hi})"
+                return f"({v} != {zero} && {c})" if b.allow_zero else c
+            if f.is_array:
+                first = f"m->{f.name}" + "[0]" * len(f.shape)
+                count = f"n * {f.count // spec.MAX_SENSORS}u" if b.per_sensor else f"{f.count}u"
+                o.append(f"    {{ const {_ctype(f.type)} *p = &{first};")
+                o.append(f"      for (size_t i = 0; i < {count}; i++)")
+                o.append(f"          if ({cond('p[i]')}) return {idx}; }}")
+            else:
+                o.append(f"    if ({cond('m->' + f.name)}) return {idx};")
+        o += ["    return 0;", "}", ""]
+    return o
 
 
 # ------------------------------------------------------------------------------------------------ calib blob
@@ -274,6 +328,9 @@ def _calib_h() -> list[str]:
          f"#define PROTO_CALIB_SENSOR_LEN {lay['sensor_len']}u",
          f"#define PROTO_CALIB_BLOB_LEN {lay['blob_len']}u   /* header + {spec.MAX_SENSORS} sensors + CRC-32 */",
          f"#define PROTO_CALIB_QUAT_NORM_TOL {_c_float(spec.CALIB_BLOB['quat_norm_tol'])}",
+         f"#define PROTO_CALIB_MATRIX_COND_MAX {_c_float(spec.CALIB_BLOB['matrix_cond_max'])}   "
+         "/* Frobenius condition number bound */",
+         f"#define PROTO_CALIB_ID_OFFSET {_calib_id_offset()}u   /* byte offset of calib_id in the blob */",
          "", "typedef struct {"]
     for f in lay["sensor"]:
         note = " ".join(x for x in (f.units and f"[{f.units}]", f.doc) if x)
@@ -289,9 +346,57 @@ def _calib_h() -> list[str]:
           "/* checks size, CRC, magic, version, n_sensors, value ranges and quaternion norms; fills *b.",
           "   Returns PROTO_OK or PROTO_ERR_CALIB_BAD_{SIZE,CRC,MAGIC,VERSION,VALUE}. */",
           "int proto_calib_unpack(const uint8_t *in, size_t len, proto_calib_blob_t *b);",
-          "/* range/finite/quaternion checks of an unpacked blob (PROTO_OK or PROTO_ERR_CALIB_BAD_*) */",
-          "int proto_calib_validate(const proto_calib_blob_t *b);", ""]
+          "/* range/finite/quaternion checks (PROTO_ERR_CALIB_BAD_VALUE / BAD_SIZE) and matrix conditioning",
+          "   (PROTO_ERR_CALIB_SINGULAR) of an unpacked blob; PROTO_OK when all pass */",
+          "int proto_calib_validate(const proto_calib_blob_t *b);",
+          "/* 1 when det(m) != 0 and |m|_F |m^-1|_F <= PROTO_CALIB_MATRIX_COND_MAX (m row-major 3x3) */",
+          "int proto_calib_matrix_ok(const float m[9]);",
+          "/* the calib_id a blob must carry: CRC-32 of its first PROTO_CALIB_BLOB_LEN - 4 bytes with the calib_id",
+          "   bytes read as zero, 1 if that CRC is 0 */",
+          "uint32_t proto_calib_content_id(const uint8_t *blob);", ""]
     return o
+
+
+def _calib_id_offset() -> int:
+    return next(f.offset for f in calib_layout()["header"] if f.name == "calib_id")
+
+
+CALIB_MATRICES = ("accel_matrix", "gyro_matrix", "mag_soft_iron")
+
+COND_C = """int proto_calib_matrix_ok(const float m[9])
+{
+    /* cofactors (the adjugate's entries, transposed: same Frobenius norm); fixed operation order, mirrored in
+       protocols.calib_blob.matrix_ok */
+    float c[9];
+    c[0] = m[4] * m[8] - m[5] * m[7];
+    c[1] = m[5] * m[6] - m[3] * m[8];
+    c[2] = m[3] * m[7] - m[4] * m[6];
+    c[3] = m[2] * m[7] - m[1] * m[8];
+    c[4] = m[0] * m[8] - m[2] * m[6];
+    c[5] = m[1] * m[6] - m[0] * m[7];
+    c[6] = m[1] * m[5] - m[2] * m[4];
+    c[7] = m[2] * m[3] - m[0] * m[5];
+    c[8] = m[0] * m[4] - m[1] * m[3];
+    float det = m[0] * c[0] + m[1] * c[1] + m[2] * c[2];
+    float nm = 0.0f, nc = 0.0f;
+    for (int i = 0; i < 9; i++) {
+        nm += m[i] * m[i];
+        nc += c[i] * c[i];
+    }
+    /* kF^2 = |m|^2 |adj m|^2 / det^2 <= K^2, without a division; NaN fails */
+    float k2 = PROTO_CALIB_MATRIX_COND_MAX * PROTO_CALIB_MATRIX_COND_MAX;
+    return det != 0.0f && nm * nc <= k2 * (det * det);
+}
+
+uint32_t proto_calib_content_id(const uint8_t *blob)
+{
+    static const uint8_t zero4[4] = {0, 0, 0, 0};
+    uint32_t crc = proto_crc32_update(0u, blob, PROTO_CALIB_ID_OFFSET);
+    crc = proto_crc32_update(crc, zero4, 4u);
+    crc = proto_crc32_update(crc, blob + PROTO_CALIB_ID_OFFSET + 4u, PROTO_CALIB_BLOB_LEN - 4u - PROTO_CALIB_ID_OFFSET - 4u);
+    return crc ? crc : 1u;
+}
+"""
 
 
 def _calib_c() -> list[str]:
@@ -299,6 +404,7 @@ def _calib_c() -> list[str]:
     hl, sl = lay["header_len"], lay["sensor_len"]
     o = ["/* ---- calibration blob ---- */",
          "static int calib_finite(float v) { return v == v && (v - v) == 0.0f; }", "",
+         COND_C.rstrip(), "",
          "size_t proto_calib_pack(const proto_calib_blob_t *b, uint8_t *out)", "{"]
     o += _pack_body(lay["header"], "b")
     o.append(f"    for (size_t s = 0; s < {spec.MAX_SENSORS}u; s++) {{")
@@ -331,6 +437,11 @@ def _calib_c() -> list[str]:
     o.append("          float hi = (1.0f + PROTO_CALIB_QUAT_NORM_TOL) * (1.0f + PROTO_CALIB_QUAT_NORM_TOL);")
     o.append("          if (!(n2 >= lo && n2 <= hi)) return PROTO_ERR_CALIB_BAD_VALUE; }")
     o.append("    }")
+    o.append("    /* conditioning once every value is known to be finite and in range */")
+    o.append(f"    for (size_t s = 0; s < {spec.MAX_SENSORS}u && s < b->n_sensors; s++)")
+    o.append("        if (" + " || ".join(f"!proto_calib_matrix_ok(b->sensor[s].{n})" for n in CALIB_MATRICES)
+             + ")")
+    o.append("            return PROTO_ERR_CALIB_SINGULAR;")
     o += ["    return PROTO_OK;", "}", ""]
     o += ["int proto_calib_unpack(const uint8_t *in, size_t len, proto_calib_blob_t *b)", "{",
           "    if (len != PROTO_CALIB_BLOB_LEN) return PROTO_ERR_CALIB_BAD_SIZE;",
@@ -344,7 +455,9 @@ def _calib_c() -> list[str]:
     o.append(f"    b->crc32 = get_u32(in + {lay['blob_len'] - 4}u);")
     o += ["    if (b->magic != PROTO_CALIB_MAGIC) return PROTO_ERR_CALIB_BAD_MAGIC;",
           "    if (b->schema_version != PROTO_CALIB_SCHEMA_VERSION) return PROTO_ERR_CALIB_BAD_VERSION;",
-          "    return proto_calib_validate(b);", "}", ""]
+          "    int rc = proto_calib_validate(b);",
+          "    if (rc != PROTO_OK) return rc;",
+          "    return b->calib_id == proto_calib_content_id(in) ? PROTO_OK : PROTO_ERR_CALIB_BAD_ID;", "}", ""]
     return o
 
 
@@ -658,6 +771,7 @@ def gen_vectors_h() -> str:
          "const uint8_t *dec_payload; } pv_can_t;",
          "typedef struct { const char *desc; uint16_t n; const pv_can_frame_t *frames; const int *expect; } pv_can_bad_t;",
          "typedef struct { const char *desc; const uint8_t *blob; uint16_t len; int expect; } pv_calib_t;",
+         "typedef struct { const char *desc; const uint8_t *payload; uint16_t len; int expect; } pv_bounds_t;",
          "typedef struct { uint16_t id; uint32_t bits; int expect; } pv_param_t;",
          "typedef struct { const uint8_t *data; uint16_t len; uint16_t crc16; uint32_t crc32; } pv_crc_t;",
          "typedef struct { const uint8_t *data; uint16_t len; const uint8_t *enc; uint16_t enc_len; } pv_cobs_t;",
@@ -714,6 +828,13 @@ def gen_vectors_h() -> str:
         o.append(_bytes(f"pv_k{i}_blob", b))
         rows.append(f"    {{{cstr(c['desc'])}, pv_k{i}_blob, {len(b)}u, {c['expect']}}},")
     o += ["", f"#define PV_N_CALIB {len(rows)}u", "static const pv_calib_t pv_calib[PV_N_CALIB] = {"] + rows + ["};", ""]
+    rows = []
+    for i, c in enumerate(v["stream_config_bounds"]):
+        b = bytes.fromhex(c["payload"])
+        o.append(_bytes(f"pv_b{i}_payload", b))
+        rows.append(f"    {{{cstr(c['desc'])}, pv_b{i}_payload, {len(b)}u, {c['expect']}}},   /* {c['field']} */")
+    o += ["", f"#define PV_N_BOUNDS {len(rows)}u   /* stream_config payloads: expect = proto_check_stream_config */",
+          "static const pv_bounds_t pv_bounds[PV_N_BOUNDS] = {"] + rows + ["};", ""]
     rows = [f"    {{{p['id']}u, 0x{p['bits']:08X}u, {p['expect']}}},   /* {p['name']} {p['desc']} */"
             for p in golden.param_cases()]
     o += [f"#define PV_N_PARAMS {len(rows)}u", "static const pv_param_t pv_params[PV_N_PARAMS] = {"] + rows + ["};", ""]

@@ -258,7 +258,7 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
 
 def _calib(rng) -> list[dict]:
     E = spec.ERRORS
-    base = calib_blob.identity(n_sensors=4, unit_id=0xA5A5_0001, calib_id=42)
+    base = calib_blob.identity(n_sensors=4, unit_id=0xA5A5_0001)
     for i, s in enumerate(base["sensors"]):
         s["accel_bias"] = np.float32(rng.normal(0, 0.05, 3))
         s["accel_matrix"] = np.float32(np.eye(3).reshape(-1) + rng.normal(0, 0.01, 9))
@@ -268,14 +268,20 @@ def _calib(rng) -> list[dict]:
         s["q_sb"] = np.float32([np.cos(ang / 2), 0, 0, np.sin(ang / 2)])
     good = calib_blob.pack(base)
     cases = [("valid 4-sensor blob", good, 0)]
-    three = calib_blob.identity(n_sensors=3, calib_id=3)
+    three = calib_blob.identity(n_sensors=3)
     three["sensors"][3]["q_sb"] = [0, 0, 0, 0]            # unused record: not checked
+    three["sensors"][3]["gyro_matrix"] = np.zeros(9)      # nor its conditioning
     cases.append(("valid 3-sensor blob, unused record zero", calib_blob.pack(three), 0))
 
-    def mutate(fn, desc, code):
+    def mutate(fn, desc, code, reid=False):
         b = calib_blob.unpack(good)
         fn(b)
+        if reid:                                         # a consistent calib_id: only the value check can fail
+            b["calib_id"] = None
         cases.append((desc, calib_blob.pack(b), code))
+
+    def setm(sensor, name, m):
+        return lambda b: b["sensors"][sensor].__setitem__(name, np.float32(np.asarray(m, float).reshape(-1)))
 
     mutate(lambda b: b.__setitem__("magic", 0x12345678), "bad magic", E["calib_bad_magic"])
     mutate(lambda b: b.__setitem__("schema_version", 99), "bad schema version", E["calib_bad_version"])
@@ -286,6 +292,16 @@ def _calib(rng) -> list[dict]:
            E["calib_bad_value"])
     mutate(lambda b: b["sensors"][3]["q_sb"].__setitem__(0, 0.99), "quaternion not unit", E["calib_bad_value"])
     mutate(lambda b: b["sensors"][0]["noise"].__setitem__(1, -0.1), "negative noise sigma", E["calib_bad_value"])
+    mutate(setm(1, "gyro_matrix", np.zeros((3, 3))), "all-zero gyro matrix", E["calib_singular"], True)
+    mutate(setm(2, "accel_matrix", [[1, 0, 0], [0, 1, 0], [1, 1, 0]]), "singular accel matrix (rank 2)",
+           E["calib_singular"], True)
+    mutate(setm(3, "mag_soft_iron", np.diag([1.0, 1.0, 0.03])), "near-singular soft iron (kF 47)",
+           E["calib_singular"], True)
+    mutate(setm(0, "mag_soft_iron", np.diag([0.1, 0.1, 1.9])), "strongly distorted soft iron, kF 26.9 < 30",
+           0, True)
+    mutate(lambda b: b["sensors"][2]["accel_bias"].__setitem__(1, 0.2), "content changed, calib_id kept",
+           E["calib_bad_id"])
+    mutate(lambda b: b.__setitem__("calib_id", b["calib_id"] ^ 1), "calib_id changed", E["calib_bad_id"])
     bad_crc = bytearray(good)
     bad_crc[100] ^= 0x40
     cases.append(("bit flip (CRC-32 wrong)", bytes(bad_crc), E["calib_bad_crc"]))
@@ -340,7 +356,44 @@ def build() -> dict:
                       bytes(range(1, 256)), b"\x00" + b"\x01" * 253 + b"\x00")]
     return {"protocol_version": spec.PROTOCOL_VERSION, "serial": good, "serial_malformed": _malformed(good),
             "can": can_ok, "can_malformed": can_bad, "calib": _calib(rng), "crc": crc,
-            "cobs": cobs}
+            "cobs": cobs, "stream_config_bounds": _stream_config_bounds()}
+
+
+def stream_config_ok() -> dict:
+    """A stream_config inside every bound: four MPU9250s (+-16 g, +-2000 deg/s, AK8963) at 1 kHz."""
+    return {"n_sensors": 4, "geometry": spec.ENUMS["geometry"]["triad"], "sample_format": 0, "reserved": 0,
+            "sample_rate": 1000.0, "mag_rate": 100.0, "alpha": 0.6154797, "accel_lsb": [2048 / 9.80665] * 4,
+            "gyro_lsb": [939.65] * 4, "mag_lsb": [1 / 0.15] * 4, "calib_id": 0, "sensor_pos": [0, 1, 2, 3]}
+
+
+def _stream_config_bounds() -> list[dict]:
+    """stream_config payloads with the field the bounds check must name (0 = inside every bound): the C
+    proto_check_stream_config and protocols.bounds.violation must give the same answer."""
+    from protocols import bounds
+    nan = float("nan")
+    cases = [("inside every bound", {}), ("single IMU, other sensors' scales zero (unchecked)",
+                                          {"n_sensors": 1, "accel_lsb": [208.8, 0, 0, 0], "gyro_lsb": [939.7, 0, 0, 0],
+                                           "mag_lsb": [0] * 4, "mag_rate": 0.0, "alpha": 0.0,
+                                           "sensor_pos": [2, 0, 0, 0]}),
+             ("n_sensors 0", {"n_sensors": 0}), ("n_sensors 5", {"n_sensors": 5}), ("geometry 2", {"geometry": 2}),
+             ("sample format 9", {"sample_format": 9}), ("sample rate 1e5 Hz > max 2000", {"sample_rate": 1e5}),
+             ("sample rate 2000 Hz (max)", {"sample_rate": 2000.0}),
+             ("sample rate next float above max", {"sample_rate": float(np.nextafter(np.float32(2000),
+                                                                                     np.float32(3000)))}),
+             ("sample rate 0", {"sample_rate": 0.0}), ("NaN mag rate", {"mag_rate": nan}),
+             ("mag rate 1e-3 Hz (not 0)", {"mag_rate": 1e-3}), ("alpha 1.6 rad", {"alpha": 1.6}),
+             ("accel LSB 1e-30", {"accel_lsb": [208.8, 1e-30, 208.8, 208.8]}),
+             ("gyro LSB inf", {"gyro_lsb": [939.7, 939.7, 939.7, float("inf")]}),
+             ("negative mag LSB", {"mag_lsb": [6.67, 6.67, -6.67, 6.67]}),
+             ("sensor position 4", {"sensor_pos": [0, 1, 4, 3]})]
+    out = []
+    for desc, change in cases:
+        fields = dict(stream_config_ok(), **change)
+        bad = bounds.violation("stream_config", fields)
+        idx = 0 if bad is None else 1 + [f.name for f in spec.message("stream_config").fields].index(bad[0])
+        out.append({"desc": desc, "payload": serial.pack_payload("stream_config", **fields).hex(), "expect": idx,
+                    "field": None if bad is None else bad[0]})
+    return out
 
 
 def dumps(vectors: dict) -> str:

@@ -8,7 +8,7 @@
 # Field types: u8 u16 u32 i8 i16 i32 f32, char (zero-padded text). `shape` makes an array (row-major).
 # `scale`: SI value = raw * scale (documentation for raw counts; 1 when the field already is SI).
 
-protocol_version: 1
+protocol_version: 2
 
 frame:
   header: [{name: type, type: u8}, {name: seq, type: u32}, {name: t_us, type: u32}]
@@ -44,12 +44,28 @@ errors:
   - {code: 29, name: storage_fail, doc: persistent storage write/read failed}
   - {code: 30, name: busy, doc: device busy, retry later}
   - {code: 31, name: not_supported, doc: command not supported by this build/port}
+  - {code: 32, name: bad_config, doc: "a stream_config field outside its bounds (the field's `range` below)"}
+  - {code: 33, name: duplicate_sensor, doc: a sensor index appears twice in the measurement configuration}
+  - {code: 34, name: unobservable, doc: "the configured sensors and mode cannot observe all three axes of a channel (SPEC 1, Observability guard)"}
+  - {code: 35, name: calib_singular, doc: "an accel, gyro or mag soft-iron matrix is singular or its condition number exceeds calib_blob.matrix_cond_max"}
+  - {code: 36, name: calib_sensor_count, doc: calibration n_sensors differs from the number of sensors fitted on the unit}
+  - {code: 37, name: calib_wrong_unit, doc: "calibration unit_id differs from the unit's id (calib_end.force_unit = 1 overrides)"}
+  - {code: 38, name: calib_bad_id, doc: "calib_id is not the CRC-32 of the blob content (calib_blob.calib_id rule)"}
+  - {code: 39, name: calib_slot_in_use, doc: "calib_begin asked for the slot that holds the newest valid record, which a save never overwrites"}
 
 enums:
   mode: {idle: 0, live: 1, replay: 2}
   geometry: {paper: 0, triad: 1}          # paper = pyramid, one face-normal axis per sensor; triad = full triads
   sample_format: {full: 0, compact: 1}    # imu_sample or imu_compact on the stream
   reset_cause: {power_on: 0, software: 1, watchdog: 2, pin: 3, other: 4}
+  # status.calib_origin: why the active calibration is the one it is
+  #   none: no calibration active; stored: the newest valid record (at boot) or the one saved since;
+  #   fallback: the older record, because the newest failed (status.slot_state / calib_error say how);
+  #   uploaded: activated by an upload and not saved (yet)
+  calib_origin: {none: 0, stored: 1, fallback: 2, uploaded: 3}
+  # status.slot_state[slot]: what the last boot load or save found in storage slot A / B
+  slot_state: {empty: 0, valid: 1, bad_header: 2, bad_crc: 3, bad_record: 4, bad_calib: 5, io_error: 6,
+               no_storage: 7}
 
 # Bit flags in imu/mag per-sensor status bytes.
 flags:
@@ -84,19 +100,23 @@ messages:
       - {name: status, type: u8, shape: [4], doc: per-sensor flags sensor_status}
   - id: 0x04
     name: stream_config
-    doc: Describes the stream that follows (sent before samples, and on request); replays carry their own scaling.
+    doc: "Describes the stream that follows (sent before samples, and on request); replays carry their own scaling. No reply when accepted; a field outside its range -> nack bad_config, a configuration that cannot observe three axes -> nack unobservable / duplicate_sensor."
+    # range: [min, max], or {param: NAME, scale: S} = the params.yaml row's [min, max] x S (one definition of a
+    # bound). allow_zero: 0 is accepted too (= absent / default). per_sensor: only entries < n_sensors are checked.
+    # NaN and infinities are always outside. C: proto_check_stream_config() (generated); Python: protocols.bounds.
     fields:
-      - {name: n_sensors, type: u8, doc: sensors present (1..4)}
-      - {name: geometry, type: u8, doc: enum geometry}
-      - {name: sample_format, type: u8, doc: enum sample_format}
+      - {name: n_sensors, type: u8, range: [1, 4], doc: sensors present (1..4)}
+      - {name: geometry, type: u8, range: [0, 1], doc: enum geometry}
+      - {name: sample_format, type: u8, range: [0, 1], doc: enum sample_format}
       - {name: reserved, type: u8, doc: zero}
-      - {name: sample_rate, type: f32, units: Hz}
-      - {name: mag_rate, type: f32, units: Hz, doc: 0 = no magnetometer stream}
-      - {name: alpha, type: f32, units: rad, doc: face tilt to the base plane (paper geometry)}
-      - {name: accel_lsb, type: f32, shape: [4], units: count/(m/s^2)}
-      - {name: gyro_lsb, type: f32, shape: [4], units: count/(rad/s)}
-      - {name: mag_lsb, type: f32, shape: [4], units: count/uT}
+      - {name: sample_rate, type: f32, units: Hz, range: {param: sample_rate}}
+      - {name: mag_rate, type: f32, units: Hz, range: {param: sample_rate}, allow_zero: true, doc: 0 = no magnetometer stream}
+      - {name: alpha, type: f32, units: rad, range: {param: geom_alpha_deg, scale: 0.017453292519943295}, allow_zero: true, doc: "face tilt to the base plane (paper geometry); 0 = geom_alpha_deg"}
+      - {name: accel_lsb, type: f32, shape: [4], units: count/(m/s^2), range: [10.0, 1.0e6], per_sensor: true, doc: "any 16-bit device: 1e-6..1e-1 m/s^2 per count"}
+      - {name: gyro_lsb, type: f32, shape: [4], units: count/(rad/s), range: [10.0, 1.0e6], per_sensor: true, doc: "1e-6..1e-1 rad/s per count"}
+      - {name: mag_lsb, type: f32, shape: [4], units: count/uT, range: [0.01, 1.0e4], allow_zero: true, per_sensor: true, doc: "0 = no magnetometer on that sensor"}
       - {name: calib_id, type: u32, doc: calibration the stream expects (0 = none)}
+      - {name: sensor_pos, type: u8, shape: [4], range: [0, 3], per_sensor: true, default: [0, 1, 2, 3], doc: "array position (pyramid face, calibration record) of stream sensor i; must be distinct"}
   - id: 0x05
     name: nav_solution
     doc: "Navigation solution (ENU, q_nb Hamilton [w,x,y,z]); sent every nav_output_divider samples."
@@ -133,9 +153,20 @@ messages:
       - {name: last_seq, type: u32, doc: last sample seq processed}
       - {name: calib_id, type: u32, doc: active calibration id (0 = none)}
       - {name: mode, type: u8, doc: enum mode}
-      - {name: calib_slot, type: u8, doc: active calibration slot}
+      - {name: calib_slot, type: u8, doc: "storage slot of the active calibration (255 = none stored: none, or uploaded and not saved)"}
       - {name: streaming, type: u8, doc: flags stream}
-      - {name: reserved, type: u8}
+      - {name: n_sensors, type: u8, doc: sensors fitted on the unit (a calibration must have as many)}
+      - {name: unit_id, type: u32, doc: the unit's id (a calibration must carry it)}
+      - {name: uploads_abandoned, type: u32, doc: "calibration uploads dropped unfinished: calib_upload_timeout_ms without a chunk, a new serial session, or a new calib_begin"}
+      - {name: resyncs, type: u32, doc: "partial input frames dropped: link_resync_ms without a byte, or a new serial session"}
+      - {name: sessions, type: u32, doc: serial sessions the port reported (TCP clients connected or gone)}
+      - {name: refused_clients, type: u32, doc: "link clients the port refused (twin: CAN bus full, socketcand handshake refused)"}
+      - {name: can_parse_errors, type: u32, doc: socketcand elements the port could not parse (twin)}
+      - {name: calib_origin, type: u8, doc: enum calib_origin (why the active calibration is this one)}
+      - {name: saved_slot, type: u8, doc: "slot the last successful save wrote (255 = none since boot)"}
+      - {name: slot_state, type: u8, shape: [2], doc: "enum slot_state of slots A, B at the last boot load / save"}
+      - {name: calib_error, type: u8, doc: "error code of a stored calibration rejected at boot (0 = none): why calib_origin is fallback"}
+      - {name: reserved, type: u8, shape: [3], doc: zero}
   - id: 0x08
     name: hello
     doc: Sent once at boot (wait for it before streaming).
@@ -176,11 +207,11 @@ messages:
     fields: [{name: param_id, type: u16}]
   - id: 0x18
     name: calib_begin
-    doc: "Start a calibration upload of total_len bytes into slot -> ack."
+    doc: "Start a calibration upload of total_len bytes -> ack (an open upload is abandoned and counted)."
     fields:
       - {name: total_len, type: u32, units: byte}
       - {name: crc32, type: u32, doc: CRC-32 (zlib) of all total_len bytes}
-      - {name: slot, type: u8}
+      - {name: slot, type: u8, doc: "slot the save will write: 0 A, 1 B (nack calib_slot_in_use if it holds the newest record), 2 = the other one (automatic)"}
   - id: 0x19
     name: calib_chunk
     doc: "Upload bytes [offset, offset+len) -> ack; offsets must be contiguous."
@@ -190,8 +221,10 @@ messages:
       - {name: data, type: u8, shape: [48]}
   - id: 0x1A
     name: calib_end
-    doc: "Finish upload: check transfer CRC and validate blob -> ack, or nack calib_*; activate = 1 makes it active."
-    fields: [{name: activate, type: u8}]
+    doc: "Finish upload: check transfer CRC and validate blob (and unit id, sensor count) -> ack, or nack calib_*. activate = 1 makes it active; 0 stages it: the next save(calib) stores it in the backup slot without activating it."
+    fields:
+      - {name: activate, type: u8}
+      - {name: force_unit, type: u8, doc: "1 = accept a blob whose unit_id is not the unit's"}
   - id: 0x1B
     name: calib_read
     doc: -> calib_data then ack.
@@ -201,7 +234,7 @@ messages:
       - {name: len, type: u8}
   - id: 0x1C
     name: save
-    doc: Write to persistent storage -> ack, or nack storage_fail.
+    doc: "Write to persistent storage -> ack, or nack storage_fail / busy (upload open). A staged (not activated) calibration is stored in the backup slot, the newest record stays."
     fields: [{name: what, type: u8, doc: flags save}]
   - {id: 0x1D, name: get_status, doc: -> status then ack., fields: []}
   - {id: 0x1E, name: get_config, doc: -> stream_config then ack., fields: []}
@@ -320,6 +353,8 @@ can:
 # Calibration blob (stored in flash, uploaded with calib_begin/chunk/end). Little-endian, fixed size:
 # header, max_sensors sensor records (unused ones zero), trailing CRC-32 (zlib/IEEE) over everything before it.
 # Corrected accel = M (a_raw_SI - b); gyro likewise; mag = soft_iron (m_raw_uT - hard_iron).
+# Checked in this order (C proto_calib_unpack, Python protocols.calib_blob.unpack/validate): size, CRC, magic,
+# version, n_sensors, ranges + finite + |q| (calib_bad_value), matrix conditioning (calib_singular), calib_id.
 calib_blob:
   magic: 0x42435950          # "PYCB" little-endian
   schema_version: 1
@@ -341,3 +376,9 @@ calib_blob:
     - {name: lever_arm, type: f32, shape: [3], units: m, range: [-0.5, 0.5]}
     - {name: noise, type: f32, shape: [3], doc: "sigmas: accel m/s^2, gyro rad/s, mag uT", range: [0.0, 100.0]}
   quat_norm_tol: 0.001
+  # accel_matrix, gyro_matrix and mag_soft_iron of every used sensor: det != 0 and the Frobenius condition number
+  # kF = |M|_F |M^-1|_F <= matrix_cond_max (kF = 3 for any scaled rotation; docs/protocol.md "Calibration blob").
+  matrix_cond_max: 30.0
+  # calib_id = CRC-32 (zlib) of the blob bytes before the trailing CRC with the calib_id field read as zero,
+  # or 1 if that CRC is 0 (0 means "no calibration"): a calibration's id is the CRC of its content.
+  calib_id: content_crc32

@@ -61,6 +61,9 @@ params:
   - {id: 49, name: fdi_rel_gyro, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: "FDI: relative error of a gyro reading (scale/misalignment), added to its noise as (rel |w|)^2"}
   - {id: 56, name: fdi_rel_acc, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of an accel reading}
   - {id: 57, name: fdi_rel_mag, type: f32, default: 0.05, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of a magnetometer reading}
+  # ---- link state (firmware core: app.c; ids 65-69 reserved for it) ----
+  - {id: 65, name: link_resync_ms, type: u32, default: 500, min: 0, max: 60000, unit: ms, doc: "a partial input frame older than this when the next byte arrives is dropped (the client that sent it is gone) and counted in status.resyncs; 0 = never"}
+  - {id: 66, name: calib_upload_timeout_ms, type: u32, default: 10000, min: 100, max: 600000, unit: ms, doc: "an open calibration upload with no calib_begin/calib_chunk for this long is abandoned (status.uploads_abandoned)"}
   # ---- array geometry (nominal; a calibration file overrides rotations and lever arms) ----
   - {id: 50, name: geom_alpha_deg, type: f32, default: 35.26439, min: 1.0, max: 89.0, unit: deg, doc: face tilt alpha (optimum atan(1/sqrt 2))}
   - {id: 51, name: geom_azimuth0_deg, type: f32, default: 45.0, min: -360.0, max: 360.0, unit: deg, doc: azimuth of sensor 0; sensor i at +90 i deg}

@@ -63,7 +63,7 @@ def _values(msg: spec.Message, fields: dict) -> list:
         raise EncodeError(f"{msg.name}: unknown field(s) {sorted(unknown)}; fields are {[f.name for f in msg.fields]}")
     vals = []
     for f in msg.fields:
-        v = fields.get(f.name)
+        v = fields.get(f.name, f.default)
         if f.type == "char":
             b = b"" if v is None else (v.encode() if isinstance(v, str) else bytes(v))
             if len(b) > f.count:

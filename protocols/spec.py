@@ -19,6 +19,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -59,6 +60,10 @@ class Field:
     units: str = ""
     scale: float = 1.0
     doc: str = ""
+    range: Any = field(default=None, compare=False)  # [min, max] or {param: NAME, scale: S} (protocols.bounds)
+    allow_zero: bool = False  # with range: 0 is accepted too (absent / default)
+    per_sensor: bool = False  # with range: only entries < n_sensors are checked
+    default: Any = field(default=None, compare=False)  # the Python encoder's value when not given (else zeros)
 
     @property
     def count(self) -> int:
@@ -110,13 +115,16 @@ def _layout(fields_yaml, where: str) -> tuple[tuple[Field, ...], int]:
             raise SpecError(f"{where}: field {fy!r}: needs a name and a type in {sorted(TYPES)}")
         if name in seen:
             raise SpecError(f"{where}: duplicate field {name!r}")
-        extra = set(fy) - {"name", "type", "shape", "units", "scale", "doc", "range"}
+        extra = set(fy) - {"name", "type", "shape", "units", "scale", "doc", "range", "allow_zero", "per_sensor",
+                           "default"}
         if extra:
             raise SpecError(f"{where}: field {name!r} has unknown keys {sorted(map(str, extra))} "
                             "(unquoted comma in a doc?)")
         seen.add(name)
         shape = tuple(int(n) for n in fy.get("shape", ()))
-        f = Field(name, typ, shape, off, str(fy.get("units", "")), float(fy.get("scale", 1.0)), str(fy.get("doc", "")))
+        f = Field(name, typ, shape, off, str(fy.get("units", "")), float(fy.get("scale", 1.0)), str(fy.get("doc", "")),
+                  fy.get("range"), bool(fy.get("allow_zero", False)), bool(fy.get("per_sensor", False)),
+                  fy.get("default"))
         out.append(f)
         off += f.size
     return tuple(out), off

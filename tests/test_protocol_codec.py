@@ -1,5 +1,7 @@
 """Python codec behaviour beyond the vectors: batch encoder == per-frame encoder, streaming splits, bad input."""
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -131,17 +133,60 @@ def test_params_table():
 
 
 def test_calib_blob_roundtrip_and_errors():
-    b = calib_blob.identity(n_sensors=4, unit_id=9, calib_id=77)
+    b = calib_blob.identity(n_sensors=4, unit_id=9)
     b["sensors"][2]["lever_arm"] = [0.01, -0.02, 0.03]
     data = calib_blob.pack(b)
     assert len(data) == calib_blob.BLOB_LEN
     u = calib_blob.unpack(data)
-    assert u["calib_id"] == 77 and np.allclose(u["sensors"][2]["lever_arm"], [0.01, -0.02, 0.03])
+    # the id is the CRC-32 of the content with the id field zero (zlib, computed here independently)
+    body = bytearray(data[:-4])
+    body[12:16] = b"\0\0\0\0"
+    assert u["calib_id"] == zlib.crc32(bytes(body)) and np.allclose(u["sensors"][2]["lever_arm"], [0.01, -0.02, 0.03])
+    # an id that is not the content's is refused, and so is content changed under an old id
+    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_id") as ei:
+        calib_blob.unpack(calib_blob.pack(dict(u, calib_id=77)))
+    assert ei.value.field == "calib_id"
+    u["sensors"][0]["accel_bias"][0] = 0.5
+    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_id"):
+        calib_blob.unpack(calib_blob.pack(u))
     b["sensors"][1]["q_sb"] = [1.01, 0, 0, 0]
-    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_value"):
+    with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_value") as ei:
         calib_blob.unpack(calib_blob.pack(b))
+    assert (ei.value.field, ei.value.sensor) == ("q_sb", 1)
     with pytest.raises(calib_blob.CalibBlobError, match="calib_bad_size"):
         calib_blob.unpack(data + b"\0")
+    with pytest.raises(calib_blob.CalibBlobError, match="unit_id"):
+        calib_blob.pack(dict(b, unit_id=2 ** 40))        # does not fit the u32 field: a named error
+
+
+def test_calib_blob_validate_names_the_field():
+    """validate() says which field of which sensor failed, with the firmware's error code."""
+    b = calib_blob.identity(n_sensors=4)
+    assert calib_blob.validate(b) is None
+    b["sensors"][3]["gyro_matrix"] = np.zeros(9)
+    bad = calib_blob.validate(b)
+    assert (bad.code, bad.field, bad.sensor) == (spec.ERRORS["calib_singular"], "gyro_matrix", 3)
+    b["sensors"][3]["gyro_matrix"] = np.diag([1.0, 1.0, 0.02]).ravel()     # kF = 70.7
+    bad = calib_blob.validate(b)
+    assert bad.name == "calib_singular" and "70.7" in str(bad)
+    b["sensors"][3]["gyro_matrix"] = np.diag([1.0, 1.0, 0.1]).ravel()      # kF = 14.3: accepted
+    assert calib_blob.validate(b) is None
+    b["sensors"][0]["accel_bias"][1] = np.inf
+    bad = calib_blob.validate(b)
+    assert (bad.name, bad.field, bad.sensor, bad.index) == ("calib_bad_value", "accel_bias", 0, 1)
+    assert "not finite" in str(bad)
+    b = calib_blob.identity(n_sensors=3)
+    b["n_sensors"] = 7
+    assert calib_blob.validate(b).field == "n_sensors"
+    # the Frobenius condition number: 3 for a scaled rotation, the float32 test agrees with float64 away from the
+    # bound
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        m = rng.normal(0, 1, (3, 3))
+        k = calib_blob.condition_number(m)
+        if abs(k - calib_blob.MATRIX_COND_MAX) > 0.01 * calib_blob.MATRIX_COND_MAX:
+            assert calib_blob.matrix_ok(m) == (k <= calib_blob.MATRIX_COND_MAX)
+    assert abs(calib_blob.condition_number(2.0 * np.eye(3)) - 3.0) < 1e-12
 
 
 def test_can_batch_encoder_matches_single():

@@ -117,11 +117,26 @@ def test_calib_vector(vec):
     if vec["expect"] == 0:
         b = calib_blob.unpack(blob)
         assert calib_blob.pack(b) == blob
-        assert calib_blob.validate(b) == 0
+        assert calib_blob.validate(b) is None
+        assert b["calib_id"] == calib_blob.content_id(blob)
     else:
         with pytest.raises(calib_blob.CalibBlobError) as ei:
             calib_blob.unpack(blob)
         assert ei.value.code == vec["expect"]
+        assert ei.value.field                     # says which field failed
+
+
+@pytest.mark.parametrize("vec", V["stream_config_bounds"], ids=lambda v: v["desc"])
+def test_stream_config_bounds_vector(vec):
+    """The Python bounds check names the field the C proto_check_stream_config returns for the same payload."""
+    from protocols import bounds
+    fields = serial.unpack_payload(spec.message("stream_config"), bytes.fromhex(vec["payload"]))
+    bad = bounds.violation("stream_config", fields)
+    names = [f.name for f in spec.message("stream_config").fields]
+    assert (0 if bad is None else 1 + names.index(bad[0])) == vec["expect"]
+    if vec["expect"]:
+        with pytest.raises(bounds.BoundsError, match=vec["field"]):
+            bounds.check("stream_config", fields)
 
 
 def test_param_cases():

@@ -1,11 +1,20 @@
 /* app.h - the application layer of the core: modes (idle / live / replay), command handling with ACK/NACK,
- * parameter store, health counters, calibration upload and persistence in A/B storage slots, output queues.
- * Entry points (app_init, app_on_serial_rx, app_on_can_rx, app_poll) are declared in port.h.
+ * parameters, health and link counters, calibration upload, persistence in A/B storage slots, output queues.
+ * Entry points (app_init, app_on_serial_rx, app_on_serial_session, app_on_can_rx, app_poll) are declared in port.h.
+ *
+ * Modules: app.c (init, entry points, frame dispatch through one {msg_id, handler} table, status), app_cmd.c (one
+ * cmd_* handler per command), app_run.c (stream_config, samples, the navigation run and its outputs), app_out.c
+ * (output queues), app_store.c (the persistent record and the boot choice of A/B slot).
  *
  * Links: every frame is handled the same way whether it came over serial or CAN. Replies go back on the link the
  * command came from; the streamed outputs (nav_solution, flow_credit, status) go on the link of the most recent
  * sample or command. Messages without a CAN mapping (version, status, stream_config, calib_data) cannot be
  * answered over CAN: such commands are NACKed with not_supported there.
+ *
+ * Link state: a partial serial frame older than link_resync_ms when the next byte arrives is dropped (its sender
+ * is gone), and app_on_serial_session() (a TCP client came or went) drops it at once; an open calibration upload
+ * is abandoned after calib_upload_timeout_ms without a chunk, at a new serial session, or at a new calib_begin.
+ * Each is counted (status resyncs, uploads_abandoned).
  *
  * Determinism (replay): output header seq = the seq of what the frame refers to (nav_solution: the sample seq;
  * ack/nack: the command seq; flow_credit: last consumed seq), header t_us = the time of the last sample, so the same
@@ -15,6 +24,8 @@
 #ifndef PYRANAV_APP_H
 #define PYRANAV_APP_H
 
+#include "app_out.h"
+#include "app_store.h"
 #include "calib.h"
 #include "nav.h"
 #include "params_gen.h"
@@ -22,37 +33,33 @@
 #include "proto_can.h"
 #include "proto_frame.h"
 #include "proto_gen.h"
-#include "storage.h"
 
-#ifndef APP_TX_CAP
-#define APP_TX_CAP 4096u      /* serial output ring (whole frames only) */
-#endif
-#ifndef APP_CAN_TXQ
-#define APP_CAN_TXQ 64u       /* CAN output queue (frames) */
-#endif
-
-#define APP_LINK_SERIAL 0u
-#define APP_LINK_CAN 1u
-
-/* Storage record payload (format 1, little-endian): u16 n_params | u16 calib_len | n_params x (u16 id, u32 bits)
- * | calib blob (calib_len bytes, 0 or PROTO_CALIB_BLOB_LEN). */
-#define APP_STORE_MAX (4u + 6u * PARAMS_COUNT + PROTO_CALIB_BLOB_LEN)
-
-/* calib_read slot values */
+/* calib_read / calib_begin slot values */
 #define APP_CALIB_SLOT_A 0u
 #define APP_CALIB_SLOT_B 1u
-#define APP_CALIB_ACTIVE 2u   /* the calibration in use (RAM) */
-#define APP_CALIB_NONE 0xFFu  /* status.calib_slot when no stored calibration is active */
+#define APP_CALIB_ACTIVE 2u   /* calib_read: the calibration in use (RAM); calib_begin: automatic slot */
+#define APP_CALIB_AUTO 2u
+#define APP_CALIB_NONE APP_SLOT_NONE /* status.calib_slot when no stored calibration is active */
 
 typedef struct app_cfg {
-    uint8_t unit_id;
+    uint32_t unit_id;      /* the unit's id: an uploaded calibration must carry it (status.unit_id) */
     uint8_t reset_cause;   /* PROTO_RESET_CAUSE_*, reported in hello */
+    uint8_t n_sensors;     /* sensors fitted; an uploaded calibration must have as many (0 = PN_MAX_SENSORS) */
 } app_cfg_t;
 
 typedef struct {
-    uint32_t frames_ok, crc_errors, frame_errors, seq_gaps, overruns, dropped;
+    uint32_t frames_ok, crc_errors, frame_errors, seq_gaps, overruns;
     uint32_t samples, ignored_samples, storage_errors;
+    uint32_t uploads_abandoned, resyncs, sessions;
 } app_health_t;
+
+typedef struct {                /* a calibration upload in progress */
+    uint8_t buf[PROTO_CALIB_BLOB_LEN];
+    uint32_t total, len, crc;
+    uint8_t open;               /* a calib_begin is open */
+    uint8_t slot;               /* requested slot: APP_CALIB_SLOT_A/B or APP_CALIB_AUTO */
+    uint64_t last_us;           /* port time of the last calib_begin / calib_chunk */
+} app_upload_t;
 
 typedef struct app {
     const pn_port_t *port;
@@ -60,23 +67,20 @@ typedef struct app {
     uint32_t build_id;          /* CRC-32 of port->build.build_id */
     params_t params;
     calib_t calib;              /* active calibration */
-    store_t store;
-    uint8_t calib_slot;         /* storage slot the active calibration was loaded from/saved to, APP_CALIB_NONE */
-    /* calibration upload staging */
-    uint8_t up_buf[PROTO_CALIB_BLOB_LEN];
-    uint32_t up_total, up_len, up_crc;
-    uint8_t up_active;          /* a calib_begin is open */
-    uint8_t scratch[APP_STORE_MAX]; /* storage record I/O (boot load, save, calib_read) */
+    uint8_t calib_slot;         /* storage slot of the active calibration, APP_CALIB_NONE */
+    uint8_t calib_origin;       /* PROTO_CALIB_ORIGIN_* */
+    calib_t staged;             /* validated upload not activated (calib_end activate = 0): the next save stores it */
+    uint8_t have_staged;
+    uint8_t req_slot;           /* slot the last upload asked the next save(calib) to write (APP_CALIB_AUTO) */
+    rstore_t store;
+    app_upload_t up;
     /* input */
     proto_parser_t parser;
     proto_can_asm_t can_asm;
+    uint64_t rx_last_us;        /* port time of the last serial byte */
     uint8_t rx_since_poll;
     uint8_t link;               /* APP_LINK_* of the stream outputs */
-    /* output */
-    uint8_t tx[APP_TX_CAP];
-    uint32_t tx_head, tx_len;
-    proto_can_frame_t can_q[APP_CAN_TXQ];
-    uint32_t can_head, can_len;
+    outq_t out;
     /* mode and streams */
     uint8_t mode;
     uint8_t streams;
@@ -109,8 +113,5 @@ void app_cfg_default(app_cfg_t *cfg);
 
 /* Process one decoded frame as if it had arrived on `link` (used by the rx paths; exposed for tests/fuzzing). */
 void app_handle_frame(app_t *app, const proto_frame_t *f, uint8_t link);
-
-/* Serialise current params (+ calibration) into a storage payload; returns its length. Exposed for tests. */
-size_t app_store_payload(const app_t *app, uint8_t *out, size_t cap, int with_calib, const uint8_t *calib_blob);
 
 #endif

@@ -50,10 +50,19 @@ float calib_apply_z(const calib_t *c, unsigned sensor, int kind, int16_t raw_z, 
 
 void calib_geometry(const calib_t *c, const params_t *p, int n, float alpha_rad, float C[][9], float r[][3])
 {
-    if (c->valid && n <= (int)c->blob.n_sensors) {
+    calib_geometry_at(c, p, n, NULL, alpha_rad, C, r);
+}
+
+void calib_geometry_at(const calib_t *c, const params_t *p, int n, const uint8_t *pos, float alpha_rad,
+                       float C[][9], float r[][3])
+{
+    int from_calib = c->valid;
+    for (int i = 0; i < n; i++) from_calib &= (pos ? pos[i] : i) < (int)c->blob.n_sensors;
+    if (from_calib) {
         for (int i = 0; i < n; i++) {
-            q_to_r_unit(C[i], c->blob.sensor[i].q_sb);
-            v3_copy(r[i], c->blob.sensor[i].lever_arm);
+            unsigned k = pos ? pos[i] : (unsigned)i;
+            q_to_r_unit(C[i], c->blob.sensor[k].q_sb);
+            v3_copy(r[i], c->blob.sensor[k].lever_arm);
         }
         return;
     }
@@ -65,7 +74,13 @@ void calib_geometry(const calib_t *c, const params_t *p, int n, float alpha_rad,
     }
     const float deg = PN_PI / 180.0f;
     float alpha = alpha_rad > 0.0f ? alpha_rad : p->geom_alpha_deg * deg;
-    fu_pyramid(C, r, n, alpha, p->geom_azimuth0_deg * deg, p->geom_radius_m, p->geom_height_m);
+    float C4[PN_MAX_SENSORS][9], r4[PN_MAX_SENSORS][3];
+    fu_pyramid(C4, r4, (int)PN_MAX_SENSORS, alpha, p->geom_azimuth0_deg * deg, p->geom_radius_m, p->geom_height_m);
+    for (int i = 0; i < n; i++) {
+        unsigned k = pos ? pos[i] % PN_MAX_SENSORS : (unsigned)i;
+        for (int e = 0; e < 9; e++) C[i][e] = C4[k][e];
+        v3_copy(r[i], r4[k]);
+    }
 }
 
 float calib_sigma(const calib_t *c, const params_t *p, unsigned sensor, int kind)

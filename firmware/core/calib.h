@@ -30,6 +30,9 @@ float calib_apply_z(const calib_t *c, unsigned sensor, int kind, int16_t raw_z, 
 /* Geometry for n sensors: calibration mounting rotations q_sb and lever arms when valid, else one orthogonal IMU
  * (n = 1: C = I, r = 0) or the pyramid from the geom_* parameters (alpha from alpha_rad if > 0). */
 void calib_geometry(const calib_t *c, const params_t *p, int n, float alpha_rad, float C[][9], float r[][3]);
+/* The same for stream sensors 0..n-1 at array positions pos[i] (pyramid face / calibration record; NULL = i). */
+void calib_geometry_at(const calib_t *c, const params_t *p, int n, const uint8_t *pos, float alpha_rad,
+                       float C[][9], float r[][3]);
 
 /* Per-sensor noise sigma of a channel for the fusion weights: calibration noise when fusion_mode = 1 (WLS) and the
  * calibration gives a positive value, else the fusion_sigma_* parameter. */

@@ -148,3 +148,39 @@ void fu_rows_from_triads(const fu_design_t *d, const float s[][3], float *z)
 {
     for (unsigned j = 0; j < d->m; j++) z[j] = s[d->sensor[j]][d->axis[j]];
 }
+
+int fu_observable(const fu_design_t *d, uint16_t rows)
+{
+    float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
+    int n = 0;
+    for (unsigned j = 0; j < d->m; j++) {
+        if (!(rows & (1u << j))) continue;
+        const float *h = d->h[j];
+        n00 += h[0] * h[0];
+        n01 += h[0] * h[1];
+        n02 += h[0] * h[2];
+        n11 += h[1] * h[1];
+        n12 += h[1] * h[2];
+        n22 += h[2] * h[2];
+        n++;
+    }
+    float det = n00 * (n11 * n22 - n12 * n12) + n01 * (n02 * n12 - n01 * n22) + n02 * (n01 * n12 - n02 * n11);
+    float t = (n00 + n11 + n22) / 3.0f;
+    return n >= 3 && det > FU_RANK_TOL * t * t * t;
+}
+
+int fu_distinct(const uint8_t *idx, int n)
+{
+    for (int i = 0; i < n; i++)
+        for (int k = 0; k < i; k++)
+            if (idx[i] == idx[k]) return 0;
+    return 1;
+}
+
+uint16_t fu_rows_of_sensors(const fu_design_t *d, unsigned sensor_mask)
+{
+    uint16_t rows = 0;
+    for (unsigned i = 0; i < d->n_sensors; i++)
+        if (sensor_mask & (1u << i)) rows = (uint16_t)(rows | d->rows_of[i]);
+    return rows;
+}

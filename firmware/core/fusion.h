@@ -38,4 +38,14 @@ void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const fl
 /* Row values of one channel from per-sensor calibrated triads (sensor axes): z_j = s_i[axis_j]. */
 void fu_rows_from_triads(const fu_design_t *d, const float s[][3], float *z);
 
+/* Observability guard (reference/SPEC.md 1, "Observability guard"; host: reference.geometry): */
+/* 1 if the rows in `rows` (bit j = row j) observe all three axes: det(N) > FU_RANK_TOL (trace(N)/3)^3 with
+ * N = H_rows^T H_rows (unit weights), else 0 (fewer than 3 rows included). */
+#define FU_RANK_TOL 1e-6f
+int fu_observable(const fu_design_t *d, uint16_t rows);
+/* 1 if the n sensor indices are all different, else 0. */
+int fu_distinct(const uint8_t *idx, int n);
+/* Row mask of the sensors whose bit is set in sensor_mask. */
+uint16_t fu_rows_of_sensors(const fu_design_t *d, unsigned sensor_mask);
+
 #endif

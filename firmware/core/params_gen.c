@@ -60,6 +60,8 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {62u, PARAM_T_U32, "flow_credit_every", {.u = 4u}, {.u = 1u}, {.u = 64u}},
     {63u, PARAM_T_U32, "status_period_ms", {.u = 1000u}, {.u = 10u}, {.u = 60000u}},
     {64u, PARAM_T_F32, "sample_rate", {.f = 1000.0f}, {.f = 1.0f}, {.f = 2000.0f}},
+    {65u, PARAM_T_U32, "link_resync_ms", {.u = 500u}, {.u = 0u}, {.u = 60000u}},
+    {66u, PARAM_T_U32, "calib_upload_timeout_ms", {.u = 10000u}, {.u = 100u}, {.u = 600000u}},
     {70u, PARAM_T_F32, "ekf_init_sigma_gyro_bias", {.f = 0.0001f}, {.f = 0.0f}, {.f = 1.0f}},
     {71u, PARAM_T_F32, "ekf_init_sigma_acc_bias", {.f = 0.05f}, {.f = 0.0f}, {.f = 10.0f}},
     {72u, PARAM_T_U32, "ekf_zupt_yaw_lock", {.u = 3u}, {.u = 0u}, {.u = 3u}},
@@ -124,12 +126,14 @@ void params_defaults(params_t *p)
     p->flow_credit_every = params_table[51].def.u;
     p->status_period_ms = params_table[52].def.u;
     p->sample_rate = params_table[53].def.f;
-    p->ekf_init_sigma_gyro_bias = params_table[54].def.f;
-    p->ekf_init_sigma_acc_bias = params_table[55].def.f;
-    p->ekf_zupt_yaw_lock = params_table[56].def.u;
-    p->ekf_aru = params_table[57].def.u;
-    p->ekf_sigma_aru = params_table[58].def.f;
-    p->ekf_aru_min_still_s = params_table[59].def.f;
+    p->link_resync_ms = params_table[54].def.u;
+    p->calib_upload_timeout_ms = params_table[55].def.u;
+    p->ekf_init_sigma_gyro_bias = params_table[56].def.f;
+    p->ekf_init_sigma_acc_bias = params_table[57].def.f;
+    p->ekf_zupt_yaw_lock = params_table[58].def.u;
+    p->ekf_aru = params_table[59].def.u;
+    p->ekf_sigma_aru = params_table[60].def.f;
+    p->ekf_aru_min_still_s = params_table[61].def.f;
 }
 
 const param_desc_t *params_find(uint16_t id)
@@ -205,6 +209,8 @@ int params_set(params_t *p, uint16_t id, uint32_t bits)
     case 62u: p->flow_credit_every = bits; break;
     case 63u: p->status_period_ms = bits; break;
     case 64u: memcpy(&p->sample_rate, &bits, 4); break;
+    case 65u: p->link_resync_ms = bits; break;
+    case 66u: p->calib_upload_timeout_ms = bits; break;
     case 70u: memcpy(&p->ekf_init_sigma_gyro_bias, &bits, 4); break;
     case 71u: memcpy(&p->ekf_init_sigma_acc_bias, &bits, 4); break;
     case 72u: p->ekf_zupt_yaw_lock = bits; break;
@@ -273,6 +279,8 @@ int params_get(const params_t *p, uint16_t id, uint32_t *bits)
     case 62u: *bits = p->flow_credit_every; return PROTO_OK;
     case 63u: *bits = p->status_period_ms; return PROTO_OK;
     case 64u: memcpy(bits, &p->sample_rate, 4); return PROTO_OK;
+    case 65u: *bits = p->link_resync_ms; return PROTO_OK;
+    case 66u: *bits = p->calib_upload_timeout_ms; return PROTO_OK;
     case 70u: memcpy(bits, &p->ekf_init_sigma_gyro_bias, 4); return PROTO_OK;
     case 71u: memcpy(bits, &p->ekf_init_sigma_acc_bias, 4); return PROTO_OK;
     case 72u: *bits = p->ekf_zupt_yaw_lock; return PROTO_OK;

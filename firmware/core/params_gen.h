@@ -63,13 +63,15 @@
 #define PARAM_FLOW_CREDIT_EVERY 62u   /* u32 [sample] send flow_credit after this many consumed samples */
 #define PARAM_STATUS_PERIOD_MS 63u   /* u32 [ms] period of status frames when streamed */
 #define PARAM_SAMPLE_RATE 64u   /* f32 [Hz] live sampling rate */
+#define PARAM_LINK_RESYNC_MS 65u   /* u32 [ms] a partial input frame older than this when the next byte arrives is dropped (the client that sent it is gone) and counted in status.resyncs; 0 = never */
+#define PARAM_CALIB_UPLOAD_TIMEOUT_MS 66u   /* u32 [ms] an open calibration upload with no calib_begin/calib_chunk for this long is abandoned (status.uploads_abandoned) */
 #define PARAM_EKF_INIT_SIGMA_GYRO_BIAS 70u   /* f32 [rad/s] initial gyro bias sigma (after the alignment estimate) */
 #define PARAM_EKF_INIT_SIGMA_ACC_BIAS 71u   /* f32 [m/s^2] initial accel bias sigma */
 #define PARAM_EKF_ZUPT_YAW_LOCK 72u   /* u32 [] ZUPT gain constraints (SPEC 7.1): bit0 no gain on yaw and the yaw-rate gyro bias, bit1 no gain on the gyro bias */
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
 #define PARAM_EKF_ARU_MIN_STILL_S 75u   /* f32 [s] the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample */
-#define PARAMS_COUNT 60u
+#define PARAMS_COUNT 62u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -136,6 +138,8 @@ typedef struct {
     uint32_t flow_credit_every;
     uint32_t status_period_ms;
     float sample_rate;
+    uint32_t link_resync_ms;
+    uint32_t calib_upload_timeout_ms;
     float ekf_init_sigma_gyro_bias;
     float ekf_init_sigma_acc_bias;
     uint32_t ekf_zupt_yaw_lock;

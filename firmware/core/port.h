@@ -71,6 +71,12 @@ typedef struct {
     uint8_t n_sensors;
 } pn_sensor_info_t;
 
+/* Link counters a port keeps about its own endpoints (reported in status). */
+typedef struct {
+    uint32_t refused_clients;   /* clients refused (e.g. twin: CAN bus full, socketcand handshake refused) */
+    uint32_t can_parse_errors;  /* socketcand elements that could not be parsed */
+} pn_link_stats_t;
+
 /* Build identification reported by the "get version" command. Strings are NUL-terminated, static storage. */
 typedef struct {
     const char *version;     /* e.g. "0.1.0" */
@@ -109,6 +115,9 @@ typedef struct pn_port {
      * serial_write. The board resets the MCU; the twin re-runs app_init(). OPTIONAL (NULL = core re-inits itself). */
     void (*request_reset)(void *ctx);
 
+    /* The port's link counters, read when a status is built. OPTIONAL (NULL = zeros). */
+    void (*link_stats)(void *ctx, pn_link_stats_t *out);
+
     pn_build_info_t build;
 } pn_port_t;
 
@@ -123,6 +132,11 @@ int app_init(struct app *app, const pn_port_t *port, const struct app_cfg *cfg);
 /* Push received serial bytes (any chunking; frames are COBS-delimited by 0x00). Never blocks; complete frames are
  * handled at once (commands answered, replay samples run through the navigation). */
 void app_on_serial_rx(struct app *app, const uint8_t *buf, size_t n);
+
+/* A serial session started or ended (a TCP client connected or went away, the port reopened the line): the
+ * parser drops a partial frame and an open calibration upload is abandoned (both counted in status). Ports that
+ * cannot see sessions (a UART, a pty) rely on the core's resync timeout (link_resync_ms) instead. */
+void app_on_serial_session(struct app *app);
 
 /* Push one received CAN frame. */
 void app_on_can_rx(struct app *app, uint32_t id, int extended, uint8_t dlc, const uint8_t *data);

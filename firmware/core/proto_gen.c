@@ -101,6 +101,8 @@ size_t proto_pack_stream_config(const proto_stream_config_t *m, uint8_t *out)
     { const float *p_mag_lsb = &m->mag_lsb[0];
       for (size_t i = 0; i < 4u; i++) { put_f32(out + 48u + 4u * i, p_mag_lsb[i]); } }
     put_u32(out + 64u, m->calib_id);
+    { const uint8_t *p_sensor_pos = &m->sensor_pos[0];
+      for (size_t i = 0; i < 4u; i++) { out[68u + 1u * i] = (uint8_t)p_sensor_pos[i]; } }
     return PROTO_LEN_STREAM_CONFIG;
 }
 
@@ -121,6 +123,8 @@ int proto_unpack_stream_config(const uint8_t *in, size_t len, proto_stream_confi
     { float *p_mag_lsb = &m->mag_lsb[0];
       for (size_t i = 0; i < 4u; i++) { p_mag_lsb[i] = get_f32(in + 48u + 4u * i); } }
     m->calib_id = get_u32(in + 64u);
+    { uint8_t *p_sensor_pos = &m->sensor_pos[0];
+      for (size_t i = 0; i < 4u; i++) { p_sensor_pos[i] = in[68u + 1u * i]; } }
     return PROTO_OK;
 }
 
@@ -195,7 +199,20 @@ size_t proto_pack_status(const proto_status_t *m, uint8_t *out)
     out[40u] = (uint8_t)m->mode;
     out[41u] = (uint8_t)m->calib_slot;
     out[42u] = (uint8_t)m->streaming;
-    out[43u] = (uint8_t)m->reserved;
+    out[43u] = (uint8_t)m->n_sensors;
+    put_u32(out + 44u, m->unit_id);
+    put_u32(out + 48u, m->uploads_abandoned);
+    put_u32(out + 52u, m->resyncs);
+    put_u32(out + 56u, m->sessions);
+    put_u32(out + 60u, m->refused_clients);
+    put_u32(out + 64u, m->can_parse_errors);
+    out[68u] = (uint8_t)m->calib_origin;
+    out[69u] = (uint8_t)m->saved_slot;
+    { const uint8_t *p_slot_state = &m->slot_state[0];
+      for (size_t i = 0; i < 2u; i++) { out[70u + 1u * i] = (uint8_t)p_slot_state[i]; } }
+    out[72u] = (uint8_t)m->calib_error;
+    { const uint8_t *p_reserved = &m->reserved[0];
+      for (size_t i = 0; i < 3u; i++) { out[73u + 1u * i] = (uint8_t)p_reserved[i]; } }
     return PROTO_LEN_STATUS;
 }
 
@@ -215,7 +232,20 @@ int proto_unpack_status(const uint8_t *in, size_t len, proto_status_t *m)
     m->mode = in[40u];
     m->calib_slot = in[41u];
     m->streaming = in[42u];
-    m->reserved = in[43u];
+    m->n_sensors = in[43u];
+    m->unit_id = get_u32(in + 44u);
+    m->uploads_abandoned = get_u32(in + 48u);
+    m->resyncs = get_u32(in + 52u);
+    m->sessions = get_u32(in + 56u);
+    m->refused_clients = get_u32(in + 60u);
+    m->can_parse_errors = get_u32(in + 64u);
+    m->calib_origin = in[68u];
+    m->saved_slot = in[69u];
+    { uint8_t *p_slot_state = &m->slot_state[0];
+      for (size_t i = 0; i < 2u; i++) { p_slot_state[i] = in[70u + 1u * i]; } }
+    m->calib_error = in[72u];
+    { uint8_t *p_reserved = &m->reserved[0];
+      for (size_t i = 0; i < 3u; i++) { p_reserved[i] = in[73u + 1u * i]; } }
     return PROTO_OK;
 }
 
@@ -400,6 +430,7 @@ int proto_unpack_calib_chunk(const uint8_t *in, size_t len, proto_calib_chunk_t 
 size_t proto_pack_calib_end(const proto_calib_end_t *m, uint8_t *out)
 {
     out[0u] = (uint8_t)m->activate;
+    out[1u] = (uint8_t)m->force_unit;
     return PROTO_LEN_CALIB_END;
 }
 
@@ -407,6 +438,7 @@ int proto_unpack_calib_end(const uint8_t *in, size_t len, proto_calib_end_t *m)
 {
     if (len != PROTO_LEN_CALIB_END) return PROTO_ERR_BAD_LENGTH;
     m->activate = in[0u];
+    m->force_unit = in[1u];
     return PROTO_OK;
 }
 
@@ -711,8 +743,68 @@ int proto_msg_unpack(uint8_t type, const uint8_t *payload, size_t len, proto_msg
     }
 }
 
+/* ---- field bounds ---- */
+int proto_check_stream_config(const proto_stream_config_t *m)
+{
+    size_t n = m->n_sensors > 4u ? 4u : m->n_sensors;
+    (void)n;
+    if (!(m->n_sensors >= 1 && m->n_sensors <= 4)) return 1;
+    if (m->geometry > 1) return 2;
+    if (m->sample_format > 1) return 3;
+    if (!(m->sample_rate >= 1.0f && m->sample_rate <= 2000.0f)) return 5;
+    if ((m->mag_rate != 0.0f && !(m->mag_rate >= 1.0f && m->mag_rate <= 2000.0f))) return 6;
+    if ((m->alpha != 0.0f && !(m->alpha >= 0.017453292f && m->alpha <= 1.553343f))) return 7;
+    { const float *p = &m->accel_lsb[0];
+      for (size_t i = 0; i < n * 1u; i++)
+          if (!(p[i] >= 10.0f && p[i] <= 1e+06f)) return 8; }
+    { const float *p = &m->gyro_lsb[0];
+      for (size_t i = 0; i < n * 1u; i++)
+          if (!(p[i] >= 10.0f && p[i] <= 1e+06f)) return 9; }
+    { const float *p = &m->mag_lsb[0];
+      for (size_t i = 0; i < n * 1u; i++)
+          if ((p[i] != 0.0f && !(p[i] >= 0.01f && p[i] <= 10000.0f))) return 10; }
+    { const uint8_t *p = &m->sensor_pos[0];
+      for (size_t i = 0; i < n * 1u; i++)
+          if (p[i] > 3) return 12; }
+    return 0;
+}
+
 /* ---- calibration blob ---- */
 static int calib_finite(float v) { return v == v && (v - v) == 0.0f; }
+
+int proto_calib_matrix_ok(const float m[9])
+{
+    /* cofactors (the adjugate's entries, transposed: same Frobenius norm); fixed operation order, mirrored in
+       protocols.calib_blob.matrix_ok */
+    float c[9];
+    c[0] = m[4] * m[8] - m[5] * m[7];
+    c[1] = m[5] * m[6] - m[3] * m[8];
+    c[2] = m[3] * m[7] - m[4] * m[6];
+    c[3] = m[2] * m[7] - m[1] * m[8];
+    c[4] = m[0] * m[8] - m[2] * m[6];
+    c[5] = m[1] * m[6] - m[0] * m[7];
+    c[6] = m[1] * m[5] - m[2] * m[4];
+    c[7] = m[2] * m[3] - m[0] * m[5];
+    c[8] = m[0] * m[4] - m[1] * m[3];
+    float det = m[0] * c[0] + m[1] * c[1] + m[2] * c[2];
+    float nm = 0.0f, nc = 0.0f;
+    for (int i = 0; i < 9; i++) {
+        nm += m[i] * m[i];
+        nc += c[i] * c[i];
+    }
+    /* kF^2 = |m|^2 |adj m|^2 / det^2 <= K^2, without a division; NaN fails */
+    float k2 = PROTO_CALIB_MATRIX_COND_MAX * PROTO_CALIB_MATRIX_COND_MAX;
+    return det != 0.0f && nm * nc <= k2 * (det * det);
+}
+
+uint32_t proto_calib_content_id(const uint8_t *blob)
+{
+    static const uint8_t zero4[4] = {0, 0, 0, 0};
+    uint32_t crc = proto_crc32_update(0u, blob, PROTO_CALIB_ID_OFFSET);
+    crc = proto_crc32_update(crc, zero4, 4u);
+    crc = proto_crc32_update(crc, blob + PROTO_CALIB_ID_OFFSET + 4u, PROTO_CALIB_BLOB_LEN - 4u - PROTO_CALIB_ID_OFFSET - 4u);
+    return crc ? crc : 1u;
+}
 
 size_t proto_calib_pack(const proto_calib_blob_t *b, uint8_t *out)
 {
@@ -788,6 +880,10 @@ int proto_calib_validate(const proto_calib_blob_t *b)
           float hi = (1.0f + PROTO_CALIB_QUAT_NORM_TOL) * (1.0f + PROTO_CALIB_QUAT_NORM_TOL);
           if (!(n2 >= lo && n2 <= hi)) return PROTO_ERR_CALIB_BAD_VALUE; }
     }
+    /* conditioning once every value is known to be finite and in range */
+    for (size_t s = 0; s < 4u && s < b->n_sensors; s++)
+        if (!proto_calib_matrix_ok(b->sensor[s].accel_matrix) || !proto_calib_matrix_ok(b->sensor[s].gyro_matrix) || !proto_calib_matrix_ok(b->sensor[s].mag_soft_iron))
+            return PROTO_ERR_CALIB_SINGULAR;
     return PROTO_OK;
 }
 
@@ -826,5 +922,7 @@ int proto_calib_unpack(const uint8_t *in, size_t len, proto_calib_blob_t *b)
     b->crc32 = get_u32(in + 752u);
     if (b->magic != PROTO_CALIB_MAGIC) return PROTO_ERR_CALIB_BAD_MAGIC;
     if (b->schema_version != PROTO_CALIB_SCHEMA_VERSION) return PROTO_ERR_CALIB_BAD_VERSION;
-    return proto_calib_validate(b);
+    int rc = proto_calib_validate(b);
+    if (rc != PROTO_OK) return rc;
+    return b->calib_id == proto_calib_content_id(in) ? PROTO_OK : PROTO_ERR_CALIB_BAD_ID;
 }

@@ -6,7 +6,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define PROTO_VERSION 1u
+#define PROTO_VERSION 2u
 #define PROTO_HEADER_LEN 9u   /* type u8, seq u32, t_us u32 */
 #define PROTO_CRC_LEN 2u
 #define PROTO_MAX_PAYLOAD 128u
@@ -42,7 +42,15 @@
 #define PROTO_ERR_STORAGE_FAIL 29   /* persistent storage write/read failed */
 #define PROTO_ERR_BUSY 30   /* device busy */
 #define PROTO_ERR_NOT_SUPPORTED 31   /* command not supported by this build/port */
-#define PROTO_ERR_COUNT 32
+#define PROTO_ERR_BAD_CONFIG 32   /* a stream_config field outside its bounds (the field's `range` below) */
+#define PROTO_ERR_DUPLICATE_SENSOR 33   /* a sensor index appears twice in the measurement configuration */
+#define PROTO_ERR_UNOBSERVABLE 34   /* the configured sensors and mode cannot observe all three axes of a channel (SPEC 1, Observability guard) */
+#define PROTO_ERR_CALIB_SINGULAR 35   /* an accel, gyro or mag soft-iron matrix is singular or its condition number exceeds calib_blob.matrix_cond_max */
+#define PROTO_ERR_CALIB_SENSOR_COUNT 36   /* calibration n_sensors differs from the number of sensors fitted on the unit */
+#define PROTO_ERR_CALIB_WRONG_UNIT 37   /* calibration unit_id differs from the unit's id (calib_end.force_unit = 1 overrides) */
+#define PROTO_ERR_CALIB_BAD_ID 38   /* calib_id is not the CRC-32 of the blob content (calib_blob.calib_id rule) */
+#define PROTO_ERR_CALIB_SLOT_IN_USE 39   /* calib_begin asked for the slot that holds the newest valid record, which a save never overwrites */
+#define PROTO_ERR_COUNT 40
 
 #define PROTO_MODE_IDLE 0u
 #define PROTO_MODE_LIVE 1u
@@ -59,6 +67,20 @@
 #define PROTO_RESET_CAUSE_WATCHDOG 2u
 #define PROTO_RESET_CAUSE_PIN 3u
 #define PROTO_RESET_CAUSE_OTHER 4u
+
+#define PROTO_CALIB_ORIGIN_NONE 0u
+#define PROTO_CALIB_ORIGIN_STORED 1u
+#define PROTO_CALIB_ORIGIN_FALLBACK 2u
+#define PROTO_CALIB_ORIGIN_UPLOADED 3u
+
+#define PROTO_SLOT_STATE_EMPTY 0u
+#define PROTO_SLOT_STATE_VALID 1u
+#define PROTO_SLOT_STATE_BAD_HEADER 2u
+#define PROTO_SLOT_STATE_BAD_CRC 3u
+#define PROTO_SLOT_STATE_BAD_RECORD 4u
+#define PROTO_SLOT_STATE_BAD_CALIB 5u
+#define PROTO_SLOT_STATE_IO_ERROR 6u
+#define PROTO_SLOT_STATE_NO_STORAGE 7u
 
 #define PROTO_SENSOR_STATUS_MISSING 0x01u
 #define PROTO_SENSOR_STATUS_ACCEL_SAT 0x02u
@@ -83,13 +105,13 @@
 #define PROTO_MSG_MAG_SAMPLE 0x03u
 #define PROTO_LEN_MAG_SAMPLE 28u
 #define PROTO_MSG_STREAM_CONFIG 0x04u
-#define PROTO_LEN_STREAM_CONFIG 68u
+#define PROTO_LEN_STREAM_CONFIG 72u
 #define PROTO_MSG_NAV_SOLUTION 0x05u
 #define PROTO_LEN_NAV_SOLUTION 92u
 #define PROTO_MSG_FLOW_CREDIT 0x06u
 #define PROTO_LEN_FLOW_CREDIT 6u
 #define PROTO_MSG_STATUS 0x07u
-#define PROTO_LEN_STATUS 44u
+#define PROTO_LEN_STATUS 76u
 #define PROTO_MSG_HELLO 0x08u
 #define PROTO_LEN_HELLO 8u
 #define PROTO_MSG_LOG 0x09u
@@ -115,7 +137,7 @@
 #define PROTO_MSG_CALIB_CHUNK 0x19u
 #define PROTO_LEN_CALIB_CHUNK 53u
 #define PROTO_MSG_CALIB_END 0x1Au
-#define PROTO_LEN_CALIB_END 1u
+#define PROTO_LEN_CALIB_END 2u
 #define PROTO_MSG_CALIB_READ 0x1Bu
 #define PROTO_LEN_CALIB_READ 6u
 #define PROTO_MSG_SAVE 0x1Cu
@@ -156,7 +178,7 @@ typedef struct {
     uint8_t status[4];   /* per-sensor flags sensor_status */
 } proto_mag_sample_t;
 
-/* stream_config (0x04): Describes the stream that follows (sent before samples, and on request); replays carry their own scaling. */
+/* stream_config (0x04): Describes the stream that follows (sent before samples, and on request); replays carry their own scaling. No reply when accepted; a field outside its range -> nack bad_config, a configuration that cannot observe three axes -> nack unobservable / duplicate_sensor. */
 typedef struct {
     uint8_t n_sensors;   /* sensors present (1..4) */
     uint8_t geometry;   /* enum geometry */
@@ -164,11 +186,12 @@ typedef struct {
     uint8_t reserved;   /* zero */
     float sample_rate;   /* [Hz] */
     float mag_rate;   /* [Hz] 0 = no magnetometer stream */
-    float alpha;   /* [rad] face tilt to the base plane (paper geometry) */
-    float accel_lsb[4];   /* [count/(m/s^2)] */
-    float gyro_lsb[4];   /* [count/(rad/s)] */
-    float mag_lsb[4];   /* [count/uT] */
+    float alpha;   /* [rad] face tilt to the base plane (paper geometry); 0 = geom_alpha_deg */
+    float accel_lsb[4];   /* [count/(m/s^2)] any 16-bit device: 1e-6..1e-1 m/s^2 per count */
+    float gyro_lsb[4];   /* [count/(rad/s)] 1e-6..1e-1 rad/s per count */
+    float mag_lsb[4];   /* [count/uT] 0 = no magnetometer on that sensor */
     uint32_t calib_id;   /* calibration the stream expects (0 = none) */
+    uint8_t sensor_pos[4];   /* array position (pyramid face, calibration record) of stream sensor i; must be distinct */
 } proto_stream_config_t;
 
 /* nav_solution (0x05): Navigation solution (ENU, q_nb Hamilton [w,x,y,z]); sent every nav_output_divider samples. */
@@ -205,9 +228,20 @@ typedef struct {
     uint32_t last_seq;   /* last sample seq processed */
     uint32_t calib_id;   /* active calibration id (0 = none) */
     uint8_t mode;   /* enum mode */
-    uint8_t calib_slot;   /* active calibration slot */
+    uint8_t calib_slot;   /* storage slot of the active calibration (255 = none stored: none, or uploaded and not saved) */
     uint8_t streaming;   /* flags stream */
-    uint8_t reserved;
+    uint8_t n_sensors;   /* sensors fitted on the unit (a calibration must have as many) */
+    uint32_t unit_id;   /* the unit's id (a calibration must carry it) */
+    uint32_t uploads_abandoned;   /* calibration uploads dropped unfinished: calib_upload_timeout_ms without a chunk, a new serial session, or a new calib_begin */
+    uint32_t resyncs;   /* partial input frames dropped: link_resync_ms without a byte, or a new serial session */
+    uint32_t sessions;   /* serial sessions the port reported (TCP clients connected or gone) */
+    uint32_t refused_clients;   /* link clients the port refused (twin: CAN bus full, socketcand handshake refused) */
+    uint32_t can_parse_errors;   /* socketcand elements the port could not parse (twin) */
+    uint8_t calib_origin;   /* enum calib_origin (why the active calibration is this one) */
+    uint8_t saved_slot;   /* slot the last successful save wrote (255 = none since boot) */
+    uint8_t slot_state[2];   /* enum slot_state of slots A, B at the last boot load / save */
+    uint8_t calib_error;   /* error code of a stored calibration rejected at boot (0 = none): why calib_origin is fallback */
+    uint8_t reserved[3];   /* zero */
 } proto_status_t;
 
 /* hello (0x08): Sent once at boot (wait for it before streaming). */
@@ -265,11 +299,11 @@ typedef struct {
     uint16_t param_id;
 } proto_get_param_t;
 
-/* calib_begin (0x18): Start a calibration upload of total_len bytes into slot -> ack. */
+/* calib_begin (0x18): Start a calibration upload of total_len bytes -> ack (an open upload is abandoned and counted). */
 typedef struct {
     uint32_t total_len;   /* [byte] */
     uint32_t crc32;   /* CRC-32 (zlib) of all total_len bytes */
-    uint8_t slot;
+    uint8_t slot;   /* slot the save will write: 0 A, 1 B (nack calib_slot_in_use if it holds the newest record), 2 = the other one (automatic) */
 } proto_calib_begin_t;
 
 /* calib_chunk (0x19): Upload bytes [offset, offset+len) -> ack; offsets must be contiguous. */
@@ -279,9 +313,10 @@ typedef struct {
     uint8_t data[48];
 } proto_calib_chunk_t;
 
-/* calib_end (0x1A): Finish upload: check transfer CRC and validate blob -> ack, or nack calib_*; activate = 1 makes it active. */
+/* calib_end (0x1A): Finish upload: check transfer CRC and validate blob (and unit id, sensor count) -> ack, or nack calib_*. activate = 1 makes it active; 0 stages it: the next save(calib) stores it in the backup slot without activating it. */
 typedef struct {
     uint8_t activate;
+    uint8_t force_unit;   /* 1 = accept a blob whose unit_id is not the unit's */
 } proto_calib_end_t;
 
 /* calib_read (0x1B): -> calib_data then ack. */
@@ -291,7 +326,7 @@ typedef struct {
     uint8_t len;
 } proto_calib_read_t;
 
-/* save (0x1C): Write to persistent storage -> ack, or nack storage_fail. */
+/* save (0x1C): Write to persistent storage -> ack, or nack storage_fail / busy (upload open). A staged (not activated) calibration is stored in the backup slot, the newest record stays. */
 typedef struct {
     uint8_t what;   /* flags save */
 } proto_save_t;
@@ -449,6 +484,23 @@ int proto_msg_pack(const proto_msg_t *m, uint8_t *out, size_t cap);
 /* generic: PROTO_OK, PROTO_ERR_UNKNOWN_TYPE or PROTO_ERR_BAD_LENGTH */
 int proto_msg_unpack(uint8_t type, const uint8_t *payload, size_t len, proto_msg_t *m);
 
+/* ---- field bounds (messages.yaml `range`; the same numbers as protocols.bounds) ----
+   proto_check_<message>: 0 when every ranged field is inside its bounds, else 1 + the index (in the
+   message's field order) of the first field outside (NaN / inf are outside). */
+int proto_check_stream_config(const proto_stream_config_t *m);
+#define PROTO_FIELD_STREAM_CONFIG_N_SENSORS 1
+#define PROTO_FIELD_STREAM_CONFIG_GEOMETRY 2
+#define PROTO_FIELD_STREAM_CONFIG_SAMPLE_FORMAT 3
+#define PROTO_FIELD_STREAM_CONFIG_RESERVED 4
+#define PROTO_FIELD_STREAM_CONFIG_SAMPLE_RATE 5
+#define PROTO_FIELD_STREAM_CONFIG_MAG_RATE 6
+#define PROTO_FIELD_STREAM_CONFIG_ALPHA 7
+#define PROTO_FIELD_STREAM_CONFIG_ACCEL_LSB 8
+#define PROTO_FIELD_STREAM_CONFIG_GYRO_LSB 9
+#define PROTO_FIELD_STREAM_CONFIG_MAG_LSB 10
+#define PROTO_FIELD_STREAM_CONFIG_CALIB_ID 11
+#define PROTO_FIELD_STREAM_CONFIG_SENSOR_POS 12
+
 /* ---- calibration blob (messages.yaml calib_blob) ---- */
 #define PROTO_CALIB_MAGIC 0x42435950u
 #define PROTO_CALIB_SCHEMA_VERSION 1u
@@ -456,6 +508,8 @@ int proto_msg_unpack(uint8_t type, const uint8_t *payload, size_t len, proto_msg
 #define PROTO_CALIB_SENSOR_LEN 184u
 #define PROTO_CALIB_BLOB_LEN 756u   /* header + 4 sensors + CRC-32 */
 #define PROTO_CALIB_QUAT_NORM_TOL 0.001f
+#define PROTO_CALIB_MATRIX_COND_MAX 30.0f   /* Frobenius condition number bound */
+#define PROTO_CALIB_ID_OFFSET 12u   /* byte offset of calib_id in the blob */
 
 typedef struct {
     float accel_bias[3];   /* [m/s^2] */
@@ -485,7 +539,13 @@ size_t proto_calib_pack(const proto_calib_blob_t *b, uint8_t *out);
 /* checks size, CRC, magic, version, n_sensors, value ranges and quaternion norms; fills *b.
    Returns PROTO_OK or PROTO_ERR_CALIB_BAD_{SIZE,CRC,MAGIC,VERSION,VALUE}. */
 int proto_calib_unpack(const uint8_t *in, size_t len, proto_calib_blob_t *b);
-/* range/finite/quaternion checks of an unpacked blob (PROTO_OK or PROTO_ERR_CALIB_BAD_*) */
+/* range/finite/quaternion checks (PROTO_ERR_CALIB_BAD_VALUE / BAD_SIZE) and matrix conditioning
+   (PROTO_ERR_CALIB_SINGULAR) of an unpacked blob; PROTO_OK when all pass */
 int proto_calib_validate(const proto_calib_blob_t *b);
+/* 1 when det(m) != 0 and |m|_F |m^-1|_F <= PROTO_CALIB_MATRIX_COND_MAX (m row-major 3x3) */
+int proto_calib_matrix_ok(const float m[9]);
+/* the calib_id a blob must carry: CRC-32 of its first PROTO_CALIB_BLOB_LEN - 4 bytes with the calib_id
+   bytes read as zero, 1 if that CRC is 0 */
+uint32_t proto_calib_content_id(const uint8_t *blob);
 
 #endif

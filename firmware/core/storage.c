@@ -53,12 +53,13 @@ store_rc_t store_load(const pn_port_t *port, store_t *st, uint8_t *payload, size
     return STORE_OK;
 }
 
-store_rc_t store_save(const pn_port_t *port, store_t *st, const uint8_t *payload, size_t len)
+/* Erase the slot that is not st->slot, write payload, header last (the commit) with generation gen. */
+static store_rc_t write_other(const pn_port_t *port, const store_t *st, const uint8_t *payload, size_t len,
+                              uint32_t gen, unsigned *target)
 {
     if (!has_storage(port)) return STORE_NO_PORT;
     if (len > port->storage_slot_size - STORE_HDR_LEN) return STORE_TOO_BIG;
-    unsigned target = (st->slot == 0) ? 1u : 0u; /* never overwrite the newest valid record */
-    uint32_t gen = st->slot < 0 ? 1u : st->gen + 1u;
+    *target = (st->slot == 0) ? 1u : 0u; /* never overwrite the record in use */
     uint8_t h[STORE_HDR_LEN];
     put_u32(h, STORE_MAGIC);
     put_u16(h + 4, STORE_FORMAT);
@@ -67,11 +68,35 @@ store_rc_t store_save(const pn_port_t *port, store_t *st, const uint8_t *payload
     put_u32(h + 12, (uint32_t)len);
     put_u32(h + 16, proto_crc32(payload, len));
     put_u32(h + 20, proto_crc32(h, 20));
-    if (port->storage_erase(port->ctx, target) < 0) return STORE_IO;
-    if (len && port->storage_write(port->ctx, target, STORE_HDR_LEN, payload, len) < 0) return STORE_IO;
-    if (port->storage_write(port->ctx, target, 0, h, sizeof h) < 0) return STORE_IO; /* header last = commit */
+    if (port->storage_erase(port->ctx, *target) < 0) return STORE_IO;
+    if (len && port->storage_write(port->ctx, *target, STORE_HDR_LEN, payload, len) < 0) return STORE_IO;
+    if (port->storage_write(port->ctx, *target, 0, h, sizeof h) < 0) return STORE_IO; /* header last = commit */
+    return STORE_OK;
+}
+
+store_rc_t store_save(const pn_port_t *port, store_t *st, const uint8_t *payload, size_t len)
+{
+    unsigned target = 0;
+    uint32_t gen = st->slot < 0 ? 1u : st->gen + 1u;
+    store_rc_t rc = write_other(port, st, payload, len, gen, &target);
+    if (rc != STORE_OK) return rc;
     st->state[target] = STORE_OK;
     st->slot = (int)target;
     st->gen = gen;
+    return STORE_OK;
+}
+
+store_rc_t store_save_backup(const pn_port_t *port, store_t *st, const uint8_t *payload, size_t len, int *slot)
+{
+    unsigned target = 0;
+    int first = st->slot < 0;
+    store_rc_t rc = write_other(port, st, payload, len, first ? 1u : st->gen - 1u, &target);
+    if (rc != STORE_OK) return rc;
+    st->state[target] = STORE_OK;
+    *slot = (int)target;
+    if (first) { /* nothing else stored: this record is the newest (and the one a reboot loads) */
+        st->slot = (int)target;
+        st->gen = 1u;
+    }
     return STORE_OK;
 }

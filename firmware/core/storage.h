@@ -39,7 +39,12 @@ store_rc_t store_read_slot(const pn_port_t *port, unsigned slot, uint8_t *payloa
                            uint32_t *gen);
 /* Load the newest valid record into payload; fills st. Returns STORE_OK or STORE_EMPTY (nothing valid). */
 store_rc_t store_load(const pn_port_t *port, store_t *st, uint8_t *payload, size_t cap, size_t *len);
-/* Save payload as a new generation into the other slot; updates st on success. */
+/* Save payload as a new generation into the slot that is not st->slot; updates st on success (st->slot = the
+ * slot written). st->slot is the record in use: the newest valid one, or the older one a boot fell back to. */
 store_rc_t store_save(const pn_port_t *port, store_t *st, const uint8_t *payload, size_t len);
+/* Save payload into the slot that is not st->slot as a BACKUP: generation st->gen - 1, so the record in use stays
+ * the newest (a reboot keeps loading it; the backup is what a failure of that record falls back to). *slot = the
+ * slot written. With nothing stored (st->slot < 0) the record is written as generation 1 and becomes st->slot. */
+store_rc_t store_save_backup(const pn_port_t *port, store_t *st, const uint8_t *payload, size_t len, int *slot);
 
 #endif

@@ -10,6 +10,7 @@
 #include <cmocka.h>
 
 #include "app.h"
+#include "app_int.h" /* the handler table */
 #include "ramport.h"
 
 static ramport_t rp;
@@ -201,16 +202,17 @@ static void test_param_roundtrip_and_bounds(void **state)
     assert_true(app.params.detector_gamma == 12345.5f);
 }
 
-/* Build a valid calibration blob with the given id and accel bias x. */
-static size_t make_blob(uint8_t *out, uint32_t calib_id, float bias)
+/* A valid calibration blob for unit `unit` with n sensors, accel bias x = bias and its content id; optionally
+ * sensor 1's gyro matrix scaled by gscale (0 = singular). */
+static proto_calib_blob_t blob_struct(uint32_t unit, int n, float bias, float gscale)
 {
     proto_calib_blob_t b;
     memset(&b, 0, sizeof b);
     b.magic = PROTO_CALIB_MAGIC;
     b.schema_version = PROTO_CALIB_SCHEMA_VERSION;
-    b.n_sensors = 4;
-    b.calib_id = calib_id;
-    for (int s = 0; s < 4; s++) {
+    b.n_sensors = (uint8_t)n;
+    b.unit_id = unit;
+    for (int s = 0; s < n; s++) {
         proto_calib_sensor_t *c = &b.sensor[s];
         for (int i = 0; i < 3; i++) {
             c->accel_matrix[4 * i] = c->gyro_matrix[4 * i] = c->mag_soft_iron[4 * i] = 1.0f;
@@ -221,17 +223,37 @@ static size_t make_blob(uint8_t *out, uint32_t calib_id, float bias)
         c->noise[1] = 0.001f;
         c->noise[2] = 0.5f;
     }
-    return proto_calib_pack(&b, out);
+    for (int i = 6; i < 9; i++) b.sensor[1].gyro_matrix[i] *= gscale; /* its z row */
+    return b;
 }
 
-static void upload(const uint8_t *blob, size_t len, uint32_t crc, uint32_t seq0, int activate)
+static size_t pack_with_id(proto_calib_blob_t *b, uint8_t *out)
+{
+    proto_calib_pack(b, out);
+    b->calib_id = proto_calib_content_id(out);
+    return proto_calib_pack(b, out);
+}
+
+/* Build a valid calibration blob of unit 3 (the test unit) with accel bias x; returns its length, *id its id. */
+static size_t make_blob_id(uint8_t *out, float bias, uint32_t *id)
+{
+    proto_calib_blob_t b = blob_struct(3, 4, bias, 1.0f);
+    size_t n = pack_with_id(&b, out);
+    if (id) *id = b.calib_id;
+    return n;
+}
+
+static size_t make_blob(uint8_t *out, float bias) { return make_blob_id(out, bias, NULL); }
+
+static void upload_ex(const uint8_t *blob, size_t len, uint32_t crc, uint32_t seq0, int activate, int force,
+                      uint8_t slot)
 {
     proto_msg_t m;
     memset(&m, 0, sizeof m);
     m.type = PROTO_MSG_CALIB_BEGIN;
     m.u.calib_begin.total_len = (uint32_t)len;
     m.u.calib_begin.crc32 = crc;
-    m.u.calib_begin.slot = 0;
+    m.u.calib_begin.slot = slot;
     send(&m, seq0, 0);
     for (size_t off = 0; off < len; off += PROTO_CALIB_CHUNK_MAX) {
         memset(&m, 0, sizeof m);
@@ -245,14 +267,21 @@ static void upload(const uint8_t *blob, size_t len, uint32_t crc, uint32_t seq0,
     memset(&m, 0, sizeof m);
     m.type = PROTO_MSG_CALIB_END;
     m.u.calib_end.activate = (uint8_t)activate;
+    m.u.calib_end.force_unit = (uint8_t)force;
     send(&m, seq0 + 2, 0);
+}
+
+static void upload(const uint8_t *blob, size_t len, uint32_t crc, uint32_t seq0, int activate)
+{
+    upload_ex(blob, len, crc, seq0, activate, 0, APP_CALIB_AUTO);
 }
 
 static void test_calib_upload_save_reboot(void **state)
 {
     (void)state;
     uint8_t blob[PROTO_CALIB_BLOB_LEN];
-    size_t n = make_blob(blob, 77, 0.25f);
+    uint32_t id77, id88;
+    size_t n = make_blob_id(blob, 0.25f, &id77);
     upload(blob, n, proto_crc32(blob, n) ^ 1u, 100, 1); /* wrong transfer CRC */
     collect();
     assert_int_equal(reply_code(PROTO_MSG_CALIB_END, 102), PROTO_ERR_CALIB_TRANSFER_CRC);
@@ -266,10 +295,10 @@ static void test_calib_upload_save_reboot(void **state)
     collect();
     assert_int_equal(reply_code(PROTO_MSG_CALIB_END, 202), 0);
     assert_int_equal(reply_code(PROTO_MSG_SAVE, 300), 0);
-    assert_int_equal(app.calib.blob.calib_id, 77);
+    assert_int_equal(app.calib.blob.calib_id, id77);
     assert_int_equal(app.calib_slot, 0);
     /* second calibration, saved: goes to slot B */
-    n = make_blob(blob, 88, 0.5f);
+    n = make_blob_id(blob, 0.5f, &id88);
     upload(blob, n, proto_crc32(blob, n), 400, 1);
     send(&m, 500, 0);
     collect();
@@ -280,16 +309,19 @@ static void test_calib_upload_save_reboot(void **state)
     app_cfg_default(&cfg);
     app_init(&app, &port, &cfg);
     assert_int_equal(app.calib.valid, 1);
-    assert_int_equal(app.calib.blob.calib_id, 88);
+    assert_int_equal(app.calib.blob.calib_id, id88);
     assert_true(app.calib.blob.sensor[2].accel_bias[0] == 0.5f);
     /* corrupt B's payload (the calib part), reboot: A (id 77) */
     rp.mem[RP_SLOT + STORE_HDR_LEN + 4 + 6 * PARAMS_COUNT + 40] ^= 0x55u;
     app_init(&app, &port, &cfg);
-    assert_int_equal(app.calib.blob.calib_id, 77);
+    assert_int_equal(app.calib.blob.calib_id, id77);
     assert_int_equal(app.calib_slot, 0);
-    assert_int_equal(app.store.state[1], STORE_BAD_CRC);
+    assert_int_equal(app.store.st.state[1], STORE_BAD_CRC);
+    assert_int_equal(app.store.slot_state[1], PROTO_SLOT_STATE_BAD_CRC);
     /* a power loss while saving (header never written) keeps A */
-    n = make_blob(blob, 99, 0.75f);
+    cfg.unit_id = 3;
+    app_init(&app, &port, &cfg);
+    n = make_blob(blob, 0.75f);
     out_pos = rp.out_len;
     upload(blob, n, proto_crc32(blob, n), 600, 1);
     rp.writes = 0;
@@ -299,14 +331,14 @@ static void test_calib_upload_save_reboot(void **state)
     assert_int_equal(reply_code(PROTO_MSG_SAVE, 700), PROTO_ERR_STORAGE_FAIL);
     rp.fail_write_after = -1;
     app_init(&app, &port, &cfg);
-    assert_int_equal(app.calib.blob.calib_id, 77);
+    assert_int_equal(app.calib.blob.calib_id, id77);
 }
 
 static void test_calib_read_and_params_persist(void **state)
 {
     (void)state;
     uint8_t blob[PROTO_CALIB_BLOB_LEN];
-    size_t n = make_blob(blob, 5, 0.1f);
+    size_t n = make_blob(blob, 0.1f);
     upload(blob, n, proto_crc32(blob, n), 1, 1);
     proto_msg_t m;
     memset(&m, 0, sizeof m);
@@ -362,10 +394,12 @@ static void stream_config(uint32_t seq, float rate)
     s->geometry = PROTO_GEOMETRY_TRIAD;
     s->sample_rate = rate;
     s->alpha = 0.6154797f;
+    s->mag_rate = 100.0f;
     for (int i = 0; i < 4; i++) {
         s->accel_lsb[i] = 2048.0f / 9.80665f;
         s->gyro_lsb[i] = 939.65f;
         s->mag_lsb[i] = 1.0f / 0.15f;
+        s->sensor_pos[i] = (uint8_t)i;
     }
     send(&m, seq, 0);
 }
@@ -414,14 +448,21 @@ static void test_samples_ignored_when_idle(void **state)
 static void test_bad_stream_config_rejected(void **state)
 {
     (void)state;
-    /* found by the fuzzer: an absurd sample rate must not reach the navigation (sample counts overflowed) */
+    /* found by the fuzzer: an absurd sample rate must not reach the navigation (sample counts overflowed); the
+     * bounds are params.yaml's sample_rate [1, 2000] Hz */
     start_replay();
+    collect();
     uint32_t before = app.h.frame_errors;
     stream_config(902, 7.9e25f);
     stream_config(903, 0.0f);
     stream_config(904, NAN);
-    assert_int_equal(app.h.frame_errors, before + 3);
-    assert_true(app.scfg.sample_rate == 1000.0f); /* the last valid configuration stays */
+    stream_config(905, 1e5f);
+    stream_config(906, 2000.0f); /* the maximum itself is accepted (no reply) */
+    collect();
+    for (uint32_t s = 902; s <= 905; s++) assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, s), PROTO_ERR_BAD_CONFIG);
+    for (int i = 0; i < n_got; i++) assert_false(got[i].seq == 906); /* accepted: no reply */
+    assert_int_equal(app.h.frame_errors, before);
+    assert_true(app.scfg.sample_rate == 2000.0f); /* the last valid configuration */
     still_sample(0, 0, 0);
     assert_int_equal(app.nav.k, 1);
 }
@@ -518,7 +559,7 @@ static void test_partial_serial_writes(void **state)
     for (int i = 0; i < 200; i++) app_poll(&app);
     collect();
     for (uint32_t s = 1; s <= 20; s++) assert_int_equal(reply_code(PROTO_MSG_PING, s), 0);
-    assert_int_equal(app.h.dropped, 0);
+    assert_int_equal(app.out.dropped, 0);
 }
 
 static void test_can_tunnel_commands(void **state)
@@ -653,6 +694,422 @@ static void test_live_mode(void **state)
     assert_int_equal(app.last_out.stance, 1);
 }
 
+
+/* ---- calibration refusals, --no-activate, slot fallback (issue 10 item 3) ---- */
+static int end_code(uint32_t seq0)
+{
+    collect();
+    return reply_code(PROTO_MSG_CALIB_END, seq0 + 2);
+}
+
+static void test_calib_refusals(void **state)
+{
+    (void)state;
+    uint8_t blob[PROTO_CALIB_BLOB_LEN];
+    proto_calib_blob_t b = blob_struct(3, 4, 0.1f, 0.0f); /* all-zero gyro matrix of sensor 1 */
+    size_t n = pack_with_id(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 10, 1);
+    assert_int_equal(end_code(10), PROTO_ERR_CALIB_SINGULAR);
+    b = blob_struct(3, 4, 0.1f, 1e-3f); /* near-singular: kF ~ 2450 */
+    n = pack_with_id(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 20, 1);
+    assert_int_equal(end_code(20), PROTO_ERR_CALIB_SINGULAR);
+    b = blob_struct(3, 3, 0.1f, 1.0f); /* 3 sensors on a 4-sensor unit */
+    n = pack_with_id(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 30, 1);
+    assert_int_equal(end_code(30), PROTO_ERR_CALIB_SENSOR_COUNT);
+    b = blob_struct(4, 4, 0.1f, 1.0f); /* another unit's calibration */
+    n = pack_with_id(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 40, 1);
+    assert_int_equal(end_code(40), PROTO_ERR_CALIB_WRONG_UNIT);
+    b = blob_struct(3, 4, 0.1f, 1.0f); /* calib_id not the CRC-32 of the content */
+    b.calib_id = 77;
+    n = proto_calib_pack(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 50, 1);
+    assert_int_equal(end_code(50), PROTO_ERR_CALIB_BAD_ID);
+    b = blob_struct(3, 4, 0.1f, 1.0f);
+    b.sensor[2].accel_bias[1] = NAN; /* non-finite */
+    n = pack_with_id(&b, blob);
+    upload(blob, n, proto_crc32(blob, n), 60, 1);
+    assert_int_equal(end_code(60), PROTO_ERR_CALIB_BAD_VALUE);
+    assert_int_equal(app.calib.valid, 0); /* nothing refused became active */
+    /* the other unit's blob with force_unit = 1 is accepted */
+    b = blob_struct(4, 4, 0.1f, 1.0f);
+    n = pack_with_id(&b, blob);
+    upload_ex(blob, n, proto_crc32(blob, n), 70, 1, 1, APP_CALIB_AUTO);
+    assert_int_equal(end_code(70), 0);
+    assert_int_equal(app.calib.blob.unit_id, 4);
+    assert_int_equal(app.calib_origin, PROTO_CALIB_ORIGIN_UPLOADED);
+}
+
+static void save_calib(uint32_t seq)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_SAVE;
+    m.u.save.what = PROTO_SAVE_CALIB;
+    send(&m, seq, 0);
+}
+
+static void get_status(uint32_t seq, proto_status_t *st)
+{
+    cmd0(PROTO_MSG_GET_STATUS, seq);
+    collect();
+    proto_msg_t m;
+    assert_true(find(PROTO_MSG_STATUS, &m) >= 0);
+    assert_int_equal(reply_code(PROTO_MSG_GET_STATUS, seq), 0);
+    *st = m.u.status;
+}
+
+static uint32_t read_slot_total(uint8_t slot, uint32_t seq, uint8_t *first48)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_READ;
+    m.u.calib_read.slot = slot;
+    m.u.calib_read.len = 48;
+    send(&m, seq, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_READ, seq), 0);
+    proto_msg_t r;
+    assert_true(find(PROTO_MSG_CALIB_DATA, &r) >= 0);
+    if (first48) memcpy(first48, r.u.calib_data.data, 48);
+    return r.u.calib_data.total_len;
+}
+
+static void test_no_activate_stores_backup(void **state)
+{
+    (void)state;
+    uint8_t a_blob[PROTO_CALIB_BLOB_LEN], b_blob[PROTO_CALIB_BLOB_LEN], got48[48];
+    uint32_t id_a, id_b;
+    size_t n = make_blob_id(a_blob, 0.25f, &id_a);
+    upload(a_blob, n, proto_crc32(a_blob, n), 100, 1);
+    save_calib(103);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 103), 0);
+    assert_int_equal(app.calib_slot, 0);
+    /* a second one, not activated: stored in the other slot, the active one stays A everywhere */
+    n = make_blob_id(b_blob, 0.5f, &id_b);
+    upload(b_blob, n, proto_crc32(b_blob, n), 200, 0);
+    save_calib(203);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_END, 202), 0);
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 203), 0);
+    proto_status_t st;
+    get_status(204, &st);
+    assert_int_equal(st.calib_id, id_a);
+    assert_int_equal(st.calib_slot, 0);
+    assert_int_equal(st.saved_slot, 1); /* the slot reported is the slot written */
+    assert_int_equal(st.calib_origin, PROTO_CALIB_ORIGIN_STORED);
+    assert_int_equal(read_slot_total(1, 205, got48), PROTO_CALIB_BLOB_LEN);
+    assert_memory_equal(got48, b_blob, 48);
+    read_slot_total(0, 206, got48);
+    assert_memory_equal(got48, a_blob, 48); /* the backup did not overwrite the record in use */
+    /* reboot: A is still the newest record */
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib.blob.calib_id, id_a);
+    assert_int_equal(app.calib_slot, 0);
+    assert_int_equal(app.calib_origin, PROTO_CALIB_ORIGIN_STORED);
+    /* an explicit request for the slot in use is refused at calib_begin */
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_BEGIN;
+    m.u.calib_begin.total_len = PROTO_CALIB_BLOB_LEN;
+    m.u.calib_begin.slot = 0;
+    send(&m, 300, 0);
+    m.u.calib_begin.slot = 1;
+    send(&m, 301, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_BEGIN, 300), PROTO_ERR_CALIB_SLOT_IN_USE);
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_BEGIN, 301), 0);
+}
+
+/* A record with valid header and payload CRCs whose calibration blob fails validation (singular gyro matrix). */
+static void store_bad_calib_record(void)
+{
+    static uint8_t pl[4 + PROTO_CALIB_BLOB_LEN];
+    proto_calib_blob_t b = blob_struct(3, 4, 0.9f, 0.0f);
+    memset(pl, 0, sizeof pl);
+    pl[2] = (uint8_t)(PROTO_CALIB_BLOB_LEN & 0xFFu);
+    pl[3] = (uint8_t)(PROTO_CALIB_BLOB_LEN >> 8);
+    pack_with_id(&b, pl + 4);
+    store_t st;
+    static uint8_t tmp[APP_STORE_MAX];
+    size_t len;
+    assert_int_equal(store_load(&port, &st, tmp, sizeof tmp, &len), STORE_OK);
+    assert_int_equal(store_save(&port, &st, pl, sizeof pl), STORE_OK); /* the newest generation */
+}
+
+static void test_boot_falls_back_to_older_valid_slot(void **state)
+{
+    (void)state;
+    uint8_t blob[PROTO_CALIB_BLOB_LEN];
+    uint32_t id_a;
+    size_t n = make_blob_id(blob, 0.25f, &id_a);
+    upload(blob, n, proto_crc32(blob, n), 1, 1);
+    save_calib(4);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 4), 0);
+    store_bad_calib_record(); /* slot B, newer */
+    app_cfg_t cfg;
+    app_cfg_default(&cfg);
+    cfg.unit_id = 3;
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib.valid, 1);
+    assert_int_equal(app.calib.blob.calib_id, id_a);
+    proto_status_t st;
+    get_status(10, &st);
+    assert_int_equal(st.calib_slot, 0);
+    assert_int_equal(st.calib_id, id_a);
+    assert_int_equal(st.calib_origin, PROTO_CALIB_ORIGIN_FALLBACK);
+    assert_int_equal(st.slot_state[0], PROTO_SLOT_STATE_VALID);
+    assert_int_equal(st.slot_state[1], PROTO_SLOT_STATE_BAD_CALIB);
+    assert_int_equal(st.calib_error, PROTO_ERR_CALIB_SINGULAR);
+    /* the next save replaces the bad record and keeps A: the newest is valid again */
+    upload(blob, n, proto_crc32(blob, n), 20, 1);
+    save_calib(23);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 23), 0);
+    assert_int_equal(app.calib_slot, 1);
+    app_init(&app, &port, &cfg);
+    assert_int_equal(app.calib_origin, PROTO_CALIB_ORIGIN_STORED);
+    assert_int_equal(app.calib_slot, 1);
+    assert_int_equal(app.store.slot_state[0], PROTO_SLOT_STATE_VALID);
+}
+
+/* ---- link state (issue 11 item 1) ---- */
+static size_t ping_frame(uint8_t *buf, uint32_t seq)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_PING;
+    return proto_frame_encode_msg(&m, seq, 0, buf, PROTO_MAX_ENCODED_FRAME + 1);
+}
+
+static void test_half_frame_then_new_session(void **state)
+{
+    (void)state;
+    uint8_t buf[PROTO_MAX_ENCODED_FRAME + 1];
+    size_t n = ping_frame(buf, 5);
+    app_on_serial_rx(&app, buf, n / 2); /* a client sends half a frame and vanishes */
+    app_on_serial_session(&app);        /* the next client connects */
+    n = ping_frame(buf, 6);
+    app_on_serial_rx(&app, buf, n);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_PING, 6), 0);
+    assert_int_equal(app.h.crc_errors + app.h.frame_errors, 0);
+    assert_int_equal(app.h.resyncs, 1);
+    assert_int_equal(app.h.sessions, 1);
+}
+
+static void test_half_frame_then_resync_timeout(void **state)
+{
+    (void)state;
+    uint8_t buf[PROTO_MAX_ENCODED_FRAME + 1];
+    size_t n = ping_frame(buf, 5);
+    /* within link_resync_ms the bytes belong together: a half frame + a whole one is one bad frame */
+    app_on_serial_rx(&app, buf, n / 2);
+    rp.now_us += 100000u;
+    n = ping_frame(buf, 6);
+    app_on_serial_rx(&app, buf, n);
+    collect();
+    assert_int_equal(app.h.crc_errors + app.h.frame_errors, 1);
+    /* after a pause longer than link_resync_ms (pty / UART: no session events) the partial frame is dropped */
+    n = ping_frame(buf, 7);
+    app_on_serial_rx(&app, buf, n / 2);
+    rp.now_us += (uint64_t)app.params.link_resync_ms * 1000u + 1u;
+    n = ping_frame(buf, 8);
+    app_on_serial_rx(&app, buf, n);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_PING, 8), 0);
+    assert_int_equal(app.h.crc_errors + app.h.frame_errors, 1);
+    assert_int_equal(app.h.resyncs, 1);
+}
+
+static void begin_and_chunk(uint32_t seq)
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_BEGIN;
+    m.u.calib_begin.total_len = PROTO_CALIB_BLOB_LEN;
+    m.u.calib_begin.slot = APP_CALIB_AUTO;
+    send(&m, seq, 0);
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_CHUNK;
+    m.u.calib_chunk.len = 48;
+    send(&m, seq + 1, 0);
+}
+
+static void test_abandoned_upload(void **state)
+{
+    (void)state;
+    begin_and_chunk(1);
+    cmd0(PROTO_MSG_CALIB_READ, 3);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_READ, 3), PROTO_ERR_BUSY); /* while it is being uploaded */
+    /* the client vanished: after calib_upload_timeout_ms the upload is abandoned, calib_read and save work */
+    rp.now_us += (uint64_t)app.params.calib_upload_timeout_ms * 1000u + 1u;
+    cmd0(PROTO_MSG_CALIB_READ, 4);
+    save_calib(5);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_READ, 4), 0);
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 5), 0);
+    assert_int_equal(app.h.uploads_abandoned, 1);
+    /* a new session abandons at once; so does a new calib_begin */
+    begin_and_chunk(10);
+    app_on_serial_session(&app);
+    save_calib(12);
+    begin_and_chunk(20);
+    begin_and_chunk(30);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_SAVE, 12), 0);
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_BEGIN, 30), 0);
+    proto_status_t st;
+    get_status(40, &st);
+    assert_int_equal(st.uploads_abandoned, 3);
+    /* a chunk after the abandonment is out of sequence */
+    app_on_serial_session(&app);
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_CALIB_CHUNK;
+    m.u.calib_chunk.offset = 48;
+    m.u.calib_chunk.len = 48;
+    send(&m, 41, 0);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_CALIB_CHUNK, 41), PROTO_ERR_CALIB_SEQUENCE);
+}
+
+static void fake_link_stats(void *ctx, pn_link_stats_t *o)
+{
+    (void)ctx;
+    o->refused_clients = 3;
+    o->can_parse_errors = 17;
+}
+
+static void test_status_link_counters(void **state)
+{
+    (void)state;
+    port.link_stats = fake_link_stats;
+    proto_status_t st;
+    get_status(1, &st);
+    assert_int_equal(st.refused_clients, 3);
+    assert_int_equal(st.can_parse_errors, 17);
+    assert_int_equal(st.unit_id, 3);
+    assert_int_equal(st.n_sensors, 4);
+    assert_int_equal(st.calib_origin, PROTO_CALIB_ORIGIN_NONE);
+    assert_int_equal(st.saved_slot, APP_SLOT_NONE);
+    assert_int_equal(st.slot_state[0], PROTO_SLOT_STATE_EMPTY);
+    port.link_stats = NULL;
+}
+
+/* ---- stream_config: bounds from the yaml, duplicate positions, observability guard (issue 10 item 4) ---- */
+static void config_with(uint32_t seq, void (*edit)(proto_stream_config_t *))
+{
+    proto_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_STREAM_CONFIG;
+    proto_stream_config_t *s = &m.u.stream_config;
+    s->n_sensors = 4;
+    s->geometry = PROTO_GEOMETRY_TRIAD;
+    s->sample_rate = 1000.0f;
+    s->mag_rate = 100.0f;
+    for (int i = 0; i < 4; i++) {
+        s->accel_lsb[i] = 208.8f;
+        s->gyro_lsb[i] = 939.65f;
+        s->mag_lsb[i] = 6.67f;
+        s->sensor_pos[i] = (uint8_t)i;
+    }
+    edit(s);
+    send(&m, seq, 0);
+}
+
+static void e_nan_mag_rate(proto_stream_config_t *s) { s->mag_rate = NAN; }
+static void e_tiny_lsb(proto_stream_config_t *s) { s->accel_lsb[2] = 1e-30f; }
+static void e_dup(proto_stream_config_t *s) { s->sensor_pos[3] = 1; }
+static void e_paper2(proto_stream_config_t *s)
+{
+    s->geometry = PROTO_GEOMETRY_PAPER;
+    s->n_sensors = 2;
+}
+static void e_paper3(proto_stream_config_t *s)
+{
+    s->geometry = PROTO_GEOMETRY_PAPER;
+    s->n_sensors = 3;
+    s->sensor_pos[0] = 3; /* faces 3, 1, 2: any three faces observe the three axes */
+}
+static void e_paper_mag2(proto_stream_config_t *s)
+{
+    s->geometry = PROTO_GEOMETRY_PAPER;
+    s->mag_lsb[0] = s->mag_lsb[1] = 0.0f; /* magnetometer on two sensors only: its channel sees two axes */
+}
+static void e_triad1(proto_stream_config_t *s)
+{
+    s->n_sensors = 1;
+    s->sensor_pos[0] = 2;
+}
+static void e_steep(proto_stream_config_t *s)
+{
+    s->geometry = PROTO_GEOMETRY_PAPER;
+    s->alpha = 1.4835f; /* 85 deg: normals close together, det(N) / (tr N / 3)^3 = 3.9e-4, still observable */
+}
+static void e_flat(proto_stream_config_t *s)
+{
+    s->geometry = PROTO_GEOMETRY_PAPER;
+    s->alpha = 1.5533f; /* 89 deg (inside the bounds of alpha): det(N) / (tr N / 3)^3 = 6.2e-7 < FU_RANK_TOL */
+}
+
+static void test_stream_config_nacks(void **state)
+{
+    (void)state;
+    start_replay();
+    collect();
+    config_with(1, e_nan_mag_rate);
+    config_with(2, e_tiny_lsb);
+    config_with(3, e_dup);
+    config_with(4, e_paper2);
+    config_with(5, e_paper_mag2);
+    config_with(9, e_flat);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 9), PROTO_ERR_UNOBSERVABLE);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 1), PROTO_ERR_BAD_CONFIG);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 2), PROTO_ERR_BAD_CONFIG);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 3), PROTO_ERR_DUPLICATE_SENSOR);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 4), PROTO_ERR_UNOBSERVABLE);
+    assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, 5), PROTO_ERR_UNOBSERVABLE);
+    assert_int_equal(app.scfg.n_sensors, 4); /* the last accepted configuration stays */
+    assert_int_equal(app.scfg.geometry, PROTO_GEOMETRY_TRIAD);
+    config_with(6, e_paper3);
+    config_with(7, e_triad1);
+    config_with(8, e_steep);
+    collect();
+    assert_int_equal(n_got, 0); /* accepted: no reply */
+    assert_int_equal(app.scfg.geometry, PROTO_GEOMETRY_PAPER);
+}
+
+/* ---- the dispatch table: every command has a handler, device->host messages none ---- */
+static void test_dispatch_table(void **state)
+{
+    (void)state;
+    int n_cmd = 0;
+    for (unsigned t = 0; t < 256u; t++) {
+        const app_handler_t *h = app_handler((uint8_t)t);
+        int is_cmd = t >= PROTO_MSG_PING && t <= PROTO_MSG_GET_CONFIG;
+        int is_stream = t == PROTO_MSG_IMU_SAMPLE || t == PROTO_MSG_IMU_COMPACT || t == PROTO_MSG_MAG_SAMPLE ||
+                        t == PROTO_MSG_STREAM_CONFIG;
+        if (is_cmd || is_stream) {
+            assert_non_null(h);
+            assert_int_equal(h->type, t);
+            assert_int_equal(h->is_command, is_cmd);
+            n_cmd += is_cmd;
+        } else {
+            assert_null(h);
+        }
+    }
+    assert_int_equal(n_cmd, PROTO_MSG_GET_CONFIG - PROTO_MSG_PING + 1);
+}
+
 static void test_init_rejects_incomplete_port(void **state)
 {
     (void)state;
@@ -681,6 +1138,15 @@ int main(void)
         cmocka_unit_test_setup(test_reset_command, setup),
         cmocka_unit_test_setup(test_live_mode, setup),
         cmocka_unit_test_setup(test_init_rejects_incomplete_port, setup),
+        cmocka_unit_test_setup(test_calib_refusals, setup),
+        cmocka_unit_test_setup(test_no_activate_stores_backup, setup),
+        cmocka_unit_test_setup(test_boot_falls_back_to_older_valid_slot, setup),
+        cmocka_unit_test_setup(test_half_frame_then_new_session, setup),
+        cmocka_unit_test_setup(test_half_frame_then_resync_timeout, setup),
+        cmocka_unit_test_setup(test_abandoned_upload, setup),
+        cmocka_unit_test_setup(test_status_link_counters, setup),
+        cmocka_unit_test_setup(test_stream_config_nacks, setup),
+        cmocka_unit_test_setup(test_dispatch_table, setup),
     };
     return cmocka_run_group_tests_name("app", tests, NULL, NULL);
 }

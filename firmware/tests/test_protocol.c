@@ -261,6 +261,19 @@ static void test_calib_blob(void **state)
     }
 }
 
+/* stream_config bounds: the generated check names the same field as protocols.bounds (vectors.json) */
+static void test_stream_config_bounds(void **state)
+{
+    (void)state;
+    for (size_t i = 0; i < PV_N_BOUNDS; i++) {
+        const pv_bounds_t *v = &pv_bounds[i];
+        proto_stream_config_t c;
+        assert_int_equal(proto_unpack_stream_config(v->payload, v->len, &c), PROTO_OK);
+        int got = proto_check_stream_config(&c);
+        if (got != v->expect) fail_msg("stream_config bounds %s: field %d, expected %d", v->desc, got, v->expect);
+    }
+}
+
 static void test_params(void **state)
 {
     (void)state;
@@ -360,8 +373,10 @@ int main(void)
         cmocka_unit_test(test_can_malformed),
         cmocka_unit_test(test_calib_blob),
         cmocka_unit_test(test_params),
+        cmocka_unit_test(test_stream_config_bounds),
     };
     printf("protocol golden vectors: %u serial, %u malformed streams, %u CAN, %u CAN malformed, %u calib, "
-           "%u params\n", PV_N_SERIAL, PV_N_MALFORMED, PV_N_CAN, PV_N_CAN_BAD, PV_N_CALIB, PV_N_PARAMS);
+           "%u params, %u stream_config bounds\n", PV_N_SERIAL, PV_N_MALFORMED, PV_N_CAN, PV_N_CAN_BAD, PV_N_CALIB,
+           PV_N_PARAMS, PV_N_BOUNDS);
     return cmocka_run_group_tests_name("protocol", tests, NULL, NULL);
 }

@@ -159,6 +159,44 @@ static void test_generation_wraps(void **state)
     assert_int_equal(got[0], 42);
 }
 
+static void test_backup_save_keeps_the_newest(void **state)
+{
+    (void)state;
+    store_t st;
+    uint8_t a[32], b[32], c[32], got[32];
+    size_t len;
+    fill(a, 32, 1);
+    fill(b, 32, 2);
+    fill(c, 32, 3);
+    int slot = -1;
+    store_load(&port, &st, got, sizeof got, &len);
+    /* nothing stored: a backup is the only record, generation 1, and in use */
+    assert_int_equal(store_save_backup(&port, &st, a, 32, &slot), STORE_OK);
+    assert_int_equal(slot, 0);
+    assert_int_equal(st.slot, 0);
+    assert_int_equal(store_save(&port, &st, b, 32), STORE_OK); /* B, generation 2: newest */
+    assert_int_equal(st.slot, 1);
+    assert_int_equal(store_save_backup(&port, &st, c, 32, &slot), STORE_OK); /* over A, generation 1 */
+    assert_int_equal(slot, 0);
+    assert_int_equal(st.slot, 1);
+    store_t st2;
+    assert_int_equal(store_load(&port, &st2, got, sizeof got, &len), STORE_OK);
+    assert_int_equal(st2.slot, 1); /* the newest is still B */
+    assert_memory_equal(got, b, 32);
+    uint32_t gen;
+    assert_int_equal(store_read_slot(&port, 0, got, sizeof got, &len, &gen), STORE_OK);
+    assert_memory_equal(got, c, 32);
+    assert_int_equal(gen, st2.gen - 1u);
+    /* power loss in the backup's header write: B untouched */
+    rp.writes = 0;
+    rp.fail_write_after = 1;
+    assert_int_equal(store_save_backup(&port, &st2, a, 32, &slot), STORE_IO);
+    rp.fail_write_after = -1;
+    assert_int_equal(store_load(&port, &st, got, sizeof got, &len), STORE_OK);
+    assert_int_equal(st.slot, 1);
+    assert_memory_equal(got, b, 32);
+}
+
 static void test_too_big_and_no_port(void **state)
 {
     (void)state;
@@ -186,6 +224,7 @@ int main(void)
         cmocka_unit_test_setup(test_half_written_slot_keeps_previous, setup),
         cmocka_unit_test_setup(test_generation_wraps, setup),
         cmocka_unit_test_setup(test_too_big_and_no_port, setup),
+        cmocka_unit_test_setup(test_backup_save_keeps_the_newest, setup),
     };
     return cmocka_run_group_tests_name("storage", tests, NULL, NULL);
 }

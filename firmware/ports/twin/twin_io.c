@@ -208,6 +208,7 @@ void tw_can_accept(tw_can_t *c)
             }
         if (slot < 0) {
             close(fd); /* bus full */
+            c->refused++;
             continue;
         }
         int one = 1;
@@ -289,7 +290,7 @@ static void can_element(tw_can_t *c, int i, const char *body, tw_can_rx_fn rx, v
             can_send_text(cl, "< ok >");
         } else {
             can_send_text(cl, "< error could not open bus >");
-            c->parse_errors++;
+            c->refused++;
         }
         return;
     }

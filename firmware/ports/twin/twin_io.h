@@ -58,6 +58,7 @@ typedef struct {
     char channel[32];
     tw_can_client_t cl[TW_CAN_MAX_CLIENTS];
     uint64_t rx_frames, tx_frames, parse_errors, dropped;
+    uint64_t refused;             /* clients refused: bus full, or a handshake for another bus */
 } tw_can_t;
 
 /* Callback for a frame a client sent (< send ... >). */

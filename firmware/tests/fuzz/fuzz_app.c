@@ -30,13 +30,18 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     if (size < 1) return 0;
     fresh();
-    uint8_t mode = data[0] % 3u;
+    uint8_t sel = data[0];
+    uint8_t mode = sel % 3u;
     data++;
     size--;
     if (mode == 0) {
-        /* split in two pushes so frames straddle app_on_serial_rx calls */
+        /* split in two pushes so frames straddle app_on_serial_rx calls; bit 7: a new serial session between
+         * them (parser reset, upload abandoned), bit 6: a pause longer than link_resync_ms / the upload timeout */
         size_t half = size / 2;
         app_on_serial_rx(&app, data, half);
+        app_poll(&app);
+        if (sel & 0x80u) app_on_serial_session(&app);
+        if (sel & 0x40u) rp.now_us += 20000000u;
         app_poll(&app);
         app_on_serial_rx(&app, data + half, size - half);
     } else if (mode == 1) {
@@ -69,7 +74,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         app_poll(&app);
     }
     /* invariants: queues within bounds, mode valid */
-    if (app.tx_len > APP_TX_CAP || app.can_len > APP_CAN_TXQ || app.mode > PROTO_MODE_REPLAY) __builtin_trap();
+    if (app.out.tx_len > APP_TX_CAP || app.out.can_len > APP_CAN_TXQ || app.mode > PROTO_MODE_REPLAY ||
+        app.up.len > PROTO_CALIB_BLOB_LEN)
+        __builtin_trap();
     return 0;
 }
 
@@ -109,7 +116,10 @@ int main(int argc, char **argv)
     m.u.stream_config.n_sensors = 4;
     m.u.stream_config.geometry = 1;
     m.u.stream_config.sample_rate = 1000.0f;
-    for (int i = 0; i < 4; i++) m.u.stream_config.accel_lsb[i] = m.u.stream_config.gyro_lsb[i] = 100.0f;
+    for (int i = 0; i < 4; i++) {
+        m.u.stream_config.accel_lsb[i] = m.u.stream_config.gyro_lsb[i] = 100.0f;
+        m.u.stream_config.sensor_pos[i] = (uint8_t)i;
+    }
     n += proto_frame_encode_msg(&m, 2, 0, buf + n, sizeof buf - n);
     for (uint32_t k = 0; k < 8; k++) {
         memset(&m, 0, sizeof m);
@@ -122,6 +132,7 @@ int main(int argc, char **argv)
     memset(&m, 0, sizeof m);
     m.type = PROTO_MSG_CALIB_BEGIN;
     m.u.calib_begin.total_len = PROTO_CALIB_BLOB_LEN;
+    m.u.calib_begin.slot = 2;
     n += proto_frame_encode_msg(&m, 1, 0, buf + n, sizeof buf - n);
     m.type = PROTO_MSG_CALIB_CHUNK;
     memset(&m.u, 0, sizeof m.u);

@@ -252,7 +252,7 @@ int main(void)
 
     app_cfg_t cfg;
     app_cfg_default(&cfg);
-    cfg.unit_id = (uint8_t)PN_UNIT_ID;
+    cfg.unit_id = (uint32_t)PN_UNIT_ID;
     cfg.reset_cause = cause;
     if (app_init(&app, &port, &cfg) < 0) {
         pn_fault(0u);

@@ -112,7 +112,7 @@ int main(void)
 
     app_cfg_t cfg;
     app_cfg_default(&cfg);
-    cfg.unit_id = (uint8_t)PN_UNIT_ID;
+    cfg.unit_id = (uint32_t)PN_UNIT_ID;
     cfg.reset_cause = board.store->resets ? PROTO_RESET_CAUSE_SOFTWARE : PROTO_RESET_CAUSE_POWER_ON;
     board.store->resets++;
     if (app_init(&app, &port, &cfg) < 0) {
