@@ -134,18 +134,27 @@ def _cmd_bench_firmware(args) -> int:
     return 0
 
 
+def twin_argv(twin_args: list[str]) -> list[str]:
+    """The options for pyranav-twin: everything after `pyranav twin`, with one leading `--` separator dropped
+    (`pyranav twin -- --serial pty` and `pyranav twin --serial pty` are the same)."""
+    args = list(twin_args)
+    return args[1:] if args[:1] == ["--"] else args
+
+
 def _cmd_twin(args) -> int:
     binary = REPO / "build" / "twin" / "pyranav-twin"
     if not binary.exists():
         _build(["twin"])
-    os.execv(str(binary), [str(binary), *args.twin_args])
+    os.execv(str(binary), [str(binary), *twin_argv(args.twin_args)])
     return 0  # not reached
 
 
 def register(sub) -> None:
+    # No options of its own (prefix "+" is never used): every argument, --help included, goes to pyranav-twin.
     p = sub.add_parser("twin", help="run the host twin (the firmware core as a process on a pty/TCP and CAN)",
-                       description="Runs build/twin/pyranav-twin with the given options (see `pyranav twin -- "
-                                   "--help` and docs/firmware.md).")
+                       description="Runs build/twin/pyranav-twin with the given options: `pyranav twin --serial "
+                                   "tcp:0` or `pyranav twin -- --serial tcp:0` (see `pyranav twin --help`, which "
+                                   "is the twin's, and docs/firmware.md).", add_help=False, prefix_chars="+")
     p.add_argument("twin_args", nargs=argparse_remainder(), help="options passed to pyranav-twin")
     p.set_defaults(func=_cmd_twin)
 

@@ -1,6 +1,6 @@
 """The versioned calibration file (JSON; schema in docs/calibration.md) and its conversion to the binary blob.
 
-Written atomically (tmp + os.replace). load() validates and names the offending key. to_blob() converts to the
+Written atomically (tmp + os.replace). load() validates and names the offending key. blob_dict() converts to the
 firmware's calibration blob (protocols/messages.yaml `calib_blob`, packed by protocols.calib_blob): the blob works on
 raw readings already in SI through the stream's declared scales, so count-domain parameters are rescaled here.
 """
@@ -168,10 +168,23 @@ def build_document(res, *, unit_id: str | None = None, software: str = "") -> di
 
 
 def calib_id(doc: dict) -> int:
-    """CRC-32 of the canonical JSON of the document without calib_id and created_utc (1..2^32-1)."""
-    d = {k: v for k, v in doc.items() if k not in ("calib_id", "created_utc")}
-    c = zlib.crc32(json.dumps(d, sort_keys=True).encode()) & 0xFFFFFFFF
-    return c or 1
+    """The calibration's id: the CRC-32 of its content, i.e. of the firmware blob the document converts to
+    (protocols.calib_blob.content_id: every calibrated value, mounting, lever arm, noise, unit id; 1..2^32-1).
+    The unit checks the same rule on upload, so an edited file or blob is refused."""
+    from protocols import calib_blob as cb
+    b = blob_dict(doc)
+    b["calib_id"] = None
+    return cb.unpack(cb.pack(b), check=False)["calib_id"]
+
+
+def check_calib_id(doc: dict, path: str = "<calibration>") -> None:
+    """Raise CalibrationError when the document's calib_id is not the CRC-32 of its content (it was edited after
+    `calibrate solve`, or written by another tool)."""
+    want = calib_id(doc)
+    if int(doc["calib_id"]) != want:
+        raise CalibrationError(f"{path}: calib_id: {int(doc['calib_id']):#010x} is not the CRC-32 of the "
+                               f"calibration content ({want:#010x}): the file was changed after it was solved; "
+                               "solve it again (or restore the original)")
 
 
 def save(doc: dict, path) -> Path:
@@ -224,8 +237,15 @@ def validate(doc: dict, path: str = "<calibration>") -> None:
     ver = _req(doc, "schema_version", int, "", path)
     if ver != SCHEMA_VERSION:
         raise CalibrationError(f"{path}: schema_version: this pyranav reads version {SCHEMA_VERSION}, got {ver}")
-    _req(doc, "calib_id", int, "", path)
+    cid = _req(doc, "calib_id", int, "", path)
+    if not 0 <= cid <= 0xFFFFFFFF:
+        raise CalibrationError(f"{path}: calib_id: expected 0..4294967295 (u32), got {cid}")
     _req(doc, "unit_id", str, "", path)
+    if "unit_id_u32" in doc:
+        u = doc["unit_id_u32"]
+        if not isinstance(u, int) or isinstance(u, bool) or not 0 <= u <= 0xFFFFFFFF:
+            raise CalibrationError(f"{path}: unit_id_u32: expected an integer 0..4294967295 (the unit id stored in "
+                                   f"the firmware blob), got {u!r}")
     sens = _req(doc, "sensors", list, "", path)
     if not 1 <= len(sens) <= 16:
         raise CalibrationError(f"{path}: sensors: expected 1..16 entries, got {len(sens)}")
@@ -252,6 +272,22 @@ def validate(doc: dict, path: str = "<calibration>") -> None:
         if s.get("mag") is not None:
             _arr(s["mag"].get("hard_iron", {}), "value", (3,), w + "mag.hard_iron.", path)
             _arr(s["mag"], "soft_iron", (3, 3), w + "mag.", path)
+
+
+def blob_dict(doc: dict) -> dict:
+    """The firmware blob (protocols.calib_blob dict) of a document: identity records for what the file does not
+    give, the document's calib_id (not checked here)."""
+    from protocols import calib_blob as cb
+    from protocols import spec
+    f = blob_fields(doc)
+    n = len(f["sensors"])
+    if n > spec.MAX_SENSORS:
+        raise CalibrationError(f"the firmware blob holds at most {spec.MAX_SENSORS} sensors, the file has {n}")
+    blob = cb.identity(n_sensors=n, unit_id=f["unit_id"], calib_id=f["calib_id"])
+    for i, s in enumerate(f["sensors"]):
+        for k, v in s.items():
+            blob["sensors"][i][k] = np.asarray(v, np.float32)
+    return blob
 
 
 def blob_fields(doc: dict) -> dict:

@@ -163,6 +163,8 @@ def _open_board(args):
     n = sum(x is not None for x in (args.port, args.can, args.board))
     if n != 1:
         raise _err(CalibrationError("give exactly one of --port URL, --can SPEC, --board twin"))
+    if not 0 <= args.unit_number <= 0xFFFFFFFF:
+        raise _err(CalibrationError(f"--unit-number {args.unit_number}: expected 0..4294967295 (a u32 unit id)"))
     try:
         if args.board:
             if args.board != "twin":
@@ -193,40 +195,76 @@ def _add_device_args(p):
                                  "transfer needs serial (the CAN mapping has no calibration messages)")
     g.add_argument("--board", choices=("twin",), help="spawn the host twin (build/twin/pyranav-twin)")
     p.add_argument("--storage", help="with --board twin: its calibration storage file (kept across restarts)")
-    p.add_argument("--unit-number", type=int, default=1, help="numeric unit id of the board (default 1)")
+    p.add_argument("--unit-number", type=int, default=1,
+                   help="numeric unit id of the board (0..4294967295, default 1; with --board twin the twin's id)")
 
 
-def cmd_upload(args) -> int:
-    from bench.boards.base import BoardError
-    from calibration import calfile, device
-    try:
-        doc = calfile.load(args.calibration)
-        data = device.doc_to_blob(doc)
-    except CalibrationError as exc:
-        raise _err(exc) from None
-    if args.can:
-        raise _err(CalibrationError("calibration upload needs a serial link (the CAN mapping has no calibration "
-                                    "messages); use --port"))
+def _upload_checked(args, doc, data):
+    """Open the board, refuse before sending what the unit would refuse, upload, read back; -> (status, back)."""
+    from calibration import device
     board = _open_board(args)
     try:
         sess = _session(board, args)
-        device.upload(sess, data, slot=args.slot, activate=not args.no_activate, save=not args.no_save,
-                      progress=None if args.quiet else lambda a, b: print(f"\rupload {a}/{b} bytes", end="",
-                                                                          file=sys.stderr))
+        device.check_for_unit(data, sess.get_status(), force_unit=args.force_unit, path=args.calibration)
+        st = device.upload(sess, data, slot=_slot_arg(args.slot), activate=not args.no_activate,
+                           save=not args.no_save, force_unit=args.force_unit,
+                           progress=None if args.quiet else lambda a, b: print(f"\rupload {a}/{b} bytes", end="",
+                                                                               file=sys.stderr))
         if not args.quiet:
             print(file=sys.stderr)
-        back = device.download(sess, slot=device.SLOT_ACTIVE if not args.no_activate else args.slot)
-        diffs = device.compare_blob(data, back)
-        if diffs:
-            raise CalibrationError("read-back differs from the upload: " + "; ".join(diffs))
-        st = sess.get_status()
-    except (BoardError, CalibrationError) as exc:
-        raise _err(exc) from None
+        back = {}
+        if not args.no_activate:
+            back["active"] = device.download(sess, slot=device.SLOT_ACTIVE)
+        if not args.no_save:
+            if int(st.get("saved_slot", device.NO_SLOT)) not in (0, 1):
+                raise CalibrationError("the board acknowledged the save but reports no saved slot")
+            back[f"slot {'AB'[int(st['saved_slot'])]}"] = device.download(sess, slot=int(st["saved_slot"]))
     finally:
         board.stop()
-    print(f"uploaded calibration {doc['calib_id']:#010x} ({len(data)} bytes) to slot {'AB'[args.slot]}, "
-          f"read back identical; board reports calib_id {st.get('calib_id', 0):#010x} slot {st.get('calib_slot')}")
+    return st, back
+
+
+def _slot_arg(v: str) -> int:
+    return {"a": 0, "0": 0, "b": 1, "1": 1, "auto": 2}[str(v).lower()]
+
+
+def cmd_upload(args) -> int:
+    from calibration import calfile, device
+    if args.no_activate and args.no_save:
+        raise _err(CalibrationError("--no-activate with --no-save would change nothing on the unit"))
+    if args.can:
+        raise _err(CalibrationError("calibration upload needs a serial link (the CAN mapping has no calibration "
+                                    "messages); use --port"))
+    doc = calfile.load(args.calibration)
+    data = device.doc_to_blob(doc, args.calibration)       # refused here when the unit would refuse it
+    st, back = _upload_checked(args, doc, data)
+    for where, blob in back.items():
+        diffs = device.compare_blob(data, blob)
+        if diffs:
+            raise CalibrationError(f"read-back of the {where} calibration differs from the upload: " + "; ".join(diffs))
+    saved = int(st.get("saved_slot", device.NO_SLOT))
+    where = f"stored in slot {'AB'[saved]}" if not args.no_save else "not saved (RAM only, lost at reset)"
+    state = "not active (backup: the unit keeps its active calibration)" if args.no_activate else "active"
+    origin = {v: k for k, v in spec_enum("calib_origin").items()}.get(int(st.get("calib_origin", 0)), "?")
+    print(f"uploaded calibration {doc['calib_id']:#010x} ({len(data)} bytes): {where}, {state}; read back "
+          f"identical ({', '.join(back)}); the unit's active calibration is {st.get('calib_id', 0):#010x} "
+          f"(slot {_slot_name(st.get('calib_slot'))}, {origin})")
+    if args.json:
+        _write_json(args.json, {"calib_id": doc["calib_id"], "bytes": len(data), "saved_slot": None if args.no_save
+                                else "AB"[saved], "activated": not args.no_activate, "read_back_identical": list(back),
+                                "unit": {k: st.get(k) for k in ("unit_id", "n_sensors", "calib_id", "calib_slot",
+                                                                "calib_origin", "saved_slot", "slot_state")}})
     return 0
+
+
+def spec_enum(name: str) -> dict:
+    from protocols import spec
+    return spec.ENUMS[name]
+
+
+def _slot_name(v) -> str:
+    v = int(v) if v is not None else 0xFF
+    return "AB"[v] if v in (0, 1) else "none"
 
 
 def cmd_download(args) -> int:
@@ -264,18 +302,24 @@ def cmd_download(args) -> int:
 
 def cmd_verify(args) -> int:
     from calibration import calfile
-    from calibration.verify import verify
-    try:
-        doc = calfile.load(args.calibration)
-        rec, _, _ = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
-        from calibration.static import StaticParams
-        sp = StaticParams(init_s=args.init, window_s=args.window, k=args.k, hold_s=args.hold, bump_s=args.bump)
-        res = verify(doc, rec, sp, tol_rms_mg=args.tol_rms, tol_max_mg=args.tol_max, tol_align_mrad=args.tol_align)
-    except CalibrationError as exc:
-        raise _err(exc) from None
+    from calibration.static import StaticParams
+    from calibration.verify import Limits, verify
+    doc = calfile.load(args.calibration)
+    rec, _, _ = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
+    sp = StaticParams(init_s=args.init, window_s=args.window, k=args.k, hold_s=args.hold, bump_s=args.bump)
+    lim = Limits(rms_mg=args.tol_rms, max_mg=args.tol_max, align_mrad=args.tol_align,
+                 gyro_bias_dps=args.tol_gyro_bias, gyro_turn_mrad=args.tol_gyro_turn,
+                 gyro_scale_pct=args.tol_gyro_scale)
+    res = verify(doc, rec, sp, limits=lim, gyro=not args.accel_only)
     for line in res["lines"]:
         print(line)
-    print("verify: " + ("PASS" if res["pass"] else "FAIL"))
+    failed = [("sensors" if not res["coverage"]["pass"] else None)] + \
+        [f"{e['id']} {part}" for e in res["sensors"] for part in ("accel", "gyro") if part in e and not e[part]["pass"]]
+    if res["alignment"] is not None and not res["alignment"]["pass"]:
+        failed.append("array alignment")
+    failed = [f for f in failed if f]
+    print("verify: " + ("PASS" if res["pass"] else "FAIL (" + ", ".join(failed) + ")")
+          + ("" if res["gyro_checked"] else " - gyroscopes NOT checked (--accel-only)"))
     if args.json:
         _write_json(args.json, {k: v for k, v in res.items() if k != "lines"})
     return 0 if res["pass"] else 1
@@ -391,12 +435,24 @@ def register(sub) -> None:
     g.add_argument("--n-sensors", type=int, default=4, help="sensors in the stream (default 4)")
     c.set_defaults(func=cmd_capture)
 
-    u = cs.add_parser("upload", help="send a calibration file to a unit and read it back")
+    u = cs.add_parser("upload", help="send a calibration file to a unit and read it back",
+                      description="Checks the file as the unit will (finite values in range, accel/gyro/mag "
+                                  "matrices not singular: Frobenius condition number <= 30, calib_id = CRC-32 of "
+                                  "the content, the unit's sensor count and unit id) and refuses before sending; "
+                                  "the unit checks again and NACKs with the named code. The save writes the A/B "
+                                  "slot not in use; the slot written is reported and read back.")
     u.add_argument("calibration")
     _add_device_args(u)
-    u.add_argument("--slot", type=int, choices=(0, 1), default=0, help="storage slot 0 = A, 1 = B (default 0)")
-    u.add_argument("--no-activate", action="store_true", help="store without making it the active calibration")
-    u.add_argument("--no-save", action="store_true", help="do not persist (RAM only)")
+    u.add_argument("--slot", choices=("auto", "A", "B", "0", "1"), default="auto",
+                   help="storage slot to write: auto (default) = the slot A/B saving uses (the one not in use); "
+                        "A or B is refused by the unit if it holds the record in use")
+    u.add_argument("--no-activate", action="store_true",
+                   help="store it in the backup slot without making it the active calibration (the record in use "
+                        "stays the newest and is what the unit boots with)")
+    u.add_argument("--no-save", action="store_true", help="activate without persisting (RAM only)")
+    u.add_argument("--force-unit", action="store_true",
+                   help="upload a calibration whose unit id is not the unit's (a deliberate transplant)")
+    u.add_argument("--json", help="machine-readable result")
     u.add_argument("--quiet", action="store_true")
     u.set_defaults(func=cmd_upload)
 
@@ -408,18 +464,30 @@ def register(sub) -> None:
     d.set_defaults(func=cmd_download)
 
     v = cs.add_parser("verify", help="check a fresh session against a calibration: pass or fail",
-                      description="Applies the calibration to a fresh static session: calibrated gravity norm per "
-                                  "pose and its RMS, and the agreement of the sensors' gravity directions in the "
-                                  "body frame (mounting rotations). Exit 0 on pass, 1 on fail.")
+                      description="Applies the calibration to a fresh static session (poses with turns between "
+                                  "them), every figure per sensor with its limit: every recorded sensor has a "
+                                  "calibration; accel: calibrated gravity norm per pose (RMS, max); gyro: the "
+                                  "calibrated rate in the still poses (bias) and the gravity direction predicted "
+                                  "through each turn (residual, best-fit scale factor); the agreement of the "
+                                  "sensors' gravity directions in the body frame (mounting rotations). Exit 0 on "
+                                  "pass, 1 on fail (the failed checks are named).")
     v.add_argument("calibration")
     v.add_argument("recording")
     v.add_argument("--tol-rms", type=float, default=1.0, help="pass if |a|-g rms <= this many mg (default 1)")
     v.add_argument("--tol-max", type=float, default=3.0, help="and every pose within this many mg (default 3)")
     v.add_argument("--tol-align", type=float, default=1.0,
                    help="and sensors agree on gravity within this many mrad rms (default 1)")
+    v.add_argument("--tol-gyro-bias", type=float, default=0.5,
+                   help="gyro: calibrated rate in every still pose within this many deg/s (default 0.5)")
+    v.add_argument("--tol-gyro-turn", type=float, default=5.0,
+                   help="gyro: gravity direction through the turns within this many mrad rms (default 5)")
+    v.add_argument("--tol-gyro-scale", type=float, default=0.3,
+                   help="gyro: best-fit common scale factor within this many %% of 1 (default 0.3)")
+    v.add_argument("--accel-only", action="store_true",
+                   help="do not check the gyroscopes (e.g. a session without turns); the report says so")
     v.add_argument("--accel-scale")
     v.add_argument("--gyro-scale")
-    v.add_argument("--json")
+    v.add_argument("--json", help="machine-readable result: per-sensor figures with their limits")
     _add_static_args(v)
     v.set_defaults(func=cmd_verify)
 

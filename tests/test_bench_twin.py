@@ -14,6 +14,7 @@ import pytest
 from bench.boards.base import BoardCrashed, BoardTimeout
 from bench.boards.twin import TwinBoard, default_binary
 from bench.replay import Session, encode_serial_stream, prepare_stream, replay
+from protocols import spec
 from hil.run import cut
 
 
@@ -59,7 +60,7 @@ def test_lockstep_serial_no_loss_and_deterministic(walk, tmp_path):
     # same input bytes -> same navigation output (time from the samples, not the host clock)
     for f in ("pos", "vel", "quat", "cov", "parity", "stance", "fault_mask", "t_us"):
         np.testing.assert_array_equal(getattr(na, f), getattr(nb, f))
-    assert a.version["board"] == "twin" and a.version["proto_version"] == 1
+    assert a.version["board"] == "twin" and a.version["proto_version"] == spec.PROTOCOL_VERSION
     out = a.capture.save(tmp_path / "cap", a.n_samples)
     import pandas as pd
     df = pd.read_parquet(out / "nav.parquet")

@@ -12,7 +12,9 @@ mrad of tilt after the turns with IDEAL sensors: detector_gamma = 300 brings tha
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import json
 import subprocess
 import sys
 
@@ -31,6 +33,7 @@ from reference.config import defaults
 from scipy.spatial.transform import Rotation
 
 PYRANAV = [sys.executable, "-m", "pyranav"]
+UNIT = calfile.unit_id_u32("synth-unit")    # the synthetic sessions' unit: the twin runs as that unit
 
 
 @pytest.fixture(scope="module")
@@ -44,12 +47,13 @@ def twin_binary():
 def unit():
     cal = calibration_session(12, seed=61, unit_seed=62, rate_hz=200)
     doc = calfile.build_document(solve(cal))
+    assert doc["unit_id_u32"] == UNIT
     walk = calibration_session(4, seed=63, unit_seed=62, rate_hz=200, hold_s=4.0)
     return doc, device.doc_to_blob(doc), walk
 
 
 def _run(storage, walk, blob=None, *, geometry="triad", params=None):
-    with TwinBoard(serial="pty", storage=str(storage)) as board:
+    with TwinBoard(serial="pty", storage=str(storage), unit_id=UNIT) as board:
         sess = Session.open(board, "serial")
         try:
             if blob is not None:
@@ -90,7 +94,7 @@ def test_firmware_refuses_a_corrupt_blob_and_keeps_the_old_one(twin_binary, unit
     store = tmp_path / "s.bin"
     bad = bytearray(blob)
     bad[40] ^= 0xFF                                     # inside sensor 0's record: trailing CRC now wrong
-    with TwinBoard(serial="pty", storage=str(store)) as board:
+    with TwinBoard(serial="pty", storage=str(store), unit_id=UNIT) as board:
         sess = Session.open(board, "serial")
         device.upload(sess, blob)
         with pytest.raises(ReplayError, match="calib_bad_crc"):
@@ -105,30 +109,149 @@ def test_firmware_refuses_a_corrupt_blob_and_keeps_the_old_one(twin_binary, unit
         sess.close()
 
 
+def _cli(*args, timeout=180):
+    return subprocess.run(PYRANAV + ["calibrate", *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
 def test_cli_upload_download_verify(twin_binary, unit, tmp_path):
     doc, blob, walk = unit
     cal = calfile.save(doc, tmp_path / "u.cal.json")
     store = tmp_path / "store.bin"
-    up = subprocess.run(PYRANAV + ["calibrate", "upload", str(cal), "--board", "twin", "--storage", str(store),
-                                   "--quiet"], capture_output=True, text=True, timeout=120)
+    twin = ["--board", "twin", "--storage", store, "--unit-number", UNIT]
+    up = _cli("upload", cal, *twin, "--quiet", "--json", tmp_path / "up.json")
     assert up.returncode == 0, up.stderr
     assert "read back identical" in up.stdout and f"{doc['calib_id']:#010x}" in up.stdout
-    dl = subprocess.run(PYRANAV + ["calibrate", "download", "--board", "twin", "--storage", str(store), "-o",
-                                   str(tmp_path / "dl.bin"), "--compare", str(cal)],
-                        capture_output=True, text=True, timeout=120)
+    assert "stored in slot A" in up.stdout and "active" in up.stdout
+    upj = json.loads((tmp_path / "up.json").read_text())
+    assert upj["saved_slot"] == "A" and upj["unit"]["calib_slot"] == 0 and upj["unit"]["calib_id"] == doc["calib_id"]
+    dl = _cli("download", *twin, "-o", tmp_path / "dl.bin", "--compare", cal)
     assert dl.returncode == 0, dl.stderr
     assert f"matches {cal}" in dl.stdout
     assert (tmp_path / "dl.bin").read_bytes() == blob
     from bench.recording import save
     save(walk, tmp_path / "fresh.rec")
-    # a fresh session of the same unit checks out against the file that is on the unit
-    v = subprocess.run(PYRANAV + ["calibrate", "verify", str(cal), str(tmp_path / "fresh.rec")],
-                       capture_output=True, text=True, timeout=120)
+    # a fresh session of the same unit checks out against the file that is on the unit (gyro included)
+    v = _cli("verify", cal, tmp_path / "fresh.rec")
     assert v.returncode == 0 and "verify: PASS" in v.stdout, v.stdout + v.stderr
+    assert v.stdout.count(" gyro: ") == 4 and "turn residual" in v.stdout
     # CAN has no calibration messages: a clear refusal
-    c = subprocess.run(PYRANAV + ["calibrate", "upload", str(cal), "--can", "socketcand:127.0.0.1:1:can0"],
-                       capture_output=True, text=True, timeout=60)
+    c = _cli("upload", cal, "--can", "socketcand:127.0.0.1:1:can0", timeout=60)
     assert c.returncode == 2 and "needs a serial link" in c.stderr
+
+
+def _edited(doc, path, edit, reid=True):
+    """A copy of the document changed by edit(doc); with reid its calib_id is made consistent again (so only the
+    edited value is wrong)."""
+    d = copy.deepcopy(doc)
+    edit(d)
+    if reid:
+        d["calib_id"] = calfile.calib_id(d)
+    path.write_text(json.dumps(d))
+    return path
+
+
+def _nothing_stored(store) -> bool:
+    return not store.exists() or set(store.read_bytes()) <= {0xFF}
+
+
+def test_cli_refuses_before_sending(twin_binary, unit, tmp_path):
+    """Every calibration the unit would refuse is refused by the CLI before a byte is sent (exit 2, the field
+    named); the storage file stays erased."""
+    doc, blob, walk = unit
+    store = tmp_path / "store.bin"
+    twin = ["--board", "twin", "--storage", store, "--unit-number", UNIT]
+
+    def zero_gyro(d):
+        d["sensors"][1]["gyro"]["matrix"] = np.zeros((3, 3)).tolist()
+
+    def flat_accel(d):
+        d["sensors"][2]["accel"]["matrix"] = np.diag([1.0, 1.0, 1e-3]) @ np.asarray(d["sensors"][2]["accel"]["matrix"])
+        d["sensors"][2]["accel"]["matrix"] = d["sensors"][2]["accel"]["matrix"].tolist()
+
+    def three(d):
+        d["sensors"] = d["sensors"][:3]
+
+    def nan_bias(d):
+        d["sensors"][0]["gyro"]["bias"]["value"] = [float("nan"), 0.0, 0.0]
+
+    cases = [(zero_gyro, True, "calib_singular: sensor 1 gyro_matrix"),
+             (flat_accel, True, "calib_singular: sensor 2 accel_matrix"),
+             (three, True, "3 sensors, the unit has 4"),
+             (lambda d: d.__setitem__("calib_id", d["calib_id"] ^ 0x10), False, "is not the CRC-32"),
+             (lambda d: d["sensors"][0]["accel"]["bias"]["value"].__setitem__(0, 1.0), False, "is not the CRC-32")]
+    for i, (edit, reid, needle) in enumerate(cases):
+        f = _edited(doc, tmp_path / f"bad{i}.cal.json", edit, reid)
+        r = _cli("upload", f, *twin, "--quiet")
+        assert r.returncode == 2 and needle in r.stderr, (needle, r.stdout, r.stderr)
+        assert "Traceback" not in r.stderr
+        assert _nothing_stored(store), needle
+    f = _edited(doc, tmp_path / "nan.cal.json", nan_bias, reid=False)
+    r = _cli("upload", f, *twin)
+    assert r.returncode == 2 and "gyro.bias.value: values must be finite" in r.stderr
+    # another unit: refused unless --force-unit
+    r = _cli("upload", calfile.save(doc, tmp_path / "u.cal.json"), "--board", "twin", "--storage", store,
+             "--unit-number", 12345, "--quiet")
+    assert r.returncode == 2 and "the unit reports 12345" in r.stderr and "--force-unit" in r.stderr
+    assert _nothing_stored(store)
+    r = _cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--storage", store, "--unit-number", 12345,
+             "--quiet", "--force-unit")
+    assert r.returncode == 0, r.stderr
+    # ids that do not fit the protocol's u32: a named error, not struct.error
+    r = _cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--unit-number", 2 ** 40)
+    assert r.returncode == 2 and "--unit-number" in r.stderr and "Traceback" not in r.stderr
+    f = _edited(doc, tmp_path / "huge.cal.json", lambda d: d.__setitem__("unit_id_u32", 2 ** 40), reid=False)
+    r = _cli("upload", f, *twin)
+    assert r.returncode == 2 and "unit_id_u32" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_no_activate_stores_the_backup(twin_binary, unit, tmp_path):
+    doc, blob, walk = unit
+    store = tmp_path / "store.bin"
+    twin = ["--board", "twin", "--storage", store, "--unit-number", UNIT]
+    a = calfile.save(doc, tmp_path / "a.cal.json")
+    b = _edited(doc, tmp_path / "b.cal.json", lambda d: d["sensors"][0]["accel"]["bias"]["value"].__setitem__(
+        0, d["sensors"][0]["accel"]["bias"]["value"][0] + 1.0))
+    assert _cli("upload", a, *twin, "--quiet").returncode == 0
+    r = _cli("upload", b, *twin, "--quiet", "--no-activate")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "stored in slot B" in r.stdout and "not active" in r.stdout and "slot A" in r.stdout
+    for slot, f in (("2", a), ("0", a), ("1", b)):             # active, A, B
+        dl = _cli("download", *twin, "--slot", slot, "-o", tmp_path / f"s{slot}.bin", "--compare", f)
+        assert dl.returncode == 0 and f"matches {f}" in dl.stdout, (slot, dl.stdout, dl.stderr)
+    r = _cli("upload", a, *twin, "--slot", "B", "--quiet")     # B is not in use: allowed
+    assert r.returncode == 0 and "stored in slot B" in r.stdout, r.stderr
+    r = _cli("upload", a, *twin, "--slot", "B", "--quiet")     # now B holds the record in use
+    assert r.returncode == 1 and "calib_slot_in_use" in r.stderr, r.stdout + r.stderr
+    r = _cli("upload", a, *twin, "--no-activate", "--no-save")
+    assert r.returncode == 2 and "would change nothing" in r.stderr
+
+
+def test_cli_verify_catches_bad_gyro_and_missing_sensors(twin_binary, unit, tmp_path):
+    doc, blob, walk = unit
+    from bench.recording import save
+    save(walk, tmp_path / "fresh.rec")
+
+    def scale(d):
+        d["sensors"][2]["gyro"]["matrix"] = (np.asarray(d["sensors"][2]["gyro"]["matrix"]) * 1.02).tolist()
+
+    def zero(d):
+        d["sensors"][0]["gyro"]["matrix"] = np.zeros((3, 3)).tolist()
+
+    for name, edit, needle in (("scale", scale, "s2 gyro"), ("zero", zero, "s0 gyro"),
+                               ("three", lambda d: d.__setitem__("sensors", d["sensors"][:3]), "sensors")):
+        f = _edited(doc, tmp_path / f"{name}.cal.json", edit)
+        v = _cli("verify", f, tmp_path / "fresh.rec", "--json", tmp_path / f"{name}.json")
+        assert v.returncode == 1 and "verify: FAIL" in v.stdout and needle in v.stdout.splitlines()[-1], v.stdout
+        res = json.loads((tmp_path / f"{name}.json").read_text())
+        assert res["pass"] is False and res["limits"]["gyro_turn_mrad"] == 5.0
+    res = json.loads((tmp_path / "scale.json").read_text())
+    g = res["sensors"][2]["gyro"]
+    # measured: good calibration 0.5-0.7 mrad per turn, best-fit scale within 0.03 %; x1.02 -> ~43 mrad, -1.97 %
+    assert g["turn_rms_mrad"] > 20 and abs(g["scale_error_pct"] + 1.96) < 0.2 and g["scale_limit_pct"] == 0.3
+    assert all(res["sensors"][j]["gyro"]["turn_rms_mrad"] < 2.0 for j in (0, 1, 3))
+    assert json.loads((tmp_path / "three.json").read_text())["coverage"]["uncalibrated"] == ["s3"]
+    v = _cli("verify", tmp_path / "zero.cal.json", tmp_path / "fresh.rec", "--accel-only")
+    assert v.returncode == 0 and "gyroscopes NOT checked" in v.stdout
 
 
 # Alignment inside the first still pose, and a detector that ends stance as soon as a turn starts (module docstring).
@@ -139,7 +262,7 @@ def _truth_blob(rec) -> bytes:
     """The blob of the TRUE errors of the synthetic unit: a = M R^T f + b  ->  R M^-1 (a - b), q_sb = R (the same
     for the gyro, and the magnetometer with its hard iron as b)."""
     tr = rec.meta["calibration_truth"]["sensors"]
-    b = cb.identity(n_sensors=len(tr), unit_id=62, calib_id=0x7E57)
+    b = cb.identity(n_sensors=len(tr), unit_id=UNIT)
     for i, s in enumerate(tr):
         d = b["sensors"][i]
         d["accel_bias"] = np.asarray(s["accel_bias_mps2"], np.float32)
@@ -151,7 +274,7 @@ def _truth_blob(rec) -> bytes:
         x, y, z, w = Rotation.from_matrix(np.asarray(s["mount_R"])).as_quat()
         d["q_sb"] = np.array([w, x, y, z], np.float32)
         d["lever_arm"] = np.asarray(rec.meta["geometry"]["lever_arms_m"][i], np.float32)
-    assert cb.validate(b) == 0
+    assert cb.validate(b) is None
     return cb.pack(b)
 
 

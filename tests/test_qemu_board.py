@@ -12,6 +12,7 @@ import pytest
 from bench.boards.base import BoardError
 from bench.boards.qemu import QemuBoard
 from bench.replay import Session, prepare_stream, replay
+from protocols import spec
 from stm32_build import TTEST_STORAGE, build_images, build_twin
 
 
@@ -145,7 +146,7 @@ def test_real_board_image_boots_on_the_emulated_f405():
         try:
             s.ping()
             assert s.get_version()["board"] == "stm32-disco"
-            assert s.capture.hello == [] or s.capture.hello[-1]["proto_version"] == 1
+            assert s.capture.hello == [] or s.capture.hello[-1]["proto_version"] == spec.PROTOCOL_VERSION
             with pytest.raises(Exception, match="storage_fail"):
                 s.command("save", what=0x01, timeout=10.0)
             s.ping()  # still alive after the failed flash write

@@ -1,11 +1,13 @@
 """The host twin (build/twin/pyranav-twin) as a board: a spawned process with a pty or TCP serial and a
 socketcand CAN server on 127.0.0.1.
 
-    TwinBoard(serial="pty", can=True, storage=None, unit_id=1, binary=None)
+    TwinBoard(serial="pty", can=True, storage=None, unit_id=1, sensors=None, binary=None)
 
 serial: "pty" (default) or "tcp" (loopback TCP, free port picked), or None for no serial link.
 can:    True -> the twin's socketcand server (free port picked); python-can connects with interface=socketcand.
 storage: calibration storage file (default: none, the twin keeps its A/B slots in RAM; kept across reset()).
+unit_id (0..2^32-1) and sensors (1..4, default 4): the unit's identity and fitted sensors, which an uploaded
+calibration must match (the twin's --unit-id / --sensors).
 The binary defaults to $PYRANAV_TWIN or <repo>/build/twin/pyranav-twin.
 """
 
@@ -37,7 +39,8 @@ class TwinBoard(ProcessBoard):
     kind = "twin"
 
     def __init__(self, *, serial: str | None = "pty", can: bool = False, storage: str | None = None,
-                 binary: str | Path | None = None, extra_args: list[str] | None = None, **kwargs: Any):
+                 binary: str | Path | None = None, extra_args: list[str] | None = None, sensors: int | None = None,
+                 **kwargs: Any):
         kwargs.setdefault("start_timeout", 10.0)
         super().__init__(**kwargs)
         self.binary = Path(binary) if binary else default_binary()
@@ -45,6 +48,7 @@ class TwinBoard(ProcessBoard):
         self.want_can = can
         self.extra_args = list(extra_args or [])
         self.storage = storage
+        self.sensors = sensors
         self.links_offered = tuple(k for k, on in (("serial", serial), ("can", can)) if on)
 
     def command(self) -> list[str]:
@@ -53,6 +57,8 @@ class TwinBoard(ProcessBoard):
         argv = [str(self.binary), "--unit-id", str(self.unit_id)]
         if self.storage is not None:
             argv += ["--storage", str(self.storage)]   # without it the twin keeps storage in RAM
+        if self.sensors is not None:
+            argv += ["--sensors", str(self.sensors)]
         if self.serial_mode == "pty":
             argv += ["--serial", "pty"]
         elif self.serial_mode == "tcp":

@@ -86,29 +86,35 @@ static int try_slot(rstore_t *s, unsigned slot, params_t *p, calib_t *c)
     return 0;
 }
 
+static int header_valid(store_rc_t rc) { return rc == STORE_OK || rc == STORE_BAD_CRC || rc == STORE_TOO_BIG; }
+
 int rstore_boot(rstore_t *s, const pn_port_t *port, params_t *p, calib_t *c, int *fallback)
 {
     s->port = port;
     s->calib_error = 0;
     s->saved_slot = APP_SLOT_NONE;
+    s->st.slot = -1;
+    s->st.gen = 0;
     *fallback = 0;
-    size_t len = 0;
-    /* header + CRC check of both slots and the order by generation (store_load semantics) */
-    store_rc_t rc = store_load(port, &s->st, s->buf, APP_STORE_MAX, &len);
-    for (unsigned k = 0; k < 2; k++) s->slot_state[k] = state_of(s->st.state[k]);
-    int newest = s->st.slot;
-    uint32_t newest_gen = s->st.gen;
-    int loaded = -1;
-    if (rc == STORE_OK) {
-        if (try_slot(s, (unsigned)newest, p, c) == 0) loaded = newest;
-        else if (s->st.state[1 - newest] == STORE_OK && try_slot(s, (unsigned)(1 - newest), p, c) == 0) {
-            loaded = 1 - newest;
-            *fallback = 1;
-        }
+    /* both slots: header, payload CRC, generation */
+    uint32_t g[2] = {0, 0};
+    int newest = -1;
+    for (unsigned k = 0; k < 2; k++) {
+        size_t len = 0;
+        s->st.state[k] = store_read_slot(port, k, s->buf, APP_STORE_MAX, &len, &g[k]);
+        s->slot_state[k] = state_of(s->st.state[k]);
+        if (header_valid(s->st.state[k]) && (newest < 0 || (int32_t)(g[k] - g[newest]) > 0)) newest = (int)k;
     }
-    if (loaded < 0) { /* nothing usable: a save must still be newer than every stored generation */
-        s->st.slot = newest;
-        s->st.gen = newest_gen;
+    int loaded = -1;
+    if (newest >= 0) {
+        int other = 1 - newest;
+        if (s->st.state[newest] == STORE_OK && try_slot(s, (unsigned)newest, p, c) == 0) loaded = newest;
+        else if (s->st.state[other] == STORE_OK && try_slot(s, (unsigned)other, p, c) == 0) loaded = other;
+        *fallback = loaded == other; /* the newest record was written but failed */
+        if (loaded < 0) { /* nothing usable: a save must still be newer than every stored generation */
+            s->st.slot = newest;
+            s->st.gen = g[newest];
+        }
     }
     zero(s->buf, APP_STORE_MAX);
     return loaded;

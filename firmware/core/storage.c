@@ -22,12 +22,12 @@ store_rc_t store_read_slot(const pn_port_t *port, unsigned slot, uint8_t *payloa
     if (get_u32(h) != STORE_MAGIC || get_u16(h + 4) != STORE_FORMAT || get_u16(h + 6) != STORE_HDR_LEN ||
         get_u32(h + 20) != proto_crc32(h, 20))
         return STORE_BAD_HDR;
+    *gen = get_u32(h + 8); /* the header is valid: its generation is known even if the payload fails */
     uint32_t n = get_u32(h + 12);
     if (n > cap || n > port->storage_slot_size - STORE_HDR_LEN) return STORE_TOO_BIG;
     if (n && port->storage_read(port->ctx, slot, STORE_HDR_LEN, payload, n) < 0) return STORE_IO;
     if (proto_crc32(payload, n) != get_u32(h + 16)) return STORE_BAD_CRC;
     *len = n;
-    *gen = get_u32(h + 8);
     return STORE_OK;
 }
 

@@ -34,7 +34,8 @@ typedef struct {
     store_rc_t state[2]; /* last check result per slot (for health/diagnostics) */
 } store_t;
 
-/* Validate one slot; on success copies the payload (len <= cap) and returns STORE_OK. */
+/* Validate one slot; on success copies the payload (len <= cap) and returns STORE_OK. *gen is set whenever the
+ * header is valid (also with STORE_BAD_CRC / STORE_TOO_BIG: a record that was written but is damaged). */
 store_rc_t store_read_slot(const pn_port_t *port, unsigned slot, uint8_t *payload, size_t cap, size_t *len,
                            uint32_t *gen);
 /* Load the newest valid record into payload; fills st. Returns STORE_OK or STORE_EMPTY (nothing valid). */
