@@ -113,6 +113,20 @@ def _cli(*args, timeout=180):
     return subprocess.run(PYRANAV + ["calibrate", *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.fixture
+def cli(capsys):
+    """The same command line run in this process (pyranav.cli.main): no interpreter start-up per call, so the
+    many refusal cases cost seconds; test_cli_upload_download_verify covers the real `python -m pyranav`."""
+    from pyranav.cli import main
+
+    def run(*args, timeout=None):
+        capsys.readouterr()
+        rc = main(["calibrate", *map(str, args)])
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
+    return run
+
+
 def test_cli_upload_download_verify(twin_binary, unit, tmp_path):
     doc, blob, walk = unit
     cal = calfile.save(doc, tmp_path / "u.cal.json")
@@ -154,7 +168,7 @@ def _nothing_stored(store) -> bool:
     return not store.exists() or set(store.read_bytes()) <= {0xFF}
 
 
-def test_cli_refuses_before_sending(twin_binary, unit, tmp_path):
+def test_cli_refuses_before_sending(twin_binary, unit, tmp_path, cli):
     """Every calibration the unit would refuse is refused by the CLI before a byte is sent (exit 2, the field
     named); the storage file stays erased."""
     doc, blob, walk = unit
@@ -181,52 +195,52 @@ def test_cli_refuses_before_sending(twin_binary, unit, tmp_path):
              (lambda d: d["sensors"][0]["accel"]["bias"]["value"].__setitem__(0, 1.0), False, "is not the CRC-32")]
     for i, (edit, reid, needle) in enumerate(cases):
         f = _edited(doc, tmp_path / f"bad{i}.cal.json", edit, reid)
-        r = _cli("upload", f, *twin, "--quiet")
+        r = cli("upload", f, *twin, "--quiet")
         assert r.returncode == 2 and needle in r.stderr, (needle, r.stdout, r.stderr)
         assert "Traceback" not in r.stderr
         assert _nothing_stored(store), needle
     f = _edited(doc, tmp_path / "nan.cal.json", nan_bias, reid=False)
-    r = _cli("upload", f, *twin)
+    r = cli("upload", f, *twin)
     assert r.returncode == 2 and "gyro.bias.value: values must be finite" in r.stderr
     # another unit: refused unless --force-unit
-    r = _cli("upload", calfile.save(doc, tmp_path / "u.cal.json"), "--board", "twin", "--storage", store,
+    r = cli("upload", calfile.save(doc, tmp_path / "u.cal.json"), "--board", "twin", "--storage", store,
              "--unit-number", 12345, "--quiet")
     assert r.returncode == 2 and "the unit reports 12345" in r.stderr and "--force-unit" in r.stderr
     assert _nothing_stored(store)
-    r = _cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--storage", store, "--unit-number", 12345,
+    r = cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--storage", store, "--unit-number", 12345,
              "--quiet", "--force-unit")
     assert r.returncode == 0, r.stderr
     # ids that do not fit the protocol's u32: a named error, not struct.error
-    r = _cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--unit-number", 2 ** 40)
+    r = cli("upload", tmp_path / "u.cal.json", "--board", "twin", "--unit-number", 2 ** 40)
     assert r.returncode == 2 and "--unit-number" in r.stderr and "Traceback" not in r.stderr
     f = _edited(doc, tmp_path / "huge.cal.json", lambda d: d.__setitem__("unit_id_u32", 2 ** 40), reid=False)
-    r = _cli("upload", f, *twin)
+    r = cli("upload", f, *twin)
     assert r.returncode == 2 and "unit_id_u32" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_cli_no_activate_stores_the_backup(twin_binary, unit, tmp_path):
+def test_cli_no_activate_stores_the_backup(twin_binary, unit, tmp_path, cli):
     doc, blob, walk = unit
     store = tmp_path / "store.bin"
     twin = ["--board", "twin", "--storage", store, "--unit-number", UNIT]
     a = calfile.save(doc, tmp_path / "a.cal.json")
     b = _edited(doc, tmp_path / "b.cal.json", lambda d: d["sensors"][0]["accel"]["bias"]["value"].__setitem__(
         0, d["sensors"][0]["accel"]["bias"]["value"][0] + 1.0))
-    assert _cli("upload", a, *twin, "--quiet").returncode == 0
-    r = _cli("upload", b, *twin, "--quiet", "--no-activate")
+    assert cli("upload", a, *twin, "--quiet").returncode == 0
+    r = cli("upload", b, *twin, "--quiet", "--no-activate")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "stored in slot B" in r.stdout and "not active" in r.stdout and "slot A" in r.stdout
     for slot, f in (("2", a), ("0", a), ("1", b)):             # active, A, B
-        dl = _cli("download", *twin, "--slot", slot, "-o", tmp_path / f"s{slot}.bin", "--compare", f)
+        dl = cli("download", *twin, "--slot", slot, "-o", tmp_path / f"s{slot}.bin", "--compare", f)
         assert dl.returncode == 0 and f"matches {f}" in dl.stdout, (slot, dl.stdout, dl.stderr)
-    r = _cli("upload", a, *twin, "--slot", "B", "--quiet")     # B is not in use: allowed
+    r = cli("upload", a, *twin, "--slot", "B", "--quiet")     # B is not in use: allowed
     assert r.returncode == 0 and "stored in slot B" in r.stdout, r.stderr
-    r = _cli("upload", a, *twin, "--slot", "B", "--quiet")     # now B holds the record in use
+    r = cli("upload", a, *twin, "--slot", "B", "--quiet")     # now B holds the record in use
     assert r.returncode == 1 and "calib_slot_in_use" in r.stderr, r.stdout + r.stderr
-    r = _cli("upload", a, *twin, "--no-activate", "--no-save")
+    r = cli("upload", a, *twin, "--no-activate", "--no-save")
     assert r.returncode == 2 and "would change nothing" in r.stderr
 
 
-def test_cli_verify_catches_bad_gyro_and_missing_sensors(twin_binary, unit, tmp_path):
+def test_cli_verify_catches_bad_gyro_and_missing_sensors(twin_binary, unit, tmp_path, cli):
     doc, blob, walk = unit
     from bench.recording import save
     save(walk, tmp_path / "fresh.rec")
@@ -240,7 +254,7 @@ def test_cli_verify_catches_bad_gyro_and_missing_sensors(twin_binary, unit, tmp_
     for name, edit, needle in (("scale", scale, "s2 gyro"), ("zero", zero, "s0 gyro"),
                                ("three", lambda d: d.__setitem__("sensors", d["sensors"][:3]), "sensors")):
         f = _edited(doc, tmp_path / f"{name}.cal.json", edit)
-        v = _cli("verify", f, tmp_path / "fresh.rec", "--json", tmp_path / f"{name}.json")
+        v = cli("verify", f, tmp_path / "fresh.rec", "--json", tmp_path / f"{name}.json")
         assert v.returncode == 1 and "verify: FAIL" in v.stdout and needle in v.stdout.splitlines()[-1], v.stdout
         res = json.loads((tmp_path / f"{name}.json").read_text())
         assert res["pass"] is False and res["limits"]["gyro_turn_mrad"] == 5.0
@@ -250,7 +264,7 @@ def test_cli_verify_catches_bad_gyro_and_missing_sensors(twin_binary, unit, tmp_
     assert g["turn_rms_mrad"] > 20 and abs(g["scale_error_pct"] + 1.96) < 0.2 and g["scale_limit_pct"] == 0.3
     assert all(res["sensors"][j]["gyro"]["turn_rms_mrad"] < 2.0 for j in (0, 1, 3))
     assert json.loads((tmp_path / "three.json").read_text())["coverage"]["uncalibrated"] == ["s3"]
-    v = _cli("verify", tmp_path / "zero.cal.json", tmp_path / "fresh.rec", "--accel-only")
+    v = cli("verify", tmp_path / "zero.cal.json", tmp_path / "fresh.rec", "--accel-only")
     assert v.returncode == 0 and "gyroscopes NOT checked" in v.stdout
 
 
