@@ -47,8 +47,8 @@ def build_suite(tmp: Path, body: str) -> Path:
 def test_core_storage_suite_passes_on_target():
     r = run(TTEST_STORAGE, cwd=TTEST_STORAGE.parents[4] / "firmware" / "tests")
     assert r.returncode == 0, r.stdout[-2000:]
-    assert "[  PASSED  ] 7 test(s)." in r.stdout
-    assert r.stdout.count("[       OK ]") == 7
+    assert "[  PASSED  ] 8 test(s)." in r.stdout   # test_storage.c
+    assert r.stdout.count("[       OK ]") == 8
 
 
 def test_exit_code_is_the_failure_count(tmp_path):

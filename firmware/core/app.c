@@ -24,6 +24,8 @@ void app_cfg_default(app_cfg_t *cfg)
 
 uint64_t app_now(const app_t *a) { return a->port->time_us(a->port->ctx); }
 
+uint64_t app_since(uint64_t now, uint64_t then) { return now > then ? now - then : 0u; }
+
 uint32_t app_out_t32(const app_t *a)
 {
     if (a->mode == PROTO_MODE_REPLAY) return a->have_t ? a->t_last32 : 0u;
@@ -191,7 +193,7 @@ void app_on_serial_rx(app_t *a, const uint8_t *buf, size_t n)
     proto_frame_t f;
     uint64_t now = app_now(a);
     /* the sender of a partial frame that went quiet this long is gone: its bytes would corrupt the next frame */
-    if (n && a->params.link_resync_ms && now - a->rx_last_us > (uint64_t)a->params.link_resync_ms * 1000u)
+    if (n && a->params.link_resync_ms && app_since(now, a->rx_last_us) > (uint64_t)a->params.link_resync_ms * 1000u)
         parser_drop(a);
     if (n) a->rx_last_us = now;
     a->rx_since_poll = 1;

@@ -170,7 +170,7 @@ void app_upload_abandon(app_t *a)
 
 void app_upload_expire(app_t *a)
 {
-    if (a->up.open && app_now(a) - a->up.last_us > (uint64_t)a->params.calib_upload_timeout_ms * 1000u)
+    if (a->up.open && app_since(app_now(a), a->up.last_us) > (uint64_t)a->params.calib_upload_timeout_ms * 1000u)
         app_upload_abandon(a);
 }
 

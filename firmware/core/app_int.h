@@ -6,6 +6,9 @@
 
 void app_zero(void *p, size_t n);
 uint64_t app_now(const app_t *a);
+/* Microseconds from `then` to `now`, 0 if the port clock stepped back (the QEMU board's SysTick read can, by up
+ * to one tick): a step back must not look like a long pause. */
+uint64_t app_since(uint64_t now, uint64_t then);
 /* Header t_us of outputs: replay time (sample clock) in replay mode, port time otherwise. */
 uint32_t app_out_t32(const app_t *a);
 int app_send(app_t *a, uint8_t link, const proto_msg_t *m, uint32_t seq);

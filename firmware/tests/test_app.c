@@ -928,6 +928,21 @@ static void test_half_frame_then_resync_timeout(void **state)
     assert_int_equal(app.h.resyncs, 1);
 }
 
+static void test_clock_stepping_back_is_no_pause(void **state)
+{
+    (void)state;
+    /* a port clock read that steps back (the QEMU board's SysTick can, by up to a tick) is not a long pause */
+    uint8_t buf[PROTO_MAX_ENCODED_FRAME + 1];
+    rp.now_us = 5000000u;
+    size_t n = ping_frame(buf, 5);
+    app_on_serial_rx(&app, buf, n / 2);
+    rp.now_us -= 900u;
+    app_on_serial_rx(&app, buf + n / 2, n - n / 2);
+    collect();
+    assert_int_equal(reply_code(PROTO_MSG_PING, 5), 0);
+    assert_int_equal(app.h.resyncs, 0);
+}
+
 static void begin_and_chunk(uint32_t seq)
 {
     proto_msg_t m;
@@ -1144,6 +1159,7 @@ int main(void)
         cmocka_unit_test_setup(test_half_frame_then_new_session, setup),
         cmocka_unit_test_setup(test_half_frame_then_resync_timeout, setup),
         cmocka_unit_test_setup(test_abandoned_upload, setup),
+        cmocka_unit_test_setup(test_clock_stepping_back_is_no_pause, setup),
         cmocka_unit_test_setup(test_status_link_counters, setup),
         cmocka_unit_test_setup(test_stream_config_nacks, setup),
         cmocka_unit_test_setup(test_dispatch_table, setup),
