@@ -435,6 +435,10 @@ def register(sub) -> None:
     g.add_argument("--n-sensors", type=int, default=4, help="sensors in the stream (default 4)")
     c.set_defaults(func=cmd_capture)
 
+    _register_upload_download_verify(cs)
+
+
+def _register_upload_download_verify(cs) -> None:
     u = cs.add_parser("upload", help="send a calibration file to a unit and read it back",
                       description="Checks the file as the unit will (finite values in range, accel/gyro/mag "
                                   "matrices not singular: Frobenius condition number <= 30, calib_id = CRC-32 of "
