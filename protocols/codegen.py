@@ -872,7 +872,13 @@ def _docs_blocks() -> dict[str, str]:
     errs = ["| code | name | meaning |", "|---:|---|---|"]
     for code, name in sorted(spec.ERROR_NAMES.items()):
         errs.append(f"| {code} | `{name}` | {spec.ERROR_DOCS[code]} |")
+    from protocols import bounds
+    bnd = ["| field | min | max | 0 allowed | per sensor | from |", "|---|---:|---:|---|---|---|"]
+    for b in bounds.ranges("stream_config").values():
+        bnd.append(f"| `{b.field}` | {b.lo:.7g} | {b.hi:.7g} | {'yes' if b.allow_zero else ''} | "
+                   f"{'yes' if b.per_sensor else ''} | {b.source} |")
     return {"messages": "### Messages\n\n" + "\n".join(msgs) + "\n",
+            "bounds": "\n".join(bnd) + "\n",
             "errors": "### Error codes (`PROTO_ERR_*` in C, `protocols.spec.ERRORS` in Python)\n\n"
                       + "\n".join(errs) + "\n",
             "budget": budget.table()}

@@ -93,7 +93,19 @@ def test_cli_decode_live_pty_and_can_log(tmp_path):
     proc = subprocess.Popen([PYRANAV, "protocol", "decode", "--port", name, "--count", "3", "--duration", "20",
                              "--json", str(tmp_path / "live.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    _time.sleep(1.5)                  # let the decoder open the port
+    # write only once the decoder has the port open (python start-up takes seconds on a loaded machine)
+    deadline = _time.monotonic() + 60
+    while _time.monotonic() < deadline and proc.poll() is None:
+        fds = []
+        for fd in os.listdir(f"/proc/{proc.pid}/fd"):
+            try:
+                fds.append(os.readlink(f"/proc/{proc.pid}/fd/{fd}"))
+            except OSError:
+                pass
+        if name in fds:
+            break
+        _time.sleep(0.05)
+    _time.sleep(0.2)                  # the open is followed by the first read
     for i in range(3):
         os.write(master, serial.encode("flow_credit", i, 10 * i, last_seq=i, window=16))
     out, err = proc.communicate(timeout=30)
