@@ -74,4 +74,18 @@ def capture(sess, out, *, min_poses: int = 12, hold_s: float = 3.0, init_s: floa
         except Exception:  # noqa: BLE001 - the board may be gone; the data we have is still saved below
             pass
     rec = sess.capture.to_recording(source="pyranav calibrate capture")
+    uid = _unit_id(sess)
+    if uid is not None:     # the calibration solved from it then carries this unit's id (upload checks it)
+        rec.meta["unit_id"] = str(uid)
     return R.save(rec, out)
+
+
+def _unit_id(sess):
+    """The unit's id from its status (serial), or None when it cannot say (CAN: no status mapping)."""
+    from bench.boards.base import BoardError
+    if getattr(sess, "link_kind", "serial") == "can":
+        return None
+    try:
+        return int(sess.get_status()["unit_id"])
+    except (BoardError, KeyError):
+        return None

@@ -378,3 +378,16 @@ def test_twin_and_reference_agree_on_calibrated_inputs(twin_binary, unit, tmp_pa
     dq = np.abs(np.sum(res.q[nav.sample_seq[aligned]] * nav.quat[aligned], axis=1))
     err = np.arccos(np.clip(dq, -1.0, 1.0)) * 2e3
     assert aligned.sum() > 3000 and err.max() < 1.0, f"twin vs reference attitude up to {err.max():.3f} mrad"
+
+
+def test_capture_records_the_units_id(twin_binary):
+    """A session captured from a unit carries its id, so the calibration solved from it matches that unit on
+    upload without --force-unit (the twin has no sensors to capture from: the id query itself is tested)."""
+    from calibration.capture import _unit_id
+    with TwinBoard(serial="pty", unit_id=4000000001) as board:
+        sess = Session.open(board, "serial")
+        try:
+            assert _unit_id(sess) == 4000000001
+        finally:
+            sess.close()
+    assert calfile.unit_id_u32(str(4000000001)) == 4000000001
