@@ -22,7 +22,6 @@ from pyranav.cli import main
 W = "{W}"          # the workspace (a directory), substituted in the argv
 
 NAV = "fixed on branch nav"
-FW = "fixed on branch fw"
 
 # (id, argv, xfail reason or None). Paths are relative to the workspace, which is the working directory.
 CASES: list[tuple[str, list[str], str | None]] = [
@@ -115,7 +114,7 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-upload-no-device", ["calibrate", "upload", "cal.json"], None),
     ("calibrate-upload-missing", ["calibrate", "upload", "nosuch.json", "--board", "twin"], None),
     ("calibrate-upload-not-json", ["calibrate", "upload", "bad.yaml", "--board", "twin"], None),
-    ("calibrate-upload-huge-unit-id", ["calibrate", "upload", "hugeunit.json", "--board", "twin"], FW),
+    ("calibrate-upload-huge-unit-id", ["calibrate", "upload", "hugeunit.json", "--board", "twin"], None),
     ("calibrate-upload-port-missing", ["calibrate", "upload", "cal.json", "--port", "/nonexistent/tty"], None),
     ("calibrate-upload-two-devices", ["calibrate", "upload", "cal.json", "--board", "twin", "--port", "x"], None),
     ("calibrate-download-no-device", ["calibrate", "download", "-o", "x.bin"], None),
