@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "bench.live",        # pyranav bench live
     "calibration.cli",   # pyranav calibrate ...
     "hil.cli",           # pyranav hil ..., bench hil
+    "bench.faults_cli",  # pyranav bench faults       (fault campaign)
 )
 
 
