@@ -619,7 +619,7 @@ class CampaignConfig:
     fault_kinds: tuple[str, ...] = ("stuck", "bias_jump", "dropout", "saturation", "dying")
     fault_sensors: tuple[int, ...] = (0, 1, 2, 3)
     fault_after_s: float = 20.0              # the fault starts at the first toe-off after this time (+ 50 ms)
-    fault_divider: int = 5                   # nav_output_divider of the sensor-fault runs (flag time resolution)
+    fault_divider: int = 1                   # nav_output_divider of the sensor-fault runs: the mask of every sample
     max_flag_ms: float = 50.0
     max_error_ratio: float = 1.5
     max_detect_s: float = 2.0
@@ -966,6 +966,7 @@ def save_kills(n: int, seed: int, log: Log = lambda s: None, workdir: str | None
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="pyranav-savekill-", dir=workdir) as tmp:
         storage = str(Path(tmp) / "storage.bin")
+        Path(storage).write_bytes(b"\xff" * 8192)   # erased A/B slots (4096 bytes each, as the twin creates them)
 
         def save(sess, which: int) -> None:
             sess.set_param(SAVE_PARAM, values[which])
@@ -1124,7 +1125,7 @@ def sensor_faults(cfg: CampaignConfig, log: Log = lambda s: None, free_rec=None)
         name = f"sensor.{c['kind']}.s{c['sensor']}"
         goals.append(goal(f"{name}.flag_ms", c.get("flag_ms"), "<=", cfg.max_flag_ms, "ms",
                           f"from the fault onset ({c['onset_s']} s) to the first nav output with the sensor's "
-                          f"fault bit (outputs every {cfg.fault_divider} samples)"))
+                          f"fault bit (outputs every {cfg.fault_divider} samples; not measured = never flagged)"))
         goals.append(goal(f"{name}.error_ratio", None if c["error_ratio"] is None else round(c["error_ratio"], 3),
                           "<=", cfg.max_error_ratio, "x", "RMS position error vs truth / the fault-free run's"))
     return {"walk": {**cfg.walk, "seed": cfg.seed, "samples": free_rec.n_samples,
