@@ -618,7 +618,8 @@ class CampaignConfig:
     stall_s: float = 1.0                     # lockstep: no flow credit for this long = hung board
     fault_kinds: tuple[str, ...] = ("stuck", "bias_jump", "dropout", "saturation", "dying")
     fault_sensors: tuple[int, ...] = (0, 1, 2, 3)
-    fault_after_s: float = 20.0              # the fault starts at the first toe-off after this time (+ 50 ms)
+    stance_kinds: tuple[str, ...] = ("bias_jump",)   # also started mid-stance (the phase decides its flag time)
+    fault_after_s: float = 20.0              # faults start at the first toe-off (foot-flat) after this time
     fault_divider: int = 1                   # nav_output_divider of the sensor-fault runs: the mask of every sample
     max_flag_ms: float = 50.0
     max_error_ratio: float = 1.5
@@ -1095,15 +1096,28 @@ def sensor_fault_case(board: Board, cfg: CampaignConfig, kind: str, sensor: int,
     return out
 
 
+def fault_onsets(rec, after_s: float) -> dict[str, float]:
+    """Onset times of the campaign's faults: mid-swing (50 ms after the first toe-off past after_s) and mid-stance
+    (100 ms after the first foot-flat past after_s), from the walk's stride events."""
+    ev = rec.meta["synth"]["stride_events_s"]
+    out = {}
+    for phase, key, dt in (("swing", "toe_off", 0.05), ("stance", "foot_flat", 0.10)):
+        t = np.asarray(ev[key], float)
+        t = t[t > after_s]
+        out[phase] = round(float(t[0] if t.size else after_s) + dt, 3)
+    return out
+
+
 def sensor_faults(cfg: CampaignConfig, log: Log = lambda s: None, free_rec=None) -> dict[str, Any]:
     """Every fault kind in every array position against the fault-free run of the same seeded walk (same noise).
-    The fault starts mid-swing (50 ms after the first toe-off past cfg.fault_after_s): a stuck or clipped channel
-    is visible at once there, a bias hides behind the signal-proportional term of the parity threshold."""
+    The faults start mid-swing (fault_onsets): a stuck or clipped channel is visible at once there, a bias hides
+    behind the signal-proportional term of the parity threshold; the kinds in cfg.stance_kinds also start
+    mid-stance."""
     t0 = time.monotonic()
     free_rec = free_rec if free_rec is not None else _walk(cfg)
-    toe = np.asarray(free_rec.meta["synth"]["stride_events_s"]["toe_off"], float)
-    after = toe[toe > cfg.fault_after_s]
-    onset_s = round(float(after[0] if after.size else cfg.fault_after_s) + 0.05, 3)   # mid-swing
+    onsets = fault_onsets(free_rec, cfg.fault_after_s)
+    runs = [(k, s, "swing") for k in cfg.fault_kinds for s in cfg.fault_sensors]
+    runs += [(k, s, "stance") for k in cfg.stance_kinds for s in cfg.fault_sensors]
     board = TwinBoard(serial="pty")
     cases = []
     with board:
@@ -1112,25 +1126,26 @@ def sensor_faults(cfg: CampaignConfig, log: Log = lambda s: None, free_rec=None)
         free_alarms = int(np.count_nonzero(free["mask"]))
         log(f"    fault-free: RMS error {free['rms_m']:.3f} m, end {free['end_m']:.3f} m, {free_alarms} flagged "
             "outputs")
-        for kind in cfg.fault_kinds:
-            for s in cfg.fault_sensors:
-                c = sensor_fault_case(board, cfg, kind, s, onset_s, free)
-                cases.append(c)
-                fl = "not flagged" if c.get("flag_ms") is None else f"flagged {c['flag_ms']:.0f} ms"
-                log(f"    {kind} sensor {s}: {fl}, RMS error {c['rms_error_m']:.3f} m "
-                    f"(x{c['error_ratio']:.2f}) [{time.monotonic() - t0:.0f} s]")
+        for kind, s, phase in runs:
+            c = sensor_fault_case(board, cfg, kind, s, onsets[phase], free)
+            c["phase"] = phase
+            cases.append(c)
+            fl = "not flagged" if c.get("flag_ms") is None else f"flagged {c['flag_ms']:.0f} ms"
+            log(f"    {kind} sensor {s} ({phase}): {fl}, RMS error {c['rms_error_m']:.3f} m "
+                f"(x{c['error_ratio']:.2f}) [{time.monotonic() - t0:.0f} s]")
     goals = [goal("sensor.fault_free_false_alarms", free_alarms, "==", 0, "outputs",
                   "fault-free run: outputs with any sensor flagged")]
     for c in cases:
-        name = f"sensor.{c['kind']}.s{c['sensor']}"
+        name = f"sensor.{c['kind']}{'' if c['phase'] == 'swing' else '@' + c['phase']}.s{c['sensor']}"
         goals.append(goal(f"{name}.flag_ms", c.get("flag_ms"), "<=", cfg.max_flag_ms, "ms",
-                          f"from the fault onset ({c['onset_s']} s) to the first nav output with the sensor's "
-                          f"fault bit (outputs every {cfg.fault_divider} samples; not measured = never flagged)"))
+                          f"from the fault onset ({c['onset_s']} s, {c['phase']}) to the first nav output with the "
+                          f"sensor's fault bit (outputs every {cfg.fault_divider} samples; not measured = never "
+                          "flagged)"))
         goals.append(goal(f"{name}.error_ratio", None if c["error_ratio"] is None else round(c["error_ratio"], 3),
                           "<=", cfg.max_error_ratio, "x", "RMS position error vs truth / the fault-free run's"))
     return {"walk": {**cfg.walk, "seed": cfg.seed, "samples": free_rec.n_samples,
                      "rate_hz": free_rec.meta["rate_hz"], "path_length_m": free_rec.meta["path_length_m"]},
-            "onset_s": onset_s, "nav_output_divider": cfg.fault_divider,
+            "onsets_s": onsets, "nav_output_divider": cfg.fault_divider,
             "fault_free": {"rms_error_m": free["rms_m"], "end_error_m": free["end_m"], "flagged_outputs": free_alarms},
             "cases": cases, "wall_s": round(time.monotonic() - t0, 1), "goals": goals}
 

@@ -153,7 +153,8 @@ def test_cut_save_keeps_old_or_new(tmp_path):
 
 
 def test_stuck_sensor_flagged(rec):
-    cfg = faults.CampaignConfig(walk=SHORT, fault_kinds=("stuck",), fault_sensors=(1,), fault_after_s=4.0)
+    cfg = faults.CampaignConfig(walk=SHORT, fault_kinds=("stuck",), stance_kinds=(), fault_sensors=(1,),
+                                fault_after_s=4.0)
     res = faults.sensor_faults(cfg, free_rec=rec)
     (c,) = res["cases"]
     assert res["fault_free"]["flagged_outputs"] == 0
