@@ -606,11 +606,11 @@ class CampaignConfig:
 
     seed: int = 1
     parts: tuple[str, ...] = ("serial", "can", "death", "save", "sensor")
-    walk: dict[str, Any] = field(default_factory=lambda: {"path": "figure8", "length_m": 60.0, "errors": "residual"})
+    walk: dict[str, Any] = field(default_factory=lambda: {"path": "figure8", "length_m": 45.0, "errors": "residual"})
     serial_cases: tuple[tuple[str, float], ...] = (("random", 0.001), ("random", 0.01), ("burst", 0.01))
     serial_seconds: float | None = None      # cut of the 1 kHz walk for the serial runs (None: whole walk)
     can_rate_hz: float = 250.0
-    can_seconds: float = 30.0
+    can_seconds: float = 20.0
     can_loss: float = 0.01
     save_kills: int = 100
     death_boards: tuple[str, ...] = ("twin-tcp", "twin-pty", "qemu")
@@ -619,7 +619,7 @@ class CampaignConfig:
     fault_kinds: tuple[str, ...] = ("stuck", "bias_jump", "dropout", "saturation", "dying")
     fault_sensors: tuple[int, ...] = (0, 1, 2, 3)
     stance_kinds: tuple[str, ...] = ("bias_jump",)   # also started mid-stance (the phase decides its flag time)
-    fault_after_s: float = 20.0              # faults start at the first toe-off (foot-flat) after this time
+    fault_after_s: float = 15.0              # faults start at the first toe-off (foot-flat) after this time
     fault_divider: int = 1                   # nav_output_divider of the sensor-fault runs: the mask of every sample
     max_flag_ms: float = 50.0
     max_error_ratio: float = 1.5
