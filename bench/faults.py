@@ -33,7 +33,6 @@ import math
 import os
 import signal
 import socket
-import struct
 import subprocess
 import tempfile
 import threading
@@ -861,7 +860,9 @@ def death_case(board_kind: str, sig_name: str, st, kill_seq: int, *, stall_s: fl
             if sent >= kill_seq and sent < n:
                 pull(sent)
     else:
-        on_frame = lambda f: pull(f.seq) if f.name in ("imu_sample", "imu_compact") and f.seq >= kill_seq else None  # noqa: E731
+        def on_frame(f: FrameId) -> None:
+            if f.name in ("imu_sample", "imu_compact") and f.seq >= kill_seq:
+                pull(f.seq)
         board = ProxiedBoard(inner, serial=(SerialInjector(on_frame=on_frame), None))
     holder["board"] = board
     out: dict[str, Any] = {"board": board_kind, "signal": sig_name, "kill_at_sample": kill_seq, "stall_s": stall_s,
@@ -1019,7 +1020,10 @@ def save_kills(n: int, seed: int, log: Log = lambda s: None, workdir: str | None
                 except BoardError:
                     cases[-1]["save_acked"] = False
                 sess.close()
-                cases[-1]["exit_code"] = b.proc.wait(5.0) if b.proc else None
+                try:
+                    cases[-1]["exit_code"] = b.proc.wait(5.0) if b.proc else None
+                except subprocess.TimeoutExpired:     # not killed: stop() ends it, the goal counts it
+                    cases[-1]["exit_code"] = None
             finally:
                 b.stop()
             if (i + 1) % 20 == 0:
@@ -1030,7 +1034,8 @@ def save_kills(n: int, seed: int, log: Log = lambda s: None, workdir: str | None
     out = {"kills": n, "killed_by_sigkill": killed, "writes_per_save": len(writes), "write_sizes": writes,
            "old": outcomes.get("old", 0), "new": outcomes.get("new", 0), "neither": outcomes.get("neither", 0),
            "unchecked": outcomes.get("unchecked", 0),
-           "by_write": {f"{k}": {o: c for (kk, o), c in by_write.items() if kk == k} for k in range(1, len(writes) + 1)},
+           "by_write": {str(k): {o: c for (kk, o), c in by_write.items() if kk == k}
+                        for k in range(1, len(writes) + 1)},
            "wall_s": round(time.monotonic() - t0, 1),
            "cases": [{k: v for k, v in c.items() if k in ("round", "kill_write", "kill_bytes", "outcome", "calib_id",
                                                           "calib_slot", "exit_code")} for c in cases]}
