@@ -93,7 +93,16 @@ def test_cli_decode_live_pty_and_can_log(tmp_path):
     proc = subprocess.Popen([PYRANAV, "protocol", "decode", "--port", name, "--count", "3", "--duration", "20",
                              "--json", str(tmp_path / "live.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    _time.sleep(1.5)                  # let the decoder open the port
+    # let the decoder open the port (pyserial flushes the input when it opens it): wait for its fd, not a fixed time
+    def port_open() -> bool:
+        try:
+            return any(os.path.realpath(f"/proc/{proc.pid}/fd/{fd}") == name for fd in os.listdir(f"/proc/{proc.pid}/fd"))
+        except OSError:     # the decoder exited (its error is checked below)
+            return True
+    deadline = _time.monotonic() + 20.0
+    while _time.monotonic() < deadline and proc.poll() is None and not port_open():
+        _time.sleep(0.05)
+    _time.sleep(0.5)
     for i in range(3):
         os.write(master, serial.encode("flow_credit", i, 10 * i, last_seq=i, window=16))
     out, err = proc.communicate(timeout=30)
