@@ -96,7 +96,8 @@ def test_cli_decode_live_pty_and_can_log(tmp_path):
     # let the decoder open the port (pyserial flushes the input when it opens it): wait for its fd, not a fixed time
     def port_open() -> bool:
         try:
-            return any(os.path.realpath(f"/proc/{proc.pid}/fd/{fd}") == name for fd in os.listdir(f"/proc/{proc.pid}/fd"))
+            fds = os.listdir(f"/proc/{proc.pid}/fd")
+            return any(os.path.realpath(f"/proc/{proc.pid}/fd/{fd}") == name for fd in fds)
         except OSError:     # the decoder exited (its error is checked below)
             return True
     deadline = _time.monotonic() + 20.0
