@@ -1181,10 +1181,10 @@ def fuzz_run(runs: int, seed: int = 1, log: Log = lambda s: None, nice: int = 10
         for line in proc.stderr:       # type: ignore[union-attr]
             line = line.rstrip()
             tail = (tail + [line])[-30:]
-            if line.startswith("stat::"):
-                k, _, v = line.partition(":")[2].partition(":")
+            if line.startswith("stat::"):           # stat::number_of_executed_units: 3000
+                k, _, v = line[len("stat::"):].partition(":")
                 try:
-                    stats[k.strip(":").strip()] = float(v)
+                    stats[k.strip()] = float(v)
                 except ValueError:
                     pass
             elif line.startswith("#") and " cov: " in line:

@@ -189,3 +189,10 @@ def test_cli_runs_a_part_and_writes_goals(tmp_path):
     assert data["passed"] and data["save"]["kills"] == 3
     assert {g["name"] for g in data["goals"]} == {"save_kills.old_or_new", "save_kills.killed_in_save"}
     assert "[faults" in r.stderr and "goals met" in r.stderr
+
+
+def test_fuzz_run_reports_its_figures():
+    res = faults.fuzz_run(300, seed=2)
+    assert res["executions"] == 300 and res["crashes"] == 0 and res["exit_code"] == 0
+    assert res["coverage_edges"] > 100 and res["wall_s"] > 0
+    assert all(g["passed"] for g in res["goals"])
