@@ -193,6 +193,6 @@ def test_cli_runs_a_part_and_writes_goals(tmp_path):
 
 def test_fuzz_run_reports_its_figures():
     res = faults.fuzz_run(300, seed=2)
-    assert res["executions"] == 300 and res["crashes"] == 0 and res["exit_code"] == 0
+    assert res["executions"] >= 300 and res["crashes"] == 0 and res["exit_code"] == 0   # + one pass over the corpus
     assert res["coverage_edges"] > 100 and res["wall_s"] > 0
     assert all(g["passed"] for g in res["goals"])
