@@ -913,8 +913,8 @@ SAVE_ALL = 0x03      # protocols/messages.yaml flags save: params | calib
 def _calib_blobs(unit_id: int) -> tuple[bytes, bytes]:
     from protocols import calib_blob as cb
     out = []
-    for k, cid in enumerate((0x0A0A0001, 0x0B0B0002)):
-        b = cb.identity(n_sensors=4, unit_id=unit_id, calib_id=cid)
+    for k in range(2):
+        b = cb.identity(n_sensors=4, unit_id=unit_id)   # calib_id: the content CRC, the only id the unit accepts
         for i, s in enumerate(b["sensors"]):
             s["accel_bias"] = np.array([0.01 * (i + 1), -0.02 * (k + 1), 0.03], np.float32)
             s["gyro_bias"] = np.array([0.001 * (k + 1), 0.002, -0.001 * (i + 1)], np.float32)

@@ -60,8 +60,8 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                     "writes during a save (LD_PRELOAD shim), and each synthetic sensor fault in each array "
                     "position. Every figure is written with its goal; the command exits 1 naming each goal that "
                     "fails. Parts: serial, can, death, save, sensor (default: all), fuzz (only when asked: hours).",
-        epilog="Goals: 0 corrupt frames accepted and every injected fault in the counters (serial 0.1 %% / 1 %% "
-               "random, 1 %% burst; CAN 1 %% loss), board death detected within 2 s and reported with its last "
+        epilog="Goals: 0 corrupt frames accepted and every injected fault in the counters (serial 0.1 % / 1 % "
+               "random, 1 % burst; CAN 1 % loss), board death detected within 2 s and reported with its last "
                "output, the old or the new calibration after every cut save, each sensor fault flagged within "
                "50 ms with navigation error <= 1.5x the fault-free run's; fuzz: the asked executions, 0 crashes.")
     p.add_argument("--json", required=True, metavar="FILE", help="figures and goals ('-' = stdout)")

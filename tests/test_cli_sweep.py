@@ -114,6 +114,9 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-upload-no-device", ["calibrate", "upload", "cal.json"], None),
     ("calibrate-upload-missing", ["calibrate", "upload", "nosuch.json", "--board", "twin"], None),
     ("calibrate-upload-not-json", ["calibrate", "upload", "bad.yaml", "--board", "twin"], None),
+    ("bench-faults-unknown-part", ["bench", "faults", "--json", "o.json", "--only", "nosuch"], None),
+    ("bench-faults-zero-kills", ["bench", "faults", "--json", "o.json", "--only", "save", "--kills", "0"], None),
+    ("bench-faults-no-json", ["bench", "faults", "--only", "save"], None),
     ("calibrate-upload-huge-unit-id", ["calibrate", "upload", "hugeunit.json", "--board", "twin"], None),
     ("calibrate-upload-port-missing", ["calibrate", "upload", "cal.json", "--port", "/nonexistent/tty"], None),
     ("calibrate-upload-two-devices", ["calibrate", "upload", "cal.json", "--board", "twin", "--port", "x"], None),
@@ -197,7 +200,8 @@ def workspace(tmp_path_factory):
     R.save(walk(path="straight", length_m=4, seed=2), w / "small.rec")
     doc = calfile.build_document(solve(calibration_session(12, seed=5, rate_hz=200), SolveOptions()))
     calfile.save(doc, w / "cal.json")
-    calfile.save({**doc, "unit_id_u32": 2 ** 40}, w / "hugeunit.json")
+    # written as plain JSON: calfile.save itself refuses a unit id that does not fit the blob
+    (w / "hugeunit.json").write_text(json.dumps({**json.loads((w / "cal.json").read_text()), "unit_id_u32": 2 ** 40}))
     (w / "bad.yaml").write_text("name: x\nstream: [unclosed\n")
     (w / "existing.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     (w / "raw.bin").write_bytes(b"".join(serial.encode("flow_credit", i, i, last_seq=i, window=16) for i in range(3)))
