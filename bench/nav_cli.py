@@ -1,11 +1,15 @@
-"""`pyranav nav` (reference pipeline on a recording) and `pyranav bench nav` (accuracy and speed benchmark).
+"""`pyranav nav` (reference pipeline on a recording) and `pyranav bench nav` (accuracy, speed and memory benchmark).
 
-See pyranav/cli.py for how subcommands are registered and docs/reference.md for the user documentation."""
+A thin CLI over bench.navigation (the library: chunked runs, gaps, the one metrics adaptor). See pyranav/cli.py for
+how subcommands are registered and docs/reference.md for the user documentation."""
 
 from __future__ import annotations
 
-import argparse
 import json
+import os
+import resource
+import subprocess
+import tempfile
 import sys
 import time
 from pathlib import Path
@@ -13,94 +17,32 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import UsageError
-from common.files import atomic_write, save_figure
+from common.files import atomic_path, is_stdout, save_figure, write_json
+
+TRAJ_RATE_HZ = 100.0   # default rate of the trajectory file (a 2-hour 1 kHz walk: ~50 MB at every sample, 5 at 100 Hz)
 
 
-# ------------------------------------------------------------------------------------------------ recording -> nav
-
-def geometry_of(rec):
-    """reference.geometry.ArrayGeometry from a recording's meta['geometry']."""
-    from reference import geometry as geo
-    g = rec.meta["geometry"]
-    n = rec.n_sensors
-    if g.get("mode") == "single":
-        if n != 1:
-            raise UsageError(f"recording geometry is 'single' but it has {n} sensors")
-        return geo.single()
-    rot = g.get("rotations")
-    la = g.get("lever_arms_m")
-    if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
-        C = np.asarray(rot, float)
-        r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
-        return geo.ArrayGeometry(C, r, tuple(range(n)), "array", g.get("alpha_deg"), tuple(g.get("azimuths_deg") or ()))
-    alpha = g.get("alpha_deg") or geo.ALPHA_OPT_DEG
-    az = g.get("azimuths_deg") or [45.0 + 90.0 * i for i in range(n)]
-    C = np.stack([geo.mounting_rotation(np.radians(alpha), np.radians(b)) for b in az])
-    r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
-    return geo.ArrayGeometry(C, r, tuple(range(n)), "array", alpha, tuple(az))
-
-
-def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None):
-    """Run reference.pipeline on a bench.recording.Recording. sensors: subset of sensor indices to use."""
-    from reference.pipeline import run
-    si = rec.si()
-    geom = geometry_of(rec)
-    gyro, acc, mag = si.gyro, si.accel, si.mag
-    if sensors is not None:
-        sensors = list(sensors)
-        geom = geom.subset(sensors)
-        gyro, acc = gyro[:, sensors], acc[:, sensors]
-        mag = mag[:, sensors] if len(si.mag_t) else mag
-    t = si.t - si.t[0]
-    has_mag = use_mag and len(si.mag_t) > 0
-    return run(t, gyro, acc, mag if has_mag else None, geom, cfg, rate=float(rec.meta["rate_hz"]), mode=mode,
-               mag_t=(si.mag_t - si.t[0]) if has_mag else None)
-
-
-def metrics_of(rec, res, closed_loop: bool | None = None):
-    """WalkMetrics for a result: the truth end (or the start for closed loops) and the truth/given path length."""
-    from reference.metrics import path_length, walk_metrics
-    closed = rec.meta.get("closed_loop", False) if closed_loop is None else closed_loop
-    L_given = rec.meta.get("path_length_m")
-    if rec.truth is not None:
-        p0 = rec.truth.p[0]
-        true_end = rec.truth.p[-1] - p0
-        L, src = path_length(rec.truth.p, (rec.truth.t_us - rec.truth.t_us[0]) * 1e-6), "truth"
-    elif closed:
-        true_end, L, src = np.zeros(3), L_given, "given"
-    else:
-        return None
-    if closed and rec.truth is None:
-        true_end = np.zeros(3)
-    p = res.p.copy()
-    if rec.truth is not None:
-        p = _to_truth_frame(rec, res)
-        p = p - rec.truth.p[0]
-    return walk_metrics(p, true_end, L, src if L is not None else "solution", res.t)
-
-
-def _to_truth_frame(rec, res):
-    """The solution in the truth's frame: both are ENU, the solution's origin is its position at the end of the
-    alignment. It is placed at the truth position and heading at that instant (heading is unobservable without a
-    magnetometer, and an initial heading offset is not navigation error)."""
-    from reference.ins import quat_to_rot, rot_to_euler
-    tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6
-    k = min(res.n_align, len(res.t) - 1)
-    j = int(np.clip(np.searchsorted(tt, res.t[k]), 0, len(tt) - 1))
-    yaw_t = rot_to_euler(quat_to_rot(rec.truth.q[j]))[2]
-    yaw_s = rot_to_euler(quat_to_rot(res.q[k]))[2]
-    d = yaw_t - yaw_s
-    c, s_ = np.cos(d), np.sin(d)
-    p = res.p - res.p[k]
-    rot = np.c_[c * p[:, 0] - s_ * p[:, 1], s_ * p[:, 0] + c * p[:, 1], p[:, 2]]
-    off = np.array([np.interp(res.t[k], tt, rec.truth.p[:, i]) for i in range(3)])
-    return rot + off
+def peak_rss_mb() -> float:
+    """This process's peak resident set size (MB; Linux reports ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 # ------------------------------------------------------------------------------------------------------ CLI: nav
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    atomic_write(path, text)
+def parse_sensors(text: str | None) -> list[int] | None:
+    """--sensors "0,1,2" -> [0, 1, 2]; non-integers are a UsageError (range and duplicates: reference.geometry)."""
+    if text is None:
+        return None
+    items = [x.strip() for x in text.split(",")]
+    out = []
+    for x in items:
+        try:
+            out.append(int(x))
+        except ValueError:
+            raise UsageError(f"--sensors: expected comma-separated sensor indices such as 0,1,2; got {x!r} in "
+                             f"{text!r}") from None
+    return out
+
 
 def _parse_sets(sets):
     from reference.config import defaults
@@ -122,76 +64,178 @@ def _parse_sets(sets):
         raise UsageError(str(exc)) from None
 
 
+class TrajectoryWriter:
+    """The trajectory as Parquet, streamed chunk by chunk (one row group each): every `every`-th sample and the
+    last; columns t_s, px py pz (m, ENU, the solution's own frame), vx vy vz, qw qx qy qz, stance, status (ST_*
+    bits), det_T. keep=True also keeps the rows in memory (for plots)."""
+
+    COLUMNS = ("t_s", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "stance", "status", "det_T")
+
+    def __init__(self, path: Path | None, every: int, n_samples: int, keep: bool = False):
+        self.every = max(1, int(every))
+        self.n_samples = n_samples
+        self.path = path
+        self.rows = 0
+        self.keep = keep
+        self.kept: list[dict] = []
+        self._writer = None
+        self._k = 0
+        self._ctx = None
+        self._tmp = None
+
+    def __enter__(self):
+        if self.path is not None:
+            self._ctx = atomic_path(self.path, suffix=".parquet")
+            self._tmp = self._ctx.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._writer is not None:
+            self._writer.close()
+        elif self._tmp is not None and exc[0] is None:
+            self._write_table(self._table({c: [] for c in self.COLUMNS}))
+            self._writer.close()
+        if self._ctx is not None:
+            return self._ctx.__exit__(*exc)
+        return False
+
+    def _table(self, cols):
+        import pyarrow as pa
+        f4, f8 = pa.float32(), pa.float64()
+        types = {"t_s": f8, "px": f8, "py": f8, "pz": f8, "stance": pa.bool_(), "status": pa.uint8()}
+        return pa.table({c: pa.array(np.asarray(cols[c]), type=types.get(c, f4)) for c in self.COLUMNS})
+
+    def _write_table(self, tab):
+        import pyarrow.parquet as pq
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self._tmp, tab.schema, compression="zstd")
+        self._writer.write_table(tab)
+
+    def write(self, part) -> None:
+        K = len(part.t)
+        k = np.arange(self._k, self._k + K)
+        sel = np.flatnonzero((k % self.every == 0) | (k == self.n_samples - 1))
+        self._k += K
+        if not sel.size:
+            return
+        cols = {"t_s": part.t[sel], "stance": part.stance[sel], "status": part.status[sel].astype(np.uint8),
+                "det_T": part.det_T[sel]}
+        for i, a in enumerate("xyz"):
+            cols[f"p{a}"] = part.p[sel, i]
+            cols[f"v{a}"] = part.v[sel, i]
+        for i, a in enumerate("wxyz"):
+            cols[f"q{a}"] = part.q[sel, i]
+        self.rows += sel.size
+        if self.keep:
+            self.kept.append({"t": part.t[sel], "p": part.p[sel], "stance": part.stance[sel],
+                              "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel]})
+        if self._tmp is not None:
+            self._write_table(self._table(cols))
+
+    def kept_arrays(self) -> dict:
+        if not self.kept:
+            return {}
+        return {k: np.concatenate([d[k] for d in self.kept]) for k in self.kept[0]}
+
+
 def _cmd_nav(args) -> int:
-    from bench.recording import RecordingError, load
+    from bench.navigation import (CHUNK, check_gaps, navigate, open_source, run_metrics, scan_gaps)
+    from reference.gaps import gap_summary
     path = Path(args.recording)
     if not path.exists():
         raise UsageError(f"{path}: no such file or directory")
-    try:
-        rec = load(path, args.format)
-    except RecordingError as exc:
-        raise UsageError(str(exc)) from None
+    if args.plot and Path(args.plot).exists() and not Path(args.plot).is_dir():
+        raise UsageError(f"--plot {args.plot}: exists and is not a directory (plots go into a folder)")
+    if args.max_gap is not None and not args.max_gap > 0:
+        raise UsageError(f"--max-gap: expected a positive number of seconds, got {args.max_gap}")
+    if args.trajectory_rate < 0:
+        raise UsageError(f"--trajectory-rate: expected >= 0 Hz (0 = every sample), got {args.trajectory_rate}")
+    sensors = parse_sensors(args.sensors)
     cfg = _parse_sets(args.set)
-    n = rec.n_samples
-    progress = None
+    t0 = time.perf_counter()
+    src = open_source(path, args.format)
+    n = src.n_samples
+    gaps = scan_gaps(src, cfg.gap_max_periods)
+    max_gap = args.max_gap if args.max_gap is not None else 1.0
+    if not args.allow_gaps:
+        check_gaps(gaps, max_gap, str(path))
+    traj_path = None
+    if args.trajectory:
+        traj_path = Path(args.trajectory)
+    elif args.json and not is_stdout(args.json):
+        traj_path = Path(args.json).with_suffix(".trajectory.parquet")
+    rate = src.rate
+    every = 1 if args.trajectory_rate == 0 else max(1, int(round(rate / args.trajectory_rate)))
+    bar = None
     if n > 200_000 and not args.quiet:
         from tqdm import tqdm
-        progress = tqdm(total=3, desc="nav", unit="step", file=sys.stderr)
-    t0 = time.perf_counter()
-    sensors = [int(s) for s in args.sensors.split(",")] if args.sensors else None
-    if progress:
-        progress.set_description("nav: running pipeline")
-    res = run_recording(rec, cfg, args.mode, use_mag=not args.no_mag, sensors=sensors)
+        bar = tqdm(total=n, desc="nav", unit="sample", unit_scale=True, file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.update(done - bar.n)
+    with TrajectoryWriter(traj_path, every, n, keep=bool(args.plot)) as traj:
+        run = navigate(src, cfg, args.mode, use_mag=not args.no_mag, sensors=sensors, chunk=CHUNK, sink=traj.write,
+                       progress=progress, gaps=gaps)
+    if bar is not None:
+        bar.close()
     elapsed = time.perf_counter() - t0
-    if progress:
-        progress.update(1)
     closed = True if args.closed_loop else None
-    wm = metrics_of(rec, res, closed)
+    tm = run_metrics(src, run, closed)
+    wm = tm.metrics
+    gsum = dict(gap_summary(gaps), max_periods=cfg.gap_max_periods, limit_s=max_gap, allowed=bool(args.allow_gaps),
+                flagged_samples=run.n_gap_flags, relevelled=run.n_relevel)
     out = {
-        "recording": str(path), "format": args.format or "auto", "n_samples": n, "n_sensors": rec.n_sensors,
-        "rate_hz": rec.meta["rate_hz"], "mode": args.mode or ("paper" if cfg.measurement_mode else "triad"),
-        "config": cfg.as_dict(), "elapsed_s": elapsed, "samples_per_s": n / elapsed,
-        "n_align": res.n_align, "stance_fraction": float(res.stance.mean()),
-        "end_position_m": res.p[-1].tolist(),
+        "recording": str(path), "format": args.format or "auto", "n_samples": n, "n_sensors": src.n_sensors,
+        "sensors": run.sensors, "rate_hz": rate, "mode": run.mode,
+        "config": run.cfg.as_dict(), "elapsed_s": elapsed, "samples_per_s": n / elapsed if elapsed > 0 else None,
+        "n_align": run.n_align, "aligned": run.aligned, "stance_fraction": run.stance_fraction,
+        "end_position_m": run.end_position.tolist(),
         "metrics": wm.as_dict() if wm else None,
         "metrics_note": (None if wm is None else
                          "L is the solution's own path length (no truth or given length)" if wm.L_source == "solution"
                          else f"L from the {wm.L_source} path length"),
+        "gaps": gsum,
+        "trajectory": {"file": str(traj_path) if traj_path else None, "rows": traj.rows,
+                       "every_n_samples": every, "rate_hz": rate / every, "columns": list(TrajectoryWriter.COLUMNS),
+                       "frame": "the solution's own (origin and heading at the end of the alignment)"},
     }
-    err_along = None
-    if rec.truth is not None:
-        from reference.metrics import error_along_path
-        tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6
-        err_along = error_along_path(res.t, _to_truth_frame(rec, res), tt, rec.truth.p)
-        out["error_along_path_max_m"] = float(np.max(err_along))
-        out["error_along_path_final_m"] = float(err_along[-1])
-    if args.json:
-        traj = {"t": res.t.tolist(), "p": np.round(res.p, 5).tolist(), "q": np.round(res.q, 7).tolist(),
-                "stance": res.stance.astype(int).tolist()}
-        out_json = dict(out, trajectory=traj)
-        _atomic_write_text(Path(args.json), json.dumps(out_json) + "\n")
-    if progress:
-        progress.set_description("nav: plotting")
-        progress.update(1)
+    if tm.error_at_points_m is not None and tm.error_at_points_m.size:
+        out["error_along_path_max_m"] = float(np.max(tm.error_at_points_m))
+        out["error_along_path_final_m"] = float(tm.error_at_points_m[-1])
+        out["error_along_path_note"] = "horizontal error vs truth at the path points (stance ends, SPEC 9)"
     if args.plot:
-        _plots(Path(args.plot), rec, res, err_along)
-    if progress:
-        progress.update(1)
-        progress.close()
+        _plots(Path(args.plot), src, traj.kept_arrays(), tm)
+    out["peak_rss_mb"] = peak_rss_mb()
+    if args.json:
+        write_json(args.json, out)
     if not args.quiet:
-        m = out["metrics"]
-        print(f"{path.name}: {n} samples, {rec.n_sensors} sensor(s), pipeline {elapsed:.2f} s wall time "
-              f"(incl. conversion and JIT cache load; `pyranav bench nav` measures speed)")
-        print(f"  stance {out['stance_fraction'] * 100:.1f} %, end position {np.round(res.p[-1], 3).tolist()} m")
-        if m:
-            print(f"  return error {m['return_error_m']:.3f} m, L = {m['L_m']:.2f} m ({out['metrics_note']}), "
-                  f"E_return {m['E_return_pct']:.3f} %" + (f", e_dist {m['e_dist_pct']:.3f} %" if m['e_dist_pct'] is not None else ""))
-        else:
-            print("  no truth and not a closed loop: no accuracy metrics (use --closed-loop for a closed path)")
+        _print_summary(path, out, wm, gsum, run, to_stderr=is_stdout(args.json))
     return 0
 
 
-def _plots(outdir: Path, rec, res, err_along) -> None:
+def _print_summary(path, out, wm, gsum, run, to_stderr: bool) -> None:
+    def pr(*a):
+        print(*a, file=sys.stderr if to_stderr else sys.stdout)
+    pr(f"{path.name}: {out['n_samples']} samples, {out['n_sensors']} sensor(s), {out['elapsed_s']:.2f} s wall time "
+       f"(incl. reading, conversion and JIT cache load; `pyranav bench nav` measures speed), "
+       f"peak RSS {out['peak_rss_mb']:.0f} MB")
+    pr(f"  stance {out['stance_fraction'] * 100:.1f} %, end position {np.round(run.end_position, 3).tolist()} m")
+    if not run.aligned:
+        pr("  the record ended during the still-start alignment: nothing was navigated (the foot never moved)")
+    if gsum["count"]:
+        pr(f"  GAPS: {gsum['count']} (total {gsum['total_s']:.3f} s, longest {gsum['longest_s']:.3f} s): the state "
+           "was held across them (not integrated); the path walked during a gap is missing from the result")
+    if wm:
+        ed = f", e_dist {wm.e_dist_pct:.3f} %" if wm.e_dist_pct is not None else ""
+        er = f"E_return {wm.E_return_pct:.3f} %" if wm.E_return_pct is not None else "E_return undefined (L = 0)"
+        pr(f"  return error {wm.return_error_m:.3f} m (3D {wm.end_error_3d_m:.3f} m, height {wm.height_error_m:+.3f} "
+           f"m), L = {wm.L_m:.2f} m ({out['metrics_note']}), {er}{ed}")
+    else:
+        pr("  no truth and not a closed loop: no accuracy metrics (use --closed-loop for a closed path)")
+
+
+def _plots(outdir: Path, src, kept: dict, tm) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -200,12 +244,17 @@ def _plots(outdir: Path, rec, res, err_along) -> None:
     def save(fig, name):
         save_figure(fig, outdir / name, dpi=110)
         plt.close(fig)
-
+    truth = None
+    if src.has_truth:
+        tb = list(src.truth_batches(1 << 20))
+        truth = (np.concatenate([(b[0] - src.t0_us) * 1e-6 for b in tb]), np.vstack([b[1] for b in tb]),
+                 np.concatenate([b[3] for b in tb]))
     fig, ax = plt.subplots(figsize=(7, 7))
-    sol = _to_truth_frame(rec, res) if rec.truth is not None else res.p
-    ax.plot(sol[:, 0], sol[:, 1], lw=0.8, label="reference pipeline")
-    if rec.truth is not None:
-        ax.plot(rec.truth.p[:, 0], rec.truth.p[:, 1], "k--", lw=0.8, label="truth")
+    sol = tm.points_p
+    ax.plot(sol[:, 0], sol[:, 1], lw=0.8, marker=".", ms=2, label="reference pipeline (path points)")
+    if truth is not None:
+        p0 = truth[1][0]
+        ax.plot(truth[1][:, 0] - p0[0], truth[1][:, 1] - p0[1], "k--", lw=0.8, label="truth")
     ax.plot(sol[0, 0], sol[0, 1], "go", label="start")
     ax.plot(sol[-1, 0], sol[-1, 1], "rx", label="end")
     ax.set_xlabel("East (m)")
@@ -217,30 +266,31 @@ def _plots(outdir: Path, rec, res, err_along) -> None:
     save(fig, "top_view.png")
 
     fig, ax = plt.subplots(figsize=(9, 4))
-    if err_along is not None:
-        ax.plot(res.t, err_along, lw=0.8)
+    if tm.error_at_points_m is not None:
+        ax.plot(tm.points_t, tm.error_at_points_m, lw=0.8, marker=".")
         ax.set_ylabel("horizontal error vs truth (m)")
     else:
-        d = np.hypot(res.p[:, 0] - res.p[0, 0], res.p[:, 1] - res.p[0, 1])
-        ax.plot(res.t, d, lw=0.8)
+        ax.plot(tm.points_t, np.hypot(sol[:, 0] - sol[0, 0], sol[:, 1] - sol[0, 1]), lw=0.8)
         ax.set_ylabel("distance from start (m) [no truth]")
     ax.set_xlabel("time (s)")
     ax.grid(True, alpha=0.3)
-    ax.set_title("Error along the path")
+    ax.set_title("Error along the path (at the stance points)")
     save(fig, "error_along_path.png")
 
-    fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-    ax[0].semilogy(res.t, np.where(np.isfinite(res.det_T), res.det_T, np.nan), lw=0.5)
-    ax[0].plot(res.t, res.det_gamma, "r", lw=0.6, label="threshold")
-    ax[0].set_ylabel("detector T")
-    ax[0].legend(loc="upper right")
-    ax[1].fill_between(res.t, 0, res.stance.astype(float), step="mid", alpha=0.6, label="stance (detected)")
-    if rec.truth is not None:
-        tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6
-        ax[1].plot(tt, rec.truth.stance.astype(float) * 0.5, "k", lw=0.6, label="stance (truth) x0.5")
-    ax[1].set_xlabel("time (s)")
-    ax[1].legend(loc="upper right")
-    save(fig, "stance_timeline.png")
+    if kept:
+        fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+        T = np.where(np.isfinite(kept["det_T"]) & (kept["det_T"] > 0), kept["det_T"], np.nan)
+        ax[0].semilogy(kept["t"], T, lw=0.5)
+        ax[0].plot(kept["t"], kept["det_gamma"], "r", lw=0.6, label="threshold")
+        ax[0].set_ylabel("detector T")
+        ax[0].legend(loc="upper right")
+        ax[1].fill_between(kept["t"], 0, kept["stance"].astype(float), step="mid", alpha=0.6,
+                           label="stance (detected)")
+        if truth is not None:
+            ax[1].plot(truth[0], truth[2].astype(float) * 0.5, "k", lw=0.6, label="stance (truth) x0.5")
+        ax[1].set_xlabel("time (s)")
+        ax[1].legend(loc="upper right")
+        save(fig, "stance_timeline.png")
 
 
 # ---------------------------------------------------------------------------------------------- CLI: bench nav
@@ -255,11 +305,13 @@ SENSITIVITY = ("ekf_sigma_gyro", "ekf_sigma_acc", "ekf_init_sigma_gyro_bias", "e
 
 
 def _openshoe_E(recs, cfg) -> list[float]:
+    from bench.navigation import metrics_of, run_recording
     return [metrics_of(rec, run_recording(rec, cfg), True).E_return_pct for rec in recs]
 
 
 def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> dict:
     from bench.datasets import openshoe_walks
+    from bench.navigation import metrics_of, run_recording
     from bench.recording import load
     from reference.config import defaults
     cfg = cfg or defaults()
@@ -270,11 +322,16 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
         res = run_recording(rec, cfg)
         m = metrics_of(rec, res, True)
         rows.append({"walk": w.name, "E_return_pct": m.E_return_pct, "return_error_m": m.return_error_m,
-                     "L_m": m.L_m, "L_source": m.L_source})
-        progress(f"  openshoe {w.name}: E_return {m.E_return_pct:.3f} % ({m.return_error_m:.3f} m of {m.L_m:.1f} m)")
+                     "end_error_3d_m": m.end_error_3d_m, "height_error_m": m.height_error_m,
+                     "L_m": m.L_m, "L_source": m.L_source, "grid": m.grid})
+        progress(f"  openshoe {w.name}: E_return {m.E_return_pct:.3f} % ({m.return_error_m:.3f} m of {m.L_m:.1f} m; "
+                 f"3D {m.end_error_3d_m:.3f} m, height {m.height_error_m:+.3f} m)")
     E = [r["E_return_pct"] for r in rows]
     out = {"walks": rows, "mean_E_return_pct": float(np.mean(E)), "max_E_return_pct": float(np.max(E)),
-           "note": "closed loops: true end = start; L = the solution's own path length (no true length known)",
+           "mean_end_error_3d_m": float(np.mean([r["end_error_3d_m"] for r in rows])),
+           "mean_height_error_m": float(np.mean([r["height_error_m"] for r in rows])),
+           "note": "closed loops: true end = start; L = the solution's own path length on its stance-to-stance "
+                   "path points (no true length known)",
            "targets": {"mean_le": 0.22, "each_le": 0.35},
            "pass": bool(np.mean(E) <= 0.22 and np.max(E) <= 0.35)}
     if sensitivity:
@@ -295,6 +352,7 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
 
 def bench_table1(seeds: int = 30, path: str = "loop170", cfg=None, progress=_progress, errors: str = "datasheet") -> dict:
     """The paper's Table 1 on synthetic walks: single orthogonal IMU vs array paper/triad, without/with mag."""
+    from bench.navigation import metrics_of, run_recording
     from bench.synth import walk
     from reference.metrics import e_dist, e_return
     from reference.config import defaults
@@ -312,7 +370,8 @@ def bench_table1(seeds: int = 30, path: str = "loop170", cfg=None, progress=_pro
                 res = run_recording(rec, c, mode, use_mag=mg)
                 m = metrics_of(rec, res)
                 per[f"{sname}{'_mag' if mg else ''}"].append(
-                    {"seed": seed, "return_error_m": m.return_error_m, "L_m": m.L_m, "L_meas_m": m.L_meas_m})
+                    {"seed": seed, "return_error_m": m.return_error_m, "end_error_3d_m": m.end_error_3d_m,
+                     "height_error_m": m.height_error_m, "L_m": m.L_m, "L_meas_m": m.L_meas_m})
         progress(f"  table1 seed {seed}: " + ", ".join(
             f"{k} {v[-1]['return_error_m'] / v[-1]['L_m'] * 100:.2f}%" for k, v in per.items()))
     table = {}
@@ -320,7 +379,10 @@ def bench_table1(seeds: int = 30, path: str = "loop170", cfg=None, progress=_pro
         r = np.array([x["return_error_m"] for x in rows])
         L = np.array([x["L_m"] for x in rows])
         Lm = np.array([x["L_meas_m"] for x in rows])
-        table[k] = {"E_return_pct": e_return(r, L), "e_dist_pct": e_dist(L, Lm), "n": len(rows), "runs": rows}
+        table[k] = {"E_return_pct": e_return(r, L), "e_dist_pct": e_dist(L, Lm),
+                    "mean_end_error_3d_m": float(np.mean([x["end_error_3d_m"] for x in rows])),
+                    "mean_height_error_m": float(np.mean([x["height_error_m"] for x in rows])),
+                    "n": len(rows), "runs": rows}
     ratio = table["array_triad"]["E_return_pct"] / table["single"]["E_return_pct"]
     return {"path": path, "seeds": seeds, "errors": errors, "table": table, "triad_over_single": ratio,
             "paper_over_single": table["array_paper"]["E_return_pct"] / table["single"]["E_return_pct"],
@@ -329,6 +391,7 @@ def bench_table1(seeds: int = 30, path: str = "loop170", cfg=None, progress=_pro
 
 def bench_speed(n_samples: int = 200_000, cfg=None) -> dict:
     """Whole pipeline (fusion + INS + detector + EKF) on a four-sensor triad-mode stream, one core."""
+    from bench.navigation import geometry_of
     from bench.synth import walk
     from reference.pipeline import run
     rec = walk(path="loop170", mode="array", seed=0)
@@ -344,6 +407,52 @@ def bench_speed(n_samples: int = 200_000, cfg=None) -> dict:
         best = min(best, time.perf_counter() - t0)
     return {"n_samples": k, "n_sensors": 4, "mode": "triad", "seconds": best, "samples_per_s": k / best,
             "target_samples_per_s": 20000, "pass": bool(k / best >= 20000)}
+
+
+def _run_cli(argv: list[str], what: str) -> None:
+    from common.errors import InternalError
+    r = subprocess.run([sys.executable, "-m", "pyranav", *argv], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise InternalError(f"bench nav: {what} failed (exit {r.returncode}): {r.stderr.strip()[-800:]}")
+
+
+def _dir_bytes(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else p.stat().st_size
+
+
+def bench_memory(laps=(1, 10), path: str = "loop170", progress=_progress) -> dict:
+    """Peak RSS of `pyranav nav` (each in its own process) on synthetic four-sensor walks of 1 and 10 laps:
+    MB per million samples, the growth per sample between the two, and the sizes of the JSON and trajectory."""
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="pyranav-bench-mem-") as td:
+        for n_laps in laps:
+            rec = Path(td) / f"{path}_{n_laps}laps.rec"
+            progress(f"  memory: synth --path {path} --laps {n_laps}")
+            _run_cli(["synth", "--path", path, "--laps", str(n_laps), "--seed", "1", "--out", str(rec), "-q"],
+                     f"synth of {n_laps} laps")
+            js = Path(td) / f"nav_{n_laps}.json"
+            t0 = time.perf_counter()
+            _run_cli(["nav", str(rec), "--json", str(js), "--quiet"], f"nav on {n_laps} laps")
+            wall = time.perf_counter() - t0
+            d = json.loads(js.read_text())
+            traj = Path(d["trajectory"]["file"])
+            n = int(d["n_samples"])
+            rows.append({"laps": n_laps, "n_samples": n, "peak_rss_mb": d["peak_rss_mb"],
+                         "peak_rss_mb_per_million_samples": d["peak_rss_mb"] / (n / 1e6),
+                         "wall_s": wall, "recording_mb": _dir_bytes(rec) / 1e6, "json_bytes": js.stat().st_size,
+                         "trajectory_mb": traj.stat().st_size / 1e6, "trajectory_rows": d["trajectory"]["rows"],
+                         "E_return_pct": (d["metrics"] or {}).get("E_return_pct")})
+            progress(f"  memory: {n} samples: peak RSS {d['peak_rss_mb']:.0f} MB, trajectory "
+                     f"{rows[-1]['trajectory_mb']:.1f} MB, {wall:.1f} s")
+    a, b = rows[0], rows[-1]
+    growth = (b["peak_rss_mb"] - a["peak_rss_mb"]) * 1e6 / max(1, b["n_samples"] - a["n_samples"])  # bytes/sample
+    big = b["n_samples"] >= 1_000_000
+    ok = b["peak_rss_mb"] <= 600 and growth <= 100 and b["trajectory_mb"] <= 30
+    return {"runs": rows, "peak_rss_mb_per_million_samples": b["peak_rss_mb_per_million_samples"],
+            "growth_bytes_per_sample": growth,
+            "targets": {"peak_rss_mb_le": 600, "growth_bytes_per_sample_le": 100, "trajectory_mb_le": 30,
+                        "at_samples_ge": 1_300_000},
+            "pass": bool(ok and big)}
 
 
 def _cmd_bench_nav(args) -> int:
@@ -362,6 +471,12 @@ def _cmd_bench_nav(args) -> int:
         except FileNotFoundError as exc:
             out["openshoe"] = {"error": str(exc)}
             _progress(f"  skipped: {exc}")
+    if not args.skip_memory:
+        _progress("bench nav: memory (peak RSS of `pyranav nav` on 1 and 10 laps) ...")
+        out["memory"] = bench_memory()
+        m = out["memory"]
+        _progress(f"  {m['peak_rss_mb_per_million_samples']:.0f} MB per million samples at "
+                  f"{m['runs'][-1]['n_samples']:,} samples; growth {m['growth_bytes_per_sample']:.0f} B/sample")
     if not args.skip_table1:
         _progress(f"bench nav: Table 1 on synthetic {args.path} walks, {args.seeds} seeds, {args.errors} errors ...")
         out["table1"] = bench_table1(args.seeds, args.path, cfg, errors=args.errors)
@@ -371,7 +486,7 @@ def _cmd_bench_nav(args) -> int:
         _progress(f"  triad/single = {out['table1']['triad_over_single']:.3f}")
     out["elapsed_s"] = time.time() - t0
     if args.json:
-        _atomic_write_text(Path(args.json), json.dumps(out, indent=1) + "\n")
+        write_json(args.json, out)
         _progress(f"bench nav: wrote {args.json}")
     return 0
 
@@ -391,7 +506,16 @@ def register(sub) -> None:
     p.add_argument("--no-mag", action="store_true", help="ignore the magnetometer")
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter of protocols/params.yaml (repeatable), e.g. detector_gamma=2e4")
-    p.add_argument("--json", metavar="OUT", help="write metrics, config and the trajectory as JSON")
+    p.add_argument("--json", metavar="OUT", help="write metrics, config, gaps and run figures as JSON ('-' = stdout); "
+                                                 "the trajectory goes beside it to OUT.trajectory.parquet")
+    p.add_argument("--trajectory", metavar="FILE", help="trajectory Parquet file (default: beside --json)")
+    p.add_argument("--trajectory-rate", type=float, default=TRAJ_RATE_HZ, metavar="HZ",
+                   help=f"rows per second in the trajectory file (default {TRAJ_RATE_HZ:g}; 0 = every sample)")
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="navigate a recording with gaps longer than --max-gap (the state is held across every gap "
+                        "and the output flagged GAP; the path walked during a gap is missing)")
+    p.add_argument("--max-gap", type=float, default=None, metavar="S",
+                   help="longest gap accepted without --allow-gaps (default 1.0 s: about one stride)")
     p.add_argument("--plot", metavar="DIR", help="write top_view.png, error_along_path.png, stance_timeline.png")
     p.add_argument("--quiet", action="store_true", help="no summary / progress output")
     p.set_defaults(func=_cmd_nav)
@@ -399,9 +523,10 @@ def register(sub) -> None:
 
 def register_bench(sub) -> None:
     p = sub.add_parser(
-        "nav", help="navigation accuracy (Table 1, OpenShoe) and speed benchmark",
+        "nav", help="navigation accuracy (Table 1, OpenShoe), speed and memory benchmark",
         description="(a) the paper's Table 1 on synthetic closed loops (single IMU vs array paper/triad mode, "
-                    "without/with magnetometer), (b) E_return on the OpenShoe walks, (c) pipeline samples/s.")
+                    "without/with magnetometer), (b) E_return on the OpenShoe walks, (c) pipeline samples/s, "
+                    "(d) peak RSS of `pyranav nav` per million samples (1- and 10-lap walks).")
     p.add_argument("--json", metavar="FILE", help="write all figures as JSON (atomically)")
     p.add_argument("--seeds", type=int, default=30,
                    help="synthetic walks per system (default 30: the single-IMU E_return scatters 0.1-2.7 %% between "
@@ -414,4 +539,6 @@ def register_bench(sub) -> None:
     p.add_argument("--skip-table1", action="store_true")
     p.add_argument("--skip-openshoe", action="store_true")
     p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--skip-memory", action="store_true",
+                   help="skip the peak-RSS measurement of `pyranav nav` on 1- and 10-lap walks (~1.3 M samples)")
     p.set_defaults(func=_cmd_bench_nav)

@@ -75,7 +75,7 @@ def accuracy(geometry: str, path: str = "loop170", seed: int = 1, progress=_prog
     stance agreement, end points; the replay goes through the real twin over its pty."""
     import numpy as np
     from bench.boards.twin import TwinBoard
-    from bench.nav_cli import run_recording
+    from bench.navigation import run_recording
     from bench.replay import Session, replay
     from bench.synth.walk import walk
     progress(f"{path} {geometry}: synthesising the walk (seed {seed})")

@@ -72,3 +72,5 @@ params:
   - {id: 62, name: flow_credit_every, type: u32, default: 4, min: 1, max: 64, unit: sample, doc: send flow_credit after this many consumed samples}
   - {id: 63, name: status_period_ms, type: u32, default: 1000, min: 10, max: 60000, unit: ms, doc: period of status frames when streamed}
   - {id: 64, name: sample_rate, type: f32, default: 1000.0, min: 1.0, max: 2000.0, unit: Hz, doc: live sampling rate}
+  # ---- time gaps in the sample stream (SPEC 8.1; reference/gaps.py finds them with the same rule) ----
+  - {id: 80, name: gap_max_periods, type: f32, default: 5.0, min: 1.5, max: 1.0e6, unit: sample, doc: "an interval of more than this many nominal sample periods between two samples is a gap: the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again"}

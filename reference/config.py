@@ -78,6 +78,8 @@ class NavConfig:
     geom_azimuth0_deg: float
     geom_radius_m: float
     geom_height_m: float
+    # time gaps (SPEC 8.1)
+    gap_max_periods: float
 
     @classmethod
     def from_params(cls, **overrides) -> "NavConfig":

@@ -9,9 +9,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from common.errors import UserError
+
 #: the paper's optimal tilt: tan^2(alpha) = 1/2
 ALPHA_OPT_DEG = float(np.degrees(np.arctan(1.0 / np.sqrt(2.0))))  # 35.26439 deg
 MODES = ("paper", "triad")
+CHANNELS = ("gyro", "accel", "mag")
+#: the fusion's conditioning rule (SPEC 1 / 2): N = H^T H is usable iff det(N) > COND_EPS (trace(N)/3)^3
+COND_EPS = 1e-9
+
+
+class GeometryError(UserError, ValueError):
+    """A sensor selection or measurement mode that cannot work: duplicate or unknown sensors, or a design matrix
+    that does not observe all three axes. The message names the sensors, the mode and what is missing."""
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -56,9 +66,7 @@ class ArrayGeometry:
 
     def subset(self, keep: list[int] | tuple[int, ...]) -> "ArrayGeometry":
         """The geometry of only the listed sensors (indices into this geometry)."""
-        keep = list(keep)
-        if not keep or any(k < 0 or k >= self.n for k in keep):
-            raise ValueError(f"sensor subset {keep} invalid for an array of {self.n}")
+        keep = check_sensor_indices(keep, self.n)
         return ArrayGeometry(self.C[keep].copy(), self.r[keep].copy(), tuple(self.sensor_ids[k] for k in keep),
                              self.name, self.alpha_deg,
                              tuple(self.azimuth_deg[k] for k in keep) if self.azimuth_deg else ())
@@ -67,8 +75,7 @@ class ArrayGeometry:
 def pyramid(alpha_deg: float = ALPHA_OPT_DEG, azimuth0_deg: float = 45.0, radius_m: float = 0.012,
             height_m: float = 0.0, present: tuple[int, ...] = (0, 1, 2, 3)) -> ArrayGeometry:
     """The four-face pyramid (sensor i at azimuth azimuth0 + 90 i deg), keeping the sensors in `present`."""
-    if not present or any(i not in (0, 1, 2, 3) for i in present) or len(set(present)) != len(present):
-        raise ValueError(f"present must be distinct sensor positions 0..3, got {present}")
+    present = tuple(check_sensor_indices(present, 4))
     a = np.radians(alpha_deg)
     az = [azimuth0_deg + 90.0 * i for i in present]
     C = np.stack([mounting_rotation(a, np.radians(b)) for b in az])
@@ -111,3 +118,46 @@ def ls_covariance(H: np.ndarray, sigma: float = 1.0) -> np.ndarray:
 def trace_cov_paper(alpha: float) -> float:
     """The paper's closed form trace((H^T H)^-1) = 1/cos^2(alpha) + 1/(4 sin^2(alpha)) (sigma = 1)."""
     return 1.0 / np.cos(alpha) ** 2 + 1.0 / (4.0 * np.sin(alpha) ** 2)
+
+
+def check_sensor_indices(sensors, n: int) -> list[int]:
+    """The sensor selection as a list of distinct indices 0..n-1, or GeometryError naming what is wrong."""
+    keep = list(sensors)
+    if not keep:
+        raise GeometryError(f"no sensors selected; expected distinct indices 0..{n - 1}")
+    bad = [k for k in keep if isinstance(k, bool) or not isinstance(k, (int, np.integer))]
+    if bad:
+        raise GeometryError(f"sensor indices must be integers 0..{n - 1}, got {bad}")
+    out = [k for k in keep if not 0 <= k < n]
+    if out:
+        raise GeometryError(f"sensor index {out[0]} out of range: the recording has {n} sensor(s) (0..{n - 1})")
+    dup = sorted({k for k in keep if keep.count(k) > 1})
+    if dup:
+        raise GeometryError(f"sensor {dup[0]} selected more than once ({keep}); each sensor may be used once")
+    return [int(k) for k in keep]
+
+
+def observability(H: np.ndarray) -> dict:
+    """Rank and conditioning of one channel's design matrix H (m x 3) with equal weights (SPEC 1)."""
+    H = np.asarray(H, float)
+    N = H.T @ H if H.size else np.zeros((3, 3))
+    det = float(np.linalg.det(N))
+    tr = float(np.trace(N))
+    rank = int(np.linalg.matrix_rank(H)) if H.size else 0
+    ok = H.shape[0] >= 3 and det > COND_EPS * (tr / 3.0) ** 3
+    return {"rows": int(H.shape[0]), "rank": rank, "det": det, "trace": tr, "observable": bool(ok)}
+
+
+def check_observable(geom: ArrayGeometry, mode: str) -> dict:
+    """Refuse (GeometryError) a geometry + measurement mode whose design matrix cannot observe all three axes of
+    every channel (gyro, accel, mag share H); returns the per-channel observability figures otherwise."""
+    H, _, _ = design_matrix(geom, mode)
+    obs = observability(H)
+    if not obs["observable"]:
+        what = (f"{obs['rows']} row(s)" if obs["rows"] < 3 else f"rank {obs['rank']}" if obs["rank"] < 3
+                else f"det(H^T H) = {obs['det']:.3g} <= {COND_EPS:g} (trace/3)^3: ill-conditioned")
+        raise GeometryError(
+            f"{mode} mode with sensor position(s) {list(geom.sensor_ids)} cannot observe all three axes: its design "
+            f"matrix has {what} (needs 3 independent rows); use more sensors"
+            + (" or triad mode" if mode == "paper" else ""))
+    return {ch: dict(obs) for ch in CHANNELS}

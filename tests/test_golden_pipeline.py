@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "firmware" / "tests" / "golden"))
 
 import cshim  # noqa: E402
-from bench.nav_cli import geometry_of  # noqa: E402
+from bench.navigation import geometry_of  # noqa: E402
 from bench.synth.walk import walk  # noqa: E402
 from reference.config import NavConfig  # noqa: E402
 from reference.pipeline import run  # noqa: E402

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bench.nav_cli import metrics_of, run_recording
+from bench.navigation import metrics_of, run_recording
 from bench.synth import walk
 from reference.config import defaults
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bench.boards.twin import TwinBoard, default_binary
-from bench.nav_cli import run_recording
+from bench.navigation import run_recording
 from bench.replay import Session, replay
 from bench.synth.walk import walk
 

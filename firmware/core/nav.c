@@ -82,6 +82,7 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->mag_gate = p->mag_gate;
     n->mag_delay = p->mag_stance_delay;
     n->aru_min_samples = p->ekf_aru_min_still_s * rate;
+    n->gap_dt = p->gap_max_periods / rate;
 #ifdef PARAM_DETECTOR_ADAPT
     n->det_adapt = p->detector_adapt;
     n->det_gamma_max = p->detector_gamma_max;
@@ -124,6 +125,10 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->just_aligned = 0;
     n->Ta_end = NAN;
     n->n_align = 0;
+    n->relevel_due = 0;
+    n->still_before = 0;
+    n->since_gap = 0;
+    n->n_gaps = 0;
     n->k = 0;
     n->t_prev_us = 0;
 }
@@ -156,10 +161,53 @@ static void mag_update(nav_t *n, const float m[3], uint8_t *status)
     *status |= NAV_ST_MAG_USED;
 }
 
+/* A gap before this sample (SPEC 8.1), after the alignment: the state is held (the INS step uses the nominal dt),
+ * the covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it). */
+static void gap_hold(nav_t *n, float dt)
+{
+    ekf_t tmp;
+    ekf_init(&tmp, &n->ekf_cfg, dt - n->dt_nom);
+    for (int i = 0; i < EKF_NX; i++) n->ekf.P[i][i] += tmp.qdiag[i];
+    for (int i = 0; i < 3; i++) n->what_prev[i] = NAN;
+    n->still_before = (uint8_t)(n->stance_run > 0u);
+    n->stance_run = 0;
+    n->mag_done = 0;
+    n->since_gap = 0;
+    n->relevel_due = 1;
+}
+
+/* Re-level after a gap (SPEC 8.1): roll/pitch from the mean specific force of the detector window (W post-gap
+ * samples, still), yaw kept; roll/pitch covariance rows reset to the initial attitude sigma. */
+static void gap_relevel(nav_t *n)
+{
+    unsigned W = n->det_cfg.window < 1u ? 1u : (n->det_cfg.window > DET_MAX_WINDOW ? DET_MAX_WINDOW : n->det_cfg.window);
+    float fb[3] = {0.0f, 0.0f, 0.0f}, roll, pitch, yaw;
+    for (int i = 0; i < 3; i++) {
+        for (unsigned j = 0; j < W; j++) fb[i] += n->det.ring_f[j][i];
+        fb[i] /= (float)W;
+    }
+    ins_euler(n->ins.q, &roll, &pitch, &yaw);
+    roll = pn_atan2f(fb[1], fb[2]);
+    pitch = pn_atan2f(-fb[0], sqrtf(fb[1] * fb[1] + fb[2] * fb[2]));
+    q_from_euler(n->ins.q, roll, pitch, yaw);
+    for (int i = 0; i < EKF_NX; i++) {
+        n->ekf.P[EKF_ITH][i] = n->ekf.P[i][EKF_ITH] = 0.0f;
+        n->ekf.P[EKF_ITH + 1][i] = n->ekf.P[i][EKF_ITH + 1] = 0.0f;
+    }
+    float s2 = n->ekf_cfg.p0_att * n->ekf_cfg.p0_att;
+    n->ekf.P[EKF_ITH][EKF_ITH] = n->ekf.P[EKF_ITH + 1][EKF_ITH + 1] = s2;
+    n->relevel_due = 0;
+}
+
 void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
 {
     float dt = n->k > 0 ? (float)(in->t_us - n->t_prev_us) / 1e6f : n->dt_nom;
     n->t_prev_us = in->t_us;
+    int gap = n->k > 0 && dt > n->gap_dt; /* SPEC 8.1 */
+    if (gap) {
+        n->n_gaps++;
+        for (int i = 0; i < 3; i++) n->w_prev[i] = NAN; /* no rate derivative across the gap */
+    }
     PN_NAV_MARK(NAV_MARK_START);
     /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
     fdi_out_t og, oa, om;
@@ -262,6 +310,11 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             out->det_T = Ta;
         }
     }
+    float dt_step = dt;
+    if (gap && !n->aligning) {
+        gap_hold(n, dt);
+        dt_step = n->dt_nom;
+    }
     if (n->aligning) {
         /* still aligning: outputs p = v = 0, q = [1,0,0,0] */
     } else if (!(pn_isfinite(w[0]) && pn_isfinite(f[0]))) {
@@ -271,7 +324,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         float what[3], fhat[3];
         v3_sub(what, w, n->bg);
         v3_sub(fhat, f, n->ba);
-        ins_step(&n->ins, what, fhat, dt, n->g, n->what_prev, n->ins_order);
+        ins_step(&n->ins, what, fhat, dt_step, n->g, n->what_prev, n->ins_order);
         v3_copy(n->what_prev, what);
         PN_NAV_MARK(NAV_MARK_INS);
         /* ---- 4. detector */
@@ -281,6 +334,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             n->just_aligned = 0;
         } else
             T = det_step(&n->det, &n->det_cfg, fhat, what);
+        n->since_gap++;
         out->det_T = T;
         float gam = n->det_cfg.gamma;
         if (n->det_adapt > 0.0f) {
@@ -301,28 +355,34 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         }
         out->det_gamma = gam;
         int stance = !pn_isfinite(T) || T < gam;
+        if (gap) n->relevel_due = (uint8_t)!(n->still_before && stance); /* still on both sides: keep the attitude */
         PN_NAV_MARK(NAV_MARK_DETECTOR);
         /* ---- 5. predict */
         float R[9];
         q_to_r(R, n->ins.q);
-        if (dt != n->dt_nom) { /* irregular step: this step's Q from its own dt */
+        if (dt_step != n->dt_nom) { /* irregular step: this step's Q from its own dt */
             ekf_cfg_t c = n->ekf_cfg;
             ekf_t tmp;
-            ekf_init(&tmp, &c, dt);
+            ekf_init(&tmp, &c, dt_step);
             float save[EKF_NX];
             for (int i = 0; i < EKF_NX; i++) {
                 save[i] = n->ekf.qdiag[i];
                 n->ekf.qdiag[i] = tmp.qdiag[i];
             }
-            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt_step);
             for (int i = 0; i < EKF_NX; i++) n->ekf.qdiag[i] = save[i];
         } else {
-            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt_step);
         }
         PN_NAV_MARK(NAV_MARK_PREDICT);
         /* ---- 6. updates in stance */
         if (stance) {
             ekf_nominal_t nom = {&n->ins, n->bg, n->ba};
+            if (n->relevel_due && n->since_gap >= n->det_cfg.window) {
+                gap_relevel(n);
+                q_to_r(R, n->ins.q);
+                status |= NAV_ST_RELEVEL;
+            }
             status |= NAV_ST_STANCE | NAV_ST_ZUPT;
             n->stance_run++;
             float y3[3], Rz[9];
@@ -345,6 +405,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         PN_NAV_MARK(NAV_MARK_UPDATE);
     }
     /* ---- 7. output */
+    if (gap) status |= NAV_ST_GAP;
     out->status = status;
     out->stance = (uint8_t)((status & NAV_ST_STANCE) != 0u);
     ins_pos(&n->ins, out->p);

@@ -14,6 +14,8 @@
 #define NAV_ST_ZUPT 4u
 #define NAV_ST_MAG_USED 8u
 #define NAV_ST_MAG_REJECTED 16u
+#define NAV_ST_GAP 32u     /* the interval before this sample was a gap (SPEC 8.1): nothing integrated through it */
+#define NAV_ST_RELEVEL 64u /* roll/pitch re-levelled from the still foot after a gap (SPEC 8.1) */
 
 #define NAV_CH_GYRO 0
 #define NAV_CH_ACC 1
@@ -49,6 +51,7 @@ typedef struct {
     float sigma_zupt, sigma_aru, sigma_mag, mag_norm_param, mag_rn, mag_rd, mag_gate;
     uint32_t mag_delay;
     float det_adapt, det_gamma_max, aru_min_samples;
+    float gap_dt; /* a sample interval longer than this (s) is a gap: gap_max_periods / rate */
     /* state */
     fdi_state_t fdi[3];
     det_state_t det;
@@ -73,6 +76,11 @@ typedef struct {
     uint8_t in_low;       /* adaptive detector: inside a low-statistic region */
     float run_min, prev_min;
     uint32_t n_align;   /* sample index where the alignment ended */
+    /* gaps (SPEC 8.1) */
+    uint8_t relevel_due;  /* re-level roll/pitch at the next still window after a gap */
+    uint8_t still_before; /* the sample before the current gap was in stance */
+    uint32_t since_gap;   /* samples pushed into the detector since the last gap */
+    uint32_t n_gaps;
     uint64_t k;
     uint64_t t_prev_us;
 } nav_t;

@@ -66,6 +66,7 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {73u, PARAM_T_U32, "ekf_aru", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {74u, PARAM_T_F32, "ekf_sigma_aru", {.f = 0.008726646f}, {.f = 1e-06f}, {.f = 1.0f}},
     {75u, PARAM_T_F32, "ekf_aru_min_still_s", {.f = 1.0f}, {.f = 0.0f}, {.f = 60.0f}},
+    {80u, PARAM_T_F32, "gap_max_periods", {.f = 5.0f}, {.f = 1.5f}, {.f = 1e+06f}},
 };
 
 void params_defaults(params_t *p)
@@ -130,6 +131,7 @@ void params_defaults(params_t *p)
     p->ekf_aru = params_table[57].def.u;
     p->ekf_sigma_aru = params_table[58].def.f;
     p->ekf_aru_min_still_s = params_table[59].def.f;
+    p->gap_max_periods = params_table[60].def.f;
 }
 
 const param_desc_t *params_find(uint16_t id)
@@ -211,6 +213,7 @@ int params_set(params_t *p, uint16_t id, uint32_t bits)
     case 73u: p->ekf_aru = bits; break;
     case 74u: memcpy(&p->ekf_sigma_aru, &bits, 4); break;
     case 75u: memcpy(&p->ekf_aru_min_still_s, &bits, 4); break;
+    case 80u: memcpy(&p->gap_max_periods, &bits, 4); break;
     default: return PROTO_ERR_BAD_PARAM_ID;
     }
     return PROTO_OK;
@@ -279,6 +282,7 @@ int params_get(const params_t *p, uint16_t id, uint32_t *bits)
     case 73u: *bits = p->ekf_aru; return PROTO_OK;
     case 74u: memcpy(bits, &p->ekf_sigma_aru, 4); return PROTO_OK;
     case 75u: memcpy(bits, &p->ekf_aru_min_still_s, 4); return PROTO_OK;
+    case 80u: memcpy(bits, &p->gap_max_periods, 4); return PROTO_OK;
     default: return PROTO_ERR_BAD_PARAM_ID;
     }
 }

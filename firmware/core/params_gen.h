@@ -69,7 +69,8 @@
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
 #define PARAM_EKF_ARU_MIN_STILL_S 75u   /* f32 [s] the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample */
-#define PARAMS_COUNT 60u
+#define PARAM_GAP_MAX_PERIODS 80u   /* f32 [sample] an interval of more than this many nominal sample periods between two samples is a gap: the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again */
+#define PARAMS_COUNT 61u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -142,6 +143,7 @@ typedef struct {
     uint32_t ekf_aru;
     float ekf_sigma_aru;
     float ekf_aru_min_still_s;
+    float gap_max_periods;
 } params_t;
 
 extern const param_desc_t params_table[PARAMS_COUNT];

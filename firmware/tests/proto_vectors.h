@@ -344,7 +344,7 @@ static const pv_calib_t pv_calib[PV_N_CALIB] = {
     {"one byte short", pv_k11_blob, 755u, 26},
 };
 
-#define PV_N_PARAMS 280u
+#define PV_N_PARAMS 285u
 static const pv_param_t pv_params[PV_N_PARAMS] = {
     {1u, 0x411CF5C3u, 0},   /* gravity default */
     {1u, 0x411B3333u, 0},   /* gravity min */
@@ -625,6 +625,11 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {75u, 0x42700000u, 0},   /* ekf_aru_min_still_s max */
     {75u, 0x42700001u, 17},   /* ekf_aru_min_still_s next float above max */
     {75u, 0x7FC00000u, 17},   /* ekf_aru_min_still_s NaN */
+    {80u, 0x40A00000u, 0},   /* gap_max_periods default */
+    {80u, 0x3FC00000u, 0},   /* gap_max_periods min */
+    {80u, 0x49742400u, 0},   /* gap_max_periods max */
+    {80u, 0x49742401u, 17},   /* gap_max_periods next float above max */
+    {80u, 0x7FC00000u, 17},   /* gap_max_periods NaN */
     {65535u, 0x00000000u, 16},   /*  unknown id */
 };
 
