@@ -65,8 +65,8 @@ def _parse_sets(sets):
 
 
 class TrajectoryWriter:
-    """The trajectory as Parquet, streamed chunk by chunk (one row group each): every `every`-th sample and the
-    last; columns t_s, px py pz (m, ENU, the solution's own frame), vx vy vz, qw qx qy qz, stance, status (ST_*
+    """The trajectory as Parquet, streamed chunk by chunk (one row group each): every `every`-th sample, every sample
+    flagged GAP or RELEVEL, and the last; columns t_s, px py pz (m, ENU, the solution's own frame), vx vy vz, qw qx qy qz, stance, status (ST_*
     bits), det_T. keep=True also keeps the rows in memory (for plots)."""
 
     COLUMNS = ("t_s", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "stance", "status", "det_T")
@@ -112,9 +112,11 @@ class TrajectoryWriter:
         self._writer.write_table(tab)
 
     def write(self, part) -> None:
+        from reference.pipeline import ST_GAP, ST_RELEVEL
         K = len(part.t)
         k = np.arange(self._k, self._k + K)
-        sel = np.flatnonzero((k % self.every == 0) | (k == self.n_samples - 1))
+        flagged = (part.status & (ST_GAP | ST_RELEVEL)) != 0       # every gap and re-levelling is in the file
+        sel = np.flatnonzero((k % self.every == 0) | (k == self.n_samples - 1) | flagged)
         self._k += K
         if not sel.size:
             return

@@ -110,7 +110,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out = {"recording": str(rec_path), "board": args.board, "link": args.link, "geometry": args.geometry,
            "status": res["status"], "error": res.get("error"),
            "device": figs.get("device_metrics"), "reference": figs.get("reference_vs_truth"),
-           "difference": figs.get("device_vs_reference"), "link_counters": figs.get("link_counters"),
+           "difference": figs.get("device_vs_reference"), "gaps": figs.get("gaps"),
+           "link_counters": figs.get("link_counters"),
            "replay": figs.get("replay"), "version": figs.get("version"), "criteria": res.get("criteria"),
            "plots": {k: str(out_dir.parent / v) for k, v in res.get("plots", {}).items()}}
     dm, rm = out["device"] or {}, out["reference"] or {}

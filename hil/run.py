@@ -118,26 +118,37 @@ def ref_track(res) -> C.RefTrack:
                       stance=np.asarray(res.stance, bool), fault_mask=sensor_mask)
 
 
-def truth_metrics(rec, t: np.ndarray, p: np.ndarray, closed_loop: bool) -> dict[str, Any] | None:
-    """reference.metrics on a trajectory: true end and L from the truth (synthetic), or the start point and the
-    solution's own length for a closed loop without truth; None when neither exists."""
-    from reference import metrics
-    tr = rec.truth
-    if tr is not None and tr.p.shape[0] > 1:
-        tp = tr.p - tr.p[0]          # nav origin = the still start
-        L = metrics.path_length(tp)
-        end = np.zeros(3) if closed_loop else tp[-1]
-        if L <= 0:   # standing still: no path, only the end-point drift is defined
-            e = np.asarray(p[-1], float) - end
-            return {"return_error_m": float(np.hypot(e[0], e[1])), "end_error_3d_m": float(np.linalg.norm(e)),
-                    "L_m": 0.0, "L_source": "truth", "L_meas_m": metrics.path_length(p), "E_return_pct": None,
-                    "e_dist_pct": None}
-        m = metrics.walk_metrics(p, end, L, "truth")
-    elif closed_loop:
-        m = metrics.walk_metrics(p, np.zeros(3), None)
-    else:
+def truth_metrics(rec, t: np.ndarray, p: np.ndarray, stance: np.ndarray, q: np.ndarray, t_align: float,
+                  closed_loop: bool) -> dict[str, Any] | None:
+    """The one metrics definition (bench.navigation.track_metrics, SPEC 9) on a track: reference samples or device
+    outputs (times t in the reference's time base, positions, stance, attitude). Both are measured on their
+    stance-to-stance path points, placed at the truth's position and heading at the end of the alignment (t_align);
+    None without truth and not a closed loop."""
+    from bench.navigation import track_metrics
+    from reference.ins import quat_to_rot, rot_to_euler
+    from reference.metrics import path_points
+    t0 = float(rec.t_us[0]) * 1e-6
+    t = np.asarray(t, float) - t0
+    if t.size == 0:
         return None
-    return m.as_dict()
+    k = int(min(np.searchsorted(t, t_align - t0), t.size - 1))   # first output at or after the alignment's end
+    yaw = float(rot_to_euler(quat_to_rot(np.asarray(q[k], float)))[2])
+    pt, pp = path_points(t, np.asarray(p, float), np.asarray(stance, bool))
+    return track_metrics(rec, pt, pp, t_align=t_align - t0, p_align=np.asarray(p[k], float), yaw_align=yaw,
+                         closed_loop=closed_loop).as_dict()
+
+
+def stream_gaps(rec, scn: Scenario) -> dict[str, Any]:
+    """The gaps of the stream (reference.gaps, threshold gap_max_periods of the scenario's configuration): the
+    board and the reference hold their state across each one (SPEC 8.1)."""
+    from reference.gaps import find_gaps, gap_summary
+    mp = nav_config(scn).gap_max_periods
+    return dict(gap_summary(find_gaps(rec.t_us * 1e-6, float(rec.meta["rate_hz"]), mp)), max_periods=mp)
+
+
+def alignment_time(res) -> float:
+    """The reference's time at the end of its still-start alignment (its first sample if it never aligned)."""
+    return float(res.t[min(res.n_align, len(res.t) - 1)] if res.aligned else res.t[0])
 
 
 # ------------------------------------------------------------------------------------------------ device
@@ -245,17 +256,21 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
                         parity=nav.parity)
     counters = result.link_counters()
     tm = None
+    t_align = alignment_time(ref_res)
     if dev.n_outputs > 1:
-        tm = truth_metrics(wire, ref.t[np.clip(dev.sample_seq, 0, ref.t.size - 1)], dev.pos, scn.closed_loop)
+        tm = truth_metrics(wire, ref.t[np.clip(dev.sample_seq, 0, ref.t.size - 1)], dev.pos, dev.stance != 0,
+                           dev.quat, t_align, scn.closed_loop)
     crits, figures = C.evaluate(scn.criteria, dev=dev, ref=ref, t_us=wire.t_us, truth_metrics_dev=tm, link=counters,
                                 expected_outputs=counters["expected_outputs"])
     figures["device_metrics"] = tm
+    figures["gaps"] = stream_gaps(wire, scn)
     figures["link_counters"] = counters
     figures["replay"] = result.stats()
     figures["version"] = result.version
     figures["board_health"] = health
     try:
-        figures["reference_vs_truth"] = truth_metrics(wire, ref.t, ref.pos, scn.closed_loop)
+        figures["reference_vs_truth"] = truth_metrics(wire, ref.t, ref.pos, ref.stance, ref.quat, t_align,
+                                                      scn.closed_loop)
     except Exception:
         figures["reference_vs_truth"] = None
     res["criteria"] = [c.to_dict() for c in crits]
