@@ -28,7 +28,7 @@ from reference.config import NavConfig
 from reference.detectors import detector_step
 from reference.ekf import (IBG, IV, ITH, NX, initial_covariance, predict, process_noise, update_block)
 from reference.fusion import channel_step, lever_arm_correct
-from reference.ins import align, euler_to_quat, ins_step, level_heading, quat_to_rot, rot_to_euler
+from reference.ins import align, ins_step, level_heading, quat_to_rot, rot_to_euler
 
 # indices into the kernel's parameter vector (from NavConfig, see _param_vector)
 _PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector_type", "detector_window",
@@ -52,12 +52,13 @@ ST_ZUPT = 4
 ST_MAG_USED = 8
 ST_MAG_REJECTED = 16
 ST_GAP = 32        # the interval before this sample was a gap (SPEC 8.1): nothing integrated through it
-ST_RELEVEL = 64    # roll/pitch re-levelled from the still foot after a gap (SPEC 8.1)
+ST_RELEVEL = 64    # ... and the foot moved across it: roll/pitch re-opened (GAP_SIGMA_ATT), the next stance re-levels
+GAP_SIGMA_ATT = 0.5   # rad: roll/pitch sigma after a gap in motion (SPEC 8.1: unknown tilt; 0.3-1 rad give the same)
 
 # ---- the state the sample loop carries (KernelState.sc: scalars by name)
 (S_K, S_T_PREV, S_ALIGNING, S_JUST_ALIGNED, S_TA_END, S_N_ALIGN, S_NF, S_NM, S_MAG_REF_NORM, S_MAG_REF_DIP,
- S_STANCE_RUN, S_MAG_DONE, S_IN_LOW, S_RUN_MIN, S_PREV_MIN, S_RELEVEL, S_SINCE_GAP, S_N_GAPS) = range(18)
-N_SCALARS = 18
+ S_STANCE_RUN, S_MAG_DONE, S_IN_LOW, S_RUN_MIN, S_PREV_MIN, S_N_GAPS) = range(16)
+N_SCALARS = 16
 # KernelState.nav: the nominal navigation state and the previous sample's rates
 NAV_Q, NAV_V, NAV_P, NAV_BG, NAV_BA, NAV_FN, NAV_WHAT_PREV, NAV_W_PREV, N_NAV = 0, 4, 7, 10, 13, 16, 19, 22, 25
 # KernelState.rows: per design row, the still-start sums and the row offsets (SPEC 4)
@@ -152,15 +153,16 @@ def _euler_all(q, out):
 
 
 @njit
-def relevel(q, f_bar):
-    """Re-levelling after a gap (SPEC 8.1): roll and pitch from the mean specific force f_bar of the still foot as in
-    the alignment (SPEC 4), yaw kept; in place on q."""
-    roll = math.atan2(f_bar[1], f_bar[2])
-    pitch = math.atan2(-f_bar[0], math.sqrt(f_bar[1] * f_bar[1] + f_bar[2] * f_bar[2]))
-    yaw = rot_to_euler(quat_to_rot(q))[2]
-    qn = euler_to_quat(roll, pitch, yaw)
-    for i in range(4):
-        q[i] = qn[i]
+def gap_release_tilt(P):
+    """After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
+    GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere (yaw, unobservable from ZUPTs, keeps its covariance)."""
+    for i in range(NX):
+        P[ITH, i] = 0.0
+        P[i, ITH] = 0.0
+        P[ITH + 1, i] = 0.0
+        P[i, ITH + 1] = 0.0
+    P[ITH, ITH] = GAP_SIGMA_ATT * GAP_SIGMA_ATT
+    P[ITH + 1, ITH + 1] = GAP_SIGMA_ATT * GAP_SIGMA_ATT
 
 
 @njit
@@ -178,7 +180,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     na_max = max(na, int(round(prm[P_INIT_MAX] * rate)))
     dt_nom = 1.0 / rate
     gap_dt = prm[P_GAP] / rate
-    W = int(prm[P_DWIN])
     # ---- carried state: views into the KernelState arrays (written in place) and scalars (written back at the end)
     sc = st.sc
     q = st.nav[NAV_Q:NAV_Q + 4]
@@ -220,8 +221,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     in_low = sc[S_IN_LOW] != 0
     run_min = sc[S_RUN_MIN]
     prev_min = sc[S_PREV_MIN]
-    relevel_due = sc[S_RELEVEL] != 0
-    since_gap = int(sc[S_SINCE_GAP])
     n_gaps = int(sc[S_N_GAPS])
     use_off = prm[P_INIT_OFF] != 0
     # per-call scratch
@@ -231,7 +230,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     m = np.empty(3)
     what = np.zeros(3)
     fhat = np.zeros(3)
-    fbar = np.zeros(3)
     qd = process_noise(dt_nom, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA], use_bg, use_ba)
     y3 = np.zeros(3)
     y1 = np.zeros(1)
@@ -342,7 +340,7 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
         dt_step = dt
         if gap and not aligning:
             # SPEC 8.1: the state is held across the gap (nothing integrated through it); the covariance grows by
-            # the process noise of the missing interval (F = I: no mechanisation ran); re-level when still again
+            # the process noise of the missing interval (F = I: no mechanisation ran over it)
             qg = process_noise(dt - dt_nom, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA], use_bg, use_ba)
             for i in range(NX):
                 P[i, i] += qg[i]
@@ -352,8 +350,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             still_before = stance_run > 0
             stance_run = 0
             mag_done = False
-            since_gap = 0
-            relevel_due = True
         if aligning:
             pass
         elif not (math.isfinite(w[0]) and math.isfinite(f[0])):
@@ -375,7 +371,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                 just_aligned = False
             else:
                 T = detector_step(ring_f, ring_w, dcnt, fhat, what, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
-            since_gap += 1
             o_detT[kk] = T
             gam = prm[P_GAMMA]
             if prm[P_ADAPT] > 0:
@@ -391,9 +386,10 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                     run_min = math.inf
             o_gamma[kk] = gam
             stance = (not math.isfinite(T)) or T < gam
-            if gap:
-                # re-level unless the foot was still on both sides of the gap (then its attitude is the filter's)
-                relevel_due = not (still_before and stance)
+            if gap and not (still_before and stance):
+                # the foot moved across the gap: its tilt is unknown; the ZUPTs of the next stance re-level it
+                gap_release_tilt(P)
+                status |= ST_RELEVEL
             # ---- 5. predict
             R = quat_to_rot(q)
             qdk = qd if dt_step == dt_nom else process_noise(dt_step, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA],
@@ -401,24 +397,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             predict(P, R, f_n, dt_step, qdk)
             # ---- 6. updates
             if stance:
-                if relevel_due and since_gap >= W:
-                    # the detector window holds W post-gap samples and says still: roll/pitch from its mean
-                    for i in range(3):
-                        fbar[i] = 0.0
-                        for j in range(W):
-                            fbar[i] += ring_f[j, i]
-                        fbar[i] /= W
-                    relevel(q, fbar)
-                    for i in range(NX):
-                        P[ITH, i] = 0.0
-                        P[i, ITH] = 0.0
-                        P[ITH + 1, i] = 0.0
-                        P[i, ITH + 1] = 0.0
-                    P[ITH, ITH] = prm[P_P0A] * prm[P_P0A]
-                    P[ITH + 1, ITH + 1] = prm[P_P0A] * prm[P_P0A]
-                    R = quat_to_rot(q)
-                    relevel_due = False
-                    status |= ST_RELEVEL
                 status |= ST_STANCE | ST_ZUPT
                 stance_run += 1
                 for i in range(3):
@@ -483,8 +461,6 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
     sc[S_IN_LOW] = 1.0 if in_low else 0.0
     sc[S_RUN_MIN] = run_min
     sc[S_PREV_MIN] = prev_min
-    sc[S_RELEVEL] = 1.0 if relevel_due else 0.0
-    sc[S_SINCE_GAP] = since_gap
     sc[S_N_GAPS] = n_gaps
     return n_align
 

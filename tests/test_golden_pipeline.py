@@ -63,3 +63,28 @@ def test_c_pipeline_matches_reference(lib, name):
         # the dying sensor is excluded on the gyro or accel channel by both implementations
         excl = lambda f: ((f >> 2) & 1) | ((f >> 6) & 1)  # noqa: E731  sensor 2 on channel 0 / 1
         assert excl(ref.fault[-1]) and excl(c.fault[-1])
+
+
+def test_c_pipeline_matches_reference_on_gaps(lib):
+    """Rows deleted in stance (attitude kept), in swing and for a second from swing (tilt re-opened, SPEC 8.1): the
+    C core holds its state, flags GAP / RELEVEL on the same samples and stays within 5 cm of the reference."""
+    from gapped import drop_rows, phase_middle
+    base = walk(path="straight", length_m=24.0, seed=7)
+    sn, _ = phase_middle(base, True, 8.0)
+    sw, _ = phase_middle(base, False, 12.0)
+    sw2, _ = phase_middle(base, False, 17.0)
+    rec = drop_rows(drop_rows(drop_rows(base, sn - 0.05, sn + 0.05), sw - 0.05, sw + 0.05), sw2 - 0.1, sw2 + 0.9)
+    si = rec.si()
+    g = geometry_of(rec)
+    t = si.t - si.t[0]
+    cfg = NavConfig.from_params()
+    kw = dict(rate=float(rec.meta["rate_hz"]), mode="triad", mag_t=si.mag_t - si.t[0])
+    ref = run(t, si.gyro, si.accel, si.mag, g, cfg, **kw)
+    c = cshim.run_c(t, si.gyro, si.accel, si.mag, g, cfg, t_us=rec.t_us - rec.t_us[0], lib=lib, **kw)
+    gap_bits = 32 | 64
+    assert np.count_nonzero(ref.status & 32) == 3 and np.count_nonzero(ref.status & 64) == 2
+    np.testing.assert_array_equal(c.status & gap_bits, ref.status & gap_bits)
+    d = np.linalg.norm(c.p - ref.p, axis=1)
+    assert d.max() < 0.05, f"max |p_c - p_ref| = {d.max():.4f} m at sample {int(d.argmax())}"
+    assert float(np.mean(c.stance == ref.stance)) >= 0.995
+    assert np.linalg.norm(ref.p[-1, :2]) > 15.0

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 
 from bench.recording import save
 from bench.synth.walk import walk
+from gapped import drop_rows
 from reference.pipeline import ST_GAP
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,18 +24,6 @@ REPO = Path(__file__).resolve().parents[1]
 def pyranav(*args, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "pyranav", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=600)
-
-
-def drop_rows(rec, t0_s: float, t1_s: float):
-    """The recording with every IMU and magnetometer row in [t0, t1) s (from its start) deleted: a gap."""
-    t = (rec.t_us - rec.t_us[0]) * 1e-6
-    k = ~((t >= t0_s) & (t < t1_s))
-    kw = dict(t_us=rec.t_us[k], seq=rec.seq[k], accel=rec.accel[k], gyro=rec.gyro[k], status=rec.status[k])
-    if rec.mag is not None:
-        tm = (rec.mag_t_us - rec.t_us[0]) * 1e-6
-        km = ~((tm >= t0_s) & (tm < t1_s))
-        kw.update(mag_t_us=rec.mag_t_us[km], mag=rec.mag[km], mag_status=rec.mag_status[km])
-    return replace(rec, **kw)
 
 
 @pytest.fixture(scope="module")

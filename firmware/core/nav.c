@@ -125,9 +125,6 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->just_aligned = 0;
     n->Ta_end = NAN;
     n->n_align = 0;
-    n->relevel_due = 0;
-    n->still_before = 0;
-    n->since_gap = 0;
     n->n_gaps = 0;
     n->k = 0;
     n->t_prev_us = 0;
@@ -162,41 +159,29 @@ static void mag_update(nav_t *n, const float m[3], uint8_t *status)
 }
 
 /* A gap before this sample (SPEC 8.1), after the alignment: the state is held (the INS step uses the nominal dt),
- * the covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it). */
-static void gap_hold(nav_t *n, float dt)
+ * the covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it).
+ * Returns whether the foot was in stance before the gap. */
+static int gap_hold(nav_t *n, float dt)
 {
     ekf_t tmp;
     ekf_init(&tmp, &n->ekf_cfg, dt - n->dt_nom);
     for (int i = 0; i < EKF_NX; i++) n->ekf.P[i][i] += tmp.qdiag[i];
     for (int i = 0; i < 3; i++) n->what_prev[i] = NAN;
-    n->still_before = (uint8_t)(n->stance_run > 0u);
+    int still_before = n->stance_run > 0u;
     n->stance_run = 0;
     n->mag_done = 0;
-    n->since_gap = 0;
-    n->relevel_due = 1;
+    return still_before;
 }
 
-/* Re-level after a gap (SPEC 8.1): roll/pitch from the mean specific force of the detector window (W post-gap
- * samples, still), yaw kept; roll/pitch covariance rows reset to the initial attitude sigma. */
-static void gap_relevel(nav_t *n)
+/* After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
+ * NAV_GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere; the ZUPTs of the next stance re-level them. */
+static void gap_release_tilt(ekf_t *e)
 {
-    unsigned W = n->det_cfg.window < 1u ? 1u : (n->det_cfg.window > DET_MAX_WINDOW ? DET_MAX_WINDOW : n->det_cfg.window);
-    float fb[3] = {0.0f, 0.0f, 0.0f}, roll, pitch, yaw;
-    for (int i = 0; i < 3; i++) {
-        for (unsigned j = 0; j < W; j++) fb[i] += n->det.ring_f[j][i];
-        fb[i] /= (float)W;
-    }
-    ins_euler(n->ins.q, &roll, &pitch, &yaw);
-    roll = pn_atan2f(fb[1], fb[2]);
-    pitch = pn_atan2f(-fb[0], sqrtf(fb[1] * fb[1] + fb[2] * fb[2]));
-    q_from_euler(n->ins.q, roll, pitch, yaw);
     for (int i = 0; i < EKF_NX; i++) {
-        n->ekf.P[EKF_ITH][i] = n->ekf.P[i][EKF_ITH] = 0.0f;
-        n->ekf.P[EKF_ITH + 1][i] = n->ekf.P[i][EKF_ITH + 1] = 0.0f;
+        e->P[EKF_ITH][i] = e->P[i][EKF_ITH] = 0.0f;
+        e->P[EKF_ITH + 1][i] = e->P[i][EKF_ITH + 1] = 0.0f;
     }
-    float s2 = n->ekf_cfg.p0_att * n->ekf_cfg.p0_att;
-    n->ekf.P[EKF_ITH][EKF_ITH] = n->ekf.P[EKF_ITH + 1][EKF_ITH + 1] = s2;
-    n->relevel_due = 0;
+    e->P[EKF_ITH][EKF_ITH] = e->P[EKF_ITH + 1][EKF_ITH + 1] = NAV_GAP_SIGMA_ATT * NAV_GAP_SIGMA_ATT;
 }
 
 void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
@@ -311,8 +296,9 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         }
     }
     float dt_step = dt;
+    int still_before = 0;
     if (gap && !n->aligning) {
-        gap_hold(n, dt);
+        still_before = gap_hold(n, dt);
         dt_step = n->dt_nom;
     }
     if (n->aligning) {
@@ -334,7 +320,6 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             n->just_aligned = 0;
         } else
             T = det_step(&n->det, &n->det_cfg, fhat, what);
-        n->since_gap++;
         out->det_T = T;
         float gam = n->det_cfg.gamma;
         if (n->det_adapt > 0.0f) {
@@ -355,7 +340,10 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         }
         out->det_gamma = gam;
         int stance = !pn_isfinite(T) || T < gam;
-        if (gap) n->relevel_due = (uint8_t)!(n->still_before && stance); /* still on both sides: keep the attitude */
+        if (gap && !(still_before && stance)) { /* the foot moved across the gap: its tilt is unknown */
+            gap_release_tilt(&n->ekf);
+            status |= NAV_ST_RELEVEL;
+        }
         PN_NAV_MARK(NAV_MARK_DETECTOR);
         /* ---- 5. predict */
         float R[9];
@@ -378,11 +366,6 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         /* ---- 6. updates in stance */
         if (stance) {
             ekf_nominal_t nom = {&n->ins, n->bg, n->ba};
-            if (n->relevel_due && n->since_gap >= n->det_cfg.window) {
-                gap_relevel(n);
-                q_to_r(R, n->ins.q);
-                status |= NAV_ST_RELEVEL;
-            }
             status |= NAV_ST_STANCE | NAV_ST_ZUPT;
             n->stance_run++;
             float y3[3], Rz[9];

@@ -15,7 +15,8 @@
 #define NAV_ST_MAG_USED 8u
 #define NAV_ST_MAG_REJECTED 16u
 #define NAV_ST_GAP 32u     /* the interval before this sample was a gap (SPEC 8.1): nothing integrated through it */
-#define NAV_ST_RELEVEL 64u /* roll/pitch re-levelled from the still foot after a gap (SPEC 8.1) */
+#define NAV_ST_RELEVEL 64u /* ... and the foot moved across it: roll/pitch re-opened, the next stance re-levels */
+#define NAV_GAP_SIGMA_ATT 0.5f /* rad: roll/pitch sigma after a gap in motion (SPEC 8.1; reference GAP_SIGMA_ATT) */
 
 #define NAV_CH_GYRO 0
 #define NAV_CH_ACC 1
@@ -76,11 +77,7 @@ typedef struct {
     uint8_t in_low;       /* adaptive detector: inside a low-statistic region */
     float run_min, prev_min;
     uint32_t n_align;   /* sample index where the alignment ended */
-    /* gaps (SPEC 8.1) */
-    uint8_t relevel_due;  /* re-level roll/pitch at the next still window after a gap */
-    uint8_t still_before; /* the sample before the current gap was in stance */
-    uint32_t since_gap;   /* samples pushed into the detector since the last gap */
-    uint32_t n_gaps;
+    uint32_t n_gaps;    /* gaps seen (SPEC 8.1) */
     uint64_t k;
     uint64_t t_prev_us;
 } nav_t;

@@ -1,6 +1,6 @@
 /* cmocka: the navigation modules on their own with asserted numbers - pyramid geometry and LS/WLS fusion, FDI
  * exclusion persistence, calibration application and geometry, quaternion helpers, compensated summation, the
- * whole per-sample pipeline on a still and on a rotating input. (Reference agreement: test_golden.c.) */
+ * whole per-sample pipeline on a still and on a rotating input and across gaps. (Reference agreement: test_golden.c.) */
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
@@ -319,6 +319,63 @@ static void test_pipeline_invalid_inertial_sample_holds_state(void **state)
     assert_memory_equal(o.q, q_before, sizeof q_before);
 }
 
+/* SPEC 8.1: a gap (more than gap_max_periods nominal periods between samples) is not integrated through: the
+ * state is held, the covariance grows by the process noise of the missing time, the sample is flagged GAP; when
+ * the foot moved across it, roll/pitch are re-opened (RELEVEL); still on both sides, the attitude is kept. */
+static void test_pipeline_gap_holds_state(void **state)
+{
+    (void)state;
+    nav_default(&nv, FU_TRIAD);
+    nav_input_t in;
+    nav_output_t o;
+    const float f_b[3] = {0.0f, 0.0f, 9.81f}, w0[3] = {0.0f, 0.0f, 0.0f}, w_b[3] = {0.0f, 0.0f, 0.5f};
+    uint64_t t = 0;
+    for (int k = 0; k < 700; k++, t += 1000u) { /* 0.5 s still, then rotating: navigating, not in stance */
+        in.t_us = t;
+        rows_for(&nv, f_b, k < 500 ? w0 : w_b, &in);
+        nav_step(&nv, &in, &o);
+    }
+    assert_int_equal(nv.aligning, 0);
+    assert_int_equal(o.stance, 0);
+    float ro, pi, y0, y1;
+    ins_euler(o.q, &ro, &pi, &y0);
+    float pv = o.P_diag[EKF_IV], patt = o.P_diag[EKF_ITH];
+    t += 2000000u; /* 2 s of samples lost */
+    in.t_us = t;
+    rows_for(&nv, f_b, w_b, &in);
+    nav_step(&nv, &in, &o);
+    assert_true(o.status & NAV_ST_GAP);
+    assert_true(o.status & NAV_ST_RELEVEL);
+    assert_int_equal(nv.n_gaps, 1);
+    ins_euler(o.q, &ro, &pi, &y1);
+    assert_true(fabsf(y1 - y0 - 0.5f * 1e-3f) < 1e-4f); /* one nominal step, not 2 s x 0.5 rad/s */
+    float q_acc = nv.ekf_cfg.acc_psd * nv.ekf_cfg.acc_psd;
+    assert_true(o.P_diag[EKF_IV] - pv > 0.99f * q_acc * 1.999f);  /* Q of the missing 2 s */
+    assert_true(o.P_diag[EKF_IV] - pv < 1.01f * q_acc * 2.0f + 1e-4f);
+    assert_true(fabsf(o.P_diag[EKF_ITH] - NAV_GAP_SIGMA_ATT * NAV_GAP_SIGMA_ATT) < 1e-3f && patt < 1e-3f);
+    /* a sample at the nominal interval is no gap */
+    t += 1000u;
+    in.t_us = t;
+    nav_step(&nv, &in, &o);
+    assert_false(o.status & (NAV_ST_GAP | NAV_ST_RELEVEL));
+    /* still before and after a gap: flagged, but the attitude and its covariance are kept */
+    for (int k = 0; k < 500; k++) {
+        t += 1000u;
+        in.t_us = t;
+        rows_for(&nv, f_b, w0, &in);
+        nav_step(&nv, &in, &o);
+    }
+    assert_int_equal(o.stance, 1);
+    patt = o.P_diag[EKF_ITH];
+    t += 300000u;
+    in.t_us = t;
+    nav_step(&nv, &in, &o);
+    assert_true(o.status & NAV_ST_GAP);
+    assert_false(o.status & NAV_ST_RELEVEL);
+    assert_true(o.P_diag[EKF_ITH] < 2.0f * patt + 1e-6f);
+    assert_int_equal(nv.n_gaps, 2);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -331,6 +388,7 @@ int main(void)
         cmocka_unit_test(test_own_trig_accuracy),
         cmocka_unit_test(test_pipeline_still_then_yaw_rotation),
         cmocka_unit_test(test_pipeline_invalid_inertial_sample_holds_state),
+        cmocka_unit_test(test_pipeline_gap_holds_state),
     };
     return cmocka_run_group_tests_name("nav", tests, NULL, NULL);
 }
