@@ -334,8 +334,9 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
            "mean_height_error_m": float(np.mean([r["height_error_m"] for r in rows])),
            "note": "closed loops: true end = start; L = the solution's own path length on its stance-to-stance "
                    "path points (no true length known)",
-           "targets": {"mean_le": 0.22, "each_le": 0.35},
-           "pass": bool(np.mean(E) <= 0.22 and np.max(E) <= 0.35)}
+           "targets": {"mean_le": 0.25, "each_le": 0.40,
+                       "note": "the metres of the former 0.22 / 0.35 % with L on the 0.1 s grid (SPEC 9, v7)"},
+           "pass": bool(np.mean(E) <= 0.25 and np.max(E) <= 0.40)}
     if sensitivity:
         base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))
         out["openshoe_like_9state"] = {"config": OPENSHOE_LIKE, "E_return_pct": base, "mean": float(np.mean(base))}

@@ -71,9 +71,10 @@ def test_openshoe_walks_meet_targets():
         rec = load(w)
         res = run_recording(rec, defaults())
         m = metrics_of(rec, res, True)
-        assert m.L_source == "solution" and 75 < m.L_m < 110
+        assert m.L_source == "solution" and 70 < m.L_m < 110 and m.grid == "stance-to-stance"
         E.append(m.E_return_pct)
-    assert np.mean(E) <= 0.22 and max(E) <= 0.35, E
+    # the targets of bench nav: the metres of the former 0.22 / 0.35 % on the 0.1 s grid (SPEC 9, change log v7)
+    assert np.mean(E) <= 0.25 and max(E) <= 0.40, E
 
 
 def test_magnetometer_heading_update_rejects_disturbed_field():
