@@ -1,6 +1,7 @@
 """Array geometry: the paper's design result and the H matrices of both measurement modes."""
 
 import numpy as np
+import pytest
 from scipy.optimize import minimize_scalar
 
 from reference import geometry as geo
@@ -47,3 +48,36 @@ def test_triad_mode_and_mounting():
     # subsets: 3 sensors in paper mode are still rank 3, 2 are not
     assert np.linalg.matrix_rank(geo.design_matrix(geo.pyramid(present=(0, 1, 2)), "paper")[0]) == 3
     assert np.linalg.matrix_rank(geo.design_matrix(geo.pyramid(present=(0, 1)), "paper")[0]) == 2
+
+
+def test_geometry_guard_observability_rule():
+    """SPEC 1 geometry acceptance: H must observe all three axes (the fusion's own conditioning rule)."""
+    from common.errors import UserError
+    from reference.geometry import GeometryError, check_observable, check_sensor_indices, design_matrix, pyramid
+    for present in [(0, 1, 2), (0, 1, 3), (1, 2, 3), (0, 2, 3), (0, 1, 2, 3)]:
+        obs = check_observable(pyramid(present=present), "paper")
+        assert set(obs) == {"gyro", "accel", "mag"} and obs["gyro"]["rank"] == 3
+    for present in [(0,), (0, 1), (2, 3)]:
+        with pytest.raises(GeometryError, match="cannot observe all three axes"):
+            check_observable(pyramid(present=present), "paper")
+        assert check_observable(pyramid(present=present), "triad")["accel"]["rank"] == 3
+    # coplanar face normals (tilt 0 deg would put every normal in the base plane): rank 2 with four sensors
+    flat = pyramid(alpha_deg=1e-9, present=(0, 1, 2, 3))
+    assert np.linalg.matrix_rank(design_matrix(flat, "paper")[0], tol=1e-6) == 2
+    with pytest.raises(GeometryError):
+        check_observable(flat, "paper")
+    assert issubclass(GeometryError, UserError)
+    assert check_sensor_indices([2, 0], 4) == [2, 0]
+    for bad, msg in (([0, 0, 1], "more than once"), ([7], "out of range"), ([], "no sensors"), (["a"], "integers"),
+                     ([-1], "out of range")):
+        with pytest.raises(GeometryError, match=msg):
+            check_sensor_indices(bad, 4)
+
+
+def test_pipeline_refuses_unobservable_geometry():
+    from reference.geometry import GeometryError, pyramid
+    from reference.pipeline import run
+    K = 1000
+    z = np.zeros((K, 2, 3))
+    with pytest.raises(GeometryError):
+        run(np.arange(K) / 1000.0, z, z + 9.81, None, pyramid(present=(0, 1)), None, rate=1000.0, mode="paper")
