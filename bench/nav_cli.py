@@ -412,6 +412,89 @@ def bench_speed(n_samples: int = 200_000, cfg=None) -> dict:
             "target_samples_per_s": 20000, "pass": bool(k / best >= 20000)}
 
 
+def _phase_times(rec, stance: bool, after_s: float, n: int) -> list[float]:
+    """Middles of the first n truth stance (or swing) phases starting after after_s, one every 10 s."""
+    tt = (rec.truth.t_us - rec.t_us[0]) * 1e-6
+    s = np.asarray(rec.truth.stance, bool) == stance
+    d = np.diff(np.r_[0, s.astype(int), 0])
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    out = []
+    for i, j in zip(a, b):
+        if tt[i] > after_s + 10.0 * len(out) and (stance is False or tt[j - 1] - tt[i] > 0.2):
+            out.append(float(tt[(i + j - 1) // 2]))
+        if len(out) == n:
+            break
+    return out
+
+
+def bench_gaps(seed: int = 1, n_each: int = 5, progress=_progress) -> dict:
+    """The gap figure (SPEC 8.1) on synthetic loop170 walks with truth: rows deleted (synth fault 'gap') for 0.1 s
+    in swing / in stance and 1 s from swing at n_each places, 1 s and 4 s while standing (a pause) and 4 s while
+    walking; the error each gap causes (end point vs the same walk without it), held (the pipeline) and integrated
+    through with one dt (gap_max_periods at its maximum: the pipeline before SPEC 8.1)."""
+    from bench.navigation import run_recording, track_metrics_of
+    from bench.synth import walk
+    from reference.config import defaults
+    from reference.pipeline import ST_GAP, ST_RELEVEL
+    base = dict(path="loop170", seed=seed)
+    pause = dict(base, gait={"pauses": [[60.0, 8.0]]})
+    through = defaults().replace(gap_max_periods=1e6)
+    out: dict = {"walk": "loop170", "seed": seed, "cases": {}}
+    for name, spec in (("walking", base), ("pause", pause)):
+        rec = walk(**spec)
+        res = run_recording(rec)
+        tm = track_metrics_of(rec, res)
+        out[f"no_gap_{name}"] = {"end_m": tm.points_p[-1].tolist(), "metrics": tm.metrics.as_dict()}
+        if name == "walking":
+            rec_w, end_w = rec, tm.points_p[-1]
+        else:
+            rec_p, end_p = rec, tm.points_p[-1]
+    tt_p = (rec_p.truth.t_us - rec_p.t_us[0]) * 1e-6
+    sp = np.asarray(rec_p.truth.stance, int)
+    d = np.diff(np.r_[0, sp, 0])
+    a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    k = int(np.argmax(b - a))
+    mid_p = float((tt_p[a[k]] + tt_p[b[k] - 1]) / 2)           # the middle of the 8 s pause
+    sw = _phase_times(rec_w, False, 20.0, n_each)
+    sn = _phase_times(rec_w, True, 20.0, n_each)
+    cases = {"0.1 s in swing": ("walking", [(m - 0.05, m + 0.05) for m in sw]),
+             "0.1 s in stance": ("walking", [(m - 0.05, m + 0.05) for m in sn]),
+             "1 s from mid-swing": ("walking", [(m - 0.1, m + 0.9) for m in sw]),
+             "4 s walking": ("walking", [(sw[0], sw[0] + 4.0)]),
+             "1 s standing": ("pause", [(mid_p - 0.5, mid_p + 0.5)]),
+             "4 s standing": ("pause", [(mid_p - 2.0, mid_p + 2.0)])}
+    for name, (which, spans) in cases.items():
+        spec, rec0, end0 = (base, rec_w, end_w) if which == "walking" else (pause, rec_p, end_p)
+        tt0 = (rec0.truth.t_us - rec0.t_us[0]) * 1e-6
+        rows = []
+        for t0, t1 in spans:
+            rec = walk(**spec, faults=[{"kind": "gap", "start_s": t0, "end_s": t1}])
+            p = [np.interp([t0, t1], tt0, rec0.truth.p[:, i]) for i in range(2)]
+            row = {"start_s": t0, "duration_s": t1 - t0, "truth_moved_m": float(np.hypot(p[0][1] - p[0][0],
+                                                                                         p[1][1] - p[1][0]))}
+            for lab, cfg in (("held", None), ("integrated_through", through)):
+                res = run_recording(rec, cfg)
+                tm = track_metrics_of(rec, res)
+                e = tm.points_p[-1] - end0
+                row[lab] = {"horizontal_m": float(np.hypot(e[0], e[1])), "height_m": float(e[2]),
+                            "end_3d_m": float(np.linalg.norm(e)), "E_return_pct": tm.metrics.E_return_pct,
+                            "e_dist_pct": tm.metrics.e_dist_pct, "gap_flags": int(np.count_nonzero(res.status & ST_GAP)),
+                            "relevel_flags": int(np.count_nonzero(res.status & ST_RELEVEL))}
+            rows.append(row)
+        summ = {"n": len(rows), "truth_moved_m_mean": float(np.mean([r["truth_moved_m"] for r in rows]))}
+        for lab in ("held", "integrated_through"):
+            for k in ("horizontal_m", "end_3d_m"):
+                v = [r[lab][k] for r in rows]
+                summ[f"{lab}_{k}_mean"], summ[f"{lab}_{k}_max"] = float(np.mean(v)), float(np.max(v))
+            summ[f"{lab}_abs_height_m_max"] = float(np.max([abs(r[lab]["height_m"]) for r in rows]))
+        out["cases"][name] = {"summary": summ, "runs": rows}
+        progress(f"  gaps {name:18s}: held {summ['held_horizontal_m_mean']:.3f} m horizontal (max "
+                 f"{summ['held_horizontal_m_max']:.3f}), |height| max {summ['held_abs_height_m_max']:.3f} m; "
+                 f"integrated through {summ['integrated_through_end_3d_m_mean']:.2f} m 3D; truth moved "
+                 f"{summ['truth_moved_m_mean']:.2f} m")
+    return out
+
+
 def _run_cli(argv: list[str], what: str) -> None:
     from common.errors import InternalError
     r = subprocess.run([sys.executable, "-m", "pyranav", *argv], capture_output=True, text=True)
@@ -480,6 +563,9 @@ def _cmd_bench_nav(args) -> int:
         m = out["memory"]
         _progress(f"  {m['peak_rss_mb_per_million_samples']:.0f} MB per million samples at "
                   f"{m['runs'][-1]['n_samples']:,} samples; growth {m['growth_bytes_per_sample']:.0f} B/sample")
+    if not args.skip_gaps:
+        _progress("bench nav: gaps (synthetic loop170, rows deleted in swing / stance / for seconds) ...")
+        out["gaps"] = bench_gaps()
     if not args.skip_table1:
         _progress(f"bench nav: Table 1 on synthetic {args.path} walks, {args.seeds} seeds, {args.errors} errors ...")
         out["table1"] = bench_table1(args.seeds, args.path, cfg, errors=args.errors)
@@ -542,6 +628,8 @@ def register_bench(sub) -> None:
     p.add_argument("--skip-table1", action="store_true")
     p.add_argument("--skip-openshoe", action="store_true")
     p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--skip-gaps", action="store_true",
+                   help="skip the gap figure (loop170 with rows deleted: held vs integrated through, ~3 min)")
     p.add_argument("--skip-memory", action="store_true",
                    help="skip the peak-RSS measurement of `pyranav nav` on 1- and 10-lap walks (~1.3 M samples)")
     p.set_defaults(func=_cmd_bench_nav)
