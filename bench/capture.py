@@ -64,12 +64,54 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
     atomic_write(path, data)
 
 
+class _NavStore:
+    """nav_solution frames as growing columns (float32 as on the wire): ~120 bytes per output instead of a dict of
+    Python objects (~1.5 kB), so a long replay's capture stays small. Rows are written before the count grows, so
+    a reader (bench live) sees only complete rows."""
+
+    WIDTH = {"pos": 3, "vel": 3, "quat": 4, "cov": 9}
+
+    def __init__(self, capacity: int = 4096):
+        self.n = 0
+        self._alloc(capacity)
+
+    def _alloc(self, cap: int) -> None:
+        old = getattr(self, "cols", None)
+        cols = {"sample_seq": np.zeros(cap, np.int64), "t_us": np.zeros(cap, np.int64),
+                "rx_time": np.zeros(cap, np.float64), "parity": np.zeros(cap, np.float32),
+                "stance_bitmap": np.zeros(cap, np.int64), "stance_count": np.zeros(cap, np.int64),
+                "stance": np.zeros(cap, np.uint8), "fault_mask": np.zeros(cap, np.uint8)}
+        for k, w in self.WIDTH.items():
+            cols[k] = np.zeros((cap, w), np.float32)
+        if old is not None:
+            for k, a in old.items():
+                cols[k][:self.n] = a[:self.n]
+        self.cols = cols
+
+    def append(self, rx_time: float, t_us: int, f: dict[str, Any]) -> None:
+        i = self.n
+        if i >= len(self.cols["t_us"]):
+            self._alloc(2 * len(self.cols["t_us"]))
+        c = self.cols
+        c["rx_time"][i] = rx_time
+        c["t_us"][i] = t_us
+        for k in ("sample_seq", "parity", "stance_bitmap", "stance_count", "stance", "fault_mask"):
+            c[k][i] = f[k]
+        for k, w in self.WIDTH.items():
+            c[k][i] = np.asarray(f[k], np.float32).reshape(w)
+        self.n = i + 1
+
+    def view(self) -> dict[str, np.ndarray]:
+        k = self.n
+        return {name: a[:k] for name, a in self.cols.items()}
+
+
 class Capture:
     def __init__(self, raw_log: BinaryIO | None = None, keep_raw: bool = False):
         self.decoder = pserial.Decoder()
         self.raw_log = raw_log
         self._raw = bytearray() if keep_raw else None
-        self._nav: list[tuple[float, int, dict[str, Any]]] = []
+        self._nav = _NavStore()
         self.status: list[dict[str, Any]] = []
         self.acks: list[tuple[int, int]] = []
         self.nacks: list[tuple[int, int, int]] = []
@@ -111,7 +153,7 @@ class Capture:
         self.n_frames += 1
         t = time.monotonic() if rx_time is None else rx_time
         if name == "nav_solution":
-            self._nav.append((t, t_us, fields))
+            self._nav.append(t, t_us, fields)
         elif name == "flow_credit":
             self.credit_seq = int(fields["last_seq"])
             self.credit_window = int(fields["window"])
@@ -143,7 +185,7 @@ class Capture:
     # ------------------------------------------------------------------ output
     @property
     def n_nav(self) -> int:
-        return len(self._nav)
+        return self._nav.n
 
     @property
     def host_decode_errors(self) -> int:
@@ -153,33 +195,21 @@ class Capture:
         return self.status[-1] if self.status else None
 
     def nav_log(self, n_samples: int | None = None) -> NavLog:
-        k = len(self._nav)
-        seq = np.fromiter((f["sample_seq"] for _, _, f in self._nav), np.int64, k)
+        c = self._nav.view()
+        k = len(c["sample_seq"])
+        seq = c["sample_seq"].copy()
         n = int(n_samples if n_samples is not None else (seq.max() + 1 if k else 0))
         stance_s = np.full(n, -1, np.int8)
-        bitmaps = np.fromiter((f["stance_bitmap"] for _, _, f in self._nav), np.int64, k)
-        counts = np.fromiter((f["stance_count"] for _, _, f in self._nav), np.int64, k)
+        bitmaps, counts = c["stance_bitmap"], c["stance_count"]
         for j in range(32):
             sel = counts > j
             idx = seq[sel] - j
             ok = (idx >= 0) & (idx < n)
             stance_s[idx[ok]] = ((bitmaps[sel][ok] >> j) & 1).astype(np.int8)
-
-        def arr(name: str, width: int) -> np.ndarray:
-            if not k:
-                return np.zeros((0, width))
-            return np.asarray([f[name] for _, _, f in self._nav], dtype=np.float64).reshape(k, width)
-
-        return NavLog(
-            sample_seq=seq,
-            t_us=np.fromiter((t for _, t, _ in self._nav), np.int64, k),
-            pos=arr("pos", 3), vel=arr("vel", 3), quat=arr("quat", 4), cov=arr("cov", 9),
-            parity=np.fromiter((f["parity"] for _, _, f in self._nav), np.float64, k),
-            stance=np.fromiter((f["stance"] for _, _, f in self._nav), np.uint8, k),
-            fault_mask=np.fromiter((f["fault_mask"] for _, _, f in self._nav), np.uint8, k),
-            stance_samples=stance_s,
-            rx_time=np.fromiter((t for t, _, _ in self._nav), np.float64, k),
-        )
+        f8 = {name: c[name].astype(np.float64) for name in ("pos", "vel", "quat", "cov", "parity")}
+        return NavLog(sample_seq=seq, t_us=c["t_us"].copy(), pos=f8["pos"], vel=f8["vel"], quat=f8["quat"],
+                      cov=f8["cov"], parity=f8["parity"], stance=c["stance"].copy(), fault_mask=c["fault_mask"].copy(),
+                      stance_samples=stance_s, rx_time=c["rx_time"].copy())
 
     def events(self) -> dict[str, Any]:
         return {"acks": self.acks, "nacks": self.nacks, "version": self.version, "hello": self.hello,

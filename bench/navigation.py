@@ -316,12 +316,13 @@ class _Prepared:
     t0_s: float
 
 
-def _prepare(src: _Source, cfg, mode, use_mag: bool, sensors) -> _Prepared:
+def _prepare(src: _Source, cfg, mode, use_mag: bool, sensors, nominal: bool = False) -> _Prepared:
+    """nominal: the nominal geometry of the configuration (what a board knows), not the recording's."""
     geom = geometry_of(src)
     if sensors is not None:
         sensors = geo.check_sensor_indices(sensors, src.n_sensors)
         geom = geom.subset(sensors)
-    s = setup(cfg, geom, geom.n, src.rate, mode)
+    s = setup(cfg, None if nominal else geom, geom.n, src.rate, mode)
     mag_t = mag = None
     if use_mag:
         mt, m = src.mag_si()
@@ -387,13 +388,15 @@ class NavRun:
 
 def navigate(source, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None, *, fmt=None,
              chunk: int = CHUNK, sink: Callable[[NavResult], None] | None = None,
-             progress: Callable[[int, int], None] | None = None, gaps: list[Gap] | None = None) -> NavRun:
+             progress: Callable[[int, int], None] | None = None, gaps: list[Gap] | None = None,
+             nominal_geometry: bool = False) -> NavRun:
     """Run the reference pipeline over a recording chunk by chunk; `sink(part)` sees every chunk's NavResult
-    (e.g. a trajectory writer). Memory does not grow with the recording's length beyond its path points."""
+    (e.g. a trajectory writer). Memory does not grow with the recording's length beyond its path points.
+    nominal_geometry: use the configuration's nominal pyramid (what a board knows) instead of the recording's."""
     from reference.ins import quat_to_rot, rot_to_euler
     from reference.pipeline import ST_GAP, ST_RELEVEL
     src = open_source(source, fmt)
-    pr = _prepare(src, cfg, mode, use_mag, sensors)
+    pr = _prepare(src, cfg, mode, use_mag, sensors, nominal_geometry)
     check_alignable(src.n_samples, pr.setup, "the recording")
     if gaps is None:
         gaps = scan_gaps(src, pr.setup.cfg.gap_max_periods, chunk)
@@ -424,6 +427,45 @@ def navigate(source, cfg=None, mode: str | None = None, use_mag: bool = True, se
     pt, pp = pts.points()
     return NavRun(done, src.rate, pr.setup.mode, pr.sensors, pr.setup.cfg, nav.n_align, nav.aligned, align[0],
                   align[1], align[2], n_stance, end, pt, pp, gaps, n_gap, n_rel)
+
+
+@dataclass
+class Track:
+    """The per-sample reference track a device comparison needs (hil): nothing else is kept of a long run."""
+    t: np.ndarray          # (K,) s, the recording's time base (t_us * 1e-6)
+    p: np.ndarray          # (K, 3) float64
+    v: np.ndarray          # (K, 3) float32
+    q: np.ndarray          # (K, 4) float32
+    stance: np.ndarray     # (K,) bool
+    status: np.ndarray     # (K,) uint8 ST_* bits
+    fault: np.ndarray      # (K,) int32 SPEC 3 fault mask
+    n_align: int
+    aligned: bool
+
+
+def reference_track(rec, cfg=None, mode: str | None = None, *, use_mag: bool = True, nominal_geometry: bool = True,
+                    chunk: int = CHUNK) -> Track:
+    """The reference pipeline on a recording, chunked, keeping only t, p, v, q, stance, status and fault per sample
+    (about 70 bytes per sample instead of the ~1 kB a whole run holds)."""
+    src = open_source(rec)
+    n = src.n_samples
+    out = Track(np.empty(n), np.empty((n, 3)), np.empty((n, 3), np.float32), np.empty((n, 4), np.float32),
+                np.empty(n, bool), np.empty(n, np.uint8), np.empty(n, np.int32), 0, False)
+    at = [0]
+
+    def keep(part: NavResult) -> None:
+        a, b = at[0], at[0] + len(part.t)
+        out.t[a:b] = part.t + src.t0_us * 1e-6
+        out.p[a:b] = part.p
+        out.v[a:b] = part.v
+        out.q[a:b] = part.q
+        out.stance[a:b] = part.stance
+        out.status[a:b] = part.status
+        out.fault[a:b] = part.fault
+        at[0] = b
+    run_ = navigate(src, cfg, mode, use_mag, chunk=chunk, sink=keep, nominal_geometry=nominal_geometry, gaps=[])
+    out.n_align, out.aligned = run_.n_align, run_.aligned
+    return out
 
 
 # ------------------------------------------------------------------------------------------------ metrics

@@ -334,21 +334,33 @@ def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0,
     corrupted sample indices. `corrupt` frames get one payload byte flipped (CRC-error injection).
     sample_format "compact": imu_compact frames (face-normal = sensor z axis only, paper geometry; for links that
     carry only ~10-20 kB/s such as QEMU's emulated USART)."""
+    blob, ends, bad = serial_stream_buffer(st, corrupt, seed, sample_format)
+    return blob.tobytes(), ends, bad
+
+
+_INTERLEAVE_FRAMES = 1 << 16   # frames placed per step: bounds the index arrays of a long stream (~40 MB)
+
+
+def serial_stream_buffer(st: Stream, corrupt: int = 0, seed: int = 0,
+                         sample_format: str = "full") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """encode_serial_stream as one uint8 array (no bytes copy: replay writes memoryview slices of it). Memory: the
+    encoded stream once, plus the encoder's output for one kind of frame while it is placed."""
     t = (st.t_us & 0xFFFFFFFF).astype(np.int64)
     if sample_format == "compact":
         name = "imu_compact"
-        imu = np.frombuffer(pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel[:, :, 2],
-                                                 gyro=st.gyro[:, :, 2], status=st.status), np.uint8)
+        raw = pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel[:, :, 2], gyro=st.gyro[:, :, 2],
+                                   status=st.status)
     elif sample_format == "full":
         name = "imu_sample"
-        imu = np.frombuffer(pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel, gyro=st.gyro,
-                                                 status=st.status), np.uint8)
+        raw = pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel, gyro=st.gyro, status=st.status)
     else:
         raise ReplayError(f"sample_format {sample_format!r}: expected 'full' or 'compact'")
+    del t
     fsz = pserial.frame_bytes(name)
-    imu = imu.reshape(st.n, fsz).copy()
+    imu = np.frombuffer(raw, np.uint8).reshape(st.n, fsz)
     bad = np.zeros(0, np.int64)
     if corrupt:
+        imu = imu.copy()
         rng = np.random.default_rng(seed)
         # spread over the stream, never the first second (alignment) nor the last frame
         lo = min(st.n - 2, int(st.rate_hz))
@@ -357,38 +369,62 @@ def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0,
         imu[bad, col] = np.where(imu[bad, col] == 0x01, 0x03, imu[bad, col] ^ 0x01)
         imu[bad, col] = np.where(imu[bad, col] == 0, 0x02, imu[bad, col])
     if st.mag is None or st.mag.shape[0] == 0:
-        return imu.tobytes(), (np.arange(st.n, dtype=np.int64) + 1) * fsz, bad
+        return imu.reshape(-1), (np.arange(st.n, dtype=np.int64) + 1) * fsz, bad
     m = st.mag.shape[0]
     mt = st.mag_t_us
-    mag = np.frombuffer(pserial.encode_batch("mag_sample", np.arange(m), mt, mag=st.mag, status=st.mag_status),
-                        np.uint8)
     msz = pserial.frame_bytes("mag_sample")
-    mag = mag.reshape(m, msz)
     k = np.searchsorted(mt, st.t_us, side="right")        # mags sent before imu sample i
     imu_start = np.arange(st.n, dtype=np.int64) * fsz + k * msz
-    i_of_mag = np.searchsorted(st.t_us, mt, side="left")
-    mag_start = i_of_mag * fsz + np.arange(m, dtype=np.int64) * msz
+    del k
     out = np.empty(st.n * fsz + m * msz, np.uint8)
-    out[imu_start[:, None] + np.arange(fsz)] = imu
-    out[mag_start[:, None] + np.arange(msz)] = mag
-    return out.tobytes(), imu_start + fsz, bad
+    _place(out, imu_start, imu, fsz)
+    del imu, raw
+    mag = np.frombuffer(pserial.encode_batch("mag_sample", np.arange(m), mt, mag=st.mag, status=st.mag_status),
+                        np.uint8).reshape(m, msz)
+    i_of_mag = np.searchsorted(st.t_us, mt, side="left")
+    _place(out, i_of_mag * fsz + np.arange(m, dtype=np.int64) * msz, mag, msz)
+    return out, imu_start + fsz, bad
+
+
+def _place(out: np.ndarray, starts: np.ndarray, frames: np.ndarray, size: int) -> None:
+    """out[starts[i] : starts[i] + size] = frames[i] for every i, in bounded steps."""
+    cols = np.arange(size)
+    for a in range(0, len(starts), _INTERLEAVE_FRAMES):
+        b = a + _INTERLEAVE_FRAMES
+        out[starts[a:b, None] + cols] = frames[a:b]
+
+
+class CanStream:
+    """Per imu sample its CAN frames (python-can Messages), preceded by the magnetometer samples due before it;
+    made on demand (a Message per frame costs ~300 bytes: a whole long stream at once would not fit)."""
+
+    def __init__(self, st: Stream, pcan: Any):
+        self.st = st
+        self.pcan = pcan
+        self.n = st.n
+        has_mag = st.mag is not None and st.mag.shape[0] > 0
+        self.i_of_mag = np.searchsorted(st.t_us, st.mag_t_us, side="left") if has_mag else np.zeros(0, np.int64)
+
+    def frames(self, i: int) -> list[Any]:
+        st, pcan = self.st, self.pcan
+        out: list[Any] = []
+        lo = int(np.searchsorted(self.i_of_mag, i, side="left"))
+        hi = int(np.searchsorted(self.i_of_mag, i, side="right"))
+        for j in range(lo, hi):
+            out += pcan.encode("mag_sample", j & 0xFFFFFFFF, int(st.mag_t_us[j]), mag=st.mag[j],
+                               status=st.mag_status[j])
+        out += pcan.imu_sample_to_frames(i, int(st.t_us[i] & 0xFFFFFFFF), st.accel[i], st.gyro[i], st.status[i])
+        if i == self.n - 1:   # magnetometer samples after the last imu sample go with it
+            for j in range(hi, len(self.i_of_mag)):
+                out += pcan.encode("mag_sample", j & 0xFFFFFFFF, int(st.mag_t_us[j]), mag=st.mag[j],
+                                   status=st.mag_status[j])
+        return out
 
 
 def encode_can_stream(st: Stream, pcan: Any) -> list[list[Any]]:
-    """Per imu sample: its CAN frames (python-can Messages), preceded by the magnetometer samples due before it."""
-    t = st.t_us & 0xFFFFFFFF
-    out = [pcan.imu_sample_to_frames(i, int(t[i]), st.accel[i], st.gyro[i], st.status[i]) for i in range(st.n)]
-    if st.mag is None or st.mag.shape[0] == 0:
-        return out
-    i_of_mag = np.searchsorted(st.t_us, st.mag_t_us, side="left")
-    for j in range(st.mag.shape[0] - 1, -1, -1):
-        frames = pcan.encode("mag_sample", j & 0xFFFFFFFF, int(st.mag_t_us[j]), mag=st.mag[j], status=st.mag_status[j])
-        i = int(i_of_mag[j])
-        if i < len(out):
-            out[i][0:0] = frames
-        else:
-            out[-1].extend(frames)
-    return out
+    """Every sample's CAN frames at once (short streams; replay uses CanStream on demand)."""
+    cs = CanStream(st, pcan)
+    return [cs.frames(i) for i in range(st.n)]
 
 
 # ------------------------------------------------------------------------------------------------ replay
@@ -501,13 +537,13 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
 
     t_enc = time.monotonic()
     if sess.link_kind == "serial":
-        blob, ends, bad = encode_serial_stream(st, corrupt, sample_format=sample_format)
+        blob, ends, bad = serial_stream_buffer(st, corrupt, sample_format=sample_format)
         view = memoryview(blob)
         can_frames = None
     else:
         if corrupt:
             raise ReplayError("CRC-error injection is a serial-link feature (CAN frames carry no CRC of ours)")
-        can_frames = encode_can_stream(st, sess.ch.pcan)
+        can_frames = CanStream(st, sess.ch.pcan)
         bad = np.zeros(0, np.int64)
     sent = 0
     sent_bytes = 0
@@ -538,7 +574,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
                             sess.poll(0.0)
                 else:
                     for i in range(sent, allowed):
-                        sess.ch.send_frames(can_frames[i])
+                        sess.ch.send_frames(can_frames.frames(i))
                         if i & 7 == 7:
                             sess.poll(0.0)
             except LinkTimeout as exc:

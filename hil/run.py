@@ -94,14 +94,11 @@ def run_reference(rec, scn: Scenario):
     """Reference pipeline on exactly the stream the board gets (int16 wire counts), mode = scenario geometry.
 
     Like the board, the reference knows only the stream's scaling and the nominal array geometry of the
-    configuration (a single IMU for one-sensor recordings), not the generator's mounting truth."""
-    from reference.pipeline import run
+    configuration (a single IMU for one-sensor recordings), not the generator's mounting truth. Run in chunks,
+    keeping only the per-sample track the comparison needs (bench.navigation.reference_track)."""
+    from bench.navigation import reference_track
     wire = rec.requantise() if _needs_requantise(rec) else rec
-    si = wire.si()
-    res = run(si.t, si.gyro, si.accel, si.mag if si.mag.shape[0] else None, None, nav_config(scn),
-              rate=float(wire.meta["rate_hz"]), mode=scn.geometry,
-              mag_t=si.mag_t if si.mag.shape[0] else None)
-    return res, wire
+    return reference_track(wire, nav_config(scn), scn.geometry), wire
 
 
 def _needs_requantise(rec) -> bool:
@@ -110,10 +107,10 @@ def _needs_requantise(rec) -> bool:
 
 
 def ref_track(res) -> C.RefTrack:
-    fm = np.asarray(res.fault, np.int64)
-    sensor_mask = np.zeros_like(fm)
+    fm = np.asarray(res.fault)
+    sensor_mask = np.zeros(fm.shape, np.uint8)
     for c in range(MASK_CHANNELS):
-        sensor_mask |= (fm >> (4 * c)) & 0xF
+        sensor_mask |= ((fm >> (4 * c)) & 0xF).astype(np.uint8)
     return C.RefTrack(t=np.asarray(res.t), pos=np.asarray(res.p), vel=np.asarray(res.v), quat=np.asarray(res.q),
                       stance=np.asarray(res.stance, bool), fault_mask=sensor_mask)
 
