@@ -338,60 +338,63 @@ def encode_serial_stream(st: Stream, corrupt: int = 0, seed: int = 0,
     return blob.tobytes(), ends, bad
 
 
-_INTERLEAVE_FRAMES = 1 << 16   # frames placed per step: bounds the index arrays of a long stream (~40 MB)
+_ENCODE_FRAMES = 1 << 16   # frames encoded and placed per step: bounds the codec's and the index arrays' memory
 
 
 def serial_stream_buffer(st: Stream, corrupt: int = 0, seed: int = 0,
                          sample_format: str = "full") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """encode_serial_stream as one uint8 array (no bytes copy: replay writes memoryview slices of it). Memory: the
-    encoded stream once, plus the encoder's output for one kind of frame while it is placed."""
-    t = (st.t_us & 0xFFFFFFFF).astype(np.int64)
+    """encode_serial_stream as one uint8 array (no bytes copy: replay writes memoryview slices of it), encoded in
+    steps of _ENCODE_FRAMES frames so that memory is the encoded stream plus one step (the batch codec needs ~1 kB
+    of temporaries per frame)."""
     if sample_format == "compact":
         name = "imu_compact"
-        raw = pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel[:, :, 2], gyro=st.gyro[:, :, 2],
-                                   status=st.status)
     elif sample_format == "full":
         name = "imu_sample"
-        raw = pserial.encode_batch(name, np.arange(st.n), t, accel=st.accel, gyro=st.gyro, status=st.status)
     else:
         raise ReplayError(f"sample_format {sample_format!r}: expected 'full' or 'compact'")
-    del t
     fsz = pserial.frame_bytes(name)
-    imu = np.frombuffer(raw, np.uint8).reshape(st.n, fsz)
     bad = np.zeros(0, np.int64)
     if corrupt:
-        imu = imu.copy()
         rng = np.random.default_rng(seed)
         # spread over the stream, never the first second (alignment) nor the last frame
         lo = min(st.n - 2, int(st.rate_hz))
         bad = np.sort(rng.choice(np.arange(lo, st.n - 1), size=min(corrupt, st.n - 1 - lo), replace=False))
-        col = 10  # a payload byte (after COBS code + header); flipping a non-zero bit keeps it non-zero
-        imu[bad, col] = np.where(imu[bad, col] == 0x01, 0x03, imu[bad, col] ^ 0x01)
-        imu[bad, col] = np.where(imu[bad, col] == 0, 0x02, imu[bad, col])
-    if st.mag is None or st.mag.shape[0] == 0:
-        return imu.reshape(-1), (np.arange(st.n, dtype=np.int64) + 1) * fsz, bad
-    m = st.mag.shape[0]
-    mt = st.mag_t_us
+    has_mag = st.mag is not None and st.mag.shape[0] > 0
+    m = st.mag.shape[0] if has_mag else 0
     msz = pserial.frame_bytes("mag_sample")
-    k = np.searchsorted(mt, st.t_us, side="right")        # mags sent before imu sample i
-    imu_start = np.arange(st.n, dtype=np.int64) * fsz + k * msz
-    del k
+    if has_mag:
+        k = np.searchsorted(st.mag_t_us, st.t_us, side="right")        # mags sent before imu sample i
+        imu_start = np.arange(st.n, dtype=np.int64) * fsz + k * msz
+        del k
+    else:
+        imu_start = np.arange(st.n, dtype=np.int64) * fsz
     out = np.empty(st.n * fsz + m * msz, np.uint8)
-    _place(out, imu_start, imu, fsz)
-    del imu, raw
-    mag = np.frombuffer(pserial.encode_batch("mag_sample", np.arange(m), mt, mag=st.mag, status=st.mag_status),
-                        np.uint8).reshape(m, msz)
-    i_of_mag = np.searchsorted(st.t_us, mt, side="left")
-    _place(out, i_of_mag * fsz + np.arange(m, dtype=np.int64) * msz, mag, msz)
+    for a in range(0, st.n, _ENCODE_FRAMES):
+        b = min(st.n, a + _ENCODE_FRAMES)
+        t = (st.t_us[a:b] & 0xFFFFFFFF).astype(np.int64)
+        if name == "imu_compact":
+            raw = pserial.encode_batch(name, np.arange(a, b), t, accel=st.accel[a:b, :, 2], gyro=st.gyro[a:b, :, 2],
+                                       status=st.status[a:b])
+        else:
+            raw = pserial.encode_batch(name, np.arange(a, b), t, accel=st.accel[a:b], gyro=st.gyro[a:b],
+                                       status=st.status[a:b])
+        imu = np.frombuffer(raw, np.uint8).reshape(b - a, fsz)
+        sel = bad[(bad >= a) & (bad < b)] - a
+        if sel.size:
+            imu = imu.copy()
+            col = 10  # a payload byte (after COBS code + header); flipping a non-zero bit keeps it non-zero
+            imu[sel, col] = np.where(imu[sel, col] == 0x01, 0x03, imu[sel, col] ^ 0x01)
+            imu[sel, col] = np.where(imu[sel, col] == 0, 0x02, imu[sel, col])
+        out[imu_start[a:b, None] + np.arange(fsz)] = imu
+    if has_mag:
+        i_of_mag = np.searchsorted(st.t_us, st.mag_t_us, side="left")
+        for a in range(0, m, _ENCODE_FRAMES):
+            b = min(m, a + _ENCODE_FRAMES)
+            raw = pserial.encode_batch("mag_sample", np.arange(a, b), st.mag_t_us[a:b], mag=st.mag[a:b],
+                                       status=st.mag_status[a:b])
+            start = i_of_mag[a:b] * fsz + np.arange(a, b, dtype=np.int64) * msz
+            out[start[:, None] + np.arange(msz)] = np.frombuffer(raw, np.uint8).reshape(b - a, msz)
     return out, imu_start + fsz, bad
-
-
-def _place(out: np.ndarray, starts: np.ndarray, frames: np.ndarray, size: int) -> None:
-    """out[starts[i] : starts[i] + size] = frames[i] for every i, in bounded steps."""
-    cols = np.arange(size)
-    for a in range(0, len(starts), _INTERLEAVE_FRAMES):
-        b = a + _INTERLEAVE_FRAMES
-        out[starts[a:b, None] + cols] = frames[a:b]
 
 
 class CanStream:
