@@ -105,6 +105,19 @@ class _NavStore:
         k = self.n
         return {name: a[:k] for name, a in self.cols.items()}
 
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        """(rx_time, t_us, fields) per output, the fields as decoded (the earlier list-of-frames interface)."""
+        c = self.view()
+        for i in range(len(c["t_us"])):
+            f = {k: int(c[k][i]) for k in ("sample_seq", "stance_bitmap", "stance_count", "stance", "fault_mask")}
+            f["parity"] = float(c["parity"][i])
+            for k in self.WIDTH:
+                f[k] = c[k][i].tolist()
+            yield float(c["rx_time"][i]), int(c["t_us"][i]), f
+
 
 class Capture:
     def __init__(self, raw_log: BinaryIO | None = None, keep_raw: bool = False):

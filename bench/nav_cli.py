@@ -253,7 +253,10 @@ def _plots(outdir: Path, src, kept: dict, tm) -> None:
                  np.concatenate([b[3] for b in tb]))
     fig, ax = plt.subplots(figsize=(7, 7))
     sol = tm.points_p
-    ax.plot(sol[:, 0], sol[:, 1], lw=0.8, marker=".", ms=2, label="reference pipeline (path points)")
+    if kept:
+        track = tm.to_frame(kept["p"])
+        ax.plot(track[:, 0], track[:, 1], lw=0.6, color="C0", alpha=0.6, label="reference pipeline")
+    ax.plot(sol[:, 0], sol[:, 1], ".", ms=3, color="C1", label="path points (stance ends, SPEC 9)")
     if truth is not None:
         p0 = truth[1][0]
         ax.plot(truth[1][:, 0] - p0[0], truth[1][:, 1] - p0[1], "k--", lw=0.8, label="truth")

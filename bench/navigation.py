@@ -538,9 +538,14 @@ class TrackMetrics:
     points_t: np.ndarray             # the solution's path points (truth frame when there is truth)
     points_p: np.ndarray
     error_at_points_m: np.ndarray | None   # horizontal error vs truth at the path points
+    frame: tuple | None = None       # (p_align, yaw_align, TruthSummary) of the placement in the truth frame
 
     def as_dict(self) -> dict | None:
         return None if self.metrics is None else self.metrics.as_dict()
+
+    def to_frame(self, p: np.ndarray) -> np.ndarray:
+        """Any positions of the same track in the frame of points_p (e.g. a decimated trajectory for a plot)."""
+        return np.asarray(p, float) if self.frame is None else to_truth_frame(p, *self.frame)
 
 
 def track_metrics(src, points_t, points_p, *, t_align: float, p_align, yaw_align: float,
@@ -558,7 +563,7 @@ def track_metrics(src, points_t, points_p, *, t_align: float, p_align, yaw_align
             sol = to_truth_frame(pp, p_align, yaw_align, tr)
             m = walk_metrics(sol, tr.end, tr.L_m, "truth")
             err = np.hypot(sol[:, 0] - tr.at_query[:, 0], sol[:, 1] - tr.at_query[:, 1])
-            return TrackMetrics(m, pt, sol, err)
+            return TrackMetrics(m, pt, sol, err, (np.asarray(p_align, float), float(yaw_align), tr))
     if closed:
         L = src.path_length_m
         m = walk_metrics(pp, np.zeros(3), L, "given" if L is not None else "solution")
