@@ -168,34 +168,9 @@ class Recording:
             self.mag is not None and any(s.get("mag_axes") == "ak8963" for s in self.meta["sensors"]))
 
     def geometry(self):
-        """The nominal mounting of the recording's sensors as a reference.geometry.ArrayGeometry, from
-        meta["geometry"]: its rotations when given, else the pyramid of alpha_deg (default ALPHA_OPT_DEG) and
-        azimuths_deg (default the pyramid's); lever arms from lever_arms_m (default 0)."""
-        from reference import geometry as geo
-        g = self.meta["geometry"]
-        n = self.n_sensors
-        where = self.meta.get("source_file") or "<recording>"
-        if g.get("mode") == "single":
-            if n != 1:
-                raise RecordingError(where, "meta geometry.mode", f"'single' needs 1 sensor, the recording has {n}")
-            return geo.single()
-        la = g.get("lever_arms_m")
-        r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
-        rot = g.get("rotations")
-        if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
-            return geo.ArrayGeometry(np.asarray(rot, float), r, tuple(range(n)), "array", g.get("alpha_deg"),
-                                     tuple(g.get("azimuths_deg") or ()))
-        alpha = g.get("alpha_deg") or geo.ALPHA_OPT_DEG
-        az = g.get("azimuths_deg")
-        if not az:
-            if n > 4:
-                raise RecordingError(where, "meta geometry.rotations", f"{n} sensors: give rotations or azimuths_deg "
-                                     "(the nominal pyramid has 4 faces)")
-            az = list(geo.pyramid(alpha, present=tuple(range(n))).azimuth_deg)
-        if len(az) != n:
-            raise RecordingError(where, "meta geometry.azimuths_deg", f"expected {n} azimuths, got {len(az)}")
-        C = np.stack([geo.mounting_rotation(np.radians(alpha), np.radians(b)) for b in az])
-        return geo.ArrayGeometry(C, r, tuple(range(n)), "array", alpha, tuple(az))
+        """The nominal mounting of the recording's sensors as a reference.geometry.ArrayGeometry
+        (geometry_from_meta)."""
+        return geometry_from_meta(self.meta, self.n_sensors)
 
     def gaps(self, max_periods: float | None = None) -> list:
         """Time gaps of the accel/gyro stream (reference.gaps.find_gaps): intervals longer than max_periods nominal
@@ -658,3 +633,33 @@ def load(path, fmt: str | None = None, **options) -> Recording:
         from bench.importers.csv import read_csv
         return read_csv(path, **options)
     raise RecordingError(path, None, f"unknown format '{fmt}': expected one of {FORMATS}")
+
+
+def geometry_from_meta(meta: dict, n: int):
+    """The nominal mounting of n sensors described by a recording's meta["geometry"], as a
+    reference.geometry.ArrayGeometry: its rotations when given, else the pyramid of alpha_deg (default ALPHA_OPT_DEG)
+    and azimuths_deg (default the pyramid's); lever arms from lever_arms_m (default 0)."""
+    from reference import geometry as geo
+    g = meta["geometry"]
+    where = meta.get("source_file") or "<recording>"
+    if g.get("mode") == "single":
+        if n != 1:
+            raise RecordingError(where, "meta geometry.mode", f"'single' needs 1 sensor, the recording has {n}")
+        return geo.single()
+    la = g.get("lever_arms_m")
+    r = np.asarray(la, float) if la is not None else np.zeros((n, 3))
+    rot = g.get("rotations")
+    if isinstance(rot, list) and np.shape(rot) == (n, 3, 3):
+        return geo.ArrayGeometry(np.asarray(rot, float), r, tuple(range(n)), "array", g.get("alpha_deg"),
+                                 tuple(g.get("azimuths_deg") or ()))
+    alpha = g.get("alpha_deg") or geo.ALPHA_OPT_DEG
+    az = g.get("azimuths_deg")
+    if not az:
+        if n > 4:
+            raise RecordingError(where, "meta geometry.rotations", f"{n} sensors: give rotations or azimuths_deg "
+                                 "(the nominal pyramid has 4 faces)")
+        az = list(geo.pyramid(alpha, present=tuple(range(n))).azimuth_deg)
+    if len(az) != n:
+        raise RecordingError(where, "meta geometry.azimuths_deg", f"expected {n} azimuths, got {len(az)}")
+    C = np.stack([geo.mounting_rotation(np.radians(alpha), np.radians(b)) for b in az])
+    return geo.ArrayGeometry(C, r, tuple(range(n)), "array", alpha, tuple(az))

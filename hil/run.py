@@ -80,14 +80,11 @@ def run_reference(rec, scn: Scenario):
     """Reference pipeline on exactly the stream the board gets (int16 wire counts), mode = scenario geometry.
 
     Like the board, the reference knows only the stream's scaling and the nominal array geometry of the
-    configuration (a single IMU for one-sensor recordings), not the generator's mounting truth."""
-    from reference.pipeline import run
+    configuration (a single IMU for one-sensor recordings), not the generator's mounting truth. Run in chunks,
+    keeping only the per-sample track the comparison needs (bench.navigation.reference_track)."""
+    from bench.navigation import reference_track
     wire = rec.requantise() if _needs_requantise(rec) else rec
-    si = wire.si()
-    res = run(si.t, si.gyro, si.accel, si.mag if si.mag.shape[0] else None, None, nav_config(scn),
-              rate=float(wire.meta["rate_hz"]), mode=scn.geometry,
-              mag_t=si.mag_t if si.mag.shape[0] else None)
-    return res, wire
+    return reference_track(wire, nav_config(scn), scn.geometry), wire
 
 
 def _needs_requantise(rec) -> bool:
@@ -95,34 +92,45 @@ def _needs_requantise(rec) -> bool:
 
 
 def ref_track(res) -> C.RefTrack:
-    fm = np.asarray(res.fault, np.int64)
-    sensor_mask = np.zeros_like(fm)
+    fm = np.asarray(res.fault)
+    sensor_mask = np.zeros(fm.shape, np.uint8)
     for c in range(MASK_CHANNELS):
-        sensor_mask |= (fm >> (4 * c)) & 0xF
+        sensor_mask |= ((fm >> (4 * c)) & 0xF).astype(np.uint8)
     return C.RefTrack(t=np.asarray(res.t), pos=np.asarray(res.p), vel=np.asarray(res.v), quat=np.asarray(res.q),
                       stance=np.asarray(res.stance, bool), fault_mask=sensor_mask)
 
 
-def truth_metrics(rec, t: np.ndarray, p: np.ndarray, closed_loop: bool) -> dict[str, Any] | None:
-    """reference.metrics on a trajectory: true end and L from the truth (synthetic), or the start point and the
-    solution's own length for a closed loop without truth; None when neither exists."""
-    from reference import metrics
-    tr = rec.truth
-    if tr is not None and tr.p.shape[0] > 1:
-        tp = tr.p - tr.p[0]          # nav origin = the still start
-        L = metrics.path_length(tp)
-        end = np.zeros(3) if closed_loop else tp[-1]
-        if L <= 0:   # standing still: no path, only the end-point drift is defined
-            e = np.asarray(p[-1], float) - end
-            return {"return_error_m": float(np.hypot(e[0], e[1])), "end_error_3d_m": float(np.linalg.norm(e)),
-                    "L_m": 0.0, "L_source": "truth", "L_meas_m": metrics.path_length(p), "E_return_pct": None,
-                    "e_dist_pct": None}
-        m = metrics.walk_metrics(p, end, L, "truth")
-    elif closed_loop:
-        m = metrics.walk_metrics(p, np.zeros(3), None)
-    else:
+def truth_metrics(rec, t: np.ndarray, p: np.ndarray, stance: np.ndarray, q: np.ndarray, t_align: float,
+                  closed_loop: bool) -> dict[str, Any] | None:
+    """The one metrics definition (bench.navigation.track_metrics, SPEC 9) on a track: reference samples or device
+    outputs (times t in the reference's time base, positions, stance, attitude). Both are measured on their
+    stance-to-stance path points, placed at the truth's position and heading at the end of the alignment (t_align);
+    None without truth and not a closed loop."""
+    from bench.navigation import track_metrics
+    from reference.ins import quat_to_rot, rot_to_euler
+    from reference.metrics import path_points
+    t0 = float(rec.t_us[0]) * 1e-6
+    t = np.asarray(t, float) - t0
+    if t.size == 0:
         return None
-    return m.as_dict()
+    k = int(min(np.searchsorted(t, t_align - t0), t.size - 1))   # first output at or after the alignment's end
+    yaw = float(rot_to_euler(quat_to_rot(np.asarray(q[k], float)))[2])
+    pt, pp = path_points(t, np.asarray(p, float), np.asarray(stance, bool))
+    return track_metrics(rec, pt, pp, t_align=t_align - t0, p_align=np.asarray(p[k], float), yaw_align=yaw,
+                         closed_loop=closed_loop).as_dict()
+
+
+def stream_gaps(rec, scn: Scenario) -> dict[str, Any]:
+    """The gaps of the stream (reference.gaps, threshold gap_max_periods of the scenario's configuration): the
+    board and the reference hold their state across each one (SPEC 8.1)."""
+    from reference.gaps import find_gaps, gap_summary
+    mp = nav_config(scn).gap_max_periods
+    return dict(gap_summary(find_gaps(rec.t_us * 1e-6, float(rec.meta["rate_hz"]), mp)), max_periods=mp)
+
+
+def alignment_time(res) -> float:
+    """The reference's time at the end of its still-start alignment (its first sample if it never aligned)."""
+    return float(res.t[min(res.n_align, len(res.t) - 1)] if res.aligned else res.t[0])
 
 
 # ------------------------------------------------------------------------------------------------ device
@@ -196,6 +204,7 @@ def _prepare(scn: Scenario, res: dict[str, Any], allow_skip: bool):
     try:
         ref_res, wire = run_reference(rec, scn)
         ref = ref_track(ref_res)
+        t_align = alignment_time(ref_res)
     except Exception as exc:
         res.update(error=f"reference pipeline failed: {exc}\n{traceback.format_exc(limit=3)}")
         return None
@@ -204,7 +213,7 @@ def _prepare(scn: Scenario, res: dict[str, Any], allow_skip: bool):
     except ScenarioError as exc:
         res.update(error=str(exc))
         return None
-    return wire, ref
+    return wire, ref, t_align
 
 
 def _attempts(scn: Scenario, board, wire, res: dict[str, Any], log: Callable[[str], None]):
@@ -243,7 +252,7 @@ def _attempts(scn: Scenario, board, wire, res: dict[str, Any], log: Callable[[st
     return result, errors
 
 
-def _evaluate(scn: Scenario, result, wire, ref, res: dict[str, Any], out_dir: Path) -> None:
+def _evaluate(scn: Scenario, result, wire, ref, t_align: float, res: dict[str, Any], out_dir: Path) -> None:
     nav = result.capture.nav_log(result.n_samples)
     dev = C.DeviceTrack(sample_seq=nav.sample_seq, pos=nav.pos, vel=nav.vel, quat=nav.quat,
                         fault_mask=nav.fault_mask, stance=nav.stance, stance_samples=nav.stance_samples,
@@ -251,16 +260,19 @@ def _evaluate(scn: Scenario, result, wire, ref, res: dict[str, Any], out_dir: Pa
     counters = result.link_counters()
     tm = None
     if dev.n_outputs > 1:
-        tm = truth_metrics(wire, ref.t[np.clip(dev.sample_seq, 0, ref.t.size - 1)], dev.pos, scn.closed_loop)
+        tm = truth_metrics(wire, ref.t[np.clip(dev.sample_seq, 0, ref.t.size - 1)], dev.pos, dev.stance != 0,
+                           dev.quat, t_align, scn.closed_loop)
     crits, figures = C.evaluate(scn.criteria, dev=dev, ref=ref, t_us=wire.t_us, truth_metrics_dev=tm, link=counters,
                                 expected_outputs=counters["expected_outputs"])
     figures["device_metrics"] = tm
+    figures["gaps"] = stream_gaps(wire, scn)
     figures["link_counters"] = counters
     figures["replay"] = result.stats()
     figures["version"] = result.version
     figures["board_health"] = res["figures"].get("board_health")
     try:
-        figures["reference_vs_truth"] = truth_metrics(wire, ref.t, ref.pos, scn.closed_loop)
+        figures["reference_vs_truth"] = truth_metrics(wire, ref.t, ref.pos, ref.stance, ref.quat, t_align,
+                                                      scn.closed_loop)
     except Exception:
         figures["reference_vs_truth"] = None
     res["criteria"] = [c.to_dict() for c in crits]
@@ -283,7 +295,7 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
     if prepared is None:
         res["duration_s"] = time.monotonic() - t0
         return res
-    wire, ref = prepared
+    wire, ref, t_align = prepared
     if board_factory is None:
         from bench.boards.hardware import make_board
         board_factory = lambda s: make_board(s.board, link=s.link)  # noqa: E731
@@ -299,7 +311,7 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
         res.update(status="error", error="\n".join(f"attempt {i + 1}: {e}" for i, e in enumerate(errors)),
                    duration_s=time.monotonic() - t0)
         return res
-    _evaluate(scn, result, wire, ref, res, out_dir)
+    _evaluate(scn, result, wire, ref, t_align, res, out_dir)
     if errors:
         res["recovered_from"] = errors
         if res["status"] == "passed":   # it passed, but only after the board hung or crashed: say so

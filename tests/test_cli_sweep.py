@@ -21,7 +21,6 @@ from pyranav.cli import main
 
 W = "{W}"          # the workspace (a directory), substituted in the argv
 
-NAV = "fixed on branch nav"
 
 # (id, argv, xfail reason or None). Paths are relative to the workspace, which is the working directory.
 CASES: list[tuple[str, list[str], str | None]] = [
@@ -87,10 +86,10 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("export-csv-directory", ["export", "small.rec", "--csv", W], None),
     ("export-missing", ["export", "nosuch.rec", "--csv", "out.csv"], None),
     # nav
-    ("nav-one-row-csv", ["nav", "one.csv"], NAV),
-    ("nav-openshoe-six-rows", ["nav", "six.txt"], NAV),
-    ("nav-sensors-out-of-range", ["nav", "small.rec", "--sensors", "7"], NAV),
-    ("nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], NAV),
+    ("nav-one-row-csv", ["nav", "one.csv"], None),
+    ("nav-openshoe-six-rows", ["nav", "six.txt"], None),
+    ("nav-sensors-out-of-range", ["nav", "small.rec", "--sensors", "7"], None),
+    ("nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], None),
     ("nav-plot-is-a-file", ["nav", "small.rec", "--plot", "existing.png", "--quiet"], None),
     ("nav-missing", ["nav", "nosuch.rec"], None),
     ("nav-set-unknown", ["nav", "small.rec", "--set", "nope=1"], None),
@@ -175,7 +174,7 @@ SUBPROCESS: list[tuple[str, list[str], str | None]] = [
     ("twin-after-dashdash-unknown-option", ["twin", "--", "--nosuch-option"], None),
     ("entry-protocol-decode-directory", ["protocol", "decode", W], None),
     ("entry-synth-out-dash", ["synth", "--out", "-", "-q"], None),
-    ("entry-nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], NAV),
+    ("entry-nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], None),
     ("entry-hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], None),
 ]
 

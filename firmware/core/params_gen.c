@@ -68,7 +68,7 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {73u, PARAM_T_U32, "ekf_aru", {.u = 1u}, {.u = 0u}, {.u = 1u}},
     {74u, PARAM_T_F32, "ekf_sigma_aru", {.f = 0.008726646f}, {.f = 1e-06f}, {.f = 1.0f}},
     {75u, PARAM_T_F32, "ekf_aru_min_still_s", {.f = 1.0f}, {.f = 0.0f}, {.f = 60.0f}},
-    {80u, PARAM_T_F32, "gap_max_periods", {.f = 5.0f}, {.f = 1.5f}, {.f = 10000.0f}},
+    {80u, PARAM_T_F32, "gap_max_periods", {.f = 5.0f}, {.f = 1.5f}, {.f = 1e+06f}},
 };
 
 void params_defaults(params_t *p)

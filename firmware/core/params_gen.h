@@ -71,7 +71,7 @@
 #define PARAM_EKF_ARU 73u   /* u32 [] 1 = angular-rate (zero rotation) update in stance (SPEC 7.2) */
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
 #define PARAM_EKF_ARU_MIN_STILL_S 75u   /* f32 [s] the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample */
-#define PARAM_GAP_MAX_PERIODS 80u   /* f32 [period] a sample interval longer than this many nominal sample periods is a time gap: never integrated through silently (found on import, reported by inspect, nav and replay) */
+#define PARAM_GAP_MAX_PERIODS 80u   /* f32 [sample] an interval of more than this many nominal sample periods between two samples is a gap (found on import, reported by inspect, nav and replay): the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again */
 #define PARAMS_COUNT 63u
 
 typedef union { uint32_t u; float f; } param_value_t;
