@@ -182,11 +182,14 @@ def test_predict_is_dense_F_P_Ft_plus_Q(use_bg, use_ba, scale):
 
 
 # ---- updates ----------------------------------------------------------------------------------------------------
-UPDATES = {  # name: (i0, m, r); the residuals follow SPEC 7.1-7.3
-    "zupt": (IV, 3, 0.02 ** 2),
-    "aru": (IBG, 3, 0.005 ** 2),
-    "mag": (ITH + 2, 1, np.radians(3.0) ** 2),
-}
+UPDATES = {"zupt": (IV, 3), "aru": (IBG, 3), "mag": (ITH + 2, 1)}   # name: observed states i0..i0+m-1
+
+
+def random_rvar(rng: np.random.Generator, kind: str, P: np.ndarray) -> float:
+    """r from 1e-3 to 10 x the mean prior variance of the observed states: strong and weak updates (in a weak one
+    K R K^T matters)."""
+    i0, m = UPDATES[kind]
+    return float(np.trace(P[i0:i0 + m, i0:i0 + m])) / m * 10.0 ** rng.uniform(-3.0, 1.0)
 
 
 def _residual(kind: str, rng: np.random.Generator, v: np.ndarray) -> np.ndarray:
@@ -200,8 +203,8 @@ def _residual(kind: str, rng: np.random.Generator, v: np.ndarray) -> np.ndarray:
 def _check_update(P: np.ndarray, kind: str, lock: int, rng: np.random.Generator, r: float | None = None) -> float:
     """Run ekf.update_block on a copy of P with a random nominal state; compare everything with the dense oracle.
     Returns the largest error of P+ relative to its bound (in units of the bound)."""
-    i0, m, r0 = UPDATES[kind]
-    r = r0 if r is None else r
+    i0, m = UPDATES[kind]
+    r = random_rvar(rng, kind, P) if r is None else r
     q0, Rq = random_attitude(rng)
     v0, p0, bg0, ba0 = (rng.normal(0.0, 0.5, 3) for _ in range(4))
     y = _residual(kind, rng, v0)
@@ -250,7 +253,8 @@ def test_disabled_bias_block_stays_zero_through_updates():
     rng = np.random.default_rng(7)
     for kind in ("zupt", "mag"):
         P = random_cov(rng, False, False, SCALES["unit"])
-        i0, m, r = UPDATES[kind]
+        i0, m = UPDATES[kind]
+        r = random_rvar(rng, kind, P)
         q, Rq = random_attitude(rng)
         z = np.zeros(3)
         bg, ba = z.copy(), z.copy()
@@ -264,7 +268,7 @@ def test_nearly_singular_innovation(kind, rank):
     """The observed 3x3 block of P nearly of rank 1 or 2 and a nearly noise-free measurement: cond2(S) >= 1e4. The
     update still meets the kappa-scaled bounds, and those still mean something (C_UPDATE eps kappa < 1e-3)."""
     rng = np.random.default_rng(_seed("singular", kind, rank))
-    i0, m, _ = UPDATES[kind]
+    i0, m = UPDATES[kind]
     H = np.eye(NX)[i0:i0 + m]
     # rows of the factor differing by delta: eigenvalues ~ delta^2; kappa ~ 1/delta^4 (rank 1) or 1/delta^2 (rank 2)
     delta = 5e-3 if rank == 1 else 3e-5
@@ -303,7 +307,8 @@ def test_bounds_are_tight():
         Fx = F.copy()
         Fx[i, j] *= 1.01
         assert np.max(np.abs(Fx @ P @ Fx.T - want) / tol) > 1e3, (i, j)
-    i0, m, r = UPDATES["zupt"]
+    i0, m = UPDATES["zupt"]
+    r = 0.3 * float(np.trace(P[i0:i0 + m, i0:i0 + m]))   # a weak update: K R K^T is not negligible
     H = np.eye(NX)[i0:i0 + m]
     y = rng.normal(0, 0.1, m)
     for lock in range(4):
