@@ -7,7 +7,7 @@ VENV      := .venv
 PY        := $(VENV)/bin/python
 PYRANAV   := $(VENV)/bin/pyranav
 APT_PKGS  := gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libcmocka-dev clang libclang-rt-14-dev \
-             valgrind pkg-config make gcc
+             valgrind pkg-config make gcc chromium
 JOBS      ?= 2
 REPORT    ?= reports/nightly
 

@@ -157,7 +157,9 @@ def _cmd_nav(args) -> int:
         progress.set_description("nav: plotting")
         progress.update(1)
     if args.plot:
-        _plots(Path(args.plot), rec, res, err_along)
+        from bench.plots import write_nav_plots   # PNGs + a self-contained zoomable index.html
+        write_nav_plots(Path(args.plot), rec, res, err_along,
+                        _to_truth_frame(rec, res) if rec.truth is not None else None, path.name)
     if progress:
         progress.update(1)
         progress.close()

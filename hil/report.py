@@ -1,4 +1,9 @@
-"""Report folder of a suite run: junit.xml, summary.json, index.html (+ per-scenario PNGs in NAME/).
+"""Report folder of a suite run: junit.xml, summary.json, index.html (+ per-scenario PNGs and figures.json in NAME/).
+
+index.html is one self-contained page (bench.figures: plotly.js inlined once, no network at view time): the
+summary table (columns in SUMMARY_COLUMNS; a result field such as `where` becomes a column when present), then per
+scenario its criteria (figure, limit, margin) and zoomable figures with links to the static PNGs. Other pages of
+the folder (REPORT_PAGES: a trend page, the release record) are linked from the top of every page when present.
 
 A scenario result is a JSON-able dict:
     name, status, duration_s, description, board, link, attempts,
@@ -144,15 +149,69 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
-def _html_section(r: dict[str, Any]) -> str:
+def _cell(v: Any) -> str:
+    return "" if v is None else _fmt(v)
+
+
+# The summary table's columns: (header, cell of a result, shown only when some result has the key). A field a
+# runner adds to its results (e.g. the farm's `where`: the place a hardware board ran) becomes a column here.
+SUMMARY_COLUMNS: list[tuple[str, Any, str | None]] = [
+    ("scenario", lambda r: f"<a href='#{html.escape(r['name'])}'>{html.escape(r['name'])}</a>", None),
+    ("result", lambda r: f"<span style='color:{COLOR[r['status']]};font-weight:bold'>{r['status'].upper()}</span>",
+     None),
+    ("board", lambda r: _cell(r.get("board")), None),
+    ("link", lambda r: _cell(r.get("link")), None),
+    ("where", lambda r: _cell(r.get("where")), "where"),
+    ("time", lambda r: f"{r.get('duration_s', 0.0):.1f} s", None),
+    ("criteria", lambda r: (f"{sum(1 for c in r.get('criteria', []) if c['passed'])}/{len(r.get('criteria', []))}"
+                            if r.get("criteria") else ""), None),
+]
+
+
+def _columns(results: list[dict[str, Any]]) -> list[tuple[str, Any]]:
+    return [(h, f) for h, f, key in SUMMARY_COLUMNS if key is None or any(r.get(key) for r in results)]
+
+
+def _margin(x: dict[str, Any]) -> str:
+    """How far the figure is inside its limit, as a fraction of the limit (negative = outside)."""
+    v, lim = x.get("value"), x.get("limit")
+    try:
+        v, lim = float(v), float(lim)
+    except (TypeError, ValueError):
+        return ""
+    if lim == 0 or v != v:
+        return ""
+    m = (lim - v) / abs(lim) if x["op"] == "<=" else (v - lim) / abs(lim)
+    return f"{100.0 * m:.1f} %"
+
+
+def _criteria_table(r: dict[str, Any]) -> str:
     color = COLOR
     crit = "".join(
-        f"<tr><td>{html.escape(x['name'])}</td><td>{_fmt(x['value'])} {html.escape(x.get('unit', ''))}</td>"
-        f"<td>{html.escape(x['op'])} {_fmt(x['limit'])}</td>"
+        f"<tr><td>{html.escape(x['name'])}</td><td class='num'>{_fmt(x['value'])} {html.escape(x.get('unit', ''))}</td>"
+        f"<td>{html.escape(x['op'])} {_fmt(x['limit'])}</td><td class='num'>{_margin(x)}</td>"
         f"<td style='color:{color['passed' if x['passed'] else 'failed']}'>{'pass' if x['passed'] else 'FAIL'}"
         f"</td><td>{html.escape(x.get('detail', ''))}</td></tr>" for x in r.get("criteria", []))
-    imgs = "".join(f"<figure><img src='{html.escape(p)}' width='480'><figcaption>{html.escape(k)}"
-                   "</figcaption></figure>" for k, p in (r.get("plots") or {}).items())
+    if not crit:
+        return ""
+    return ("<table><tr><th>criterion</th><th>figure</th><th>limit</th><th>margin</th><th></th><th>detail</th></tr>"
+            f"{crit}</table>")
+
+
+def _figures_html(r: dict[str, Any], out_dir: Path | None) -> str:
+    """The scenario's figures: zoomable (from NAME/figures.json) where the folder has them, else the PNGs."""
+    from bench.figures import figure_block, read_specs
+    specs = read_specs(out_dir / r["name"] / "figures.json") if out_dir is not None else {}
+    blocks = []
+    for label, png in (r.get("plots") or {}).items():
+        spec = (specs.get(label) or {}).get("plotly")
+        fid = f"fig-{r['name']}-{(specs.get(label) or {}).get('key', len(blocks))}"
+        blocks.append(figure_block(fid, spec, label, png))
+    return f"<div class='plots'>{''.join(blocks)}</div>"
+
+
+def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
+    color = COLOR
     err = ""
     if r.get("flaky"):
         err = f"<p class='flaky'>FLAKY: {html.escape(r['flaky'])}</p>"
@@ -160,41 +219,50 @@ def _html_section(r: dict[str, Any]) -> str:
         err = f"<pre class='err'>{html.escape(r['error'])}</pre>"
     if r.get("last_output") and r["status"] == "error":
         err += f"<details><summary>last board output</summary><pre>{html.escape(r['last_output'])}</pre></details>"
+    if r.get("plot_error"):
+        err += f"<p class='err'>plots could not be drawn: {html.escape(str(r['plot_error']))}</p>"
     link = r.get("figures", {}).get("link_counters") or {}
     linktxt = ", ".join(f"{k} {v}" for k, v in link.items())
+    ver = r.get("figures", {}).get("version") or {}
+    vertxt = (f", firmware {ver.get('version')} build {ver.get('build_id')} git {ver.get('git_hash')}"
+              if ver else "")
+    where = f", where {html.escape(str(r['where']))}" if r.get("where") else ""
     return (f"<section id='{html.escape(r['name'])}'><h2>{html.escape(r['name'])} "
             f"<span style='color:{color[r['status']]}'>{r['status'].upper()}</span></h2>"
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
-            f", link {html.escape(str(r.get('link')))}, attempts {r.get('attempts', 1)}"
-            f"{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
-            f"<table><tr><th>criterion</th><th>figure</th><th>limit</th><th></th><th>detail</th></tr>{crit}"
-            f"</table><div class='plots'>{imgs}</div></section>")
+            f", link {html.escape(str(r.get('link')))}{where}, attempts {r.get('attempts', 1)}"
+            f"{html.escape(vertxt)}{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
+            f"{_criteria_table(r)}{_figures_html(r, out_dir)}</section>")
 
 
-def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
+# Pages of a report folder, linked from every page's top; a page that is not there (yet) is not linked.
+REPORT_PAGES = [("summary", "index.html"), ("trend", "trend.html"), ("release record", "VALIDATION.md"),
+                ("junit.xml", "junit.xml"), ("summary.json", "summary.json")]
+
+
+def report_nav(out_dir: Path | None) -> list[tuple[str, str]]:
+    if out_dir is None:
+        return [(t, h) for t, h in REPORT_PAGES if h in ("index.html", "junit.xml", "summary.json")]
+    return [(t, h) for t, h in REPORT_PAGES if h in ("index.html", "junit.xml", "summary.json")
+            or (Path(out_dir) / h).exists()]
+
+
+def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any], out_dir: Path | None = None) -> str:
+    """The self-contained report page (plotly.js inlined once; figures from out_dir/NAME/figures.json)."""
+    from bench.figures import html_document
     c = counts(results)
-    rows = []
-    for r in results:
-        rows.append(f"<tr><td><a href='#{html.escape(r['name'])}'>{html.escape(r['name'])}</a></td>"
-                    f"<td style='color:{COLOR[r['status']]};font-weight:bold'>{r['status'].upper()}</td>"
-                    f"<td>{html.escape(str(r.get('board', '')))}</td><td>{html.escape(str(r.get('link', '')))}</td>"
-                    f"<td>{r.get('duration_s', 0.0):.1f} s</td></tr>")
-    sections = [_html_section(r) for r in results]
+    cols = _columns(results)
+    head = "".join(f"<th>{html.escape(h)}</th>" for h, _ in cols)
+    rows = "".join("<tr>" + "".join(f"<td>{f(r)}</td>" for _, f in cols) + "</tr>" for r in results)
+    sections = [_html_section(r, out_dir) for r in results]
     interrupted = (f"<p class='err'>run interrupted by {html.escape(str(meta['interrupted']))}</p>"
                    if meta.get("interrupted") else "")
-    return f"""<!doctype html><html><head><meta charset="utf-8"><title>pyranav HIL {html.escape(suite)}</title>
-<style>body{{font-family:sans-serif;margin:1.5em}} table{{border-collapse:collapse;margin:.5em 0}}
-td,th{{border:1px solid #ccc;padding:3px 8px;text-align:left}} .plots{{display:flex;flex-wrap:wrap}}
-figure{{margin:4px}} .small{{color:#555;font-size:90%}} pre.err{{background:#fee;padding:6px}}
-.flaky{{background:#ffe;padding:6px}}</style></head><body>
-<h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>{interrupted}
-<p>{html.escape(counts_text(c))} of {c['total']}
-&middot; git {html.escape(str(meta.get('git')))} &middot; {html.escape(str(meta.get('date')))} &middot;
-host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}
-&middot; <a href="junit.xml">junit.xml</a> &middot; <a href="summary.json">summary.json</a></p>
-<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th></tr>{''.join(rows)}</table>
-{''.join(sections)}</body></html>
-"""
+    body = (f"<h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>{interrupted}"
+            f"<p>{html.escape(counts_text(c))} of {c['total']} &middot; git {html.escape(str(meta.get('git')))} "
+            f"&middot; {html.escape(str(meta.get('date')))} &middot; host {html.escape(str(meta.get('host')))} "
+            f"&middot; shard {html.escape(str(meta.get('shard')))}</p>"
+            f"<table id='summary'><tr>{head}</tr>{rows}</table>{''.join(sections)}")
+    return html_document(f"pyranav HIL {suite}", body, nav=report_nav(out_dir))
 
 
 def write_report(out_dir: Path, suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
@@ -203,7 +271,7 @@ def write_report(out_dir: Path, suite: str, results: list[dict[str, Any]], meta:
     summary = {"meta": meta, "counts": counts(results), "scenarios": results}
     write_json(out_dir / "summary.json", summary, indent=2)
     atomic_write(out_dir / "junit.xml", junit_xml(suite, results, meta))
-    atomic_write(out_dir / "index.html", html_page(suite, results, meta))
+    atomic_write(out_dir / "index.html", html_page(suite, results, meta, out_dir))
     return summary
 
 

@@ -268,7 +268,8 @@ def _evaluate(scn: Scenario, result, wire, ref, res: dict[str, Any], out_dir: Pa
     res["status"] = "passed" if all(c.passed for c in crits) else "failed"
     try:
         from hil import plots
-        res["plots"] = plots.scenario_plots(out_dir / scn.name, scn.name, wire, ref, dev, counters)
+        res["plots"] = plots.scenario_plots(out_dir / scn.name, scn.name, wire, ref, dev, counters,
+                                            criteria=scn.criteria)
         res["plots"] = {k: f"{scn.name}/{Path(v).name}" for k, v in res["plots"].items()}
     except Exception as exc:
         res["plot_error"] = f"{type(exc).__name__}: {exc}"
