@@ -214,7 +214,7 @@ def save_png(fig: Figure, path: str | Path) -> Path:
         mfig.tight_layout()
     except Exception:   # 3-D axes may refuse; the default layout is fine then
         pass
-    out = save_figure(mfig, Path(path), dpi=DPI)
+    out = save_figure(mfig, Path(path), dpi=DPI, pil_kwargs={"compress_level": 2})   # encode time matters more
     plt.close(mfig)
     return out
 
@@ -250,7 +250,9 @@ def _mpl_panel(ax, p: Panel) -> None:
         kw: dict[str, Any] = {"label": tr.name or None, "alpha": tr.opacity}
         if tr.color:
             kw["color"] = tr.color
-        if p.kind == "3d":
+        if p.kind == "3d" and tr.mode == "markers":
+            ax.scatter(x, y, _arr(tr.z), marker=tr.marker, s=tr.size ** 2, **kw)
+        elif p.kind == "3d":
             ax.plot(x, y, _arr(tr.z), lw=tr.width, ls=_MPL_DASH.get(tr.dash, "-"), **kw)
         elif tr.mode == "step":
             ax.step(x, y, where="post", lw=tr.width, ls=_MPL_DASH.get(tr.dash, "-"), **kw)
@@ -317,8 +319,13 @@ def _pl_trace(tr: Trace, p: Panel, axes: tuple[str, str] | None, scene: str | No
         if x.size > MAX_POINTS // 2:
             k = int(math.ceil(x.size / (MAX_POINTS // 2)))
             x, y, z = x[::k], y[::k], z[::k]
-        d.update(type="scatter3d", mode="lines", x=_num(x), y=_num(y), z=_num(z), scene=scene,
-                 line={"width": max(2.0, tr.width * 2), "color": tr.color, "dash": _pl_dash(tr.dash)})
+        d.update(type="scatter3d", x=_num(x), y=_num(y), z=_num(z), scene=scene)
+        if tr.mode == "markers":
+            d.update(mode="markers", marker={"symbol": "x" if tr.marker == "x" else "circle", "size": tr.size,
+                                             "color": tr.color})
+        else:
+            d.update(mode="lines", line={"width": max(2.0, tr.width * 2), "color": tr.color,
+                                         "dash": _pl_dash(tr.dash)})
         return d
     d.update(xaxis=axes[0], yaxis=axes[1])
     if tr.mode in ("bar", "barh"):

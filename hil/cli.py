@@ -171,13 +171,18 @@ def _read_version(board, fw: Path) -> dict[str, Any]:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    """Release suite against a given build; summary with build identity read over the protocol."""
+    """Release suite against a given build; the release record (hil/release.py) with the file's SHA-256 and the
+    build identity read over the protocol, in validation.json and VALIDATION.md."""
     from common.files import atomic_write
-    from hil.report import git_hash
+    from hil import release
+    from hil.report import git_hash, write_report
     from hil.run import exit_code, preflight_boards, run_suite
     fw = Path(args.firmware).resolve()
     if args.bench_config and not args.board:
         raise UsageError("--bench-config is the hardware map for --board hardware:UNIT; give --board too")
+    if not fw.is_file():   # the record is the file's SHA-256: a hardware unit's image is needed as well
+        raise UsageError(f"firmware {fw} does not exist or is not a file (give build/twin/pyranav-twin, an STM32 "
+                         "QEMU image build/stm32/qemu/pyranav.elf, or the image flashed to --board)")
     board, desc = _validation_board(args, fw)
     suite, scenarios = _load_suite(args.suite)
     kind = desc["kind"]
@@ -191,37 +196,24 @@ def cmd_validate(args: argparse.Namespace) -> int:
     version = _read_version(board, fw)
     report = Path(args.report)
     summary = run_suite(suite, scenarios, report, jobs=args.jobs)
-    crit_lines = []
-    for r in summary["scenarios"]:
-        crit_lines.append({"scenario": r["name"], "status": r["status"],
-                           "criteria": [{"name": c["name"], "value": c["value"], "limit": c["limit"], "op": c["op"],
-                                         "unit": c.get("unit", ""), "passed": c["passed"]} for c in r["criteria"]],
-                           "error": r.get("error")})
-    val = {"firmware": str(fw), "version": version, "bench_git": git_hash(),
-           "date": summary["meta"]["date"], "host": summary["meta"]["host"], "suite": suite,
-           "counts": summary["counts"], "result": "PASS" if exit_code(summary) == 0 else "FAIL",
-           "scenarios": crit_lines}
-    _write_json(str(report / "validation.json"), val)
-    lines = [f"# pyranav release validation: {val['result']}", "",
-             f"- firmware: {fw}", f"- version {version.get('version')} build id {version.get('build_id')} "
-             f"git {version.get('git_hash')} board {version.get('board')} protocol {version.get('proto_version')}",
-             f"- bench git {val['bench_git']}, date {val['date']}, host {val['host']}", f"- suite {suite}: "
-             f"{summary['counts']['passed'] + summary['counts']['flaky']}/{summary['counts']['total']} passed "
-             f"({summary['counts']['flaky']} of them flaky: passed on retry)", ""]
-    for s in crit_lines:
-        lines.append(f"## {s['scenario']}: {s['status'].upper()}")
-        for c in s["criteria"]:
-            v = c["value"]
-            vs = f"{v:.4g}" if isinstance(v, (int, float)) else str(v)
-            lines.append(f"- {c['name']}: {vs} {c['unit']} (limit {c['op']} {c['limit']:g}) "
-                         f"{'pass' if c['passed'] else 'FAIL'}")
-        if s["error"]:
-            lines.append(f"- error: {s['error'].splitlines()[0]}")
-        lines.append("")
-    atomic_write(report / "VALIDATION.md", "\n".join(lines) + "\n")
-    print(f"hil validate: {val['result']} ({version.get('version')} / {version.get('build_id')}); "
-          f"summary {report / 'VALIDATION.md'}")
-    return exit_code(summary)
+    code = exit_code(summary)
+    rec = release.build_record(fw, version, summary, suite, bench_git=git_hash(), suite_ok=code == 0)
+    _write_json(str(report / "validation.json"), rec)
+    atomic_write(report / "VALIDATION.md", release.markdown(rec))
+    meta = dict(summary["meta"], release={k: rec["firmware"][k] for k in ("file", "sha256", "build_id_hex",
+                                                                          "build_string", "version")},
+                release_result=rec["result"])
+    write_report(report, suite, summary["scenarios"], meta)   # the index links the record and names the build
+    for ch in rec["checks"]:
+        if not ch["passed"]:
+            print(f"hil validate: check {ch['name']} FAILED: {ch['detail']}", file=sys.stderr)
+    f = rec["firmware"]
+    print(f"hil validate: {rec['result']} {fw.name} sha256 {f['sha256'][:16]}... build {f['build_id_hex']} "
+          f"({f['build_string'] or 'id string not found in the file'}), version {f['version']}; "
+          f"record {report / 'VALIDATION.md'}")
+    if code == 0 and rec["result"] != "PASS":
+        return 1
+    return code
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -280,9 +272,10 @@ def _register_replay(hs: argparse._SubParsersAction) -> None:
 
 def _register_validate(hs: argparse._SubParsersAction) -> None:
     v = hs.add_parser("validate", help="release validation of a firmware build",
-                      description="Runs the release suite against FIRMWARE and writes validation.json and "
-                                  "VALIDATION.md: version/build id read over the protocol, git hash, date, every "
-                                  "criterion with its figure and pass/fail. A twin binary is validated with the "
+                      description="Runs the release suite against FIRMWARE and writes the release record, "
+                                  "validation.json and VALIDATION.md: the file's SHA-256, the build id read from the "
+                                  "board (checked to be a string of the file), version, git hash, date, and every "
+                                  "criterion with its figure, limit and margin. Exit 0 only if all of it passed. A twin binary is validated with the "
                                   "suite's twin scenarios, a QEMU image (.elf) with its qemu ones, and with --board "
                                   "hardware:UNIT the unit FIRMWARE was flashed to, with the suite's hardware "
                                   "scenarios.")

@@ -237,7 +237,7 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
 
 # Pages of a report folder, linked from every page's top; a page that is not there (yet) is not linked.
 REPORT_PAGES = [("summary", "index.html"), ("trend", "trend.html"), ("release record", "VALIDATION.md"),
-                ("junit.xml", "junit.xml"), ("summary.json", "summary.json")]
+                ("validation.json", "validation.json"), ("junit.xml", "junit.xml"), ("summary.json", "summary.json")]
 
 
 def report_nav(out_dir: Path | None) -> list[tuple[str, str]]:
@@ -257,7 +257,17 @@ def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any], o
     sections = [_html_section(r, out_dir) for r in results]
     interrupted = (f"<p class='err'>run interrupted by {html.escape(str(meta['interrupted']))}</p>"
                    if meta.get("interrupted") else "")
-    body = (f"<h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>{interrupted}"
+    rel = meta.get("release")
+    release = ""
+    if isinstance(rel, dict):   # written by `hil validate`: which binary this report signs off
+        res = str(meta.get("release_result", ""))
+        release = (f"<p class='release'>release validation <b style='color:"
+                   f"{COLOR['passed' if res == 'PASS' else 'failed']}'>{html.escape(res)}</b> of "
+                   f"<code>{html.escape(str(rel.get('file')))}</code>, SHA-256 <code>{html.escape(str(rel.get('sha256')))}"
+                   f"</code>, build id {html.escape(str(rel.get('build_id_hex')))} "
+                   f"(<code>{html.escape(str(rel.get('build_string')))}</code>), version "
+                   f"{html.escape(str(rel.get('version')))}</p>")
+    body = (f"<h1>pyranav HIL suite <i>{html.escape(suite)}</i></h1>{interrupted}{release}"
             f"<p>{html.escape(counts_text(c))} of {c['total']} &middot; git {html.escape(str(meta.get('git')))} "
             f"&middot; {html.escape(str(meta.get('date')))} &middot; host {html.escape(str(meta.get('host')))} "
             f"&middot; shard {html.escape(str(meta.get('shard')))}</p>"
