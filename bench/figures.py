@@ -210,13 +210,25 @@ def save_png(fig: Figure, path: str | Path) -> Path:
         axes.append(ax)
         _mpl_panel(ax, p)
     mfig.suptitle(fig.title, fontsize=12)
-    try:
-        mfig.tight_layout()
-    except Exception:   # 3-D axes may refuse; the default layout is fine then
-        pass
+    _layout(mfig, fig)
     out = save_figure(mfig, Path(path), dpi=DPI, pil_kwargs={"compress_level": 2})   # encode time matters more
     plt.close(mfig)
     return out
+
+
+def _layout(mfig, fig: Figure) -> None:
+    """Margins from the figure's own text (tick labels of lanes, titles) instead of tight_layout, which draws the
+    whole figure once more just to measure it."""
+    h = max(fig.height_px, 200)
+    ylab = max([len(str(t)) for p in fig.panels if p.yticks for t in p.yticks[1]] + [8])
+    left = min(0.4, (ylab * 7.0 + 70.0) / WIDTH_PX)
+    rot = any(p.xticks for p in fig.panels)
+    hspace_px = 62.0 + (30.0 if rot else 0.0)
+    n = len(fig.panels)
+    top = 1.0 - 72.0 / h
+    bottom = (52.0 + (30.0 if rot else 0.0)) / h
+    hspace = hspace_px * n / max(1.0, (top - bottom) * h - hspace_px * (n - 1)) if n > 1 else 0.2
+    mfig.subplots_adjust(left=left, right=0.985, top=top, bottom=bottom, hspace=hspace)
 
 
 def _mpl_panel(ax, p: Panel) -> None:
