@@ -6,7 +6,6 @@ how subcommands are registered and docs/reference.md for the user documentation.
 from __future__ import annotations
 
 import json
-import os
 import resource
 import subprocess
 import tempfile
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import UsageError
-from common.files import atomic_path, is_stdout, save_figure, write_json
+from common.files import atomic_path, is_stdout, write_json
 
 TRAJ_RATE_HZ = 100.0   # default rate of the trajectory file (a 2-hour 1 kHz walk: ~50 MB at every sample, 5 at 100 Hz)
 
@@ -129,8 +128,8 @@ class TrajectoryWriter:
             cols[f"q{a}"] = part.q[sel, i]
         self.rows += sel.size
         if self.keep:
-            self.kept.append({"t": part.t[sel], "p": part.p[sel], "stance": part.stance[sel],
-                              "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel]})
+            self.kept.append({"t": part.t[sel], "p": part.p[sel], "v": part.v[sel], "stance": part.stance[sel],
+                              "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel], "fault": part.fault[sel]})
         if self._tmp is not None:
             self._write_table(self._table(cols))
 
@@ -207,7 +206,7 @@ def _cmd_nav(args) -> int:
         out["error_along_path_final_m"] = float(tm.error_at_points_m[-1])
         out["error_along_path_note"] = "horizontal error vs truth at the path points (stance ends, SPEC 9)"
     if args.plot:
-        _plots(Path(args.plot), src, traj.kept_arrays(), tm)
+        _plots(Path(args.plot), src, traj.kept_arrays(), tm, path.name)
     out["peak_rss_mb"] = peak_rss_mb()
     if args.json:
         write_json(args.json, out)
@@ -237,65 +236,29 @@ def _print_summary(path, out, wm, gsum, run, to_stderr: bool) -> None:
         pr("  no truth and not a closed loop: no accuracy metrics (use --closed-loop for a closed path)")
 
 
-def _plots(outdir: Path, src, kept: dict, tm) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    outdir.mkdir(parents=True, exist_ok=True)
-
-    def save(fig, name):
-        save_figure(fig, outdir / name, dpi=110)
-        plt.close(fig)
-    truth = None
+def _plots(outdir: Path, src, kept: dict, tm, title: str) -> None:
+    """nav --plot: bench.plots' navigation figures (PNGs + a self-contained zoomable index.html) from the kept
+    trajectory rows (the trajectory file's decimation), drawn in the truth's frame; the error along the path at the
+    stance points (SPEC 9)."""
+    from types import SimpleNamespace
+    from bench.plots import write_nav_plots
+    truth, t_us = None, np.array([src.t0_us], np.int64)
     if src.has_truth:
         tb = list(src.truth_batches(1 << 20))
-        truth = (np.concatenate([(b[0] - src.t0_us) * 1e-6 for b in tb]), np.vstack([b[1] for b in tb]),
-                 np.concatenate([b[3] for b in tb]))
-    fig, ax = plt.subplots(figsize=(7, 7))
-    sol = tm.points_p
-    if kept:
-        track = tm.to_frame(kept["p"])
-        ax.plot(track[:, 0], track[:, 1], lw=0.6, color="C0", alpha=0.6, label="reference pipeline")
-    ax.plot(sol[:, 0], sol[:, 1], ".", ms=3, color="C1", label="path points (stance ends, SPEC 9)")
-    if truth is not None:
-        p0 = truth[1][0]
-        ax.plot(truth[1][:, 0] - p0[0], truth[1][:, 1] - p0[1], "k--", lw=0.8, label="truth")
-    ax.plot(sol[0, 0], sol[0, 1], "go", label="start")
-    ax.plot(sol[-1, 0], sol[-1, 1], "rx", label="end")
-    ax.set_xlabel("East (m)")
-    ax.set_ylabel("North (m)")
-    ax.axis("equal")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    ax.set_title("Top view (ENU)")
-    save(fig, "top_view.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    if tm.error_at_points_m is not None:
-        ax.plot(tm.points_t, tm.error_at_points_m, lw=0.8, marker=".")
-        ax.set_ylabel("horizontal error vs truth (m)")
+        tu = np.concatenate([b[0] for b in tb]).astype(np.int64)
+        tp = np.vstack([b[1] for b in tb]) - tb[0][1][0]        # the metrics' frame: truth start at the origin
+        tv = np.gradient(tp, tu * 1e-6, axis=0) if len(tu) > 1 else np.zeros_like(tp)
+        truth = SimpleNamespace(t_us=tu, p=tp, v=tv, stance=np.concatenate([b[3] for b in tb]), fault_mask=None)
+        t_us = np.array([src.t0_us, tu[-1]], np.int64)
+    rec = SimpleNamespace(meta=src.meta, n_sensors=src.n_sensors, truth=truth, t_us=t_us)
+    if not kept:
+        kept = {"t": tm.points_t, "p": tm.points_p, "v": np.zeros_like(tm.points_p),
+                "stance": np.ones(len(tm.points_t), bool), "fault": np.zeros(len(tm.points_t), np.int32)}
+        aligned = tm.points_p
     else:
-        ax.plot(tm.points_t, np.hypot(sol[:, 0] - sol[0, 0], sol[:, 1] - sol[0, 1]), lw=0.8)
-        ax.set_ylabel("distance from start (m) [no truth]")
-    ax.set_xlabel("time (s)")
-    ax.grid(True, alpha=0.3)
-    ax.set_title("Error along the path (at the stance points)")
-    save(fig, "error_along_path.png")
-
-    if kept:
-        fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-        T = np.where(np.isfinite(kept["det_T"]) & (kept["det_T"] > 0), kept["det_T"], np.nan)
-        ax[0].semilogy(kept["t"], T, lw=0.5)
-        ax[0].plot(kept["t"], kept["det_gamma"], "r", lw=0.6, label="threshold")
-        ax[0].set_ylabel("detector T")
-        ax[0].legend(loc="upper right")
-        ax[1].fill_between(kept["t"], 0, kept["stance"].astype(float), step="mid", alpha=0.6,
-                           label="stance (detected)")
-        if truth is not None:
-            ax[1].plot(truth[0], truth[2].astype(float) * 0.5, "k", lw=0.6, label="stance (truth) x0.5")
-        ax[1].set_xlabel("time (s)")
-        ax[1].legend(loc="upper right")
-        save(fig, "stance_timeline.png")
+        aligned = tm.to_frame(kept["p"])
+    res = SimpleNamespace(**kept)
+    write_nav_plots(outdir, rec, res, tm.error_at_points_m, aligned, title, err_t=tm.points_t)
 
 
 # ---------------------------------------------------------------------------------------------- CLI: bench nav

@@ -149,9 +149,9 @@ def table(b: dict | None = None) -> str:
     """Markdown tables of compute()."""
     b = b or compute()
     fb = b["frame_bytes"]
-    o = [f"Serial frame bytes on the wire (COBS + delimiter): "
+    o = ["Serial frame bytes on the wire (COBS + delimiter): "
          + ", ".join(f"{k} {v}" for k, v in fb.items()) + ".",
-         f"CAN frames per message: " + ", ".join(f"{k} {v}" for k, v in b["can_frames_per_message"].items())
+         "CAN frames per message: " + ", ".join(f"{k} {v}" for k, v in b["can_frames_per_message"].items())
          + f"; bits per 8-byte frame: nominal 111, worst {b['can_bits_per_frame']['worst']}, typical "
          + ", ".join(f"{k[8:]} {v:.1f}" for k, v in b["can_bits_per_frame"].items() if k.startswith("typical"))
          + ".", "",

@@ -5,7 +5,6 @@ update is described by (first index, size); K is formed, optionally constrained,
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
