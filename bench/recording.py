@@ -8,7 +8,8 @@ A recording is a directory ``NAME.rec/`` holding
 - ``truth.parquet`` ``t_us, px py pz, vx vy vz, qw qx qy qz, stance`` (+ optional ``fx fy fz wx wy wz``)  (optional)
 
 The format is documented for users (pandas) in docs/recordings.md; this module is its only implementation.
-``load(path)`` also reads the foreign formats handled by bench.importers (OpenShoe, x-io CSV, plain CSV).
+``load(path)`` also reads the foreign formats handled by bench.importers (OpenShoe, x-io CSV, plain CSV, ROS bags and
+topic CSV, python-can logs, the bench's captures).
 """
 
 from __future__ import annotations
@@ -611,12 +612,16 @@ def _missing(path: Path, name: str):
     raise RecordingError(path / name, None, "missing (required by meta.json)" if name != "imu.parquet" else "missing (every recording has imu.parquet)")
 
 
-FORMATS = ("native", "openshoe", "xio", "csv")
+FORMATS = ("native", "openshoe", "xio", "csv", "ros", "canlog", "capture")
 
 
 def detect_format(path) -> str:
     """'native' (NAME.rec directory), 'openshoe' (data_inert.txt), 'xio' (x-io CSV file or x-IMU3 log directory),
-    'csv' (plain CSV, docs/recordings.md). Raises RecordingError when nothing matches."""
+    'ros' (ROS 1/2 bag, ROS topic CSV), 'canlog' (python-can log of the bench's CAN frames), 'capture' (a
+    bench.capture directory or serial byte log), 'csv' (plain CSV, docs/recordings.md). Raises RecordingError when
+    nothing matches."""
+    from bench.importers.capture import is_capture_dir
+    from bench.importers.ros import is_bag
     path = Path(path)
     if not path.exists():
         raise RecordingError(path, None, "no such file or directory")
@@ -625,26 +630,63 @@ def detect_format(path) -> str:
             return "native"
         if (path / "Inertial.csv").is_file() or (path / "sensors.csv").is_file():
             return "xio"
-        raise RecordingError(path, None, "directory is neither a recording (meta.json) nor an x-io log (Inertial.csv / sensors.csv)")
+        if is_bag(path):
+            return "ros"
+        if is_capture_dir(path):
+            return "capture"
+        raise RecordingError(path, None, "directory is neither a recording (meta.json), an x-io log (Inertial.csv / "
+                             "sensors.csv), a ROS 2 bag (metadata.yaml) nor a capture (raw.bin / live.rec)")
+    if is_bag(path):
+        return "ros"
+    from bench.importers.canlog import looks_like_canlog
+    from bench.importers.ros import looks_like_ros_csv
     from bench.importers.text import head_text
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(16)
         head = head_text(path)
     except OSError as exc:
         raise RecordingError(path, None, f"cannot read ({exc.strerror or exc})") from None
+    first = next((h for h in head if h.strip() and not h.startswith("#")), "")
+    if looks_like_canlog(path, magic, head[0] if head else ""):
+        return "canlog"
+    if path.name == "raw.bin" or _protocol_bytes(path):
+        return "capture"
     text = "\n".join(head)
     if "Inertial data" in text or "Filtered ts" in text:
         return "openshoe"
-    first = next((h for h in head if h.strip() and not h.startswith("#")), "")
     if "Gyroscope X (deg/s)" in first or first.startswith("Timestamp (us)") or first.startswith("Time (s)"):
         return "xio"
-    if "," in first:
+    if looks_like_ros_csv(head):
+        return "ros"
+    if "," in first or _numbers_line(first):
         return "csv"
-    raise RecordingError(path, "line 1", "unknown format: expected a recording directory, an OpenShoe data_inert.txt, an x-io CSV or a plain CSV with a header")
+    raise RecordingError(path, "line 1", "unknown format: expected a recording directory, an OpenShoe data_inert.txt, "
+                         "an x-io CSV, a ROS bag or topic CSV, a python-can log, a capture or a plain CSV")
+
+
+def _protocol_bytes(path: Path) -> bool:
+    """The file starts with frames of the serial protocol (a byte log such as a capture's raw.bin)."""
+    from protocols import serial as pserial
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if b"\x00" not in head or head.startswith((b"\xfd7zXZ", b"\x1f\x8b", b"BZh")):
+        return False
+    return any(isinstance(it, pserial.Frame) for it in pserial.Decoder().feed(head))
+
+
+def _numbers_line(line: str) -> bool:
+    """A line of numbers (a CSV without a header, any separator): read as plain CSV with --columns."""
+    parts = line.replace(";", " ").replace("\t", " ").split()
+    try:
+        return bool(parts) and all(float(p) is not None for p in parts)
+    except ValueError:
+        return False
 
 
 def load(path, fmt: str | None = None, **options) -> Recording:
     """Read any supported recording. fmt: one of FORMATS or None to detect. options go to the importer
-    (e.g. scales for a raw-count CSV, see bench.importers.csv)."""
+    (e.g. scales for a raw-count CSV, see bench.importers.csv; topics for ROS, bench.importers.ros)."""
     fmt = fmt or detect_format(path)
     if fmt in ("native", "pyranav", "rec"):  # aliases used by scenario files
         return load_native(path)
@@ -657,4 +699,13 @@ def load(path, fmt: str | None = None, **options) -> Recording:
     if fmt == "csv":
         from bench.importers.csv import read_csv
         return read_csv(path, **options)
+    if fmt == "ros":
+        from bench.importers.ros import read_ros
+        return read_ros(path, **options)
+    if fmt == "canlog":
+        from bench.importers.canlog import read_canlog
+        return read_canlog(path, **options)
+    if fmt == "capture":
+        from bench.importers.capture import read_capture
+        return read_capture(path, **options)
     raise RecordingError(path, None, f"unknown format '{fmt}': expected one of {FORMATS}")

@@ -4,13 +4,19 @@
   ``closed_loop`` (true/false), ``path_length_m``, ``calibration_id``, ``mag_axes`` (sensor|ak8963) and the scales of raw
   count columns ``accel_counts_per_mps2``, ``gyro_counts_per_radps``, ``mag_counts_per_uT`` (one number for all
   sensors, or a comma-free list separated by spaces, one per sensor).
-- Header row, comma separated. Time: ``t_us`` (integer microseconds) or ``t_s`` (seconds). Optional ``seq``.
+- Header row, comma separated. Time: ``t_us`` (integer microseconds), ``t_ms``, ``t_ns`` or ``t_s`` (seconds).
+  Optional ``seq``. No time column: give ``rate_hz`` (``--rate``); sample k is at k / rate (or (seq - seq0) / rate).
 - Per sensor s = 0, 1, ... (the index may be omitted when there is one sensor): ``ax{s} ay{s} az{s}``,
   ``gx{s} gy{s} gz{s}``, optional ``mx{s} my{s} mz{s}`` and ``status{s}``. A name without unit suffix is raw counts
   (the scale must be given); with a suffix it is a physical value: accel ``_mps2`` or ``_g``, gyro ``_radps`` or
   ``_dps``, mag ``_uT`` or ``_G``. All sensors and axes of one quantity use the same unit.
 - Magnetometer cells may be empty (or nan) on rows without a magnetometer reading; empty accel/gyro cells mark the
   sensor's sample MISSING.
+- No header (or a foreign one): ``columns`` (``--columns``) names the file's columns in order with the names above
+  (``_`` skips a column); a first line that is not numbers is then a header, and is ignored. The separator is
+  found on the first line: comma, semicolon, tab, else whitespace.
+- ``units`` (``--units``) gives the unit of names without a suffix: ``counts`` (default: raw counts, a scale is
+  needed), ``si`` (m/s^2, rad/s, uT) or ``g-dps`` (g, deg/s, uT).
 Physical values are stored as int32 counts at the bench.recording IMPORT_* scales; raw counts keep their scale.
 """
 
@@ -32,12 +38,17 @@ _NAME = re.compile(r"^([agm])([xyz])(\d*)(?:_(mps2|g|radps|dps|uT|G))?$")
 _UNIT = {"a": {"mps2": 1.0, "g": G0}, "g": {"radps": 1.0, "dps": math.pi / 180.0}, "m": {"uT": 1.0, "G": 100.0}}
 _SCALE_KEY = {"a": "accel_counts_per_mps2", "g": "gyro_counts_per_radps", "m": "mag_counts_per_uT"}
 _IMPORT_SCALE = {"a": IMPORT_ACCEL_COUNTS_PER_MPS2, "g": IMPORT_GYRO_COUNTS_PER_RADPS, "m": IMPORT_MAG_COUNTS_PER_UT}
+_TIME_SCALE_US = {"t_us": 1.0, "t_ms": 1e3, "t_s": 1e6, "t_ns": 1e-3}
+_SKIP = ("_", "-", "skip")
+UNITS = {"counts": {}, "si": {"a": "mps2", "g": "radps", "m": "uT"}, "g-dps": {"a": "g", "g": "dps", "m": "uT"}}
 _META_KEYS = {"rate_hz", "mag_rate_hz", "unit_id", "closed_loop", "path_length_m", "calibration_id", "mag_axes",
               *_SCALE_KEY.values()}
 
 
-def read_csv(path, **options) -> Recording:
-    """options override the ``# key: value`` metadata (same keys)."""
+def read_csv(path, columns=None, units: str | None = None, **options) -> Recording:
+    """options override the ``# key: value`` metadata (same keys). columns: the file's column names in order (a
+    list or a comma-separated string) for a file without a header; units: counts | si | g-dps for names without a
+    unit suffix (module docstring)."""
     path = Path(path)
     tf = read_text(path)
     meta_kv, i = _metadata_lines(path, tf.lines)
@@ -46,17 +57,33 @@ def read_csv(path, **options) -> Recording:
             if k not in _META_KEYS:
                 raise TypeError(f"read_csv: unknown option {k!r}")
             meta_kv[k] = str(v) if not isinstance(v, (list, tuple)) else " ".join(map(str, v))
+    units = units or "counts"
+    if units not in UNITS:
+        raise RecordingError(path, "option units", f"expected one of {sorted(UNITS)}, got {units!r}")
     if i >= len(tf.lines):
         raise RecordingError(path, f"line {i + 1}", "no header row (expected e.g. 't_s,ax_mps2,ay_mps2,...')")
-    hd = _Header.parse(path, tf.lines[i], i + 1)
-    d, line_of = _data(tf, i + 1, hd)
-    tcol = hd.tcol
-    t_us = np.rint(d[:, hd.names.index(tcol)] * (1.0 if tcol == "t_us" else 1e6)).astype(np.int64)
-    bad = np.flatnonzero(np.diff(t_us) <= 0)
-    if bad.size:
-        r = int(bad[0]) + 1
-        raise RecordingError(path, f"line {line_of[r]} column {hd.names.index(tcol) + 1} ({tcol})",
-                             f"time must strictly increase, got {t_us[r - 1]} then {t_us[r]} us")
+    split = _splitter(tf.lines[i])
+    notes = []
+    if columns is not None:
+        names = [c.strip() for c in (columns.split(",") if isinstance(columns, str) else columns)]
+        first_is_header = not _numeric(split(tf.lines[i]))
+        if first_is_header:
+            notes.append(f"Line {i + 1} (a header) replaced by the given columns.")
+        hd = _Header.from_names(path, names, i + 1 if first_is_header else None, units, "rate_hz" in meta_kv,
+                                "the given columns")
+        first = i + 1 if first_is_header else i
+    else:
+        if _numeric(split(tf.lines[i])):
+            raise RecordingError(path, f"line {i + 1}", "no header row: the first line is data; name the columns "
+                                 "(--columns ax,ay,az,gx,gy,gz,...; '_' skips one) and, without a time column, give "
+                                 "the sample rate (--rate HZ)")
+        if split is not _comma:
+            split = _comma  # a header line decides: plain CSV with a header is comma separated
+        hd = _Header.from_names(path, [h.strip() for h in tf.lines[i].split(",")], i + 1, units, "rate_hz" in meta_kv,
+                                f"line {i + 1}")
+        first = i + 1
+    d, line_of = _data(tf, first, hd, split)
+    t_us, timing = _time(path, hd, d, line_of, meta_kv)
     n, S = len(t_us), hd.n_sensors
     seq = d[:, hd.names.index("seq")].astype(np.int64) if "seq" in hd.names else np.arange(n, dtype=np.int64)
     scales = _scales(path, hd, meta_kv)
@@ -82,9 +109,63 @@ def read_csv(path, **options) -> Recording:
         mag = np.rint(m[valid]).astype(dtype)
         mag_status = np.zeros((len(mag_t), S), np.uint8)
     meta = _meta(path, hd, meta_kv, scales, t_us, mag_t, dtype)
+    if timing:
+        meta["timing"] = timing
+    if notes:
+        meta["notes"] = (meta["notes"] + " " + " ".join(notes)).strip()
     rec = Recording(t_us, seq, np.rint(acc).astype(dtype), np.rint(gyr).astype(dtype), status, meta, mag_t, mag,
                     mag_status, None)
     return finish_import(rec, path, tf.warnings)
+
+
+def _comma(line: str) -> list[str]:
+    return line.split(",")
+
+
+def _splitter(line: str):
+    """The separator of a data file, from its first line: comma, semicolon, tab, else whitespace."""
+    for sep in (",", ";", "\t"):
+        if sep in line:
+            return _comma if sep == "," else (lambda ln, s=sep: ln.split(s))
+    return str.split
+
+
+def _numeric(fields: list[str]) -> bool:
+    """Every field is a number or empty (a data line, not a header)."""
+    try:
+        for f in fields:
+            if f.strip() and f.strip().lower() != "nan":
+                float(f)
+    except ValueError:
+        return False
+    return any(f.strip() for f in fields)
+
+
+def _time(path: Path, hd: "_Header", d: np.ndarray, line_of: list[int], meta_kv: dict) -> tuple[np.ndarray, dict | None]:
+    """t_us from the time column, or from the sample index (seq when given) at rate_hz."""
+    tcol = hd.tcol
+    if tcol is None:
+        rate = float(meta_kv["rate_hz"])
+        if not rate > 0:
+            raise RecordingError(path, "rate_hz", f"expected a rate > 0 Hz, got {rate}")
+        k = np.arange(len(d), dtype=np.int64)
+        how = "sample index"
+        if "seq" in hd.names:
+            k = d[:, hd.names.index("seq")].astype(np.int64)
+            k = k - k[0]
+            how = "seq - seq[0]"
+        t_us = np.rint(k * (1e6 / rate)).astype(np.int64)
+        timing = {"method": f"no time column: t = ({how}) / rate_hz", "rate_hz": rate}
+    else:
+        t_us = np.rint(d[:, hd.names.index(tcol)] * _TIME_SCALE_US[tcol]).astype(np.int64)
+        timing = None
+    bad = np.flatnonzero(np.diff(t_us) <= 0)
+    if bad.size:
+        r = int(bad[0]) + 1
+        col = hd.names.index(tcol if tcol else "seq")
+        raise RecordingError(path, f"line {line_of[r]} column {col + 1} ({tcol or 'seq'})",
+                             f"time must strictly increase, got {t_us[r - 1]} then {t_us[r]} us")
+    return t_us, timing
 
 
 def _metadata_lines(path: Path, lines: list[str]) -> tuple[dict[str, str], int]:
@@ -110,24 +191,31 @@ class _Header:
 
     line: int
     names: list[str]
-    tcol: str
+    tcol: str | None
     cols: dict[tuple[str, int, str], int]
     units: dict[str, str | None]
     status_cols: dict[int, int]
     n_sensors: int
     has_mag: bool
+    where: str = "the header"
 
     @classmethod
-    def parse(cls, path: Path, text: str, hline: int) -> "_Header":
-        header = [h.strip() for h in text.split(",")]
-        tcol = "t_us" if "t_us" in header else "t_s" if "t_s" in header else None
-        if tcol is None:
-            raise RecordingError(path, f"line {hline}", "no time column: expected 't_us' or 't_s'")
+    def from_names(cls, path: Path, header: list[str], hline: int | None, units_default: str = "counts",
+                   have_rate: bool = False, where: str = "the header") -> "_Header":
+        """hline: the header's line number (None: the names came from the columns option)."""
+        at = f"line {hline}" if hline is not None and where.startswith("line") else where
+        tcols = [h for h in header if h in _TIME_SCALE_US]
+        if len(tcols) > 1:
+            raise RecordingError(path, at, f"more than one time column: {tcols}")
+        tcol = tcols[0] if tcols else None
+        if tcol is None and not have_rate:
+            raise RecordingError(path, at, "no time column: expected 't_us', 't_ms' or 't_s' (or give the sample "
+                                 "rate: --rate HZ)")
         cols: dict[tuple[str, int, str], int] = {}
         units: dict[str, str | None] = {}
         status_cols: dict[int, int] = {}
         for j, h in enumerate(header):
-            if h in ("t_us", "t_s", "seq"):
+            if h in _TIME_SCALE_US or h == "seq" or h in _SKIP:
                 continue
             ms = re.match(r"^status(\d*)$", h)
             if ms:
@@ -135,17 +223,23 @@ class _Header:
                 continue
             m = _NAME.match(h)
             if not m:
-                raise RecordingError(path, f"line {hline} column {j + 1}", f"unknown column '{h}' (see docs/recordings.md, Plain CSV)")
+                raise RecordingError(path, f"{at} column {j + 1}", f"unknown column '{h}' (see docs/recordings.md, "
+                                     "Plain CSV; '_' skips a column)")
             q, ax, idx, unit = m.groups()
+            if unit is None:
+                unit = UNITS[units_default].get(q)
             if unit is not None and unit not in _UNIT[q]:
-                raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"unit '_{unit}' is not a unit of this quantity; expected {sorted(_UNIT[q])}")
+                raise RecordingError(path, f"{at} column {j + 1} ({h})", f"unit '_{unit}' is not a unit of this quantity; expected {sorted(_UNIT[q])}")
             if q in units and units[q] != unit:
-                raise RecordingError(path, f"line {hline} column {j + 1} ({h})", f"mixed units for one quantity ('{units[q]}' and '{unit}')")
+                raise RecordingError(path, f"{at} column {j + 1} ({h})", f"mixed units for one quantity ('{units[q]}' and '{unit}')")
             units[q] = unit
-            cols[(q, int(idx or 0), ax)] = j
+            key = (q, int(idx or 0), ax)
+            if key in cols:
+                raise RecordingError(path, f"{at} column {j + 1} ({h})", "the same axis twice")
+            cols[key] = j
         sensors = sorted({s for (q, s, _) in cols})
         if not sensors or sensors != list(range(len(sensors))):
-            raise RecordingError(path, f"line {hline}", f"sensor indices must be 0..S-1, got {sensors}")
+            raise RecordingError(path, at, f"sensor indices must be 0..S-1, got {sensors}")
         S = len(sensors)
         has_mag = any(q == "m" for (q, _, _) in cols)
         for s in range(S):
@@ -154,8 +248,8 @@ class _Header:
                     if (q, s, ax) not in cols:
                         why = ("every sensor needs ax ay az gx gy gz" if q != "m"
                                else "magnetometer columns are all-or-none")
-                        raise RecordingError(path, f"line {hline}", f"missing column '{q}{ax}{s}' ({why})")
-        return cls(hline, header, tcol, cols, units, status_cols, S, has_mag)
+                        raise RecordingError(path, at, f"missing column '{q}{ax}{s}' ({why})")
+        return cls(hline or 0, header, tcol, cols, units, status_cols, S, has_mag, at)
 
     def counts(self, d: np.ndarray, q: str, scales: dict[str, list[float]]) -> np.ndarray:
         """(n, S, 3) float counts of quantity q ('a', 'g', 'm'); physical units converted at the import scale."""
@@ -168,7 +262,7 @@ class _Header:
         return out
 
 
-def _data(tf, first: int, hd: _Header) -> tuple[np.ndarray, list[int]]:
+def _data(tf, first: int, hd: _Header, split=_comma) -> tuple[np.ndarray, list[int]]:
     """The data rows as floats (NaN = an empty sensor cell), with their line numbers."""
     path, header = tf.path, hd.names
 
@@ -178,6 +272,9 @@ def _data(tf, first: int, hd: _Header) -> tuple[np.ndarray, list[int]]:
         vals = []
         for j, p in enumerate(parts):
             p = p.strip()
+            if header[j] in _SKIP:
+                vals.append(np.nan)
+                continue
             if p == "" or p.lower() == "nan":
                 if header[j][0] in "agm" and not header[j].startswith("status"):
                     vals.append(np.nan)  # no reading: mag row absent / accel-gyro sample MISSING
@@ -193,9 +290,9 @@ def _data(tf, first: int, hd: _Header) -> tuple[np.ndarray, list[int]]:
         # an unterminated last line that ends in an empty cell where the line before has a value was cut there
         return bool(fields[-1].strip()) or not prev[-1].strip()
 
-    rows, line_of = data_rows(tf, first, lambda line: line.split(","), parse, len(header), complete)
+    rows, line_of = data_rows(tf, first, split, parse, len(header), complete)
     if not rows:
-        raise RecordingError(path, f"line {hd.line + 1}", "no data rows")
+        raise RecordingError(path, f"line {first + 1}", "no data rows")
     return np.array(rows), line_of
 
 
@@ -211,7 +308,7 @@ def _scales(path: Path, hd: _Header, meta_kv: dict[str, str]) -> dict[str, list[
             continue
         key = _SCALE_KEY[q]
         if key not in meta_kv:
-            raise RecordingError(path, f"line {hd.line}", f"raw-count columns for '{q}' need the scale '{key}' (a '# {key}: ...' line or option)")
+            raise RecordingError(path, hd.where, f"raw-count columns for '{q}' need the scale '{key}' (a '# {key}: ...' line or option)")
         try:
             vals = [float(x) for x in meta_kv[key].split()]
         except ValueError:
@@ -250,7 +347,7 @@ def _meta(path: Path, hd: _Header, meta_kv: dict[str, str], scales, t_us, mag_t,
     else:
         from reference.geometry import pyramid
         if S > 4:
-            raise RecordingError(path, f"line {hd.line}", f"{S} sensors: only 1..4 (single IMU or pyramid) are supported")
+            raise RecordingError(path, hd.where, f"{S} sensors: only 1..4 (single IMU or pyramid) are supported")
         geo = pyramid(present=tuple(range(S)))
         geometry = {"mode": "array", "alpha_deg": geo.alpha_deg, "azimuths_deg": list(geo.azimuth_deg),
                     "lever_arms_m": geo.r.tolist(), "rotations": "nominal"}
