@@ -179,6 +179,20 @@ def _load(path, fmt, **opts):
     return rec
 
 
+# which `pyranav import` options each format takes (option dest -> importer keyword)
+IMPORT_OPTIONS = {
+    "csv": ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT", "rate_hz", "mag_axes", "columns",
+            "units"),
+    "ros": ("topics", "mag_topics", "mag_file", "stamp", "geometry"),
+    "canlog": ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT", "rate_hz", "geometry"),
+    "capture": ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT", "rate_hz", "geometry"),
+}
+_OPTION_FLAGS = {"accel_counts_per_mps2": "--accel-scale", "gyro_counts_per_radps": "--gyro-scale",
+                 "mag_counts_per_uT": "--mag-scale", "rate_hz": "--rate", "mag_axes": "--mag-axes",
+                 "columns": "--columns", "units": "--units", "topics": "--topic", "mag_topics": "--mag-topic",
+                 "mag_file": "--mag-file", "stamp": "--stamp", "geometry": "--geometry"}
+
+
 def cmd_import(args) -> int:
 
     opts = {}
@@ -188,15 +202,16 @@ def cmd_import(args) -> int:
         opts["path_length_m"] = args.path_length
     fmt = args.format
     if fmt in (None, "auto"):
-        fmt = _detect(args.input)
-    if fmt == "csv":
-        for key in ("accel_counts_per_mps2", "gyro_counts_per_radps", "mag_counts_per_uT", "rate_hz", "mag_axes"):
-            val = getattr(args, key)
-            if val is not None:
-                opts[key] = val
-    elif any(getattr(args, k) is not None for k in ("accel_counts_per_mps2", "gyro_counts_per_radps",
-                                                    "mag_counts_per_uT", "rate_hz", "mag_axes")):
-        raise _cli_error("--accel-scale/--gyro-scale/--mag-scale/--rate/--mag-axes apply to plain CSV input only")
+        fmt = "csv" if args.columns else _detect(args.input)
+    allowed = IMPORT_OPTIONS.get(fmt, ())
+    for key, flag in _OPTION_FLAGS.items():
+        val = getattr(args, key, None)
+        if val is None:
+            continue
+        if key not in allowed:
+            takes = sorted(f for f, keys in IMPORT_OPTIONS.items() if key in keys)
+            raise _cli_error(f"{flag} applies to {' / '.join(takes)} input only; {args.input} is {fmt}")
+        opts[key] = val
     if fmt == "native" and opts:
         raise _cli_error("--closed-loop/--path-length: a native recording keeps its metadata (edit meta.json)")
     _check_out(args.out)
@@ -276,7 +291,7 @@ def cmd_datasets(args) -> int:
     return 0
 
 
-FORMAT_CHOICES = ("auto", "native", "openshoe", "xio", "csv")
+FORMAT_CHOICES = ("auto", "native", "openshoe", "xio", "csv", "ros", "canlog", "capture")
 
 
 def _bool(text: str) -> bool:
@@ -336,22 +351,56 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser(
-        "import", help="convert OpenShoe / x-io / plain CSV (or a recording) into a recording",
+        "import", help="convert OpenShoe / x-io / CSV / ROS / CAN logs / captures (or a recording) into a recording",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Read any supported input (format detected, or --format) and write a NAME.rec recording "
                     "(docs/recordings.md). Float sources become int32 counts at 1e-6 SI per count (lossless); "
-                    "--int16 requantises to MPU9250 scales (+-16 g, +-2000 deg/s) e.g. for replay to a board.")
-    p.add_argument("input", help="OpenShoe data_inert.txt, x-io CSV file or log directory, plain CSV, or NAME.rec")
+                    "--int16 requantises to MPU9250 scales (+-16 g, +-2000 deg/s) e.g. for replay to a board. "
+                    "Time stamps are kept as the source has them; gaps are found and reported.",
+        epilog="examples:\n"
+               "  pyranav import log.csv --columns ax,ay,az,gx,gy,gz --units si --rate 820 --out log.rec\n"
+               "  pyranav import imu.csv --mag-file mag.csv --out r.rec          # rostopic echo -p CSVs\n"
+               "  pyranav import walk_bag/ --topic /imu0 --topic /imu1 --geometry pyramid --out r.rec\n"
+               "  pyranav import replay.blf --out r.rec                          # python-can log of the CAN frames\n"
+               "  pyranav import capture_dir/ --out r.rec                        # bench capture (live.rec / raw.bin)")
+    p.add_argument("input", help="OpenShoe data_inert.txt, x-io CSV file or log directory, plain CSV, ROS bag or "
+                                 "topic CSV, python-can log (.asc .blf .log .trc .mf4), capture directory or raw.bin, "
+                                 "or NAME.rec")
     p.add_argument("--format", choices=FORMAT_CHOICES, default="auto")
     p.add_argument("--out", required=True, metavar="DIR.rec")
     p.add_argument("--closed-loop", type=_bool, metavar="BOOL",
                    help="the walk ends where it started (OpenShoe default true, others false)")
     p.add_argument("--path-length", type=float, metavar="M", help="true path length if known")
-    p.add_argument("--accel-scale", dest="accel_counts_per_mps2", metavar="C",
-                   help="plain CSV raw counts: counts per m/s^2 (one number, or one per sensor separated by spaces)")
-    p.add_argument("--gyro-scale", dest="gyro_counts_per_radps", metavar="C", help="plain CSV: counts per rad/s")
-    p.add_argument("--mag-scale", dest="mag_counts_per_uT", metavar="C", help="plain CSV: counts per uT")
-    p.add_argument("--mag-axes", choices=("sensor", "ak8963"), help="plain CSV: magnetometer axis convention")
-    p.add_argument("--rate", dest="rate_hz", type=float, metavar="HZ", help="plain CSV: nominal sample rate")
+    g = p.add_argument_group("plain CSV (also: no header, no time column)")
+    g.add_argument("--columns", metavar="NAMES",
+                   help="the file's columns in order, comma separated, with the plain-CSV names (t_s, t_us, seq, "
+                        "ax ay az gx gy gz [mx my mz] per sensor, e.g. ax1; '_' skips a column); for a file without "
+                        "a header (a first line that is not numbers is then ignored)")
+    g.add_argument("--units", choices=("counts", "si", "g-dps"),
+                   help="unit of columns named without a suffix: counts (default; needs the scales), si (m/s^2, "
+                        "rad/s, uT) or g-dps (g, deg/s, uT)")
+    g.add_argument("--rate", dest="rate_hz", type=float, metavar="HZ",
+                   help="sample rate: the time base of a file without a time column (sample k at k / HZ); else the "
+                        "nominal rate (CSV, CAN log, capture)")
+    g.add_argument("--accel-scale", dest="accel_counts_per_mps2", metavar="C",
+                   help="raw counts: counts per m/s^2 (one number, or one per sensor separated by spaces); also for "
+                        "CAN logs and captures without a stream_config")
+    g.add_argument("--gyro-scale", dest="gyro_counts_per_radps", metavar="C", help="raw counts: counts per rad/s")
+    g.add_argument("--mag-scale", dest="mag_counts_per_uT", metavar="C", help="raw counts: counts per uT")
+    g.add_argument("--mag-axes", choices=("sensor", "ak8963"), help="plain CSV: magnetometer axis convention")
+    g = p.add_argument_group("ROS bags and topic CSV (sensor_msgs/Imu, sensor_msgs/MagneticField)")
+    g.add_argument("--topic", dest="topics", action="append", metavar="NAME",
+                   help="Imu topic; repeat for an array (sensor 0, 1, ... in this order); default: the only one")
+    g.add_argument("--mag-topic", dest="mag_topics", action="append", metavar="NAME",
+                   help="MagneticField topic, one per --topic in the same order ('none': no magnetometer); "
+                        "default: the only one, with a single IMU")
+    g.add_argument("--mag-file", metavar="CSV", help="topic CSV of the MagneticField messages beside an Imu CSV")
+    g.add_argument("--stamp", choices=("header", "receive"),
+                   help="time of a message: its header stamp (default) or when it was recorded")
+    p.add_argument("--geometry", metavar="G",
+                   help="several sensors (ROS, CAN log, capture): aligned (sensors = body axes at the origin; the "
+                        "ROS default), pyramid (this project's array; the CAN default), or a file: a recording "
+                        "(NAME.rec) or JSON/YAML with rotations (S 3x3) and lever_arms_m")
     p.add_argument("--int16", action="store_true", help="requantise to int16 MPU9250 scales")
     p.add_argument("--json", metavar="FILE", help="write a JSON summary ('-': stdout, alone)")
     p.add_argument("-q", "--quiet", action="store_true")

@@ -115,6 +115,9 @@ def _cmd_nav(args) -> int:
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
     cfg = _parse_sets(args.set)
+    if args.trajectory:
+        from bench.exporters import trajectory as traj_export
+        traj_export.check_request(args.trajectory, args.origin)
     n = rec.n_samples
     progress = None
     if n > 200_000 and not args.quiet:
@@ -161,6 +164,9 @@ def _cmd_nav(args) -> int:
     if progress:
         progress.update(1)
         progress.close()
+    if args.trajectory:   # the solution's own frame and the recording's time base (ROS imports: unix time)
+        traj_export.write(args.trajectory, res.t + rec.t_us[0] * 1e-6, res.p, res.q, res.stance, origin=args.origin,
+                          heading_deg=args.heading, name=path.name)
     if not args.quiet:
         m = out["metrics"]
         print(f"{path.name}: {n} samples, {rec.n_sensors} sensor(s), pipeline {elapsed:.2f} s wall time "
@@ -377,6 +383,8 @@ def register(sub) -> None:
     p.add_argument("--json", metavar="OUT", help="write metrics, config and the trajectory as JSON")
     p.add_argument("--plot", metavar="DIR", help="write top_view.png, error_along_path.png, stance_timeline.png")
     p.add_argument("--quiet", action="store_true", help="no summary / progress output")
+    from bench.exporters.trajectory import add_arguments as add_trajectory_arguments
+    add_trajectory_arguments(p)
     p.set_defaults(func=_cmd_nav)
 
 

@@ -334,6 +334,49 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """A calibration file as Kalibr imu.yaml, imu_tk parameter files or a C header of the blob."""
+    from calibration import calfile, export
+    try:
+        doc = calfile.load(args.calibration)
+        files = export.export(doc, args.format, args.output, sensor=args.sensor, rostopic=args.rostopic,
+                              accel_random_walk=args.accel_random_walk, gyro_random_walk=args.gyro_random_walk,
+                              name=args.name)
+    except CalibrationError as exc:
+        raise _err(exc) from None
+    if args.json != "-":
+        for f in files:
+            print(f"export: {f['what']} -> {f['path']}")
+    if args.json:
+        _write_json(args.json, {"calibration": str(args.calibration), "calib_id": doc["calib_id"],
+                                "format": args.format, "files": files})
+    return 0
+
+
+def _register_export(cs) -> None:
+    e = cs.add_parser("export", help="write a calibration as Kalibr imu.yaml, imu_tk files or a C header",
+                      description="Kalibr imu.yaml (noise densities and random walks from the file's Allan figures, "
+                                  "in Kalibr's units; one file per sensor), imu_tk CalibratedTriad parameter files "
+                                  "(misalignment, scale, bias per accelerometer and gyroscope) or a C99 header of the "
+                                  "exact firmware blob bytes (what `calibrate upload` sends). See docs/calibration.md.")
+    e.add_argument("calibration", help="calibration file (CAL.json from calibrate solve)")
+    e.add_argument("--format", required=True, choices=("kalibr", "imutk", "c-header"))
+    e.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="kalibr: imu.yaml for one sensor, else a directory (imu0.yaml, ...); imutk: a directory "
+                        "(imu{s}_acc.calib, imu{s}_gyro.calib); c-header: the .h file")
+    e.add_argument("--sensor", type=int, metavar="K", help="kalibr / imutk: only sensor K (default: every sensor)")
+    e.add_argument("--rostopic", metavar="TOPIC", help="kalibr: the IMU topic (default /imu{s}; with several "
+                                                       "sensors the sensor index is appended)")
+    e.add_argument("--accel-random-walk", type=float, metavar="V",
+                   help="kalibr: accelerometer random walk in m/s^3/sqrt(Hz) when the file has none (short still data)")
+    e.add_argument("--gyro-random-walk", type=float, metavar="V",
+                   help="kalibr: gyroscope random walk in rad/s^2/sqrt(Hz) when the file has none")
+    e.add_argument("--name", default="pyranav_calib_blob", help="c-header: the array's C identifier (macros NAME_LEN, "
+                                                                "NAME_ID, NAME_UNIT_ID, NAME_CRC32)")
+    e.add_argument("--json", metavar="FILE", help="write what was exported as JSON ('-': stdout, alone)")
+    e.set_defaults(func=cmd_export)
+
+
 def register(sub) -> None:
     p = sub.add_parser("calibrate", help="calibration: capture, solve, upload, download, verify, report",
                        description="Per-sensor accelerometer / gyroscope / magnetometer calibration and array "
@@ -422,6 +465,8 @@ def register(sub) -> None:
     v.add_argument("--json")
     _add_static_args(v)
     v.set_defaults(func=cmd_verify)
+
+    _register_export(cs)
 
 
 def register_bench(sub) -> None:

@@ -105,7 +105,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     scn = scenario_from_dict(data, str(rec_path))
     out_dir = Path(args.plots or Path(args.json).with_suffix("").as_posix() + "_plots")
     print(f"hil replay: {rec_path} -> {args.board} over {args.link} ({args.geometry})", flush=True)
-    res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True))
+    if args.trajectory:
+        from bench.exporters import trajectory as traj_export
+        traj_export.check_request(args.trajectory, args.origin)
+    res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True),
+                       on_device=lambda dev, wire: traj_export.write_device(args.trajectory, dev, wire, args.origin,
+                                                                             args.heading) if args.trajectory else None)
     figs = res.get("figures", {})
     out = {"recording": str(rec_path), "board": args.board, "link": args.link, "geometry": args.geometry,
            "status": res["status"], "error": res.get("error"),
@@ -249,6 +254,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--min-stance-pct", type=float, default=99.5)
     rp.add_argument("--plots", default=None, metavar="DIR", help="plot folder (default next to --json)")
     rp.add_argument("--json", required=True, metavar="OUT")
+    from bench.exporters.trajectory import add_arguments as add_trajectory_arguments
+    add_trajectory_arguments(rp)   # the device's trajectory
     rp.set_defaults(func=cmd_replay)
 
     v = hs.add_parser("validate", help="release validation of a firmware build",

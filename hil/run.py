@@ -159,7 +159,10 @@ def run_device(scn: Scenario, rec, board, progress: Callable[[int, int], None] |
 # ------------------------------------------------------------------------------------------------ scenario
 
 def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scenario], Any] | None = None,
-                 log: Callable[[str], None] = lambda s: None) -> dict[str, Any]:
+                 log: Callable[[str], None] = lambda s: None,
+                 on_device: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
+    """on_device(device_track, wire_recording): called with the board's trajectory once it is captured (e.g. to
+    export it: `hil replay --trajectory`)."""
     t0 = time.monotonic()
     res: dict[str, Any] = {"name": scn.name, "description": scn.description, "board": scn.board.get("kind"),
                            "link": scn.link, "geometry": scn.geometry, "status": "error", "criteria": [],
@@ -228,6 +231,8 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
     dev = C.DeviceTrack(sample_seq=nav.sample_seq, pos=nav.pos, vel=nav.vel, quat=nav.quat,
                         fault_mask=nav.fault_mask, stance=nav.stance, stance_samples=nav.stance_samples,
                         parity=nav.parity)
+    if on_device is not None:
+        on_device(dev, wire)
     counters = result.link_counters()
     tm = None
     if dev.n_outputs > 1:

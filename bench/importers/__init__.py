@@ -14,3 +14,13 @@ def finish_import(rec, path, import_warnings: list[str]):
     rec.validate(path)
     rec.meta["gaps"] = rec.gap_summary()
     return rec
+
+
+def warn(warned: list[str], message: str) -> None:
+    """An import warning that is not about a text line (bench.importers.text.TextFile.warn is): appended to
+    `warned` (which finish_import stores in meta["import_warnings"]) and raised as a RecordingWarning."""
+    import warnings
+
+    from bench.importers.text import RecordingWarning
+    warned.append(message)
+    warnings.warn(message, RecordingWarning, stacklevel=3)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.importers import finish_import
+from bench.importers import finish_import, warn as _warn
 from bench.importers.geometry import geometry_meta
 from bench.recording import (AK8963_UT_PER_LSB_16BIT, G0, MPU9250_ACCEL_LSB_PER_G, MPU9250_GYRO_LSB_PER_DPS,
                              STATUS_MISSING, Recording, RecordingError, make_meta, sensor_meta)
@@ -178,7 +178,8 @@ def _scales(path, configs, S, a, g, m, warned) -> tuple[dict, str]:
             out[k] = [DEFAULT_SCALES[k]] * S
             assumed.append(k)
     if assumed and not configs:
-        warned.append(f"{path}: the log has no stream_config: {', '.join(assumed)} assumed to be the MPU9250 at "
+        _warn(warned, f"{path}: the log has no stream_config: {', '.join(assumed)} assumed to be the MPU9250 at "
                       "+-16 g / +-2000 deg/s / 0.15 uT (the scales bench.replay sends); give --accel-scale / "
                       "--gyro-scale / --mag-scale if the stream had others")
     return out, note
+

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.importers import finish_import
+from bench.importers import finish_import, warn as _warn
 from bench.recording import Recording, RecordingError, load_native
 
 CAPTURE_FILES = ("raw.bin", "events.json", "nav.parquet", "live.rec")
@@ -108,7 +108,8 @@ def _from_bytes(path: Path, a, g, m, rate_hz, geometry, closed_loop, path_length
                      notes=f"Imported from the serial byte log {path.name}: {len(cap.imu)} imu_sample, "
                            f"{len(cap.mag)} mag_sample frames ({cap.host_decode_errors} decode errors). {note} {geo_note}")
     if cap.errors:
-        warned.append(f"{path}: {cap.host_decode_errors} frames did not decode ({cap.errors}); their samples are "
+        _warn(warned, f"{path}: {cap.host_decode_errors} frames did not decode ({cap.errors}); their samples are "
                       "missing (seq gaps)")
     rec = Recording(t, seq, acc[:, :S].copy(), gyr[:, :S].copy(), st[:, :S].copy(), meta, mag_t, mag, mst)
     return finish_import(rec, path, warned)
+

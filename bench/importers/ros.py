@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.importers import finish_import
+from bench.importers import finish_import, warn as _warn
 from bench.importers.geometry import geometry_meta
 from bench.importers.text import data_rows, read_text
 from bench.recording import (IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT,
@@ -105,6 +105,7 @@ def read_ros(path, topics=None, mag_topics=None, mag_file=None, geometry=None, s
     """A recording from a ROS bag or topic CSV (module docstring). topics / mag_topics: names in sensor order
     (None: automatic; mag_topics=[]: no magnetometer)."""
     path = Path(path)
+    stamp = stamp or "header"
     if stamp not in ("header", "receive"):
         raise RecordingError(path, "option stamp", f"expected 'header' or 'receive', got {stamp!r}")
     topics = _names(topics)
@@ -128,8 +129,9 @@ def _names(v) -> list[str] | None:
     if v is None:
         return None
     if isinstance(v, str):
-        v = [x for x in v.split(",") if x.strip()] if v.lower() != "none" else []
-    return [str(x).strip() for x in v]
+        v = v.split(",")
+    v = [str(x).strip() for x in v if str(x).strip()]
+    return [] if [x.lower() for x in v] == ["none"] else v
 
 
 def _same_topic(a: str, b: str) -> bool:
@@ -513,11 +515,11 @@ def _clean(path, s: Stream, warned: list[str], notes: list[str]) -> tuple[np.nda
     back = int(np.count_nonzero(np.diff(t) < 0))
     if back:
         msg = f"{path}: topic {s.topic}: {back} message(s) out of stamp order; sorted by stamp"
-        warned.append(msg)
+        _warn(warned, msg)
     t, v = t[order], s.values[order]
     dup = np.r_[False, np.diff(t) == 0]
     if dup.any():
-        warned.append(f"{path}: topic {s.topic}: {int(dup.sum())} message(s) repeat the previous stamp (to the "
+        _warn(warned, f"{path}: topic {s.topic}: {int(dup.sum())} message(s) repeat the previous stamp (to the "
                       "microsecond); dropped")
         t, v = t[~dup], v[~dup]
     if t.size == 0:
@@ -632,3 +634,4 @@ def _assemble(path: Path, imu: list[Stream], mag: list[Stream], geometry, warned
                                      geo_note, *notes]))
     return Recording(t_us, seq, accel.astype(np.int32), gyro.astype(np.int32), status, meta,
                      mag_t, mag_c, mag_st, None)
+
