@@ -164,9 +164,9 @@ def _cmd_nav(args) -> int:
     if progress:
         progress.update(1)
         progress.close()
-    if args.trajectory:   # the solution's own frame and the recording's time base (ROS imports: unix time)
-        traj_export.write(args.trajectory, res.t + rec.t_us[0] * 1e-6, res.p, res.q, res.stance, origin=args.origin,
-                          heading_deg=args.heading, name=path.name)
+    if args.trajectory:   # the solution's own frame, on the source's clock (a ROS import: its stamps)
+        traj_export.write(args.trajectory, res.t + rec.t_us[0] * 1e-6 + traj_export.time_origin_s(rec.meta), res.p,
+                          res.q, res.stance, origin=args.origin, heading_deg=args.heading, name=path.name)
     if not args.quiet:
         m = out["metrics"]
         print(f"{path.name}: {n} samples, {rec.n_sensors} sensor(s), pipeline {elapsed:.2f} s wall time "

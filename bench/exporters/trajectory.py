@@ -74,6 +74,15 @@ def format_of(path) -> str:
     return FORMATS[suf]
 
 
+def time_origin_s(meta: dict) -> float:
+    """The source clock's time (s) of a recording's t_us = 0, when its importer kept one (ROS: timing.t0_us, OpenShoe:
+    timing.t0_unix_s), else 0: exports then carry the source's own time stamps (e.g. to compare with other ROS data)."""
+    timing = meta.get("timing") or {}
+    if timing.get("t0_us") is not None:
+        return float(timing["t0_us"]) * 1e-6
+    return float(timing.get("t0_unix_s") or 0.0)
+
+
 def check_request(path, origin: Origin | str | None) -> str:
     """Validate a --trajectory request before any long work: the format, and an origin for geographic formats."""
     fmt = format_of(path)
@@ -212,7 +221,8 @@ def write_device(path, dev, wire, origin=None, heading_deg: float = 0.0) -> dict
     replayed (`wire`: the time of the input sample each output reflects)."""
     k = np.clip(np.asarray(dev.sample_seq, np.int64), 0, len(wire.t_us) - 1)
     keep = np.r_[True, np.diff(k) > 0] if k.size else np.zeros(0, bool)   # repeated outputs of one sample: once
-    return write(path, wire.t_us[k][keep] * 1e-6, dev.pos[keep], dev.quat[keep], np.asarray(dev.stance, bool)[keep],
+    t = wire.t_us[k][keep] * 1e-6 + time_origin_s(wire.meta)
+    return write(path, t, dev.pos[keep], dev.quat[keep], np.asarray(dev.stance, bool)[keep],
                  origin=origin, heading_deg=heading_deg, name="device trajectory")
 
 

@@ -12,8 +12,8 @@ Inputs (format ``ros``):
   CSV comes with ``mag_file`` (``--mag-file``).
 
 Timestamps: the messages' header stamps (the sensor's time) unless they are all zero or ``stamp="receive"``; then
-the bag's receive times (``%time`` in a CSV). They are kept as they are (unix microseconds: ``t_us`` does not start
-at 0). A CSV stamp column of integers whose median step is >= 1000 is in nanoseconds, otherwise in seconds.
+the bag's receive times (``%time`` in a CSV). They are kept to the microsecond: ``t_us`` counts from the first one
+and ``meta["timing"]["t0_us"]`` is that stamp (unix microseconds for a real ROS log), so stamp = t0_us + t_us. A CSV stamp column of integers whose median step is >= 1000 is in nanoseconds, otherwise in seconds.
 Messages out of stamp order are sorted and repeated stamps dropped, both reported (notes and import warnings).
 Several IMU topics: the first topic's messages are the rows; another topic's message belongs to a row when its
 stamp is within half a sample period of the row's, else that sensor is MISSING on the row. The magnetometer table
@@ -610,6 +610,10 @@ def _assemble(path: Path, imu: list[Stream], mag: list[Stream], geometry, warned
         mag_t, mv, mmiss = _table(path, mag, 3, warned, notes, "magnetometer")
         mag_c = np.rint(mv * IMPORT_MAG_COUNTS_PER_UT).astype(np.int32)
         mag_st = np.where(mmiss, STATUS_MISSING, 0).astype(np.uint8)
+    # t_us counts from the first stamp (as the other importers do; float seconds of unix time would lose
+    # precision); the source clock's time of t_us = 0 is meta["timing"]["t0_us"]
+    t0 = int(min(t_us[0], mag_t[0])) if len(mag_t) else int(t_us[0])
+    t_us, mag_t = t_us - t0, mag_t - t0
     geo, geo_note = geometry_meta(geometry, S, path, default="aligned")
     sensors = [sensor_meta(s.topic, f"ROS sensor_msgs/Imu {s.frame_id}".strip(), IMPORT_ACCEL_COUNTS_PER_MPS2,
                            IMPORT_GYRO_COUNTS_PER_RADPS, IMPORT_MAG_COUNTS_PER_UT if mag else None, None, None, None,
@@ -617,8 +621,8 @@ def _assemble(path: Path, imu: list[Stream], mag: list[Stream], geometry, warned
     seq = _grid_seq(t_us, notes)
     rate = _rate(t_us)
     d = np.diff(t_us)
-    timing = {"stamp": imu[0].stamp, "clock": "ROS time (unix epoch unless simulated): t_us is kept as stamped",
-              "t0_s": float(t_us[0]) * 1e-6, "rate_hz_from": "1 / median stamp interval",
+    timing = {"stamp": imu[0].stamp, "t0_us": t0, "clock": "ROS time (unix epoch unless simulated): stamp = "
+              "t0_us + t_us", "rate_hz_from": "1 / median stamp interval",
               "interval_p99_us": float(np.percentile(np.abs(d - np.median(d)), 99)) if len(d) > 1 else 0.0}
     if imu[0].receive_ns is not None and imu[0].stamp == "header":
         lat = (imu[0].receive_ns - imu[0].t_ns) * 1e-6
