@@ -686,8 +686,9 @@ def _numbers_line(line: str) -> bool:
 
 def load(path, fmt: str | None = None, **options) -> Recording:
     """Read any supported recording. fmt: one of FORMATS or None to detect. options go to the importer
-    (e.g. scales for a raw-count CSV, see bench.importers.csv; topics for ROS, bench.importers.ros)."""
-    fmt = fmt or detect_format(path)
+    (e.g. scales for a raw-count CSV, see bench.importers.csv; topics for ROS, bench.importers.ros). Column names
+    (option columns) make it a plain CSV."""
+    fmt = fmt or ("csv" if options.get("columns") else detect_format(path))
     if fmt in ("native", "pyranav", "rec"):  # aliases used by scenario files
         return load_native(path)
     if fmt == "openshoe":
