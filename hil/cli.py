@@ -105,12 +105,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     scn = scenario_from_dict(data, str(rec_path))
     out_dir = Path(args.plots or Path(args.json).with_suffix("").as_posix() + "_plots")
     print(f"hil replay: {rec_path} -> {args.board} over {args.link} ({args.geometry})", flush=True)
-    if args.trajectory:
+    on_device = None
+    if args.trajectory:   # the board's trajectory, written as soon as it is captured
         from bench.exporters import trajectory as traj_export
         traj_export.check_request(args.trajectory, args.origin)
-    res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True),
-                       on_device=lambda dev, wire: traj_export.write_device(args.trajectory, dev, wire, args.origin,
-                                                                             args.heading) if args.trajectory else None)
+        on_device = lambda dev, wire: traj_export.write_device(args.trajectory, dev, wire, args.origin,  # noqa: E731
+                                                               args.heading)
+    res = run_scenario(scn, out_dir, log=lambda m: print(f"  {m}", flush=True), on_device=on_device)
     figs = res.get("figures", {})
     out = {"recording": str(rec_path), "board": args.board, "link": args.link, "geometry": args.geometry,
            "status": res["status"], "error": res.get("error"),

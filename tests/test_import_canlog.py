@@ -104,7 +104,7 @@ def test_every_python_can_format_round_trips(short, tmp_path, suffix):
     notes = got.meta["notes"]
     assert "nav_solution 1" in notes and "can_unknown_id 1" in notes
     if suffix not in (".trc", ".csv"):      # formats that keep error frames
-        assert "1 error/remote frames skipped" in notes
+        assert "1 error/remote/CAN FD frames skipped" in notes
 
 
 def test_single_sensor_scales_and_errors(tmp_path):

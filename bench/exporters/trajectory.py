@@ -151,6 +151,7 @@ def write(path, t, p, q, stance=None, *, origin: Origin | str | None = None, hea
     fmt = check_request(path, origin)
     t, p, q, st = _check(t, p, q, stance)
     heading_deg = float(heading_deg or 0.0)
+    path.parent.mkdir(parents=True, exist_ok=True)
     if fmt in ("csv", "parquet"):
         df = table(t, p, q, st, origin, heading_deg)
         with atomic_path(path) as tmp:

@@ -73,8 +73,8 @@ def read_canlog(path, accel_counts_per_mps2=None, gyro_counts_per_radps=None, ma
     try:
         for msg in reader:
             n_msgs += 1
-            if msg.is_error_frame or msg.is_remote_frame:
-                skipped += 1
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or len(msg.data) > 8:
+                skipped += 1        # not frames of ours: error, remote and CAN FD frames of the bus
                 continue
             for item in asm.feed(msg):
                 if isinstance(item, FrameError):
@@ -132,7 +132,7 @@ def read_canlog(path, accel_counts_per_mps2=None, gyro_counts_per_radps=None, ma
         notes.append("Frames that did not reassemble: " + ", ".join(f"{k} {v}" for k, v in sorted(errors.items()))
                      + " (other devices' ids, or groups cut by lost frames).")
     if skipped:
-        notes.append(f"{skipped} error/remote frames skipped.")
+        notes.append(f"{skipped} error/remote/CAN FD frames skipped.")
     timing = {"t_us": "the samples' own time (IMU_SYNC t_us, unwrapped)", "log_t_first_s": log_t[0],
               "log_t_last_s": log_t[-1], "can_errors": errors}
     meta = make_meta(source="canlog", sensors=sensors, rate_hz=rate,
