@@ -128,7 +128,8 @@ class TrajectoryWriter:
             cols[f"q{a}"] = part.q[sel, i]
         self.rows += sel.size
         if self.keep:
-            self.kept.append({"t": part.t[sel], "p": part.p[sel], "v": part.v[sel], "stance": part.stance[sel],
+            self.kept.append({"t": part.t[sel], "p": part.p[sel], "v": part.v[sel], "q": part.q[sel],
+                              "stance": part.stance[sel],
                               "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel], "fault": part.fault[sel]})
         if self._tmp is not None:
             self._write_table(self._table(cols))
@@ -160,9 +161,15 @@ def _cmd_nav(args) -> int:
     max_gap = args.max_gap if args.max_gap is not None else 1.0
     if not args.allow_gaps:
         check_gaps(gaps, max_gap, str(path))
-    traj_path = None
+    # The trajectory: streamed to Parquet in bounded memory (every column), or, for the export formats (TUM, CSV,
+    # GeoJSON/GPX/KML, Parquet with geographic columns), kept at --trajectory-rate and written at the end.
+    traj_path, export_path = None, None
     if args.trajectory:
-        traj_path = Path(args.trajectory)
+        from bench.exporters import trajectory as traj_export
+        if traj_export.check_request(args.trajectory, args.origin) == "parquet" and args.origin is None:
+            traj_path = Path(args.trajectory)
+        else:
+            export_path = Path(args.trajectory)
     elif args.json and not is_stdout(args.json):
         traj_path = Path(args.json).with_suffix(".trajectory.parquet")
     rate = src.rate
@@ -175,7 +182,7 @@ def _cmd_nav(args) -> int:
     def progress(done: int, total: int) -> None:
         if bar is not None:
             bar.update(done - bar.n)
-    with TrajectoryWriter(traj_path, every, n, keep=bool(args.plot)) as traj:
+    with TrajectoryWriter(traj_path, every, n, keep=bool(args.plot or export_path)) as traj:
         run = navigate(src, cfg, args.mode, use_mag=not args.no_mag, sensors=sensors, chunk=CHUNK, sink=traj.write,
                        progress=progress, gaps=gaps)
     if bar is not None:
@@ -207,6 +214,13 @@ def _cmd_nav(args) -> int:
         out["error_along_path_note"] = "horizontal error vs truth at the path points (stance ends, SPEC 9)"
     if args.plot:
         _plots(Path(args.plot), src, traj.kept_arrays(), tm, path.name)
+    if export_path is not None:   # the solution's own frame, on the source's clock (a ROS import: its stamps)
+        kept = traj.kept_arrays()
+        t_src = src.t0_us * 1e-6 + traj_export.time_origin_s(src.meta)
+        out["trajectory"].update(file=str(export_path), rows=int(len(kept.get("t", ()))), columns=None,
+                                 **traj_export.write(export_path, kept["t"] + t_src, kept["p"], kept["q"],
+                                                     kept["stance"], origin=args.origin, heading_deg=args.heading,
+                                                     name=path.name))
     out["peak_rss_mb"] = peak_rss_mb()
     if args.json:
         write_json(args.json, out)
@@ -562,8 +576,8 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter of protocols/params.yaml (repeatable), e.g. detector_gamma=2e4")
     p.add_argument("--json", metavar="OUT", help="write metrics, config, gaps and run figures as JSON ('-' = stdout); "
-                                                 "the trajectory goes beside it to OUT.trajectory.parquet")
-    p.add_argument("--trajectory", metavar="FILE", help="trajectory Parquet file (default: beside --json)")
+                                                 "without --trajectory the trajectory goes beside it to "
+                                                 "OUT.trajectory.parquet")
     p.add_argument("--trajectory-rate", type=float, default=TRAJ_RATE_HZ, metavar="HZ",
                    help=f"rows per second in the trajectory file (default {TRAJ_RATE_HZ:g}; 0 = every sample)")
     p.add_argument("--allow-gaps", action="store_true",
@@ -573,6 +587,8 @@ def register(sub) -> None:
                    help="longest gap accepted without --allow-gaps (default 1.0 s: about one stride)")
     p.add_argument("--plot", metavar="DIR", help="write top_view.png, error_along_path.png, stance_timeline.png")
     p.add_argument("--quiet", action="store_true", help="no summary / progress output")
+    from bench.exporters.trajectory import add_arguments as add_trajectory_arguments
+    add_trajectory_arguments(p)
     p.set_defaults(func=_cmd_nav)
 
 

@@ -345,7 +345,7 @@ def test_geometry_is_derived_in_one_place(faulty_walk, tmp_path):
     rec.meta["geometry"]["alpha_deg"] = 30.0
     rec.meta["geometry"]["azimuths_deg"] = [10.0, 100.0]
     assert np.allclose(rec.geometry().C[1], geo.mounting_rotation(np.radians(30.0), np.radians(100.0)))
-    from bench.nav_cli import geometry_of  # the old name is a wrapper
+    from bench.navigation import geometry_of  # the old name is a wrapper
     assert np.array_equal(geometry_of(rec).C, rec.geometry().C)
     (tmp_path / "one.txt").write_text(openshoe_text())
     one = load(tmp_path / "one.txt")
