@@ -1,7 +1,8 @@
 """`pyranav hil ...` and `pyranav bench hil` (see pyranav/cli.py).
 
     pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR] [--allow-skip] [--bench-config FILE]
-                                                                       run a suite (quick, nightly, release) or a scenario
+                          [--labgrid ADDRESS [--places PATTERN]]      run a suite (quick, nightly, release) or a scenario,
+                                                                       locally or across a labgrid farm (hil/farm.py)
     pyranav hil merge --report OUT DIR [DIR ...]                       merge per-shard report folders
     pyranav hil list [SUITE]                                           suites and scenarios
     pyranav hil replay RECORDING --board twin|qemu|hardware:UNIT [--bench-config FILE] --link serial|can
@@ -45,15 +46,53 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise UsageError(f"--only: no scenario(s) {', '.join(sorted(unknown))} in suite {suite}")
         scenarios = [s for s in scenarios if s.name in want]
     picked = select_shard(scenarios, k, n)
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise UsageError("--jobs must be >= 1")
-    preflight_boards(picked, args.bench_config)
+    _check_farm_args(args)
     report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
-    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}", allow_skip=args.allow_skip)
+    if args.labgrid:
+        summary = _run_on_farm(args, suite, picked, report)
+    else:
+        preflight_boards(picked, args.bench_config)
+        summary = run_suite(suite, picked, report, jobs=args.jobs or 1, shard=f"{k}/{n}",
+                            allow_skip=args.allow_skip)
     if summary["meta"].get("interrupted"):
         print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
               f"scenarios in {report}", file=sys.stderr)
     return exit_code(summary)
+
+
+def _check_farm_args(args: argparse.Namespace) -> None:
+    if not args.labgrid and (args.places is not None or args.place_timeout is not None):
+        raise UsageError("--places and --place-timeout select labgrid places: give --labgrid ADDRESS too")
+    if args.place_timeout is not None and not args.place_timeout > 0:
+        raise UsageError("--place-timeout must be > 0 seconds")
+
+
+def _run_on_farm(args: argparse.Namespace, suite: str, scenarios: list, report: Path) -> dict[str, Any]:
+    """The scenarios across the labgrid farm's places (hil/farm.py); errors before anything runs exit 2."""
+    from hil.farm import run_farm_suite
+    from hil.scenario import ScenarioError
+    try:
+        return run_farm_suite(suite, scenarios, report, address=args.labgrid, places=args.places,
+                              bench_config=args.bench_config or os.environ.get("PYRANAV_BENCH_CONFIG"),
+                              jobs=args.jobs, allow_skip=getattr(args, "allow_skip", False),
+                              place_timeout=args.place_timeout or 3600.0)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _add_farm_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("board farm (labgrid; docs/farm.md)")
+    g.add_argument("--labgrid", default=None, metavar="ADDRESS",
+                   help="run on the places of this labgrid coordinator (HOST[:PORT], port 20408 by default): "
+                        "each scenario acquires a free place tagged board=twin|qemu (hardware:UNIT: the unit's "
+                        "place in --bench-config), runs there and releases it; scenarios run in parallel across "
+                        "places (--jobs caps it; default: as many as there are places)")
+    g.add_argument("--places", default=None, metavar="PATTERN",
+                   help="only places whose name matches these shell patterns (comma-separated, e.g. 'worker-*')")
+    g.add_argument("--place-timeout", type=float, default=None, metavar="S",
+                   help="how long a scenario waits for a free matching place before it is an error (default 3600)")
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
@@ -178,7 +217,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     fw = Path(args.firmware).resolve()
     if args.bench_config and not args.board:
         raise UsageError("--bench-config is the hardware map for --board hardware:UNIT; give --board too")
-    board, desc = _validation_board(args, fw)
+    _check_farm_args(args)
+    if args.labgrid and args.board:    # the unit's place provides the board: its version comes from the runs
+        from bench.boards import parse_board
+        board, desc = None, parse_board("--board", args.board)
+        if desc["kind"] != "hardware":
+            raise UsageError(f"--board {args.board}: only a hardware unit is named here")
+    else:
+        board, desc = _validation_board(args, fw)
     suite, scenarios = _load_suite(args.suite)
     kind = desc["kind"]
     scenarios = [s for s in scenarios if s.board.get("kind") == kind]
@@ -187,10 +233,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
     for s in scenarios:   # the named unit, whatever unit the suite's scenarios were written for
         if kind == "hardware":
             s.board["unit_id"] = desc.get("unit_id", 1)
-    preflight_boards(scenarios, args.bench_config)
-    version = _read_version(board, fw)
     report = Path(args.report)
-    summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+    if args.labgrid:
+        version = _read_version(board, fw) if board is not None else None
+        summary = _run_on_farm(args, suite, scenarios, report)
+        mismatched = _farm_versions(summary, version)
+        version = version or next((r["figures"]["version"] for r in summary["scenarios"]
+                                   if (r.get("figures") or {}).get("version")), {})
+    else:
+        preflight_boards(scenarios, args.bench_config)
+        version = _read_version(board, fw)
+        summary = run_suite(suite, scenarios, report, jobs=args.jobs or 2)
+        mismatched = []
     crit_lines = []
     for r in summary["scenarios"]:
         crit_lines.append({"scenario": r["name"], "status": r["status"],
@@ -199,8 +253,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
                            "error": r.get("error")})
     val = {"firmware": str(fw), "version": version, "bench_git": git_hash(),
            "date": summary["meta"]["date"], "host": summary["meta"]["host"], "suite": suite,
-           "counts": summary["counts"], "result": "PASS" if exit_code(summary) == 0 else "FAIL",
+           "counts": summary["counts"],
+           "result": "PASS" if exit_code(summary) == 0 and not mismatched else "FAIL",
            "scenarios": crit_lines}
+    if args.labgrid:
+        val["labgrid"] = summary["meta"].get("labgrid")
+        val["build_mismatch"] = mismatched
+        if board is None and args.bench_config:
+            from bench.boards.hardware import load_bench_config
+            u = load_bench_config(args.bench_config).get(desc.get("unit_id", 1), {})
+            val["unit"] = {"unit_id": desc.get("unit_id", 1), "name": u.get("name"), "place": u.get("place"),
+                           "calibration": u.get("calibration")}
     _write_json(str(report / "validation.json"), val)
     lines = [f"# pyranav release validation: {val['result']}", "",
              f"- firmware: {fw}", f"- version {version.get('version')} build id {version.get('build_id')} "
@@ -208,8 +271,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
              f"- bench git {val['bench_git']}, date {val['date']}, host {val['host']}", f"- suite {suite}: "
              f"{summary['counts']['passed'] + summary['counts']['flaky']}/{summary['counts']['total']} passed "
              f"({summary['counts']['flaky']} of them flaky: passed on retry)", ""]
+    for m in mismatched:
+        lines.append(f"- BUILD MISMATCH: {m}")
+    if mismatched:
+        lines.append("")
+    where = {r["name"]: r.get("where") for r in summary["scenarios"]}
     for s in crit_lines:
-        lines.append(f"## {s['scenario']}: {s['status'].upper()}")
+        w = where.get(s["scenario"]) or {}
+        lines.append(f"## {s['scenario']}: {s['status'].upper()}"
+                     + (f" (place {w['place']} on {w['host']})" if w.get("place") else ""))
         for c in s["criteria"]:
             v = c["value"]
             vs = f"{v:.4g}" if isinstance(v, (int, float)) else str(v)
@@ -221,7 +291,28 @@ def cmd_validate(args: argparse.Namespace) -> int:
     atomic_write(report / "VALIDATION.md", "\n".join(lines) + "\n")
     print(f"hil validate: {val['result']} ({version.get('version')} / {version.get('build_id')}); "
           f"summary {report / 'VALIDATION.md'}")
-    return exit_code(summary)
+    for m in mismatched:
+        print(f"hil validate: {m}", file=sys.stderr)
+    return exit_code(summary) or (1 if mismatched else 0)
+
+
+def _farm_versions(summary: dict[str, Any], want: dict[str, Any] | None) -> list[str]:
+    """Farm places run their host's builds: every scenario's device must report FIRMWARE's identity (build id and
+    git hash), or the validation would be of another build."""
+    if not want:
+        return []
+    bad = []
+    for r in summary["scenarios"]:
+        got = (r.get("figures") or {}).get("version")
+        if not got:
+            continue
+        diff = [k for k in ("build_id", "git_hash", "version") if got.get(k) != want.get(k)]
+        if diff:
+            w = r.get("where") or {}
+            bad.append(f"{r['name']} ran on place {w.get('place')} ({w.get('host')}) whose board reports "
+                       + ", ".join(f"{k} {got.get(k)!r}" for k in diff) + " instead of the firmware's "
+                       + ", ".join(f"{want.get(k)!r}" for k in diff))
+    return bad
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -245,7 +336,8 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
                                   "128+N when stopped by signal N (SIGTERM: boards stopped, the unfinished "
                                   "scenarios reported as interrupted). A pass on a retry is reported as flaky.")
     r.add_argument("suite", help="suite name (hil/suites/NAME.yaml), suite file, or scenario name/file")
-    r.add_argument("--jobs", type=int, default=1, help="scenarios run in parallel (default 1)")
+    r.add_argument("--jobs", type=int, default=None,
+                   help="scenarios run in parallel (default 1; with --labgrid: as many as there are places)")
     r.add_argument("--shard", default=None, metavar="K/N",
                    help="run only shard K of N (scenarios sorted by name, every N-th); merge with `hil merge`")
     r.add_argument("--report", default=None, metavar="DIR", help="report folder (default reports/SUITE)")
@@ -253,6 +345,7 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
     r.add_argument("--allow-skip", action="store_true",
                    help="a scenario whose recording is missing is SKIPPED (saying why) instead of an ERROR")
     r.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
+    _add_farm_args(r)
     r.set_defaults(func=cmd_run)
 
 
@@ -291,8 +384,10 @@ def _register_validate(hs: argparse._SubParsersAction) -> None:
     v.add_argument("--board", default=None, metavar="hardware:UNIT", help="validate this real unit")
     v.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     v.add_argument("--suite", default="release")
-    v.add_argument("--jobs", type=int, default=2)
+    v.add_argument("--jobs", type=int, default=None,
+                   help="scenarios in parallel (default 2; with --labgrid: as many as there are places)")
     v.add_argument("--report", default="reports/release")
+    _add_farm_args(v)
     v.set_defaults(func=cmd_validate)
 
 

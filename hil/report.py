@@ -4,6 +4,8 @@ A scenario result is a JSON-able dict:
     name, status, duration_s, description, board, link, attempts,
     criteria: [Criterion.to_dict()], figures: {...}, plots: {label: relative png path},
     error: text or None, last_output: board output tail (on error), flaky: note (status flaky)
+    where (farm runs, hil.farm): {host, place, coordinator, serial, can, acquire_s, endpoints_s, release_s};
+    requeued: the lost attempt {place, host, status, error} of a scenario re-queued after its place was lost
 Statuses: passed; flaky (passed, but only after the board hung or crashed and was restarted: a pass in JUnit with
 a `flaky` property and a system-out note, its own status and count in JSON and HTML); failed (a criterion);
 error (could not run: board, stream, missing recording); skipped (missing recording with --allow-skip);
@@ -113,8 +115,35 @@ def _junit_case(s: ET.Element, suite: str, r: dict[str, Any]) -> None:
         ET.SubElement(props, "property", name="flaky", value=r.get("flaky") or "passed on retry")
         ET.SubElement(props, "property", name="attempts", value=str(r.get("attempts", 0)))
         notes.append(f"FLAKY: {r.get('flaky') or 'passed on retry'}")
+    _junit_where(tc, r, notes)
     out = ET.SubElement(tc, "system-out")
     out.text = "\n".join(notes + [criterion_message(c) for c in r.get("criteria", [])])
+
+
+def where_text(r: dict[str, Any]) -> str:
+    """"place@host" of a farm run ("" otherwise)."""
+    w = r.get("where") or {}
+    return f"{w.get('place')}@{w.get('host')}" if w.get("place") else ""
+
+
+def _junit_where(tc: ET.Element, r: dict[str, Any], notes: list[str]) -> None:
+    """Farm runs: where the scenario ran (and the place it lost) as testcase properties."""
+    w, rq = r.get("where") or {}, r.get("requeued")
+    if not w and not rq:
+        return
+    props = tc.find("properties")
+    if props is None:
+        props = ET.Element("properties")
+        tc.insert(0, props)
+    for k in ("host", "place"):
+        if w.get(k):
+            ET.SubElement(props, "property", name=k, value=str(w[k]))
+    if rq:
+        ET.SubElement(props, "property", name="requeued_from", value=f"{rq.get('place')}@{rq.get('host')}")
+        notes.append(f"RE-QUEUED after place {rq.get('place')} on {rq.get('host')} was lost: "
+                     + str(rq.get("error") or "").splitlines()[0])
+    if w.get("place"):
+        notes.append(f"ran on place {w['place']} ({w.get('host')})")
 
 
 def junit_xml(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
@@ -166,6 +195,8 @@ def _html_section(r: dict[str, Any]) -> str:
             f"<span style='color:{color[r['status']]}'>{r['status'].upper()}</span></h2>"
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
             f", link {html.escape(str(r.get('link')))}, attempts {r.get('attempts', 1)}"
+            f"{', ran on ' + html.escape(where_text(r)) if where_text(r) else ''}"
+            f"{', re-queued after ' + html.escape(str(r['requeued'].get('place'))) + ' was lost' if r.get('requeued') else ''}"
             f"{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
             f"<table><tr><th>criterion</th><th>figure</th><th>limit</th><th></th><th>detail</th></tr>{crit}"
             f"</table><div class='plots'>{imgs}</div></section>")
@@ -174,11 +205,14 @@ def _html_section(r: dict[str, Any]) -> str:
 def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     c = counts(results)
     rows = []
+    farm = any(r.get("where") for r in results)
     for r in results:
         rows.append(f"<tr><td><a href='#{html.escape(r['name'])}'>{html.escape(r['name'])}</a></td>"
                     f"<td style='color:{COLOR[r['status']]};font-weight:bold'>{r['status'].upper()}</td>"
                     f"<td>{html.escape(str(r.get('board', '')))}</td><td>{html.escape(str(r.get('link', '')))}</td>"
-                    f"<td>{r.get('duration_s', 0.0):.1f} s</td></tr>")
+                    f"<td>{r.get('duration_s', 0.0):.1f} s</td>"
+                    + (f"<td>{html.escape(where_text(r))}{' (re-queued)' if r.get('requeued') else ''}</td>"
+                       if farm else "") + "</tr>")
     sections = [_html_section(r) for r in results]
     interrupted = (f"<p class='err'>run interrupted by {html.escape(str(meta['interrupted']))}</p>"
                    if meta.get("interrupted") else "")
@@ -192,7 +226,7 @@ figure{{margin:4px}} .small{{color:#555;font-size:90%}} pre.err{{background:#fee
 &middot; git {html.escape(str(meta.get('git')))} &middot; {html.escape(str(meta.get('date')))} &middot;
 host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}
 &middot; <a href="junit.xml">junit.xml</a> &middot; <a href="summary.json">summary.json</a></p>
-<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th></tr>{''.join(rows)}</table>
+<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th>{'<th>where</th>' if farm else ''}</tr>{''.join(rows)}</table>
 {''.join(sections)}</body></html>
 """
 

@@ -43,6 +43,7 @@ COMMAND_MODULES = (
     "bench.live",        # pyranav bench live
     "calibration.cli",   # pyranav calibrate ...
     "hil.cli",           # pyranav hil ..., bench hil
+    "bench.farm.cli",    # pyranav farm ..., bench farm (labgrid board farm)
 )
 
 EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE

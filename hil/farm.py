@@ -1,0 +1,381 @@
+"""A suite across the places of a labgrid board farm (`hil run SUITE --labgrid ADDRESS [--places PATTERN]`).
+
+Discovery and locking are labgrid's: the coordinator knows the places (tags board=twin|qemu|hardware), their
+resources and who holds them; acquiring a place is the lock, so two suites on one farm never share a board, and
+a place another client holds is skipped until it is free. This module is only a small work queue over acquired
+places:
+
+    for each scenario (longest first): find a matching place that is ready (bench.farm.places, FarmClient.ready),
+    acquire it (PlaceBusy -> try the next one, or wait), read its endpoints, run the scenario in a worker process
+    against a PlaceBoard (hil.run.run_scenario, unchanged), release the place, write the report
+    while it runs: if the coordinator says the place's resources are gone (exporter disconnected) or not
+    available, the worker is stopped; that, or a scenario error on a place whose endpoints no longer answer, is a
+    lost place: the attempt is an ERROR and the scenario is re-queued once, excluding that place. A re-run that
+    passes is reported `flaky` ("passed on PLACE after PLACE2 was lost: ..."), every result carries `requeued`
+    with the lost attempt (place, host, error) and `where` (host, place, endpoints, acquire/release seconds).
+
+Every place this run acquired is released when its scenario ends, on SIGTERM / SIGINT (exit 128+N, unfinished
+scenarios `interrupted`) and on any error of the runner itself. Only a SIGKILL can leave places acquired:
+`pyranav farm release --labgrid ADDRESS` (or `labgrid-client -p NAME release`) frees them.
+"""
+
+from __future__ import annotations
+
+import queue as _queue
+import signal
+import socket
+import statistics
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+from urllib.parse import urlsplit
+
+from hil.run import (SuiteInterrupted, _cost, _interruptible, _pending, _print_result, _result_skeleton,
+                     run_scenario)
+from hil.scenario import Scenario, ScenarioError, scenario_from_dict
+
+
+@dataclass
+class _Job:
+    scn: Scenario
+    need: Any
+    excluded: set[str] = field(default_factory=set)
+    requeued: dict[str, Any] | None = None
+    waiting_since: float | None = None
+    note: str = ""
+
+
+@dataclass
+class _Run:
+    job: _Job
+    place: str
+    run_id: int
+    proc: Any
+    endpoints: Any
+    acquire_s: float
+    endpoints_s: float
+    started: float
+    dead_since: float | None = None
+
+
+def preflight(scenarios: list[Scenario], places: dict[str, Any], patterns: list[str], address: str,
+              bench_config: str | None) -> dict[str, Any]:
+    """A Need per scenario, refusing (exit 2, nothing started) a scenario that no place of the farm can run."""
+    from bench.boards import check_link
+    from bench.farm.places import PlaceMatchError, candidates, need_for
+    from common.errors import UserError
+    needs = {}
+    for s in scenarios:
+        try:
+            check_link(s.path, s.board, s.link)
+            need = need_for(s.board, bench_config, s.path)
+        except UserError as exc:
+            raise ScenarioError(str(exc)) from None
+        if not candidates(need, places, patterns):
+            known = ", ".join(f"{n}[{','.join(f'{k}={v}' for k, v in sorted(p.tags.items()))}]"
+                              for n, p in sorted(places.items())) or "none"
+            pat = f" matching --places {','.join(patterns)}" if patterns else ""
+            raise PlaceMatchError(f"{s.path}: no place of the farm {address} is {need.describe()}{pat} "
+                                  f"(places: {known})")
+        needs[s.name] = need
+    return needs
+
+
+def _child(scn_dict: dict[str, Any], out_dir: str, allow_skip: bool, board: dict[str, Any], run_id: int,
+           results: Any) -> None:
+    """Worker process: one scenario against the place's board; its result (tagged with run_id) on the queue."""
+    from bench.boards.base import die_with_parent
+    from bench.farm.board import PlaceBoard
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent()
+    scn = scenario_from_dict({k: v for k, v in scn_dict.items() if k != "path"}, scn_dict["path"])
+    where = board["place"]
+
+    def log(msg: str) -> None:
+        print(f"  [{where}] {msg}", flush=True)
+    try:
+        r = run_scenario(scn, Path(out_dir), board_factory=lambda s: PlaceBoard(**board), log=log,
+                         allow_skip=allow_skip)
+    except Exception as exc:
+        r = _result_skeleton(scn)
+        r.update(error=f"runner: {type(exc).__name__}: {exc}\n{traceback.format_exc()}", duration_s=0.0)
+    r["_run"] = run_id
+    results.put(r)
+
+
+def _answers(ep: Any) -> str | None:
+    """None if the place's serial/CAN endpoints accept a TCP connection, else why not."""
+    urls = []
+    if ep.serial:
+        urls.append(ep.serial["url"])
+    if ep.can and ep.can.get("host"):
+        urls.append(f"socket://{ep.can['host']}:{ep.can['port']}")
+    for url in urls:
+        u = urlsplit(url)
+        if u.hostname and u.port:
+            try:
+                socket.create_connection((u.hostname, u.port), timeout=2.0).close()
+            except OSError as exc:
+                return f"{url} refuses connections ({exc})"
+    return None
+
+
+def _stats(xs: list[float]) -> dict[str, Any]:
+    if not xs:
+        return {"n": 0, "median": None, "mean": None, "max": None}
+    return {"n": len(xs), "median": round(statistics.median(xs), 4), "mean": round(statistics.fmean(xs), 4),
+            "max": round(max(xs), 4)}
+
+
+def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, address: str,
+                   places: str | None = None, bench_config: str | None = None, jobs: int | None = None,
+                   allow_skip: bool = False, place_timeout: float = 3600.0, out: Any = None,
+                   client: Any = None) -> dict[str, Any]:
+    """Run the scenarios on the farm's places; the report folder is rewritten after every finished scenario (as
+    hil.run.run_suite). `client`: an open bench.farm.client.FarmClient to use (else one is opened on address)."""
+    from bench.farm.client import FarmClient, FarmError, PlaceBusy
+    from bench.farm.places import candidates, parse_patterns
+    from hil.report import run_meta, summary_line, write_report
+    import multiprocessing as mp
+    out = out or sys.stdout
+    patterns = parse_patterns(places)
+    own_client = client is None
+    farm = client or FarmClient(address)
+    report_dir = Path(report_dir)
+    running: dict[str, _Run] = {}
+    try:
+        needs = preflight(scenarios, farm.places(), patterns, farm.address, bench_config)
+        report_dir.mkdir(parents=True, exist_ok=True)
+        meta = run_meta(suite)
+        meta["labgrid"] = {"coordinator": farm.address, "places": places, "client": farm.identity}
+        n = len(scenarios)
+        cap = jobs if jobs and jobs > 0 else None
+        print(f"hil: suite {suite}, {n} scenario(s) on the labgrid farm {farm.address}"
+              + (f" (places {places})" if places else "") + (f", at most {cap} at once" if cap else "")
+              + f", report {report_dir}", file=out, flush=True)
+        finished: dict[str, dict[str, Any]] = {}
+        pending = {s.name: _pending(s) for s in scenarios}
+        acquire_s: list[float] = []
+        release_s: list[float] = []
+        endpoint_s: list[float] = []
+        requeues: list[dict[str, Any]] = []
+        unsuitable: set[tuple[str, str]] = set()     # (place, link) it cannot offer
+        t0 = time.monotonic()
+
+        def report() -> dict[str, Any]:
+            meta["farm"] = {"acquire_s": _stats(acquire_s), "release_s": _stats(release_s),
+                            "endpoints_s": _stats(endpoint_s),
+                            "overhead_s_per_scenario": (round((sum(acquire_s) + sum(release_s) + sum(endpoint_s))
+                                                              / len(release_s), 4) if release_s else None),
+                            "requeued": requeues, "wall_s": round(time.monotonic() - t0, 3),
+                            "places_used": sorted({r.get("where", {}).get("place") for r in finished.values()
+                                                   if r.get("where")})}
+            return write_report(report_dir, suite, [finished.get(k, r) for k, r in pending.items()], meta)
+
+        def done(r: dict[str, Any]) -> None:
+            finished[r["name"]] = r
+            _print_result(r, len(finished), n, out)
+            report()
+
+        ctx = mp.get_context("spawn")
+        results = ctx.Queue()
+        todo = [_Job(s, needs[s.name]) for s in sorted(scenarios, key=_cost, reverse=True)]
+        run_ids = iter(range(1, 1 << 30))
+        report()
+
+        def release(place: str) -> float | None:
+            try:
+                dt = farm.release(place)
+                release_s.append(dt)
+                return dt
+            except FarmError as exc:
+                print(f"  release {place}: {exc}", file=out, flush=True)
+                return None
+
+        def other_places(job: _Job) -> list[str]:
+            return [p for p in candidates(job.need, farm.places(), patterns)
+                    if p not in job.excluded and (p, job.scn.link) not in unsuitable]
+
+        def try_start(job: _Job) -> bool:
+            for place in other_places(job):
+                if place in running or farm.ready(place) is not None:
+                    continue
+                try:
+                    t_acq = farm.acquire(place)
+                except PlaceBusy:
+                    continue       # another client was quicker: labgrid's lock
+                except FarmError as exc:
+                    print(f"  acquire {place}: {exc}", file=out, flush=True)
+                    continue
+                t1 = time.monotonic()
+                try:
+                    ep = farm.endpoints(place)
+                except FarmError as exc:
+                    print(f"  {place}: {exc}; released", file=out, flush=True)
+                    release(place)
+                    continue
+                t_ep = time.monotonic() - t1
+                if (job.scn.link == "serial" and not ep.serial) or (job.scn.link == "can" and not ep.can):
+                    unsuitable.add((place, job.scn.link))
+                    print(f"  {place} offers no {job.scn.link} link: not used for {job.scn.link} scenarios",
+                          file=out, flush=True)
+                    release(place)
+                    continue
+                acquire_s.append(t_acq)
+                endpoint_s.append(t_ep)
+                rid = next(run_ids)
+                board = {"kind": job.scn.board.get("kind"), "place": place, "host": ep.host, "serial": ep.serial,
+                         "can": ep.can, "unit_id": int(job.scn.board.get("unit_id", 1))}
+                p = ctx.Process(target=_child, args=(job.scn.to_dict(), str(report_dir), allow_skip, board, rid,
+                                                     results), name=f"hil-{job.scn.name}")
+                p.start()
+                running[place] = _Run(job, place, rid, p, ep, t_acq, t_ep, time.monotonic())
+                print(f"  start {job.scn.name} on {place} ({ep.host})"
+                      + (" [re-queued]" if job.requeued else ""), file=out, flush=True)
+                return True
+            return False
+
+        def finish(run: _Run, r: dict[str, Any], lost: str | None) -> None:
+            job = run.job
+            rel = release(run.place)
+            r.pop("_run", None)
+            r["where"] = {"host": run.endpoints.host, "place": run.place, "coordinator": farm.address,
+                          "serial": (run.endpoints.serial or {}).get("url"),
+                          "can": (f"socketcand {run.endpoints.can['host']}:{run.endpoints.can['port']}"
+                                  if run.endpoints.can else None),
+                          "acquire_s": round(run.acquire_s, 4), "endpoints_s": round(run.endpoints_s, 4),
+                          "release_s": None if rel is None else round(rel, 4)}
+            if lost is None and r["status"] == "error":
+                lost = farm.lost(run.place) or _answers(run.endpoints)
+                if lost is not None:
+                    lost = f"{lost} (scenario error: {str(r.get('error') or '').splitlines()[0][:200]})"
+            if lost is not None:
+                r.update(status="error", error=f"place {run.place} on {run.endpoints.host} lost: {lost}"
+                         + (f"\n{r['error']}" if r.get("error") and lost not in str(r["error"]) else ""))
+                if job.requeued is None:
+                    job.requeued = {"place": run.place, "host": run.endpoints.host, "status": "error",
+                                    "error": r["error"], "duration_s": r.get("duration_s")}
+                    job.excluded.add(run.place)
+                    job.waiting_since = None
+                    requeues.append({"scenario": job.scn.name, "lost_place": run.place, "reason": lost})
+                    print(f"  LOST    {run.place}: {lost}; re-queueing {job.scn.name} on another place",
+                          file=out, flush=True)
+                    if other_places(job):
+                        todo.insert(0, job)
+                        return
+                    r["error"] += "\nnot re-queued: no other place matches"
+                else:
+                    r["error"] += (f"\nalready re-queued once (after {job.requeued['place']} was lost): "
+                                   "not re-queued again")
+            if job.requeued is not None:
+                r["requeued"] = job.requeued
+                if r["status"] == "passed":
+                    r["status"] = "flaky"
+                    r["flaky"] = (f"passed on {run.place} after place {job.requeued['place']} was lost: "
+                                  + str(job.requeued["error"]).splitlines()[0])
+            done(r)
+
+        def no_place(job: _Job, why: str) -> None:
+            r = _result_skeleton(job.scn)
+            r.update(status="error", duration_s=0.0, error=why)
+            if job.requeued is not None:
+                r["requeued"] = job.requeued
+            done(r)
+
+        with _interruptible() as state:
+            try:
+                while todo or running:
+                    now = time.monotonic()
+                    for job in list(todo):
+                        if cap is not None and len(running) >= cap:
+                            break
+                        if try_start(job):
+                            todo.remove(job)
+                            continue
+                        if not other_places(job):
+                            todo.remove(job)
+                            no_place(job, f"no place left that is {job.need.describe()} and offers a "
+                                          f"{job.scn.link} link" + (f" (excluded: {', '.join(sorted(job.excluded))})"
+                                                                    if job.excluded else ""))
+                            continue
+                        job.waiting_since = job.waiting_since or now
+                        if now - job.waiting_since > place_timeout:
+                            todo.remove(job)
+                            busy = {p: farm.ready(p) for p in other_places(job)}
+                            no_place(job, f"no free place that is {job.need.describe()} within {place_timeout:.0f} "
+                                          "s: " + "; ".join(f"{p}: {w}" for p, w in sorted(busy.items())))
+                    try:
+                        r = results.get(timeout=0.2)
+                    except _queue.Empty:
+                        r = None
+                    if r is not None:
+                        run = next((x for x in running.values() if x.run_id == r.get("_run")), None)
+                        if run is not None:
+                            del running[run.place]
+                            run.proc.join(5.0)
+                            finish(run, r, None)
+                    for place, run in list(running.items()):
+                        why = farm.lost(place)
+                        if why is None and not run.proc.is_alive():
+                            run.dead_since = run.dead_since or time.monotonic()
+                            if time.monotonic() - run.dead_since < 2.0:   # its result may be on the way
+                                continue
+                            why_dead = f"worker process died (exit code {run.proc.exitcode}) without a result"
+                            del running[place]
+                            r = _result_skeleton(run.job.scn)
+                            r.update(error=why_dead, duration_s=time.monotonic() - run.started)
+                            finish(run, r, None)
+                            continue
+                        if why is not None:
+                            del running[place]
+                            run.proc.terminate()
+                            run.proc.join(10.0)
+                            if run.proc.is_alive():
+                                run.proc.kill()
+                                run.proc.join(5.0)
+                            r = _result_skeleton(run.job.scn)
+                            r.update(error=f"stopped: {why}", duration_s=time.monotonic() - run.started)
+                            finish(run, r, why)
+            except SuiteInterrupted as exc:
+                state["signal"] = exc.signum
+        if state["signal"]:
+            name = signal.Signals(state["signal"]).name
+            meta["interrupted"] = name
+            _stop_all(running, release)
+            for k, r in pending.items():
+                if k not in finished:
+                    r.update(status="interrupted", error=f"interrupted by {name} before this scenario finished")
+        summary = report()
+        print(summary_line(summary["counts"], time.monotonic() - t0, report_dir / "index.html"), file=out,
+              flush=True)
+        return summary
+    finally:
+        _stop_all(running, lambda p: farm.release(p) if farm.connected else None)
+        if own_client:
+            farm.close()
+
+
+def _stop_all(running: dict[str, _Run], release: Callable[[str], Any]) -> None:
+    """Stop every worker (its board session ends) and release its place; never raises."""
+    for run in running.values():
+        try:
+            run.proc.terminate()
+        except Exception:
+            pass
+    for place, run in list(running.items()):
+        try:
+            run.proc.join(10.0)
+            if run.proc.is_alive():
+                run.proc.kill()
+                run.proc.join(5.0)
+        except Exception:
+            pass
+        try:
+            release(place)
+        except Exception:
+            pass
+        running.pop(place, None)
