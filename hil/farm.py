@@ -58,6 +58,7 @@ class _Run:
     acquire_s: float
     endpoints_s: float
     started: float
+    acquired_at: float = 0.0      # wall clock (time.time) of the acquire: who had the place when
     dead_since: float | None = None
 
 
@@ -206,6 +207,7 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                     continue
                 try:
                     t_acq = farm.acquire(place)
+                    acquired_at = time.time()
                 except PlaceBusy:
                     continue       # another client was quicker: labgrid's lock
                 except FarmError as exc:
@@ -233,7 +235,7 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                 p = ctx.Process(target=_child, args=(job.scn.to_dict(), str(report_dir), allow_skip, board, rid,
                                                      results), name=f"hil-{job.scn.name}")
                 p.start()
-                running[place] = _Run(job, place, rid, p, ep, t_acq, t_ep, time.monotonic())
+                running[place] = _Run(job, place, rid, p, ep, t_acq, t_ep, time.monotonic(), acquired_at)
                 print(f"  start {job.scn.name} on {place} ({ep.host})"
                       + (" [re-queued]" if job.requeued else ""), file=out, flush=True)
                 return True
@@ -248,7 +250,8 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                           "can": (f"socketcand {run.endpoints.can['host']}:{run.endpoints.can['port']}"
                                   if run.endpoints.can else None),
                           "acquire_s": round(run.acquire_s, 4), "endpoints_s": round(run.endpoints_s, 4),
-                          "release_s": None if rel is None else round(rel, 4)}
+                          "release_s": None if rel is None else round(rel, 4),
+                          "acquired_at": round(run.acquired_at, 3), "released_at": round(time.time(), 3)}
             if lost is None and r["status"] == "error":
                 lost = farm.lost(run.place) or _answers(run.endpoints)
                 if lost is not None:
