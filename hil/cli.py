@@ -1,8 +1,9 @@
 """`pyranav hil ...` and `pyranav bench hil` (see pyranav/cli.py).
 
     pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR] [--allow-skip] [--bench-config FILE]
-                          [--labgrid ADDRESS [--places PATTERN]]      run a suite (quick, nightly, release) or a scenario,
-                                                                       locally or across a labgrid farm (hil/farm.py)
+                          [--labgrid ADDRESS [--places PATTERN]]
+                                                   run a suite (quick, nightly, release) or a scenario, locally or
+                                                   across a labgrid farm (hil/farm.py, docs/farm.md)
     pyranav hil merge --report OUT DIR [DIR ...]                       merge per-shard report folders
     pyranav hil list [SUITE]                                           suites and scenarios
     pyranav hil replay RECORDING --board twin|qemu|hardware:UNIT [--bench-config FILE] --link serial|can
@@ -60,6 +61,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
               f"scenarios in {report}", file=sys.stderr)
     return exit_code(summary)
+
+
+def _cmd_bench_farm(args: argparse.Namespace) -> int:
+    from hil.farm import run_farm_benchmark
+    return run_farm_benchmark(args)
 
 
 def _check_farm_args(args: argparse.Namespace) -> None:
@@ -422,3 +428,13 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--can-seconds", type=float, default=60.0, help="stream length for the CAN run")
     b.add_argument("--latency-seconds", type=float, default=10.0, help="real-time run length per link")
     b.set_defaults(func=cmd_bench)
+    b = sub.add_parser("farm", help="farm throughput: scenarios/min with 1 and 2 places, coordinator overhead",
+                       description="Starts a labgrid farm on loopback (coordinator + one worker with two twin "
+                                   "places, farm/examples), runs the suite on 1 place and on 2 places, and reports "
+                                   "scenarios per minute and the coordinator's overhead per scenario (acquire + "
+                                   "endpoints + release).")
+    b.add_argument("--json", required=True, metavar="FILE")
+    b.add_argument("--suite", default="quick", help="a twin-only suite (default quick)")
+    b.add_argument("--repeat", type=int, default=1, help="rounds of (1 place, 2 places) (default 1)")
+    b.set_defaults(func=_cmd_bench_farm)
+

@@ -173,6 +173,13 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
+def _where_note(r: dict[str, Any]) -> str:
+    note = f", ran on {where_text(r)}" if where_text(r) else ""
+    if r.get("requeued"):
+        note += f", re-queued after place {r['requeued'].get('place')} was lost"
+    return html.escape(note)
+
+
 def _html_section(r: dict[str, Any]) -> str:
     color = COLOR
     crit = "".join(
@@ -195,8 +202,7 @@ def _html_section(r: dict[str, Any]) -> str:
             f"<span style='color:{color[r['status']]}'>{r['status'].upper()}</span></h2>"
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
             f", link {html.escape(str(r.get('link')))}, attempts {r.get('attempts', 1)}"
-            f"{', ran on ' + html.escape(where_text(r)) if where_text(r) else ''}"
-            f"{', re-queued after ' + html.escape(str(r['requeued'].get('place'))) + ' was lost' if r.get('requeued') else ''}"
+            f"{_where_note(r)}"
             f"{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
             f"<table><tr><th>criterion</th><th>figure</th><th>limit</th><th></th><th>detail</th></tr>{crit}"
             f"</table><div class='plots'>{imgs}</div></section>")
@@ -214,6 +220,7 @@ def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -
                     + (f"<td>{html.escape(where_text(r))}{' (re-queued)' if r.get('requeued') else ''}</td>"
                        if farm else "") + "</tr>")
     sections = [_html_section(r) for r in results]
+    where_th = "<th>where</th>" if farm else ""
     interrupted = (f"<p class='err'>run interrupted by {html.escape(str(meta['interrupted']))}</p>"
                    if meta.get("interrupted") else "")
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>pyranav HIL {html.escape(suite)}</title>
@@ -226,7 +233,7 @@ figure{{margin:4px}} .small{{color:#555;font-size:90%}} pre.err{{background:#fee
 &middot; git {html.escape(str(meta.get('git')))} &middot; {html.escape(str(meta.get('date')))} &middot;
 host {html.escape(str(meta.get('host')))} &middot; shard {html.escape(str(meta.get('shard')))}
 &middot; <a href="junit.xml">junit.xml</a> &middot; <a href="summary.json">summary.json</a></p>
-<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th>{'<th>where</th>' if farm else ''}</tr>{''.join(rows)}</table>
+<table><tr><th>scenario</th><th>result</th><th>board</th><th>link</th><th>time</th>{where_th}</tr>{''.join(rows)}</table>
 {''.join(sections)}</body></html>
 """
 

@@ -80,11 +80,12 @@ def _suite(tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)
 def test_suite_across_two_workers_survives_a_lost_exporter(farm, tmp_path):
     rep = tmp_path / "rep"
     proc = subprocess.Popen([*PYRANAV, "hil", "run", str(_suite(tmp_path)), "--labgrid", farm.address,
-                             "--report", str(rep)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, start_new_session=True)
+                             "--report", str(rep), "--place-timeout", "600"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines: list[str] = []
     killed: list[str] = []
 
@@ -98,12 +99,15 @@ def test_suite_across_two_workers_survives_a_lost_exporter(farm, tmp_path):
     t = threading.Thread(target=read, daemon=True)
     t.start()
     try:
-        proc.wait(900)
+        proc.wait(1100)
+    except subprocess.TimeoutExpired:
+        pass
     finally:
         if proc.poll() is None:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)
     t.join(10)
     log = "\n".join(lines)
+    assert proc.returncode is not None and proc.returncode >= 0, f"the farm run hung:\n{log}"
     assert killed, f"no scenario started on worker-b:\n{log}"
     assert proc.returncode == 0, log
     assert _session_members(proc.pid) == [], "the run left worker processes behind"
@@ -149,6 +153,7 @@ def test_suite_across_two_workers_survives_a_lost_exporter(farm, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_two_suites_share_a_place_without_clashing(farm, tmp_path):
     """Two runs at once on the farm's one remaining twin place: labgrid's acquire is the lock, so they take turns;
     and a place held by a run cannot be acquired by another client."""
@@ -158,7 +163,8 @@ def test_two_suites_share_a_place_without_clashing(farm, tmp_path):
     for i in (1, 2):
         (tmp_path / f"share_{i}.yaml").write_text(yaml.safe_dump(d))
         procs.append(subprocess.Popen([*PYRANAV, "hil", "run", str(tmp_path / f"share_{i}.yaml"), "--labgrid",
-                                       farm.address, "--places", "worker-a-*", "--report", str(tmp_path / f"r{i}")],
+                                       farm.address, "--places", "worker-a-*", "--report", str(tmp_path / f"r{i}"),
+                                       "--place-timeout", "600"],
                                       cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
     with FarmClient(farm.address) as fc:
         deadline = time.monotonic() + 300

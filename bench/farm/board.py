@@ -36,6 +36,7 @@ class PlaceBoard(Board):
         self._can = parse_can_spec(can) if can else None
         self.links_offered = tuple(k for k, v in (("serial", self._serial), ("can", self._can)) if v)
         self.reset_timeout = reset_timeout
+        self.settle_s = 0.3
         self._up = False
         self._notes: list[str] = []
         self.hello: dict[str, Any] | None = None
@@ -71,6 +72,10 @@ class PlaceBoard(Board):
             self._note(f"reset: hello {self.hello}")
         finally:
             sess.close()
+        # Let the board see this connection close before the replay opens the next one: the twin handles "new
+        # client" and "old client hung up" in one poll turn badly (it can drop the new client: a reset by peer,
+        # retried and reported flaky), so give it a few of its 50 ms poll turns.
+        time.sleep(self.settle_s)
 
     def start(self) -> None:
         self.serial_spec, self.can_spec = self._serial, self._can

@@ -8,16 +8,12 @@
                                               places, tags, who holds them, whether they are ready
     pyranav farm release --labgrid HOST[:PORT] [PLACE ...]
                                               release places this host/user holds (after a run killed by SIGKILL)
-    pyranav bench farm --json OUT [--suite quick] [--repeat N]
-                                              scenarios per minute with 1 and 2 places, coordinator overhead
+(`pyranav bench farm`, which runs suites, is hil's: hil/farm.py run_farm_benchmark, registered by hil/cli.py.)
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
-from typing import Any
 
 from common.errors import UsageError
 
@@ -128,97 +124,3 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _need_labgrid() -> int:
     raise UsageError("farm places: give --labgrid ADDRESS (or --dry-run)")
-
-
-# ------------------------------------------------------------------------------------------------ bench farm
-
-def cmd_bench(args: argparse.Namespace) -> int:
-    import tempfile
-    from bench.farm.client import FarmClient
-    from bench.farm.local import LocalFarm
-    from common.files import write_json
-    from hil.farm import run_farm_suite
-    from hil.scenario import ScenarioError, load_suite
-    try:
-        suite, scenarios = load_suite(args.suite)
-    except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
-    kinds = {s.board.get("kind") for s in scenarios}
-    if kinds != {"twin"}:
-        raise UsageError(f"bench farm: suite {suite} must have twin scenarios only (has {sorted(kinds)})")
-    if args.repeat < 1:
-        raise UsageError("--repeat must be >= 1")
-    runs: list[dict[str, Any]] = []
-    with tempfile.TemporaryDirectory(prefix="pyranav-bench-farm-") as tmp:
-        with LocalFarm(Path(tmp), {"worker-a": {"twins": 2, "qemus": 0}}, log=lambda m: print(m, flush=True)) as lf:
-            with FarmClient(lf.address) as fc:
-                for rep in range(args.repeat):
-                    for n_places, pattern in ((1, "worker-a-twin-1"), (2, "worker-a-twin-*")):
-                        print(f"bench farm: suite {suite} on {n_places} place(s) (round {rep + 1})", flush=True)
-                        out_dir = Path(tmp) / f"r{rep}-p{n_places}"
-                        summary = run_farm_suite(suite, [_copy(s) for s in scenarios], out_dir, address=lf.address,
-                                                 places=pattern, client=fc, out=sys.stdout)
-                        f = summary["meta"]["farm"]
-                        c = summary["counts"]
-                        runs.append({"places": n_places, "round": rep + 1, "scenarios": c["total"],
-                                     "ok": c["passed"] + c["flaky"] == c["total"], "wall_s": f["wall_s"],
-                                     "scenarios_per_min": round(60.0 * c["total"] / f["wall_s"], 3),
-                                     "acquire_s": f["acquire_s"], "release_s": f["release_s"],
-                                     "endpoints_s": f["endpoints_s"],
-                                     "overhead_s_per_scenario": f["overhead_s_per_scenario"],
-                                     "scenario_s": [round(r.get("duration_s", 0.0), 3) for r in summary["scenarios"]]})
-    out = _bench_summary(suite, runs)
-    write_json(args.json, out, indent=2)
-    for k in ("1", "2"):
-        s = out["by_places"].get(k)
-        if s:
-            print(f"bench farm: {k} place(s): {s['scenarios_per_min']:.2f} scenarios/min (wall {s['wall_s']:.1f} s)")
-    print(f"bench farm: speed-up 2 vs 1 place {out['speedup_2_vs_1']}; coordinator overhead per scenario "
-          f"{out['overhead_ms_per_scenario']} ms (acquire median {out['acquire_ms_median']} ms, release median "
-          f"{out['release_ms_median']} ms); wrote {args.json}")
-    return 0 if out["ok"] else 1
-
-
-def _copy(s: Any) -> Any:
-    from hil.scenario import scenario_from_dict
-    d = s.to_dict()
-    return scenario_from_dict({k: v for k, v in d.items() if k != "path"}, d["path"])
-
-
-def _bench_summary(suite: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
-    import os
-    import platform
-    import statistics
-    by: dict[str, dict[str, Any]] = {}
-    for k in (1, 2):
-        rs = [r for r in runs if r["places"] == k]
-        if rs:
-            wall = statistics.median(r["wall_s"] for r in rs)
-            by[str(k)] = {"rounds": len(rs), "wall_s": round(wall, 3),
-                          "scenarios_per_min": round(60.0 * rs[0]["scenarios"] / wall, 3)}
-    acq = [r["acquire_s"]["median"] for r in runs if r["acquire_s"]["median"] is not None]
-    rel = [r["release_s"]["median"] for r in runs if r["release_s"]["median"] is not None]
-    ovh = [r["overhead_s_per_scenario"] for r in runs if r["overhead_s_per_scenario"] is not None]
-    sp = (round(by["2"]["scenarios_per_min"] / by["1"]["scenarios_per_min"], 3)
-          if "1" in by and "2" in by else None)
-    return {"benchmark": "farm", "suite": suite, "host": platform.node(), "cpus": os.cpu_count(),
-            "load_avg": [round(x, 2) for x in os.getloadavg()], "runs": runs, "by_places": by,
-            "speedup_2_vs_1": sp,
-            "acquire_ms_median": round(1000 * statistics.median(acq), 2) if acq else None,
-            "release_ms_median": round(1000 * statistics.median(rel), 2) if rel else None,
-            "overhead_ms_per_scenario": round(1000 * statistics.median(ovh), 2) if ovh else None,
-            "ok": all(r["ok"] for r in runs),
-            "note": "one machine: the bench (reference pipeline, plots) and the twins share its cores, so the "
-                    "2-place speed-up is bounded by the CPU, not by the farm"}
-
-
-def register_bench(sub: argparse._SubParsersAction) -> None:
-    b = sub.add_parser("farm", help="farm throughput: scenarios/min with 1 and 2 places, coordinator overhead",
-                       description="Starts a labgrid farm on loopback (coordinator + one worker with two twin "
-                                   "places, farm/examples), runs the suite on 1 place and on 2 places, and reports "
-                                   "scenarios per minute and the coordinator's overhead per scenario (acquire + "
-                                   "endpoints + release).")
-    b.add_argument("--json", required=True, metavar="FILE")
-    b.add_argument("--suite", default="quick", help="a twin-only suite (default quick)")
-    b.add_argument("--repeat", type=int, default=1, help="rounds of (1 place, 2 places) (default 1)")
-    b.set_defaults(func=cmd_bench)
