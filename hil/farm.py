@@ -148,6 +148,7 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
     farm = client or FarmClient(address)
     report_dir = Path(report_dir)
     running: dict[str, _Run] = {}
+    held: set[str] = set()       # every place acquired and not yet released, whatever happens next
     try:
         needs = preflight(scenarios, farm.places(), patterns, farm.address, bench_config)
         report_dir.mkdir(parents=True, exist_ok=True)
@@ -189,6 +190,7 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
         report()
 
         def release(place: str) -> float | None:
+            held.discard(place)
             try:
                 dt = farm.release(place)
                 release_s.append(dt)
@@ -207,6 +209,7 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                     continue
                 try:
                     t_acq = farm.acquire(place)
+                    held.add(place)
                     acquired_at = time.time()
                 except PlaceBusy:
                     continue       # another client was quicker: labgrid's lock
@@ -357,7 +360,13 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
               flush=True)
         return summary
     finally:
-        _stop_all(running, lambda p: farm.release(p) if farm.connected else None)
+        _stop_all(running, lambda p: None)
+        for place in sorted(held):    # also a place acquired just before a signal or an error of the runner
+            try:
+                if farm.connected:
+                    farm.release(place)
+            except Exception:
+                pass
         if own_client:
             farm.close()
 

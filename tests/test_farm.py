@@ -258,3 +258,39 @@ def test_worker_reads_labgrids_own_exporter_config(monkeypatch, tmp_path):
     bad.write_text("twin-1:\n  serial: {cls: NetworkSerialPort, host: 10.0.0.5, port: 5000, protocol: raw}\n")
     with pytest.raises(WorkerConfigError, match="listen on loopback"):
         board_groups(render_exporter_config(bad, name="w", hostname="h"), str(bad))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_sigterm_and_a_runner_crash_release_the_places(farm, tmp_path):
+    d = yaml.safe_load((REPO / "hil/scenarios/quick_serial_triad.yaml").read_text())
+    (tmp_path / "term.yaml").write_text(yaml.safe_dump(d))
+    proc = subprocess.Popen([*PYRANAV, "hil", "run", str(tmp_path / "term.yaml"), "--labgrid", farm.address,
+                             "--places", "worker-a-*", "--report", str(tmp_path / "rt")], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    assert proc.stdout is not None
+    lines = []
+    for ln in proc.stdout:
+        lines.append(ln)
+        if ln.strip().startswith("start term on worker-a-twin-1"):
+            proc.send_signal(signal.SIGTERM)
+            break
+    out = "".join(lines) + proc.communicate(timeout=300)[0]
+    assert proc.returncode == 143, out
+    summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
+    assert summary["meta"]["interrupted"] == "SIGTERM" and summary["scenarios"][0]["status"] == "interrupted"
+    assert _session_members(proc.pid) == []
+    with FarmClient(farm.address) as fc:
+        assert fc.places()["worker-a-twin-1"].acquired is None
+
+        class Crashing(FarmClient):       # the runner itself fails right after an acquire
+            def endpoints(self, name, timeout=10.0):
+                raise RuntimeError("runner bug")
+        from hil.farm import run_farm_suite
+        from hil.scenario import load_suite
+        _, scns = load_suite(str(tmp_path / "term.yaml"))
+        with Crashing(farm.address) as crashing:
+            with pytest.raises(RuntimeError, match="runner bug"):
+                run_farm_suite("t", scns, tmp_path / "rc", address=farm.address, places="worker-a-*",
+                               client=crashing, out=open(os.devnull, "w"))
+        assert fc.places()["worker-a-twin-1"].acquired is None

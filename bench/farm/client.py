@@ -102,8 +102,9 @@ class FarmClient:
     """One coordinator session (see the module docstring). Closing it never releases places by itself: the caller
     releases what it acquired (hil.farm does, also on SIGTERM and on errors)."""
 
-    def __init__(self, address: str, *, connect_timeout: float = 15.0):
+    def __init__(self, address: str, *, connect_timeout: float = 30.0):
         self.address = normalise_address(address)
+        import labgrid.remote.client  # noqa: F401  (grpc and labgrid take seconds to import: not the connect's time)
         self.loop = asyncio.new_event_loop()
         self._session: Any = None
         self._error: BaseException | None = None
