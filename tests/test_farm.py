@@ -280,17 +280,16 @@ def test_sigterm_and_a_runner_crash_release_the_places(farm, tmp_path):
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
     assert summary["meta"]["interrupted"] == "SIGTERM" and summary["scenarios"][0]["status"] == "interrupted"
     assert _session_members(proc.pid) == []
-    with FarmClient(farm.address) as fc:
-        assert fc.places()["worker-a-twin-1"].acquired is None
 
-        class Crashing(FarmClient):       # the runner itself fails right after an acquire
-            def endpoints(self, name, timeout=10.0):
-                raise RuntimeError("runner bug")
-        from hil.farm import run_farm_suite
-        from hil.scenario import load_suite
-        _, scns = load_suite(str(tmp_path / "term.yaml"))
-        with Crashing(farm.address) as crashing:
-            with pytest.raises(RuntimeError, match="runner bug"):
-                run_farm_suite("t", scns, tmp_path / "rc", address=farm.address, places="worker-a-*",
-                               client=crashing, out=open(os.devnull, "w"))
+    class Crashing(FarmClient):       # the runner itself fails right after an acquire
+        def endpoints(self, name, timeout=10.0):
+            raise RuntimeError("runner bug")
+    from hil.farm import run_farm_suite
+    from hil.scenario import load_suite
+    _, scns = load_suite(str(tmp_path / "term.yaml"))
+    with Crashing(farm.address) as fc:    # one labgrid session per process (grpc shares the connection)
+        assert fc.places()["worker-a-twin-1"].acquired is None
+        with pytest.raises(RuntimeError, match="runner bug"):
+            run_farm_suite("t", scns, tmp_path / "rc", address=farm.address, places="worker-a-*", client=fc,
+                           out=open(os.devnull, "w"))
         assert fc.places()["worker-a-twin-1"].acquired is None

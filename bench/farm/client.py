@@ -13,6 +13,8 @@ to that loop and waits, so the session's view of places and resources is only to
 requests are labgrid's own (AddPlace, AcquirePlace, ...), the same as `labgrid-client` sends, followed by a sync
 with the coordinator so the local view includes the effect. The client identifies itself like labgrid-client,
 as "host/user" (LG_HOSTNAME / LG_USERNAME override), which is what `labgrid-client who` shows.
+Open one FarmClient per process: grpc shares the connection between channels to the same address, and the
+coordinator refuses a second session on one connection ("Could not connect to coordinator").
 """
 
 from __future__ import annotations
