@@ -246,6 +246,10 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
 
         def finish(run: _Run, r: dict[str, Any], lost: str | None) -> None:
             job = run.job
+            if lost is None and r["status"] == "error":    # before the release: ours no longer, it looks lost
+                lost = farm.lost(run.place) or _answers(run.endpoints)
+                if lost is not None:
+                    lost = f"{lost} (scenario error: {str(r.get('error') or '').splitlines()[0][:200]})"
             rel = release(run.place)
             r.pop("_run", None)
             r["where"] = {"host": run.endpoints.host, "place": run.place, "coordinator": farm.address,
@@ -255,10 +259,6 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                           "acquire_s": round(run.acquire_s, 4), "endpoints_s": round(run.endpoints_s, 4),
                           "release_s": None if rel is None else round(rel, 4),
                           "acquired_at": round(run.acquired_at, 3), "released_at": round(time.time(), 3)}
-            if lost is None and r["status"] == "error":
-                lost = farm.lost(run.place) or _answers(run.endpoints)
-                if lost is not None:
-                    lost = f"{lost} (scenario error: {str(r.get('error') or '').splitlines()[0][:200]})"
             if lost is not None:
                 r.update(status="error", error=f"place {run.place} on {run.endpoints.host} lost: {lost}"
                          + (f"\n{r['error']}" if r.get("error") and lost not in str(r["error"]) else ""))

@@ -154,18 +154,22 @@ def test_suite_across_two_workers_survives_a_lost_exporter(farm, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-def test_two_suites_share_a_place_without_clashing(farm, tmp_path):
-    """Two runs at once on the farm's one remaining twin place: labgrid's acquire is the lock, so they take turns;
-    and a place held by a run cannot be acquired by another client."""
+def test_two_runs_share_a_place_without_clashing_and_validate_reports_where(farm, tmp_path):
+    """A suite run and a release validation at once on the farm's one remaining twin place: labgrid's acquire is
+    the lock, so they take turns; a place held by a run cannot be acquired by another client; the validation
+    checks that the place's board runs the given build and says where each scenario ran."""
+    from bench.boards.twin import default_binary
     d = yaml.safe_load((REPO / "hil/scenarios/quick_serial_triad.yaml").read_text())
     d["stream"]["max_duration_s"] = 4
-    procs = []
     for i in (1, 2):
         (tmp_path / f"share_{i}.yaml").write_text(yaml.safe_dump(d))
-        procs.append(subprocess.Popen([*PYRANAV, "hil", "run", str(tmp_path / f"share_{i}.yaml"), "--labgrid",
-                                       farm.address, "--places", "worker-a-*", "--report", str(tmp_path / f"r{i}"),
-                                       "--place-timeout", "600"],
-                                      cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    common = ["--labgrid", farm.address, "--places", "worker-a-*", "--place-timeout", "600"]
+    procs = [subprocess.Popen([*PYRANAV, "hil", "run", str(tmp_path / "share_1.yaml"), "--report",
+                               str(tmp_path / "r1"), *common], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True),
+             subprocess.Popen([*PYRANAV, "hil", "validate", str(default_binary()), "--suite",
+                               str(tmp_path / "share_2.yaml"), "--report", str(tmp_path / "r2"), *common], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)]
     with FarmClient(farm.address) as fc:
         deadline = time.monotonic() + 300
         while not fc.places()["worker-a-twin-1"].acquired and time.monotonic() < deadline:
@@ -180,6 +184,9 @@ def test_two_suites_share_a_place_without_clashing(farm, tmp_path):
         first, second = sorted(w, key=lambda x: x["acquired_at"])
         assert first["released_at"] <= second["acquired_at"] + 0.05, w   # one after the other, never together
         assert fc.places()["worker-a-twin-1"].acquired is None
+    val = json.loads((tmp_path / "r2" / "validation.json").read_text())
+    assert val["result"] == "PASS" and val["build_mismatch"] == [] and val["labgrid"]["coordinator"] == farm.address
+    assert "(place worker-a-twin-1 on worker-a)" in (tmp_path / "r2" / "VALIDATION.md").read_text()
 
 
 def test_cli_refuses_impossible_farm_runs(farm, tmp_path):

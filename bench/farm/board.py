@@ -7,7 +7,8 @@ protocol.
 
 start() connects to the serial endpoint, sends the protocol's `reset` command and waits for the board's hello
 frame (the firmware reboots: app state and parameters back to their defaults, as a fresh process would be), so
-every scenario starts from the same state whoever used the place before. reset() (the runner's retry after a
+every scenario starts from the same state whoever used the place before; that connection is then handed to the
+replay's first serial session (open_link), so the board sees one client, not a reconnect. reset() (the runner's retry after a
 hang or crash) does the same again. stop() only forgets the endpoints: the board belongs to its host (a worker
 agent, or a bench unit) and stays up for the next client. A board whose endpoint refuses connections raises
 BoardCrashed, which the farm runner turns into "place lost" when the coordinator agrees.
@@ -37,6 +38,7 @@ class PlaceBoard(Board):
         self.links_offered = tuple(k for k, v in (("serial", self._serial), ("can", self._can)) if v)
         self.reset_timeout = reset_timeout
         self.settle_s = 0.3
+        self._handover: Any = None
         self._up = False
         self._notes: list[str] = []
         self.hello: dict[str, Any] | None = None
@@ -57,8 +59,10 @@ class PlaceBoard(Board):
                                f"({exc})", self.last_output()) from None
 
     def _protocol_reset(self) -> None:
-        from bench.replay import Session
-        sess = Session.open(self, "serial")
+        from bench.capture import Capture
+        from bench.replay import SerialChannel, Session
+        link = Board.open_link(self, "serial")
+        sess = Session(SerialChannel(link, Capture()), self)
         try:
             n = len(sess.capture.hello)
             sess.command("reset")
@@ -70,12 +74,34 @@ class PlaceBoard(Board):
                 sess.poll(0.05)
             self.hello = dict(sess.capture.hello[-1])
             self._note(f"reset: hello {self.hello}")
-        finally:
-            sess.close()
-        # Let the board see this connection close before the replay opens the next one: the twin handles "new
-        # client" and "old client hung up" in one poll turn badly (it can drop the new client: a reset by peer,
-        # retried and reported flaky), so give it a few of its 50 ms poll turns.
+        except BaseException:
+            link.close()
+            raise
+        # The connection stays open and is handed to the replay's first serial session (open_link): a twin treats
+        # "new client" plus "old client hung up" in one poll turn badly (it may drop the new client).
+        self._handover = link
+
+    def open_link(self, kind: str, **kwargs: Any) -> Any:
+        if kind == "serial" and self._handover is not None and not kwargs:
+            link, self._handover = self._handover, None
+            return link
+        return super().open_link(kind, **kwargs)
+
+    def _drop_handover(self) -> None:
+        if self._handover is not None:
+            try:
+                self._handover.close()
+            except Exception:
+                pass
+            self._handover = None
+
+    def reset(self) -> None:
+        """After a hang or crash: a new connection and protocol reset. The failed session just closed its link;
+        give the board a few poll turns to see that before connecting again (see _protocol_reset)."""
+        self.stop()
+        self.restarts += 1
         time.sleep(self.settle_s)
+        self.start()
 
     def start(self) -> None:
         self.serial_spec, self.can_spec = self._serial, self._can
@@ -97,6 +123,7 @@ class PlaceBoard(Board):
             raise
 
     def stop(self) -> None:
+        self._drop_handover()
         self._up = False
 
     def is_alive(self) -> bool:
