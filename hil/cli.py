@@ -1,7 +1,9 @@
 """`pyranav hil ...` and `pyranav bench hil` (see pyranav/cli.py).
 
     pyranav hil run SUITE [--jobs N] [--shard K/N] [--report DIR] [--allow-skip] [--bench-config FILE]
-                                                                       run a suite (quick, nightly, release) or a scenario
+                          [--labgrid ADDRESS [--places PATTERN]]
+                                                   run a suite (quick, nightly, release) or a scenario, locally or
+                                                   across a labgrid farm (hil/farm.py, docs/farm.md)
     pyranav hil merge --report OUT DIR [DIR ...]                       merge per-shard report folders
     pyranav hil list [SUITE]                                           suites and scenarios
     pyranav hil replay RECORDING --board twin|qemu|hardware:UNIT [--bench-config FILE] --link serial|can
@@ -45,15 +47,58 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise UsageError(f"--only: no scenario(s) {', '.join(sorted(unknown))} in suite {suite}")
         scenarios = [s for s in scenarios if s.name in want]
     picked = select_shard(scenarios, k, n)
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise UsageError("--jobs must be >= 1")
-    preflight_boards(picked, args.bench_config)
+    _check_farm_args(args)
     report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
-    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}", allow_skip=args.allow_skip)
+    if args.labgrid:
+        summary = _run_on_farm(args, suite, picked, report)
+    else:
+        preflight_boards(picked, args.bench_config)
+        summary = run_suite(suite, picked, report, jobs=args.jobs or 1, shard=f"{k}/{n}",
+                            allow_skip=args.allow_skip)
     if summary["meta"].get("interrupted"):
         print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
               f"scenarios in {report}", file=sys.stderr)
     return exit_code(summary)
+
+
+def _cmd_bench_farm(args: argparse.Namespace) -> int:
+    from hil.farm import run_farm_benchmark
+    return run_farm_benchmark(args)
+
+
+def _check_farm_args(args: argparse.Namespace) -> None:
+    if not args.labgrid and (args.places is not None or args.place_timeout is not None):
+        raise UsageError("--places and --place-timeout select labgrid places: give --labgrid ADDRESS too")
+    if args.place_timeout is not None and not args.place_timeout > 0:
+        raise UsageError("--place-timeout must be > 0 seconds")
+
+
+def _run_on_farm(args: argparse.Namespace, suite: str, scenarios: list, report: Path) -> dict[str, Any]:
+    """The scenarios across the labgrid farm's places (hil/farm.py); errors before anything runs exit 2."""
+    from hil.farm import run_farm_suite
+    from hil.scenario import ScenarioError
+    try:
+        return run_farm_suite(suite, scenarios, report, address=args.labgrid, places=args.places,
+                              bench_config=args.bench_config or os.environ.get("PYRANAV_BENCH_CONFIG"),
+                              jobs=args.jobs, allow_skip=getattr(args, "allow_skip", False),
+                              place_timeout=args.place_timeout or 3600.0)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _add_farm_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("board farm (labgrid; docs/farm.md)")
+    g.add_argument("--labgrid", default=None, metavar="ADDRESS",
+                   help="run on the places of this labgrid coordinator (HOST[:PORT], port 20408 by default): "
+                        "each scenario acquires a free place tagged board=twin|qemu (hardware:UNIT: the unit's "
+                        "place in --bench-config), runs there and releases it; scenarios run in parallel across "
+                        "places (--jobs caps it; default: as many as there are places)")
+    g.add_argument("--places", default=None, metavar="PATTERN",
+                   help="only places whose name matches these shell patterns (comma-separated, e.g. 'worker-*')")
+    g.add_argument("--place-timeout", type=float, default=None, metavar="S",
+                   help="how long a scenario waits for a free matching place before it is an error (default 3600)")
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
@@ -190,7 +235,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not fw.is_file():   # the record is the file's SHA-256: a hardware unit's image is needed as well
         raise UsageError(f"firmware {fw} does not exist or is not a file (give build/twin/pyranav-twin, an STM32 "
                          "QEMU image build/stm32/qemu/pyranav.elf, or the image flashed to --board)")
-    board, desc = _validation_board(args, fw)
+    _check_farm_args(args)
+    if args.labgrid and args.board:    # the unit's place provides the board: its version comes from the runs
+        from bench.boards import parse_board
+        board, desc = None, parse_board("--board", args.board)
+        if desc["kind"] != "hardware":
+            raise UsageError(f"--board {args.board}: only a hardware unit is named here")
+    else:
+        board, desc = _validation_board(args, fw)
     suite, scenarios = _load_suite(args.suite)
     kind = desc["kind"]
     scenarios = [s for s in scenarios if s.board.get("kind") == kind]
@@ -199,12 +251,31 @@ def cmd_validate(args: argparse.Namespace) -> int:
     for s in scenarios:   # the named unit, whatever unit the suite's scenarios were written for
         if kind == "hardware":
             s.board["unit_id"] = desc.get("unit_id", 1)
-    preflight_boards(scenarios, args.bench_config)
-    version = _read_version(board, fw)
     report = Path(args.report)
-    summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+    if args.labgrid:   # farm places run their host's builds: every scenario's board must report FIRMWARE's identity
+        version = _read_version(board, fw) if board is not None else None
+        summary = _run_on_farm(args, suite, scenarios, report)
+        mismatched = _farm_versions(summary, version)
+        version = version or next((r["figures"]["version"] for r in summary["scenarios"]
+                                   if (r.get("figures") or {}).get("version")), {})
+    else:
+        preflight_boards(scenarios, args.bench_config)
+        version = _read_version(board, fw)
+        summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+        mismatched = []
     code = exit_code(summary)
     rec = release.build_record(fw, version, summary, suite, bench_git=git_hash(), suite_ok=code == 0)
+    rec["build_mismatch"] = mismatched
+    if mismatched:
+        rec["result"] = "FAIL"
+        rec["checks"].append({"name": "farm_places_run_this_build", "passed": False, "detail": "; ".join(mismatched)})
+    if args.labgrid:
+        rec["labgrid"] = summary["meta"].get("labgrid")
+        if board is None and args.bench_config:
+            from bench.boards.hardware import load_bench_config
+            u = load_bench_config(args.bench_config).get(desc.get("unit_id", 1), {})
+            rec["unit"] = {"unit_id": desc.get("unit_id", 1), "name": u.get("name"), "place": u.get("place"),
+                           "calibration": u.get("calibration")}
     _write_json(str(report / "validation.json"), rec)
     atomic_write(report / "VALIDATION.md", release.markdown(rec))
     meta = dict(summary["meta"], release={k: rec["firmware"][k] for k in ("file", "sha256", "build_id_hex",
@@ -221,6 +292,25 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if code == 0 and rec["result"] != "PASS":
         return 1
     return code
+
+
+def _farm_versions(summary: dict[str, Any], want: dict[str, Any] | None) -> list[str]:
+    """Farm places run their host's builds: every scenario's device must report FIRMWARE's identity (build id and
+    git hash), or the validation would be of another build."""
+    if not want:
+        return []
+    bad = []
+    for r in summary["scenarios"]:
+        got = (r.get("figures") or {}).get("version")
+        if not got:
+            continue
+        diff = [k for k in ("build_id", "git_hash", "version") if got.get(k) != want.get(k)]
+        if diff:
+            w = r.get("where") or {}
+            bad.append(f"{r['name']} ran on place {w.get('place')} ({w.get('host')}) whose board reports "
+                       + ", ".join(f"{k} {got.get(k)!r}" for k in diff) + " instead of the firmware's "
+                       + ", ".join(f"{want.get(k)!r}" for k in diff))
+    return bad
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -244,7 +334,8 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
                                   "128+N when stopped by signal N (SIGTERM: boards stopped, the unfinished "
                                   "scenarios reported as interrupted). A pass on a retry is reported as flaky.")
     r.add_argument("suite", help="suite name (hil/suites/NAME.yaml), suite file, or scenario name/file")
-    r.add_argument("--jobs", type=int, default=1, help="scenarios run in parallel (default 1)")
+    r.add_argument("--jobs", type=int, default=None,
+                   help="scenarios run in parallel (default 1; with --labgrid: as many as there are places)")
     r.add_argument("--shard", default=None, metavar="K/N",
                    help="run only shard K of N (scenarios sorted by name, every N-th); merge with `hil merge`")
     r.add_argument("--report", default=None, metavar="DIR", help="report folder (default reports/SUITE)")
@@ -252,6 +343,7 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
     r.add_argument("--allow-skip", action="store_true",
                    help="a scenario whose recording is missing is SKIPPED (saying why) instead of an ERROR")
     r.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
+    _add_farm_args(r)
     r.set_defaults(func=cmd_run)
 
 
@@ -293,8 +385,10 @@ def _register_validate(hs: argparse._SubParsersAction) -> None:
     v.add_argument("--board", default=None, metavar="hardware:UNIT", help="validate this real unit")
     v.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     v.add_argument("--suite", default="release")
-    v.add_argument("--jobs", type=int, default=2)
+    v.add_argument("--jobs", type=int, default=None,
+                   help="scenarios in parallel (default 2; with --labgrid: as many as there are places)")
     v.add_argument("--report", default="reports/release")
+    _add_farm_args(v)
     v.set_defaults(func=cmd_validate)
 
 
@@ -329,3 +423,13 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--can-seconds", type=float, default=60.0, help="stream length for the CAN run")
     b.add_argument("--latency-seconds", type=float, default=10.0, help="real-time run length per link")
     b.set_defaults(func=cmd_bench)
+    b = sub.add_parser("farm", help="farm throughput: scenarios/min with 1 and 2 places, coordinator overhead",
+                       description="Starts a labgrid farm on loopback (coordinator + one worker with two twin "
+                                   "places, farm/examples), runs the suite on 1 place and on 2 places, and reports "
+                                   "scenarios per minute and the coordinator's overhead per scenario (acquire + "
+                                   "endpoints + release).")
+    b.add_argument("--json", required=True, metavar="FILE")
+    b.add_argument("--suite", default="quick", help="a twin-only suite (default quick)")
+    b.add_argument("--repeat", type=int, default=1, help="rounds of (1 place, 2 places) (default 1)")
+    b.set_defaults(func=_cmd_bench_farm)
+

@@ -130,9 +130,10 @@ def markdown(rec: dict[str, Any]) -> str:
         lines.append(f"- {'pass' if ch['passed'] else 'FAIL'}: {ch['name']}: {ch['detail']}")
     lines.append("")
     for s in rec["scenarios"]:
-        where = f", {s['where']}" if s.get("where") else ""
-        lines += [f"## {s['scenario']}: {s['status'].upper()}", "",
-                  f"board {s['board']}, link {s['link']}{where}, {_v(s['duration_s'] or 0.0, 's')}", ""]
+        w = s.get("where") or {}   # a farm run: the labgrid place it ran on
+        where = f" (place {w.get('place')} on {w.get('host')})" if isinstance(w, dict) and w.get("place") else ""
+        lines += [f"## {s['scenario']}: {s['status'].upper()}{where}", "",
+                  f"board {s['board']}, link {s['link']}, {_v(s['duration_s'] or 0.0, 's')}", ""]
         if s["criteria"]:
             lines += ["| criterion | figure | limit | margin | result |", "|---|---|---|---|---|"]
             for cr in s["criteria"]:

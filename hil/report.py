@@ -9,6 +9,8 @@ A scenario result is a JSON-able dict:
     name, status, duration_s, description, board, link, attempts,
     criteria: [Criterion.to_dict()], figures: {...}, plots: {label: relative png path},
     error: text or None, last_output: board output tail (on error), flaky: note (status flaky)
+    where (farm runs, hil.farm): {host, place, coordinator, serial, can, acquire_s, endpoints_s, release_s};
+    requeued: the lost attempt {place, host, status, error} of a scenario re-queued after its place was lost
 Statuses: passed; flaky (passed, but only after the board hung or crashed and was restarted: a pass in JUnit with
 a `flaky` property and a system-out note, its own status and count in JSON and HTML); failed (a criterion);
 error (could not run: board, stream, missing recording); skipped (missing recording with --allow-skip);
@@ -118,8 +120,35 @@ def _junit_case(s: ET.Element, suite: str, r: dict[str, Any]) -> None:
         ET.SubElement(props, "property", name="flaky", value=r.get("flaky") or "passed on retry")
         ET.SubElement(props, "property", name="attempts", value=str(r.get("attempts", 0)))
         notes.append(f"FLAKY: {r.get('flaky') or 'passed on retry'}")
+    _junit_where(tc, r, notes)
     out = ET.SubElement(tc, "system-out")
     out.text = "\n".join(notes + [criterion_message(c) for c in r.get("criteria", [])])
+
+
+def where_text(r: dict[str, Any]) -> str:
+    """"place@host" of a farm run ("" otherwise)."""
+    w = r.get("where") or {}
+    return f"{w.get('place')}@{w.get('host')}" if w.get("place") else ""
+
+
+def _junit_where(tc: ET.Element, r: dict[str, Any], notes: list[str]) -> None:
+    """Farm runs: where the scenario ran (and the place it lost) as testcase properties."""
+    w, rq = r.get("where") or {}, r.get("requeued")
+    if not w and not rq:
+        return
+    props = tc.find("properties")
+    if props is None:
+        props = ET.Element("properties")
+        tc.insert(0, props)
+    for k in ("host", "place"):
+        if w.get(k):
+            ET.SubElement(props, "property", name=k, value=str(w[k]))
+    if rq:
+        ET.SubElement(props, "property", name="requeued_from", value=f"{rq.get('place')}@{rq.get('host')}")
+        notes.append(f"RE-QUEUED after place {rq.get('place')} on {rq.get('host')} was lost: "
+                     + str(rq.get("error") or "").splitlines()[0])
+    if w.get("place"):
+        notes.append(f"ran on place {w['place']} ({w.get('host')})")
 
 
 def junit_xml(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:
@@ -149,6 +178,13 @@ def _fmt(v: Any) -> str:
     return html.escape(str(v))
 
 
+def _where_note(r: dict[str, Any]) -> str:
+    note = f", ran on {where_text(r)}" if where_text(r) else ""
+    if r.get("requeued"):
+        note += f", re-queued after place {r['requeued'].get('place')} was lost"
+    return html.escape(note)
+
+
 def _cell(v: Any) -> str:
     return "" if v is None else _fmt(v)
 
@@ -161,7 +197,7 @@ SUMMARY_COLUMNS: list[tuple[str, Any, str | None]] = [
      None),
     ("board", lambda r: _cell(r.get("board")), None),
     ("link", lambda r: _cell(r.get("link")), None),
-    ("where", lambda r: _cell(r.get("where")), "where"),
+    ("where", lambda r: html.escape(where_text(r)) + (" (re-queued)" if r.get("requeued") else ""), "where"),
     ("time", lambda r: f"{r.get('duration_s', 0.0):.1f} s", None),
     ("criteria", lambda r: (f"{sum(1 for c in r.get('criteria', []) if c['passed'])}/{len(r.get('criteria', []))}"
                             if r.get("criteria") else ""), None),
@@ -226,7 +262,7 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
     ver = r.get("figures", {}).get("version") or {}
     vertxt = (f", firmware {ver.get('version')} build {ver.get('build_id')} git {ver.get('git_hash')}"
               if ver else "")
-    where = f", where {html.escape(str(r['where']))}" if r.get("where") else ""
+    where = _where_note(r)
     return (f"<section id='{html.escape(r['name'])}'><h2>{html.escape(r['name'])} "
             f"<span style='color:{color[r['status']]}'>{r['status'].upper()}</span></h2>"
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"

@@ -44,6 +44,7 @@ COMMAND_MODULES = (
     "calibration.cli",   # pyranav calibrate ...
     "hil.cli",           # pyranav hil ..., bench hil
     "bench.faults_cli",  # pyranav bench faults       (fault campaign)
+    "bench.farm.cli",    # pyranav farm ..., bench farm (labgrid board farm)
 )
 
 EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE

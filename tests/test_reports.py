@@ -285,8 +285,8 @@ def test_report_columns_take_extra_result_fields():
     r = {"name": "a", "status": "passed", "board": "hardware", "link": "serial", "duration_s": 1.0, "criteria": []}
     plain = html_page("s", [r], {"git": "x"})
     assert "<th>where</th>" not in plain
-    placed = html_page("s", [dict(r, where="bench-3/place-7")], {"git": "x"})
-    assert "<th>where</th>" in placed and "<td>bench-3/place-7</td>" in placed and "where bench-3/place-7" in placed
+    placed = html_page("s", [dict(r, where={"place": "place-7", "host": "bench-3"})], {"git": "x"})   # hil.farm's
+    assert "<th>where</th>" in placed and "<td>place-7@bench-3</td>" in placed and "ran on place-7@bench-3" in placed
 
 
 # ------------------------------------------------------------------------------------------------ nav --plot
