@@ -142,7 +142,7 @@ def test_cli_solve_on_a_raw_adc_csv_of_unknown_scale(tmp_path):
         G = np.asarray(s["gyro"]["matrix"])
         Gt_norm = np.linalg.norm(np.linalg.inv(np.array(tr[j]["gyro_M"])) @ np.diag(1 / g_sc[j]), axis=0)
         np.testing.assert_allclose(np.linalg.norm(G, axis=0), Gt_norm, rtol=5e-3)
-    assert r.stdout.strip() == "", "--quiet: nothing on stdout"
+    assert "checks pass" in r.stdout and "FAIL" not in r.stdout     # the acceptance checks, summarised
     summary = json.loads((tmp_path / "sum.json").read_text())
     assert summary["n_poses"] == 16
 
