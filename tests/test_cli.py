@@ -199,7 +199,8 @@ def test_every_output_option_is_classified():
     dirs = {k for k, v in found.items() if v == "dir"}
     assert dirs == {"synth --out", "import --out", "nav --plot", "calibrate solve --report", "calibrate synth --output",
                     "calibrate report --out", "calibrate capture --output", "hil run --report", "hil merge --report",
-                    "hil replay --plots", "hil validate --report", "bench live --out"}, sorted(dirs)
+                    "hil replay --plots", "hil validate --report", "bench live --out",
+                    "calibrate export --output"}, sorted(dirs)   # export: a directory of files for some formats
     files = {k for k, v in found.items() if v == "file"}
     assert {"protocol decode --json", "protocol budget --json", "calibrate solve --output", "calibrate download "
             "--output", "export --csv", "bench live --snapshot", "hil replay --json"} <= files, sorted(files)
