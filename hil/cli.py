@@ -261,7 +261,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     else:
         preflight_boards(scenarios, args.bench_config)
         version = _read_version(board, fw)
-        summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+        summary = run_suite(suite, scenarios, report, jobs=args.jobs or 2)
         mismatched = []
     code = exit_code(summary)
     rec = release.build_record(fw, version, summary, suite, bench_git=git_hash(), suite_ok=code == 0)

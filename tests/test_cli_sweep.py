@@ -166,6 +166,21 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("bench-firmware-n-not-int", ["bench", "firmware", "--n", "many"], None),
     ("bench-hil-without-json", ["bench", "hil"], None),
     ("bench-hil-seconds-not-a-number", ["bench", "hil", "--json", "o.json", "--serial-seconds", "long"], None),
+    ("bench-farm-without-json", ["bench", "farm"], None),
+    ("bench-farm-repeat-not-int", ["bench", "farm", "--json", "o.json", "--repeat", "x"], None),
+    # calibrate export
+    ("calibrate-export-unknown-format", ["calibrate", "export", "cal.json", "--format", "nosuch", "-o", "x"], None),
+    ("calibrate-export-missing-file", ["calibrate", "export", "nosuch.json", "--format", "kalibr", "-o", "x.yaml"],
+     None),
+    ("calibrate-export-sensor-not-int", ["calibrate", "export", "cal.json", "--format", "kalibr", "-o", "x.yaml",
+                                         "--sensor", "a"], None),
+    # farm (no coordinator needed to refuse these)
+    ("farm-unknown-action", ["farm", "nosuch"], None),
+    ("farm-worker-without-coordinator", ["farm", "worker", "nosuch.yaml"], None),
+    ("farm-places-without-labgrid", ["farm", "places", "nosuch.yaml"], None),
+    ("farm-places-missing-file", ["farm", "places", "nosuch.yaml", "--dry-run"], None),
+    ("farm-status-without-labgrid", ["farm", "status"], None),
+    ("farm-release-without-labgrid", ["farm", "release"], None),
 ]
 
 # through the real entry point: `pyranav twin` execs the twin (it would replace the test process in-process)
