@@ -39,6 +39,7 @@ COMMAND_MODULES = (
     "protocols.cli",     # pyranav protocol ...      (message definitions, codegen, decode)
     "bench.cli",         # pyranav synth / import     (recordings, synthetic walks)
     "bench.nav_cli",     # pyranav nav, bench nav     (reference pipeline on a recording)
+    "bench.tune",        # pyranav tune               (parameters by leave-one-walk-out cross-validation)
     "bench.twin_cli",    # pyranav twin, bench firmware
     "bench.live",        # pyranav bench live
     "calibration.cli",   # pyranav calibrate ...
