@@ -327,8 +327,10 @@ def _chunk_inputs(pr: _Prepared, chunk_rec):
     return (t, *pr.setup.rows(gyro, acc, M))
 
 
-def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None) -> NavResult:
-    """The reference pipeline on a whole in-memory Recording (every output kept). sensors: subset of indices."""
+def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None,
+                  record: bool = False) -> NavResult:
+    """The reference pipeline on a whole in-memory Recording (every output kept). sensors: subset of indices.
+    record: keep the forward record of the offline smoother (reference.smoother; ~3.8 kB per sample)."""
     src = MemorySource(rec)
     pr = _prepare(src, cfg, mode, use_mag, sensors)
     check_alignable(src.n_samples, pr.setup, "the recording")
@@ -341,7 +343,7 @@ def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, 
     t = si.t - si.t[0]
     has_mag = pr.mag is not None
     return run(t, gyro, acc, mag if has_mag else None, pr.setup.geometry, pr.setup.cfg, rate=src.rate,
-               mode=pr.setup.mode, mag_t=(si.mag_t - si.t[0]) if has_mag else None)
+               mode=pr.setup.mode, mag_t=(si.mag_t - si.t[0]) if has_mag else None, record=record)
 
 
 @dataclass

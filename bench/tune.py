@@ -26,9 +26,8 @@ from common.errors import UsageError
 # the named set tuned by default: candidate values around the current defaults (protocols/params.yaml)
 GRID = {
     "ekf_sigma_zupt": (0.005, 0.01, 0.02),        # m/s, ZUPT pseudo-measurement noise
-    "detector_gamma": (1.0e4, 1.5e4, 2.2e4, 3.0e4),  # GLRT threshold
-    "detector_window": (3, 5),                     # samples
-    "ekf_sigma_acc": (0.05, 0.1, 0.2),             # m/s^2/sqrt(Hz), velocity process noise
+    "detector_gamma": (1.5e4, 3.0e4),              # GLRT threshold
+    "detector_window": (3, 4),                     # samples
     "ins_order": (0, 1),                           # attitude update: rectangular / trapezoid + coning (SPEC 5)
 }
 FIGURES = ("E_return_pct", "end_error_3d_m")
@@ -198,11 +197,12 @@ def run_tune(walks: list[Walk], grid: dict, figure: str = "E_return_pct", cfg=No
     out = {"grid": {k: list(v) for k, v in grid.items()}, "n_points": len(table.points),
            "walks": [{"name": w.name, "shared": w.shared, "n_samples": int(w.rec.n_samples)} for w in walks],
            "lowo": cv, "defaults": base, "proposal": proposal(cv, base, grid),
+           "table": [{"point": pt, "figures": row} for pt, row in zip(table.points, table.figs)],
            "checks": {"all_figures_finite": bool(np.all(np.isfinite(table.matrix(figure))))}}
     return out
 
 
-def lowo_shared(cfg=None, grid=None, n_synth: int = 4, progress=None) -> dict:
+def lowo_shared(cfg=None, grid=None, n_synth: int = 2, progress=None) -> dict:
     """What `bench nav` reports per shared walk: its held-out (LOWO) figures over shared + synthetic walks."""
     walks = shared_walks() + synthetic_walks(n_synth)
     res = run_tune(walks, grid or GRID, cfg=cfg, progress=progress)
@@ -275,7 +275,7 @@ def register(sub) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
                    help="a parameter and its candidate values (repeatable; replaces the default grid)")
-    p.add_argument("--synth", type=int, default=4, metavar="N", help="synthetic walks added (default 4)")
+    p.add_argument("--synth", type=int, default=2, metavar="N", help="synthetic walks added (default 2)")
     p.add_argument("--seed", type=int, default=100, help="seed of the first synthetic walk (default 100)")
     p.add_argument("--no-shared", action="store_true", help="synthetic walks only (no datasets needed)")
     p.add_argument("--figure", choices=FIGURES, default="E_return_pct", help="the figure chosen on (default E_return)")

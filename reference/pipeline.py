@@ -55,6 +55,14 @@ ST_GAP = 32        # the interval before this sample was a gap (SPEC 8.1): nothi
 ST_RELEVEL = 64    # ... and the foot moved across it: roll/pitch re-opened (GAP_SIGMA_ATT), the next stance re-levels
 GAP_SIGMA_ATT = 0.5   # rad: roll/pitch sigma after a gap in motion (SPEC 8.1: unknown tilt; 0.3-1 rad give the same)
 
+# ---- the optional forward-pass record for the offline smoother (reference.smoother, SPEC 10), one row per sample:
+# valid flag, the nominal state after the INS step and before the updates (q v p bg ba), the nav-frame specific force
+# and step of the transition F, the predicted and the updated covariance (full 15 x 15 each). Off by default (a
+# zero-row array); on, it costs REC_WIDTH * 8 = 3.8 kB per sample, so it is for walks that fit in memory.
+REC_VALID, REC_Q, REC_V, REC_P, REC_BG, REC_BA, REC_FN, REC_DT, REC_PPRED = 0, 1, 5, 8, 11, 14, 17, 20, 21
+REC_PPOST = REC_PPRED + NX * NX
+REC_WIDTH = REC_PPOST + NX * NX
+
 # ---- the state the sample loop carries (KernelState.sc: scalars by name)
 (S_K, S_T_PREV, S_ALIGNING, S_JUST_ALIGNED, S_TA_END, S_N_ALIGN, S_NF, S_NM, S_MAG_REF_NORM, S_MAG_REF_DIP,
  S_STANCE_RUN, S_MAG_DONE, S_IN_LOW, S_RUN_MIN, S_PREV_MIN, S_N_GAPS) = range(16)
@@ -125,6 +133,7 @@ class NavResult:
     fault: np.ndarray      # (K,) fault mask (SPEC 3)
     n_align: int           # sample index (from the start of the run) where the alignment ended; 0 if it did not
     aligned: bool = True   # False: the record ended during the still-start alignment (nothing was navigated)
+    record: np.ndarray | None = None   # (K, REC_WIDTH) forward record for the smoother (Navigator(record=True))
 
     def euler(self) -> np.ndarray:
         """(K,3) roll, pitch, yaw (rad)."""
@@ -139,7 +148,8 @@ class NavResult:
         if len(parts) == 1:
             return last
         kw = {name: np.concatenate([getattr(p, name) for p in parts]) for name in _ARRAY_FIELDS}
-        return cls(**kw, n_align=last.n_align, aligned=last.aligned)
+        rec = None if last.record is None else np.concatenate([p.record for p in parts])
+        return cls(**kw, n_align=last.n_align, aligned=last.aligned, record=rec)
 
 
 _ARRAY_FIELDS = ("t", "p", "v", "q", "bg", "ba", "stance", "status", "det_T", "det_gamma", "P_diag", "w", "f",
@@ -166,9 +176,24 @@ def gap_release_tilt(P):
 
 
 @njit
+def record_predicted(row, q, v, p, bg, ba, f_n, dt, P):
+    """The smoother's record of one navigating sample up to the prediction (REC_* layout)."""
+    row[REC_VALID] = 1.0
+    row[REC_Q:REC_Q + 4] = q
+    row[REC_V:REC_V + 3] = v
+    row[REC_P:REC_P + 3] = p
+    row[REC_BG:REC_BG + 3] = bg
+    row[REC_BA:REC_BA + 3] = ba
+    row[REC_FN:REC_FN + 3] = f_n
+    row[REC_DT] = dt
+    row[REC_PPRED:REC_PPRED + NX * NX] = P.reshape(NX * NX)
+
+
+@njit
 def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate, st,
-            o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault, o_gamma):
+            o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault, o_gamma, o_rec):
     K = t.shape[0]
+    rec_on = o_rec.shape[0] > 0    # the smoother's forward record (REC_*), off when it has no rows
     triad = prm[P_MODE] == 0
     fdi_on = prm[P_FDI] != 0
     zq = prm[P_ZQ]
@@ -395,6 +420,8 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             qdk = qd if dt_step == dt_nom else process_noise(dt_step, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA],
                                                              use_bg, use_ba)
             predict(P, R, f_n, dt_step, qdk)
+            if rec_on:
+                record_predicted(o_rec[kk], q, v, p, bg, ba, f_n, dt_step, P)
             # ---- 6. updates
             if stance:
                 status |= ST_STANCE | ST_ZUPT
@@ -433,6 +460,8 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
                 stance_run = 0
                 mag_done = False
         # ---- 7. output
+        if rec_on and o_rec[kk, REC_VALID] != 0:
+            o_rec[kk, REC_PPOST:REC_PPOST + NX * NX] = P.reshape(NX * NX)
         if gap:
             status |= ST_GAP
         o_status[kk] = status
@@ -556,8 +585,9 @@ class Navigator:
     """The sample loop over consecutive chunks of one record: `step` continues exactly where the previous call
     stopped (the KernelState carries everything), so the chunk size never changes a number."""
 
-    def __init__(self, s: Setup):
+    def __init__(self, s: Setup, record: bool = False):
         self.setup = s
+        self.record = bool(record)   # keep the smoother's forward record (REC_WIDTH floats per sample)
         self.state = new_state(s.H.shape[0], s.N, int(s.cfg.detector_window))
 
     @property
@@ -588,13 +618,15 @@ class Navigator:
         o_P = np.empty((K, NX))
         o_fault = np.empty(K, np.int64)
         o_gamma = np.full(K, np.nan)
+        o_rec = np.zeros((K if self.record else 0, REC_WIDTH))
         if K:
             _kernel(t, np.ascontiguousarray(Zg, float), np.ascontiguousarray(Za, float),
                     np.ascontiguousarray(Zm, float), s.H, s.rs, s.row_r, s.sig2[0], s.sig2[1], s.sig2[2], s.N, s.prm,
                     s.rate, self.state, out["p"], out["v"], o_q, out["bg"], out["ba"], o_status, o_detT, o_P,
-                    out["w"], out["f"], out["fdiT"], o_fault, o_gamma)
+                    out["w"], out["f"], out["fdiT"], o_fault, o_gamma, o_rec)
         return NavResult(t, out["p"], out["v"], o_q, out["bg"], out["ba"], (o_status & ST_STANCE) != 0, o_status,
-                         o_detT, o_gamma, o_P, out["w"], out["f"], out["fdiT"], o_fault, self.n_align, self.aligned)
+                         o_detT, o_gamma, o_P, out["w"], out["f"], out["fdiT"], o_fault, self.n_align, self.aligned,
+                         o_rec if self.record else None)
 
 
 def check_alignable(n_samples: int, s: Setup, what: str = "the record") -> None:
@@ -657,15 +689,16 @@ def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None
 
 def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
         rate: float | None = None, mode: str | None = None, sigma: dict | None = None,
-        mag_t=None, chunk: int | None = None) -> NavResult:
+        mag_t=None, chunk: int | None = None, record: bool = False) -> NavResult:
     """Run the pipeline on arrays: t (K,) s; gyro rad/s, acc m/s^2, mag uT (K, N, 3) in each sensor's frame.
 
     mag may be None, or (M, N, 3) with its own times mag_t (held per SPEC 2), or (K, N, 3) aligned to t.
     sigma: optional per-sensor noise sigmas {"gyro": (N,), "acc": (N,), "mag": (N,)} for WLS (fusion_mode 1).
-    chunk: run the loop over chunks of this many samples (the same result; for tests of the chunked state)."""
+    chunk: run the loop over chunks of this many samples (the same result; for tests of the chunked state).
+    record: keep the forward record the offline smoother needs (reference.smoother.smooth; ~3.8 kB per sample)."""
     pi = prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t)
     check_alignable(pi.K, pi.setup)
-    nav = Navigator(pi.setup)
+    nav = Navigator(pi.setup, record)
     Zg, Za, Zm = pi.rows
     step = pi.K if not chunk else max(1, int(chunk))
     parts = [nav.step(pi.t[a:a + step], Zg[a:a + step], Za[a:a + step], Zm[a:a + step]) for a in range(0, pi.K, step)]
