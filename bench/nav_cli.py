@@ -205,6 +205,11 @@ def _cmd_nav(args) -> int:
         out["error_along_path_max_m"] = float(np.max(tm.error_at_points_m))
         out["error_along_path_final_m"] = float(tm.error_at_points_m[-1])
         out["error_along_path_note"] = "horizontal error vs truth at the path points (stance ends, SPEC 9)"
+    if args.smooth:
+        out["smoothed"] = smoothed_figures(path, args.format, cfg, args.mode, not args.no_mag, sensors, closed)
+        out["causal_error_along_path_mean_m"] = (float(np.mean(tm.error_at_points_m))
+                                                 if tm.error_at_points_m is not None and tm.error_at_points_m.size
+                                                 else None)
     if args.plot:
         _plots(Path(args.plot), src, traj.kept_arrays(), tm, path.name)
     out["peak_rss_mb"] = peak_rss_mb()
@@ -213,6 +218,32 @@ def _cmd_nav(args) -> int:
     if not args.quiet:
         _print_summary(path, out, wm, gsum, run, to_stderr=is_stdout(args.json))
     return 0
+
+
+SMOOTH_MAX_SAMPLES = 150_000   # the smoother's forward record is 3.8 kB per sample: ~570 MB at this length
+
+
+def smoothed_figures(path, fmt, cfg, mode, use_mag, sensors, closed) -> dict:
+    """nav --smooth: the whole recording in memory with the forward record, the RTS pass (reference.smoother), and
+    the same metrics as the causal run (stance-to-stance path points, the truth's frame)."""
+    from bench.navigation import run_recording, track_metrics_of
+    from bench.recording import load
+    from reference.smoother import as_result, smooth
+    rec = load(path, fmt)
+    if rec.n_samples > SMOOTH_MAX_SAMPLES:
+        raise UsageError(f"--smooth: {path} has {rec.n_samples} samples; the smoother keeps 3.8 kB per sample in "
+                         f"memory and accepts at most {SMOOTH_MAX_SAMPLES} (cut the recording or drop --smooth)")
+    t0 = time.perf_counter()
+    res = run_recording(rec, cfg, mode, use_mag, sensors, record=True)
+    sm = smooth(res)
+    tm = track_metrics_of(rec, as_result(res, sm), closed)
+    e = tm.error_at_points_m
+    return {"metrics": tm.metrics.as_dict() if tm.metrics else None, "n_smoothed_samples": sm.n_smoothed,
+            "elapsed_s": time.perf_counter() - t0,
+            "error_along_path_mean_m": float(np.mean(e)) if e is not None and e.size else None,
+            "error_along_path_max_m": float(np.max(e)) if e is not None and e.size else None,
+            "note": "RTS smoother over the causal filter's record (SPEC 10); its last sample is the filter's, so "
+                    "the end errors differ only through the placement and the path length"}
 
 
 def _print_summary(path, out, wm, gsum, run, to_stderr: bool) -> None:
@@ -234,6 +265,15 @@ def _print_summary(path, out, wm, gsum, run, to_stderr: bool) -> None:
            f"m), L = {wm.L_m:.2f} m ({out['metrics_note']}), {er}{ed}")
     else:
         pr("  no truth and not a closed loop: no accuracy metrics (use --closed-loop for a closed path)")
+    sm = out.get("smoothed")
+    if sm and sm["metrics"]:
+        m = sm["metrics"]
+        ea = "" if sm["error_along_path_mean_m"] is None else (
+            f"; error along the path mean {sm['error_along_path_mean_m']:.3f} m (causal "
+            f"{out['causal_error_along_path_mean_m']:.3f} m)")
+        er = "undefined" if m["E_return_pct"] is None else f"{m['E_return_pct']:.3f} %"
+        pr(f"  smoothed: return error {m['return_error_m']:.3f} m (3D {m['end_error_3d_m']:.3f} m, height "
+           f"{m['height_error_m']:+.3f} m), E_return {er}{ea}")
 
 
 def _plots(outdir: Path, src, kept: dict, tm, title: str) -> None:
@@ -277,7 +317,8 @@ def _openshoe_E(recs, cfg) -> list[float]:
     return [metrics_of(rec, run_recording(rec, cfg), True).E_return_pct for rec in recs]
 
 
-def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> dict:
+def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoother: bool = True,
+                   lowo: bool = True, n_synth: int = 2) -> dict:
     from bench.datasets import openshoe_walks
     from bench.navigation import metrics_of, run_recording
     from bench.recording import load
@@ -287,13 +328,20 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
     recs = [load(w) for w in walks]
     rows = []
     for w, rec in zip(walks, recs):
-        res = run_recording(rec, cfg)
+        res = run_recording(rec, cfg, record=smoother)
         m = metrics_of(rec, res, True)
         rows.append({"walk": w.name, "E_return_pct": m.E_return_pct, "return_error_m": m.return_error_m,
                      "end_error_3d_m": m.end_error_3d_m, "height_error_m": m.height_error_m,
                      "L_m": m.L_m, "L_source": m.L_source, "grid": m.grid})
         progress(f"  openshoe {w.name}: E_return {m.E_return_pct:.3f} % ({m.return_error_m:.3f} m of {m.L_m:.1f} m; "
                  f"3D {m.end_error_3d_m:.3f} m, height {m.height_error_m:+.3f} m)")
+        if smoother:
+            from reference.smoother import as_result, smooth
+            ms = metrics_of(rec, as_result(res, smooth(res)), True)
+            rows[-1].update(smoothed_E_return_pct=ms.E_return_pct, smoothed_end_error_3d_m=ms.end_error_3d_m,
+                            smoothed_height_error_m=ms.height_error_m)
+            progress(f"    smoothed: E_return {ms.E_return_pct:.3f} %, 3D {ms.end_error_3d_m:.3f} m, height "
+                     f"{ms.height_error_m:+.3f} m")
     E = [r["E_return_pct"] for r in rows]
     out = {"walks": rows, "mean_E_return_pct": float(np.mean(E)), "max_E_return_pct": float(np.max(E)),
            "mean_end_error_3d_m": float(np.mean([r["end_error_3d_m"] for r in rows])),
@@ -303,6 +351,32 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True) -> di
            "targets": {"mean_le": 0.25, "each_le": 0.40,
                        "note": "the metres of the former 0.22 / 0.35 % with L on the 0.1 s grid (SPEC 9, v7)"},
            "pass": bool(np.mean(E) <= 0.25 and np.max(E) <= 0.40)}
+    if smoother:
+        out["smoothed_mean_end_error_3d_m"] = float(np.mean([r["smoothed_end_error_3d_m"] for r in rows]))
+        out["smoother_note"] = ("RTS smoother (SPEC 10): its last sample is the causal filter's, so the end errors "
+                                "can differ only through the placement and L; the 30 % target is not reachable at "
+                                "the end point by a smoother")
+    if lowo:
+        from bench.tune import GRID, lowo_shared
+        progress(f"  leave-one-walk-out over the shared walks + {n_synth} synthetic (bench.tune, grid "
+                 f"{', '.join(GRID)}) ...")
+        tu = lowo_shared(cfg, n_synth=n_synth)
+        by = {f["held_out"]: f for f in tu["lowo"]["folds"]}
+        for r in rows:
+            f = by.get(r["walk"].split(".")[0])
+            if f is not None:
+                r.update(lowo_E_return_pct=f["held_out_E_return_pct"], lowo_end_error_3d_m=f["held_out_end_error_3d_m"],
+                         lowo_height_error_m=f["held_out_height_error_m"], lowo_chosen=f["chosen"])
+                progress(f"    LOWO {r['walk']}: held out E_return {f['held_out_E_return_pct']:.3f} %, 3D "
+                         f"{f['held_out_end_error_3d_m']:.3f} m, height {f['held_out_height_error_m']:+.3f} m")
+        out["lowo"] = {"headline": tu["lowo"]["headline"], "max_held_out_E_return_pct":
+                       tu["lowo"]["max_held_out_E_return_pct"], "grid": tu["grid"], "proposal": tu["proposal"],
+                       "synthetic_walks": [w["name"] for w in tu["walks"] if not w["shared"]],
+                       "targets": {"mean_E_return_le": 0.17, "each_E_return_le": 0.28, "mean_end_error_3d_le": 0.25}}
+        h = tu["lowo"]["headline"]
+        out["lowo"]["pass"] = bool(h["mean_held_out_E_return_pct"] <= 0.17 and
+                                   tu["lowo"]["max_held_out_E_return_pct"] <= 0.28 and
+                                   h["mean_held_out_end_error_3d_m"] <= 0.25)
     if sensitivity:
         base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))
         out["openshoe_like_9state"] = {"config": OPENSHOE_LIKE, "E_return_pct": base, "mean": float(np.mean(base))}
@@ -519,7 +593,7 @@ def _cmd_bench_nav(args) -> int:
     if not args.skip_openshoe:
         _progress("bench nav: OpenShoe walks ...")
         try:
-            out["openshoe"] = bench_openshoe(cfg)
+            out["openshoe"] = bench_openshoe(cfg, lowo=not args.skip_lowo)
         except FileNotFoundError as exc:
             out["openshoe"] = {"error": str(exc)}
             _progress(f"  skipped: {exc}")
@@ -572,6 +646,9 @@ def register(sub) -> None:
     p.add_argument("--max-gap", type=float, default=None, metavar="S",
                    help="longest gap accepted without --allow-gaps (default 1.0 s: about one stride)")
     p.add_argument("--plot", metavar="DIR", help="write top_view.png, error_along_path.png, stance_timeline.png")
+    p.add_argument("--smooth", action="store_true",
+                   help="also run the offline RTS smoother (reference.smoother) and report its figures beside the "
+                        f"causal ones (the recording in memory, at most {SMOOTH_MAX_SAMPLES} samples)")
     p.add_argument("--quiet", action="store_true", help="no summary / progress output")
     p.set_defaults(func=_cmd_nav)
 
@@ -593,6 +670,8 @@ def register_bench(sub) -> None:
     p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--skip-table1", action="store_true")
     p.add_argument("--skip-openshoe", action="store_true")
+    p.add_argument("--skip-lowo", action="store_true",
+                   help="skip the leave-one-walk-out figures per OpenShoe walk (bench.tune's grid, a few minutes)")
     p.add_argument("--skip-speed", action="store_true")
     p.add_argument("--skip-gaps", action="store_true",
                    help="skip the gap figure (loop170 with rows deleted: held vs integrated through, ~3 min)")
