@@ -13,11 +13,11 @@ params:
   - {id: 5, name: init_use_mag, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = initial heading from the magnetometer when present (else yaw 0)"}
   - {id: 6, name: init_max_s, type: f32, default: 30.0, min: 0.01, max: 600.0, unit: s, doc: "the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s"}
   - {id: 7, name: init_row_offsets, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4)"}
-  - {id: 9, name: ins_order, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "attitude update: 0 rectangular (w dt), 1 trapezoid + coning term of a linearly varying rate (SPEC 5)"}
+  - {id: 9, name: ins_order, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "attitude update: 0 rectangular (w dt), 1 trapezoid + coning term of a linearly varying rate (SPEC 5)"}
   # ---- zero-velocity detector ----
   - {id: 10, name: detector_type, type: u32, default: 0, min: 0, max: 3, unit: "", doc: "0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6)"}
   - {id: 11, name: detector_window, type: u32, default: 3, min: 1, max: 32, unit: sample, doc: detector window length W}
-  - {id: 12, name: detector_gamma, type: f32, default: 30000.0, min: 0.0, max: 1.0e9, unit: "", doc: detector threshold gamma}
+  - {id: 12, name: detector_gamma, type: f32, default: 15000.0, min: 0.0, max: 1.0e9, unit: "", doc: detector threshold gamma}
   - {id: 13, name: detector_sigma_a, type: f32, default: 0.01, min: 1.0e-5, max: 10.0, unit: m/s^2, doc: accelerometer noise sigma in the detector}
   - {id: 14, name: detector_sigma_g, type: f32, default: 0.0017453292, min: 1.0e-6, max: 1.0, unit: rad/s, doc: gyro noise sigma in the detector (0.1 deg/s)}
   - {id: 15, name: detector_adapt, type: f32, default: 0.0, min: 0.0, max: 1000.0, unit: "", doc: "adaptive threshold: gamma = clamp(detector_adapt x min T of the previous low region, detector_gamma, detector_gamma_max); 0 = fixed gamma (SPEC 6)"}
@@ -25,7 +25,7 @@ params:
   # ---- EKF ----
   - {id: 20, name: ekf_sigma_acc, type: f32, default: 0.1, min: 1.0e-6, max: 100.0, unit: m/s^2/sqrt(Hz), doc: "process noise density on dv: Q_v = ekf_sigma_acc^2 dt per step (SPEC 7)"}
   - {id: 21, name: ekf_sigma_gyro, type: f32, default: 1.0e-4, min: 1.0e-8, max: 1.0, unit: rad/s/sqrt(Hz), doc: "process noise density on dtheta: Q_th = ekf_sigma_gyro^2 dt per step"}
-  - {id: 22, name: ekf_sigma_zupt, type: f32, default: 0.01, min: 1.0e-5, max: 10.0, unit: m/s, doc: ZUPT pseudo-measurement sigma}
+  - {id: 22, name: ekf_sigma_zupt, type: f32, default: 0.005, min: 1.0e-5, max: 10.0, unit: m/s, doc: ZUPT pseudo-measurement sigma}
   - {id: 23, name: ekf_init_sigma_pos, type: f32, default: 1.0e-5, min: 0.0, max: 100.0, unit: m, doc: initial position sigma}
   - {id: 24, name: ekf_init_sigma_vel, type: f32, default: 1.0e-5, min: 0.0, max: 100.0, unit: m/s, doc: initial velocity sigma}
   - {id: 25, name: ekf_init_sigma_att, type: f32, default: 0.0017453292, min: 0.0, max: 3.2, unit: rad, doc: initial roll/pitch sigma}

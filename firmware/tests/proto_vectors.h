@@ -429,7 +429,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {7u, 0x00000000u, 0},   /* init_row_offsets min */
     {7u, 0x00000001u, 0},   /* init_row_offsets max */
     {7u, 0x00000002u, 17},   /* init_row_offsets max + 1 */
-    {9u, 0x00000000u, 0},   /* ins_order default */
+    {9u, 0x00000001u, 0},   /* ins_order default */
     {9u, 0x00000000u, 0},   /* ins_order min */
     {9u, 0x00000001u, 0},   /* ins_order max */
     {9u, 0x00000002u, 17},   /* ins_order max + 1 */
@@ -441,7 +441,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {11u, 0x00000001u, 0},   /* detector_window min */
     {11u, 0x00000020u, 0},   /* detector_window max */
     {11u, 0x00000021u, 17},   /* detector_window max + 1 */
-    {12u, 0x46EA6000u, 0},   /* detector_gamma default */
+    {12u, 0x466A6000u, 0},   /* detector_gamma default */
     {12u, 0x00000000u, 0},   /* detector_gamma min */
     {12u, 0x4E6E6B28u, 0},   /* detector_gamma max */
     {12u, 0x4E6E6B29u, 17},   /* detector_gamma next float above max */
@@ -476,7 +476,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {21u, 0x3F800000u, 0},   /* ekf_sigma_gyro max */
     {21u, 0x3F800001u, 17},   /* ekf_sigma_gyro next float above max */
     {21u, 0x7FC00000u, 17},   /* ekf_sigma_gyro NaN */
-    {22u, 0x3C23D70Au, 0},   /* ekf_sigma_zupt default */
+    {22u, 0x3BA3D70Au, 0},   /* ekf_sigma_zupt default */
     {22u, 0x3727C5ACu, 0},   /* ekf_sigma_zupt min */
     {22u, 0x41200000u, 0},   /* ekf_sigma_zupt max */
     {22u, 0x41200001u, 17},   /* ekf_sigma_zupt next float above max */
