@@ -87,6 +87,11 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("export-missing", ["export", "nosuch.rec", "--csv", "out.csv"], None),
     # nav
     ("nav-one-row-csv", ["nav", "one.csv"], None),
+    # tune (refused before any walk is run)
+    ("tune-grid-unknown-param", ["tune", "--no-shared", "--grid", "nosuch=1,2"], None),
+    ("tune-grid-not-numbers", ["tune", "--no-shared", "--grid", "ekf_sigma_zupt=a,b"], None),
+    ("tune-grid-out-of-bounds", ["tune", "--no-shared", "--grid", "ekf_sigma_zupt=0.01,100"], None),
+    ("tune-negative-synth", ["tune", "--no-shared", "--synth", "-1"], None),
     ("nav-openshoe-six-rows", ["nav", "six.txt"], None),
     ("nav-sensors-out-of-range", ["nav", "small.rec", "--sensors", "7"], None),
     ("nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], None),
