@@ -20,11 +20,12 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from bench.recording import wire_status
 from common.errors import UserError
 from reference import geometry as geo
 from reference.gaps import Gap, find_gaps, gap_summary
 from reference.metrics import PathPoints, WalkMetrics, path_length, walk_metrics
-from reference.pipeline import NavResult, Navigator, check_alignable, hold_mag, run, setup
+from reference.pipeline import NavResult, Navigator, check_alignable, hold_mag, hold_status, run, setup
 
 CHUNK = 1 << 14            # samples per chunk of a streamed run: ~40 MB of working arrays for four sensors
 MAX_GAP_S = 1.0            # nav refuses a recording with a longer gap unless told to navigate through (allow_gaps)
@@ -105,13 +106,13 @@ class MemorySource(_Source):
     def mag_si(self):
         r = self.rec
         if r.mag is None or not len(r.mag_t_us):
-            return np.zeros(0), np.zeros((0, r.n_sensors, 3))
+            return np.zeros(0), np.zeros((0, r.n_sensors, 3)), np.zeros((0, r.n_sensors), np.uint8)
         from bench.recording import Recording
         z = np.zeros(0, np.int64)
         e = np.zeros((0, r.n_sensors, 3), r.accel.dtype)
         si = Recording(z, z, e, e, np.zeros((0, r.n_sensors), np.uint8), r.meta, r.mag_t_us, r.mag,
                        r.mag_status).si()
-        return si.mag_t, si.mag
+        return si.mag_t, si.mag, si.mag_status
 
     def truth_batches(self, chunk: int):
         tr = self.rec.truth
@@ -214,7 +215,7 @@ class NativeSource(_Source):
         if not mp.is_file():
             if self.meta.get("has_mag"):
                 raise R.RecordingError(mp, None, "missing (required by meta.json)")
-            return np.zeros(0), np.zeros((0, s, 3))
+            return np.zeros(0), np.zeros((0, s, 3)), np.zeros((0, s), np.uint8)
         cols = R.mag_columns(s)
         try:
             tab = pq.read_table(mp, columns=cols)
@@ -231,7 +232,7 @@ class NativeSource(_Source):
         z = np.zeros(0, np.int64)
         e = np.zeros((0, s, 3), self.dtype)
         si = R.Recording(z, z, e, e, np.zeros((0, s), np.uint8), self.meta, mt, mag, mst).si()
-        return si.mag_t, si.mag
+        return si.mag_t, si.mag, si.mag_status
 
     def truth_batches(self, chunk: int):
         import pyarrow.parquet as pq
@@ -299,6 +300,7 @@ class _Prepared:
     mag_t: np.ndarray | None       # SI magnetometer (times relative to the first IMU sample) or None
     mag: np.ndarray | None
     t0_s: float
+    mag_status: np.ndarray | None = None   # (M, N) wire sensor_status bits of the magnetometer samples
 
 
 def _prepare(src: _Source, cfg, mode, use_mag: bool, sensors, nominal: bool = False) -> _Prepared:
@@ -308,23 +310,28 @@ def _prepare(src: _Source, cfg, mode, use_mag: bool, sensors, nominal: bool = Fa
         sensors = geo.check_sensor_indices(sensors, src.n_sensors)
         geom = geom.subset(sensors)
     s = setup(cfg, None if nominal else geom, geom.n, src.rate, mode)
-    mag_t = mag = None
+    mag_t = mag = mst = None
     if use_mag:
-        mt, m = src.mag_si()
+        mt, m, ms = src.mag_si()
         if len(mt):
             mag_t, mag = mt - src.t0_us * 1e-6, (m[:, sensors] if sensors is not None else m)
-    return _Prepared(s, sensors, mag_t, mag, src.t0_us * 1e-6)
+            mst = wire_status(ms[:, sensors] if sensors is not None else ms, mag=True)
+    return _Prepared(s, sensors, mag_t, mag, src.t0_us * 1e-6, mst)
 
 
 def _chunk_inputs(pr: _Prepared, chunk_rec):
-    """(t, Zg, Za, Zm) of one chunk: SI via Recording.si(), the sensor subset, the held magnetometer."""
+    """(t, Zg, Za, Zm, St, Sm) of one chunk: SI via Recording.si(), the sensor subset, the held magnetometer, the
+    stream status of the samples and of their held magnetometer samples (as the wire carries them, SPEC 3)."""
     si = chunk_rec.si()
     t = si.t - pr.t0_s
-    gyro, acc = si.gyro, si.accel
+    gyro, acc, st = si.gyro, si.accel, si.status
     if pr.sensors is not None:
-        gyro, acc = gyro[:, pr.sensors], acc[:, pr.sensors]
+        gyro, acc, st = gyro[:, pr.sensors], acc[:, pr.sensors], st[:, pr.sensors]
+    St = wire_status(st)
     M = None if pr.mag is None else hold_mag(t, pr.mag_t, pr.mag, pr.setup.cfg.mag_max_age_s)
-    return (t, *pr.setup.rows(gyro, acc, M))
+    Sm = (np.zeros_like(St) if pr.mag is None
+          else hold_status(t, pr.mag_t, pr.mag_status, pr.setup.cfg.mag_max_age_s))
+    return (t, *pr.setup.rows(gyro, acc, M), St, Sm)
 
 
 def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, sensors=None) -> NavResult:
@@ -333,15 +340,17 @@ def run_recording(rec, cfg=None, mode: str | None = None, use_mag: bool = True, 
     pr = _prepare(src, cfg, mode, use_mag, sensors)
     check_alignable(src.n_samples, pr.setup, "the recording")
     si = rec.si()
-    gyro, acc = si.gyro, si.accel
-    mag = si.mag
+    gyro, acc, st = si.gyro, si.accel, si.status
+    mag, mst = si.mag, si.mag_status
     if pr.sensors is not None:
-        gyro, acc = gyro[:, pr.sensors], acc[:, pr.sensors]
-        mag = mag[:, pr.sensors] if len(si.mag_t) else mag
+        gyro, acc, st = gyro[:, pr.sensors], acc[:, pr.sensors], st[:, pr.sensors]
+        if len(si.mag_t):
+            mag, mst = mag[:, pr.sensors], mst[:, pr.sensors]
     t = si.t - si.t[0]
     has_mag = pr.mag is not None
     return run(t, gyro, acc, mag if has_mag else None, pr.setup.geometry, pr.setup.cfg, rate=src.rate,
-               mode=pr.setup.mode, mag_t=(si.mag_t - si.t[0]) if has_mag else None)
+               mode=pr.setup.mode, mag_t=(si.mag_t - si.t[0]) if has_mag else None, status=wire_status(st),
+               mag_status=wire_status(mst, mag=True) if has_mag else None)
 
 
 @dataclass
@@ -392,8 +401,8 @@ def navigate(source, cfg=None, mode: str | None = None, use_mag: bool = True, se
     end = np.zeros(3)
     done = 0
     for crec in src.imu_chunks(chunk):
-        t, Zg, Za, Zm = _chunk_inputs(pr, crec)
-        part = nav.step(t, Zg, Za, Zm)
+        t, Zg, Za, Zm, St, Sm = _chunk_inputs(pr, crec)
+        part = nav.step(t, Zg, Za, Zm, St, Sm)
         pts.add(part.t, part.p, part.stance)
         n_stance += int(part.stance.sum())
         n_gap += int(np.count_nonzero(part.status & ST_GAP))

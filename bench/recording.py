@@ -37,6 +37,20 @@ STATUS_SATURATED = 2   # at least one axis is at the end of the count range
 STATUS_STALE = 4       # the sensor repeated its previous value (stuck/not updated), as far as the source knows
 STATUS_SOURCE = 8      # source-specific flag (see meta notes)
 
+
+def wire_status(status: np.ndarray, mag: bool = False) -> np.ndarray:
+    """Recording status bits -> the stream's per-sensor status bits (protocols/messages.yaml flags.sensor_status,
+    what the board and reference.pipeline act on, SPEC 3 status): missing -> missing; saturated -> accel_sat | gyro_sat
+    (the recording does not say which; a magnetometer's -> mag_overflow); stale -> stale; source-specific -> none."""
+    from protocols.spec import FLAGS
+    ss = FLAGS["sensor_status"]
+    st = np.asarray(status).astype(np.uint8)
+    sat = ss["mag_overflow"] if mag else (ss["accel_sat"] | ss["gyro_sat"])
+    out = np.where(st & STATUS_MISSING, ss["missing"], 0) | np.where(st & STATUS_SATURATED, sat, 0)
+    out |= np.where(st & STATUS_STALE, ss["stale"], 0)
+    return out.astype(np.uint8)
+
+
 # AK8963 axes expressed in MPU9250 (accel/gyro) axes: m_mpu = AK8963_TO_SENSOR @ m_ak
 # (AK8963 x = MPU y, y = MPU x, z = -MPU z; the matrix is its own inverse)
 AK8963_TO_SENSOR = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

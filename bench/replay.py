@@ -32,6 +32,7 @@ import numpy as np
 from bench.boards.base import Board, BoardCrashed, BoardError, BoardTimeout
 from bench.capture import Capture
 from bench.transport import CanLink, LinkError, LinkTimeout, SerialLink
+from bench.recording import wire_status
 from common.errors import UserError
 from protocols import bounds as pbounds
 from protocols import params as pparams
@@ -326,7 +327,7 @@ def prepare_stream(rec: Any, with_mag: bool = True) -> Stream:
     st = np.full((n, 4), 0x01, np.uint8)  # absent sensors: missing
     acc[:, :s] = rec.accel
     gyr[:, :s] = rec.gyro
-    st[:, :s] = rec.status
+    st[:, :s] = wire_status(rec.status)   # recording status bits -> the wire's sensor_status bits
     sens = meta["sensors"]
     a_lsb = np.zeros(4, np.float32)
     g_lsb = np.zeros(4, np.float32)
@@ -345,7 +346,7 @@ def prepare_stream(rec: Any, with_mag: bool = True) -> Stream:
         mag = np.zeros((mt.size, 4, 3), np.int16)
         mag[:, :s] = rec.mag[keep]
         mst = np.full((mt.size, 4), 0x01, np.uint8)
-        mst[:, :s] = rec.mag_status[keep]
+        mst[:, :s] = wire_status(rec.mag_status[keep], mag=True)
         mrate = float(meta.get("mag_rate_hz") or 0.0)
     return Stream(n, float(meta["rate_hz"]), t_rel, acc, gyr, st, s, a_lsb, g_lsb, m_lsb, mt, mag, mst, mrate, t0)
 

@@ -24,7 +24,6 @@ from bench.replay import ReplayError
 from hil import criteria as C
 from hil.scenario import Scenario, ScenarioError, expand, scenario_from_dict
 
-MASK_CHANNELS = 3  # SPEC 3: reference fault bit 4c + i = sensor i on channel c (gyro, acc, mag)
 
 
 class StreamMissing(Exception):
@@ -92,10 +91,8 @@ def _needs_requantise(rec) -> bool:
 
 
 def ref_track(res) -> C.RefTrack:
-    fm = np.asarray(res.fault)
-    sensor_mask = np.zeros(fm.shape, np.uint8)
-    for c in range(MASK_CHANNELS):
-        sensor_mask |= ((fm >> (4 * c)) & 0xF).astype(np.uint8)
+    from reference.pipeline import sensor_mask as fault_sensor_mask
+    sensor_mask = fault_sensor_mask(res.fault)   # the device's fault_mask bits 0-3: FDI on any channel or status
     return C.RefTrack(t=np.asarray(res.t), pos=np.asarray(res.p), vel=np.asarray(res.v), quat=np.asarray(res.q),
                       stance=np.asarray(res.stance, bool), fault_mask=sensor_mask)
 

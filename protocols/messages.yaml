@@ -130,7 +130,7 @@ messages:
       - {name: stance_bitmap, type: u32, doc: "bit i = stance at sample_seq - i (i < stance_count)"}
       - {name: stance_count, type: u8, doc: "valid bits in stance_bitmap (samples since previous nav output, <= 32)"}
       - {name: stance, type: u8, doc: 1 = zero-velocity (stance) at sample_seq}
-      - {name: fault_mask, type: u8, doc: "bit i = sensor i excluded by FDI"}
+      - {name: fault_mask, type: u8, doc: "bit i = sensor i not fully used: isolated or excluded by FDI on any channel, or its stream status says missing, saturated or stale; bit 4+c = fault detected on channel c (SPEC 3)"}
       - {name: reserved, type: u8, doc: zero}
   - id: 0x06
     name: flow_credit

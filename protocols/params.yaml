@@ -58,8 +58,8 @@ params:
   - {id: 46, name: fusion_sigma_gyro, type: f32, default: 5.2e-3, min: 1.0e-8, max: 1.0, unit: rad/s, doc: per-sample gyro noise sigma per sensor axis (WLS weights, FDI) when no calibration gives one}
   - {id: 47, name: fusion_sigma_acc, type: f32, default: 0.08, min: 1.0e-8, max: 10.0, unit: m/s^2, doc: per-sample accel noise sigma per sensor axis}
   - {id: 48, name: fusion_sigma_mag, type: f32, default: 0.6, min: 1.0e-6, max: 100.0, unit: uT, doc: per-sample magnetometer noise sigma per sensor axis}
-  - {id: 49, name: fdi_rel_gyro, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: "FDI: relative error of a gyro reading (scale/misalignment), added to its noise as (rel |w|)^2"}
-  - {id: 56, name: fdi_rel_acc, type: f32, default: 0.08, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of an accel reading}
+  - {id: 49, name: fdi_rel_gyro, type: f32, default: 0.01, min: 0.0, max: 1.0, unit: "", doc: "FDI: relative error of a gyro reading (scale/misalignment), added to its noise as (rel |w|)^2"}
+  - {id: 56, name: fdi_rel_acc, type: f32, default: 0.01, min: 0.0, max: 1.0, unit: "", doc: "FDI relative error of an accel reading (0.01: 2.5x the smallest with no false alarm on seeded synthetic walks, docs/hil.md)"}
   - {id: 57, name: fdi_rel_mag, type: f32, default: 0.05, min: 0.0, max: 1.0, unit: "", doc: FDI relative error of a magnetometer reading}
   # ---- link state (firmware core: app.c; ids 65-69 reserved for it) ----
   - {id: 65, name: link_resync_ms, type: u32, default: 500, min: 0, max: 60000, unit: ms, doc: "a partial input frame older than this when the next byte arrives is dropped (the client that sent it is gone) and counted in status.resyncs; 0 = never"}

@@ -85,17 +85,23 @@ def lever_arm_correct(H, row_r, z, w, dw):
 
 
 @njit
-def channel_step(H, row_sensor, sig2, z, excluded, counter, fdi_on, triad, rel, zq, persist, x_out):
+def channel_step(H, row_sensor, sig2, z, drop, excluded, counter, fdi_on, triad, rel, zq, persist, x_out):
     """Fuse one sample of one channel with FDI (SPEC 2-3), in place on excluded/counter (per sensor) and x_out.
+    drop: bit j = row j is suspect by its sensor's stream status (SPEC 3, status_drop): left out unless the
+    channel has no output without it.
 
     Returns (T, detected, isolated sensor or -1, number of active rows)."""
     m = H.shape[0]
     ns = excluded.shape[0]
     use = np.empty(m, dtype=np.bool_)
     for j in range(m):
-        use[j] = not excluded[row_sensor[j]]
+        use[j] = (not excluded[row_sensor[j]]) and ((drop >> j) & 1) == 0
     w1 = 1.0 / sig2
     ok, x, T0, rows = wls(H, z, w1, use)
+    if not ok and drop != 0:   # the suspect rows are all the channel has: use them
+        for j in range(m):
+            use[j] = not excluded[row_sensor[j]]
+        ok, x, T0, rows = wls(H, z, w1, use)
     if not ok:
         for a in range(3):
             x_out[a] = math.nan
@@ -154,7 +160,7 @@ def _fuse_loop(H, row_sensor, sig2, Z, nsens, fdi_on, triad, rel, zq, persist, X
     counter = np.zeros(nsens, dtype=np.int64)
     x = np.empty(3)
     for k in range(Z.shape[0]):
-        t, det, iso, rows = channel_step(H, row_sensor, sig2, Z[k], excluded, counter, fdi_on, triad, rel, zq,
+        t, det, iso, rows = channel_step(H, row_sensor, sig2, Z[k], 0, excluded, counter, fdi_on, triad, rel, zq,
                                          persist, x)
         X[k] = x
         T[k] = t

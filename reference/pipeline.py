@@ -29,6 +29,16 @@ from reference.detectors import detector_step
 from reference.ekf import (IBG, IV, ITH, NX, initial_covariance, predict, process_noise, update_block)
 from reference.fusion import channel_step, lever_arm_correct
 from reference.ins import align, ins_step, level_heading, quat_to_rot, rot_to_euler
+from protocols.spec import FLAGS
+
+# per-sensor stream status bits (protocols/messages.yaml flags.sensor_status, as on the wire; SPEC 3 status)
+_SS = FLAGS["sensor_status"]
+SS_MISSING, SS_ACCEL_SAT, SS_GYRO_SAT = _SS["missing"], _SS["accel_sat"], _SS["gyro_sat"]
+SS_STALE, SS_BUS_ERROR, SS_MAG_OVERFLOW = _SS["stale"], _SS["bus_error"], _SS["mag_overflow"]
+SS_INVALID = SS_MISSING | SS_BUS_ERROR                      # no reading: its rows are NaN
+SS_FLAG_IMU = SS_INVALID | SS_ACCEL_SAT | SS_GYRO_SAT | SS_STALE
+SS_FLAG_MAG = SS_MAG_OVERFLOW | SS_STALE
+FB_STATUS = 16     # fault-mask bit 16 + i: sensor i's stream status says its reading is missing or suspect
 
 # indices into the kernel's parameter vector (from NavConfig, see _param_vector)
 _PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector_type", "detector_window",
@@ -153,6 +163,28 @@ def _euler_all(q, out):
 
 
 @njit
+def status_rows(row_sensor, st, mst, nsens):
+    """One sample's per-sensor stream status (IMU st, held magnetometer mst; SPEC 3 status) -> (drop_gyro,
+    drop_acc, drop_mag, fault bits): bit j of a drop mask = row j is suspect (saturated on that channel or stale)."""
+    dg = 0
+    da = 0
+    dm = 0
+    for j in range(row_sensor.shape[0]):
+        i = row_sensor[j]
+        if st[i] & (SS_GYRO_SAT | SS_STALE):
+            dg |= 1 << j
+        if st[i] & (SS_ACCEL_SAT | SS_STALE):
+            da |= 1 << j
+        if mst[i] & SS_FLAG_MAG:
+            dm |= 1 << j
+    bits = 0
+    for i in range(nsens):
+        if (st[i] & SS_FLAG_IMU) or (mst[i] & SS_FLAG_MAG):
+            bits |= 1 << (FB_STATUS + i)
+    return dg, da, dm, bits
+
+
+@njit
 def gap_release_tilt(P):
     """After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
     GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere (yaw, unobservable from ZUPTs, keeps its covariance)."""
@@ -166,7 +198,7 @@ def gap_release_tilt(P):
 
 
 @njit
-def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate, st,
+def _kernel(t, Zg, Za, Zm, St, Sm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate, st,
             o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault, o_gamma):
     K = t.shape[0]
     triad = prm[P_MODE] == 0
@@ -254,7 +286,8 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
             zar = Za[kk] - off_a
             zm = Zm[kk] - off_m
         fdi_k = fdi_on and not aligning
-        Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, excl[0], cnt[0], fdi_k, triad, prm[P_RELG],
+        dropg, dropa, dropm, fault = status_rows(row_sensor, St[kk], Sm[kk], nsens)
+        Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, dropg, excl[0], cnt[0], fdi_k, triad, prm[P_RELG],
                                           zq, persist, w)
         if math.isfinite(w[0]) and math.isfinite(w_prev[0]):
             for i in range(3):
@@ -265,9 +298,9 @@ def _kernel(t, Zg, Za, Zm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate
         za = zar
         if prm[P_LEVER] != 0 and math.isfinite(w[0]):
             za = lever_arm_correct(H, row_r, zar, w, dw)
-        Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, excl[1], cnt[1], fdi_k, triad, prm[P_RELA],
+        Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, dropa, excl[1], cnt[1], fdi_k, triad, prm[P_RELA],
                                           zq, persist, f)
-        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, zm, excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
+        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, zm, dropm, excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
                                           zq, persist, m)
         for i in range(3):
             w_prev[i] = w[i]
@@ -576,11 +609,15 @@ class Navigator:
     def n_gaps(self) -> int:
         return int(self.state.sc[S_N_GAPS])
 
-    def step(self, t, Zg, Za, Zm) -> NavResult:
-        """Run the loop over one chunk: t (K,) s (the run's time base), measurement rows (K, m) per channel."""
+    def step(self, t, Zg, Za, Zm, St=None, Sm=None) -> NavResult:
+        """Run the loop over one chunk: t (K,) s (the run's time base), measurement rows (K, m) per channel;
+        St, Sm (K, N) the sensors' stream status of each sample and of its held magnetometer sample (SPEC 3 status;
+        None: all 0)."""
         s = self.setup
         t = np.ascontiguousarray(t, float)
         K = t.shape[0]
+        St = _status_array(St, K, s.N, "status")
+        Sm = _status_array(Sm, K, s.N, "mag status")
         out = {k: np.empty((K, 3)) for k in ("p", "v", "bg", "ba", "w", "f", "fdiT")}
         o_q = np.empty((K, 4))
         o_status = np.empty(K, np.int64)
@@ -590,11 +627,51 @@ class Navigator:
         o_gamma = np.full(K, np.nan)
         if K:
             _kernel(t, np.ascontiguousarray(Zg, float), np.ascontiguousarray(Za, float),
-                    np.ascontiguousarray(Zm, float), s.H, s.rs, s.row_r, s.sig2[0], s.sig2[1], s.sig2[2], s.N, s.prm,
+                    np.ascontiguousarray(Zm, float), St, Sm, s.H, s.rs, s.row_r, s.sig2[0], s.sig2[1], s.sig2[2], s.N, s.prm,
                     s.rate, self.state, out["p"], out["v"], o_q, out["bg"], out["ba"], o_status, o_detT, o_P,
                     out["w"], out["f"], out["fdiT"], o_fault, o_gamma)
         return NavResult(t, out["p"], out["v"], o_q, out["bg"], out["ba"], (o_status & ST_STANCE) != 0, o_status,
                          o_detT, o_gamma, o_P, out["w"], out["f"], out["fdiT"], o_fault, self.n_align, self.aligned)
+
+
+def sensor_mask(fault) -> np.ndarray:
+    """Per sample, bit i = sensor i flagged on any channel (FDI, bits 4c + i) or by its stream status (bit 16 + i):
+    the nav_solution frame's fault_mask bits 0-3 (SPEC 3)."""
+    f = np.asarray(fault, np.int64)
+    out = np.zeros(f.shape, np.uint8)
+    for sh in (0, 4, 8, FB_STATUS):
+        out |= ((f >> sh) & 0xF).astype(np.uint8)
+    return out
+
+
+def _status_array(S, K: int, N: int, what: str) -> np.ndarray:
+    if S is None:
+        return np.zeros((K, N), np.uint8)
+    S = np.asarray(S)
+    if S.shape != (K, N):
+        raise InputError(f"{what} must be (K, N) = {(K, N)}, got {S.shape}")
+    return np.ascontiguousarray(S, np.uint8)
+
+
+def hold_status(t: np.ndarray, mag_t: np.ndarray, mag_status: np.ndarray, max_age: float) -> np.ndarray:
+    """The magnetometer status per IMU sample, held like the magnetometer sample itself (SPEC 2 hold): (M, N) ->
+    (K, N), 0 where no magnetometer sample is valid."""
+    K, N = len(t), mag_status.shape[1]
+    out = np.zeros((K, N), np.uint8)
+    if len(mag_t) == 0:
+        return out
+    idx = np.searchsorted(mag_t, t + 1e-9, side="right") - 1
+    ok = idx >= 0
+    age = np.where(ok, t - mag_t[np.clip(idx, 0, None)], np.inf)
+    ok &= age <= max_age
+    out[ok] = mag_status[idx[ok]]
+    return out
+
+
+def invalid_to_nan(S: np.ndarray, status: np.ndarray) -> np.ndarray:
+    """Readings (K, N, 3) of sensors whose status says missing / bus error -> NaN (no reading; SPEC 3 status)."""
+    bad = (np.asarray(status) & SS_INVALID) != 0
+    return np.where(bad[:, :, None], np.nan, S) if bad.any() else S
 
 
 def check_alignable(n_samples: int, s: Setup, what: str = "the record") -> None:
@@ -617,6 +694,7 @@ class PreparedInputs:
     ra: np.ndarray
     rows: tuple            # (Zg, Za, Zm): stacked measurement rows per channel
     sigma: dict            # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
+    status: tuple          # (St, Sm) (K, N) uint8: each sample's stream status and its held magnetometer's
     rate: float
     mode: str
     K: int
@@ -625,7 +703,7 @@ class PreparedInputs:
 
 
 def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None,
-                   mag_t=None) -> PreparedInputs:
+                   mag_t=None, status=None, mag_status=None) -> PreparedInputs:
     """Validate run()'s arguments and derive geometry, design matrix, measurement rows and noise sigmas."""
     from reference.config import defaults
     cfg = cfg or defaults()
@@ -641,32 +719,48 @@ def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None
     if rate is None:
         rate = float((K - 1) / (t[-1] - t[0]))
     s = setup(cfg, geometry, N, float(rate), mode, sigma)
+    St = _status_array(status, K, N, "status")
+    Sm = np.zeros((K, N), np.uint8)
     if mag is None:
         M = None
     else:
         mag = np.asarray(mag, float)
         if mag_t is not None:
             M = hold_mag(t, np.asarray(mag_t, float), mag, s.cfg.mag_max_age_s)
+            if mag_status is not None:
+                ms = np.asarray(mag_status)
+                if ms.shape != (len(mag_t), N):
+                    raise InputError(f"mag_status must be (M, N) = {(len(mag_t), N)} like mag, got {ms.shape}")
+                Sm = hold_status(t, np.asarray(mag_t, float), ms.astype(np.uint8), s.cfg.mag_max_age_s)
         elif mag.shape == gyro.shape:
             M = mag
+            if mag_status is not None:
+                Sm = _status_array(mag_status, K, N, "mag_status")
         else:
             raise InputError(f"mag must be (K, N, 3) like gyro or come with mag_t; got {mag.shape}")
-    return PreparedInputs(t, s.cfg, s.geometry, s.H, s.rs, s.ra, s.rows(gyro, acc, M), s.sigma, s.rate, s.mode, K, N,
-                          s)
+        M = invalid_to_nan(M, Sm)
+    gyro, acc = invalid_to_nan(gyro, St), invalid_to_nan(acc, St)
+    return PreparedInputs(t, s.cfg, s.geometry, s.H, s.rs, s.ra, s.rows(gyro, acc, M), s.sigma, (St, Sm), s.rate,
+                          s.mode, K, N, s)
 
 
 def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
         rate: float | None = None, mode: str | None = None, sigma: dict | None = None,
-        mag_t=None, chunk: int | None = None) -> NavResult:
+        mag_t=None, chunk: int | None = None, status=None, mag_status=None) -> NavResult:
     """Run the pipeline on arrays: t (K,) s; gyro rad/s, acc m/s^2, mag uT (K, N, 3) in each sensor's frame.
 
     mag may be None, or (M, N, 3) with its own times mag_t (held per SPEC 2), or (K, N, 3) aligned to t.
     sigma: optional per-sensor noise sigmas {"gyro": (N,), "acc": (N,), "mag": (N,)} for WLS (fusion_mode 1).
-    chunk: run the loop over chunks of this many samples (the same result; for tests of the chunked state)."""
-    pi = prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t)
+    chunk: run the loop over chunks of this many samples (the same result; for tests of the chunked state).
+    status: per-sensor stream status (K, N) (protocols sensor_status bits, as on the wire); mag_status the
+    magnetometer samples' ((M, N) with mag_t, else (K, N)): SPEC 3 status."""
+    pi = prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t,
+                        status=status, mag_status=mag_status)
     check_alignable(pi.K, pi.setup)
     nav = Navigator(pi.setup)
     Zg, Za, Zm = pi.rows
     step = pi.K if not chunk else max(1, int(chunk))
-    parts = [nav.step(pi.t[a:a + step], Zg[a:a + step], Za[a:a + step], Zm[a:a + step]) for a in range(0, pi.K, step)]
+    St, Sm = pi.status
+    parts = [nav.step(pi.t[a:a + step], Zg[a:a + step], Za[a:a + step], Zm[a:a + step], St[a:a + step],
+                      Sm[a:a + step]) for a in range(0, pi.K, step)]
     return NavResult.concat(parts)

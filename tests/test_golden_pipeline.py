@@ -18,6 +18,7 @@ sys.path.insert(0, str(REPO / "firmware" / "tests" / "golden"))
 
 import cshim  # noqa: E402
 from bench.navigation import geometry_of  # noqa: E402
+from bench.recording import wire_status  # noqa: E402
 from bench.synth.walk import walk  # noqa: E402
 from reference.config import NavConfig  # noqa: E402
 from reference.pipeline import run  # noqa: E402
@@ -37,6 +38,11 @@ CASES = {
                                       {"ins_order": 1, "detector_adapt": 4.0}),
     "paper_lever_arm_mag": (dict(path="figure8", length_m=20.0, seed=13), "paper",
                             {"lever_arm_comp": 1, "mag_enable": 1}),
+    # SPEC 3 stream status: clipped accel rows left out while saturated, a dead sensor flagged by its status
+    "triad_status_saturation_dropout": (dict(path="straight", length_m=15.0, seed=14,
+                                             faults=[{"kind": "saturation", "sensor": 1, "start_s": 8.0},
+                                                     {"kind": "dropout", "sensor": 3, "start_s": 10.0,
+                                                      "end_s": 11.0}]), "triad", {}),
 }
 
 
@@ -48,7 +54,8 @@ def test_c_pipeline_matches_reference(lib, name):
     g = geometry_of(rec)
     t = si.t - si.t[0]
     cfg = NavConfig.from_params(**over)
-    kw = dict(rate=float(rec.meta["rate_hz"]), mode=mode, mag_t=si.mag_t - si.t[0])
+    kw = dict(rate=float(rec.meta["rate_hz"]), mode=mode, mag_t=si.mag_t - si.t[0], status=wire_status(si.status),
+              mag_status=wire_status(si.mag_status, mag=True))
     ref = run(t, si.gyro, si.accel, si.mag, g, cfg, **kw)
     c = cshim.run_c(t, si.gyro, si.accel, si.mag, g, cfg, t_us=rec.t_us - rec.t_us[0], lib=lib, **kw)
     assert c.n_align == ref.n_align
@@ -58,6 +65,9 @@ def test_c_pipeline_matches_reference(lib, name):
     assert agree >= 0.995, f"{name}: stance agreement {agree:.4%}"
     fault_agree = float(np.mean(c.fault == ref.fault))
     assert fault_agree >= 0.99, f"{name}: fault masks agree on {fault_agree:.4%}"
+    if name == "triad_status_saturation_dropout":   # the status bits were exercised (16 + i, SPEC 3)
+        st = (ref.fault >> 16) & 0xF
+        assert np.any(st & 2) and np.any(st & 8) and not np.any(st & 5)
     assert np.linalg.norm(ref.p[-1, :2]) > 1.0 or name.startswith("paper")  # it moved
     if "dying" in name:
         # the dying sensor is excluded on the gyro or accel channel by both implementations

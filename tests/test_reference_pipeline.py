@@ -45,7 +45,12 @@ def test_pipeline_stance_matches_truth(short_walks):
 def test_pipeline_excludes_dying_sensor():
     rec = walk(path="straight", length_m=20.0, seed=5, mode="array",
                faults=[{"kind": "bias_jump", "sensor": 1, "start_s": 8.0, "value": 0.5, "channel": "gyro"}])
-    res = run_recording(rec, None, "triad", use_mag=False)
+    # an uncalibrated array (datasheet errors: scale/misalignment of a few %) needs the wide signal-proportional
+    # term; the default 0.01 is for a calibrated one (residual errors; at 0.01 this walk isolates on 6.7 % of the
+    # samples before the fault, docs/hil.md Reliability)
+    from reference.config import NavConfig
+    cfg = NavConfig.from_params(fdi_rel_gyro=0.08, fdi_rel_acc=0.08)
+    res = run_recording(rec, cfg, "triad", use_mag=False)
     t = res.t
     after = t > 9.0
     assert np.all(res.fault[after] & (1 << 1))          # gyro of sensor 1 excluded

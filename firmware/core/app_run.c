@@ -103,10 +103,10 @@ void app_send_credit(app_t *a)
     a->uncredited = 0;
 }
 
-static uint8_t fault_byte(uint16_t fault)
+static uint8_t fault_byte(uint32_t fault)
 {
-    uint8_t b = 0;
-    for (int c = 0; c < 3; c++) b = (uint8_t)(b | ((fault >> (4 * c)) & 0x0Fu)); /* sensor bits, any channel */
+    uint8_t b = (uint8_t)((fault >> NAV_FB_STATUS) & 0x0Fu); /* sensor bits: stream status, FDI on any channel */
+    for (int c = 0; c < 3; c++) b = (uint8_t)(b | ((fault >> (4 * c)) & 0x0Fu));
     for (int c = 0; c < 3; c++)
         if (fault & (1u << (12 + c))) b = (uint8_t)(b | (1u << (4 + c))); /* detected on channel c */
     return b;
@@ -215,6 +215,10 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
     nav_input_t in;
     in.t_us = a->t_now;
     int mvalid = mag_ok(a);
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {   /* SPEC 3 status: the sample's and its held mag sample's */
+        in.st[i] = i < a->nav.design.n_sensors ? status[i] : 0u;
+        in.mst[i] = (i < a->nav.design.n_sensors && mvalid) ? a->mag_status[i] : 0u;
+    }
     if (acc) rows_full(a, &in, acc, gyr, status, mvalid);
     else rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
     uint64_t t0 = app_now(a);

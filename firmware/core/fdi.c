@@ -67,6 +67,12 @@ static int wls_t(const fu_design_t *d, const float *z, const float *w, uint16_t 
 void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z, const float *sig2,
                       fdi_out_t *out)
 {
+    fdi_channel_step_drop(s, c, d, z, sig2, 0u, out);
+}
+
+void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z,
+                           const float *sig2, uint16_t drop, fdi_out_t *out)
+{
     unsigned m = d->m, ns = d->n_sensors;
     uint16_t use = 0;
     for (unsigned j = 0; j < m; j++)
@@ -77,7 +83,14 @@ void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, 
     for (unsigned j = 0; j < m; j++) w1[j] = 1.0f / sig2[j];
     out->isolated = -1;
     out->detected = 0;
-    if (wls_t(d, z, w1, use, x, &T0, &rows) < 0) {
+    uint16_t all = use;
+    use = (uint16_t)(all & ~drop);
+    int rc = wls_t(d, z, w1, use, x, &T0, &rows);
+    if (rc < 0 && drop != 0u) { /* the suspect rows are all the channel has: use them */
+        use = all;
+        rc = wls_t(d, z, w1, use, x, &T0, &rows);
+    }
+    if (rc < 0) {
         v3_set(out->x, NAN, NAN, NAN);
         out->T = NAN;
         out->valid = 0;

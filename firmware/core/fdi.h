@@ -29,7 +29,11 @@ typedef struct {
 void fdi_reset(fdi_state_t *s);
 /* Wilson-Hilferty chi-square quantile with d dof at normal quantile zq. */
 float fdi_chi2_threshold(int d, float zq);
-/* z: row values (NaN = invalid row), sig2: row noise variances. */
+/* z: row values (NaN = invalid row), sig2: row noise variances, drop: bit j = row j suspect by its sensor's
+ * stream status (SPEC 3 status): left out unless the channel has no output without it. */
+void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z,
+                           const float *sig2, uint16_t drop, fdi_out_t *out);
+/* fdi_channel_step_drop with no suspect rows. */
 void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z, const float *sig2,
                       fdi_out_t *out);
 /* Fault bits of this channel: bit i = sensor i excluded or isolated now. */

@@ -2,6 +2,7 @@
 #include "nav.h"
 
 #include "pn_math.h"
+#include "proto_gen.h"
 
 void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig[3][PN_MAX_SENSORS], float rate)
 {
@@ -184,6 +185,27 @@ static void gap_release_tilt(ekf_t *e)
     e->P[EKF_ITH][EKF_ITH] = e->P[EKF_ITH + 1][EKF_ITH + 1] = NAV_GAP_SIGMA_ATT * NAV_GAP_SIGMA_ATT;
 }
 
+/* The sample's stream status (SPEC 3 status): drop[c] bit j = row j suspect on channel c (saturated there, or
+ * stale); returns the status fault bits (16 + i: sensor i missing, bus error, saturated or stale). */
+static uint32_t status_rows(const fu_design_t *d, const nav_input_t *in, uint16_t drop[3])
+{
+    const uint8_t flag_imu = PROTO_SENSOR_STATUS_MISSING | PROTO_SENSOR_STATUS_BUS_ERROR |
+                            PROTO_SENSOR_STATUS_ACCEL_SAT | PROTO_SENSOR_STATUS_GYRO_SAT | PROTO_SENSOR_STATUS_STALE;
+    const uint8_t flag_mag = PROTO_SENSOR_STATUS_MAG_OVERFLOW | PROTO_SENSOR_STATUS_STALE;
+    drop[0] = drop[1] = drop[2] = 0;
+    for (unsigned j = 0; j < d->m; j++) {
+        unsigned i = d->sensor[j];
+        uint16_t b = (uint16_t)(1u << j);
+        if (in->st[i] & (PROTO_SENSOR_STATUS_GYRO_SAT | PROTO_SENSOR_STATUS_STALE)) drop[NAV_CH_GYRO] = (uint16_t)(drop[NAV_CH_GYRO] | b);
+        if (in->st[i] & (PROTO_SENSOR_STATUS_ACCEL_SAT | PROTO_SENSOR_STATUS_STALE)) drop[NAV_CH_ACC] = (uint16_t)(drop[NAV_CH_ACC] | b);
+        if (in->mst[i] & flag_mag) drop[NAV_CH_MAG] = (uint16_t)(drop[NAV_CH_MAG] | b);
+    }
+    uint32_t bits = 0;
+    for (unsigned i = 0; i < d->n_sensors; i++)
+        if ((in->st[i] & flag_imu) || (in->mst[i] & flag_mag)) bits |= 1u << (NAV_FB_STATUS + i);
+    return bits;
+}
+
 void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
 {
     float dt = n->k > 0 ? (float)(in->t_us - n->t_prev_us) / 1e6f : n->dt_nom;
@@ -210,21 +232,25 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         fc[c] = n->fdi_cfg[c];
         if (n->aligning) fc[c].enable = 0;
     }
-    fdi_channel_step(&n->fdi[NAV_CH_GYRO], &fc[NAV_CH_GYRO], &n->design, zg, n->sig2[NAV_CH_GYRO], &og);
+    uint16_t drop[3];
+    uint32_t fault = status_rows(&n->design, in, drop);
+    fdi_channel_step_drop(&n->fdi[NAV_CH_GYRO], &fc[NAV_CH_GYRO], &n->design, zg, n->sig2[NAV_CH_GYRO],
+                          drop[NAV_CH_GYRO], &og);
     const float *w = og.x;
     float dw[3] = {0.0f, 0.0f, 0.0f};
     if (pn_isfinite(w[0]) && pn_isfinite(n->w_prev[0]))
         for (int i = 0; i < 3; i++) dw[i] = (w[i] - n->w_prev[i]) / dt;
     if (n->lever && pn_isfinite(w[0])) fu_lever_arm(&n->design, za, w, dw);
-    fdi_channel_step(&n->fdi[NAV_CH_ACC], &fc[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC], &oa);
-    fdi_channel_step(&n->fdi[NAV_CH_MAG], &fc[NAV_CH_MAG], &n->design, zm, n->sig2[NAV_CH_MAG], &om);
+    fdi_channel_step_drop(&n->fdi[NAV_CH_ACC], &fc[NAV_CH_ACC], &n->design, za, n->sig2[NAV_CH_ACC],
+                          drop[NAV_CH_ACC], &oa);
+    fdi_channel_step_drop(&n->fdi[NAV_CH_MAG], &fc[NAV_CH_MAG], &n->design, zm, n->sig2[NAV_CH_MAG],
+                          drop[NAV_CH_MAG], &om);
     const float *f = oa.x, *m = om.x;
     v3_copy(n->w_prev, w);
     const fdi_out_t *oc[3] = {&og, &oa, &om};
-    uint16_t fault = 0;
     for (int c = 0; c < 3; c++) {
-        fault = (uint16_t)(fault | ((unsigned)fdi_sensor_bits(&n->fdi[c], oc[c]) << (4 * c)));
-        if (oc[c]->detected) fault = (uint16_t)(fault | (1u << (12 + c)));
+        fault |= (uint32_t)fdi_sensor_bits(&n->fdi[c], oc[c]) << (4 * c);
+        if (oc[c]->detected) fault |= 1u << (12 + c);
         out->fdi_T[c] = oc[c]->T;
     }
     out->fault = fault;

@@ -25,7 +25,11 @@
 typedef struct {
     uint64_t t_us;                 /* sample time (unwrapped), drives dt */
     float z[3][FU_MAX_ROWS];       /* rows per channel (gyro, acc, mag) in the row order of the design; NaN invalid */
+    uint8_t st[PN_MAX_SENSORS];    /* per design sensor: the sample's stream status (PROTO_SENSOR_STATUS_*) */
+    uint8_t mst[PN_MAX_SENSORS];   /* ... of the held magnetometer sample, 0 when none is valid (SPEC 3 status) */
 } nav_input_t;
+
+#define NAV_FB_STATUS 16u /* fault bit 16 + i: sensor i's stream status says missing or suspect (SPEC 3) */
 
 typedef struct {
     float p[3], v[3], q[4], bg[3], ba[3];
@@ -34,7 +38,7 @@ typedef struct {
     float fdi_T[3];
     float det_T;
     float det_gamma;  /* threshold in force (NaN while aligning) */
-    uint16_t fault;   /* SPEC 3: bit 4c+i sensor i excluded/isolated on channel c, bit 12+c detected */
+    uint32_t fault;   /* SPEC 3: bit 4c+i sensor i excluded/isolated on channel c, bit 12+c detected, bit 16+i status */
     uint8_t status;   /* NAV_ST_* */
     uint8_t stance;
 } nav_output_t;

@@ -56,7 +56,7 @@
 #define PARAM_GEOM_AZIMUTH0_DEG 51u   /* f32 [deg] azimuth of sensor 0; sensor i at +90 i deg */
 #define PARAM_GEOM_RADIUS_M 52u   /* f32 [m] sensor centre distance from the symmetry axis (lever arm) */
 #define PARAM_GEOM_HEIGHT_M 53u   /* f32 [m] sensor centre height above the array centre */
-#define PARAM_FDI_REL_ACC 56u   /* f32 [] FDI relative error of an accel reading */
+#define PARAM_FDI_REL_ACC 56u   /* f32 [] FDI relative error of an accel reading (0.01: 2.5x the smallest with no false alarm on seeded synthetic walks, docs/hil.md) */
 #define PARAM_FDI_REL_MAG 57u   /* f32 [] FDI relative error of a magnetometer reading */
 #define PARAM_NAV_OUTPUT_DIVIDER 60u   /* u32 [sample] one nav_solution every N samples (stance_bitmap covers the N) */
 #define PARAM_FLOW_WINDOW 61u   /* u32 [frame] replay input window announced in flow_credit */

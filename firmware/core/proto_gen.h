@@ -205,7 +205,7 @@ typedef struct {
     uint32_t stance_bitmap;   /* bit i = stance at sample_seq - i (i < stance_count) */
     uint8_t stance_count;   /* valid bits in stance_bitmap (samples since previous nav output, <= 32) */
     uint8_t stance;   /* 1 = zero-velocity (stance) at sample_seq */
-    uint8_t fault_mask;   /* bit i = sensor i excluded by FDI */
+    uint8_t fault_mask;   /* bit i = sensor i not fully used: isolated or excluded by FDI on any channel, or its stream status says missing, saturated or stale; bit 4+c = fault detected on channel c (SPEC 3) */
     uint8_t reserved;   /* zero */
 } proto_nav_solution_t;
 

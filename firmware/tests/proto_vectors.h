@@ -593,7 +593,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {48u, 0x42C80000u, 0},   /* fusion_sigma_mag max */
     {48u, 0x42C80001u, 17},   /* fusion_sigma_mag next float above max */
     {48u, 0x7FC00000u, 17},   /* fusion_sigma_mag NaN */
-    {49u, 0x3DA3D70Au, 0},   /* fdi_rel_gyro default */
+    {49u, 0x3C23D70Au, 0},   /* fdi_rel_gyro default */
     {49u, 0x00000000u, 0},   /* fdi_rel_gyro min */
     {49u, 0x3F800000u, 0},   /* fdi_rel_gyro max */
     {49u, 0x3F800001u, 17},   /* fdi_rel_gyro next float above max */
@@ -618,7 +618,7 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {53u, 0x3F800000u, 0},   /* geom_height_m max */
     {53u, 0x3F800001u, 17},   /* geom_height_m next float above max */
     {53u, 0x7FC00000u, 17},   /* geom_height_m NaN */
-    {56u, 0x3DA3D70Au, 0},   /* fdi_rel_acc default */
+    {56u, 0x3C23D70Au, 0},   /* fdi_rel_acc default */
     {56u, 0x00000000u, 0},   /* fdi_rel_acc min */
     {56u, 0x3F800000u, 0},   /* fdi_rel_acc max */
     {56u, 0x3F800001u, 17},   /* fdi_rel_acc next float above max */

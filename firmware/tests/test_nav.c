@@ -255,6 +255,7 @@ static void rows_for(const nav_t *nv, const float f_b[3], const float w_b[3], na
         in->z[NAV_CH_GYRO][j] = v3_dot(d->h[j], w_b);
         in->z[NAV_CH_MAG][j] = NAN;
     }
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) in->st[i] = in->mst[i] = 0u; /* stream status: all good */
 }
 
 static nav_t nv;

@@ -138,6 +138,7 @@ void bench_run_pipeline(long n)
     nav_output_t o;
     for (unsigned c = 0; c < 3; c++)
         for (unsigned j = 0; j < B.d.m; j++) in.z[c][j] = B.z[c][j];
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) in.st[i] = in.mst[i] = 0u;
     for (long k = 0; k < n; k++) {
         in.t_us = 1000u * (uint64_t)B.nav.k;
         /* alternate still (stance, ZUPT) and moving blocks of 500 samples, magnetometer every 10th sample */

@@ -32,6 +32,8 @@ def load(path: Path | None = None) -> ctypes.CDLL:
     lib.shim_param.restype = ctypes.c_int
     lib.shim_start.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_float, fp, fp, fp]
     lib.shim_step.argtypes = [ctypes.c_void_p, ctypes.c_uint64, fp, fp, fp, fp]
+    u8 = ctypes.POINTER(ctypes.c_uint8)
+    lib.shim_step_status.argtypes = [ctypes.c_void_p, ctypes.c_uint64, fp, fp, fp, u8, u8, fp]
     lib.shim_n_align.argtypes = [ctypes.c_void_p]
     lib.shim_n_align.restype = ctypes.c_uint32
     return lib
@@ -59,24 +61,31 @@ class CNavResult:
     n_align: int
 
 
-def prepare(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None, mag_t=None):
-    """The same preparation as reference.pipeline.run: returns (cfg, H, rows (Zg, Za, Zm), C, r, sig (3,4), rate, mode)."""
+def prepare(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None, mag_t=None,
+            status=None, mag_status=None):
+    """The same preparation as reference.pipeline.run: returns (cfg, H, rows (Zg, Za, Zm), C, r, sig (3,4), rate, mode,
+    (St, Sm) the per-sample stream status (K, 4), absent sensors 0)."""
     from reference import pipeline as pl
-    pi = pl.prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t)
+    pi = pl.prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t,
+                           status=status, mag_status=mag_status)
     sig = np.ones((3, 4), np.float32)
     for c, ch in enumerate(("gyro", "acc", "mag")):
         sig[c, :pi.N] = pi.sigma[ch]
-    return pi.cfg, pi.H, list(pi.rows), pi.geometry.C, pi.geometry.r, sig, pi.rate, pi.mode
+    st = [np.zeros((pi.K, 4), np.uint8) for _ in range(2)]
+    for a, b in zip(st, pi.status):
+        a[:, :pi.N] = b
+    return pi.cfg, pi.H, list(pi.rows), pi.geometry.C, pi.geometry.r, sig, pi.rate, pi.mode, tuple(st)
 
 
 def run_c(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None, mag_t=None,
-          lib: ctypes.CDLL | None = None, t_us=None) -> CNavResult:
+          lib: ctypes.CDLL | None = None, t_us=None, status=None, mag_status=None) -> CNavResult:
     """Step the C pipeline over a record (arguments as reference.pipeline.run). t_us: the integer microsecond
     timestamps the device would see (default round(t * 1e6))."""
     from protocols import params as pparams
     lib = lib or load()
-    cfg, H, (Zg, Za, Zm), C, r, sig, rate, mode = prepare(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode,
-                                                          sigma=sigma, mag_t=mag_t)
+    cfg, H, (Zg, Za, Zm), C, r, sig, rate, mode, (St, Sm) = prepare(
+        t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t, status=status,
+        mag_status=mag_status)
     buf = ctypes.create_string_buffer(lib.shim_size())
     lib.shim_defaults(buf)
     for name, val in cfg.as_dict().items():
@@ -96,12 +105,15 @@ def run_c(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=No
     zm = np.ascontiguousarray(Zm, np.float32)
     out = np.empty((K, N_OUT), np.float32)
     m = zg.shape[1]
-    step = lib.shim_step
-    base_g, base_a, base_m, base_o = (x.ctypes.data for x in (zg, za, zm, out))
+    step = lib.shim_step_status
+    St, Sm = np.ascontiguousarray(St), np.ascontiguousarray(Sm)
+    base_g, base_a, base_m, base_o, base_s, base_sm = (x.ctypes.data for x in (zg, za, zm, out, St, Sm))
     P = ctypes.POINTER(ctypes.c_float)
+    PU = ctypes.POINTER(ctypes.c_uint8)
     for k in range(K):
         step(buf, int(tu[k]), ctypes.cast(base_g + 4 * m * k, P), ctypes.cast(base_a + 4 * m * k, P),
-             ctypes.cast(base_m + 4 * m * k, P), ctypes.cast(base_o + 4 * N_OUT * k, P))
+             ctypes.cast(base_m + 4 * m * k, P), ctypes.cast(base_s + 4 * k, PU), ctypes.cast(base_sm + 4 * k, PU),
+             ctypes.cast(base_o + 4 * N_OUT * k, P))
     o = out.astype(np.float64)
     return CNavResult(o[:, 0:3], o[:, 3:6], o[:, 6:10], o[:, 10:13], o[:, 13:16], o[:, 16:31], o[:, 31:34],
                       o[:, 34:37], o[:, 37:40], o[:, 40], o[:, 41].astype(np.int64), o[:, 42].astype(np.int64),

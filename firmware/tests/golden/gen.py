@@ -72,7 +72,7 @@ def gen_fusion(rng, out):
             excl = np.zeros(4, bool)
             cnt = np.zeros(4, np.int64)
             xo = np.empty(3)
-            T, det, iso, rows = fusion.channel_step(H32, rs.astype(np.int64), sig2, z, excl, cnt, True,
+            T, det, iso, rows = fusion.channel_step(H32, rs.astype(np.int64), sig2, z, 0, excl, cnt, True,
                                                     mode == "triad", 0.02, 4.75, 5, xo)
             cases.append((mode, z, sig2, xo.copy(), T, int(det), int(iso), int(rows)))
     n = len(cases)

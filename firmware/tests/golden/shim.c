@@ -21,6 +21,8 @@ void shim_defaults(void *s);
 int shim_param(void *s, uint16_t id, uint32_t bits);
 void shim_start(void *s, int n_sensors, int mode, float rate, const float *C, const float *r, const float *sig);
 void shim_step(void *s, uint64_t t_us, const float *zg, const float *za, const float *zm, float *out);
+void shim_step_status(void *s, uint64_t t_us, const float *zg, const float *za, const float *zm, const uint8_t *st,
+                      const uint8_t *mst, float *out);
 uint32_t shim_n_align(const void *s);
 
 size_t shim_size(void) { return sizeof(shim_t); }
@@ -52,9 +54,21 @@ void shim_start(void *s, int n_sensors, int mode, float rate, const float *C, co
 /* out: p3 v3 q4 bg3 ba3 P15 w3 f3 T3 detT fault status stance = 44 floats */
 void shim_step(void *s, uint64_t t_us, const float *zg, const float *za, const float *zm, float *out)
 {
+    static const uint8_t none[PN_MAX_SENSORS] = {0};
+    shim_step_status(s, t_us, zg, za, zm, none, none, out);
+}
+
+/* st, mst: the sample's per-sensor stream status and its held magnetometer sample's (PN_MAX_SENSORS each) */
+void shim_step_status(void *s, uint64_t t_us, const float *zg, const float *za, const float *zm, const uint8_t *st,
+                      const uint8_t *mst, float *out)
+{
     shim_t *sh = s;
     nav_input_t in;
     in.t_us = t_us;
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
+        in.st[i] = st[i];
+        in.mst[i] = mst[i];
+    }
     for (unsigned j = 0; j < sh->nav.design.m; j++) {
         in.z[NAV_CH_GYRO][j] = zg[j];
         in.z[NAV_CH_ACC][j] = za[j];
