@@ -256,7 +256,7 @@ class Capture:
         t = t + (np.cumsum(np.diff(t, prepend=t[0]) < 0) << 32)
         acc = np.stack([np.asarray(f["accel"]).reshape(-1, 3)[:ns] for _, _, f in self.imu]).astype(np.int16)
         gyr = np.stack([np.asarray(f["gyro"]).reshape(-1, 3)[:ns] for _, _, f in self.imu]).astype(np.int16)
-        st = np.stack([np.asarray(f["status"])[:ns] for _, _, f in self.imu]).astype(np.uint8)
+        st = R.recording_status(np.stack([np.asarray(f["status"])[:ns] for _, _, f in self.imu]))  # wire -> rec bits
         sensors = [R.sensor_meta(f"s{i}", "MPU9250", float(cfg["accel_lsb"][i]), float(cfg["gyro_lsb"][i]),
                                  float(cfg["mag_lsb"][i]) or None, 32767 / float(cfg["accel_lsb"][i]),
                                  32767 / float(cfg["gyro_lsb"][i])) for i in range(ns)]
@@ -271,7 +271,7 @@ class Capture:
             mt = np.array([t for _, t, _ in self.mag], np.int64)
             rec.mag_t_us = mt + (np.cumsum(np.diff(mt, prepend=mt[0]) < 0) << 32)
             rec.mag = np.stack([np.asarray(f["mag"]).reshape(-1, 3)[:ns] for _, _, f in self.mag]).astype(np.int16)
-            rec.mag_status = np.stack([np.asarray(f["status"])[:ns] for _, _, f in self.mag]).astype(np.uint8)
+            rec.mag_status = R.recording_status(np.stack([np.asarray(f["status"])[:ns] for _, _, f in self.mag]))
         return rec
 
     def save(self, out_dir: str | Path, n_samples: int | None = None) -> Path:

@@ -51,6 +51,18 @@ def wire_status(status: np.ndarray, mag: bool = False) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def recording_status(wire: np.ndarray) -> np.ndarray:
+    """The stream's per-sensor status bits -> recording status bits (the inverse of wire_status for what a recording
+    can say): missing / bus error -> missing; accel_sat / gyro_sat / mag_overflow -> saturated; stale -> stale."""
+    from protocols.spec import FLAGS
+    ss = FLAGS["sensor_status"]
+    w = np.asarray(wire).astype(np.uint8)
+    out = np.where(w & (ss["missing"] | ss["bus_error"]), STATUS_MISSING, 0)
+    out |= np.where(w & (ss["accel_sat"] | ss["gyro_sat"] | ss["mag_overflow"]), STATUS_SATURATED, 0)
+    out |= np.where(w & ss["stale"], STATUS_STALE, 0)
+    return out.astype(np.uint8)
+
+
 # AK8963 axes expressed in MPU9250 (accel/gyro) axes: m_mpu = AK8963_TO_SENSOR @ m_ak
 # (AK8963 x = MPU y, y = MPU x, z = -MPU z; the matrix is its own inverse)
 AK8963_TO_SENSOR = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

@@ -59,3 +59,13 @@ def test_status_shape_is_checked(saturated):
     rec, si, t, g, cfg = saturated
     with pytest.raises(InputError, match="status must be"):
         run(t, si.gyro, si.accel, None, g, cfg, mode="triad", status=np.zeros((3, 4), np.uint8))
+
+
+def test_recording_and_wire_status_bits_round_trip():
+    from bench.recording import STATUS_MISSING, STATUS_SOURCE, STATUS_STALE, recording_status
+    rec = np.array([0, STATUS_MISSING, STATUS_SATURATED, STATUS_STALE, STATUS_SOURCE, STATUS_SATURATED | STATUS_STALE],
+                   np.uint8)
+    w = wire_status(rec)
+    np.testing.assert_array_equal(w, [0, 0x01, 0x02 | 0x04, 0x08, 0, 0x06 | 0x08])   # protocols sensor_status bits
+    np.testing.assert_array_equal(wire_status(rec, mag=True)[2], 0x20)             # a magnetometer's: overflow
+    np.testing.assert_array_equal(recording_status(w), np.where(rec == STATUS_SOURCE, 0, rec))
