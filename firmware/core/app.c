@@ -2,6 +2,8 @@
  * (see app.h; commands in app_cmd.c, samples and runs in app_run.c). */
 #include "app_int.h"
 
+#include <string.h>
+
 static size_t str_len(const char *s)
 {
     size_t n = 0;
@@ -9,11 +11,7 @@ static size_t str_len(const char *s)
     return n;
 }
 
-void app_zero(void *p, size_t n)
-{
-    uint8_t *b = p;
-    for (size_t i = 0; i < n; i++) b[i] = 0;
-}
+void app_zero(void *p, size_t n) { memset(p, 0, n); }
 
 void app_cfg_default(app_cfg_t *cfg)
 {

@@ -3,6 +3,8 @@
 
 #include "proto_frame.h"
 
+#include <string.h>
+
 void outq_init(outq_t *q, const pn_port_t *port)
 {
     q->port = port;
@@ -75,7 +77,11 @@ int outq_send(outq_t *q, uint8_t link, uint8_t type, uint32_t seq, uint32_t t_us
             return OUTQ_DROPPED;
         }
     }
-    for (size_t i = 0; i < n; i++) q->tx[(q->tx_head + q->tx_len + i) % APP_TX_CAP] = buf[i];
+    /* into the ring in at most two pieces (tail end, then wrapped to the start) */
+    uint32_t at = (q->tx_head + q->tx_len) % APP_TX_CAP;
+    size_t first = n < APP_TX_CAP - at ? n : APP_TX_CAP - at;
+    memcpy(q->tx + at, buf, first);
+    memcpy(q->tx, buf + first, n - first);
     q->tx_len += (uint32_t)n;
     flush_serial(q);
     return OUTQ_OK;

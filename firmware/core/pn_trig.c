@@ -4,13 +4,21 @@
  * plain IEEE single operations and sqrtf is correctly rounded on both). */
 #include "pn_math.h"
 
-/* x reduced by multiples of pi/4 (Cephes sinf.c): j octant, y = x - j pi/4 in three parts */
+/* Largest |x| reduced: 4/pi * x stays below 2^24, so the octant count is an exact integer in float and in uint32_t.
+ * (Cephes loses accuracy above ~8192 already; the navigation's angles are far below either.) */
+#define TRIG_ARG_MAX 1.0e7f
+
+/* x reduced by multiples of pi/4 (Cephes sinf.c): j octant, y = x - j pi/4 in three parts. NaN for a NaN, an
+ * infinity or |x| > TRIG_ARG_MAX: converting such a value to an integer is undefined behaviour in C (a NaN
+ * attitude once reached here through an unchecked stream_config), and no float32 phase is left to compute. */
 static float reduce(float x, int *oct)
 {
     const float FOPI = 1.27323954473516f; /* 4/pi */
     const float DP1 = 0.78515625f, DP2 = 2.4187564849853515625e-4f, DP3 = 3.77489497744594108e-8f;
     float a = x < 0.0f ? -x : x;
-    uint32_t j = (uint32_t)(FOPI * a); /* arguments here are far below 2^24 */
+    *oct = 0;
+    if (!(a <= TRIG_ARG_MAX)) return NAN; /* also false for NaN */
+    uint32_t j = (uint32_t)(FOPI * a);
     float y = (float)j;
     if (j & 1u) { /* map zeros to origin */
         j += 1u;

@@ -48,21 +48,34 @@ shim: $(SHIM_SO)
 golden:
 	$(PY) $(FW)/tests/golden/gen.py --out $(FW)/tests/golden/fixtures.h
 
-# libFuzzer over the frame parser + command handler (clang); short bounded run in make test, long in make fuzz
+# libFuzzer over the frame parser + command handler (clang); short bounded run in make test, long in make fuzz.
+# The core is compiled per file: comparison tracing (trace-cmp, how libFuzzer learns CRCs, magic values and ids)
+# stays on the input side (frame parser and codecs, command handlers, parameters, calibration checks), and is off in
+# the navigation math, the sample and output paths, the record store (it reads back only what the core wrote) and the
+# harness, whose compares are loop bounds, floats and self-made CRCs the fuzzer cannot steer (~30 % of the time).
+# Edge coverage and ASan + UBSan stay on everywhere. Each input starts from a copy of the post-app_init state.
 FUZZ_CC   ?= clang
 FUZZ_DIR  := $(BUILD)/fuzz
 FUZZ_BIN  := $(FUZZ_DIR)/fuzz_app
 FUZZ_SEED := $(FUZZ_DIR)/seed_gen
 FUZZ_CFLAGS := -std=c99 -ffp-contract=off -g -O1 -Wall -Wextra -Werror -I$(FW)/core -I$(FW)/tests -DRP_OUT=16384u -DRP_CAN_MAX=256u
+FUZZ_SAN  := -fsanitize=address,undefined -fno-sanitize-recover=undefined
+FUZZ_NOCMP := app app_out app_run app_store storage detector ekf fdi fusion ins nav pn_trig proto_can proto_can_gen
+FUZZ_OBJ  := $(patsubst $(CORE_DIR)/%.c,$(FUZZ_DIR)/obj/%.o,$(CORE_SRC))
 FUZZ_SHORT += fuzz-core-short
 FUZZ_LONG  += fuzz-core-long
 # short run: a fixed number of inputs from a fixed seed, so make test does the same work on every machine
 FUZZ_SHORT_RUNS ?= 60000
 FUZZ_LONG_S  ?= 900
 
-$(FUZZ_BIN): $(FW)/tests/fuzz/fuzz_app.c $(CORE_SRC) $(CORE_HDR) $(FW)/tests/ramport.h
+$(FUZZ_DIR)/obj/%.o: $(CORE_DIR)/%.c $(CORE_HDR)
 	@mkdir -p $(dir $@)
-	$(FUZZ_CC) $(FUZZ_CFLAGS) -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined -o $@ $< $(CORE_SRC) -lm
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -fsanitize=fuzzer-no-link $(FUZZ_SAN) \
+	  $(if $(filter $*,$(FUZZ_NOCMP)),-fno-sanitize-coverage=trace-cmp) -c $< -o $@
+
+$(FUZZ_BIN): $(FW)/tests/fuzz/fuzz_app.c $(FUZZ_OBJ) $(CORE_HDR) $(FW)/tests/ramport.h
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) $(FUZZ_CFLAGS) -fsanitize=fuzzer $(FUZZ_SAN) -fno-sanitize-coverage=trace-cmp -o $@ $< $(FUZZ_OBJ) -lm
 
 $(FUZZ_SEED): $(FW)/tests/fuzz/fuzz_app.c $(CORE_SRC) $(CORE_HDR) $(FW)/tests/ramport.h
 	@mkdir -p $(dir $@)
@@ -73,7 +86,12 @@ $(FUZZ_DIR)/corpus/.seeded: $(FUZZ_SEED)
 	$(FUZZ_SEED) $(dir $@) && touch $@
 
 .PHONY: fuzz-core-short fuzz-core-long
+# crash inputs found by earlier runs, each executed once before the seeded run (a fixed bug must stay fixed)
+FUZZ_REGRESSIONS := $(sort $(wildcard $(FW)/tests/fuzz/regressions/*.bin))
 fuzz-core-short: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
+	@echo "== libFuzzer fuzz_app: $(words $(FUZZ_REGRESSIONS)) regression input(s) (firmware/tests/fuzz/regressions)"
+	@cd $(FUZZ_DIR) && ./fuzz_app $(FUZZ_REGRESSIONS) > fuzz_regressions.log 2>&1 || \
+	  { cat fuzz_regressions.log; echo "fuzz: a regression input fails again"; exit 1; }
 	@echo "== libFuzzer fuzz_app: $(FUZZ_SHORT_RUNS) inputs, seed 1"
 	@cd $(FUZZ_DIR) && rc=0; ./fuzz_app -runs=$(FUZZ_SHORT_RUNS) -seed=1 -print_final_stats=1 \
 	  -artifact_prefix=$(FUZZ_DIR)/ corpus > fuzz_short.log 2>&1 || rc=$$?; \

@@ -78,7 +78,7 @@ stm32-size: $(STM32_IMAGES)
 # ---- on-target tests: the core's cmocka suites, built for the Cortex-M4F against target_test/cmocka.h and run in
 # QEMU with semihosting; QEMU's exit code = failed tests. Suites are listed explicitly (a suite must fit the
 # emulated RAM and use only the cmocka subset in target_test/cmocka.h).
-STM32_TTESTS  ?= test_storage test_protocol test_nav test_golden test_geometry
+STM32_TTESTS  ?= test_storage test_protocol test_nav test_golden test_geometry test_trig
 STM32_TT_OUT  := $(STM32_OUT)/qemu/ttest
 STM32_TT_ELFS := $(addprefix $(STM32_TT_OUT)/,$(addsuffix .elf,$(STM32_TTESTS)))
 STM32_TT_CFLAGS := $(ARM_CFLAGS) -I$(STM32)/target_test -I$(FW)/tests -DRP_OUT=65536u -DRP_CAN_MAX=1024u

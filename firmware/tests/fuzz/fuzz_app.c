@@ -2,7 +2,9 @@
  *   byte 0 selects the path: 0 = raw serial bytes (COBS + CRC parser in front), 1 = decoded frames straight into
  *   app_handle_frame (skips the CRC so the command handler is reached with arbitrary fields), 2 = CAN frames
  *   (11-byte records: id u16, dlc u8, data[8]).
- * Every input starts from a fresh app and empty storage, so a crash reproduces from its input alone.
+ * Every input starts from the state app_init() leaves on an empty-storage port, so a crash reproduces from its input
+ * alone. That state is made once and copied back before each input (a struct copy instead of app_init's byte loops,
+ * which under -fsanitize=fuzzer trace one compare per byte: ~75 % of the time with a fresh app_init per input).
  * Built with clang -fsanitize=fuzzer,address,undefined (mk/core.mk: fuzz-core-short / fuzz-core-long).
  * With -DFUZZ_SEED_MAIN it is instead a program that writes a seed corpus of valid frames into a directory. */
 #include <stddef.h>
@@ -12,16 +14,37 @@
 #include "app.h"
 #include "ramport.h"
 
-static ramport_t rp;
+static ramport_t rp, rp0;
 static pn_port_t port;
-static app_t app;
+static app_t app, app0;
+static int have_snapshot;
 
+/* The app (and its port's RAM) exactly as app_init leaves them; port is static, so app0's pointer to it stays
+ * valid in the copy. */
 static void fresh(void)
 {
-    ramport_init(&rp, &port);
-    app_cfg_t cfg;
-    app_cfg_default(&cfg);
-    app_init(&app, &port, &cfg);
+    if (!have_snapshot) {
+        ramport_init(&rp, &port);
+        app_cfg_t cfg;
+        app_cfg_default(&cfg);
+        app_init(&app, &port, &cfg);
+        rp0 = rp;
+        app0 = app;
+        have_snapshot = 1;
+        return;
+    }
+    /* the port's RAM: storage, counters and the output app_init wrote (not the unused rest of the buffers) */
+    memcpy(rp.mem, rp0.mem, sizeof rp.mem);
+    rp.fail_write_after = rp0.fail_write_after;
+    rp.writes = rp0.writes;
+    rp.now_us = rp0.now_us;
+    rp.out_len = rp0.out_len;
+    memcpy(rp.out, rp0.out, rp0.out_len);
+    rp.out_limit = rp0.out_limit;
+    rp.n_can = rp0.n_can;
+    memcpy(rp.can, rp0.can, rp0.n_can * sizeof rp.can[0]);
+    rp.resets = rp0.resets;
+    memcpy(&app, &app0, sizeof app);
 }
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
