@@ -2,6 +2,8 @@
 
 A group sends one serial message as several 8-byte frames; every data frame carries seq8 (key & 0xff) and the
 commit frame (last, highest id) the full key and t_us. Tunnel ids carry short messages as [type][seq8][payload].
+ISOTP: the ISO 15765-2 connection (request / response ids, the board's flow-control parameters and timeouts) that
+carries any message as [type][seq8][payload].
 """
 
 from __future__ import annotations
@@ -62,6 +64,26 @@ class Tunnel:
     name: str
     id: int
     types: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class IsoTp:
+    request_name: str
+    request_id: int       # host -> board (and the board's flow control frames go the other way on response_id)
+    response_name: str
+    response_id: int
+    block_size: int       # the board's flow control: CFs per block (0 = no further FC)
+    st_min: int           # the board's flow control STmin byte
+    padding: int
+    wft_max: int
+    n_as_ms: int
+    n_bs_ms: int
+    n_cr_ms: int
+
+    @property
+    def max_message(self) -> int:
+        """Longest ISO-TP message of the protocol: [type][seq8] + the largest payload."""
+        return 2 + max(m.payload_len for m in spec.MESSAGES.values())
 
 
 def _sensor_stride(fld: spec.Field) -> int:
@@ -146,10 +168,35 @@ def _build():
             raise SpecError(f"can tunnel {ty['name']}: id {cid:#x} duplicate")
         ids[cid] = ty["name"]
         tunnels.append(Tunnel(ty["name"], cid, tuple(types)))
-    return tuple(groups), tuple(tunnels)
+    return tuple(groups), tuple(tunnels), _isotp(ids)
 
 
-GROUPS, TUNNELS = _build()
+def _isotp(ids: dict[int, str]) -> IsoTp:
+    y = spec.CAN.get("isotp")
+    if not isinstance(y, dict):
+        raise SpecError("can: isotp: missing (request / response ids and flow-control parameters)")
+    req, rsp = y.get("request") or {}, y.get("response") or {}
+    for what, d in (("request", req), ("response", rsp)):
+        cid = d.get("id")
+        if not isinstance(cid, int) or not 0 <= cid < 0x800 or cid in ids:
+            raise SpecError(f"can isotp {what}: id {cid!r} not an unused 11-bit id")
+        ids[cid] = f"isotp {what}"
+    st = int(y.get("st_min", 0))
+    if not (0 <= st <= 0x7F or 0xF1 <= st <= 0xF9):
+        raise SpecError(f"can isotp: st_min {st:#x} is reserved (0x00-0x7F ms, 0xF1-0xF9 100-900 us)")
+    vals = {k: int(y.get(k, d)) for k, d in (("block_size", 0), ("padding", 0xCC), ("wft_max", 0),
+                                             ("n_as_ms", 1000), ("n_bs_ms", 1000), ("n_cr_ms", 1000))}
+    for k in ("block_size", "padding", "wft_max"):
+        if not 0 <= vals[k] <= 255:
+            raise SpecError(f"can isotp: {k} {vals[k]} not a byte")
+    for k in ("n_as_ms", "n_bs_ms", "n_cr_ms"):
+        if not 1 <= vals[k] <= 60000:
+            raise SpecError(f"can isotp: {k} {vals[k]} not in 1..60000 ms")
+    return IsoTp(str(req.get("name", "ISOTP_REQ")), int(req["id"]), str(rsp.get("name", "ISOTP_RSP")), int(rsp["id"]),
+                 st_min=st, **vals)
+
+
+GROUPS, TUNNELS, ISOTP = _build()
 GROUP_BY_MESSAGE = {g.message: g for g in GROUPS}
 TUNNEL_BY_TYPE = {t: tun for tun in TUNNELS for t in tun.types}
 

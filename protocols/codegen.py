@@ -562,6 +562,21 @@ def gen_can_h() -> str:
             o.append(f"#define PROTO_CAN_ID_{f.name} 0x{f.id:03X}u" + (f"   /* + sensor 0..{f.n_inst - 1} */" if f.n_inst > 1 else ""))
     for t in canmap.TUNNELS:
         o.append(f"#define PROTO_CAN_ID_{t.name} 0x{t.id:03X}u   /* tunnel */")
+    it = canmap.ISOTP
+    o += ["", "/* ISO-TP (ISO 15765-2) connection: messages [type][seq8][payload] of any length (firmware/core/isotp.h) */",
+          f"#define PROTO_CAN_ID_{it.request_name} 0x{it.request_id:03X}u   /* host -> board (+ the board's flow control "
+          "on the response id) */",
+          f"#define PROTO_CAN_ID_{it.response_name} 0x{it.response_id:03X}u   /* board -> host */",
+          f"#define PROTO_ISOTP_ID_REQUEST PROTO_CAN_ID_{it.request_name}",
+          f"#define PROTO_ISOTP_ID_RESPONSE PROTO_CAN_ID_{it.response_name}",
+          f"#define PROTO_ISOTP_BLOCK_SIZE {it.block_size}u",
+          f"#define PROTO_ISOTP_ST_MIN 0x{it.st_min:02X}u",
+          f"#define PROTO_ISOTP_PADDING 0x{it.padding:02X}u",
+          f"#define PROTO_ISOTP_WFT_MAX {it.wft_max}u",
+          f"#define PROTO_ISOTP_N_AS_MS {it.n_as_ms}u",
+          f"#define PROTO_ISOTP_N_BS_MS {it.n_bs_ms}u",
+          f"#define PROTO_ISOTP_N_CR_MS {it.n_cr_ms}u",
+          f"#define PROTO_ISOTP_MAX_MSG {it.max_message}u   /* [type][seq8] + the largest payload */"]
     o += ["", "#endif", ""]
     return "\n".join(o)
 
@@ -651,6 +666,19 @@ def gen_dbc() -> str:
                 o.append(_dbc_sig(f"{m.name}_{fld.name}", 16 + fld.offset * 8, fld.type, 0.0, fld.units, f"m{tid}"))
         o.append("")
         comments.append(f'CM_ BO_ {t.id} "tunnel: [type][seq8][payload] for {", ".join(spec.message(x).name for x in t.types)}";')
+    it = canmap.ISOTP
+    for name, cid, sender, what in ((it.request_name, it.request_id, "HOST", "request: host -> board"),
+                                    (it.response_name, it.response_id, "BOARD", "response: board -> host")):
+        rx = "BOARD" if sender == "HOST" else "HOST"
+        o.append(f"BO_ {cid} {name}: 8 {sender}")
+        o.append(f' SG_ isotp_pci : 0|8@1+ (1,0) [0|255] "" {rx}')
+        o.append(f' SG_ isotp_data : 8|56@1+ (1,0) [0|72057594037927935] "" {rx}')
+        o.append("")
+        comments.append(f'CM_ BO_ {cid} "ISO-TP (ISO 15765-2) {what}, normal addressing: messages [type][seq8][payload] '
+                        f'of any length; the other side\'s flow control frames travel on this id too";')
+        comments.append(f'CM_ SG_ {cid} isotp_pci "protocol control byte: high nibble 0 single frame (low = length), '
+                        f'1 first frame (low = length bits 11-8), 2 consecutive frame (low = sequence number), '
+                        f'3 flow control (low = 0 continue, 1 wait, 2 overflow)";')
     o += comments
     o.append("")
     for cid, name in floats:

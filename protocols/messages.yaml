@@ -285,8 +285,24 @@ messages:
 # f32 fields to integer signals are quantised: raw = round_half_away(value / scale), saturated; scales are powers of
 # two so C and Python agree bit-for-bit. Tunnel: short messages (payload <= 6 bytes) as
 # [type u8][seq8 u8][payload, zero-padded] on one id per direction (seq is 8 bits over CAN, t_us is 0).
+# ISO-TP (ISO 15765-2, normal addressing): any message, whatever its length, as one ISO-TP message
+# [type u8][seq8 u8][payload] (the tunnel's layout without its 6-byte limit) on `request` (host -> board) and
+# `response` (board -> host); flow control frames go the other way on the same ids. A command sent over ISO-TP is
+# answered over ISO-TP (data reply, then ack/nack, in order); the streams keep their frames (sample and nav groups,
+# flow_credit in the REPLY tunnel). block_size / st_min: what the board asks of a sender in its flow control;
+# n_*_ms: the standard's timeouts (N_As, N_Bs, N_Cr); padding fills unused bytes (frames are sent with DLC 8).
 can:
   bitrate: 1000000
+  isotp:
+    request: {name: ISOTP_REQ, id: 0x012}
+    response: {name: ISOTP_RSP, id: 0x013}
+    block_size: 0
+    st_min: 0
+    padding: 0xCC
+    wft_max: 8
+    n_as_ms: 1000
+    n_bs_ms: 1000
+    n_cr_ms: 1000
   tunnel:
     - {name: CMD, id: 0x010, messages: [ping, get_version, reset, set_mode, stream_start, stream_stop, set_param,
                                         get_param, save, get_status, get_config]}

@@ -35,6 +35,11 @@ int app_send(app_t *a, uint8_t link, const proto_msg_t *m, uint32_t seq)
     return outq_send_msg(&a->out, link, m, seq, app_out_t32(a));
 }
 
+uint8_t app_stream_link(const app_t *a, uint8_t link)
+{
+    return link == APP_LINK_CAN && a->link == APP_LINK_ISOTP ? APP_LINK_ISOTP : link;
+}
+
 void app_ack(app_t *a, uint8_t link, const proto_frame_t *cmd)
 {
     proto_msg_t m;
@@ -207,11 +212,35 @@ void app_on_serial_rx(app_t *a, const uint8_t *buf, size_t n)
     outq_flush(&a->out);
 }
 
+/* A complete ISO-TP message [type][seq8][payload] as a frame of the ISO-TP link: its length must be its type's. */
+static void isotp_message(app_t *a, const uint8_t *m, int n)
+{
+    int plen = n >= 2 ? proto_payload_len(m[0]) : -1;
+    if (plen < 0 || plen != n - 2) {
+        a->h.frame_errors++;
+        return;
+    }
+    proto_frame_t f;
+    f.type = m[0];
+    f.seq = m[1];
+    f.t_us = 0;
+    f.payload_len = (uint16_t)plen;
+    memcpy(f.payload, m + 2, (size_t)plen);
+    app_handle_frame(a, &f, APP_LINK_ISOTP);
+}
+
 void app_on_can_rx(app_t *a, uint32_t id, int extended, uint8_t dlc, const uint8_t *data)
 {
     a->rx_since_poll = 1;
     if (extended || id > 0x7FFu || dlc > 8u) {
         a->h.frame_errors++;
+        return;
+    }
+    if (id == PROTO_ISOTP_ID_REQUEST) { /* ISO-TP frames (and the host's flow control for our responses) */
+        const uint8_t *m = NULL;
+        int n = isotp_rx(&a->out.iso, data, dlc, app_now(a), &m);
+        if (n > 0) isotp_message(a, m, n);
+        outq_flush(&a->out);
         return;
     }
     proto_can_frame_t cf;

@@ -6,10 +6,12 @@
  * cmd_* handler per command), app_run.c (stream_config, samples, the navigation run and its outputs), app_out.c
  * (output queues), app_store.c (the persistent record and the boot choice of A/B slot).
  *
- * Links: every frame is handled the same way whether it came over serial or CAN. Replies go back on the link the
- * command came from; the streamed outputs (nav_solution, flow_credit, status) go on the link of the most recent
- * sample or command. Messages without a CAN mapping (version, status, stream_config, calib_data) cannot be
- * answered over CAN: such commands are NACKed with not_supported there.
+ * Links: every frame is handled the same way whether it came over serial, CAN frames or ISO-TP. Replies go back on
+ * the link the command came from; the streamed outputs (nav_solution, flow_credit, status) go on the link of the most
+ * recent sample or command (samples over CAN frames keep an ISO-TP link: app_stream_link). Over ISO-TP (isotp.h,
+ * app_out.h) every message has a way, so a board with only CAN is complete; over the single-frame tunnel, messages
+ * without a frame mapping (version, status, stream_config, calib_data) cannot be answered: such commands are NACKed
+ * with not_supported there.
  *
  * Link state: a partial serial frame older than link_resync_ms when the next byte arrives is dropped (its sender
  * is gone), and app_on_serial_session() (a TCP client came or went) drops it at once; an open calibration upload

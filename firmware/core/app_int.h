@@ -12,6 +12,9 @@ uint64_t app_since(uint64_t now, uint64_t then);
 /* Header t_us of outputs: replay time (sample clock) in replay mode, port time otherwise. */
 uint32_t app_out_t32(const app_t *a);
 int app_send(app_t *a, uint8_t link, const proto_msg_t *m, uint32_t seq);
+/* The link of the stream outputs after input on `link`: samples over plain CAN frames keep an ISO-TP link (the
+ * same bus: commands over ISO-TP, samples as frame groups), so its status and replies stay on ISO-TP. */
+uint8_t app_stream_link(const app_t *a, uint8_t link);
 void app_ack(app_t *a, uint8_t link, const proto_frame_t *cmd);
 void app_nack(app_t *a, uint8_t link, const proto_frame_t *cmd, int code);
 /* A data reply followed by the ACK; NACK not_supported when the reply has no mapping on this link (CAN). */

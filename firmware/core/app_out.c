@@ -5,12 +5,32 @@
 
 #include <string.h>
 
+typedef char outq_isotp_fits[PROTO_ISOTP_MAX_MSG <= ISOTP_MAX_MSG ? 1 : -1]; /* every message fits one */
+
+/* The ISO-TP layer's frames join the CAN queue behind what is already there (so replies keep their order with the
+ * nav and credit frames queued before them); a full queue is "busy" and the layer retries (N_As). */
+static int iso_frame(void *ctx, uint16_t id, uint8_t dlc, const uint8_t *data)
+{
+    outq_t *q = ctx;
+    if (!q->port->can_send) return -1;
+    if (q->can_len >= APP_CAN_TXQ) return 0;
+    proto_can_frame_t *f = &q->can_q[(q->can_head + q->can_len++) % APP_CAN_TXQ];
+    f->id = id;
+    f->dlc = dlc;
+    memcpy(f->data, data, dlc);
+    return 1;
+}
+
 void outq_init(outq_t *q, const pn_port_t *port)
 {
     q->port = port;
     q->tx_head = q->tx_len = 0;
     q->can_head = q->can_len = 0;
     q->dropped = 0;
+    const isotp_cfg_t cfg = {PROTO_ISOTP_ID_REQUEST, PROTO_ISOTP_ID_RESPONSE, PROTO_ISOTP_BLOCK_SIZE,
+                             PROTO_ISOTP_ST_MIN, PROTO_ISOTP_PADDING, PROTO_ISOTP_WFT_MAX,
+                             PROTO_ISOTP_N_AS_MS * 1000u, PROTO_ISOTP_N_BS_MS * 1000u, PROTO_ISOTP_N_CR_MS * 1000u};
+    isotp_init(&q->iso, &cfg, iso_frame, q);
 }
 
 static void flush_serial(outq_t *q)
@@ -47,6 +67,46 @@ void outq_flush(outq_t *q)
 {
     flush_serial(q);
     flush_can(q);
+    if (q->port->can_send) {
+        isotp_poll(&q->iso, q->port->time_us(q->port->ctx)); /* consecutive frames now due */
+        flush_can(q);
+    }
+}
+
+uint32_t outq_due_us(const outq_t *q)
+{
+    if (!q->port->can_send) return UINT32_MAX;
+    if (q->can_len) return 0u;
+    return isotp_due_us(&q->iso, q->port->time_us(q->port->ctx));
+}
+
+/* One ISO-TP message [type][seq8][payload]. */
+static int send_isotp(outq_t *q, uint8_t type, uint32_t seq, const uint8_t *payload, size_t len)
+{
+    if (!q->port->can_send) return OUTQ_DROPPED;
+    uint8_t m[2u + PROTO_MAX_PAYLOAD];
+    if (len > PROTO_MAX_PAYLOAD) {
+        q->dropped++;
+        return OUTQ_DROPPED;
+    }
+    m[0] = type;
+    m[1] = (uint8_t)seq;
+    memcpy(m + 2, payload, len);
+    if (isotp_send(&q->iso, m, len + 2u, q->port->time_us(q->port->ctx)) != ISOTP_OK) {
+        q->dropped++;
+        return OUTQ_DROPPED;
+    }
+    flush_can(q);
+    return OUTQ_OK;
+}
+
+/* A message with its own CAN frames (sample and nav groups; flow_credit) keeps them on the ISO-TP link. */
+static int streams_as_frames(uint8_t type)
+{
+    if (type == PROTO_MSG_FLOW_CREDIT) return 1;
+    for (size_t g = 0; g < PROTO_CAN_N_GROUPS; g++)
+        if (proto_can_groups[g].msg_type == type) return 1;
+    return 0;
 }
 
 static int send_can(outq_t *q, uint8_t type, uint32_t seq, uint32_t t_us, const uint8_t *payload, size_t len)
@@ -67,7 +127,8 @@ static int send_can(outq_t *q, uint8_t type, uint32_t seq, uint32_t t_us, const 
 int outq_send(outq_t *q, uint8_t link, uint8_t type, uint32_t seq, uint32_t t_us, const uint8_t *payload,
               size_t len)
 {
-    if (link == APP_LINK_CAN) return send_can(q, type, seq, t_us, payload, len);
+    if (link == APP_LINK_ISOTP && !streams_as_frames(type)) return send_isotp(q, type, seq, payload, len);
+    if (link == APP_LINK_CAN || link == APP_LINK_ISOTP) return send_can(q, type, seq, t_us, payload, len);
     uint8_t buf[PROTO_MAX_ENCODED_FRAME + 1];
     size_t n = proto_frame_encode(type, seq, t_us, payload, len, buf, sizeof buf);
     if (n == 0 || n > APP_TX_CAP - q->tx_len) {

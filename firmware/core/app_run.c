@@ -239,7 +239,7 @@ static void sample_clock(app_t *a, const proto_frame_t *f)
 void app_on_imu(app_t *a, uint8_t link, const proto_frame_t *f, const proto_msg_t *unused)
 {
     (void)unused;
-    a->link = link;
+    a->link = app_stream_link(a, link);
     if (a->mode != PROTO_MODE_REPLAY) {
         a->h.ignored_samples++;
         return;

@@ -50,4 +50,18 @@
 #define PROTO_CAN_ID_CMD 0x010u   /* tunnel */
 #define PROTO_CAN_ID_REPLY 0x011u   /* tunnel */
 
+/* ISO-TP (ISO 15765-2) connection: messages [type][seq8][payload] of any length (firmware/core/isotp.h) */
+#define PROTO_CAN_ID_ISOTP_REQ 0x012u   /* host -> board (+ the board's flow control on the response id) */
+#define PROTO_CAN_ID_ISOTP_RSP 0x013u   /* board -> host */
+#define PROTO_ISOTP_ID_REQUEST PROTO_CAN_ID_ISOTP_REQ
+#define PROTO_ISOTP_ID_RESPONSE PROTO_CAN_ID_ISOTP_RSP
+#define PROTO_ISOTP_BLOCK_SIZE 0u
+#define PROTO_ISOTP_ST_MIN 0x00u
+#define PROTO_ISOTP_PADDING 0xCCu
+#define PROTO_ISOTP_WFT_MAX 8u
+#define PROTO_ISOTP_N_AS_MS 1000u
+#define PROTO_ISOTP_N_BS_MS 1000u
+#define PROTO_ISOTP_N_CR_MS 1000u
+#define PROTO_ISOTP_MAX_MSG 94u   /* [type][seq8] + the largest payload */
+
 #endif
