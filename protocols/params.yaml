@@ -14,8 +14,6 @@ params:
   - {id: 6, name: init_max_s, type: f32, default: 30.0, min: 0.01, max: 600.0, unit: s, doc: "the alignment lasts at least init_time_s, then until the detector sees motion, at most init_max_s"}
   - {id: 7, name: init_row_offsets, type: u32, default: 1, min: 0, max: 1, unit: "", doc: "1 = still-start row offsets: per sensor axis gyro mean and accel parity residual removed before fusion (SPEC 4)"}
   - {id: 9, name: ins_order, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "attitude update: 0 rectangular (w dt), 1 trapezoid + coning term of a linearly varying rate (SPEC 5)"}
-  # ---- time gaps (reference/gaps.py: import, inspect, nav, replay) ----
-  - {id: 80, name: gap_max_periods, type: f32, default: 5.0, min: 1.5, max: 10000.0, unit: period, doc: "a sample interval longer than this many nominal sample periods is a time gap: never integrated through silently (found on import, reported by inspect, nav and replay)"}
   # ---- zero-velocity detector ----
   - {id: 10, name: detector_type, type: u32, default: 0, min: 0, max: 3, unit: "", doc: "0 GLRT (SHOE), 1 MV, 2 MAG, 3 ARE (SPEC 6)"}
   - {id: 11, name: detector_window, type: u32, default: 3, min: 1, max: 32, unit: sample, doc: detector window length W}
@@ -77,3 +75,5 @@ params:
   - {id: 62, name: flow_credit_every, type: u32, default: 4, min: 1, max: 64, unit: sample, doc: send flow_credit after this many consumed samples}
   - {id: 63, name: status_period_ms, type: u32, default: 1000, min: 10, max: 60000, unit: ms, doc: period of status frames when streamed}
   - {id: 64, name: sample_rate, type: f32, default: 1000.0, min: 1.0, max: 2000.0, unit: Hz, doc: live sampling rate}
+  # ---- time gaps in the sample stream (SPEC 8.1; reference/gaps.py finds them with the same rule) ----
+  - {id: 80, name: gap_max_periods, type: f32, default: 5.0, min: 1.5, max: 1.0e6, unit: sample, doc: "an interval of more than this many nominal sample periods between two samples is a gap (found on import, reported by inspect, nav and replay): the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again"}

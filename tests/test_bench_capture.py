@@ -74,10 +74,19 @@ def test_snapshots_are_consistent_while_another_thread_feeds():
     n_frames = 20_000
     stop = threading.Event()
 
+    # The feeder pauses at a few checkpoints until the reader has taken a snapshot, so snapshots mid-feed happen
+    # by construction (left to the scheduler, a loaded machine once gave the reader a single snapshot); between
+    # checkpoints both threads run freely, which is where a torn read would show.
+    checkpoints = {2_000, 7_000, 13_000}
+    reader_went = threading.Event()
+
     def feed() -> None:
         for i in range(n_frames):
             if stop.is_set():
                 return
+            if i in checkpoints:
+                reader_went.clear()
+                reader_went.wait(timeout=30)
             cap.feed_frame("nav_solution", i, i * 1000, {**fields, "sample_seq": i, "pos": [i * 0.01, 0.0, 0.5]})
     t = threading.Thread(target=feed)
     t.start()
@@ -90,9 +99,10 @@ def test_snapshots_are_consistent_while_another_thread_feeds():
             np.testing.assert_array_equal(nav.sample_seq, np.arange(k))       # a prefix: nothing torn or skipped
             np.testing.assert_allclose(nav.pos[:, 0], np.arange(k) * 0.01)
             sizes.append(k)
+            reader_went.set()
     finally:
         stop.set()
         t.join()
-    assert len(sizes) >= 2 and sizes == sorted(sizes), "snapshots must grow"
+    assert len(sizes) >= len(checkpoints) and sizes == sorted(sizes), "snapshots must grow"
     assert any(0 < s < n_frames for s in sizes), "no snapshot was taken while the feeder ran"
     assert cap.nav_snapshot().n_outputs == n_frames

@@ -82,6 +82,7 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->mag_gate = p->mag_gate;
     n->mag_delay = p->mag_stance_delay;
     n->aru_min_samples = p->ekf_aru_min_still_s * rate;
+    n->gap_dt = p->gap_max_periods / rate;
 #ifdef PARAM_DETECTOR_ADAPT
     n->det_adapt = p->detector_adapt;
     n->det_gamma_max = p->detector_gamma_max;
@@ -124,6 +125,7 @@ void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig
     n->just_aligned = 0;
     n->Ta_end = NAN;
     n->n_align = 0;
+    n->n_gaps = 0;
     n->k = 0;
     n->t_prev_us = 0;
 }
@@ -156,10 +158,41 @@ static void mag_update(nav_t *n, const float m[3], uint8_t *status)
     *status |= NAV_ST_MAG_USED;
 }
 
+/* A gap before this sample (SPEC 8.1), after the alignment: the state is held (the INS step uses the nominal dt),
+ * the covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it).
+ * Returns whether the foot was in stance before the gap. */
+static int gap_hold(nav_t *n, float dt)
+{
+    ekf_t tmp;
+    ekf_init(&tmp, &n->ekf_cfg, dt - n->dt_nom);
+    for (int i = 0; i < EKF_NX; i++) n->ekf.P[i][i] += tmp.qdiag[i];
+    for (int i = 0; i < 3; i++) n->what_prev[i] = NAN;
+    int still_before = n->stance_run > 0u;
+    n->stance_run = 0;
+    n->mag_done = 0;
+    return still_before;
+}
+
+/* After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
+ * NAV_GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere; the ZUPTs of the next stance re-level them. */
+static void gap_release_tilt(ekf_t *e)
+{
+    for (int i = 0; i < EKF_NX; i++) {
+        e->P[EKF_ITH][i] = e->P[i][EKF_ITH] = 0.0f;
+        e->P[EKF_ITH + 1][i] = e->P[i][EKF_ITH + 1] = 0.0f;
+    }
+    e->P[EKF_ITH][EKF_ITH] = e->P[EKF_ITH + 1][EKF_ITH + 1] = NAV_GAP_SIGMA_ATT * NAV_GAP_SIGMA_ATT;
+}
+
 void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
 {
     float dt = n->k > 0 ? (float)(in->t_us - n->t_prev_us) / 1e6f : n->dt_nom;
     n->t_prev_us = in->t_us;
+    int gap = n->k > 0 && dt > n->gap_dt; /* SPEC 8.1 */
+    if (gap) {
+        n->n_gaps++;
+        for (int i = 0; i < 3; i++) n->w_prev[i] = NAN; /* no rate derivative across the gap */
+    }
     PN_NAV_MARK(NAV_MARK_START);
     /* ---- 1. fusion: gyro, rate derivative, lever arm, accel, mag */
     fdi_out_t og, oa, om;
@@ -262,6 +295,12 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
             out->det_T = Ta;
         }
     }
+    float dt_step = dt;
+    int still_before = 0;
+    if (gap && !n->aligning) {
+        still_before = gap_hold(n, dt);
+        dt_step = n->dt_nom;
+    }
     if (n->aligning) {
         /* still aligning: outputs p = v = 0, q = [1,0,0,0] */
     } else if (!(pn_isfinite(w[0]) && pn_isfinite(f[0]))) {
@@ -271,7 +310,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         float what[3], fhat[3];
         v3_sub(what, w, n->bg);
         v3_sub(fhat, f, n->ba);
-        ins_step(&n->ins, what, fhat, dt, n->g, n->what_prev, n->ins_order);
+        ins_step(&n->ins, what, fhat, dt_step, n->g, n->what_prev, n->ins_order);
         v3_copy(n->what_prev, what);
         PN_NAV_MARK(NAV_MARK_INS);
         /* ---- 4. detector */
@@ -301,23 +340,27 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         }
         out->det_gamma = gam;
         int stance = !pn_isfinite(T) || T < gam;
+        if (gap && !(still_before && stance)) { /* the foot moved across the gap: its tilt is unknown */
+            gap_release_tilt(&n->ekf);
+            status |= NAV_ST_RELEVEL;
+        }
         PN_NAV_MARK(NAV_MARK_DETECTOR);
         /* ---- 5. predict */
         float R[9];
         q_to_r(R, n->ins.q);
-        if (dt != n->dt_nom) { /* irregular step: this step's Q from its own dt */
+        if (dt_step != n->dt_nom) { /* irregular step: this step's Q from its own dt */
             ekf_cfg_t c = n->ekf_cfg;
             ekf_t tmp;
-            ekf_init(&tmp, &c, dt);
+            ekf_init(&tmp, &c, dt_step);
             float save[EKF_NX];
             for (int i = 0; i < EKF_NX; i++) {
                 save[i] = n->ekf.qdiag[i];
                 n->ekf.qdiag[i] = tmp.qdiag[i];
             }
-            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt_step);
             for (int i = 0; i < EKF_NX; i++) n->ekf.qdiag[i] = save[i];
         } else {
-            ekf_predict(&n->ekf, R, n->ins.f_n, dt);
+            ekf_predict(&n->ekf, R, n->ins.f_n, dt_step);
         }
         PN_NAV_MARK(NAV_MARK_PREDICT);
         /* ---- 6. updates in stance */
@@ -345,6 +388,7 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
         PN_NAV_MARK(NAV_MARK_UPDATE);
     }
     /* ---- 7. output */
+    if (gap) status |= NAV_ST_GAP;
     out->status = status;
     out->stance = (uint8_t)((status & NAV_ST_STANCE) != 0u);
     ins_pos(&n->ins, out->p);
