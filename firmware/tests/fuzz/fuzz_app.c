@@ -1,7 +1,8 @@
 /* libFuzzer harness over the serial frame parser, the CAN reassembler and the command/sample handlers of the app.
  *   byte 0 selects the path: 0 = raw serial bytes (COBS + CRC parser in front), 1 = decoded frames straight into
  *   app_handle_frame (skips the CRC so the command handler is reached with arbitrary fields), 2 = CAN frames
- *   (11-byte records: id u16, dlc u8, data[8]).
+ *   (11-byte records: id u16, dlc u8, data[8]; ISO-TP on its request id included; bit 6: the N_Cr / N_Bs timeouts
+ *   pass halfway through).
  * Every input starts from the state app_init() leaves on an empty-storage port, so a crash reproduces from its input
  * alone. That state is made once and copied back before each input (a struct copy instead of app_init's byte loops,
  * which under -fsanitize=fuzzer trace one compare per byte: ~75 % of the time with a fresh app_init per input).
@@ -87,7 +88,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             app_poll(&app);
         }
     } else {
+        const uint8_t *half = data + (size / 22u) * 11u;
         while (size >= 11) {
+            if (data == half && (sel & 0x40u)) {
+                rp.now_us += 2000000u;
+                app_poll(&app);
+            }
             uint32_t id = (uint32_t)data[0] | ((uint32_t)(data[1] & 0x07u) << 8);
             uint8_t dlc = data[2] % 10u; /* 9 = invalid, must be rejected */
             app_on_can_rx(&app, id, 0, dlc, data + 3);
@@ -98,7 +104,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     /* invariants: queues within bounds, mode valid */
     if (app.out.tx_len > APP_TX_CAP || app.out.can_len > APP_CAN_TXQ || app.mode > PROTO_MODE_REPLAY ||
-        app.up.len > PROTO_CALIB_BLOB_LEN)
+        app.up.len > PROTO_CALIB_BLOB_LEN || app.out.iso.q_count > ISOTP_TXQ + 1u ||
+        app.out.iso.rx_got > ISOTP_MAX_MSG || (app.out.iso.rx_active && app.out.iso.rx_got >= app.out.iso.rx_len))
         __builtin_trap();
     return 0;
 }
@@ -172,6 +179,41 @@ int main(int argc, char **argv)
     const uint8_t can[] = {0x10, 0x00, 8, PROTO_MSG_PING, 1, 0, 0, 0, 0, 0, 0,
                            0x08, 0x01, 8, 1, 0, 0, 0, 0, 0, 0, 0};
     put(argv[1], 4, 2, can, sizeof can);
+    /* ISO-TP: a stream_config as FF + CFs, then get_version (its reply is multi-frame) and the host's FC CTS */
+    memset(&m, 0, sizeof m);
+    m.type = PROTO_MSG_STREAM_CONFIG;
+    m.u.stream_config.n_sensors = 4;
+    m.u.stream_config.sample_rate = 1000.0f;
+    uint8_t msg[2u + PROTO_MAX_PAYLOAD];
+    msg[0] = PROTO_MSG_STREAM_CONFIG;
+    msg[1] = 7;
+    size_t ml = 2u + (size_t)proto_msg_pack(&m, msg + 2, sizeof msg - 2u);
+    n = 0;
+    for (size_t off = 0, sn = 0; off < ml; sn++) {
+        uint8_t *r = buf + n;
+        memset(r, 0xCC, 11);
+        r[0] = (uint8_t)PROTO_ISOTP_ID_REQUEST;
+        r[1] = (uint8_t)(PROTO_ISOTP_ID_REQUEST >> 8);
+        r[2] = 8;
+        size_t k = off == 0 ? 6u : 7u;
+        if (k > ml - off) k = ml - off;
+        if (off == 0) {
+            r[3] = (uint8_t)(0x10u | (ml >> 8));
+            r[4] = (uint8_t)ml;
+            memcpy(r + 5, msg, k);
+        } else {
+            r[3] = (uint8_t)(0x20u | (sn & 0x0Fu));
+            memcpy(r + 4, msg + off, k);
+        }
+        off += k;
+        n += 11;
+    }
+    const uint8_t tail[] = {(uint8_t)PROTO_ISOTP_ID_REQUEST, 0, 8, 0x02, PROTO_MSG_GET_VERSION, 8, 0xCC, 0xCC, 0xCC,
+                            0xCC, 0xCC, (uint8_t)PROTO_ISOTP_ID_REQUEST, 0, 8, 0x30, 0, 0, 0xCC, 0xCC, 0xCC, 0xCC,
+                            0xCC, 0xCC};
+    memcpy(buf + n, tail, sizeof tail);
+    n += sizeof tail;
+    put(argv[1], 5, 2, buf, n);
     return 0;
 }
 #endif
