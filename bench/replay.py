@@ -106,36 +106,60 @@ class SerialChannel:
 
 
 class CanChannel:
-    """Protocol over a CanLink: commands/replies through the tunnel ids, samples/nav as frame groups."""
+    """Protocol over a CanLink. Samples go as frame groups; every other message (commands, stream_config, the
+    calibration transfer) as one ISO-TP message [type][seq8][payload] (IsoTpLink), which the board answers over
+    ISO-TP: a CAN-only board is complete. tunnel=True sends commands through the single-frame tunnel ids instead
+    (short commands only; replies without a frame mapping are NACKed not_supported)."""
 
     kind = "can"
 
-    def __init__(self, link: CanLink, capture: Capture):
+    def __init__(self, link: CanLink, capture: Capture, *, tunnel: bool = False):
         from protocols import can as pcan  # imported here: the serial path must not need the CAN codec
+        from protocols import canmap
+        from bench.transport import IsoTpLink
         self.pcan = pcan
         self.link = link
         self.capture = capture
         self.assembler = pcan.FrameAssembler()
+        self.iso = None if tunnel else IsoTpLink(link)
+        self._frames = set(canmap.GROUP_BY_MESSAGE)   # messages with their own frames (the streams)
 
     def send_frame(self, name: str, seq: int, t_us: int = 0, **fields: Any) -> None:
-        self.link.send_many(self.pcan.encode(name, seq, t_us, **fields))
+        if self.iso is not None and name not in self._frames:
+            self.iso.send(self.pcan.isotp_encode(name, seq, **fields))
+        else:
+            self.link.send_many(self.pcan.encode(name, seq, t_us, **fields))
 
     def send_frames(self, frames: list[Any]) -> None:
         self.link.send_many(frames)
 
+    def _item(self, item: Any, t: float) -> int:
+        if isinstance(item, pserial.FrameError):
+            self.capture.errors[item.name] = self.capture.errors.get(item.name, 0) + 1
+            return 0
+        self.capture.feed_frame(item.name, item.seq, item.t_us, item.fields, t)
+        return 1
+
     def poll(self, timeout: float) -> int:
         n = 0
+        if self.iso is not None and self.iso.transmitting:
+            timeout = min(timeout, 0.002)   # consecutive frames due once the board's flow control is in
         msg = self.link.recv(timeout)
         while msg is not None:
             t = time.monotonic()
-            for item in self.assembler.feed(msg):
-                if isinstance(item, pserial.FrameError):
-                    self.capture.errors[item.name] = self.capture.errors.get(item.name, 0) + 1
-                else:
-                    self.capture.feed_frame(item.name, item.seq, item.t_us, item.fields, t)
-                    n += 1
+            if self.iso is None or not self.iso.feed(msg):
+                for item in self.assembler.feed(msg):
+                    n += self._item(item, t)
             msg = self.link.recv(0.0)
+        if self.iso is not None:
+            t = time.monotonic()
+            for data in self.iso.process():
+                n += self._item(self.pcan.isotp_decode(data), t)
         return n
+
+    @property
+    def isotp_errors(self) -> dict[str, int]:
+        return dict(self.iso.errors) if self.iso is not None else {}
 
     def close(self) -> None:
         self.link.close()
@@ -162,17 +186,9 @@ class Session:
 
     @classmethod
     def open_pair(cls, board: Board, link: str, **kw: Any) -> tuple["Session", "Session | None"]:
-        """(stream session, control session): over CAN the control session is the board's serial link, when it
-        has one (version, stream_config and status do not fit the CAN tunnel); over serial it is None."""
-        sess = cls.open(board, link, **kw)
-        ctrl = None
-        if link == "can" and board.serial_spec is not None:
-            try:
-                ctrl = cls.open(board, "serial")
-            except BaseException:
-                sess.close()
-                raise
-        return sess, ctrl
+        """(stream session, control session). The control session is None: over CAN the commands, version,
+        stream_config and status travel over ISO-TP on the same bus (CanChannel), so no serial link is needed."""
+        return cls.open(board, link, **kw), None
 
     @property
     def link_kind(self) -> str:

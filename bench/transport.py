@@ -326,3 +326,69 @@ class CanLink:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# ------------------------------------------------------------------------------------------------ ISO-TP
+
+class IsoTpLink:
+    """The host end of the board's ISO-TP connection (ISO 15765-2, protocols/messages.yaml `can: isotp:`), over a
+    CanLink that other traffic shares. can-isotp's TransportLayerLogic does segmentation, flow control and timeouts;
+    it runs without a thread: the owner of the bus hands it the frames of the response id (`feed`) and calls
+    `process()` from its receive loop, so one reader sees every frame of the bus. Transport errors (timeouts, a
+    wrong sequence number, an overflow) are counted by class name in `errors`; an aborted message is lost whole."""
+
+    def __init__(self, link: CanLink):
+        import collections
+
+        import isotp
+
+        from protocols import canmap
+        cfg = canmap.ISOTP
+        self.link = link
+        self.rx_id, self.tx_id = cfg.response_id, cfg.request_id
+        self._rx: collections.deque = collections.deque()
+        self.errors: dict[str, int] = {}
+        self._isotp = isotp
+        addr = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=cfg.request_id, rxid=cfg.response_id)
+        # as a receiver the host asks for no pauses and no further flow control (it reads the bus at once); as a
+        # sender it obeys the board's flow control; timeouts and padding are the connection's
+        params = {"stmin": 0, "blocksize": 0, "tx_padding": cfg.padding, "wftmax": cfg.wft_max,
+                  "rx_flowcontrol_timeout": cfg.n_bs_ms, "rx_consecutive_frame_timeout": cfg.n_cr_ms,
+                  "tx_data_length": 8, "max_frame_size": cfg.max_message}
+        self.logic = isotp.TransportLayerLogic(self._rxfn, self._txfn, addr, error_handler=self._error,
+                                               params=params)
+
+    def _rxfn(self, timeout: float):  # noqa: ARG002 - never blocks: frames come from feed()
+        return self._rx.popleft() if self._rx else None
+
+    def _txfn(self, msg) -> None:
+        self.link.send(msg.arbitration_id, bytes(msg.data[:msg.dlc]))
+
+    def _error(self, exc: Exception) -> None:
+        name = type(exc).__name__
+        self.errors[name] = self.errors.get(name, 0) + 1
+
+    def feed(self, msg: can.Message) -> bool:
+        """Take a frame of the response id (True), leave any other (False)."""
+        if msg.arbitration_id != self.rx_id or msg.is_extended_id:
+            return False
+        self._rx.append(self._isotp.CanMessage(arbitration_id=msg.arbitration_id, dlc=msg.dlc,
+                                               data=bytes(msg.data), extended_id=False))
+        return True
+
+    def send(self, data: bytes) -> None:
+        """Queue one message and send what can go now (a single frame, or the first frame)."""
+        self.logic.send(bytes(data))
+        self.process()
+
+    def process(self) -> list[bytes]:
+        """Run the transport (fed frames, due consecutive frames, timeouts); the messages completed."""
+        self.logic.process()
+        out = []
+        while self.logic.available():
+            out.append(bytes(self.logic.recv()))
+        return out
+
+    @property
+    def transmitting(self) -> bool:
+        return self.logic.transmitting()

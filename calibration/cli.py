@@ -3,8 +3,8 @@
     pyranav calibrate solve RECORDING [-o CAL.json] [--report DIR]   estimate from any recording (incl. raw CSV)
     pyranav calibrate report CAL.json --out DIR                      HTML + PNG report from a calibration file
     pyranav calibrate capture --port URL | --can SPEC | --board twin -o REC   guided capture of a static session
-    pyranav calibrate upload CAL.json --port URL | --board twin       send to a unit (validated, A/B stored)
-    pyranav calibrate download --port URL -o OUT                     read the unit's calibration blob back
+    pyranav calibrate upload CAL.json --port URL | --can SPEC | --board twin   send to a unit (validated, A/B stored)
+    pyranav calibrate download --port URL | --can SPEC -o OUT        read the unit's calibration blob back
     pyranav calibrate verify CAL.json RECORDING                      check a fresh session against a calibration
 """
 
@@ -272,8 +272,8 @@ def _session(board, args):
 def _add_device_args(p):
     g = p.add_argument_group("device (exactly one)")
     g.add_argument("--port", help="serial port or pyserial URL of the unit (e.g. /dev/ttyUSB0, socket://host:port)")
-    g.add_argument("--can", help="python-can channel spec (e.g. socketcand:127.0.0.1:29536:can0); calibration "
-                                 "transfer needs serial (the CAN mapping has no calibration messages)")
+    g.add_argument("--can", help="python-can channel spec (e.g. socketcand:127.0.0.1:29536:can0); commands, "
+                                 "status and the calibration transfer go over ISO-TP on that bus")
     g.add_argument("--board", help="twin (spawn the host twin, build/twin/pyranav-twin) or hardware:UNIT (a unit "
                                    "of --bench-config)")
     p.add_argument("--bench-config", default=None, metavar="FILE",
@@ -317,9 +317,6 @@ def cmd_upload(args) -> int:
     from calibration import calfile, device
     if args.no_activate and args.no_save:
         raise _err(CalibrationError("--no-activate with --no-save would change nothing on the unit"))
-    if args.can:
-        raise _err(CalibrationError("calibration upload needs a serial link (the CAN mapping has no calibration "
-                                    "messages); use --port"))
     doc = calfile.load(args.calibration)
     data = device.doc_to_blob(doc, args.calibration)       # refused here when the unit would refuse it
     st, back = _upload_checked(args, doc, data)
@@ -356,8 +353,6 @@ def cmd_download(args) -> int:
     from bench.boards.base import BoardError
     from calibration import device
     from protocols import calib_blob as cb
-    if args.can:
-        raise _err(CalibrationError("calibration download needs a serial link; use --port"))
     board = _open_board(args)
     try:
         sess = _session(board, args)

@@ -1,4 +1,4 @@
-"""Calibration upload / download over the protocol (serial; the CAN mapping carries no calibration messages).
+"""Calibration upload / download over the protocol (serial, or CAN through ISO-TP: bench.replay.CanChannel).
 
 upload: calib_begin(total_len, crc32, slot) -> calib_chunk x N (48 bytes each, contiguous offsets) ->
 calib_end(activate, force_unit) -> save(calib). The host refuses before sending what the unit would refuse

@@ -142,7 +142,7 @@ def _validation_board(args: argparse.Namespace, fw: Path):
         if desc["kind"] != "hardware":
             raise UsageError(f"--board {args.board}: only a hardware unit is named here (a twin binary or a QEMU "
                              "image is validated on its own emulated board)")
-        return make_board(desc, link="serial", bench_config=args.bench_config), desc
+        return make_board(desc, link=args.link or "serial", bench_config=args.bench_config), desc
     if not fw.exists() or (fw.suffix != ".elf" and not os.access(fw, os.X_OK)):
         raise UsageError(f"firmware {fw} does not exist or is not executable (give build/twin/pyranav-twin or "
                          "an STM32 QEMU image build/stm32/qemu/pyranav.elf)")
@@ -152,14 +152,16 @@ def _validation_board(args: argparse.Namespace, fw: Path):
         return QemuBoard(elf=fw), {"kind": "qemu"}
     from bench.boards.twin import TwinBoard
     os.environ["PYRANAV_TWIN"] = str(fw)   # the worker processes' twin boards use this build
+    if args.link == "can":   # a CAN-only twin: the version too is read over CAN (ISO-TP)
+        return TwinBoard(binary=fw, serial=None, can=True), {"kind": "twin"}
     return TwinBoard(binary=fw), {"kind": "twin"}
 
 
-def _read_version(board, fw: Path) -> dict[str, Any]:
+def _read_version(board, fw: Path, link: str = "serial") -> dict[str, Any]:
     from bench.replay import Session
     try:
         board.start()
-        sess = Session.open(board, "serial")
+        sess = Session.open(board, link)
         try:
             sess.ping()
             return sess.get_version()
@@ -182,14 +184,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
     board, desc = _validation_board(args, fw)
     suite, scenarios = _load_suite(args.suite)
     kind = desc["kind"]
-    scenarios = [s for s in scenarios if s.board.get("kind") == kind]
+    scenarios = [s for s in scenarios if s.board.get("kind") == kind and args.link in (None, s.link)]
     if not scenarios:
-        raise UsageError(f"suite {suite} has no {kind} scenarios to validate {fw.name} with")
+        raise UsageError(f"suite {suite} has no {kind} scenarios{f' over {args.link}' if args.link else ''} to "
+                         f"validate {fw.name} with")
     for s in scenarios:   # the named unit, whatever unit the suite's scenarios were written for
         if kind == "hardware":
             s.board["unit_id"] = desc.get("unit_id", 1)
     preflight_boards(scenarios, args.bench_config)
-    version = _read_version(board, fw)
+    version = _read_version(board, fw, args.link or "serial")
     report = Path(args.report)
     summary = run_suite(suite, scenarios, report, jobs=args.jobs)
     crit_lines = []
@@ -292,6 +295,9 @@ def _register_validate(hs: argparse._SubParsersAction) -> None:
     v.add_argument("--board", default=None, metavar="hardware:UNIT", help="validate this real unit")
     v.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
     v.add_argument("--suite", default="release")
+    v.add_argument("--link", choices=("serial", "can"), default=None,
+                   help="only the suite's scenarios over this link; can: the version is read over CAN too and the "
+                        "twins run with no serial link at all (commands, status and stream_config over ISO-TP)")
     v.add_argument("--jobs", type=int, default=2)
     v.add_argument("--report", default="reports/release")
     v.set_defaults(func=cmd_validate)

@@ -160,8 +160,8 @@ def check_stream_flow(scn: Scenario, wire) -> None:
 
 
 def run_device(scn: Scenario, rec, board, progress: Callable[[int, int], None] | None = None):
-    """Replay into the board over the scenario's link. Over CAN, version/config/status go over the board's serial
-    link when it has one (they do not fit the CAN tunnel)."""
+    """Replay into the board over the scenario's link. Over CAN, version/config/status go over ISO-TP on the same
+    bus (no serial link needed)."""
     from bench.replay import Session, replay
     sess, ctrl = Session.open_pair(board, scn.link)
     try:

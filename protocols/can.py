@@ -288,3 +288,29 @@ class FrameAssembler:
                     if not have & (1 << (d.bit_base + k)):
                         pl[d.missing_off + d.missing_stride * k] |= d.missing_value
         return self._ok(msg, seq, t_us, bytes(pl))
+
+
+# ------------------------------------------------------------------------------------------------ ISO-TP messages
+# The ISO-TP connection (canmap.ISOTP, ISO 15765-2) carries one protocol message per ISO-TP message, laid out like the
+# tunnel without its length limit: [type u8][seq8 u8][payload]. The transport itself (segmentation, flow control,
+# timeouts) is can-isotp's on the host (bench.transport.IsoTpLink) and firmware/core/isotp.c on the board.
+
+def isotp_encode(name: str, seq: int, **fields) -> bytes:
+    """One ISO-TP message: [type][seq & 0xff][payload]."""
+    msg = spec.message(name)
+    return bytes([msg.type_id, seq & 0xFF]) + serial.pack_payload(name, **fields)
+
+
+def isotp_decode(data: bytes) -> Frame | FrameError:
+    """A received ISO-TP message as a Frame (t_us 0, seq 8 bits), or a FrameError (unknown_type, bad_length)."""
+    data = bytes(data)
+    if len(data) < 2:
+        return FrameError(spec.ERRORS["bad_length"], "bad_length", f"ISO-TP message of {len(data)} byte(s)", data)
+    try:
+        msg = spec.message(data[0])
+    except (KeyError, spec.SpecError):
+        return FrameError(spec.ERRORS["unknown_type"], "unknown_type", f"ISO-TP type {data[0]:#04x}", data)
+    if len(data) != 2 + msg.payload_len:
+        return FrameError(spec.ERRORS["bad_length"], "bad_length",
+                          f"ISO-TP {msg.name}: {len(data) - 2} payload bytes, expected {msg.payload_len}", data)
+    return Frame(msg.name, msg.type_id, data[1], 0, serial.unpack_payload(msg, data[2:]))

@@ -28,7 +28,7 @@ def test_dbc_matches_mapping():
     db = cantools.database.load_file(str(pcan.DBC_PATH))
     ids = {m.frame_id for m in db.messages}
     want = {fr.id + i for g in canmap.GROUPS for fr in g.frames for i in range(fr.n_inst)} | \
-           {t.id for t in canmap.TUNNELS}
+           {t.id for t in canmap.TUNNELS} | {canmap.ISOTP.request_id, canmap.ISOTP.response_id}
     assert ids == want
     for m in db.messages:
         assert m.length == 8 and not m.is_extended_frame and m.frame_id < 0x800

@@ -153,6 +153,8 @@ def make_board(desc: dict[str, Any], *, link: str | None = None, bench_config: s
         check_link("board", desc, link)
     if kind == "twin":
         from bench.boards.twin import TwinBoard
+        if link == "can":   # CAN alone: commands, status and stream_config go over ISO-TP (bench.replay.CanChannel)
+            opts.setdefault("serial", None)
         return TwinBoard(can=(link == "can") or bool(opts.pop("can", False)), **opts)
     if kind == "qemu":
         from bench.boards.qemu import QemuBoard

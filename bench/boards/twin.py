@@ -3,7 +3,8 @@ socketcand CAN server on 127.0.0.1.
 
     TwinBoard(serial="pty", can=True, storage=None, unit_id=1, sensors=None, binary=None)
 
-serial: "pty" (default) or "tcp" (loopback TCP, free port picked), or None for no serial link.
+serial: "pty" (default) or "tcp" (loopback TCP, free port picked), or None for no serial link (the board offers
+        none: the twin still makes its pty, which nothing opens; over CAN everything goes through ISO-TP).
 can:    True -> the twin's socketcand server (free port picked); python-can connects with interface=socketcand.
 storage: calibration storage file (default: none, the twin keeps its A/B slots in RAM; kept across reset()).
 unit_id (0..2^32-1) and sensors (1..4, default 4): the unit's identity and fitted sensors, which an uploaded
@@ -80,7 +81,7 @@ class TwinBoard(ProcessBoard):
 
     def on_line(self, line: str) -> None:
         parts = line.split()
-        if len(parts) >= 3 and parts[0] == "SERIAL":
+        if len(parts) >= 3 and parts[0] == "SERIAL" and self.serial_mode:   # serial=None: the twin's pty unused
             if parts[1] == "pty":
                 self.serial_spec = parse_serial_spec(parts[2])
             elif parts[1] == "tcp":
