@@ -1,4 +1,5 @@
-"""Upload / download / verify round trip with the REAL twin process (build/twin/pyranav-twin over a pty):
+"""Upload / download / verify round trip with the REAL twin process (build/twin/pyranav-twin over a pty, and over
+CAN alone through ISO-TP):
 the calibration is validated and stored by the firmware, survives a restart, and changes the navigation output; a
 calibration built from the synthetic truth, and the solved one, bring the twin's tilt in the still poses of a fresh
 session of the same unit to the sensor-noise floor (< 1.5 mrad), where the uncalibrated unit is 4-160 mrad off, and
@@ -148,9 +149,19 @@ def test_cli_upload_download_verify(twin_binary, unit, tmp_path):
     v = _cli("verify", cal, tmp_path / "fresh.rec")
     assert v.returncode == 0 and "verify: PASS" in v.stdout, v.stdout + v.stderr
     assert v.stdout.count(" gyro: ") == 4 and "turn residual" in v.stdout
-    # CAN has no calibration messages: a clear refusal
-    c = _cli("upload", cal, "--can", "socketcand:127.0.0.1:1:can0", timeout=60)
-    assert c.returncode == 2 and "needs a serial link" in c.stderr
+    # the same round trip over CAN alone (ISO-TP), into a unit with no serial link opened at all
+    with TwinBoard(serial=None, can=True, storage=str(tmp_path / "can_store.bin"), unit_id=UNIT) as board:
+        r = board.can_spec.resolved()
+        can = ["--can", f"socketcand:{r['channel']},host={r['host']},port={r['port']}", "--unit-number", UNIT]
+        c = _cli("upload", cal, *can, "--quiet", "--json", tmp_path / "can_up.json")
+        assert c.returncode == 0, c.stderr
+        cj = json.loads((tmp_path / "can_up.json").read_text())
+        assert cj["saved_slot"] == "A" and cj["unit"]["calib_id"] == doc["calib_id"]
+        assert cj["read_back_identical"]
+        d = _cli("download", *can, "-o", tmp_path / "can_dl.bin", "--compare", cal)
+        assert d.returncode == 0, d.stderr
+        assert (tmp_path / "can_dl.bin").read_bytes() == blob
+        assert board.is_alive() and board.serial_spec is None
 
 
 def _edited(doc, path, edit, reid=True):
