@@ -4,9 +4,11 @@
  * plain IEEE single operations and sqrtf is correctly rounded on both). */
 #include "pn_math.h"
 
-/* Largest |x| reduced: 4/pi * x stays below 2^24, so the octant count is an exact integer in float and in uint32_t.
- * (Cephes loses accuracy above ~8192 already; the navigation's angles are far below either.) */
-#define TRIG_ARG_MAX 1.0e7f
+/* Largest |x| reduced: 4/pi * x (3.8e9) stays below 2^32, so the float-to-uint32_t conversion of the octant count is
+ * defined. (Cephes loses accuracy above ~8192 already and the result is only finite above 2^24/(4/pi); the
+ * navigation's angles are far below either, but the EKF oracle's random injections reach 1e8 rad and more, and a
+ * finite answer there is what the old reduction gave.) */
+#define TRIG_ARG_MAX 3.0e9f
 
 /* x reduced by multiples of pi/4 (Cephes sinf.c): j octant, y = x - j pi/4 in three parts. NaN for a NaN, an
  * infinity or |x| > TRIG_ARG_MAX: converting such a value to an integer is undefined behaviour in C (a NaN

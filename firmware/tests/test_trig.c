@@ -14,7 +14,7 @@
 static void test_non_finite_gives_nan(void **state)
 {
     (void)state;
-    const float bad[] = {NAN, -NAN, INFINITY, -INFINITY, 1.0e7f * 1.5f, -3.4e38f, 3.4e38f};
+    const float bad[] = {NAN, -NAN, INFINITY, -INFINITY, 3.0e9f * 1.5f, -3.4e38f, 3.4e38f};
     for (unsigned i = 0; i < sizeof bad / sizeof bad[0]; i++) {
         assert_true(isnan(pn_sinf(bad[i])));
         assert_true(isnan(pn_cosf(bad[i])));
@@ -26,7 +26,11 @@ static void test_non_finite_gives_nan(void **state)
 static void test_range_edge_still_finite(void **state)
 {
     (void)state;
-    /* the largest reduced argument and its neighbourhood: finite, |sin|, |cos| <= 1, sin^2 + cos^2 = 1 */
+    /* the largest reduced arguments (no phase precision left there, but a defined, finite answer) */
+    const float big[] = {3.0e9f, -3.0e9f, 2.9999998e9f, 1.0e8f, -1.0e8f};
+    for (unsigned i = 0; i < sizeof big / sizeof big[0]; i++)
+        assert_true(pn_isfinite(pn_sinf(big[i])) && pn_isfinite(pn_cosf(big[i])));
+    /* up to 1e7 (4/pi x below 2^24): finite, |sin|, |cos| <= 1, sin^2 + cos^2 = 1 */
     const float x[] = {1.0e7f, -1.0e7f, 9999999.0f, 8192.0f, -8192.5f, 1.0e-30f, 0.0f, -0.0f};
     for (unsigned i = 0; i < sizeof x / sizeof x[0]; i++) {
         float s = pn_sinf(x[i]), c = pn_cosf(x[i]);
