@@ -208,7 +208,10 @@ def test_capture_over_can_with_given_scaling(tmp_path):
     a_cps, g_cps, _ = rec.scales()
     lines = []
     try:
-        sess = Session.open(board, "can")
+        # the emulated unit speaks the single-frame tunnel only (no ISO-TP): a unit of the older protocol
+        from bench.capture import Capture
+        from bench.replay import CanChannel
+        sess = Session(CanChannel(board.open_link("can"), Capture(), tunnel=True), board)
         cfg = stream_config_from(4, 50.0, float(a_cps[0]), float(g_cps[0]))
         out = capture(sess, tmp_path / "can.rec", min_poses=12, hold_s=3.0, max_s=120, printer=lines.append,
                       stream_config=cfg)
