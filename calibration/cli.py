@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.errors import CalibrationError
+from common.errors import UserError
 from common.argtypes import float_range, int_list, int_range, scale_or_unknown
 
 EPILOG_SOLVE = """Poses: put the unit down still in many orientations (>= 12, covering all faces up and down and
@@ -237,8 +238,12 @@ def _open_board(args):
     n = sum(x is not None for x in (args.port, args.can, args.board))
     if n != 1:
         raise _err(CalibrationError("give exactly one of --port URL, --can SPEC, --board twin"))
-    if not 0 <= args.unit_number <= 0xFFFFFFFF:
+    unit = getattr(args, "unit", None)
+    if unit is not None and args.board != "twin":
+        raise _err(CalibrationError(f"--unit {unit}: a simulated unit runs on the twin; give --board twin"))
+    if args.unit_number is not None and not 0 <= args.unit_number <= 0xFFFFFFFF:
         raise _err(CalibrationError(f"--unit-number {args.unit_number}: expected 0..4294967295 (a u32 unit id)"))
+    number = args.unit_number if args.unit_number is not None else 1
     try:
         if args.board:
             from bench.boards import parse_board
@@ -250,13 +255,14 @@ def _open_board(args):
                 raise CalibrationError(f"--board {args.board}: only 'twin' or 'hardware:UNIT' here; use --port "
                                        "for others")
             else:
-                board = TwinBoard(serial="pty", storage=args.storage, unit_id=args.unit_number)
+                board = TwinBoard(serial="pty", storage=args.storage, unit=unit,
+                                  unit_id=args.unit_number if unit is not None else number)
         elif args.port:
-            board = HardwareBoard(serial=args.port, unit_id=args.unit_number)
+            board = HardwareBoard(serial=args.port, unit_id=number)
         else:
-            board = HardwareBoard(can=args.can, unit_id=args.unit_number)
+            board = HardwareBoard(can=args.can, unit_id=number)
         board.start()
-    except (BoardError, CalibrationError) as exc:
+    except (BoardError, CalibrationError, UserError) as exc:
         raise _err(exc) from None
     return board
 
@@ -279,9 +285,14 @@ def _add_device_args(p):
     p.add_argument("--bench-config", default=None, metavar="FILE",
                    help="with --board hardware:UNIT: the bench config file (hardware map); default "
                         "$PYRANAV_BENCH_CONFIG")
-    p.add_argument("--storage", help="with --board twin: its calibration storage file (kept across restarts)")
-    p.add_argument("--unit-number", type=int, default=1,
-                   help="numeric unit id of the board (0..4294967295, default 1; with --board twin the twin's id)")
+    p.add_argument("--storage", help="with --board twin: its calibration storage file (kept across restarts; with "
+                                     "--unit default SPEC stem + .storage beside the spec: the unit's flash)")
+    p.add_argument("--unit", metavar="SPEC", help="with --board twin: a simulated unit (bench.unit: a seeded unit "
+                                                   "spec, YAML/JSON; its truth is written beside it as SPEC stem + "
+                                                   ".truth.json): four MPU9250/AK8963 behind the real driver")
+    p.add_argument("--unit-number", type=int, default=None,
+                   help="numeric unit id of the board (0..4294967295, default 1; with --board twin the twin's id; "
+                        "with --unit the spec's unit_id)")
 
 
 def _upload_checked(args, doc, data):
@@ -410,9 +421,25 @@ def cmd_verify(args) -> int:
     return 0 if res["pass"] else 1
 
 
+def _operator(board, args):
+    """The simulated person at the bench for a simulated unit (--unit), else None."""
+    if getattr(board, "sim", None) is None:
+        return None
+    from bench.unit.session import CaptureOperator
+    from bench.unit.spec import next_session
+    seed = args.session if args.session is not None else next_session(board.unit)
+    print(f"capture: simulated unit {board.unit.unit_id} ({board.unit.path or 'spec'}), session {seed}, "
+          f"{'scripted poses (--auto-poses)' if args.auto_poses else 'an operator following the guidance'}",
+          flush=True)
+    return CaptureOperator(board.sim, auto=args.auto_poses, seed=seed, hold_s=max(args.hold + 1.0, 3.0),
+                           init_s=args.init)
+
+
 def cmd_capture(args) -> int:
     from bench.boards.base import BoardError
     from calibration.capture import capture, stream_config_from
+    if (args.auto_poses or args.session is not None) and getattr(args, "unit", None) is None:
+        raise _err(CalibrationError("--auto-poses and --session move a simulated unit: give --board twin --unit SPEC"))
     cfg = None
     if args.accel_lsb or args.gyro_lsb:
         if not (args.accel_lsb and args.gyro_lsb and args.rate):
@@ -425,7 +452,8 @@ def cmd_capture(args) -> int:
     try:
         sess = _session(board, args)
         out = capture(sess, args.output, min_poses=args.min_poses, hold_s=args.hold, init_s=args.init,
-                      max_s=args.max_time, printer=lambda s: print(s, flush=True), stream_config=cfg)
+                      max_s=args.max_time, printer=lambda s: print(s, flush=True), stream_config=cfg,
+                      operator=_operator(board, args))
     except (BoardError, CalibrationError) as exc:
         raise _err(exc) from None
     finally:
@@ -543,6 +571,13 @@ def register(sub) -> None:
     g.add_argument("--gyro-lsb", type=float, help="gyroscope counts per rad/s (MPU9250 +-2000 deg/s: 939.7)")
     g.add_argument("--rate", type=float, help="sample rate in Hz")
     g.add_argument("--n-sensors", type=int, default=4, help="sensors in the stream (default 4)")
+    s = c.add_argument_group("simulated unit (--board twin --unit SPEC)")
+    s.add_argument("--auto-poses", action="store_true",
+                   help="the unit follows a fixed pose script (the six faces, the eight corners, a few more; CI) "
+                        "instead of an operator who turns it as the guidance says")
+    s.add_argument("--session", type=int_range(0), default=None, metavar="N",
+                   help="session number (its noise and hand motion); default the next one of the unit (counted "
+                        "beside the spec in SPEC stem + .sessions), so every capture is a fresh session")
     c.set_defaults(func=cmd_capture)
 
     _register_upload_download_verify(cs)

@@ -69,7 +69,11 @@ enums:
 
 # Bit flags in imu/mag per-sensor status bytes.
 flags:
-  sensor_status: {missing: 0x01, accel_sat: 0x02, gyro_sat: 0x04, stale: 0x08, bus_error: 0x10, mag_overflow: 0x20}
+  # no_drdy: the sample was read without the sensor's data-ready (late read; a dead INT line or a stopped chip);
+  # stuck: the driver's verdict that the data is frozen (no new data, or identical accel+gyro bytes, for
+  # MPU_STUCK_LIMIT reads in a row): the core does not use a stuck sample
+  sensor_status: {missing: 0x01, accel_sat: 0x02, gyro_sat: 0x04, stale: 0x08, bus_error: 0x10, mag_overflow: 0x20,
+                  no_drdy: 0x40, stuck: 0x80}
   stream: {imu: 0x01, mag: 0x02, nav: 0x04, status: 0x08}
   save: {params: 0x01, calib: 0x02}
 
@@ -167,6 +171,9 @@ messages:
       - {name: slot_state, type: u8, shape: [2], doc: "enum slot_state of slots A, B at the last boot load / save"}
       - {name: calib_error, type: u8, doc: "error code of a stored calibration rejected at boot (0 = none): why calib_origin is fallback"}
       - {name: reserved, type: u8, shape: [3], doc: zero}
+      - {name: sensor_state, type: u8, shape: [4], doc: "live sensors: the driver's state per sensor (flags sensor_status): missing = not found at bring-up (WHO_AM_I, configuration read-back) or lost at run time, else the flags of its latest sample; 0 on ports without sensors"}
+      - {name: sensor_seen, type: u8, shape: [4], doc: "every sensor_status flag each sensor raised since the driver's bring-up (latched, so a transient fault between two status requests is still seen)"}
+      - {name: sensor_who_am_i, type: u8, shape: [4], doc: "WHO_AM_I each sensor answered at bring-up (0x71 MPU-9250, 0x73 MPU-9255; anything else explains missing); 0 = no sensors"}
   - id: 0x08
     name: hello
     doc: Sent once at boot (wait for it before streaming).

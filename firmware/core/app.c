@@ -106,6 +106,15 @@ void app_fill_status(const app_t *a, proto_status_t *s)
     s->slot_state[0] = a->store.slot_state[0];
     s->slot_state[1] = a->store.slot_state[1];
     s->calib_error = a->store.calib_error;
+    pn_sensor_info_t si;
+    app_zero(&si, sizeof si);
+    if (a->port->sensor_info && a->port->sensor_info(a->port->ctx, &si) >= 0) { /* the driver's per-sensor health */
+        for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
+            s->sensor_state[i] = si.state[i];
+            s->sensor_seen[i] = si.seen[i];
+            s->sensor_who_am_i[i] = si.who_am_i[i];
+        }
+    }
 }
 
 void app_handle_frame(app_t *a, const proto_frame_t *f, uint8_t link)

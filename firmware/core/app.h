@@ -102,6 +102,7 @@ typedef struct app {
     uint8_t have_mag;
     uint64_t mag_t;
     uint32_t live_seq;
+    uint8_t drv_fault;          /* sensors whose status made them unusable since the last nav output (bit i) */
     /* health and timing */
     app_health_t h;
     uint64_t boot_us, last_status_us, busy_us, load_window_us;

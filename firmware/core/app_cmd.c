@@ -58,6 +58,7 @@ static void cmd_reset(app_t *a, uint8_t link, const proto_frame_t *f, const prot
 static int live_config(app_t *a)
 {
     pn_sensor_info_t info;
+    app_zero(&info, sizeof info);
     if (!a->port->sensors_read || !a->port->sensor_info || a->port->sensor_info(a->port->ctx, &info) < 0 ||
         info.n_sensors < 1 || info.n_sensors > PN_MAX_SENSORS)
         return PROTO_ERR_NOT_SUPPORTED;

@@ -91,6 +91,7 @@ void app_new_run(app_t *a)
     a->have_mag = 0;
     a->uncredited = 0;
     a->live_seq = 0;
+    a->drv_fault = 0;
 }
 
 void app_send_credit(app_t *a)
@@ -133,7 +134,8 @@ static void emit_nav(app_t *a, uint32_t seq, const nav_output_t *o)
     n->stance_count = (uint8_t)cnt;
     n->stance_bitmap = cnt >= 32u ? a->stance_hist : (a->stance_hist & ((1u << cnt) - 1u));
     n->stance = o->stance;
-    n->fault_mask = fault_byte(o->fault);
+    n->fault_mask = (uint8_t)(fault_byte(o->fault) | a->drv_fault);
+    a->drv_fault = 0;
     app_send(a, a->link, &m, seq);
 }
 
@@ -154,7 +156,11 @@ static void after_sample(app_t *a, uint32_t seq, const nav_output_t *o)
     }
 }
 
-static int sensor_bad(uint8_t st) { return (st & (PROTO_SENSOR_STATUS_MISSING | PROTO_SENSOR_STATUS_BUS_ERROR)) != 0; }
+/* A sample its sensor's status makes unusable: no chip, a failed transfer, or data the driver calls frozen. */
+static int sensor_bad(uint8_t st)
+{
+    return (st & (PROTO_SENSOR_STATUS_MISSING | PROTO_SENSOR_STATUS_BUS_ERROR | PROTO_SENSOR_STATUS_STUCK)) != 0;
+}
 
 /* Held magnetometer valid for the current sample time? */
 static int mag_ok(const app_t *a)
@@ -166,7 +172,20 @@ static int mag_ok(const app_t *a)
 
 static int mag_usable(const app_t *a, int mvalid, unsigned i)
 {
-    return mvalid && !sensor_bad(a->mag_status[i]) && a->scfg.mag_lsb[i] > 0.0f;
+    return mvalid && !sensor_bad(a->mag_status[i]) && !(a->mag_status[i] & PROTO_SENSOR_STATUS_MAG_OVERFLOW) &&
+           a->scfg.mag_lsb[i] > 0.0f;
+}
+
+/* Driver-level faults reach FDI as unusable rows: the fusion's WLS and parity test take no part of a sensor whose
+ * status says missing / bus error / stuck (its rows are NaN: fdi_channel_step drops them), nor its magnetometer
+ * on an AK8963 overflow; the nav_solution fault_mask reports those sensors like the ones FDI excluded (bits 0-3),
+ * latched until the next output, so a decimated output still shows a short fault. */
+static void note_driver_faults(app_t *a, const uint8_t *status, int mvalid)
+{
+    for (unsigned i = 0; i < a->nav.design.n_sensors && i < PN_MAX_SENSORS; i++) {
+        int bad = sensor_bad(status[i]) || (mvalid && (a->mag_status[i] & PROTO_SENSOR_STATUS_MAG_OVERFLOW));
+        if (bad) a->drv_fault = (uint8_t)(a->drv_fault | (1u << i));
+    }
 }
 
 /* Rows of full triads: calibrated per sensor (its array position's record), then the design's rows. */
@@ -215,6 +234,7 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
     nav_input_t in;
     in.t_us = a->t_now;
     int mvalid = mag_ok(a);
+    note_driver_faults(a, status, mvalid);
     if (acc) rows_full(a, &in, acc, gyr, status, mvalid);
     else rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
     uint64_t t0 = app_now(a);

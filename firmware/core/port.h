@@ -62,13 +62,17 @@ typedef struct {
     int16_t mag[PN_MAX_SENSORS][3];         /* already in the sensor's accel/gyro axes (AK8963 swap done by port) */
 } pn_raw_sample_t;
 
-/* Scaling of a live port's raw counts (SI per LSB) and its sample rate. */
+/* Scaling of a live port's raw counts (SI per LSB) and its sample rate; the driver's per-sensor health for status.
+ * A port that does not know the health leaves those arrays zero. */
 typedef struct {
     float acc_lsb;     /* m/s^2 per count, e.g. 16 g full scale: 9.80665f * 16 / 32768 */
     float gyr_lsb;     /* rad/s per count */
     float mag_lsb;     /* uT per count (0.15 uT for the AK8963 at 16 bit) */
     uint16_t rate_hz;  /* accel/gyro sample rate */
     uint8_t n_sensors;
+    uint8_t who_am_i[PN_MAX_SENSORS];  /* what each sensor answered at bring-up (0 = not probed) */
+    uint8_t state[PN_MAX_SENSORS];     /* the driver's state per sensor (protocol sensor_status flags) */
+    uint8_t seen[PN_MAX_SENSORS];      /* every sensor_status flag raised since bring-up (latched) */
 } pn_sensor_info_t;
 
 /* Link counters a port keeps about its own endpoints (reported in status). */

@@ -213,6 +213,12 @@ size_t proto_pack_status(const proto_status_t *m, uint8_t *out)
     out[72u] = (uint8_t)m->calib_error;
     { const uint8_t *p_reserved = &m->reserved[0];
       for (size_t i = 0; i < 3u; i++) { out[73u + 1u * i] = (uint8_t)p_reserved[i]; } }
+    { const uint8_t *p_sensor_state = &m->sensor_state[0];
+      for (size_t i = 0; i < 4u; i++) { out[76u + 1u * i] = (uint8_t)p_sensor_state[i]; } }
+    { const uint8_t *p_sensor_seen = &m->sensor_seen[0];
+      for (size_t i = 0; i < 4u; i++) { out[80u + 1u * i] = (uint8_t)p_sensor_seen[i]; } }
+    { const uint8_t *p_sensor_who_am_i = &m->sensor_who_am_i[0];
+      for (size_t i = 0; i < 4u; i++) { out[84u + 1u * i] = (uint8_t)p_sensor_who_am_i[i]; } }
     return PROTO_LEN_STATUS;
 }
 
@@ -246,6 +252,12 @@ int proto_unpack_status(const uint8_t *in, size_t len, proto_status_t *m)
     m->calib_error = in[72u];
     { uint8_t *p_reserved = &m->reserved[0];
       for (size_t i = 0; i < 3u; i++) { p_reserved[i] = in[73u + 1u * i]; } }
+    { uint8_t *p_sensor_state = &m->sensor_state[0];
+      for (size_t i = 0; i < 4u; i++) { p_sensor_state[i] = in[76u + 1u * i]; } }
+    { uint8_t *p_sensor_seen = &m->sensor_seen[0];
+      for (size_t i = 0; i < 4u; i++) { p_sensor_seen[i] = in[80u + 1u * i]; } }
+    { uint8_t *p_sensor_who_am_i = &m->sensor_who_am_i[0];
+      for (size_t i = 0; i < 4u; i++) { p_sensor_who_am_i[i] = in[84u + 1u * i]; } }
     return PROTO_OK;
 }
 

@@ -88,6 +88,8 @@
 #define PROTO_SENSOR_STATUS_STALE 0x08u
 #define PROTO_SENSOR_STATUS_BUS_ERROR 0x10u
 #define PROTO_SENSOR_STATUS_MAG_OVERFLOW 0x20u
+#define PROTO_SENSOR_STATUS_NO_DRDY 0x40u
+#define PROTO_SENSOR_STATUS_STUCK 0x80u
 
 #define PROTO_STREAM_IMU 0x01u
 #define PROTO_STREAM_MAG 0x02u
@@ -111,7 +113,7 @@
 #define PROTO_MSG_FLOW_CREDIT 0x06u
 #define PROTO_LEN_FLOW_CREDIT 6u
 #define PROTO_MSG_STATUS 0x07u
-#define PROTO_LEN_STATUS 76u
+#define PROTO_LEN_STATUS 88u
 #define PROTO_MSG_HELLO 0x08u
 #define PROTO_LEN_HELLO 8u
 #define PROTO_MSG_LOG 0x09u
@@ -242,6 +244,9 @@ typedef struct {
     uint8_t slot_state[2];   /* enum slot_state of slots A, B at the last boot load / save */
     uint8_t calib_error;   /* error code of a stored calibration rejected at boot (0 = none): why calib_origin is fallback */
     uint8_t reserved[3];   /* zero */
+    uint8_t sensor_state[4];   /* live sensors: the driver's state per sensor (flags sensor_status): missing = not found at bring-up (WHO_AM_I, configuration read-back) or lost at run time, else the flags of its latest sample; 0 on ports without sensors */
+    uint8_t sensor_seen[4];   /* every sensor_status flag each sensor raised since the driver's bring-up (latched, so a transient fault between two status requests is still seen) */
+    uint8_t sensor_who_am_i[4];   /* WHO_AM_I each sensor answered at bring-up (0x71 MPU-9250, 0x73 MPU-9255; anything else explains missing); 0 = no sensors */
 } proto_status_t;
 
 /* hello (0x08): Sent once at boot (wait for it before streaming). */

@@ -5,8 +5,9 @@
 #   build/stm32/qemu/ttest/*.elf   semihosting test images: the core's cmocka suites on target, exit code = failures
 #   build/stm32/qemu/budget.elf    semihosting instruction-budget image (pyranav bench firmware, -icount shift=0)
 #   build/stm32/disco/pyranav.elf  STM32F4-Discovery image (+ .bin/.hex for flashing)
-# Targets: stm32 (the images), stm32-budget, stm32-test-host (cmocka MPU9250 driver tests, plain + sanitized),
-#          stm32-test-target (the core's suites in QEMU), flash (openocd, installed on demand). Docs: docs/stm32.md.
+# Targets: stm32 (the images), stm32-budget, stm32-test-target (the core's suites in QEMU), flash (openocd,
+#          installed on demand). The MPU9250 driver is portable (firmware/drivers, its host tests in drivers.mk).
+#          Docs: docs/stm32.md.
 
 ARM_PREFIX ?= arm-none-eabi-
 ARM_CC     := $(ARM_PREFIX)gcc
@@ -19,7 +20,7 @@ ARM_ARCH   := -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 GIT_HASH   := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)$(shell cd $(ROOT) && git diff --quiet HEAD -- firmware 2>/dev/null || echo -dirty)
 ARM_OPT    ?= -O3
 ARM_CFLAGS := $(ARM_ARCH) $(CSTD) $(WARN) $(ARM_OPT) -g -ffunction-sections -fdata-sections -fno-common \
-              -I$(FW)/core -I$(FW) -I$(STM32) -DPN_GIT_HASH='"$(GIT_HASH)"'
+              -I$(FW)/core -I$(FW) -I$(STM32) -I$(FW)/drivers -DPN_GIT_HASH='"$(GIT_HASH)"'
 ARM_LDFLAGS := $(ARM_ARCH) -nostartfiles -Wl,--gc-sections -L$(STM32)/ld -Wl,--no-warn-rwx-segments
 ARM_LIBS   := --specs=nano.specs -Wl,--start-group -lc -lm -lgcc -Wl,--end-group
 # semihosting images: newlib's rdimon routes printf to QEMU's stdout and exit(n) to QEMU's exit code
@@ -29,7 +30,8 @@ ARM_SEMI_LIBS := --specs=rdimon.specs -Wl,--start-group -lc -lm -lgcc -lrdimon -
 STM32_CORE_SRC := $(sort $(wildcard $(FW)/core/*.c))
 STM32_PORT_SRC := $(STM32)/startup.c $(STM32)/stm32_sys.c $(STM32)/usart.c
 STM32_QEMU_SRC := $(STM32_PORT_SRC) $(STM32)/qemu_board.c
-STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h) $(STM32)/ld/sections.ld $(FW)/mk/stm32.mk
+STM32_DEPS     := $(wildcard $(STM32)/*.h $(STM32)/boards/*.h $(FW)/core/*.h $(FW)/drivers/*.h) $(STM32)/ld/sections.ld \
+                  $(FW)/mk/stm32.mk
 
 STM32_VERSION := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' $(ROOT)/pyproject.toml)
 STM32_APP_DEFS := -DPN_VERSION='"$(STM32_VERSION)"'
@@ -39,7 +41,7 @@ STM32_IMAGES := $(STM32_OUT)/qemu/echo.elf
 ifneq ($(wildcard $(FW)/core/app.c),)
 STM32_IMAGES += $(STM32_OUT)/qemu/pyranav.elf $(STM32_OUT)/disco/pyranav.elf
 endif
-STM32_DISCO_SRC := $(STM32_PORT_SRC) $(STM32)/spi.c $(STM32)/mpu9250.c $(STM32)/bxcan.c $(STM32)/flash.c \
+STM32_DISCO_SRC := $(STM32_PORT_SRC) $(STM32)/spi.c $(FW)/drivers/mpu9250.c $(STM32)/bxcan.c $(STM32)/flash.c \
                    $(STM32)/iwdg.c $(STM32)/boards/disco_app.c
 ALL += $(STM32_IMAGES)
 
@@ -104,24 +106,6 @@ stm32-test-target: $(STM32_TT_ELFS)
 	  (cd $(FW)/tests && timeout 120 $(QEMU_SEMI) -kernel $$t); rc=$$?; \
 	  if [ $$rc != 0 ]; then echo "stm32-test-target: $$(basename $$t .elf) failed (exit $$rc: failed tests, 124 timeout, 255 fault)"; fail=1; fi; \
 	done; test $$fail = 0
-
-# ---- host tests of the STM32 drivers (cmocka, plain and ASan+UBSan): MPU9250/AK8963 against a register fake
-STM32_HT_OUT := $(STM32_OUT)/host-tests
-STM32_HT_SRC := $(STM32)/tests/test_mpu9250.c $(STM32)/tests/fake_mpu9250.c $(STM32)/mpu9250.c
-STM32_HT_BINS := $(STM32_HT_OUT)/plain/test_mpu9250 $(STM32_HT_OUT)/san/test_mpu9250
-ALL += $(STM32_HT_BINS)
-TEST_RUNS += stm32-test-host
-
-$(STM32_HT_OUT)/plain/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
-	@mkdir -p $(dir $@)
-	$(CC) $(HOST_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -I$(FW)/core -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
-$(STM32_HT_OUT)/san/test_mpu9250: $(STM32_HT_SRC) $(STM32)/mpu9250.h $(STM32)/tests/fake_mpu9250.h
-	@mkdir -p $(dir $@)
-	$(CC) $(SAN_CFLAGS) $(CMOCKA_CFLAGS) -I$(STM32) -I$(STM32)/tests -I$(FW)/core -o $@ $(STM32_HT_SRC) $(CMOCKA_LIBS) -lm
-
-.PHONY: stm32-test-host
-stm32-test-host: $(STM32_HT_BINS)
-	@fail=0; for t in $^; do echo "== cmocka $$t"; $$t || fail=1; done; test $$fail = 0
 
 # ---- instruction budget image (QEMU -icount shift=0 + semihosting; run by `pyranav bench firmware`)
 STM32_BUDGET := $(STM32_OUT)/qemu/budget.elf

@@ -1,6 +1,7 @@
-# twin.mk - the host twin process build/twin/pyranav-twin (core + ports/twin).
+# twin.mk - the host twin process build/twin/pyranav-twin (core + ports/twin + the MPU9250 driver and its register
+# fake from firmware/drivers: the simulated unit of --sim).
 TWIN_DIR  := $(FW)/ports/twin
-TWIN_SRC  := $(wildcard $(TWIN_DIR)/*.c)
+TWIN_SRC  := $(wildcard $(TWIN_DIR)/*.c) $(FW)/drivers/mpu9250.c $(FW)/drivers/fake_mpu9250.c
 TWIN_BIN  := $(BUILD)/twin/pyranav-twin
 PN_VERSION_STR := $(shell sed -n 's/^version *= *"\(.*\)"/\1/p' $(ROOT)/pyproject.toml)
 PN_GIT_STR     := $(shell cd $(ROOT) && git rev-parse --short HEAD 2>/dev/null || echo unknown)$(shell cd $(ROOT) && git diff --quiet HEAD -- firmware 2>/dev/null || echo -dirty)
@@ -8,9 +9,9 @@ TWIN_DEFS := -DPN_VERSION='"$(PN_VERSION_STR)"' -DPN_GIT_HASH='"$(PN_GIT_STR)"' 
 
 ALL += $(TWIN_BIN)
 
-$(TWIN_BIN): $(TWIN_SRC) $(wildcard $(TWIN_DIR)/*.h) $(CORE_SRC) $(CORE_HDR)
+$(TWIN_BIN): $(TWIN_SRC) $(wildcard $(TWIN_DIR)/*.h $(FW)/drivers/*.h) $(CORE_SRC) $(CORE_HDR)
 	@mkdir -p $(dir $@)
-	$(CC) $(HOST_CFLAGS) -I$(TWIN_DIR) $(TWIN_DEFS) -o $@ $(TWIN_SRC) $(CORE_SRC) $(HOST_LIBS)
+	$(CC) $(HOST_CFLAGS) -I$(TWIN_DIR) -I$(FW)/drivers $(TWIN_DEFS) -o $@ $(TWIN_SRC) $(CORE_SRC) $(HOST_LIBS)
 
 .PHONY: twin
 twin: $(TWIN_BIN)

@@ -1,10 +1,11 @@
-/* twin.h - the host twin process: its options (twin_opts.c), its pn_port_t and endpoints (twin_port.c) and the
- * poll loop (main.c). */
+/* twin.h - the host twin process: its options (twin_opts.c), its pn_port_t and endpoints (twin_port.c), the
+ * simulated unit with sensors (twin_sim.c, with --sim) and the poll loop (main.c). */
 #ifndef PYRANAV_TWIN_H
 #define PYRANAV_TWIN_H
 
 #include "app.h"
 #include "twin_io.h"
+#include "twin_sim.h"
 
 #include <stdio.h>
 
@@ -23,6 +24,8 @@ typedef struct {
     int ser_tcp;                /* 0 = pty */
     unsigned long ser_port, can_port;
     int can;                    /* --can given */
+    int sim;                    /* --sim given: the simulated unit's sensors and control channel */
+    unsigned long sim_port;
     const char *storage;        /* NULL = RAM */
     unsigned long unit_id, n_sensors, idle_s;
 } twin_opts_t;
@@ -42,12 +45,16 @@ typedef struct {
     pn_port_t port;
     app_cfg_t cfg;
     app_t app;
+    int sim_on;
+    int power_requested;        /* the control channel power-cycled the unit: re-initialise the core */
+    tw_sim_t sim;               /* with --sim: the sensors, their control channel and the unit's clock */
 } twin_t;
 
 /* Open the endpoints and storage, fill t->port and t->cfg. Returns -1 on success, else the exit code. */
 int twin_setup(twin_t *t, const twin_opts_t *o);
 void twin_teardown(twin_t *t);
-uint64_t twin_time_us(void *ctx);
+uint64_t twin_time_us(void *ctx);  /* the port's clock: the unit's (--sim) or the wall clock */
+uint64_t twin_wall_us(void);
 void twin_can_rx(void *user, uint32_t id, int ext, uint8_t dlc, const uint8_t *data);
 
 #endif

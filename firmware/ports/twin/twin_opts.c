@@ -8,8 +8,8 @@
 static void usage(FILE *f)
 {
     fprintf(f,
-            "usage: pyranav-twin [--serial pty|tcp:PORT] [--can tcp:PORT] [--storage FILE] [--unit-id N]\n"
-            "                    [--sensors N] [--exit-after-idle S] [--help]\n"
+            "usage: pyranav-twin [--serial pty|tcp:PORT] [--can tcp:PORT] [--sim tcp:PORT] [--storage FILE]\n"
+            "                    [--unit-id N] [--sensors N] [--exit-after-idle S] [--help]\n"
             "\n"
             "The pyranav firmware core running on this host (the 'twin'). It speaks the pyranav wire protocol\n"
             "(COBS + CRC frames, see protocols/) on a serial endpoint and, with --can, CAN frames through a\n"
@@ -21,6 +21,10 @@ static void usage(FILE *f)
             "                     a new connection replaces the previous one (a new session: the frame parser\n"
             "                     and an unfinished calibration upload are reset)\n"
             "  --can tcp:PORT     socketcand server on 127.0.0.1:PORT, bus name can0 (PORT 0 = ephemeral)\n"
+            "  --sim tcp:PORT     a simulated unit with sensors: four MPU-9250/AK8963 register models behind the\n"
+            "                     real driver (LIVE mode works), fed by the bench's control channel on\n"
+            "                     127.0.0.1:PORT (bench/unit; messages in firmware/ports/twin/twin_sim.h); the\n"
+            "                     unit's clock follows that channel in lockstep mode. Without it: replay only\n"
             "  --storage FILE     persistent calibration storage: two %u-byte slots (A, B) in FILE, created\n"
             "                     filled with 0xFF if missing; without it storage lives in RAM and is lost on exit\n"
             "  --unit-id N        unit id reported by the board (0..4294967295, default 0); an uploaded\n"
@@ -33,6 +37,7 @@ static void usage(FILE *f)
             "On start it prints, one per line and flushed:\n"
             "  SERIAL pty /dev/pts/N   or   SERIAL tcp 127.0.0.1:PORT\n"
             "  CAN socketcand 127.0.0.1:PORT can0      (only with --can)\n"
+            "  SIM tcp 127.0.0.1:PORT                  (only with --sim)\n"
             "  READY\n"
             "SIGTERM or SIGINT: clean shutdown, exit 0.\n"
             "exit codes: 0 clean shutdown, 2 bad command line, 3 cannot create an endpoint or open storage,\n"
@@ -73,6 +78,10 @@ static int take(twin_opts_t *o, const char *a, const char *v, FILE *err)
         if (strncmp(v, "tcp:", 4) || parse_uint(v + 4, 65535, &o->can_port) < 0)
             return bad(err, "--can", v, "tcp:PORT with PORT 0..65535");
         o->can = 1;
+    } else if (!strcmp(a, "--sim")) {
+        if (strncmp(v, "tcp:", 4) || parse_uint(v + 4, 65535, &o->sim_port) < 0)
+            return bad(err, "--sim", v, "tcp:PORT with PORT 0..65535");
+        o->sim = 1;
     } else if (!strcmp(a, "--storage")) {
         o->storage = v;
     } else if (!strcmp(a, "--unit-id")) {
@@ -96,7 +105,7 @@ int twin_parse_args(int argc, char **argv, twin_opts_t *o, FILE *out, FILE *err)
             usage(out);
             return EXIT_OK;
         }
-        int takes = !strcmp(a, "--serial") || !strcmp(a, "--can") || !strcmp(a, "--storage") ||
+        int takes = !strcmp(a, "--serial") || !strcmp(a, "--can") || !strcmp(a, "--sim") || !strcmp(a, "--storage") ||
                     !strcmp(a, "--unit-id") || !strcmp(a, "--sensors") || !strcmp(a, "--exit-after-idle");
         if (!takes) {
             fprintf(err, "pyranav-twin: error: unknown option '%s' (see --help)\n", a);

@@ -1,5 +1,5 @@
-/* twin_port.c - the twin's pn_port_t (time, serial FIFO, CAN broadcast, storage file or RAM, link counters) and
- * the set-up / tear-down of its endpoints. */
+/* twin_port.c - the twin's pn_port_t (time, serial FIFO, CAN broadcast, storage file or RAM, link counters, the
+ * simulated unit's sensors with --sim) and the set-up / tear-down of its endpoints. */
 #define _GNU_SOURCE
 #include "twin.h"
 
@@ -17,12 +17,18 @@
 #define PN_BUILD_ID "twin-unknown"
 #endif
 
-uint64_t twin_time_us(void *ctx)
+uint64_t twin_wall_us(void)
 {
-    (void)ctx;
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
+/* With --sim the unit's clock (it follows the control channel in lockstep), else the wall clock. */
+uint64_t twin_time_us(void *ctx)
+{
+    const twin_t *t = ctx;
+    return t && t->sim_on ? tw_sim_now(&t->sim) : twin_wall_us();
 }
 
 static size_t twin_serial_write(void *ctx, const uint8_t *buf, size_t n)
@@ -75,9 +81,17 @@ static int file_erase(void *ctx, unsigned slot) { return tw_storage_erase(&((twi
 
 static int twin_sensors_read(void *ctx, pn_raw_sample_t *out)
 {
-    (void)ctx;
-    (void)out;
-    return -1; /* the twin has no sensors: replay only */
+    twin_t *t = ctx;
+    if (!t->sim_on) return -1; /* without --sim the twin has no sensors: replay only */
+    return mpu_array_poll(&t->sim.arr, tw_sim_now(&t->sim), out); /* the driver, as on the board */
+}
+
+static int twin_sensor_info(void *ctx, pn_sensor_info_t *out)
+{
+    twin_t *t = ctx;
+    if (!t->sim_on) return -1;
+    mpu_array_info(&t->sim.arr, out);
+    return 0;
 }
 
 static void twin_request_reset(void *ctx) { ((twin_t *)ctx)->reset_requested = 1; }
@@ -146,6 +160,15 @@ int twin_setup(twin_t *t, const twin_opts_t *o)
     int rc = setup_storage(t, o);
     if (rc >= 0) return rc;
     p->sensors_read = twin_sensors_read;
+    if (o->sim) {
+        tw_sim_init(&t->sim, (unsigned)o->n_sensors, twin_wall_us());
+        if (tw_sim_listen(&t->sim, (uint16_t)o->sim_port, err, sizeof err) < 0) {
+            fprintf(stderr, "pyranav-twin: error: sim: %s\n", err);
+            return EXIT_PORT;
+        }
+        t->sim_on = 1;
+        p->sensor_info = twin_sensor_info;
+    }
     p->request_reset = twin_request_reset;
     p->link_stats = twin_link_stats;
     p->build.version = PN_VERSION;
@@ -163,6 +186,7 @@ void twin_teardown(twin_t *t)
     tw_serial_close(&t->ser);
     if (t->can_on) tw_can_close(&t->can);
     if (t->st_on) tw_storage_close(&t->st);
+    if (t->sim_on) tw_sim_close(&t->sim);
     free(t->ram_storage);
     t->ram_storage = NULL;
 }

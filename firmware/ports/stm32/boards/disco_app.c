@@ -18,7 +18,7 @@
 #include "../flash.h"
 #include "../gpio.h"
 #include "../iwdg.h"
-#include "../mpu9250.h"
+#include "mpu9250.h"
 #include "../regs.h"
 #include "../spi.h"
 #include "../stm32_sys.h"
@@ -46,7 +46,6 @@ typedef struct {
     unsigned sensors_found;
     bxcan_t can;
     flash_t flash;
-    uint64_t last_sample_us, period_us;
 } disco_t;
 
 static disco_t board;
@@ -95,16 +94,8 @@ static int d_storage_erase(void *ctx, unsigned slot) { return flash_slot_erase(&
 static int d_sensors_read(void *ctx, pn_raw_sample_t *out)
 {
     disco_t *b = ctx;
-    uint64_t now = sys_tick_us(&b->tick);
-    /* normally all data-ready lines have fired; a sensor that stops pulsing must not stop the others, so after
-     * 1.5 periods read anyway (the late one is reported stale or missing) */
-    int late = now - b->last_sample_us >= b->period_us + b->period_us / 2u;
-    int ready = mpu_array_present(&b->mpu) > 0u && mpu_array_ready(&b->mpu);
-    if (!ready && !late) {
-        return 0; /* with no sensor left, samples (all flagged missing) come at the nominal rate, not a flood */
-    }
-    b->last_sample_us = now;
-    return mpu_array_read(&b->mpu, now, out);
+    /* the driver waits for the data-ready lines, reads late sensors anyway after 1.5 periods (firmware/drivers) */
+    return mpu_array_poll(&b->mpu, sys_tick_us(&b->tick), out);
 }
 static int d_sensor_info(void *ctx, pn_sensor_info_t *out)
 {
@@ -229,7 +220,6 @@ int main(void)
     if (board.sensors_found < PN_MAX_SENSORS) {
         gpio_set(GPIO_PORT_D, 14u);
     }
-    board.period_us = 1000000u / mcfg.rate_hz;
     sys_irq_enable(IRQ_EXTI15_10, 0u);
 
     static pn_port_t port;

@@ -1,12 +1,14 @@
 /* mpu9250.h - InvenSense MPU-9250 (accel + gyro + temperature) with its AK8963 magnetometer behind the MPU's own
  * I2C master, over SPI. Written from the MPU-9250 Register Map rev 1.6 and the AK8963 datasheet.
  *
- * The driver talks to the chip only through mpu_bus_t (one SPI bus, a chip-select index per sensor, a delay), so
- * the host tests run it against a register-level fake (firmware/ports/stm32/tests/fake_mpu9250.c) and the board
- * against SPI2. Nothing waits unboundedly: every status poll has a retry limit, a sensor that does not answer is
- * reported in its status bits and skipped. */
-#ifndef PN_STM32_MPU9250_H
-#define PN_STM32_MPU9250_H
+ * Portable (firmware/drivers): the driver talks to the chip only through mpu_bus_t (one SPI bus, a chip-select index
+ * per sensor, a delay) and learns of new data through mpu_on_drdy() (the INT line), so the same code runs on the
+ * STM32F4-Discovery (SPI2, EXTI) and in the host twin's simulated unit (firmware/ports/twin/twin_sim.c), both against
+ * real registers: the board's chips, or the register-level fake (fake_mpu9250.c). A port's sensors_read() is
+ * mpu_array_poll(). Nothing waits unboundedly: every status poll has a retry limit, a sensor that does not answer
+ * is reported in its status bits and skipped, a sensor whose data-ready stops is no longer waited for. */
+#ifndef PN_MPU9250_H
+#define PN_MPU9250_H
 
 #include <stddef.h>
 #include <stdint.h>
@@ -92,28 +94,41 @@ typedef struct {
 } mpu_cfg_t;
 
 /* Per-sensor status bits (beyond the PN_SENS_* bits the core understands). */
-#define MPU_ST_MISSING     0x01u  /* WHO_AM_I wrong or no answer: sensor skipped */
-#define MPU_ST_SATURATED   0x02u  /* an accelerometer channel at full scale in the last sample */
-#define MPU_ST_STALE       0x04u  /* INT_STATUS said no new data */
-#define MPU_ST_BUS_ERROR   0x08u  /* SPI transfer failed or returned an impossible pattern */
-#define MPU_ST_CONFIG_FAIL 0x10u  /* configuration read-back mismatch */
-#define MPU_ST_MAG_MISSING 0x20u  /* AK8963 did not answer on the I2C master */
-#define MPU_ST_MAG_OVERFLOW 0x40u /* AK8963 HOFL: field beyond the measurement range */
-#define MPU_ST_GYRO_SAT    0x80u  /* a gyroscope channel at full scale in the last sample */
+#define MPU_ST_MISSING     0x001u  /* WHO_AM_I wrong or no answer: sensor skipped */
+#define MPU_ST_SATURATED   0x002u  /* an accelerometer channel at full scale in the last sample */
+#define MPU_ST_STALE       0x004u  /* INT_STATUS said no new data */
+#define MPU_ST_BUS_ERROR   0x008u  /* SPI transfer failed or returned an impossible pattern */
+#define MPU_ST_CONFIG_FAIL 0x010u  /* configuration read-back mismatch */
+#define MPU_ST_MAG_MISSING 0x020u  /* AK8963 did not answer on the I2C master */
+#define MPU_ST_MAG_OVERFLOW 0x040u /* AK8963 HOFL: field beyond the measurement range (latched until a good one) */
+#define MPU_ST_GYRO_SAT    0x080u  /* a gyroscope channel at full scale in the last sample */
+#define MPU_ST_NO_DRDY     0x100u  /* read without its data-ready (late read, or no longer waited for) */
+#define MPU_ST_STUCK       0x200u  /* data frozen: no new data or identical accel+gyro for MPU_STUCK_LIMIT reads */
 
 #define MPU_FAIL_LIMIT 3u         /* consecutive failed reads before a sensor is declared missing */
+#define MPU_DRDY_MISS_LIMIT 3u    /* consecutive late reads without its data-ready: the array stops waiting for it */
+/* Consecutive reads with no new data, or with accel+gyro bytes identical to the previous read, before the data is
+ * called frozen. A working MPU-9250 does not repeat all six 16-bit channels 8 times: its noise is >= 1 count rms on
+ * every axis (at +-16 g, 300 ug/sqrt(Hz) x sqrt(500 Hz) = 6.7 mg = 1.4 counts; the gyro at +-2000 deg/s 3.6). */
+#define MPU_STUCK_LIMIT 8u
 
 typedef struct {
     unsigned cs;              /* chip-select index on the bus */
-    uint8_t status;           /* MPU_ST_* */
+    uint16_t status;          /* MPU_ST_* of the sensor (missing, config, mag missing: from bring-up) */
+    uint16_t seen;            /* every MPU_ST_* bit since bring-up (latched) */
+    uint16_t last;            /* MPU_ST_* of the latest sample */
     uint8_t who_am_i;
     uint8_t asa[3];           /* AK8963 fuse-ROM values */
     float mag_adj[3];         /* (ASA - 128) / 256 + 1, applied to the raw mag counts */
     volatile uint8_t drdy;    /* set by mpu_on_drdy() from the data-ready EXTI interrupt */
     uint8_t fails;            /* consecutive failed reads */
+    uint8_t drdy_miss;        /* consecutive late reads without data-ready (>= MPU_DRDY_MISS_LIMIT: not waited for) */
+    uint8_t stale_run, same_run;  /* consecutive reads without new data / with identical accel+gyro bytes */
+    uint8_t mag_hofl;         /* the latest AK8963 measurement overflowed */
     uint8_t mag_fresh;        /* a new AK8963 sample arrived since the array last reported one */
+    uint8_t prev[12];         /* accel + gyro bytes of the previous read */
     int16_t mag_last[3];      /* latest magnetometer sample (accel axes, adjusted counts) */
-    uint32_t reads, bus_errors, stale, mag_samples;
+    uint32_t reads, bus_errors, stale, mag_samples, late_reads, stuck_reads, mag_overflows;
 } mpu_dev_t;
 
 typedef struct {
@@ -122,7 +137,7 @@ typedef struct {
     int16_t temp;
     int16_t mag[3];  /* remapped into the accel/gyro axes, sensitivity-adjusted counts (0.15 uT each) */
     uint8_t mag_valid;
-    uint8_t status;  /* MPU_ST_* for this sample */
+    uint16_t status; /* MPU_ST_* for this sample */
 } mpu_sample_t;
 
 void mpu_cfg_default(mpu_cfg_t *cfg);            /* +-16 g, +-2000 deg/s, DLPF 1, 1 kHz, magnetometer on */
@@ -134,10 +149,12 @@ float mpu_temp_c(int16_t counts);                /* deg C: counts / 333.87 + 21 
 
 /* Probe, reset, wake and configure one sensor (and its AK8963). Returns its status bits: 0 = fully working,
  * MPU_ST_MISSING = absent (skipped from then on), MPU_ST_MAG_MISSING = accel/gyro fine, magnetometer absent. */
-uint8_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_t *cfg);
+uint16_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_t *cfg);
 
 /* One burst read (INT_STATUS, accel, temperature, gyro, AK8963 ST1..ST2) = 23 bytes. Returns 0 with *out filled,
- * or < 0 when the sensor is missing / the read failed (out->status says why). Clears d->drdy. */
+ * or < 0 when the sensor is missing / the read failed (out->status says why). Clears d->drdy. Flags STALE when
+ * INT_STATUS has no new data, STUCK when the data has been frozen for MPU_STUCK_LIMIT reads, MAG_OVERFLOW while
+ * the AK8963's latest measurement overflowed. */
 int mpu_read(mpu_dev_t *d, const mpu_bus_t *bus, mpu_sample_t *out);
 
 /* From the data-ready interrupt of this sensor. */
@@ -148,13 +165,16 @@ typedef struct {
     mpu_bus_t bus;
     mpu_cfg_t cfg;
     uint8_t n;
+    uint8_t started;               /* mpu_array_poll has run (last_us is set) */
     mpu_dev_t dev[PN_MAX_SENSORS];
     uint32_t mag_div, mag_count;   /* report magnetometer every mag_div samples (<= 100 Hz) */
+    uint64_t last_us, period_us;   /* time of the last sample read by mpu_array_poll, nominal sample period */
 } mpu_array_t;
 
 /* Initialise n sensors on chip selects 0..n-1. Returns the number of sensors found (0..n). */
 unsigned mpu_array_init(mpu_array_t *a, const mpu_bus_t *bus, const mpu_cfg_t *cfg, unsigned n);
-/* 1 when every present sensor has signalled data-ready (or none is present: pace by time then). */
+/* 1 when every present sensor that is waited for has signalled data-ready (or none is waited for: pace by time). A
+ * sensor missing MPU_DRDY_MISS_LIMIT data-ready pulses in a row is no longer waited for until it pulses again. */
 int mpu_array_ready(const mpu_array_t *a);
 /* Number of sensors not (yet) declared missing. */
 unsigned mpu_array_present(const mpu_array_t *a);
@@ -162,6 +182,12 @@ unsigned mpu_array_present(const mpu_array_t *a);
  * missing, accel_sat, gyro_sat, stale, bus_error, mag_overflow); missing sensors have zero counts.
  * Returns 1 (always produces a sample; status bits carry failures). */
 int mpu_array_read(mpu_array_t *a, uint64_t t_us, pn_raw_sample_t *out);
+/* A port's sensors_read(): the next sample once every waited-for sensor signalled data-ready; a sensor whose
+ * data-ready is late must not stop the others, so 1.5 periods after the last sample the array is read anyway (the
+ * late ones flagged no_drdy, their data stale or stuck). With no sensor to wait for, samples come at the nominal
+ * rate (all flagged), not as a flood. Returns 1 with *out filled, 0 = not yet. */
+int mpu_array_poll(mpu_array_t *a, uint64_t now_us, pn_raw_sample_t *out);
+/* Scaling, rate, and per sensor WHO_AM_I, state and latched flags (protocol sensor_status flags). */
 void mpu_array_info(const mpu_array_t *a, pn_sensor_info_t *out);
 
-#endif /* PN_STM32_MPU9250_H */
+#endif /* PN_MPU9250_H */

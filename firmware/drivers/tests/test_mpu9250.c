@@ -1,8 +1,11 @@
-/* cmocka: MPU-9250 / AK8963 driver against the register-level fake (fake_mpu9250.c) over the SPI port. */
+/* cmocka: MPU-9250 / AK8963 driver (firmware/drivers) against the register-level fake (fake_mpu9250.c) over the SPI
+ * port: bring-up, scaling, timing, the AK8963, and the faults the driver reports (missing, bus errors, data-ready
+ * stopped, frozen data, magnetometer overflow). */
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include <cmocka.h>
@@ -188,6 +191,7 @@ static void test_ak8963_fuse_rom_and_axes(void **state)
     assert_int_equal(c->ak[AK_REG_CNTL1], AK_CNTL1_16BIT | AK_MODE_CONT_100HZ);
     int got = 0;
     for (int i = 0; i < 30 && !got; ++i) {
+        c->acc_g[0] = 0.01f * (float)i; /* a moving chip: identical reads would be called stuck */
         fake_bus_advance(&fb, 1000);
         assert_int_equal(mpu_read(&d, &bus, &s), 0);
         got = s.mag_valid;
@@ -206,6 +210,7 @@ static void test_ak8963_fuse_rom_and_axes(void **state)
     c->mag_overflow = 1;
     int over = 0;
     for (int i = 0; i < 30 && !over; ++i) {
+        c->acc_g[0] = -0.01f * (float)i;
         fake_bus_advance(&fb, 1000);
         assert_int_equal(mpu_read(&d, &bus, &s), 0);
         over = (s.status & MPU_ST_MAG_OVERFLOW) != 0;
@@ -233,9 +238,10 @@ static void test_data_ready_and_stale(void **state)
         assert_int_equal(s.status[i], 0);
         assert_int_equal(s.acc[i][2], 2048); /* 1 g at +-16 g */
     }
-    /* reading again without a new sample: INT_STATUS is clear -> stale */
+    /* reading again without a new sample: INT_STATUS is clear -> stale, and read without data-ready */
     assert_int_equal(mpu_array_read(&arr, 1235, &s), 1);
-    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], PROTO_SENSOR_STATUS_STALE);
+    for (unsigned i = 0; i < 4; ++i)
+        assert_int_equal(s.status[i], PROTO_SENSOR_STATUS_STALE | PROTO_SENSOR_STATUS_NO_DRDY);
     pn_sensor_info_t info;
     mpu_array_info(&arr, &info);
     assert_int_equal(info.n_sensors, 4);
@@ -326,6 +332,236 @@ static void test_config_readback_failure(void **state)
     assert_int_equal(s.status, MPU_ST_MISSING);
 }
 
+
+/* A moving input for all four chips (raw counts at +-16 g / +-2000 deg/s), different every sample like a real
+ * noisy sensor. */
+static void raw_input(unsigned k)
+{
+    for (unsigned i = 0; i < 4; ++i) {
+        fake_chip_t *c = &fb.chip[i];
+        c->raw_input = 1;
+        c->raw_fs = 0x33u;
+        for (unsigned a = 0; a < 3; ++a) {
+            c->raw_acc[a] = (int16_t)(100 * (int)a + (int)(k % 7u) - 3 + (a == 2 ? 2048 : 0));
+            c->raw_gyr[a] = (int16_t)((int)(k % 5u) - 2 - 10 * (int)a);
+            c->raw_mag[a] = (int16_t)(300 + (int)(k % 3u) + 50 * (int)a);
+        }
+        c->raw_temp = 1335; /* 25 C */
+    }
+}
+
+static unsigned poll_for(uint64_t us, pn_raw_sample_t *last, unsigned *k)
+{
+    unsigned got = 0;
+    for (uint64_t t = 0; t < us; t += 100) {
+        raw_input((*k)++);
+        fake_bus_advance(&fb, 100);
+        pn_raw_sample_t s;
+        if (mpu_array_poll(&arr, fb.t_us, &s)) {
+            got++;
+            *last = s;
+        }
+    }
+    return got;
+}
+
+static void test_raw_input_rescaled_to_the_configured_range(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_dev_t d;
+    mpu_sample_t s;
+    mpu_cfg_default(&cfg);
+    cfg.accel_fs = 1; /* +-4 g: 4x the counts of the +-16 g input */
+    cfg.gyro_fs = 2;  /* +-1000 deg/s: 2x */
+    fake_chip_t *c = &fb.chip[0];
+    c->raw_input = 1;
+    c->raw_fs = 0x33u;
+    c->raw_acc[0] = 1000;
+    c->raw_acc[2] = -2048;
+    c->raw_gyr[1] = -300;
+    c->raw_temp = 4674; /* 35 C */
+    c->raw_mag[0] = 1000; /* AK8963 x = accel y */
+    c->raw_mag[2] = -400; /* AK8963 z = -accel z */
+    assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
+    int got = 0;
+    for (int i = 0; i < 30 && !got; ++i) {
+        c->raw_acc[1] = (int16_t)i;
+        fake_bus_advance(&fb, 1000);
+        assert_int_equal(mpu_read(&d, &bus, &s), 0);
+        got = s.mag_valid;
+    }
+    assert_true(got);
+    assert_int_equal(s.acc[0], 4000);
+    assert_int_equal(s.acc[2], -8192);
+    assert_int_equal(s.gyr[1], -600);
+    assert_true(absf(mpu_temp_c(s.temp) - 35.0f) < 0.01f);
+    assert_int_equal(s.mag[1], 1000); /* ASA 128: no adjustment */
+    assert_int_equal(s.mag[2], 400);
+}
+
+static void test_poll_waits_for_data_ready_then_reads_late(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    pn_raw_sample_t s;
+    unsigned k = 0;
+    /* healthy: one sample per data-ready, i.e. 100 in 100 ms, none flagged */
+    assert_int_equal(poll_for(100000, &s, &k), 100);
+    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], 0);
+    /* sensor 1's INT line dies (it still samples): late reads at 1.5 periods until the driver stops waiting for
+     * it (MPU_DRDY_MISS_LIMIT), then one sample per period again; its data is fresh, only no_drdy says so */
+    fb.chip[1].drdy_fault = FAKE_DRDY_INT_DEAD;
+    unsigned n = poll_for(100000, &s, &k);
+    assert_in_range(n, 100 - MPU_DRDY_MISS_LIMIT, 99); /* a sample lost per 2 late reads, at most */
+    assert_int_equal(s.status[1], PROTO_SENSOR_STATUS_NO_DRDY);
+    assert_int_equal(s.status[0], 0);
+    assert_int_equal(arr.dev[1].late_reads, MPU_DRDY_MISS_LIMIT);
+    /* the line comes back: waited for again, no flag */
+    fb.chip[1].drdy_fault = FAKE_DRDY_OK;
+    assert_int_equal(poll_for(10000, &s, &k), 10);
+    assert_int_equal(s.status[1], 0);
+    pn_sensor_info_t info;
+    mpu_array_info(&arr, &info);
+    assert_int_equal(info.state[1], 0);
+    assert_int_equal(info.seen[1], PROTO_SENSOR_STATUS_NO_DRDY); /* latched */
+    assert_int_equal(info.seen[0], 0);
+    assert_int_equal(info.who_am_i[2], MPU_WHO_AM_I_9250);
+}
+
+static void test_stopped_chip_is_stale_then_stuck(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    pn_raw_sample_t s;
+    unsigned k = 0;
+    poll_for(10000, &s, &k);
+    fb.chip[2].drdy_fault = FAKE_DRDY_STOPPED; /* its sample clock stops: no data-ready, no new data */
+    int16_t frozen = s.acc[2][0];
+    unsigned stale = 0, stuck = 0, n = 0;
+    for (unsigned j = 0; j < 50; ++j) {
+        if (poll_for(1000, &s, &k)) {
+            n++;
+            stale += (s.status[2] & PROTO_SENSOR_STATUS_STALE) != 0;
+            stuck += (s.status[2] & PROTO_SENSOR_STATUS_STUCK) != 0;
+            assert_true(s.status[2] & PROTO_SENSOR_STATUS_NO_DRDY);
+            assert_int_equal(s.status[0], 0); /* the others go on, fresh */
+        }
+    }
+    assert_true(n >= 45);           /* a stopped chip does not stop the array */
+    assert_int_equal(stale, n);     /* every read of it: no new data */
+    assert_true(stuck >= n - MPU_STUCK_LIMIT && stuck < n);
+    /* frozen from the MPU_STUCK_LIMIT-th stale read in a row on */
+    assert_int_equal(arr.dev[2].stuck_reads, arr.dev[2].stale - (MPU_STUCK_LIMIT - 1));
+    assert_true(abs(s.acc[2][0] - frozen) <= 6); /* its registers hold an old sample */
+    pn_sensor_info_t info;
+    mpu_array_info(&arr, &info);
+    assert_true(info.state[2] & PROTO_SENSOR_STATUS_STUCK);
+}
+
+static void test_frozen_data_registers_are_stuck(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    pn_raw_sample_t s;
+    unsigned k = 0;
+    poll_for(20000, &s, &k);
+    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], 0);
+    fb.chip[3].freeze_data = 1; /* a stuck register: INT and INT_STATUS go on, the values do not change */
+    unsigned flagged = 0, n = 0, first = 0;
+    for (unsigned j = 0; j < 30; ++j) {
+        if (poll_for(1000, &s, &k)) {
+            n++;
+            assert_false(s.status[3] & (PROTO_SENSOR_STATUS_STALE | PROTO_SENSOR_STATUS_NO_DRDY));
+            if (s.status[3] & PROTO_SENSOR_STATUS_STUCK) {
+                if (!flagged) first = n;
+                flagged++;
+            }
+            assert_int_equal(s.status[0], 0);
+        }
+    }
+    assert_int_equal(n, 30);
+    /* every read since the freeze repeats the last read before it: the MPU_STUCK_LIMIT-th repeat is flagged */
+    assert_int_equal(first, MPU_STUCK_LIMIT);
+    assert_int_equal(flagged, n - MPU_STUCK_LIMIT + 1);
+    fb.chip[3].freeze_data = 0; /* unstuck: the next changing read clears it */
+    poll_for(2000, &s, &k);
+    assert_int_equal(s.status[3], 0);
+}
+
+static void test_mag_overflow_latched_until_a_good_measurement(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    pn_raw_sample_t s;
+    unsigned k = 0;
+    poll_for(30000, &s, &k);
+    fb.chip[0].mag_overflow = 1;
+    unsigned over = 0, n = 0;
+    for (unsigned j = 0; j < 40; ++j) {
+        if (poll_for(1000, &s, &k)) {
+            n++;
+            over += (s.status[0] & PROTO_SENSOR_STATUS_MAG_OVERFLOW) != 0;
+        }
+    }
+    /* flagged on every sample from the first overflowing measurement (<= 10 ms), not once per 100 Hz measurement */
+    assert_true(over >= n - 11 && over < n);
+    assert_true(arr.dev[0].mag_overflows >= 3);
+    fb.chip[0].mag_overflow = 0;
+    poll_for(15000, &s, &k);
+    assert_int_equal(s.status[0] & PROTO_SENSOR_STATUS_MAG_OVERFLOW, 0);
+    /* a field beyond the AK8963's range is an overflow too */
+    fb.chip[1].raw_mag[0] = 32767;
+    for (unsigned j = 0; j < 15; ++j) {
+        fb.chip[1].raw_acc[0] = (int16_t)j;
+        fake_bus_advance(&fb, 1000);
+        fb.chip[1].raw_mag[0] = 32767;
+        mpu_array_poll(&arr, fb.t_us, &s);
+    }
+    assert_true(s.status[1] & PROTO_SENSOR_STATUS_MAG_OVERFLOW);
+}
+
+static void test_who_am_i_failure_in_info(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    fb.chip[2].who_am_i = 0x00; /* a chip that answers the wrong identity */
+    fb.chip[2].regs[MPU_REG_WHO_AM_I] = 0x00;
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 3);
+    pn_sensor_info_t info;
+    mpu_array_info(&arr, &info);
+    assert_int_equal(info.who_am_i[2], 0x00);
+    assert_int_equal(info.state[2], PROTO_SENSOR_STATUS_MISSING);
+    assert_int_equal(info.seen[2], PROTO_SENSOR_STATUS_MISSING);
+    assert_int_equal(info.who_am_i[1], MPU_WHO_AM_I_9250);
+    pn_raw_sample_t s;
+    unsigned k = 0;
+    assert_int_equal(poll_for(10000, &s, &k), 10); /* the three others at the full rate */
+    assert_int_equal(s.status[2], PROTO_SENSOR_STATUS_MISSING);
+    assert_int_equal(s.status[1], 0);
+}
+
+static void test_event_stepping_costs_nothing_between_events(void **state)
+{
+    (void)state;
+    mpu_cfg_t cfg;
+    mpu_cfg_default(&cfg);
+    assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
+    unsigned n0 = fb.chip[0].samples, m0 = fb.chip[0].mag_samples;
+    fake_bus_advance(&fb, 10u * 1000000u); /* ten simulated seconds */
+    assert_int_equal(fb.chip[0].samples - n0, 10000);
+    assert_in_range(fb.chip[0].mag_samples - m0, 999, 1001);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -340,6 +576,13 @@ int main(void)
         cmocka_unit_test_setup(test_missing_sensor_reported_not_hung, setup),
         cmocka_unit_test_setup(test_sensor_failing_at_run_time, setup),
         cmocka_unit_test_setup(test_config_readback_failure, setup),
+        cmocka_unit_test_setup(test_raw_input_rescaled_to_the_configured_range, setup),
+        cmocka_unit_test_setup(test_poll_waits_for_data_ready_then_reads_late, setup),
+        cmocka_unit_test_setup(test_stopped_chip_is_stale_then_stuck, setup),
+        cmocka_unit_test_setup(test_frozen_data_registers_are_stuck, setup),
+        cmocka_unit_test_setup(test_mag_overflow_latched_until_a_good_measurement, setup),
+        cmocka_unit_test_setup(test_who_am_i_failure_in_info, setup),
+        cmocka_unit_test_setup(test_event_stepping_costs_nothing_between_events, setup),
     };
     return cmocka_run_group_tests_name("mpu9250", tests, NULL, NULL);
 }

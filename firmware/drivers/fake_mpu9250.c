@@ -4,6 +4,8 @@
 #include <math.h>
 #include <string.h>
 
+#define NEVER UINT64_MAX
+
 static void chip_reset_regs(fake_chip_t *c)
 {
     memset(c->regs, 0, sizeof c->regs);
@@ -15,6 +17,20 @@ static void ak_reset(fake_chip_t *c)
 {
     memset(c->ak, 0, sizeof c->ak);
     c->ak[AK_REG_WIA] = AK_WIA_VALUE;
+}
+
+void fake_chip_power_on(fake_bus_t *fb, unsigned cs)
+{
+    if (cs >= 4u) return;
+    fake_chip_t *c = &fb->chip[cs];
+    chip_reset_regs(c);
+    c->regs[MPU_REG_PWR_MGMT_1] = 0x41u; /* asleep: the driver must wake it */
+    ak_reset(c);
+    c->busy_until_us = 0u;
+    c->next_sample_us = c->next_mag_us = 0u;
+    c->n_log = 0u;
+    c->early_access = c->fast_writes = 0u;
+    c->samples = c->int_pulses = c->mag_samples = c->xfers = c->fuse_reads_ok = c->burst_reads = c->reg_writes = 0u;
 }
 
 void fake_bus_init(fake_bus_t *fb)
@@ -29,9 +45,8 @@ void fake_bus_init(fake_bus_t *fb)
         c->stuck_reg = -1;
         c->acc_g[2] = 1.0f;
         c->temp_c = 25.0f;
-        chip_reset_regs(c);
-        c->regs[MPU_REG_PWR_MGMT_1] = 0x41u; /* left asleep by whoever ran before: the driver must wake it */
-        ak_reset(c);
+        c->raw_fs = 0x33u;
+        fake_chip_power_on(fb, i); /* left asleep by whoever ran before: the driver must wake it */
     }
 }
 
@@ -85,16 +100,19 @@ static void ak_measure(fake_chip_t *c)
 {
     int bit16 = (c->ak[AK_REG_CNTL1] & AK_CNTL1_16BIT) != 0;
     double lsb = bit16 ? 0.15 : 0.6;
+    int over = c->mag_overflow;
     /* accel axes -> AK8963 axes: x_ak = y_acc, y_ak = x_acc, z_ak = -z_acc */
     double h[3] = {(double)c->mag_ut[1], (double)c->mag_ut[0], -(double)c->mag_ut[2]};
     for (unsigned i = 0; i < 3; ++i) {
         double adj = ((double)c->asa[i] - 128.0) / 256.0 + 1.0;
-        int16_t raw = sat(h[i] / (lsb * adj));
+        double v = c->raw_input ? (double)c->raw_mag[i] / (bit16 ? 1.0 : 4.0) : h[i] / (lsb * adj);
+        over |= fabs(v) > (bit16 ? 32760.0 : 8190.0); /* beyond +-4912 uT: the AK8963 flags HOFL */
+        int16_t raw = sat(v);
         c->ak[AK_REG_HXL + 2 * i] = (uint8_t)((uint16_t)raw & 0xFFu);
         c->ak[AK_REG_HXL + 2 * i + 1] = (uint8_t)((uint16_t)raw >> 8);
     }
     c->ak[AK_REG_ST1] = (uint8_t)(AK_ST1_DRDY | ((c->ak[AK_REG_ST1] & AK_ST1_DRDY) ? 0x02u : 0u));
-    c->ak[AK_REG_ST2] = (uint8_t)((c->mag_overflow ? AK_ST2_HOFL : 0u) | (bit16 ? 0x10u : 0u));
+    c->ak[AK_REG_ST2] = (uint8_t)((over ? AK_ST2_HOFL : 0u) | (bit16 ? 0x10u : 0u));
     c->mag_samples++;
 }
 
@@ -118,28 +136,81 @@ static void i2c_master(fake_chip_t *c)
     }
 }
 
+static void put_be16(uint8_t *p, int16_t v)
+{
+    p[0] = (uint8_t)((uint16_t)v >> 8);
+    p[1] = (uint8_t)((uint16_t)v & 0xFFu);
+}
+
+/* The data registers of one sample: from the raw counts (rescaled from their full scale to the configured one) or
+ * from the physical truth. */
+static void latch_data(fake_chip_t *c)
+{
+    unsigned afs = (c->regs[MPU_REG_ACCEL_CONFIG] >> 3) & 3u, gfs = (c->regs[MPU_REG_GYRO_CONFIG] >> 3) & 3u;
+    for (unsigned i = 0; i < 3; ++i) {
+        int16_t a, g;
+        if (c->raw_input) {
+            a = sat((double)c->raw_acc[i] * (double)(1u << (c->raw_fs & 3u)) / (double)(1u << afs));
+            g = sat((double)c->raw_gyr[i] * (double)(1u << ((c->raw_fs >> 4) & 3u)) / (double)(1u << gfs));
+        } else {
+            a = sat((double)c->acc_g[i] * 32768.0 / (double)(2u << afs));
+            g = sat((double)c->gyr_dps[i] * 32768.0 / (double)(250u << gfs));
+        }
+        put_be16(&c->regs[MPU_REG_ACCEL_XOUT_H + 2 * i], a);
+        put_be16(&c->regs[MPU_REG_GYRO_XOUT_H + 2 * i], g);
+    }
+    put_be16(&c->regs[MPU_REG_TEMP_OUT_H], c->raw_input ? c->raw_temp : sat(((double)c->temp_c - 21.0) * 333.87));
+}
+
 static void chip_sample(fake_bus_t *fb, unsigned cs)
 {
     fake_chip_t *c = &fb->chip[cs];
-    double afs = (double)(2u << ((c->regs[MPU_REG_ACCEL_CONFIG] >> 3) & 3u));
-    double gfs = (double)(250u << ((c->regs[MPU_REG_GYRO_CONFIG] >> 3) & 3u));
-    for (unsigned i = 0; i < 3; ++i) {
-        int16_t a = sat((double)c->acc_g[i] * 32768.0 / afs);
-        int16_t g = sat((double)c->gyr_dps[i] * 32768.0 / gfs);
-        c->regs[MPU_REG_ACCEL_XOUT_H + 2 * i] = (uint8_t)((uint16_t)a >> 8);
-        c->regs[MPU_REG_ACCEL_XOUT_H + 2 * i + 1] = (uint8_t)((uint16_t)a & 0xFFu);
-        c->regs[MPU_REG_GYRO_XOUT_H + 2 * i] = (uint8_t)((uint16_t)g >> 8);
-        c->regs[MPU_REG_GYRO_XOUT_H + 2 * i + 1] = (uint8_t)((uint16_t)g & 0xFFu);
-    }
-    int16_t t = sat(((double)c->temp_c - 21.0) * 333.87);
-    c->regs[MPU_REG_TEMP_OUT_H] = (uint8_t)((uint16_t)t >> 8);
-    c->regs[MPU_REG_TEMP_OUT_H + 1] = (uint8_t)((uint16_t)t & 0xFFu);
+    if (c->drdy_fault == FAKE_DRDY_STOPPED) return; /* no sample: data, INT_STATUS and INT all stay as they are */
+    if (!c->freeze_data) latch_data(c);
     i2c_master(c);
     c->regs[MPU_REG_INT_STATUS] |= MPU_INT_RAW_RDY;
     c->samples++;
-    if ((c->regs[MPU_REG_INT_ENABLE] & MPU_INT_RAW_RDY) && fb->on_int) {
+    if ((c->regs[MPU_REG_INT_ENABLE] & MPU_INT_RAW_RDY) && fb->on_int && c->drdy_fault != FAKE_DRDY_INT_DEAD) {
         c->int_pulses++;
         fb->on_int(fb, cs);
+    }
+}
+
+static int mag_continuous(const fake_chip_t *c)
+{
+    return c->mag_present && (c->ak[AK_REG_CNTL1] & 0x0Fu) == AK_MODE_CONT_100HZ;
+}
+
+/* The next microsecond after `now` at which chip c does something (NEVER if nothing until a register write). */
+static uint64_t chip_next_event(const fake_chip_t *c, uint64_t now)
+{
+    if (!c->present || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) return NEVER;
+    if (now + 1u < c->busy_until_us) return c->busy_until_us;
+    uint64_t t = c->next_sample_us == 0u ? now + 1u : c->next_sample_us;
+    uint64_t m = NEVER;
+    if (mag_continuous(c)) m = c->next_mag_us == 0u ? now + 1u : c->next_mag_us;
+    else if (c->next_mag_us != 0u) m = now + 1u;
+    if (m < t) t = m;
+    return t > now ? t : now + 1u;
+}
+
+/* What chip c does at microsecond fb->t_us (the model's per-microsecond step). */
+static void chip_step(fake_bus_t *fb, unsigned cs)
+{
+    fake_chip_t *c = &fb->chip[cs];
+    if (!c->present || fb->t_us < c->busy_until_us || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) return;
+    if (c->next_sample_us == 0u) c->next_sample_us = fb->t_us - 1u + sample_period_us(c);
+    if (fb->t_us >= c->next_sample_us) {
+        chip_sample(fb, cs);
+        c->next_sample_us = fb->t_us + sample_period_us(c);
+    }
+    if (mag_continuous(c)) {
+        if (c->next_mag_us == 0u || fb->t_us >= c->next_mag_us) {
+            if (c->next_mag_us != 0u) ak_measure(c);
+            c->next_mag_us = fb->t_us + 10000u;
+        }
+    } else {
+        c->next_mag_us = 0u;
     }
 }
 
@@ -147,26 +218,13 @@ void fake_bus_advance(fake_bus_t *fb, uint64_t us)
 {
     uint64_t end = fb->t_us + us;
     while (fb->t_us < end) {
-        fb->t_us++;
+        uint64_t next = end;
         for (unsigned cs = 0; cs < 4; ++cs) {
-            fake_chip_t *c = &fb->chip[cs];
-            if (!c->present || fb->t_us < c->busy_until_us || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) {
-                continue;
-            }
-            if (c->next_sample_us == 0u) c->next_sample_us = fb->t_us - 1u + sample_period_us(c);
-            if (fb->t_us >= c->next_sample_us) {
-                chip_sample(fb, cs);
-                c->next_sample_us = fb->t_us + sample_period_us(c);
-            }
-            if (c->mag_present && (c->ak[AK_REG_CNTL1] & 0x0Fu) == AK_MODE_CONT_100HZ) {
-                if (c->next_mag_us == 0u || fb->t_us >= c->next_mag_us) {
-                    if (c->next_mag_us != 0u) ak_measure(c);
-                    c->next_mag_us = fb->t_us + 10000u;
-                }
-            } else {
-                c->next_mag_us = 0u;
-            }
+            uint64_t t = chip_next_event(&fb->chip[cs], fb->t_us);
+            if (t < next) next = t;
         }
+        fb->t_us = next;
+        for (unsigned cs = 0; cs < 4; ++cs) chip_step(fb, cs);
     }
 }
 
@@ -182,6 +240,7 @@ static uint8_t reg_read(fake_chip_t *c, uint8_t r)
 static void reg_write(fake_bus_t *fb, fake_chip_t *c, uint8_t r, uint8_t v)
 {
     r &= 0x7Fu;
+    c->reg_writes++;
     if (c->n_log < FAKE_LOG_MAX) {
         c->log[c->n_log].reg = r;
         c->log[c->n_log].val = v;
@@ -224,6 +283,7 @@ static int fake_xfer(void *ctx, unsigned cs, const uint8_t *tx, uint8_t *rx, siz
     rx[0] = 0u;
     uint8_t addr = tx[0] & 0x7Fu;
     int read = (tx[0] & MPU_SPI_READ) != 0;
+    if (read && addr == MPU_REG_INT_STATUS && n > 2u) c->burst_reads++;
     for (size_t i = 1; i < n; ++i, addr = (uint8_t)((addr + 1u) & 0x7Fu)) {
         if (read) rx[i] = reg_read(c, addr);
         else reg_write(fb, c, addr, tx[i]);

@@ -1,4 +1,4 @@
-/* mpu9250.c - MPU-9250 + AK8963 driver over SPI (see mpu9250.h). */
+/* mpu9250.c - MPU-9250 + AK8963 driver over SPI (see mpu9250.h); portable: the disco board and the twin build it. */
 #include "mpu9250.h"
 
 #include <string.h>
@@ -100,7 +100,7 @@ static int ak_read(const mpu_bus_t *bus, unsigned cs, uint8_t reg, uint8_t *buf,
     return rd(bus, cs, MPU_REG_EXT_SENS_DATA_00, buf, n);
 }
 
-static uint8_t mag_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs)
+static uint16_t mag_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs)
 {
     uint8_t wia = 0u;
     uint8_t asa[3];
@@ -129,13 +129,13 @@ static uint8_t mag_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs)
     return 0u;
 }
 
-uint8_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_t *cfg)
+uint16_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_t *cfg)
 {
     memset(d, 0, sizeof *d);
     d->cs = cs;
     d->mag_adj[0] = d->mag_adj[1] = d->mag_adj[2] = 1.0f;
     if (mpu_cfg_check(cfg) != 0) {
-        d->status = MPU_ST_CONFIG_FAIL | MPU_ST_MISSING;
+        d->status = d->seen = MPU_ST_CONFIG_FAIL | MPU_ST_MISSING;
         return d->status;
     }
     if (bus->set_fast) {
@@ -150,10 +150,10 @@ uint8_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_
     }
     d->who_am_i = who;
     if (who != MPU_WHO_AM_I_9250 && who != MPU_WHO_AM_I_9255) {
-        d->status = MPU_ST_MISSING;
+        d->status = d->seen = MPU_ST_MISSING;
         return d->status;
     }
-    uint8_t status = 0u;
+    uint16_t status = 0u;
     if (wr(bus, cs, MPU_REG_PWR_MGMT_1, MPU_PWR1_H_RESET)) {
         status |= MPU_ST_BUS_ERROR;
     }
@@ -210,7 +210,7 @@ uint8_t mpu_init(mpu_dev_t *d, const mpu_bus_t *bus, unsigned cs, const mpu_cfg_
     if (bus->set_fast) {
         bus->set_fast(bus->ctx, 1);
     }
-    d->status = status;
+    d->status = d->seen = status;
     return status;
 }
 
@@ -228,12 +228,71 @@ static int16_t sat16(float v)
     return (int16_t)(v < 0.0f ? v - 0.5f : v + 0.5f);
 }
 
+/* AK8963 part of a burst (ST1, HXL..HZH, ST2): a new measurement into out->mag, or the overflow latched. */
+static void read_mag(mpu_dev_t *d, const uint8_t *m, mpu_sample_t *out)
+{
+    if (m[0] & AK_ST1_DRDY) {
+        if (m[7] & AK_ST2_HOFL) {
+            d->mag_hofl = 1u;
+            d->mag_overflows++;
+        } else {
+            float h[3];
+            for (unsigned i = 0u; i < 3u; ++i) {
+                h[i] = (float)le16(&m[1 + 2 * i]) * d->mag_adj[i];
+            }
+            /* AK8963 axes vs accel/gyro axes (MPU-9250 datasheet fig. "orientation of axes"):
+             * x_acc = y_mag, y_acc = x_mag, z_acc = -z_mag */
+            out->mag[0] = sat16(h[1]);
+            out->mag[1] = sat16(h[0]);
+            out->mag[2] = sat16(-h[2]);
+            out->mag_valid = 1u;
+            d->mag_hofl = 0u;
+            d->mag_samples++;
+            memcpy(d->mag_last, out->mag, sizeof d->mag_last);
+            d->mag_fresh = 1u;
+        }
+    }
+    if (d->mag_hofl) {
+        out->status |= MPU_ST_MAG_OVERFLOW; /* until a measurement within range arrives */
+    }
+}
+
+/* Freshness of a good burst: STALE without new data; STUCK once the data has been frozen (no new data, or the same
+ * accel and gyro bytes) for MPU_STUCK_LIMIT reads in a row. */
+static uint16_t freshness(mpu_dev_t *d, const uint8_t *b)
+{
+    uint16_t st = 0u;
+    uint8_t cur[12];
+    memcpy(cur, &b[1], 6u);
+    memcpy(cur + 6, &b[9], 6u);
+    int same = memcmp(cur, d->prev, sizeof cur) == 0;
+    memcpy(d->prev, cur, sizeof cur);
+    if (!(b[0] & MPU_INT_RAW_RDY)) {
+        st |= MPU_ST_STALE;
+        d->stale++;
+        if (d->stale_run < 255u) d->stale_run++;
+    } else {
+        d->stale_run = 0u;
+        if (!same) {
+            d->same_run = 0u;
+        } else if (d->same_run < 255u) {
+            d->same_run++;
+        }
+    }
+    if (d->stale_run >= MPU_STUCK_LIMIT || d->same_run >= MPU_STUCK_LIMIT) {
+        st |= MPU_ST_STUCK;
+        d->stuck_reads++;
+    }
+    return st;
+}
+
 int mpu_read(mpu_dev_t *d, const mpu_bus_t *bus, mpu_sample_t *out)
 {
     memset(out, 0, sizeof *out);
     d->drdy = 0u;
     if (d->status & MPU_ST_MISSING) {
         out->status = MPU_ST_MISSING;
+        d->last = out->status;
         return -1;
     }
     uint8_t b[23];
@@ -252,14 +311,12 @@ int mpu_read(mpu_dev_t *d, const mpu_bus_t *bus, mpu_sample_t *out)
             d->status |= MPU_ST_MISSING;
             out->status |= MPU_ST_MISSING;
         }
+        d->last = out->status;
+        d->seen |= out->status;
         return -1;
     }
     d->fails = 0u;
-    uint8_t st = 0u;
-    if (!(b[0] & MPU_INT_RAW_RDY)) {
-        st |= MPU_ST_STALE;
-        d->stale++;
-    }
+    uint16_t st = freshness(d, b);
     for (unsigned i = 0u; i < 3u; ++i) {
         out->acc[i] = be16(&b[1 + 2 * i]);
         out->gyr[i] = be16(&b[9 + 2 * i]);
@@ -271,29 +328,12 @@ int mpu_read(mpu_dev_t *d, const mpu_bus_t *bus, mpu_sample_t *out)
         }
     }
     out->temp = be16(&b[7]);
-    if (!(d->status & MPU_ST_MAG_MISSING)) {
-        const uint8_t *m = &b[15]; /* ST1, HXL..HZH, ST2 */
-        if (m[0] & AK_ST1_DRDY) {
-            if (m[7] & AK_ST2_HOFL) {
-                st |= MPU_ST_MAG_OVERFLOW;
-            } else {
-                float h[3];
-                for (unsigned i = 0u; i < 3u; ++i) {
-                    h[i] = (float)le16(&m[1 + 2 * i]) * d->mag_adj[i];
-                }
-                /* AK8963 axes vs accel/gyro axes (MPU-9250 datasheet fig. "orientation of axes"):
-                 * x_acc = y_mag, y_acc = x_mag, z_acc = -z_mag */
-                out->mag[0] = sat16(h[1]);
-                out->mag[1] = sat16(h[0]);
-                out->mag[2] = sat16(-h[2]);
-                out->mag_valid = 1u;
-                d->mag_samples++;
-                memcpy(d->mag_last, out->mag, sizeof d->mag_last);
-                d->mag_fresh = 1u;
-            }
-        }
-    }
     out->status = st;
+    if (!(d->status & MPU_ST_MAG_MISSING)) {
+        read_mag(d, &b[15], out);
+    }
+    d->last = out->status;
+    d->seen |= out->status;
     return 0;
 }
 
@@ -313,17 +353,22 @@ unsigned mpu_array_init(mpu_array_t *a, const mpu_bus_t *bus, const mpu_cfg_t *c
     return found;
 }
 
+/* Waited for by mpu_array_ready: present, and not MPU_DRDY_MISS_LIMIT data-ready pulses behind. */
+static int waited_for(const mpu_dev_t *d)
+{
+    return !(d->status & MPU_ST_MISSING) && d->drdy_miss < MPU_DRDY_MISS_LIMIT;
+}
+
 int mpu_array_ready(const mpu_array_t *a)
 {
     for (unsigned i = 0u; i < a->n; ++i) {
-        if (!(a->dev[i].status & MPU_ST_MISSING) && !a->dev[i].drdy) {
+        if (waited_for(&a->dev[i]) && !a->dev[i].drdy) {
             return 0;
         }
     }
     return 1;
 }
 
-/* Driver status -> the protocol's per-sensor flags (what app.c puts on the wire for live samples). */
 unsigned mpu_array_present(const mpu_array_t *a)
 {
     unsigned k = 0u;
@@ -333,26 +378,20 @@ unsigned mpu_array_present(const mpu_array_t *a)
     return k;
 }
 
-static uint8_t to_wire_status(uint8_t st)
+/* Driver status -> the protocol's per-sensor flags (what app.c puts on the wire for live samples). */
+static uint8_t to_wire_status(uint16_t st)
 {
+    static const uint16_t map[][2] = {
+        {MPU_ST_MISSING, PROTO_SENSOR_STATUS_MISSING},     {MPU_ST_BUS_ERROR, PROTO_SENSOR_STATUS_BUS_ERROR},
+        {MPU_ST_SATURATED, PROTO_SENSOR_STATUS_ACCEL_SAT}, {MPU_ST_GYRO_SAT, PROTO_SENSOR_STATUS_GYRO_SAT},
+        {MPU_ST_STALE, PROTO_SENSOR_STATUS_STALE},         {MPU_ST_MAG_OVERFLOW, PROTO_SENSOR_STATUS_MAG_OVERFLOW},
+        {MPU_ST_NO_DRDY, PROTO_SENSOR_STATUS_NO_DRDY},     {MPU_ST_STUCK, PROTO_SENSOR_STATUS_STUCK},
+    };
     uint8_t s = 0u;
-    if (st & MPU_ST_MISSING) {
-        s |= PROTO_SENSOR_STATUS_MISSING;
-    }
-    if (st & MPU_ST_BUS_ERROR) {
-        s |= PROTO_SENSOR_STATUS_BUS_ERROR;
-    }
-    if (st & MPU_ST_SATURATED) {
-        s |= PROTO_SENSOR_STATUS_ACCEL_SAT;
-    }
-    if (st & MPU_ST_GYRO_SAT) {
-        s |= PROTO_SENSOR_STATUS_GYRO_SAT;
-    }
-    if (st & MPU_ST_STALE) {
-        s |= PROTO_SENSOR_STATUS_STALE;
-    }
-    if (st & MPU_ST_MAG_OVERFLOW) {
-        s |= PROTO_SENSOR_STATUS_MAG_OVERFLOW;
+    for (size_t i = 0u; i < sizeof map / sizeof map[0]; ++i) {
+        if (st & map[i][0]) {
+            s = (uint8_t)(s | map[i][1]);
+        }
     }
     return s;
 }
@@ -363,8 +402,15 @@ int mpu_array_read(mpu_array_t *a, uint64_t t_us, pn_raw_sample_t *out)
     out->t_us = t_us;
     out->n_sensors = a->n;
     for (unsigned i = 0u; i < a->n; ++i) {
+        mpu_dev_t *d = &a->dev[i];
         mpu_sample_t s;
-        (void)mpu_read(&a->dev[i], &a->bus, &s);
+        int had_drdy = d->drdy != 0u;
+        (void)mpu_read(d, &a->bus, &s);
+        if (!had_drdy && !(s.status & MPU_ST_MISSING)) {
+            s.status |= MPU_ST_NO_DRDY; /* read late or not waited for: say so */
+            d->last = s.status;
+            d->seen |= MPU_ST_NO_DRDY;
+        }
         out->status[i] = to_wire_status(s.status);
         memcpy(out->acc[i], s.acc, sizeof s.acc);
         memcpy(out->gyr[i], s.gyr, sizeof s.gyr);
@@ -385,11 +431,49 @@ int mpu_array_read(mpu_array_t *a, uint64_t t_us, pn_raw_sample_t *out)
     return 1;
 }
 
+int mpu_array_poll(mpu_array_t *a, uint64_t now_us, pn_raw_sample_t *out)
+{
+    if (!a->period_us) {
+        a->period_us = 1000000u / (a->cfg.rate_hz ? a->cfg.rate_hz : 1000u);
+    }
+    if (!a->started) {
+        a->started = 1u;
+        a->last_us = now_us;
+    }
+    unsigned waited = 0u;
+    for (unsigned i = 0u; i < a->n; ++i) {
+        waited += (unsigned)waited_for(&a->dev[i]);
+    }
+    uint64_t dt = now_us >= a->last_us ? now_us - a->last_us : 0u; /* a clock that steps back: no time passed */
+    int late = dt >= a->period_us + a->period_us / 2u;
+    if (waited == 0u ? dt < a->period_us : (!mpu_array_ready(a) && !late)) {
+        return 0;
+    }
+    for (unsigned i = 0u; i < a->n; ++i) {
+        mpu_dev_t *d = &a->dev[i];
+        if (d->drdy) {
+            d->drdy_miss = 0u; /* pulsing (again): waited for */
+        } else if (!(d->status & MPU_ST_MISSING) && late) {
+            d->late_reads++;
+            if (d->drdy_miss < 255u) d->drdy_miss++;
+        }
+    }
+    a->last_us = now_us;
+    return mpu_array_read(a, now_us, out);
+}
+
 void mpu_array_info(const mpu_array_t *a, pn_sensor_info_t *out)
 {
+    memset(out, 0, sizeof *out);
     out->acc_lsb = mpu_acc_lsb(&a->cfg);
     out->gyr_lsb = mpu_gyr_lsb(&a->cfg);
     out->mag_lsb = MPU_MAG_LSB_UT;
     out->rate_hz = a->cfg.rate_hz;
     out->n_sensors = a->n;
+    for (unsigned i = 0u; i < a->n && i < PN_MAX_SENSORS; ++i) {
+        const mpu_dev_t *d = &a->dev[i];
+        out->who_am_i[i] = d->who_am_i;
+        out->state[i] = to_wire_status((uint16_t)((d->status & MPU_ST_MISSING) | d->last));
+        out->seen[i] = to_wire_status(d->seen);
+    }
 }
