@@ -13,16 +13,14 @@ the accelerometer again against its CRB, and every solution must pass its accept
 
 from __future__ import annotations
 
-import math
 import os
 import platform
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from bench.synth.calibration import calibration_session
-from calibration.accel import G0, accel_crb
+from calibration.crb import truth_errors
 from calibration.session import SolveOptions, solve
 
 # the issue's CRB figures (300 ug/sqrt(Hz), 4 s per pose), for reference next to our own computation
@@ -30,13 +28,6 @@ ISSUE_CRB = {12: {"bias_mg": 0.13, "scale_ppm": 180.0, "nonorth_mrad": 0.24},
              36: {"bias_mg": 0.034, "scale_ppm": 49.0, "nonorth_mrad": 0.075}}
 TARGETS = {"ratio_max": 2.0, "mount_mrad_max": 0.5, "solve_s_max": 5.0, "unknown_scale_max_ppm": 1000.0}
 UNKNOWN_LSB = ((1e-5, 5e-4), (1e-4, 5e-3), (1e-3, 5e-2))     # (gyro rad/s, accel m/s^2) per count
-
-
-def _truth_frame(tr_sensors, nominal):
-    Rt = np.array([s["est"]["mount_R"] for s in tr_sensors])
-    et = Rotation.from_matrix(np.einsum("sij,skj->sik", Rt, nominal)).as_rotvec()
-    G = Rotation.from_rotvec(-et.mean(axis=0)).as_matrix()
-    return np.einsum("ij,sjk->sik", G, Rt)
 
 
 def run_one(n_poses: int, seed: int, hold_s: float = 4.0, lsb: tuple[float, float] | None = None,
@@ -53,45 +44,7 @@ def run_one(n_poses: int, seed: int, hold_s: float = 4.0, lsb: tuple[float, floa
     res = solve(rec, SolveOptions(gravity=tr["gravity_mps2"], min_poses=min(12, n_poses),
                                   accel_scale_known=lsb is None, gyro_scale_known=lsb is None))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    Rt = _truth_frame(tr["sensors"], res.nominal)
-    out = {"bias_mg": [], "scale_ppm": [], "nonorth_mrad": [], "crb_bias_mg": [], "crb_scale_ppm": [],
-           "crb_nonorth_mrad": [], "mount_mrad": [], "gyro_bias_dph": [], "gyro_scale_ppm": [],
-           "gyro_misalign_mrad": [], "mag_hard_iron_uT": []}
-    for j, sr in enumerate(res.sensors):
-        e = tr["sensors"][sr.index]["est"]
-        cpa = 1.0 / tr["sensors"][sr.index]["accel_lsb_si"]       # true counts per m/s^2 (declared or not)
-        cpg = 1.0 / tr["sensors"][sr.index]["gyro_lsb_si"]
-        kt = np.array(e["accel_k"])
-        bt = np.array(e["accel_bias_counts"])
-        a = sr.accel
-        out["bias_mg"] += ((a.bias - bt) * kt / G0 * 1e3).tolist()
-        out["scale_ppm"] += ((a.params[3:6] / kt - 1) * 1e6).tolist()
-        out["nonorth_mrad"] += ((a.params[6:9] - np.array(e["accel_t"])) * 1e3).tolist()
-        # CRB at the truth with the true noise (counts^2 per sample)
-        Ct = np.array(e["accel_C"])
-        Q, _ = np.linalg.qr(Ct)
-        dirs = sr.dirs
-        nv = np.full(3, (tr["accel_sigma_sample_mps2"] * cpa) ** 2)
-        counts = np.array([p.mask.sum() for p in res.poses], float)
-        Ut = np.linalg.cholesky(Ct.T @ Ct).T     # = T K of the truth
-        crb = np.sqrt(np.diag(accel_crb(Ut, bt, dirs, counts, nv, "imutk", tr["gravity_mps2"])))
-        out["crb_bias_mg"] += (crb[:3] * kt / G0 * 1e3).tolist()
-        out["crb_scale_ppm"] += (crb[3:6] / kt * 1e6).tolist()
-        out["crb_nonorth_mrad"] += (crb[6:9] * 1e3).tolist()
-        if res.alignment is not None:
-            dR = res.alignment.rotations[j].T @ Rt[sr.index]
-            out["mount_mrad"].append(float(np.linalg.norm(Rotation.from_matrix(dR).as_rotvec()) * 1e3))
-        g = sr.gyro
-        if g is not None:
-            out["gyro_bias_dph"] += (((g.bias - np.array(e["gyro_bias_counts"])) / cpg)
-                                     * 180 / math.pi * 3600).tolist()
-            if g.matrix is not None:
-                D = g.matrix @ np.linalg.inv(np.array(e["gyro_C"])) - np.eye(3)
-                out["gyro_scale_ppm"] += (np.diag(D) * 1e6).tolist()
-                out["gyro_misalign_mrad"] += (D[~np.eye(3, dtype=bool)] * 1e3).tolist()
-        if sr.mag is not None:
-            cm = rec.meta["sensors"][sr.index]["mag_counts_per_uT"]
-            out["mag_hard_iron_uT"] += ((sr.mag.hard_iron - np.array(e["mag_hard_counts"])) / cm).tolist()
+    out = truth_errors(res, tr, rec.meta["sensors"])
     out["solve_s"] = wall
     out["solve_cpu_s"] = cpu
     out["n_poses_found"] = len(res.poses)

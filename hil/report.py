@@ -160,6 +160,7 @@ def _html_section(r: dict[str, Any]) -> str:
         err = f"<pre class='err'>{html.escape(r['error'])}</pre>"
     if r.get("last_output") and r["status"] == "error":
         err += f"<details><summary>last board output</summary><pre>{html.escape(r['last_output'])}</pre></details>"
+    err += _roundtrip_html(r.get("figures") or {})
     link = r.get("figures", {}).get("link_counters") or {}
     linktxt = ", ".join(f"{k} {v}" for k, v in link.items())
     return (f"<section id='{html.escape(r['name'])}'><h2>{html.escape(r['name'])} "
@@ -169,6 +170,28 @@ def _html_section(r: dict[str, Any]) -> str:
             f"{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
             f"<table><tr><th>criterion</th><th>figure</th><th>limit</th><th></th><th>detail</th></tr>{crit}"
             f"</table><div class='plots'>{imgs}</div></section>")
+
+
+def _roundtrip_html(fig: dict[str, Any]) -> str:
+    """A calibration round trip (hil.roundtrip): the accuracy against the CRB and the walks side by side."""
+    if not fig.get("walks") and not fig.get("accuracy"):
+        return ""
+    from hil.roundtrip import CLASSES, side_by_side
+    acc = fig.get("accuracy") or {}
+    arows = "".join(f"<tr><td>{html.escape(a['name'])}</td><td>{_fmt(a['rms_error'])} {html.escape(a['unit'])}</td>"
+                    f"<td>{_fmt(a['rms_crb'])} {html.escape(a['unit'])}</td><td>{_fmt(a['ratio'])}</td></tr>"
+                    for a in (acc.get(k) for k, *_ in CLASSES) if a)
+    wrows = "".join(f"<tr><td>{html.escape(w['calibration'])}</td><td>{_fmt(w['E_return_pct'])} %</td>"
+                    f"<td>{_fmt(w['e_dist_pct'])} %</td><td>{_fmt(w['end_error_3d_m'])} m</td>"
+                    f"<td>{w['fault_outputs']}</td></tr>" for w in side_by_side(fig))
+    out = ""
+    if arows:
+        out += ("<table><tr><th>calibrated vs truth</th><th>rms error</th><th>rms CRB</th><th>ratio</th></tr>"
+                f"{arows}</table>")
+    if wrows:
+        out += ("<table><tr><th>live walk, calibration</th><th>E_return</th><th>e_dist</th><th>3-D end error</th>"
+                f"<th>outputs with fault bits</th></tr>{wrows}</table>")
+    return out
 
 
 def html_page(suite: str, results: list[dict[str, Any]], meta: dict[str, Any]) -> str:

@@ -277,6 +277,9 @@ def _evaluate(scn: Scenario, result, wire, ref, res: dict[str, Any], out_dir: Pa
 def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scenario], Any] | None = None,
                  log: Callable[[str], None] = lambda s: None, allow_skip: bool = False) -> dict[str, Any]:
     """One scenario; board trouble never raises (see the module docstring). A pass after a retry is "flaky"."""
+    if scn.kind == "calibration_roundtrip":   # its own runner: capture, solve, upload, verify, walks
+        from hil.roundtrip import run_roundtrip
+        return run_roundtrip(scn, out_dir, log=log)
     t0 = time.monotonic()
     res = _result_skeleton(scn)
     prepared = _prepare(scn, res, allow_skip)
@@ -419,6 +422,8 @@ def _pending(scn: Scenario) -> dict[str, Any]:
 
 def _cost(s: Scenario) -> float:
     """Rough run time, to start the longest first so parallel jobs finish together."""
+    if s.kind != "replay":
+        return 1e6        # a round trip takes minutes: start it first
     secs = float(s.stream.get("max_duration_s") or s.stream.get("synth", {}).get("duration_s") or 150.0)
     if s.replay.get("mode") == "realtime":
         secs *= 50.0

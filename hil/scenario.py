@@ -49,6 +49,10 @@ Scenario file (one mapping; unknown keys are errors so typos do not silently dis
         excluded: true                  # and it stays set to the end
         no_false_alarm: true            # no fault bit before at_s
 
+Scenario kinds (`kind:`, default replay): replay (the above: a stream into a board, against the reference and
+truth) and calibration_roundtrip ("calibrate a new unit" end to end on a simulated unit: `unit:` its spec,
+`roundtrip:` the sessions and the walk, criteria group `roundtrip`; hil/roundtrip.py documents and checks them).
+
 Suite file:  {name: nightly, description: ..., scenarios: [loop170_triad_serial, ...]}  (names of scenario files)
 
 Everything is checked when the file is loaded, so nothing that cannot work reaches a board (ScenarioError, exit 2,
@@ -93,7 +97,10 @@ CRITERIA_KEYS: dict[str, dict[str, type]] = {
     "fault": {"sensor": int, "at_s": float, "max_flag_delay_ms": float, "excluded": bool, "no_false_alarm": bool},
 }
 TOP_KEYS = {"name", "description", "stream", "board", "link", "rate_hz", "geometry", "closed_loop", "params",
-            "replay", "inject", "timeout_s", "stall_s", "retries", "criteria", "tags"}
+            "replay", "inject", "timeout_s", "stall_s", "retries", "criteria", "tags", "kind"}
+KINDS = ("replay", "calibration_roundtrip")
+ROUNDTRIP_KEYS = {"name", "description", "kind", "board", "link", "unit", "roundtrip", "timeout_s", "stall_s",
+                  "retries", "criteria", "tags"}
 STREAM_KEYS = {"synth", "recording", "format", "max_duration_s", "faults"}
 REPLAY_KEYS = {"mode", "window", "format"}
 INJECT_KEYS = {"crc_errors"}
@@ -118,11 +125,19 @@ class Scenario:
     criteria: dict[str, dict[str, Any]] = field(default_factory=dict)
     description: str = ""
     tags: list[str] = field(default_factory=list)
+    kind: str = "replay"
+    unit: dict[str, Any] = field(default_factory=dict)        # calibration_roundtrip: the simulated unit's spec
+    roundtrip: dict[str, Any] = field(default_factory=dict)   # calibration_roundtrip: sessions, walk, perturbation
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("name", "path", "description", "stream", "board", "link", "rate_hz",
-                                              "geometry", "closed_loop", "params", "replay", "inject", "timeout_s",
-                                              "stall_s", "retries", "criteria", "tags")}
+        d = {k: getattr(self, k) for k in ("name", "path", "description", "stream", "board", "link", "rate_hz",
+                                           "geometry", "closed_loop", "params", "replay", "inject", "timeout_s",
+                                           "stall_s", "retries", "criteria", "tags")}
+        if self.kind != "replay":   # the same dict loads back (run workers re-read it)
+            d = {k: d[k] for k in ("name", "path", "description", "board", "link", "timeout_s", "stall_s", "retries",
+                                   "criteria", "tags")}
+            d.update(kind=self.kind, unit=self.unit, roundtrip=self.roundtrip)
+        return d
 
 
 def datasets_dir() -> Path:
@@ -346,10 +361,48 @@ def _check_run_limits(path: str, data: dict[str, Any]) -> dict[str, Any]:
             "retries": _number(f"{path}: retries", data.get("retries", 1), integer=True, minimum=0)}
 
 
+def _roundtrip_from_dict(data: dict[str, Any], path: str, name: str) -> Scenario:
+    """A calibration_roundtrip scenario (hil/roundtrip.py): its unit, sessions and criteria, checked."""
+    from hil import roundtrip
+    _check_keys(path, data, ROUNDTRIP_KEYS)
+    board = parse_board(path, data.get("board", "twin"))
+    if board.get("kind") != "twin":
+        raise ScenarioError(f"{path}: board: a {roundtrip.KIND} runs on a simulated unit, i.e. the twin (got "
+                            f"{board.get('kind')})")
+    unit, rt = roundtrip.check(path, data)
+    crit = _mapping(f"{path}: criteria", data.get("criteria"))
+    _check_keys(f"{path}: criteria", crit, {"roundtrip"})
+    values = _mapping(f"{path}: criteria.roundtrip", crit.get("roundtrip"))
+    _check_keys(f"{path}: criteria.roundtrip", values, set(roundtrip.CRITERIA))
+    conv: dict[str, Any] = {}
+    for k, v in values.items():
+        if roundtrip.CRITERIA[k] is bool:
+            if not isinstance(v, bool):
+                raise ScenarioError(f"{path}: criteria.roundtrip.{k} = {v!r} is not a bool (true / false)")
+            conv[k] = v
+        else:
+            conv[k] = _number(f"{path}: criteria.roundtrip.{k}", v, positive=True)
+    if not any(conv.values()):
+        raise ScenarioError(f"{path}: no criteria: a scenario that checks nothing cannot fail")
+    tags = data.get("tags") or []
+    if not isinstance(tags, list) or not all(isinstance(t, str) for t in tags):
+        raise ScenarioError(f"{path}: tags must be a list of strings")
+    return Scenario(name=name, path=str(path), stream={}, board=board, link="serial", criteria={"roundtrip": conv},
+                    description=str(data.get("description", "")), tags=list(tags), kind=roundtrip.KIND, unit=unit,
+                    roundtrip=rt, **_check_run_limits(path, data))
+
+
 def scenario_from_dict(data: Any, path: str = "<scenario>") -> Scenario:
     """A checked Scenario: every value is validated here, so nothing that cannot work reaches a board."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: a scenario file must hold one mapping, got {type(data).__name__}")
+    kind = _choice(f"{path}: kind", data.get("kind", "replay"), KINDS)
+    if kind != "replay":
+        name = str(data.get("name") or Path(path).stem)
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+", name) or name.startswith("."):
+            raise ScenarioError(f"{path}: name {name!r}: letters, digits, '_', '-', '.' only (it names a report "
+                                "folder)")
+        return _roundtrip_from_dict(data, path, name)
     _check_keys(path, data, TOP_KEYS)
     name = str(data.get("name") or Path(path).stem)
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name) or name.startswith("."):
@@ -423,7 +476,7 @@ def load_suite(suite: str, suite_dir: Path = SUITE_DIR, scenario_dir: Path = SCE
             known = sorted(x.stem for x in suite_dir.glob("*.yaml"))
             raise ScenarioError(f"no suite or scenario {suite!r} (suites: {', '.join(known)})") from None
     data = load_yaml(p)
-    if isinstance(data, dict) and "stream" in data:
+    if isinstance(data, dict) and ("stream" in data or "kind" in data):
         return p.stem, [scenario_from_dict(data, str(p))]
     if not isinstance(data, dict) or not isinstance(data.get("scenarios"), list):
         raise ScenarioError(f"{p}: a suite file needs 'scenarios: [name, ...]'")

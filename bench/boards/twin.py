@@ -12,8 +12,9 @@ unit:   a simulated unit (bench.unit): a unit spec file (YAML/JSON) or mapping. 
         MPU9250/AK8963 register fakes behind the real driver: LIVE mode works), the bench connects the unit's
         control channel (`board.sim`, a bench.unit.SimUnit) and powers the unit on; unit_id and sensors come from the
         spec, and a spec file's unit keeps its A/B storage beside it (SPEC stem + ".storage") unless `storage`
-        says otherwise. `clock`: "lockstep" (the unit's clock follows the bench's samples: deterministic, fast) or
-        "realtime". `sim=True` without a unit: the bare --sim endpoint (`board.sim_addr`).
+        says otherwise (unit_storage=False: storage None is RAM, as without a unit). `clock`: "lockstep" (the
+        unit's clock follows the bench's samples: deterministic, fast) or "realtime". `sim=True` without a unit:
+        the bare --sim endpoint (`board.sim_addr`).
 The binary defaults to $PYRANAV_TWIN or <repo>/build/twin/pyranav-twin.
 """
 
@@ -46,7 +47,8 @@ class TwinBoard(ProcessBoard):
 
     def __init__(self, *, serial: str | None = "pty", can: bool = False, storage: str | None = None,
                  binary: str | Path | None = None, extra_args: list[str] | None = None, sensors: int | None = None,
-                 unit: Any = None, clock: str = "lockstep", sim: bool = False, **kwargs: Any):
+                 unit: Any = None, clock: str = "lockstep", sim: bool = False, unit_storage: bool = True,
+                 **kwargs: Any):
         kwargs.setdefault("start_timeout", 10.0)
         self.unit = None
         if unit is not None:
@@ -55,7 +57,7 @@ class TwinBoard(ProcessBoard):
             if kwargs.get("unit_id") is None:
                 kwargs["unit_id"] = self.unit.unit_id
             sensors = self.unit.n if sensors is None else sensors
-            if storage is None and self.unit.path is not None:
+            if storage is None and unit_storage and self.unit.path is not None:
                 storage = str(self.unit.path.with_name(self.unit.path.name.rsplit(".", 1)[0] + ".storage"))
         if kwargs.get("unit_id") is None:
             kwargs.pop("unit_id", None)

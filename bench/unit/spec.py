@@ -111,7 +111,8 @@ def _check_faults(faults: Any, n_sensors: int) -> list[dict[str, Any]]:
         if g["kind"] == "who_am_i":
             g["value"] = _num(f"{where}.value", g["value"], lo=0, integer=True)
             if g["value"] > 255 or g["value"] in (0x71, 0x73):
-                raise UnitSpecError(f"{where}.value = {g['value']}: a byte that is not an MPU-9250's (0x71, 0x73)")
+                raise UnitSpecError(f"{where} (who_am_i): value = {g['value']}: give a byte that is not an "
+                                    "MPU-9250's answer (0x71, 0x73)")
         out.append(g)
     return out
 
