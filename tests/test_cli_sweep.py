@@ -21,7 +21,6 @@ from pyranav.cli import main
 
 W = "{W}"          # the workspace (a directory), substituted in the argv
 
-NAV = "fixed on branch nav"
 
 # (id, argv, xfail reason or None). Paths are relative to the workspace, which is the working directory.
 CASES: list[tuple[str, list[str], str | None]] = [
@@ -87,10 +86,10 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("export-csv-directory", ["export", "small.rec", "--csv", W], None),
     ("export-missing", ["export", "nosuch.rec", "--csv", "out.csv"], None),
     # nav
-    ("nav-one-row-csv", ["nav", "one.csv"], NAV),
-    ("nav-openshoe-six-rows", ["nav", "six.txt"], NAV),
-    ("nav-sensors-out-of-range", ["nav", "small.rec", "--sensors", "7"], NAV),
-    ("nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], NAV),
+    ("nav-one-row-csv", ["nav", "one.csv"], None),
+    ("nav-openshoe-six-rows", ["nav", "six.txt"], None),
+    ("nav-sensors-out-of-range", ["nav", "small.rec", "--sensors", "7"], None),
+    ("nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], None),
     ("nav-plot-is-a-file", ["nav", "small.rec", "--plot", "existing.png", "--quiet"], None),
     ("nav-missing", ["nav", "nosuch.rec"], None),
     ("nav-set-unknown", ["nav", "small.rec", "--set", "nope=1"], None),
@@ -114,6 +113,9 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("calibrate-upload-no-device", ["calibrate", "upload", "cal.json"], None),
     ("calibrate-upload-missing", ["calibrate", "upload", "nosuch.json", "--board", "twin"], None),
     ("calibrate-upload-not-json", ["calibrate", "upload", "bad.yaml", "--board", "twin"], None),
+    ("bench-faults-unknown-part", ["bench", "faults", "--json", "o.json", "--only", "nosuch"], None),
+    ("bench-faults-zero-kills", ["bench", "faults", "--json", "o.json", "--only", "save", "--kills", "0"], None),
+    ("bench-faults-no-json", ["bench", "faults", "--only", "save"], None),
     ("calibrate-upload-huge-unit-id", ["calibrate", "upload", "hugeunit.json", "--board", "twin"], None),
     ("calibrate-upload-port-missing", ["calibrate", "upload", "cal.json", "--port", "/nonexistent/tty"], None),
     ("calibrate-upload-two-devices", ["calibrate", "upload", "cal.json", "--board", "twin", "--port", "x"], None),
@@ -172,7 +174,7 @@ SUBPROCESS: list[tuple[str, list[str], str | None]] = [
     ("twin-after-dashdash-unknown-option", ["twin", "--", "--nosuch-option"], None),
     ("entry-protocol-decode-directory", ["protocol", "decode", W], None),
     ("entry-synth-out-dash", ["synth", "--out", "-", "-q"], None),
-    ("entry-nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], NAV),
+    ("entry-nav-sensors-not-numbers", ["nav", "small.rec", "--sensors", "a,b"], None),
     ("entry-hil-run-invalid-yaml", ["hil", "run", "bad.yaml"], None),
 ]
 
@@ -197,7 +199,8 @@ def workspace(tmp_path_factory):
     R.save(walk(path="straight", length_m=4, seed=2), w / "small.rec")
     doc = calfile.build_document(solve(calibration_session(12, seed=5, rate_hz=200), SolveOptions()))
     calfile.save(doc, w / "cal.json")
-    calfile.save({**doc, "unit_id_u32": 2 ** 40}, w / "hugeunit.json")
+    # written as plain JSON: calfile.save itself refuses a unit id that does not fit the blob
+    (w / "hugeunit.json").write_text(json.dumps({**json.loads((w / "cal.json").read_text()), "unit_id_u32": 2 ** 40}))
     (w / "bad.yaml").write_text("name: x\nstream: [unclosed\n")
     (w / "existing.png").write_bytes(b"\x89PNG\r\n\x1a\n")
     (w / "raw.bin").write_bytes(b"".join(serial.encode("flow_credit", i, i, last_seq=i, window=16) for i in range(3)))

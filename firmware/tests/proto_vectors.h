@@ -687,8 +687,8 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {75u, 0x7FC00000u, 17},   /* ekf_aru_min_still_s NaN */
     {80u, 0x40A00000u, 0},   /* gap_max_periods default */
     {80u, 0x3FC00000u, 0},   /* gap_max_periods min */
-    {80u, 0x461C4000u, 0},   /* gap_max_periods max */
-    {80u, 0x461C4001u, 17},   /* gap_max_periods next float above max */
+    {80u, 0x49742400u, 0},   /* gap_max_periods max */
+    {80u, 0x49742401u, 17},   /* gap_max_periods next float above max */
     {80u, 0x7FC00000u, 17},   /* gap_max_periods NaN */
     {65535u, 0x00000000u, 16},   /*  unknown id */
 };
