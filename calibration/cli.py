@@ -146,6 +146,7 @@ def cmd_solve(args) -> int:
     from pyranav import __version__
     try:
         rec, ka, kg = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
+        truth = _read_truth(args.truth, rec) if args.truth else None     # refused before the solve
         opts = _solve_opts(args, ka, kg)
         if args.noise:
             opts.noise_recording, _, _ = _load_recording(args.noise, args.accel_scale, args.gyro_scale)
@@ -172,12 +173,61 @@ def cmd_solve(args) -> int:
     if args.report:
         from calibration.report import write_report
         print(f"report: {write_report(doc, args.report)}", file=stream)
+    truth = _truth_check(args, res, rec, truth) if truth is not None else None
     if args.json:
-        _write_json(args.json, _solve_summary(res, doc, out if acc["pass"] else None))
+        summary = _solve_summary(res, doc, out if acc["pass"] else None)
+        if truth is not None:
+            summary["truth"] = truth
+        _write_json(args.json, summary)
     if not acc["pass"]:
         raise _err(CalibrationError(failure_message(acc) + ". No calibration file written; every check with its "
                                     "limit is in --json / --report (limits: --limit NAME=VALUE)"))
+    if truth is not None and not truth["pass"]:
+        print(f"calibrate: FAIL against the truth: {', '.join(truth['failed'])} beyond {args.max_crb_ratio:g}x "
+              "the CRB of this session", file=sys.stderr)
+        return 1
     return 0
+
+
+def _read_truth(path: str, rec) -> dict:
+    """The calibration truth of a unit: a simulated unit's SPEC.truth.json (bench.unit), or a synthetic
+    recording's meta (calibrate synth), checked against the recording's sensors."""
+    import json
+    if path == "meta":
+        tr = rec.meta.get("calibration_truth")
+        if tr is None:
+            raise _err(CalibrationError("--truth meta: the recording has no calibration_truth in its meta.json "
+                                        "(only `calibrate synth` sessions do; give a unit's SPEC.truth.json)"))
+        return tr
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _err(CalibrationError(f"--truth {path}: cannot read: {exc}")) from None
+    except json.JSONDecodeError as exc:
+        raise _err(CalibrationError(f"--truth {path}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}")) from None
+    tr = data.get("calibration_truth") if isinstance(data, dict) else None
+    if not isinstance(tr, dict) or not isinstance(tr.get("sensors"), list):
+        raise _err(CalibrationError(f"--truth {path}: expected a unit truth file (bench.unit: SPEC.truth.json) with "
+                                    "calibration_truth.sensors"))
+    n = len(rec.meta.get("sensors") or [])
+    if len(tr["sensors"]) != n:
+        raise _err(CalibrationError(f"--truth {path}: {len(tr['sensors'])} sensors in the truth, {n} in the "
+                                    "recording: not this unit's truth"))
+    return tr
+
+
+def _truth_check(args, res, rec, tr: dict) -> dict:
+    """Accuracy against the unit's truth per class, each within --max-crb-ratio x the CRB of this session."""
+    from calibration.crb import accuracy
+    acc = accuracy(res, tr, rec.meta["sensors"])
+    failed = [k for k, v in acc.items() if isinstance(v, dict) and not v["ratio"] <= args.max_crb_ratio]
+    print(f"against the truth ({args.truth}), limit {args.max_crb_ratio:g}x CRB:", file=sys.stderr)
+    for k, v in acc.items():
+        if isinstance(v, dict):
+            print(f"  {v['name']}: rms error {v['rms_error']:.4g} {v['unit']}, CRB {v['rms_crb']:.4g} {v['unit']}, "
+                  f"x{v['ratio']:.2f} -> {'FAIL' if k in failed else 'pass'}", file=sys.stderr)
+    return {"file": args.truth, "max_crb_ratio": args.max_crb_ratio, "accuracy": acc, "failed": failed,
+            "pass": not failed}
 
 
 def _residual_lines(doc: dict) -> list[str]:
@@ -521,6 +571,12 @@ def _register_solve(cs) -> None:
                    help="change an acceptance limit (repeatable): accel_rms_mg, accel_max_mg, accel_cond_max, "
                         "gyro_coverage_min_deg, gyro_turn_ratio_max, gyro_cond_max, gyro_frame_max_deg, "
                         "gyro_scale_sigma_max (defaults and their reasons: docs/calibration.md)")
+    s.add_argument("--truth", metavar="FILE", help="also compare with the unit's truth: a simulated unit's SPEC.truth.json "
+                   "(`calibrate capture --unit SPEC`), or 'meta' for a `calibrate synth` recording; accelerometer "
+                   "bias, scale, misalignment and mounting must each be within --max-crb-ratio x the Cramer-Rao "
+                   "bound of this session (exit 1 naming the class otherwise; figures in --json under truth)")
+    s.add_argument("--max-crb-ratio", type=float_range(0.0, lo_open=True), default=2.0,
+                   help="with --truth: RMS error / RMS CRB allowed per class (default 2)")
     s.add_argument("--gyro-scale-range", metavar="LO,HI",
                    help="with --gyro-scale unknown: rad/s per count searched (default 1e-7,1: every 16-bit gyro); "
                         "a best fit at an edge fails the gyro_scale_search check")

@@ -133,3 +133,27 @@ def truth_errors(res, tr: dict, sensors_meta: list[dict]) -> dict:
                              tr["gravity_mps2"])
         out["crb_mount_mrad"] = (crb_m * 1e3).ravel().tolist()
     return out
+
+
+# (key in truth_errors, its CRB key, name, unit): the classes a solve is held to against its truth
+CLASSES = (("bias_mg", "crb_bias_mg", "accel bias", "mg"), ("scale_ppm", "crb_scale_ppm", "accel scale", "ppm"),
+           ("nonorth_mrad", "crb_nonorth_mrad", "misalignment (non-orthogonality)", "mrad"),
+           ("mount_err_mrad", "crb_mount_mrad", "mounting", "mrad"))
+
+
+def accuracy(res, tr: dict, sensors_meta: list[dict]) -> dict:
+    """Per class (CLASSES): RMS error over sensors and axes, RMS CRB of this session, their ratio, max |error|;
+    and the gyro scale / magnetometer hard-iron RMS errors (no CRB: reported, not bounded)."""
+    err = truth_errors(res, tr, sensors_meta)
+    out: dict = {}
+    for key, crb, name, unit in CLASSES:
+        e, b = np.asarray(err[key], float), np.asarray(err[crb], float)
+        if e.size == 0 or b.size == 0:       # e.g. one sensor: no mounting to compare
+            continue
+        rms_e, rms_b = float(np.sqrt(np.mean(e ** 2))), float(np.sqrt(np.mean(b ** 2)))
+        out[key] = {"name": name, "unit": unit, "rms_error": rms_e, "rms_crb": rms_b, "ratio": rms_e / rms_b,
+                    "max_abs_error": float(np.max(np.abs(e)))}
+    for k, src in (("gyro_scale_rms_ppm", "gyro_scale_ppm"), ("mag_hard_iron_rms_uT", "mag_hard_iron_uT")):
+        v = np.asarray(err[src], float)
+        out[k] = float(np.sqrt(np.mean(v ** 2))) if v.size else None
+    return out

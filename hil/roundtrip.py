@@ -43,6 +43,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from calibration.crb import CLASSES      # the classes held to 2x the CRB (as `calibrate solve --truth`)
 from hil import criteria as C
 
 KIND = "calibration_roundtrip"
@@ -59,9 +60,6 @@ NAV_CRITERIA = ("max_e_return_pct", "max_end_error_m", "max_e_return_excess_pct"
 # `link: can` runs step 1 and 3 over `Session.open(board, "can")` here; the scenario check refuses it until then.
 CAN_HOOK = ("link can: a calibration round trip over CAN needs ISO-TP for the calibration transfer and a capture "
             "rate that fits classic CAN (hil.roundtrip.CAN_HOOK); use link serial")
-CLASSES = (("bias_mg", "crb_bias_mg", "accel bias", "mg"), ("scale_ppm", "crb_scale_ppm", "accel scale", "ppm"),
-           ("nonorth_mrad", "crb_nonorth_mrad", "misalignment (non-orthogonality)", "mrad"),
-           ("mount_err_mrad", "crb_mount_mrad", "mounting", "mrad"))
 
 
 class RoundTripError(Exception):
@@ -171,7 +169,7 @@ def solve_session(rec_path: Path, cal_path: Path, truth: dict[str, Any]) -> tupl
     """What `calibrate solve` does (solve, acceptance, the file), and the accuracy against the truth."""
     from bench import recording as R
     from calibration import calfile
-    from calibration.crb import truth_errors
+    from calibration.crb import accuracy
     from calibration.session import SolveOptions, solve
     from pyranav import __version__
     rec = R.load(rec_path)
@@ -180,15 +178,7 @@ def solve_session(rec_path: Path, cal_path: Path, truth: dict[str, Any]) -> tupl
     if not res.accepted:
         raise RoundTripError(f"calibrate solve rejected the session: {', '.join(res.acceptance['failed'])}")
     calfile.save(doc, cal_path)
-    err = truth_errors(res, truth["calibration_truth"], rec.meta["sensors"])
-    acc: dict[str, Any] = {}
-    for key, crb, name, unit in CLASSES:
-        e, b = np.asarray(err[key], float), np.asarray(err[crb], float)
-        rms_e, rms_b = float(np.sqrt(np.mean(e ** 2))), float(np.sqrt(np.mean(b ** 2)))
-        acc[key] = {"name": name, "unit": unit, "rms_error": rms_e, "rms_crb": rms_b, "ratio": rms_e / rms_b,
-                    "max_abs_error": float(np.max(np.abs(e)))}
-    acc["gyro_scale_rms_ppm"] = float(np.sqrt(np.mean(np.square(err["gyro_scale_ppm"]))))
-    acc["mag_hard_iron_rms_uT"] = float(np.sqrt(np.mean(np.square(err["mag_hard_iron_uT"]))))
+    acc = accuracy(res, truth["calibration_truth"], rec.meta["sensors"])
     acc["solve_s"] = float(res.solve_time_s)
     acc["poses"] = len(res.poses)
     acc["acceptance_checks"] = len(res.acceptance["checks"])

@@ -120,3 +120,36 @@ def test_the_scenario_fails_when_a_wrong_calibration_goes_through(caught):
     none = RT.evaluate(crit, {})
     assert none and not any(c.passed for c in none)
     assert np.all([c.value is None for c in none if c.name.startswith("roundtrip.crb_ratio")])
+
+
+
+def test_calibrate_solve_against_the_truth_within_2x_the_crb(tmp_path, capsys):
+    import json
+    from pyranav.cli import main
+    rec = str(tmp_path / "s.rec")
+    assert main(["calibrate", "synth", "-o", rec, "--poses", "12", "--hold-s", "3", "--seed", "4"]) == 0
+    # bad truth input is refused before the solve, naming the file and what was expected
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"unit_id": 3}')
+    for arg, want in ((str(tmp_path / "nope.json"), "nope.json: cannot read"),
+                      (str(bad), "bad.json: expected a unit truth file")):
+        capsys.readouterr()
+        assert main(["calibrate", "solve", rec, "--truth", arg, "-o", str(tmp_path / "x.cal.json")]) == 2
+        assert want in capsys.readouterr().err
+        assert not (tmp_path / "x.cal.json").exists()
+    js = tmp_path / "s.json"
+    assert main(["calibrate", "solve", rec, "--truth", "meta", "--json", str(js), "-o", str(tmp_path / "s.cal.json"),
+                 "--quiet"]) == 0
+    tr = json.loads(js.read_text())["truth"]
+    assert tr["pass"] and tr["max_crb_ratio"] == 2.0 and not tr["failed"]
+    ratios = {k: tr["accuracy"][k]["ratio"] for k, *_ in RT.CLASSES}
+    assert set(ratios) == {"bias_mg", "scale_ppm", "nonorth_mrad", "mount_err_mrad"}
+    assert all(0.2 < v <= 2.0 for v in ratios.values()), ratios
+    # a limit below what this session reached: exit 1 naming every class beyond it (the file is still written)
+    lim = sorted(ratios.values())[1] * 0.999
+    capsys.readouterr()
+    assert main(["calibrate", "solve", rec, "--truth", "meta", "--max-crb-ratio", f"{lim}", "-o",
+                 str(tmp_path / "t.cal.json"), "--quiet"]) == 1
+    beyond = [k for k, *_ in RT.CLASSES if ratios[k] > lim]
+    assert len(beyond) == 3 and f"FAIL against the truth: {', '.join(beyond)} beyond" in capsys.readouterr().err
+    assert (tmp_path / "t.cal.json").exists()
