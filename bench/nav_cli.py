@@ -6,7 +6,6 @@ how subcommands are registered and docs/reference.md for the user documentation.
 from __future__ import annotations
 
 import json
-import os
 import resource
 import subprocess
 import tempfile
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from common.errors import UsageError
-from common.files import atomic_path, is_stdout, save_figure, write_json
+from common.files import atomic_path, is_stdout, write_json
 
 TRAJ_RATE_HZ = 100.0   # default rate of the trajectory file (a 2-hour 1 kHz walk: ~50 MB at every sample, 5 at 100 Hz)
 
@@ -129,8 +128,9 @@ class TrajectoryWriter:
             cols[f"q{a}"] = part.q[sel, i]
         self.rows += sel.size
         if self.keep:
-            self.kept.append({"t": part.t[sel], "p": part.p[sel], "stance": part.stance[sel],
-                              "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel]})
+            self.kept.append({"t": part.t[sel], "p": part.p[sel], "v": part.v[sel], "q": part.q[sel],
+                              "stance": part.stance[sel],
+                              "det_T": part.det_T[sel], "det_gamma": part.det_gamma[sel], "fault": part.fault[sel]})
         if self._tmp is not None:
             self._write_table(self._table(cols))
 
@@ -161,9 +161,15 @@ def _cmd_nav(args) -> int:
     max_gap = args.max_gap if args.max_gap is not None else 1.0
     if not args.allow_gaps:
         check_gaps(gaps, max_gap, str(path))
-    traj_path = None
+    # The trajectory: streamed to Parquet in bounded memory (every column), or, for the export formats (TUM, CSV,
+    # GeoJSON/GPX/KML, Parquet with geographic columns), kept at --trajectory-rate and written at the end.
+    traj_path, export_path = None, None
     if args.trajectory:
-        traj_path = Path(args.trajectory)
+        from bench.exporters import trajectory as traj_export
+        if traj_export.check_request(args.trajectory, args.origin) == "parquet" and args.origin is None:
+            traj_path = Path(args.trajectory)
+        else:
+            export_path = Path(args.trajectory)
     elif args.json and not is_stdout(args.json):
         traj_path = Path(args.json).with_suffix(".trajectory.parquet")
     rate = src.rate
@@ -176,7 +182,7 @@ def _cmd_nav(args) -> int:
     def progress(done: int, total: int) -> None:
         if bar is not None:
             bar.update(done - bar.n)
-    with TrajectoryWriter(traj_path, every, n, keep=bool(args.plot)) as traj:
+    with TrajectoryWriter(traj_path, every, n, keep=bool(args.plot or export_path)) as traj:
         run = navigate(src, cfg, args.mode, use_mag=not args.no_mag, sensors=sensors, chunk=CHUNK, sink=traj.write,
                        progress=progress, gaps=gaps)
     if bar is not None:
@@ -207,7 +213,14 @@ def _cmd_nav(args) -> int:
         out["error_along_path_final_m"] = float(tm.error_at_points_m[-1])
         out["error_along_path_note"] = "horizontal error vs truth at the path points (stance ends, SPEC 9)"
     if args.plot:
-        _plots(Path(args.plot), src, traj.kept_arrays(), tm)
+        _plots(Path(args.plot), src, traj.kept_arrays(), tm, path.name)
+    if export_path is not None:   # the solution's own frame, on the source's clock (a ROS import: its stamps)
+        kept = traj.kept_arrays()
+        t_src = src.t0_us * 1e-6 + traj_export.time_origin_s(src.meta)
+        out["trajectory"].update(file=str(export_path), rows=int(len(kept.get("t", ()))), columns=None,
+                                 **traj_export.write(export_path, kept["t"] + t_src, kept["p"], kept["q"],
+                                                     kept["stance"], origin=args.origin, heading_deg=args.heading,
+                                                     name=path.name))
     out["peak_rss_mb"] = peak_rss_mb()
     if args.json:
         write_json(args.json, out)
@@ -237,65 +250,29 @@ def _print_summary(path, out, wm, gsum, run, to_stderr: bool) -> None:
         pr("  no truth and not a closed loop: no accuracy metrics (use --closed-loop for a closed path)")
 
 
-def _plots(outdir: Path, src, kept: dict, tm) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    outdir.mkdir(parents=True, exist_ok=True)
-
-    def save(fig, name):
-        save_figure(fig, outdir / name, dpi=110)
-        plt.close(fig)
-    truth = None
+def _plots(outdir: Path, src, kept: dict, tm, title: str) -> None:
+    """nav --plot: bench.plots' navigation figures (PNGs + a self-contained zoomable index.html) from the kept
+    trajectory rows (the trajectory file's decimation), drawn in the truth's frame; the error along the path at the
+    stance points (SPEC 9)."""
+    from types import SimpleNamespace
+    from bench.plots import write_nav_plots
+    truth, t_us = None, np.array([src.t0_us], np.int64)
     if src.has_truth:
         tb = list(src.truth_batches(1 << 20))
-        truth = (np.concatenate([(b[0] - src.t0_us) * 1e-6 for b in tb]), np.vstack([b[1] for b in tb]),
-                 np.concatenate([b[3] for b in tb]))
-    fig, ax = plt.subplots(figsize=(7, 7))
-    sol = tm.points_p
-    if kept:
-        track = tm.to_frame(kept["p"])
-        ax.plot(track[:, 0], track[:, 1], lw=0.6, color="C0", alpha=0.6, label="reference pipeline")
-    ax.plot(sol[:, 0], sol[:, 1], ".", ms=3, color="C1", label="path points (stance ends, SPEC 9)")
-    if truth is not None:
-        p0 = truth[1][0]
-        ax.plot(truth[1][:, 0] - p0[0], truth[1][:, 1] - p0[1], "k--", lw=0.8, label="truth")
-    ax.plot(sol[0, 0], sol[0, 1], "go", label="start")
-    ax.plot(sol[-1, 0], sol[-1, 1], "rx", label="end")
-    ax.set_xlabel("East (m)")
-    ax.set_ylabel("North (m)")
-    ax.axis("equal")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    ax.set_title("Top view (ENU)")
-    save(fig, "top_view.png")
-
-    fig, ax = plt.subplots(figsize=(9, 4))
-    if tm.error_at_points_m is not None:
-        ax.plot(tm.points_t, tm.error_at_points_m, lw=0.8, marker=".")
-        ax.set_ylabel("horizontal error vs truth (m)")
+        tu = np.concatenate([b[0] for b in tb]).astype(np.int64)
+        tp = np.vstack([b[1] for b in tb]) - tb[0][1][0]        # the metrics' frame: truth start at the origin
+        tv = np.gradient(tp, tu * 1e-6, axis=0) if len(tu) > 1 else np.zeros_like(tp)
+        truth = SimpleNamespace(t_us=tu, p=tp, v=tv, stance=np.concatenate([b[3] for b in tb]), fault_mask=None)
+        t_us = np.array([src.t0_us, tu[-1]], np.int64)
+    rec = SimpleNamespace(meta=src.meta, n_sensors=src.n_sensors, truth=truth, t_us=t_us)
+    if not kept:
+        kept = {"t": tm.points_t, "p": tm.points_p, "v": np.zeros_like(tm.points_p),
+                "stance": np.ones(len(tm.points_t), bool), "fault": np.zeros(len(tm.points_t), np.int32)}
+        aligned = tm.points_p
     else:
-        ax.plot(tm.points_t, np.hypot(sol[:, 0] - sol[0, 0], sol[:, 1] - sol[0, 1]), lw=0.8)
-        ax.set_ylabel("distance from start (m) [no truth]")
-    ax.set_xlabel("time (s)")
-    ax.grid(True, alpha=0.3)
-    ax.set_title("Error along the path (at the stance points)")
-    save(fig, "error_along_path.png")
-
-    if kept:
-        fig, ax = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
-        T = np.where(np.isfinite(kept["det_T"]) & (kept["det_T"] > 0), kept["det_T"], np.nan)
-        ax[0].semilogy(kept["t"], T, lw=0.5)
-        ax[0].plot(kept["t"], kept["det_gamma"], "r", lw=0.6, label="threshold")
-        ax[0].set_ylabel("detector T")
-        ax[0].legend(loc="upper right")
-        ax[1].fill_between(kept["t"], 0, kept["stance"].astype(float), step="mid", alpha=0.6,
-                           label="stance (detected)")
-        if truth is not None:
-            ax[1].plot(truth[0], truth[2].astype(float) * 0.5, "k", lw=0.6, label="stance (truth) x0.5")
-        ax[1].set_xlabel("time (s)")
-        ax[1].legend(loc="upper right")
-        save(fig, "stance_timeline.png")
+        aligned = tm.to_frame(kept["p"])
+    res = SimpleNamespace(**kept)
+    write_nav_plots(outdir, rec, res, tm.error_at_points_m, aligned, title, err_t=tm.points_t)
 
 
 # ---------------------------------------------------------------------------------------------- CLI: bench nav
@@ -599,8 +576,8 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", metavar="NAME=VALUE",
                    help="override a parameter of protocols/params.yaml (repeatable), e.g. detector_gamma=2e4")
     p.add_argument("--json", metavar="OUT", help="write metrics, config, gaps and run figures as JSON ('-' = stdout); "
-                                                 "the trajectory goes beside it to OUT.trajectory.parquet")
-    p.add_argument("--trajectory", metavar="FILE", help="trajectory Parquet file (default: beside --json)")
+                                                 "without --trajectory the trajectory goes beside it to "
+                                                 "OUT.trajectory.parquet")
     p.add_argument("--trajectory-rate", type=float, default=TRAJ_RATE_HZ, metavar="HZ",
                    help=f"rows per second in the trajectory file (default {TRAJ_RATE_HZ:g}; 0 = every sample)")
     p.add_argument("--allow-gaps", action="store_true",
@@ -610,6 +587,8 @@ def register(sub) -> None:
                    help="longest gap accepted without --allow-gaps (default 1.0 s: about one stride)")
     p.add_argument("--plot", metavar="DIR", help="write top_view.png, error_along_path.png, stance_timeline.png")
     p.add_argument("--quiet", action="store_true", help="no summary / progress output")
+    from bench.exporters.trajectory import add_arguments as add_trajectory_arguments
+    add_trajectory_arguments(p)
     p.set_defaults(func=_cmd_nav)
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from common.errors import UserError
 from reference import geometry as geo
-from reference.gaps import Gap, find_gaps, gap_summary
+from reference.gaps import Gap, find_gaps
 from reference.metrics import PathPoints, WalkMetrics, path_length, walk_metrics
 from reference.pipeline import NavResult, Navigator, check_alignable, hold_mag, run, setup
 

@@ -252,11 +252,14 @@ def _attempts(scn: Scenario, board, wire, res: dict[str, Any], log: Callable[[st
     return result, errors
 
 
-def _evaluate(scn: Scenario, result, wire, ref, t_align: float, res: dict[str, Any], out_dir: Path) -> None:
+def _evaluate(scn: Scenario, result, wire, ref, t_align: float, res: dict[str, Any], out_dir: Path,
+              on_device: Callable[[Any, Any], None] | None = None) -> None:
     nav = result.capture.nav_log(result.n_samples)
     dev = C.DeviceTrack(sample_seq=nav.sample_seq, pos=nav.pos, vel=nav.vel, quat=nav.quat,
                         fault_mask=nav.fault_mask, stance=nav.stance, stance_samples=nav.stance_samples,
                         parity=nav.parity)
+    if on_device is not None:
+        on_device(dev, wire)
     counters = result.link_counters()
     tm = None
     if dev.n_outputs > 1:
@@ -280,15 +283,19 @@ def _evaluate(scn: Scenario, result, wire, ref, t_align: float, res: dict[str, A
     res["status"] = "passed" if all(c.passed for c in crits) else "failed"
     try:
         from hil import plots
-        res["plots"] = plots.scenario_plots(out_dir / scn.name, scn.name, wire, ref, dev, counters)
+        res["plots"] = plots.scenario_plots(out_dir / scn.name, scn.name, wire, ref, dev, counters,
+                                            criteria=scn.criteria)
         res["plots"] = {k: f"{scn.name}/{Path(v).name}" for k, v in res["plots"].items()}
     except Exception as exc:
         res["plot_error"] = f"{type(exc).__name__}: {exc}"
 
 
 def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scenario], Any] | None = None,
-                 log: Callable[[str], None] = lambda s: None, allow_skip: bool = False) -> dict[str, Any]:
-    """One scenario; board trouble never raises (see the module docstring). A pass after a retry is "flaky"."""
+                 log: Callable[[str], None] = lambda s: None, allow_skip: bool = False,
+                 on_device: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
+    """One scenario; board trouble never raises (see the module docstring). A pass after a retry is "flaky".
+    on_device(device_track, wire_recording): called with the board's trajectory once it is captured (e.g. to
+    export it: `hil replay --trajectory`)."""
     if scn.kind == "calibration_roundtrip":   # its own runner: capture, solve, upload, verify, walks
         from hil.roundtrip import run_roundtrip
         return run_roundtrip(scn, out_dir, log=log)
@@ -314,7 +321,7 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
         res.update(status="error", error="\n".join(f"attempt {i + 1}: {e}" for i, e in enumerate(errors)),
                    duration_s=time.monotonic() - t0)
         return res
-    _evaluate(scn, result, wire, ref, t_align, res, out_dir)
+    _evaluate(scn, result, wire, ref, t_align, res, out_dir, on_device)
     if errors:
         res["recovered_from"] = errors
         if res["status"] == "passed":   # it passed, but only after the board hung or crashed: say so
