@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -179,4 +180,8 @@ def test_reset_reruns_the_bring_up_and_bad_control_messages_drop_the_client():
         assert ch.query()["bad"] == 1
         ch.close()
         sess.ping()
+        # the twin's log line reaches the board's output reader asynchronously (late on a loaded host)
+        deadline = time.monotonic() + 10.0
+        while "malformed control message" not in b.last_output() and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert "malformed control message" in b.last_output()
