@@ -255,6 +255,7 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
         err = f"<pre class='err'>{html.escape(r['error'])}</pre>"
     if r.get("last_output") and r["status"] == "error":
         err += f"<details><summary>last board output</summary><pre>{html.escape(r['last_output'])}</pre></details>"
+    err += _roundtrip_html(r.get("figures") or {})
     if r.get("plot_error"):
         err += f"<p class='err'>plots could not be drawn: {html.escape(str(r['plot_error']))}</p>"
     link = r.get("figures", {}).get("link_counters") or {}
@@ -269,6 +270,28 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
             f", link {html.escape(str(r.get('link')))}{where}, attempts {r.get('attempts', 1)}"
             f"{html.escape(vertxt)}{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
             f"{_criteria_table(r)}{_figures_html(r, out_dir)}</section>")
+
+
+def _roundtrip_html(fig: dict[str, Any]) -> str:
+    """A calibration round trip (hil.roundtrip): the accuracy against the CRB and the walks side by side."""
+    if not fig.get("walks") and not fig.get("accuracy"):
+        return ""
+    from hil.roundtrip import CLASSES, side_by_side
+    acc = fig.get("accuracy") or {}
+    arows = "".join(f"<tr><td>{html.escape(a['name'])}</td><td>{_fmt(a['rms_error'])} {html.escape(a['unit'])}</td>"
+                    f"<td>{_fmt(a['rms_crb'])} {html.escape(a['unit'])}</td><td>{_fmt(a['ratio'])}</td></tr>"
+                    for a in (acc.get(k) for k, *_ in CLASSES) if a)
+    wrows = "".join(f"<tr><td>{html.escape(w['calibration'])}</td><td>{_fmt(w['E_return_pct'])} %</td>"
+                    f"<td>{_fmt(w['e_dist_pct'])} %</td><td>{_fmt(w['end_error_3d_m'])} m</td>"
+                    f"<td>{w['fault_outputs']}</td></tr>" for w in side_by_side(fig))
+    out = ""
+    if arows:
+        out += ("<table><tr><th>calibrated vs truth</th><th>rms error</th><th>rms CRB</th><th>ratio</th></tr>"
+                f"{arows}</table>")
+    if wrows:
+        out += ("<table><tr><th>live walk, calibration</th><th>E_return</th><th>e_dist</th><th>3-D end error</th>"
+                f"<th>outputs with fault bits</th></tr>{wrows}</table>")
+    return out
 
 
 # Pages of a report folder, linked from every page's top; a page that is not there (yet) is not linked.

@@ -293,6 +293,9 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
     """One scenario; board trouble never raises (see the module docstring). A pass after a retry is "flaky".
     on_device(device_track, wire_recording): called with the board's trajectory once it is captured (e.g. to
     export it: `hil replay --trajectory`)."""
+    if scn.kind == "calibration_roundtrip":   # its own runner: capture, solve, upload, verify, walks
+        from hil.roundtrip import run_roundtrip
+        return run_roundtrip(scn, out_dir, log=log)
     t0 = time.monotonic()
     res = _result_skeleton(scn)
     prepared = _prepare(scn, res, allow_skip)
@@ -435,6 +438,8 @@ def _pending(scn: Scenario) -> dict[str, Any]:
 
 def _cost(s: Scenario) -> float:
     """Rough run time, to start the longest first so parallel jobs finish together."""
+    if s.kind != "replay":
+        return 1e6        # a round trip takes minutes: start it first
     secs = float(s.stream.get("max_duration_s") or s.stream.get("synth", {}).get("duration_s") or 150.0)
     if s.replay.get("mode") == "realtime":
         secs *= 50.0
