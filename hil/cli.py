@@ -7,7 +7,9 @@
     pyranav hil replay RECORDING --board twin|qemu|hardware:UNIT [--bench-config FILE] --link serial|can
                        [--closed-loop] --json OUT
     pyranav hil validate FIRMWARE [--board hardware:UNIT --bench-config FILE] [--report DIR]
-                                                                       release suite against that build
+                     [--accept-regression REASON]                      release suite against that build + gate
+    pyranav hil baseline update SUITE --from REPORT                    record hil/baselines/SUITE.json
+    pyranav hil compare A B [--json OUT]                               two runs / releases, figure by figure
     pyranav bench hil --json FILE                                      replay throughput and latency
 """
 
@@ -49,11 +51,62 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError("--jobs must be >= 1")
     preflight_boards(picked, args.bench_config)
     report = Path(args.report or f"reports/{suite}" + (f"-shard{k}of{n}" if n > 1 else ""))
-    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}", allow_skip=args.allow_skip)
+    base = _baseline(args, suite)
+    summary = run_suite(suite, picked, report, jobs=args.jobs, shard=f"{k}/{n}", allow_skip=args.allow_skip,
+                        on_result=None if base is None else base.apply)
+    _after_run(args, suite, report, summary, base)
     if summary["meta"].get("interrupted"):
         print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
               f"scenarios in {report}", file=sys.stderr)
     return exit_code(summary)
+
+
+def _baseline(args: argparse.Namespace, suite: str):
+    """The suite's committed baseline (hil/baselines/SUITE.json or --baselines DIR), None with --no-baseline."""
+    from hil.baselines import Baseline, BaselineError
+    if getattr(args, "no_baseline", False):
+        return None
+    try:
+        base = Baseline.for_suite(suite, args.baselines)
+    except BaselineError as exc:
+        raise UsageError(str(exc)) from None
+    if base.data is None:
+        print(f"hil: no baseline {base.path}: figures checked against the limits only "
+              f"(record one with `pyranav hil baseline update {suite} --from REPORT`)", file=sys.stderr)
+    return base
+
+
+def _after_run(args: argparse.Namespace, suite: str, report: Path, summary: dict[str, Any], base) -> None:
+    """Append the run to the history store and write the report's trend page (index.html then links it)."""
+    from hil import history
+    from hil.report import write_report
+    if getattr(args, "no_history", False) or summary["meta"].get("interrupted"):
+        return
+    hdir = Path(args.history) if args.history else (Path(os.environ["PYRANAV_HIL_HISTORY"])
+                                                    if os.environ.get("PYRANAV_HIL_HISTORY")
+                                                    else report.resolve().parent / "history")
+    entry = history.append(hdir, summary, report)
+    runs = history.load(hdir, suite, args.trend_runs)
+    page = history.write_trend(report, suite, runs, None if base is None else base.data)
+    write_report(report, suite, summary["scenarios"], summary["meta"])
+    print(f"hil: history {entry}; trend page {page} ({len(runs)} runs)")
+
+
+def cmd_baseline(args: argparse.Namespace) -> int:
+    from hil.baselines import BaselineError, update_command
+    from hil.compare import CompareError
+    try:
+        return update_command(args.suite, args.source, args.baselines)
+    except (BaselineError, CompareError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from hil.compare import CompareError, compare_command
+    try:
+        return compare_command(args.a, args.b, args.json)
+    except CompareError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
@@ -196,15 +249,22 @@ def cmd_validate(args: argparse.Namespace) -> int:
     preflight_boards(scenarios, args.bench_config)
     version = _read_version(board, fw)
     report = Path(args.report)
-    summary = run_suite(suite, scenarios, report, jobs=args.jobs)
+    base = _baseline(args, suite)
+    gate = _release_gate(base, args.accept_regression)
+    summary = run_suite(suite, scenarios, report, jobs=args.jobs, on_result=gate)
     code = exit_code(summary)
     rec = release.build_record(fw, version, summary, suite, bench_git=git_hash(), suite_ok=code == 0)
+    _gate_record(rec, summary, base, args.accept_regression)
     _write_json(str(report / "validation.json"), rec)
-    atomic_write(report / "VALIDATION.md", release.markdown(rec))
+    atomic_write(report / "VALIDATION.md", release.markdown(rec) + _gate_markdown(rec["baseline_gate"]))
     meta = dict(summary["meta"], release={k: rec["firmware"][k] for k in ("file", "sha256", "build_id_hex",
                                                                           "build_string", "version")},
                 release_result=rec["result"])
     write_report(report, suite, summary["scenarios"], meta)   # the index links the record and names the build
+    summary["meta"] = meta
+    _after_run(args, suite, report, summary, base)
+    for m in rec["baseline_gate"]["regressions"]:
+        print(f"hil validate: regression{' (accepted)' if args.accept_regression else ''}: {m}", file=sys.stderr)
     for ch in rec["checks"]:
         if not ch["passed"]:
             print(f"hil validate: check {ch['name']} FAILED: {ch['detail']}", file=sys.stderr)
@@ -215,6 +275,68 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if code == 0 and rec["result"] != "PASS":
         return 1
     return code
+
+
+def _release_gate(base, accept: str | None):
+    """The release gate (hil.baselines): a regression against the baseline of the last validated release fails
+    its scenario unless accepted (--accept-regression REASON); improvements are recorded, not failed."""
+    from hil.baselines import REGRESSING
+    if base is None or base.data is None:
+        return None
+    if accept is not None and not accept.strip():
+        raise UsageError("--accept-regression needs a reason (it goes into VALIDATION.md)")
+    return lambda r: base.apply(r, fail_on=() if accept else REGRESSING)
+
+
+def _gate_record(rec: dict[str, Any], summary: dict[str, Any], base, accept: str | None) -> None:
+    """Every scenario's figures (so `hil compare` reads release records) and the gate's outcome into the record."""
+    from hil.baselines import REGRESSING, flat_figures
+    by = {r["name"]: r for r in summary["scenarios"]}
+    regressions, improvements = [], []
+    for s in rec["scenarios"]:
+        r = by.get(s["scenario"], {})
+        s["figures"] = flat_figures(r)
+        b = r.get("baseline") or {}
+        s["baseline"] = b.get("verdict")
+        for c in b.get("checks", []):
+            from hil.baselines import FigureCheck
+            msg = f"{s['scenario']}: {FigureCheck(**c).message()}"
+            if c["verdict"] in REGRESSING:
+                regressions.append(msg)
+            elif c["verdict"] != "ok":
+                improvements.append(msg)
+    rec["baseline_gate"] = {"baseline": None if base is None or base.data is None else str(base.path),
+                            "source": None if base is None or base.data is None else base.data.get("source"),
+                            "regressions": regressions, "other_moves": improvements,
+                            "accepted_reason": accept if regressions else None,
+                            "passed": not regressions or bool(accept)}
+    rec["checks"].append({"name": "no_regression_against_baseline", "passed": rec["baseline_gate"]["passed"],
+                          "detail": (f"{len(regressions)} figure(s) regressed" +
+                                     (f", accepted: {accept}" if regressions and accept else "")
+                                     if base is not None and base.data is not None else
+                                     "no baseline for this suite: not gated")})
+    if not rec["baseline_gate"]["passed"]:
+        rec["result"] = "FAIL"
+
+
+def _gate_markdown(g: dict[str, Any]) -> str:
+    lines = ["## Baseline gate", ""]
+    if g["baseline"] is None:
+        return "\n".join(lines + ["No baseline for this suite: not gated.", ""]) + "\n"
+    src = g.get("source") or {}
+    lines.append(f"Against `{g['baseline']}` (recorded from git {src.get('git')}, {src.get('date')}"
+                 + (f", firmware {src['firmware'].get('file')} {str(src['firmware'].get('sha256'))[:16]}"
+                    if isinstance(src.get("firmware"), dict) else "") + "): "
+                 + ("PASS" if g["passed"] else "FAIL") + f", {len(g['regressions'])} regression(s).")
+    lines.append("")
+    if g["regressions"]:
+        if g["accepted_reason"]:
+            lines += [f"**Regressions accepted** (`--accept-regression`): {g['accepted_reason']}", ""]
+        lines += [f"- {m}" for m in g["regressions"]] + [""]
+    if g["other_moves"]:
+        lines += ["Other moves (not regressions; record them with `pyranav hil baseline update`):", ""]
+        lines += [f"- {m}" for m in g["other_moves"]] + [""]
+    return "\n".join(lines) + "\n"
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -246,7 +368,20 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
     r.add_argument("--allow-skip", action="store_true",
                    help="a scenario whose recording is missing is SKIPPED (saying why) instead of an ERROR")
     r.add_argument("--bench-config", default=None, metavar="FILE", help=BENCH_CONFIG_HELP)
+    _baseline_options(r)
     r.set_defaults(func=cmd_run)
+
+
+def _baseline_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--baselines", default=None, metavar="DIR",
+                   help="baseline folder (default hil/baselines): every figure is held to SUITE.json's band, a move "
+                        "either way fails the scenario as regressed / improved until `hil baseline update`")
+    p.add_argument("--no-baseline", action="store_true", help="check the absolute limits only")
+    p.add_argument("--history", default=None, metavar="DIR",
+                   help="history store the run is appended to (default $PYRANAV_HIL_HISTORY, else history/ beside "
+                        "the report folder: reports/history)")
+    p.add_argument("--no-history", action="store_true", help="do not append this run to the history")
+    p.add_argument("--trend-runs", type=int, default=30, metavar="N", help="runs on the trend page (default 30)")
 
 
 def _register_replay(hs: argparse._SubParsersAction) -> None:
@@ -287,6 +422,10 @@ def _register_validate(hs: argparse._SubParsersAction) -> None:
     v.add_argument("--suite", default="release")
     v.add_argument("--jobs", type=int, default=2)
     v.add_argument("--report", default="reports/release")
+    v.add_argument("--accept-regression", default=None, metavar="REASON",
+                   help="accept figures that regressed against the suite's baseline (the last validated release); "
+                        "the reason and every regressed figure go into VALIDATION.md")
+    _baseline_options(v)
     v.set_defaults(func=cmd_validate)
 
 
@@ -309,6 +448,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     ls.set_defaults(func=cmd_list)
     _register_replay(hs)
     _register_validate(hs)
+
+    bl = hs.add_parser("baseline", help="the committed per-scenario baselines (hil/baselines/SUITE.json)")
+    bls = bl.add_subparsers(dest="baseline_command", metavar="CMD")
+    bl.set_defaults(func=lambda a: (bl.print_help(), 2)[1])
+    bu = bls.add_parser("update", help="record a run's figures as the suite's baseline",
+                        description="Writes hil/baselines/SUITE.json from a report folder (or validation.json) of "
+                                    "that suite: every scenario of the suite the report has, if it met its absolute "
+                                    "limits; prints every figure that moved. Commit it with the change that moved "
+                                    "them. Bands edited in the file are kept.")
+    bu.add_argument("suite")
+    bu.add_argument("--from", dest="source", required=True, metavar="REPORT",
+                    help="report folder, summary.json or validation.json")
+    bu.add_argument("--baselines", default=None, metavar="DIR", help="baseline folder (default hil/baselines)")
+    bu.set_defaults(func=cmd_baseline)
+
+    c = hs.add_parser("compare", help="figure-by-figure difference of two runs or two releases",
+                      description="A and B: report folders, summary.json, validation.json (release records) or "
+                                  "history entries. Prints the figures of B that moved out of the baseline band "
+                                  "around A's value (regressed / improved / changed / new / missing) and, with "
+                                  "--json, every figure of both. Exit 0 (differences are information).")
+    c.add_argument("a", metavar="A")
+    c.add_argument("b", metavar="B")
+    c.add_argument("--json", default=None, metavar="OUT")
+    c.set_defaults(func=cmd_compare)
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:

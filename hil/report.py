@@ -85,6 +85,7 @@ def failure_text(r: dict[str, Any]) -> str:
     for c in r.get("criteria", []):
         if not c["passed"]:
             lines.append(criterion_message(c))
+    lines += [f"baseline: {m}" for m in (r.get("baseline") or {}).get("failed", [])]   # hil.baselines
     return "\n".join(lines)
 
 
@@ -163,6 +164,7 @@ SUMMARY_COLUMNS: list[tuple[str, Any, str | None]] = [
     ("link", lambda r: _cell(r.get("link")), None),
     ("where", lambda r: _cell(r.get("where")), "where"),
     ("time", lambda r: f"{r.get('duration_s', 0.0):.1f} s", None),
+    ("baseline", lambda r: _cell((r.get("baseline") or {}).get("verdict")), "baseline"),
     ("criteria", lambda r: (f"{sum(1 for c in r.get('criteria', []) if c['passed'])}/{len(r.get('criteria', []))}"
                             if r.get("criteria") else ""), None),
 ]
@@ -232,7 +234,12 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
             f", link {html.escape(str(r.get('link')))}{where}, attempts {r.get('attempts', 1)}"
             f"{html.escape(vertxt)}{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
-            f"{_criteria_table(r)}{_figures_html(r, out_dir)}</section>")
+            f"{_criteria_table(r)}{_baseline_html(r)}{_figures_html(r, out_dir)}</section>")
+
+
+def _baseline_html(r: dict[str, Any]) -> str:
+    from hil.baselines import html_table
+    return html_table(r)
 
 
 # Pages of a report folder, linked from every page's top; a page that is not there (yet) is not linked.

@@ -445,6 +445,8 @@ def _print_result(r: dict[str, Any], i: int, n: int, out) -> None:
         for c in r["criteria"]:
             if not c["passed"]:
                 print(f"        {criterion_message(c)}", file=out, flush=True)
+        for m in (r.get("baseline") or {}).get("failed", [])[:12]:   # hil.baselines: moved out of its band
+            print(f"        baseline: {m}", file=out, flush=True)
     elif r["status"] == "flaky":
         print(f"        {r['flaky']}", file=out, flush=True)
     elif r["status"] in ("error", "skipped") and r.get("error"):
@@ -453,10 +455,12 @@ def _print_result(r: dict[str, Any], i: int, n: int, out) -> None:
 
 
 def run_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, jobs: int = 1, shard: str = "1/1",
-              out=None, allow_skip: bool = False) -> dict[str, Any]:
+              out=None, allow_skip: bool = False,
+              on_result: Callable[[dict[str, Any]], Any] | None = None) -> dict[str, Any]:
     """Run the scenarios; the report folder is rewritten (atomically) after every finished scenario, so a killed
     run keeps what finished (unfinished scenarios stay listed as "pending"). SIGTERM / SIGINT stop the boards,
-    mark the unfinished scenarios "interrupted" and return (summary["meta"]["interrupted"] names the signal)."""
+    mark the unfinished scenarios "interrupted" and return (summary["meta"]["interrupted"] names the signal).
+    on_result(result) sees each finished result before it is printed and reported (the baseline check)."""
     from hil.report import run_meta, summary_line, write_report
     out = out or sys.stdout
     report_dir = Path(report_dir)
@@ -473,6 +477,8 @@ def run_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, jobs: 
         return write_report(report_dir, suite, [finished.get(k, r) for k, r in pending.items()], meta)
 
     def done(r: dict[str, Any]) -> None:
+        if on_result is not None:
+            on_result(r)
         finished[r["name"]] = r
         _print_result(r, len(finished), n, out)
         report()
