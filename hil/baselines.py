@@ -232,8 +232,9 @@ def compare_result(result: dict[str, Any], entry: dict[str, Any] | None) -> dict
     checks = [check_figure(k, old.get(k), new.get(k)) for k in sorted(set(old) | set(new))]
     bad = [c for c in checks if c.failed]
     kinds = {c.verdict for c in bad}
+    # the worst move names the scenario's verdict: a regression anywhere, else an improvement, else a change
     verdict = ("ok" if not bad else "regressed" if kinds & set(REGRESSING) else
-               "improved" if kinds == {"improved"} else "changed")
+               "improved" if "improved" in kinds else "changed")
     return {"verdict": verdict, "checks": [c.to_dict() for c in checks], "failed": [c.message() for c in bad]}
 
 

@@ -1,7 +1,7 @@
 """Baselines, history, trend page, `hil compare` and the release gate, through the real CLI on the real twin.
 
-One short seeded walk (6 s, 1 kHz, serial, triad) is run as its own one-scenario suite with a good and a degraded
-ZUPT (ekf_sigma_zupt 0.01 -> 1.0 m/s: the board and the reference both get it, so device-vs-reference still
+One short seeded walk (4 m straight, 10.8 s at 1 kHz, serial, triad) is run as its own one-scenario suite with a good and a degraded
+ZUPT (ekf_sigma_zupt 0.01 -> 10 m/s: the board and the reference both get it, so device-vs-reference still
 agrees and every absolute limit passes, but the navigation against truth is worse)."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from hil import baselines as B
 REPO = Path(__file__).resolve().parents[1]
 PYRANAV = [sys.executable, "-m", "pyranav"]
 NAME = "bl_walk"
-GOOD, DEGRADED = 0.01, 1.0
+GOOD, DEGRADED = 0.01, 10.0   # 10 m/s: a ZUPT that hardly corrects (E_return 0.27 % -> 2.8 %)
 
 
 def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -29,17 +29,17 @@ def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
 
 def scenario(path: Path, sigma_zupt: float) -> Path:
     d = yaml.safe_load((REPO / "hil/scenarios/quick_serial_triad.yaml").read_text())
-    d["stream"]["max_duration_s"] = 6
+    d["stream"] = {"synth": {"path": "straight", "length_m": 4, "seed": 11, "errors": "residual"}}   # 10.8 s
     d["name"] = NAME
     d["params"] = {"nav_output_divider": 10, "ekf_sigma_zupt": sigma_zupt}
-    d["criteria"]["device_vs_truth"] = {"max_end_error_m": 5.0, "max_e_dist_pct": 50.0}   # loose: "not broken"
+    d["criteria"]["device_vs_truth"] = {"max_e_return_pct": 3.0, "max_end_error_m": 1.0}   # the nightly's limits
     path.write_text(yaml.safe_dump(d))
     return path
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """good (no baseline) -> baseline; degraded (regressed) -> baseline; good (improved) -> baseline; good (ok)."""
+    """good (no baseline) -> baseline; degraded (regressed) -> baseline; good again (improved) -> baseline."""
     from bench.boards.twin import default_binary
     assert default_binary().exists(), f"twin not built ({default_binary()}): run `make build` (make test does)"
     tmp = tmp_path_factory.mktemp("bl")
@@ -64,7 +64,7 @@ def runs(tmp_path_factory):
     update("degraded")
     run("improved", GOOD)
     update("improved")
-    run("again", GOOD)
+    out["baseline_final"] = B.load(tmp / "baselines" / f"{NAME}.json")
     return out
 
 
@@ -91,43 +91,43 @@ def test_degraded_zupt_fails_as_regressed_while_the_limits_pass(runs):
 def test_an_improvement_fails_until_the_baseline_is_updated(runs):
     p, r = runs["improved"], runs["improved_summary"]["scenarios"][0]
     assert p.returncode == 1, p.stdout + p.stderr
-    assert r["baseline"]["verdict"] == "improved" and r["status"] == "failed"
-    e = {c["figure"]: c for c in r["baseline"]["checks"]}["device_vs_truth.end_error_3d_m"]
-    assert e["verdict"] == "improved" and e["new"] < e["old"]
-    assert "improved from" in p.stdout
-    # the update names the figures that moved; after it, the same run passes
+    assert r["status"] == "failed" and r["criteria"] and all(c["passed"] for c in r["criteria"])
+    assert r["baseline"]["verdict"] == "improved"   # and no figure regressed
+    checks = {c["figure"]: c for c in r["baseline"]["checks"]}
+    for k in ("device_vs_truth.end_error_3d_m", "device_vs_truth.E_return_pct", "reference_vs_truth.e_dist_pct"):
+        assert checks[k]["verdict"] == "improved" and checks[k]["new"] < checks[k]["old"], k
+    assert "baseline: device_vs_truth.end_error_3d_m: improved from" in p.stdout
+    # the update names the figures that moved; against the updated baseline the same run is clean
     assert "device_vs_truth.end_error_3d_m: improved from" in runs["update_improved"].stdout
-    a = runs["again"]
-    assert a.returncode == 0, a.stdout + a.stderr
-    ra = runs["again_summary"]["scenarios"][0]
-    assert ra["status"] == "passed" and ra["baseline"]["verdict"] == "ok"
+    again = B.compare_result(r, runs["baseline_final"]["scenarios"][NAME])
+    assert again["verdict"] == "ok" and not again["failed"]
 
 
 def test_runs_are_byte_identical_in_every_deterministic_figure(runs):
+    # "good" and "improved" are two runs of the same scenario, in separate processes and twins
     good = B.deterministic(B.flat_figures(runs["good_summary"]["scenarios"][0]))
-    again = B.deterministic(B.flat_figures(runs["again_summary"]["scenarios"][0]))
+    again = B.deterministic(B.flat_figures(runs["improved_summary"]["scenarios"][0]))
     assert len(good) > 20 and json.dumps(good, sort_keys=True) == json.dumps(again, sort_keys=True)
-    improved = B.deterministic(B.flat_figures(runs["improved_summary"]["scenarios"][0]))
-    assert improved == good
     assert "duration_s" in B.flat_figures(runs["good_summary"]["scenarios"][0]) and "duration_s" not in good
 
 
 def test_history_accumulates_and_the_trend_page_renders(runs):
     entries = sorted((runs["tmp"] / "history" / NAME).glob("*.json"))
-    assert len(entries) == 4
+    assert len(entries) == 3
     last = json.loads(entries[-1].read_text())
-    assert last["schema"] == "pyranav-hil-history" and last["scenarios"][NAME]["status"] == "passed"
-    assert last["report"] == str((runs["tmp"] / "again").resolve())
-    assert json.loads(entries[1].read_text())["scenarios"][NAME]["baseline"] == "regressed"
-    page = (runs["tmp"] / "again" / "trend.html").read_text()
-    assert "trend.html" in (runs["tmp"] / "again" / "index.html").read_text()
-    assert page.count("<tr><td>") == 4     # one row per run
-    for k in ("good", "degraded", "improved", "again"):   # links to every run's report
-        assert f"../{k}/index.html" in page
+    assert last["schema"] == "pyranav-hil-history" and last["scenarios"][NAME]["status"] == "failed"
+    assert last["report"] == str((runs["tmp"] / "improved").resolve())
+    assert [json.loads(e.read_text())["scenarios"][NAME]["baseline"] for e in entries] == \
+        [None, "regressed", "improved"]   # the good run had no baseline
+    page = (runs["tmp"] / "improved" / "trend.html").read_text()
+    assert "trend.html" in (runs["tmp"] / "improved" / "index.html").read_text()
+    assert page.count("<tr><td>") == 3     # one row per run
+    for k in ("../good/", "../degraded/", ""):   # links to every run's report (this one's beside the page)
+        assert f"href='{k}index.html'" in page
     spec = json.loads(page.split("<script type='application/json' id='spec-trend-bl_walk'>")[1].split("</script>")[0])
     panel = next(d for d in spec["data"] if d.get("name") == "device_vs_truth.end_error_3d_m")
     ys = panel["y"]
-    assert len(ys) == 4 and ys[1] > ys[0] and ys[2] == ys[3] == pytest.approx(ys[0], rel=1e-5)
+    assert len(ys) == 3 and ys[1] > ys[0] and ys[2] == pytest.approx(ys[0], rel=1e-5)
     assert any(s.get("type") == "rect" for s in spec["layout"]["shapes"])   # the baseline band
     assert "duration_s (trend only)" in page
 
@@ -142,7 +142,7 @@ def test_compare_reports_the_moved_figures(runs):
     assert "link.crc_errors" not in moved and not any(B.rule_for(k).trend for k in moved)
     assert f"{NAME}: device_vs_truth.end_error_3d_m: regressed from" in p.stdout
     assert d["counts"]["regressed"] == sum(1 for r in d["rows"] if r["verdict"] == "regressed") >= 1
-    same = cli("hil", "compare", str(runs["tmp"] / "good"), str(runs["tmp"] / "again"))
+    same = cli("hil", "compare", str(runs["tmp"] / "good"), str(runs["tmp"] / "improved"))
     assert same.returncode == 0 and " 0 moved" in same.stdout
     bad = cli("hil", "compare", str(runs["tmp"]), str(runs["tmp"] / "good"))
     assert bad.returncode == 2 and "no summary.json" in bad.stderr
