@@ -5,7 +5,8 @@ scenario, every figure of its last accepted run (flattened by `flat_figures`) wi
 
     {"schema": "pyranav-hil-baseline", "schema_version": 1, "suite": "nightly",
      "source": {"git", "date", "host", "report", "firmware"},           # the run the values came from
-     "scenarios": {NAME: {"figures": {FIGURE: {"value": v, "abs": a, "rel": r, "better": "lower"}}}}}
+     "scenarios": {NAME: {"source": {"git", "date", "report"},
+                          "figures": {FIGURE: {"value": v, "abs": a, "rel": r, "better": "lower"}}}}}
 
 A figure is within its band when |new - old| <= abs + rel * |old| (numpy.isclose's rule). Outside it, the verdict is
 "regressed" or "improved" by the figure's direction (`better`: lower, higher, or closer to zero for a signed error:
@@ -102,8 +103,11 @@ def unit_of(figure: str) -> str:
 
 
 def _num(v: Any) -> float | None:
+    """A finite number (ints stay ints: counts read as counts in the file), else None."""
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         return None
+    if isinstance(v, int):
+        return v
     return float(v) if math.isfinite(float(v)) else None
 
 
@@ -312,7 +316,7 @@ def update(suite: str, report: str | Path, names: list[str], directory: str | Pa
     """Write the suite's baseline from a report folder (summary.json) or a release record (validation.json with
     figures): the suite's scenarios that ran and met every absolute limit. Scenarios the report does not have keep
     their old entry. Returns (file, lines saying what moved)."""
-    from common.files import write_json
+    from common.files import atomic_write
     from hil.compare import load_run
     run = load_run(report)
     path = baseline_path(suite, directory)
@@ -325,30 +329,50 @@ def update(suite: str, report: str | Path, names: list[str], directory: str | Pa
             if name in scen:
                 lines.append(f"{name}: not in {report}, baseline kept")
             continue
-        if r.get("status") not in ("passed", "flaky", "failed"):
-            raise BaselineError(f"{report}: scenario {name} did not run ({r.get('status')}): a baseline needs its "
-                                "figures")
+        if r.get("status") not in ("passed", "flaky", "failed"):   # no figures: the old entry (if any) stays
+            lines.append(f"{name}: did not run in {report} ({r.get('status')}), "
+                         + ("baseline kept" if name in scen else "NO baseline"))
+            continue
         crit = [c for c in r.get("criteria", []) if not c.get("passed")]
         if crit:
             raise BaselineError(f"{report}: scenario {name} fails its absolute limit {crit[0]['name']}: fix it "
                                 "before recording a baseline")
         prev = (scen.get(name) or {}).get("figures")
         entry = _entry_figures(run["figures"][name], prev)
-        for k, e in entry.items():
+        if prev is None:
+            lines.append(f"{name}: new scenario, {len(entry)} figures")
+        for k, e in entry.items() if prev is not None else ():
             c = check_figure(k, (prev or {}).get(k), e["value"])
             if c.verdict != "ok":
                 lines.append(f"{name}: {c.message()}")
         for k in sorted(set(prev or {}) - set(entry)):
             lines.append(f"{name}: {k}: dropped (was {prev[k].get('value')!r})")
-        scen[name] = {"figures": entry}
-    unknown = sorted(set(run["results"]) - set(names))
-    if not set(names) & set(run["results"]):
-        raise BaselineError(f"{report}: none of suite {suite}'s scenarios is in it (it has "
-                            f"{', '.join(unknown) or 'none'})")
+        meta = run["meta"]
+        scen[name] = {"source": {k: meta.get(k) for k in ("git", "date", "report")}, "figures": entry}
+    ran = [n for n in names if run["results"].get(n, {}).get("status") in ("passed", "flaky", "failed")]
+    if not ran:
+        raise BaselineError(f"{report}: none of suite {suite}'s scenarios ran in it (it has "
+                            f"{', '.join(sorted(run['results'])) or 'none'})")
     data = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "suite": Path(suite).stem,
             "source": run["meta"], "scenarios": {k: scen[k] for k in sorted(scen)}}
-    write_json(path, data, indent=1)
+    atomic_write(path, dumps_baseline(data))
     return path, lines
+
+
+def dumps_baseline(data: dict[str, Any]) -> str:
+    """The file's layout: one line per figure, so `git diff` shows exactly the figures that moved."""
+    from common.jsonio import dumps
+    head = {k: v for k, v in data.items() if k != "scenarios"}
+    out = dumps(head, indent=1).rstrip()[:-1].rstrip() + ',\n "scenarios": {\n'
+    names = sorted(data["scenarios"])
+    for i, n in enumerate(names):
+        figs = data["scenarios"][n]["figures"]
+        src = data["scenarios"][n].get("source")
+        out += f'  {json.dumps(n)}: {{' + (f'"source": {dumps(src, indent=None)},\n   ' if src else "")
+        out += '"figures": {\n'
+        out += ",\n".join(f"   {json.dumps(k)}: {dumps(v, indent=None)}" for k, v in sorted(figs.items()))
+        out += "\n  }}" + ("," if i < len(names) - 1 else "") + "\n"
+    return out + " }\n}\n"
 
 
 def update_command(suite: str, report: str, directory: str | None) -> int:
