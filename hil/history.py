@@ -7,8 +7,8 @@ date), the report folder it wrote, its counts, and per scenario its status, base
 can be copied or rsynced between machines (names sort by time) and a run on another bench merges by copying files.
 
 Trend page: `trend.html` in the report folder (linked from index.html), for each scenario every figure over the
-last N runs of the suite (x = run, labelled with its git revision), the baseline value and band where the figure
-has one (trend-only figures have none), and a table of those runs linking their reports and history entries.
+last N runs of the suite (x = run, labelled with its git revision); a figure with a baseline is drawn as its
+difference from the baseline value, with the band around zero (trend-only figures: the values, no band), and a table of those runs linking their reports and history entries.
 Drawn with bench.figures (zoomable plotly, inlined once; no PNGs: the page is rebuilt every run).
 """
 
@@ -26,6 +26,7 @@ from hil import baselines as B
 SCHEMA = "pyranav-hil-history"
 DEFAULT_DIR = "reports/history"
 DEFAULT_LAST = 30
+TREND_CSS = " section .pn-fig{display:inline-block;width:49%;vertical-align:top;margin:4px 0}"
 
 
 def history_dir(arg: str | None = None) -> Path:
@@ -84,37 +85,41 @@ def _link(target: str, page_dir: Path) -> str:
         return Path(target).as_uri()
 
 
-def trend_figure(name: str, runs: list[dict[str, Any]], base: dict[str, Any] | None):
-    """One bench.figures.Figure for a scenario: a panel per figure over the runs, baseline value and band."""
-    from bench.figures import PALETTE, Figure, Line, Panel, Span, Trace
+def trend_keys(name: str, runs: list[dict[str, Any]]) -> list[str]:
+    """The scenario's figures in these runs: deterministic ones first, then trend-only."""
     keys: list[str] = []
     for e in runs:
         for k in (e["scenarios"].get(name) or {}).get("figures", {}):
             if k not in keys:
                 keys.append(k)
-    keys.sort(key=lambda k: (B.rule_for(k).trend, k))
+    return sorted(keys, key=lambda k: (B.rule_for(k).trend, k))
+
+
+def trend_figure(name: str, key: str, runs: list[dict[str, Any]], base: dict[str, Any] | None):
+    """One bench.figures.Figure: the figure `key` of scenario `name` over the runs (x labelled with each run's git
+    revision), with the baseline value and band when the baseline has one."""
+    from bench.figures import PALETTE, Figure, Line, Panel, Span, Trace
     x = list(range(1, len(runs) + 1))
     ticks = (x, [f"{i}: {str(e['meta'].get('git', '?'))[:12]}" for i, e in zip(x, runs)])
-    bfig = (base or {}).get("figures", {})
-    panels = []
-    for k in keys:
-        ys = [(e["scenarios"].get(name) or {}).get("figures", {}).get(k) for e in runs]
-        ys = [float("nan") if v is None else v for v in ys]
-        trend = B.rule_for(k).trend
-        unit = B.unit_of(k)
-        p = Panel([Trace(x, ys, k, mode="lines+markers", color=PALETTE[7 if trend else 0])],
-                  title=f"{k}" + (" (trend only)" if trend else ""), ylabel=unit, xticks=ticks)
-        if k in bfig and bfig[k].get("value") is not None:
-            v = float(bfig[k]["value"])
-            w = float(bfig[k].get("abs", 0.0)) + float(bfig[k].get("rel", 0.0)) * abs(v)
-            p.lines.append(Line(v, f"baseline {v:.6g}", color=PALETTE[2]))
-            p.spans.append(Span(0.5, len(runs) + 0.5, v - w, v + w, color=PALETTE[2], opacity=0.25,
-                                label=f"band +-{w:.3g}"))
-        panels.append(p)
-    if not panels:
-        panels = [Panel(note="no figures in these runs")]
-    return Figure(f"trend-{name}", f"{name}: figures over the last {len(runs)} runs", panels,
-                  height_px=60 + 190 * len(panels), sharex=False)
+    ys = [(e["scenarios"].get(name) or {}).get("figures", {}).get(key) for e in runs]
+    ys = [float("nan") if v is None else float(v) for v in ys]
+    trend = B.rule_for(key).trend
+    unit = B.unit_of(key)
+    title = f"{key}" + (" (trend only)" if trend else "")
+    b = ((base or {}).get("figures") or {}).get(key)
+    lines, spans = [], []
+    if b and b.get("value") is not None:
+        # drawn as the difference from the baseline: a band of 1e-6 relative is invisible (and below the page's
+        # 6 significant digits) on the value itself
+        v = float(b["value"])
+        w = float(b.get("abs", 0.0)) + float(b.get("rel", 0.0)) * abs(v)
+        ys = [y - v for y in ys]
+        title = f"{key} minus its baseline {v:.10g} {unit}".rstrip()
+        lines.append(Line(0.0, "baseline", color=PALETTE[2]))
+        spans.append(Span(0.5, len(runs) + 0.5, -w, w, color=PALETTE[2], opacity=0.25, label=f"band +-{w:.3g}"))
+    p = Panel([Trace(x, ys, key, mode="lines+markers", color=PALETTE[7 if trend else 0])], ylabel=unit,
+              xticks=ticks, lines=lines, spans=spans)
+    return Figure(f"trend-{name}-{key}".replace(".", "-"), title, [p], height_px=300, sharex=False)
 
 
 def write_trend(report_dir: Path, suite: str, runs: list[dict[str, Any]], baseline: dict[str, Any] | None) -> Path:
@@ -143,17 +148,19 @@ def write_trend(report_dir: Path, suite: str, runs: list[dict[str, Any]], baseli
              "<th>scenarios off baseline</th><th>links</th></tr>" + "".join(rows) + "</table>")
     blocks = []
     for n in sorted(names):
-        f = trend_figure(n, runs, (baseline or {}).get("scenarios", {}).get(n))
+        base = (baseline or {}).get("scenarios", {}).get(n)
+        figs = [trend_figure(n, k, runs, base) for k in trend_keys(n, runs)]
         blocks.append(f"<section id='{html.escape(n)}'><h2>{html.escape(n)}</h2>"
-                      f"{figure_block(f.key, to_plotly(f), f.title)}</section>")
+                      + "".join(figure_block(f.key, to_plotly(f), f"{n}: {f.title}") for f in figs) + "</section>")
     src = (baseline or {}).get("source") or {}
     body = (f"<h1>pyranav HIL trends: suite <i>{html.escape(suite)}</i></h1>"
             f"<p>last {len(runs)} runs from the history store; baseline from git "
             f"{html.escape(str(src.get('git', 'none')))} ({html.escape(str(src.get('date', '')))}). Green: baseline "
-            "value and band (deterministic figures); grey points: trend-only figures (no band).</p>"
+            "band around the baseline value (deterministic figures, drawn as the difference from it); grey: trend-only "
+            "figures (their values, no band).</p>"
             + table + "<p>" + " &middot; ".join(f"<a href='#{html.escape(n)}'>{html.escape(n)}</a>"
                                                 for n in sorted(names)) + "</p>" + "".join(blocks))
     path = report_dir / "trend.html"
-    write_page(path, f"pyranav HIL trends {suite}", body, nav=[x for x in report_nav(report_dir) if x[1] != "trend.html"]
+    write_page(path, f"pyranav HIL trends {suite}", body, css=TREND_CSS, nav=[x for x in report_nav(report_dir) if x[1] != "trend.html"]
                + [("trend", "trend.html")])
     return path

@@ -124,10 +124,11 @@ def test_history_accumulates_and_the_trend_page_renders(runs):
     assert page.count("<tr><td>") == 3     # one row per run
     for k in ("../good/", "../degraded/", ""):   # links to every run's report (this one's beside the page)
         assert f"href='{k}index.html'" in page
-    spec = json.loads(page.split("<script type='application/json' id='spec-trend-bl_walk'>")[1].split("</script>")[0])
-    panel = next(d for d in spec["data"] if d.get("name") == "device_vs_truth.end_error_3d_m")
-    ys = panel["y"]
-    assert len(ys) == 3 and ys[1] > ys[0] and ys[2] == pytest.approx(ys[0], rel=1e-5)
+    sid = "spec-trend-bl_walk-device_vs_truth-end_error_3d_m"
+    spec = json.loads(page.split(f"<script type='application/json' id='{sid}'>")[1].split("</script>")[0])
+    ys = next(d for d in spec["data"] if d.get("name") == "device_vs_truth.end_error_3d_m")["y"]
+    # drawn minus the baseline (the last update: the good run's value), inside the band but for the degraded run
+    assert len(ys) == 3 and abs(ys[0]) < 1e-9 and ys[1] > 1e-3 and abs(ys[2]) < 1e-9
     assert any(s.get("type") == "rect" for s in spec["layout"]["shapes"])   # the baseline band
     assert "duration_s (trend only)" in page
 
