@@ -127,8 +127,9 @@ def test_history_accumulates_and_the_trend_page_renders(runs):
     sid = "spec-trend-bl_walk-device_vs_truth-end_error_3d_m"
     spec = json.loads(page.split(f"<script type='application/json' id='{sid}'>")[1].split("</script>")[0])
     ys = next(d for d in spec["data"] if d.get("name") == "device_vs_truth.end_error_3d_m")["y"]
-    # drawn minus the baseline (the last update: the good run's value), inside the band but for the degraded run
-    assert len(ys) == 3 and abs(ys[0]) < 1e-9 and ys[1] > 1e-3 and abs(ys[2]) < 1e-9
+    # drawn minus the baseline the improved run was checked against (the degraded run's value): the two good runs
+    # equally far below it, the degraded run on it
+    assert len(ys) == 3 and ys[0] < -1e-3 and ys[1] == 0.0 and ys[2] == ys[0]
     assert any(s.get("type") == "rect" for s in spec["layout"]["shapes"])   # the baseline band
     assert "duration_s (trend only)" in page
 
