@@ -87,6 +87,7 @@ def failure_text(r: dict[str, Any]) -> str:
     for c in r.get("criteria", []):
         if not c["passed"]:
             lines.append(criterion_message(c))
+    lines += [f"baseline: {m}" for m in (r.get("baseline") or {}).get("failed", [])]   # hil.baselines
     return "\n".join(lines)
 
 
@@ -199,6 +200,7 @@ SUMMARY_COLUMNS: list[tuple[str, Any, str | None]] = [
     ("link", lambda r: _cell(r.get("link")), None),
     ("where", lambda r: html.escape(where_text(r)) + (" (re-queued)" if r.get("requeued") else ""), "where"),
     ("time", lambda r: f"{r.get('duration_s', 0.0):.1f} s", None),
+    ("baseline", lambda r: _cell((r.get("baseline") or {}).get("verdict")), "baseline"),
     ("criteria", lambda r: (f"{sum(1 for c in r.get('criteria', []) if c['passed'])}/{len(r.get('criteria', []))}"
                             if r.get("criteria") else ""), None),
 ]
@@ -269,7 +271,12 @@ def _html_section(r: dict[str, Any], out_dir: Path | None = None) -> str:
             f"<p>{html.escape(r.get('description', ''))}</p><p class='small'>board {html.escape(str(r.get('board')))}"
             f", link {html.escape(str(r.get('link')))}{where}, attempts {r.get('attempts', 1)}"
             f"{html.escape(vertxt)}{', link counters: ' + html.escape(linktxt) if linktxt else ''}</p>{err}"
-            f"{_criteria_table(r)}{_figures_html(r, out_dir)}</section>")
+            f"{_criteria_table(r)}{_baseline_html(r)}{_figures_html(r, out_dir)}</section>")
+
+
+def _baseline_html(r: dict[str, Any]) -> str:
+    from hil.baselines import html_table
+    return html_table(r)
 
 
 def _roundtrip_html(fig: dict[str, Any]) -> str:

@@ -34,7 +34,6 @@ Each criterion is one figure with its limit (hil.criteria.check); the figures ho
 from __future__ import annotations
 
 import copy
-import math
 import threading
 import time
 import traceback
