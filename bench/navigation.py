@@ -192,14 +192,7 @@ class NativeSource(_Source):
                 raise self._R.RecordingError(self.path, f"imu t_us row {row + i}",
                                              "timestamps must strictly increase")
             last = int(t_us[-1])
-            accel = np.empty((n, s, 3), dt)
-            gyro = np.empty((n, s, 3), dt)
-            status = np.empty((n, s), np.uint8)
-            for i in range(s):
-                for k, ax in enumerate("xyz"):
-                    accel[:, i, k] = d[f"a{ax}{i}"]
-                    gyro[:, i, k] = d[f"g{ax}{i}"]
-                status[:, i] = d[f"status{i}"]
+            accel, gyro, status = self._R.imu_arrays(d, n, s, dt)
             row += n
             yield _imu_only(self.meta, t_us, d["seq"].astype(np.int64), accel, gyro, status)
 

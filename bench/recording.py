@@ -445,6 +445,19 @@ def imu_columns(n_sensors: int) -> list[str]:
     return cols
 
 
+def imu_arrays(d, n: int, s: int, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(accel (n, s, 3), gyro (n, s, 3), status (n, s)) from the imu table's columns (imu_columns) in d."""
+    accel = np.empty((n, s, 3), dt)
+    gyro = np.empty((n, s, 3), dt)
+    status = np.empty((n, s), np.uint8)
+    for i in range(s):
+        for k, ax in enumerate("xyz"):
+            accel[:, i, k] = d[f"a{ax}{i}"]
+            gyro[:, i, k] = d[f"g{ax}{i}"]
+        status[:, i] = d[f"status{i}"]
+    return accel, gyro, status
+
+
 def mag_columns(n_sensors: int) -> list[str]:
     cols = ["t_us"]
     for s in range(n_sensors):
@@ -556,14 +569,7 @@ def load_native(path) -> Recording:
     ints = {c: ("i", "u") for c in icols}
     d, _ = _read_table(path / "imu.parquet", icols, ints) if (path / "imu.parquet").is_file() else _missing(path, "imu.parquet")
     n = len(d["t_us"])
-    accel = np.empty((n, s, 3), dt)
-    gyro = np.empty((n, s, 3), dt)
-    status = np.empty((n, s), np.uint8)
-    for i in range(s):
-        for k, ax in enumerate("xyz"):
-            accel[:, i, k] = d[f"a{ax}{i}"]
-            gyro[:, i, k] = d[f"g{ax}{i}"]
-        status[:, i] = d[f"status{i}"]
+    accel, gyro, status = imu_arrays(d, n, s, dt)
     mag = mag_status = None
     mag_t = np.zeros(0, np.int64)
     if (path / "mag.parquet").is_file():

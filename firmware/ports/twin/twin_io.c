@@ -66,7 +66,7 @@ static int set_nonblock(int fd)
     return (fl < 0 || fcntl(fd, F_SETFL, fl | O_NONBLOCK) < 0) ? -1 : 0;
 }
 
-static int listen_tcp(uint16_t port, uint16_t *bound, char *err, size_t errlen)
+int tw_listen_tcp(uint16_t port, uint16_t *bound, char *err, size_t errlen)
 {
     int fd = socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
     if (fd < 0) {
@@ -140,7 +140,7 @@ int tw_serial_open_tcp(tw_serial_t *s, uint16_t port, size_t txcap, char *err, s
     memset(s, 0, sizeof *s);
     s->kind = TW_SER_TCP;
     s->master_fd = s->slave_fd = s->client_fd = -1;
-    s->listen_fd = listen_tcp(port, &s->port, err, errlen);
+    s->listen_fd = tw_listen_tcp(port, &s->port, err, errlen);
     if (s->listen_fd < 0) return -1;
     if (tw_fifo_init(&s->tx, txcap) < 0) {
         snprintf(err, errlen, "out of memory");
@@ -171,7 +171,7 @@ int tw_can_open(tw_can_t *c, uint16_t port, const char *channel, char *err, size
     memset(c, 0, sizeof *c);
     for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) c->cl[i].fd = -1;
     snprintf(c->channel, sizeof c->channel, "%s", channel);
-    c->listen_fd = listen_tcp(port, &c->port, err, errlen);
+    c->listen_fd = tw_listen_tcp(port, &c->port, err, errlen);
     return c->listen_fd < 0 ? -1 : 0;
 }
 

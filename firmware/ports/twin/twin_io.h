@@ -18,6 +18,10 @@ size_t tw_fifo_put(tw_fifo_t *f, const uint8_t *p, size_t n); /* returns bytes s
 /* Write as much as the non-blocking fd takes. Returns 0 ok / would block, -1 on a hard error (peer gone). */
 int tw_fifo_flush(tw_fifo_t *f, int fd);
 
+/* A non-blocking TCP listener on 127.0.0.1:port (0 = ephemeral; the port bound in *bound): the fd, or -1 with err.
+ * Loopback only: the bench is on this machine. Serial, CAN and the simulated unit's control channel use it. */
+int tw_listen_tcp(uint16_t port, uint16_t *bound, char *err, size_t errlen);
+
 /* ---- serial endpoint ---- */
 typedef enum { TW_SER_NONE = 0, TW_SER_PTY, TW_SER_TCP } tw_ser_kind_t;
 

@@ -2,6 +2,7 @@
  * channel, and the unit's clock (see twin_sim.h). */
 #define _GNU_SOURCE
 #include "twin_sim.h"
+#include "twin_io.h"
 
 #include <errno.h>
 #include <netinet/in.h>
@@ -254,27 +255,9 @@ uint64_t tw_sim_step(tw_sim_t *s, uint64_t wall_us, const tw_sim_hooks_t *h)
 
 int tw_sim_listen(tw_sim_t *s, uint16_t port, char *err, size_t errlen)
 {
-    int fd = socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC | SOCK_NONBLOCK, 0);
-    if (fd < 0) {
-        snprintf(err, errlen, "socket: %s", strerror(errno));
-        return -1;
-    }
-    int one = 1;
-    setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-    struct sockaddr_in a;
-    memset(&a, 0, sizeof a);
-    a.sin_family = AF_INET;
-    a.sin_port = htons(port);
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t al = sizeof a;
-    if (bind(fd, (struct sockaddr *)&a, sizeof a) < 0 || listen(fd, 2) < 0 ||
-        getsockname(fd, (struct sockaddr *)&a, &al) < 0) {
-        snprintf(err, errlen, "127.0.0.1:%u: %s", (unsigned)port, strerror(errno));
-        close(fd);
-        return -1;
-    }
+    int fd = tw_listen_tcp(port, &s->port, err, errlen);
+    if (fd < 0) return -1;
     s->listen_fd = fd;
-    s->port = ntohs(a.sin_port);
     return 0;
 }
 
