@@ -56,13 +56,8 @@ def build_recording(scn: Scenario):
                                 f"{rec.meta['rate_hz']} Hz")
     if st.get("max_duration_s"):
         n = int(round(float(st["max_duration_s"]) * float(rec.meta["rate_hz"])))
-        rec = cut(rec, n)
+        rec = rec.head(n)
     return rec
-
-
-def cut(rec, n: int):
-    """First n samples of a recording: Recording.head (every table, truth and fault_mask included)."""
-    return rec.head(n)
 
 
 # ------------------------------------------------------------------------------------------------ reference

@@ -167,8 +167,8 @@ def _check_keys(where: str, got: dict[str, Any], allowed: set[str]) -> None:
         raise ScenarioError(f"{where}: unknown key(s) {', '.join(bad)} (allowed: {', '.join(sorted(allowed))})")
 
 
-def parse_board(where: str, value: Any) -> dict[str, Any]:
-    """bench.boards.parse_board with its errors as ScenarioError (the name `bench live` and older callers used)."""
+def _board_of(where: str, value: Any) -> dict[str, Any]:
+    """bench.boards.parse_board with its errors as ScenarioError."""
     try:
         return _parse_board(where, value)
     except BoardSpecError as exc:
@@ -365,7 +365,7 @@ def _roundtrip_from_dict(data: dict[str, Any], path: str, name: str) -> Scenario
     """A calibration_roundtrip scenario (hil/roundtrip.py): its unit, sessions and criteria, checked."""
     from hil import roundtrip
     _check_keys(path, data, ROUNDTRIP_KEYS)
-    board = parse_board(path, data.get("board", "twin"))
+    board = _board_of(path, data.get("board", "twin"))
     if board.get("kind") != "twin":
         raise ScenarioError(f"{path}: board: a {roundtrip.KIND} runs on a simulated unit, i.e. the twin (got "
                             f"{board.get('kind')})")
@@ -409,7 +409,7 @@ def scenario_from_dict(data: Any, path: str = "<scenario>") -> Scenario:
         raise ScenarioError(f"{path}: name {name!r}: letters, digits, '_', '-', '.' only (it names a report folder)")
     link = _choice(f"{path}: link", data.get("link", "serial"), ("serial", "can"))
     geometry = _choice(f"{path}: geometry", data.get("geometry", "triad"), ("paper", "triad"))
-    board = parse_board(path, data.get("board", "twin"))
+    board = _board_of(path, data.get("board", "twin"))
     try:
         check_link(path, board, link)
     except BoardSpecError as exc:

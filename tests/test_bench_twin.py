@@ -15,7 +15,6 @@ from bench.boards.base import BoardCrashed, BoardTimeout
 from bench.boards.twin import TwinBoard, default_binary
 from bench.replay import Session, encode_serial_stream, prepare_stream, replay
 from protocols import spec
-from hil.run import cut
 
 
 
@@ -28,7 +27,7 @@ def twin_built():
 def walk():
     from bench import synth
     rec = synth.walk(path="loop170", seed=21, errors="residual")
-    return cut(rec, 8000)          # 8 s at 1 kHz: 5 s still start + 3 s of walking
+    return rec.head(8000)          # 8 s at 1 kHz: 5 s still start + 3 s of walking
 
 
 def _replay(link, rec, **kw):
@@ -69,8 +68,8 @@ def test_lockstep_serial_no_loss_and_deterministic(walk, tmp_path):
 
 
 def test_lockstep_can_matches_serial(walk):
-    s, _ = _replay("serial", cut(walk, 3000))
-    c, _ = _replay("can", cut(walk, 3000))
+    s, _ = _replay("serial", walk.head(3000))
+    c, _ = _replay("can", walk.head(3000))
     ns, nc = s.capture.nav_log(3000), c.capture.nav_log(3000)
     assert nc.n_outputs == ns.n_outputs == 375
     np.testing.assert_array_equal(nc.sample_seq, ns.sample_seq)
@@ -81,14 +80,14 @@ def test_lockstep_can_matches_serial(walk):
 
 
 def test_crc_injection_is_counted_exactly(walk):
-    res, _ = _replay("serial", cut(walk, 4000), corrupt=7)
+    res, _ = _replay("serial", walk.head(4000), corrupt=7)
     c = res.link_counters()
     assert res.corrupted.size == 7
     assert c["crc_errors"] == 7 and c["host_decode_errors"] == 0
 
 
 def test_realtime_mode_paces_and_measures_latency(walk):
-    rec = cut(walk, 1500)          # 1.5 s
+    rec = walk.head(1500)          # 1.5 s
     t0 = time.monotonic()
     res, _ = _replay("serial", rec, mode="realtime")
     wall = time.monotonic() - t0
@@ -119,7 +118,7 @@ def test_hung_board_is_detected_with_last_output_and_restarted(walk):
     b.reset()                                        # restarted: the run goes on
     sess = Session.open(b, "serial")
     try:
-        res = replay(sess, cut(walk, 2000))
+        res = replay(sess, walk.head(2000))
         assert res.divider == 1 and res.capture.n_nav == 2000
         assert b.restarts == 1
     finally:
@@ -146,7 +145,7 @@ def test_crashed_board_is_reported(walk):
 
 def test_serial_stream_encoding_interleaves_mag_in_time_order(walk):
     from protocols import serial as ps
-    st = prepare_stream(cut(walk, 500))
+    st = prepare_stream(walk.head(500))
     blob, ends, bad = encode_serial_stream(st)
     frames = [f for f in ps.Decoder().feed(blob)]
     kinds = [f.name for f in frames]

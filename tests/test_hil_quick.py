@@ -102,8 +102,7 @@ def test_shards_and_merge_through_the_cli(tmp_path):
 
 def test_replay_command_writes_device_reference_and_difference(tmp_path):
     from bench import recording, synth
-    from hil.run import cut
-    rec = cut(synth.walk(path="loop170", seed=5, errors="residual"), 7000)
+    rec = synth.walk(path="loop170", seed=5, errors="residual").head(7000)
     path = recording.save(rec, tmp_path / "walk.rec")
     out = tmp_path / "replay.json"
     p = cli("hil", "replay", str(path), "--board", "twin", "--link", "can", "--geometry", "paper",
@@ -132,8 +131,7 @@ def test_validate_reads_the_build_identity(tmp_path):
 
 def test_live_view_headless_on_the_twin(tmp_path):
     from bench import recording, synth
-    from hil.run import cut
-    rec = cut(synth.walk(path="loop170", seed=6, errors="residual"), 3000)
+    rec = synth.walk(path="loop170", seed=6, errors="residual").head(3000)
     path = recording.save(rec, tmp_path / "w.rec")
     snap = tmp_path / "live.png"
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}

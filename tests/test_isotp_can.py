@@ -13,7 +13,6 @@ import sys
 import time
 
 import can
-import numpy as np
 import pytest
 
 from bench import synth

@@ -83,7 +83,6 @@ def test_generator_rejects_bad_definitions():
 def test_cli_decode_live_pty_and_can_log(tmp_path):
     """decode --port on a real pty, and --can on a python-can log file written by python-can itself."""
     import os
-    import time as _time
 
     import can
 

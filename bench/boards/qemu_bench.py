@@ -16,7 +16,6 @@ by the ART accelerator), so the budget target (<= 20,000 instructions/sample = 1
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import subprocess
@@ -35,18 +34,6 @@ BLOCKS = ("fusion", "ins", "detector", "ekf_predict", "ekf_update")
 
 def default_budget_elf() -> Path:
     return REPO / "build" / "stm32" / "qemu" / "budget.elf"
-
-
-def _cut(st: Any, n: int) -> Any:
-    """First n samples of a bench.replay.Stream (magnetometer samples up to the last one's time). Unused: cut the
-    Recording with Recording.head(n) before prepare_stream (the one way to cut); kept for branches that call it."""
-    if n >= st.n:
-        return st
-    kw: dict[str, Any] = dict(n=n, t_us=st.t_us[:n], accel=st.accel[:n], gyro=st.gyro[:n], status=st.status[:n])
-    if st.mag is not None:
-        keep = st.mag_t_us <= st.t_us[n - 1]
-        kw.update(mag_t_us=st.mag_t_us[keep], mag=st.mag[keep], mag_status=st.mag_status[keep])
-    return dataclasses.replace(st, **kw)
 
 
 def budget_input(seconds: float = 12.0, seed: int = 5, divider: int = 10) -> tuple[bytes, dict[str, Any]]:
