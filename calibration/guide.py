@@ -76,7 +76,6 @@ class CaptureGuide:
         T = np.concatenate(self._t)
         if len(T) < 2:
             return out
-        fs = 1.0 / float(np.median(np.diff(T[-min(len(T), 200):])))
         if self._base is None:
             if T[-1] - T[0] < self.params.init_s:
                 return out
