@@ -284,10 +284,12 @@ static void test_pipeline_still_then_yaw_rotation(void **state)
         nav_step(&nv, &in, &o);
     }
     assert_int_equal(nv.aligning, 0);
-    assert_int_equal(nv.n_align, 2001); /* the W = 3 window at 2000 still averages in two still samples */
+    /* the alignment ends at the first sample whose W = 3 window's statistic exceeds gamma: with the default
+     * gamma (1.5e4) the first rotating sample already does, though its window still holds two still samples */
+    assert_int_equal(nv.n_align, 2000);
     float ro, pi, ya;
     ins_euler(o.q, &ro, &pi, &ya);
-    assert_true(fabsf(ya - 0.4995f) < 2e-3f); /* 999 rotating samples integrated */
+    assert_true(fabsf(ya - 0.4995f) < 2e-3f); /* 999-1000 rotating samples integrated */
     assert_true(fabsf(ro) < 1e-4f && fabsf(pi) < 1e-4f);
     /* gravity exactly cancelled: the position stays put */
     for (int i = 0; i < 3; i++) assert_true(fabsf(o.p[i]) < 1e-3f);
