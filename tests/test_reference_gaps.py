@@ -71,7 +71,11 @@ def test_gap_error_against_truth(base, kind):
     assert abs(height) < 0.1, (kind, height)
     _, end_t = _end(g, defaults().replace(**THROUGH))
     dt_ = end_t - end0
-    assert np.linalg.norm(dt_) > 1.5 * np.linalg.norm(d), (kind, dt_, d)   # integrating through is worse
+    if kind == "0.1 s in swing":
+        # a short swing gap integrated through costs height (the held run loses only the stride walked during it)
+        assert abs(dt_[2]) > max(0.2, 10 * abs(height)), (kind, dt_, d)
+    else:
+        assert np.linalg.norm(dt_) > 1.5 * np.linalg.norm(d), (kind, dt_, d)   # integrating through is worse
 
 
 def test_gaps_and_chunks_do_not_change_numbers(base):
