@@ -226,10 +226,12 @@ def test_imutk_files_reproduce_the_calibration(cal, tmp_path):
             Tm, K, b = vals[:9].reshape(3, 3), vals[9:18].reshape(3, 3), vals[18:]
             assert np.allclose(np.diag(Tm), 1.0) and np.count_nonzero(K - np.diag(np.diag(K))) == 0
             M = np.asarray(sens[key]["matrix"])
-            np.testing.assert_allclose(Tm @ K, M, rtol=1e-13, atol=1e-18)
+            # float64 round-off of the factorisation, relative to the matrix's (and the output vector's) size: an
+            # entry or component near zero has no relative precision of its own
+            np.testing.assert_allclose(Tm @ K, M, rtol=1e-13, atol=1e-13 * np.abs(M).max())
             raw = rng.normal(0, 3000, 3)
-            np.testing.assert_allclose(Tm @ K @ (raw - b), M @ (raw - np.asarray(sens[key]["bias"]["value"])),
-                                       rtol=1e-12)
+            want = M @ (raw - np.asarray(sens[key]["bias"]["value"]))
+            np.testing.assert_allclose(Tm @ K @ (raw - b), want, rtol=1e-12, atol=1e-12 * np.linalg.norm(want))
 
 
 def test_c_header_compiles_and_holds_the_blob(cal, tmp_path):
