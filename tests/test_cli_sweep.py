@@ -172,6 +172,11 @@ CASES: list[tuple[str, list[str], str | None]] = [
     ("bench-hil-without-json", ["bench", "hil"], None),
     ("bench-hil-seconds-not-a-number", ["bench", "hil", "--json", "o.json", "--serial-seconds", "long"], None),
     ("bench-farm-without-json", ["bench", "farm"], None),
+    # hil baseline / compare
+    ("hil-baseline-update-without-from", ["hil", "baseline", "update", "quick"], None),
+    ("hil-baseline-update-missing-report", ["hil", "baseline", "update", "quick", "--from", "nosuch_report"], None),
+    ("hil-compare-missing-reports", ["hil", "compare", "nosuch_a", "nosuch_b"], None),
+    ("hil-compare-one-argument", ["hil", "compare", "nosuch_a"], None),
     ("bench-farm-repeat-not-int", ["bench", "farm", "--json", "o.json", "--repeat", "x"], None),
     # calibrate export
     ("calibrate-export-unknown-format", ["calibrate", "export", "cal.json", "--format", "nosuch", "-o", "x"], None),

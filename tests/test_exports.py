@@ -146,9 +146,8 @@ def test_origin_and_times_are_checked(tmp_path):
 
 def test_hil_replay_writes_the_device_trajectory(tmp_path):
     from bench.boards.twin import default_binary
-    from hil.run import cut
     assert default_binary().exists(), "twin not built: `make build` (make test does)"
-    rec = cut(walk(path="loop170", seed=5, errors="residual", rate_hz=250, mag_rate_hz=50), 2500)   # 10 s
+    rec = walk(path="loop170", seed=5, errors="residual", rate_hz=250, mag_rate_hz=50).head(2500)   # 10 s
     path = R.save(rec, tmp_path / "w.rec")
     out = tmp_path / "dev.parquet"
     p = subprocess.run([sys.executable, "-m", "pyranav", "hil", "replay", str(path), "--board", "twin", "--json",

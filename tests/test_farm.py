@@ -37,6 +37,18 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _session_left(sid: int, wait_s: float = 10.0) -> list[int]:
+    """The session's live processes after giving them wait_s to exit (a child reaped a moment after its parent's
+    exit code is back is not an orphan)."""
+    import time
+    end = time.monotonic() + wait_s
+    while True:
+        left = _session_members(sid)
+        if not left or time.monotonic() > end:
+            return left
+        time.sleep(0.1)
+
+
 def _session_members(sid: int) -> list[int]:
     out = []
     for d in os.listdir("/proc"):
@@ -110,7 +122,7 @@ def test_suite_across_two_workers_survives_a_lost_exporter(farm, tmp_path):
     assert proc.returncode is not None and proc.returncode >= 0, f"the farm run hung:\n{log}"
     assert killed, f"no scenario started on worker-b:\n{log}"
     assert proc.returncode == 0, log
-    assert _session_members(proc.pid) == [], "the run left worker processes behind"
+    assert _session_left(proc.pid) == [], "the run left worker processes behind"
 
     summary = json.loads((rep / "summary.json").read_text())
     by = {r["name"]: r for r in summary["scenarios"]}
@@ -286,7 +298,7 @@ def test_sigterm_and_a_runner_crash_release_the_places(farm, tmp_path):
     assert proc.returncode == 143, out
     summary = json.loads((tmp_path / "rt" / "summary.json").read_text())
     assert summary["meta"]["interrupted"] == "SIGTERM" and summary["scenarios"][0]["status"] == "interrupted"
-    assert _session_members(proc.pid) == []
+    assert _session_left(proc.pid) == []
 
     class Crashing(FarmClient):       # the runner itself fails right after an acquire
         def endpoints(self, name, timeout=10.0):

@@ -291,12 +291,11 @@ def faulty_walk():
 
 def test_head_and_crop_cut_the_fault_mask_too(faulty_walk, tmp_path):
     """Regression: hil.run.cut shortened the truth but not truth.fault_mask (7,028 truth rows, 14,057 mask entries),
-    validate passed it and save() failed. Every cutter now goes through Recording.head/crop."""
-    from hil.run import cut
+    validate passed it and save() failed. Recording.head/crop are now the only cutters."""
     rec = faulty_walk
     n = rec.n_samples // 2
     assert rec.truth.fault_mask.shape == rec.truth.t_us.shape and rec.truth.fault_mask.any()
-    for part in (rec.head(n), cut(rec, n), rec.crop(0.0, n / 1000.0)):
+    for part in (rec.head(n), rec.crop(0.0, n / 1000.0)):
         tr = part.truth
         assert part.n_samples == n and len(tr.t_us) == n and tr.t_us[-1] == part.t_us[-1]
         for arr in (tr.p, tr.v, tr.q, tr.stance, tr.f_b, tr.w_b, tr.fault_mask):
