@@ -20,10 +20,9 @@ TARGET_CAN_X = 5.0
 def _stream(seconds: float, rate_hz: float, seed: int):
     from bench import synth
     from bench.replay import prepare_stream
-    from hil.run import cut
     rec = synth.walk(path="loop170", seed=seed, rate_hz=rate_hz, duration_s=seconds,
                      mag_rate_hz=100.0 if rate_hz % 100 == 0 else 50.0)
-    return prepare_stream(cut(rec, int(round(seconds * rate_hz))))
+    return prepare_stream(rec.head(int(round(seconds * rate_hz))))
 
 
 def _one(link: str, stream, *, mode: str, divider: int, log: Callable[[str], None]) -> dict[str, Any]:
