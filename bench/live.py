@@ -32,8 +32,8 @@ def _board(args: argparse.Namespace, link: str):
     from bench.boards.hardware import HardwareBoard, make_board
     from bench.boards import parse_board
     from common.errors import UsageError
-    if args.port or args.can:
-        return HardwareBoard(serial=args.port, can=args.can, name="live")
+    if args.port or args.can_spec:
+        return HardwareBoard(serial=args.port, can=args.can_spec, name="live")
     desc = parse_board("--board", args.board)
     try:
         board = make_board(desc, link=link, bench_config=args.bench_config)
@@ -102,10 +102,13 @@ def _load_replay(args: argparse.Namespace):
     return rec
 
 
-def cmd_live(args: argparse.Namespace) -> int:
+def _check_args(args: argparse.Namespace) -> None:
+    """Every option checked before a board starts; the CAN options resolved into args.can_spec."""
+    from bench.transport import can_spec_from_args
     from common.errors import UsageError
-    from bench.boards.base import BoardError
-    from bench.replay import STREAM, Session, replay
+    args.can_spec = can_spec_from_args(args)
+    if args.port and args.can_spec:
+        raise UsageError(f"--port {args.port} and {args.can_spec.describe()}: give the serial port or the CAN bus")
     if args.duration is not None and args.duration <= 0:
         raise UsageError(f"--duration {args.duration}: expected a positive number of seconds")
     if args.snapshot_every <= 0:
@@ -120,10 +123,17 @@ def cmd_live(args: argparse.Namespace) -> int:
                          "give a PNG file name, not standard output")
     if Path(args.snapshot).is_dir():
         raise UsageError(f"--snapshot {args.snapshot}: is a directory; expected a PNG file name")
+
+
+def cmd_live(args: argparse.Namespace) -> int:
+    from common.errors import UsageError
+    from bench.boards.base import BoardError
+    from bench.replay import STREAM, Session, replay
+    _check_args(args)
     gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if not gui and not args.no_gui:
         print("bench live: no display: running headless (Agg), snapshots to", args.snapshot, file=sys.stderr)
-    link = "can" if (args.can or args.link == "can") else "serial"
+    link = "can" if (args.can_spec or args.link == "can") else "serial"
     rec = _load_replay(args) if args.replay else None
     board = _board(args, link)
     view = View(gui)
@@ -134,8 +144,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         sess, ctrl = Session.open_pair(board, link, keep_raw=out_dir is not None)
     except BoardError as exc:
         board.stop()
-        if args.port or args.can:   # the port or CAN channel the user named cannot be opened
-            raise UsageError(f"{'--port ' + args.port if args.port else '--can ' + args.can}: {exc}") from None
+        if args.port or args.can_spec:   # the port or CAN bus the user named cannot be opened
+            raise UsageError(f"{'--port ' + args.port if args.port else args.can_spec.describe()}: {exc}") from None
         raise
     cap = sess.capture
     err: list[BaseException] = []
@@ -214,9 +224,10 @@ def register_bench(sub: argparse._SubParsersAction) -> None:
                        description=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--port", help="serial port or pyserial URL of the board (e.g. /dev/ttyUSB0@921600)")
-    g.add_argument("--can", help="CAN spec INTERFACE:CHANNEL[,k=v] or @CONFIGFILE[#CONTEXT]")
     g.add_argument("--board", default="twin", help="twin | qemu | hardware:UNIT (default twin)")
     p.add_argument("--bench-config", default=None, help="bench config file (hardware map) for --board hardware:N")
+    from bench.transport import add_can_bus_arguments
+    add_can_bus_arguments(p)   # a unit on a CAN bus: python-can's -i/-c/-b ..., --can-config, or --can SPEC
     p.add_argument("--link", choices=("serial", "can"), default="serial", help="link to a --board (default serial)")
     p.add_argument("--replay", default=None, metavar="RECORDING",
                    help="stream this recording in real time (boards without sensors, e.g. the twin)")

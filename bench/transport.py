@@ -20,12 +20,16 @@ Specs on the command line (`parse_serial_spec`, `parse_can_spec`):
              or `@FILE[#CONTEXT]` to take everything from a python-can config file (section CONTEXT, default
              `default`).
 Both kinds also come from a bench config file (bench.boards.hardware) as mappings with the same keys.
+
+CAN options on the command line (`add_can_bus_arguments`, `can_spec_from_args`) are python-can's own
+(`can.cli.add_bus_arguments`: `-i/--interface`, `-c/--channel`, `-b/--bitrate`, `--fd`, `--data-bitrate`,
+`--timing`, `--bus-kwargs`), plus `--can-config FILE[#CONTEXT]` for a python-can config file; `--can SPEC` is the
+same in one string.
 """
 
 from __future__ import annotations
 
-from common.errors import DeviceError
-
+import argparse
 import logging
 import os
 import select
@@ -34,7 +38,12 @@ from dataclasses import dataclass, field
 from typing import Any, BinaryIO, Iterable, Mapping
 
 import can
+import can.cli
 import serial
+
+from common.errors import DeviceError, UserError
+
+logger = logging.getLogger(__name__)
 
 DEFAULT_BAUD = 921600
 
@@ -161,6 +170,46 @@ def parse_can_spec(spec: str | Mapping[str, Any]) -> CanSpec:
     return CanSpec(cfg)
 
 
+# python-can's bus options, as parsed by can.cli.add_bus_arguments (absent from the namespace when not given).
+_CAN_BUS_DESTS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing")
+
+
+def add_can_bus_arguments(parser: argparse.ArgumentParser, *, compact: bool = True) -> None:
+    """python-can's bus options on a command (any of them selects the CAN link), plus --can-config and --can."""
+    can.cli.add_bus_arguments(parser, group_title="CAN bus (python-can's options; any of them selects CAN)")
+    group = parser._action_groups[-1]   # the group python-can just added
+    group.add_argument("--can-config", metavar="FILE[#CONTEXT]", default=None,
+                       help="a python-can config file (INI, as ~/.canrc or can.ini) and its section (default "
+                            "'default'); the options above override it")
+    if compact:
+        group.add_argument("--can", metavar="SPEC", default=None,
+                           help="the same in one string: INTERFACE:CHANNEL[,key=value...] (e.g. "
+                                "socketcand:can0,host=127.0.0.1,port=29536) or @CONFIGFILE[#CONTEXT]")
+
+
+def can_spec_from_args(args: argparse.Namespace) -> CanSpec | None:
+    """The CAN bus named by a command's options (None: no CAN option given). UserError on a contradiction."""
+    given = {k: getattr(args, k) for k in _CAN_BUS_DESTS if getattr(args, k, None) is not None}
+    kwargs = dict(getattr(args, "bus_kwargs", None) or {})
+    cfile = getattr(args, "can_config", None)
+    compact = getattr(args, "can", None)
+    if compact is not None:
+        if given or kwargs or cfile:
+            raise UserError(f"--can {compact} and python-can's bus options "
+                            f"({', '.join('--' + k.replace('_', '-') for k in [*given, *kwargs][:3]) or '--can-config'})"
+                            " both name the bus: give one of them")
+        return parse_can_spec(compact)
+    if not (given or kwargs or cfile):
+        return None
+    ctx = None
+    if cfile:
+        cfile, _, ctx = str(cfile).partition("#")
+        cfile = os.path.expanduser(cfile)
+    if not cfile and "interface" not in given:
+        raise UserError("CAN bus: -i/--interface is missing (or give --can-config FILE with an `interface =` line)")
+    return CanSpec({**given, **kwargs}, cfile or None, ctx or None)
+
+
 # ------------------------------------------------------------------------------------------------ serial
 
 class SerialLink:
@@ -178,6 +227,7 @@ class SerialLink:
                                               write_timeout=write_timeout, **self.spec.options)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise LinkError(f"cannot open {self.spec.describe()}: {exc}") from exc
+        logger.info("opened %s", self.spec.describe())
         try:
             self._fd: int | None = self.port.fileno()
         except Exception:  # rfc2217 and some URL handlers have no file descriptor
@@ -238,6 +288,7 @@ class SerialLink:
         return bytes(out)
 
     def close(self) -> None:
+        logger.debug("closing %s: %d bytes received, %d sent", self.name, self.bytes_rx, self.bytes_tx)
         try:
             self.port.close()
         except Exception:
@@ -267,6 +318,7 @@ class CanLink:
             self.bus = can.Bus(**cfg)
         except (can.CanError, OSError, ValueError, TimeoutError, ImportError) as exc:
             raise LinkError(f"cannot open {self.spec.describe()}: {exc}") from exc
+        logger.info("opened %s (can.Bus %s)", self.name, {k: v for k, v in cfg.items() if k != "single_handle"})
 
     @property
     def name(self) -> str:
@@ -316,6 +368,8 @@ class CanLink:
         return out
 
     def close(self) -> None:
+        logger.debug("closing %s: %d frames received, %d sent, %d errors", self.name, self.frames_rx, self.frames_tx,
+                  self.errors)
         try:
             self.bus.shutdown()
         except Exception:

@@ -281,13 +281,22 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _can(args):
+    """The CAN bus the device options name (python-can's -i/-c/-b..., --can-config or --can SPEC), or None."""
+    if not hasattr(args, "can_spec"):
+        from bench.transport import can_spec_from_args
+        args.can_spec = can_spec_from_args(args)
+    return args.can_spec
+
+
 def _open_board(args):
     from bench.boards.base import BoardError
     from bench.boards.hardware import HardwareBoard
     from bench.boards.twin import TwinBoard
-    n = sum(x is not None for x in (args.port, args.can, args.board))
+    n = sum(x is not None for x in (args.port, _can(args), args.board))
     if n != 1:
-        raise _err(CalibrationError("give exactly one of --port URL, --can SPEC, --board twin"))
+        raise _err(CalibrationError("give exactly one of --port URL, a CAN bus (-i/--interface and -c/--channel, "
+                                    "--can-config FILE or --can SPEC), --board twin"))
     unit = getattr(args, "unit", None)
     if unit is not None and args.board != "twin":
         raise _err(CalibrationError(f"--unit {unit}: a simulated unit runs on the twin; give --board twin"))
@@ -310,7 +319,7 @@ def _open_board(args):
         elif args.port:
             board = HardwareBoard(serial=args.port, unit_id=number)
         else:
-            board = HardwareBoard(can=args.can, unit_id=number)
+            board = HardwareBoard(can=_can(args), unit_id=number)
         board.start()
     except (BoardError, CalibrationError, UserError) as exc:
         raise _err(exc) from None
@@ -319,17 +328,17 @@ def _open_board(args):
 
 def _session(board, args):
     from bench.replay import Session
-    link = "can" if args.can else "serial"
+    link = "can" if _can(args) else "serial"
     sess = Session.open(board, link)
     sess.ping()
     return sess
 
 
 def _add_device_args(p):
-    g = p.add_argument_group("device (exactly one)")
+    from bench.transport import add_can_bus_arguments
+    g = p.add_argument_group("device (exactly one: --port, --board or a CAN bus; over CAN, commands, status and the "
+                             "calibration transfer go over ISO-TP)")
     g.add_argument("--port", help="serial port or pyserial URL of the unit (e.g. /dev/ttyUSB0, socket://host:port)")
-    g.add_argument("--can", help="python-can channel spec (e.g. socketcand:127.0.0.1:29536:can0); commands, "
-                                 "status and the calibration transfer go over ISO-TP on that bus")
     g.add_argument("--board", help="twin (spawn the host twin, build/twin/pyranav-twin) or hardware:UNIT (a unit "
                                    "of --bench-config)")
     p.add_argument("--bench-config", default=None, metavar="FILE",
@@ -343,6 +352,7 @@ def _add_device_args(p):
     p.add_argument("--unit-number", type=int, default=None,
                    help="numeric unit id of the board (0..4294967295, default 1; with --board twin the twin's id; "
                         "with --unit the spec's unit_id)")
+    add_can_bus_arguments(p)
 
 
 def _upload_checked(args, doc, data):
@@ -431,12 +441,19 @@ def cmd_download(args) -> int:
     else:
         from common.files import atomic_write
         atomic_write(out, data)
+    diffs: list[str] = []
     if args.compare:
         from calibration import calfile
         diffs = device.compare_blob(device.doc_to_blob(calfile.load(args.compare)), data)
         print("matches " + args.compare if not diffs else "differs from " + args.compare + ": " + "; ".join(diffs))
-        if diffs:
-            return 1
+    if args.json:
+        import hashlib
+        _write_json(args.json, {"output": str(out), "slot": args.slot, "bytes": len(data),
+                                "sha256": hashlib.sha256(data).hexdigest(), "calib_id": blob["calib_id"],
+                                "n_sensors": blob["n_sensors"], "compare": args.compare,
+                                "matches": None if not args.compare else not diffs, "differences": diffs})
+    if diffs:
+        return 1
     print(f"downloaded calib_id {blob['calib_id']:#010x} ({len(data)} bytes, {blob['n_sensors']} sensors) -> {out}")
     return 0
 
@@ -490,7 +507,7 @@ def cmd_capture(args) -> int:
         if not (args.accel_lsb and args.gyro_lsb and args.rate):
             raise _err(CalibrationError("give --accel-lsb, --gyro-lsb and --rate together"))
         cfg = stream_config_from(args.n_sensors, args.rate, args.accel_lsb, args.gyro_lsb)
-    elif args.can:
+    elif _can(args):
         raise _err(CalibrationError("over CAN the unit cannot send its stream_config (no CAN mapping): give the "
                                     "scaling with --accel-lsb, --gyro-lsb, --rate and --n-sensors"))
     board = _open_board(args)
@@ -704,6 +721,8 @@ def _register_upload_download_verify(cs) -> None:
     d.add_argument("-o", "--output", required=True, help="FILE.bin (raw blob) or FILE.json (decoded fields)")
     d.add_argument("--slot", type=int, choices=(0, 1, 2), default=2, help="0 = A, 1 = B, 2 = active (default)")
     d.add_argument("--compare", help="calibration file to compare the download with (exit 1 if different)")
+    d.add_argument("--json", default=None, metavar="FILE",
+                   help="the result (size, SHA-256, calib_id, comparison) as JSON to FILE ('-': stdout)")
     d.set_defaults(func=cmd_download)
 
     v = cs.add_parser("verify", help="check a fresh session against a calibration: pass or fail",

@@ -69,6 +69,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if summary["meta"].get("interrupted"):
         print(f"hil: interrupted by {summary['meta']['interrupted']}: boards stopped, report of the finished "
               f"scenarios in {report}", file=sys.stderr)
+    if args.json:
+        _write_json(args.json, summary)
     return exit_code(summary)
 
 
@@ -167,22 +169,33 @@ def cmd_merge(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     c = summary["counts"]
     print(f"hil merge: {c['total']} scenarios ({counts_text(c)}) -> {args.report}")
+    if args.json:
+        _write_json(args.json, summary)
     return exit_code(summary)
 
 
 def cmd_list(args: argparse.Namespace) -> int:
     from hil.scenario import SCENARIO_DIR, SUITE_DIR, load_scenario
+
+    def row(s: Any) -> dict[str, Any]:
+        return {"name": s.name, "board": s.board.get("kind"), "link": s.link, "description": s.description}
     if args.suite:
         suite, scenarios = _load_suite(args.suite)
+        doc: dict[str, Any] = {"suite": suite, "scenarios": [row(s) for s in scenarios]}
         for s in scenarios:
             print(f"{s.name:32s} {s.board.get('kind'):8s} {s.link:6s} {s.description}")
-        return 0
-    for p in sorted(SUITE_DIR.glob("*.yaml")):
-        _, sc = _load_suite(p.stem)
-        print(f"suite {p.stem}: {len(sc)} scenarios")
-    for p in sorted(SCENARIO_DIR.glob("*.yaml")):
-        s = load_scenario(p)
-        print(f"  {s.name:32s} {s.link:6s} {s.description}")
+    else:
+        doc = {"suites": {}, "scenarios": []}
+        for p in sorted(SUITE_DIR.glob("*.yaml")):
+            _, sc = _load_suite(p.stem)
+            doc["suites"][p.stem] = [s.name for s in sc]
+            print(f"suite {p.stem}: {len(sc)} scenarios")
+        for p in sorted(SCENARIO_DIR.glob("*.yaml")):
+            s = load_scenario(p)
+            doc["scenarios"].append(row(s))
+            print(f"  {s.name:32s} {s.link:6s} {s.description}")
+    if args.json:
+        _write_json(args.json, doc)
     return 0
 
 
@@ -345,6 +358,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
             rec["unit"] = {"unit_id": desc.get("unit_id", 1), "name": u.get("name"), "place": u.get("place"),
                            "calibration": u.get("calibration")}
     _write_json(str(report / "validation.json"), rec)
+    if args.json:
+        _write_json(args.json, rec)
     atomic_write(report / "VALIDATION.md", release.markdown(rec) + _gate_markdown(rec["baseline_gate"]))
     meta = dict(summary["meta"], release={k: rec["firmware"][k] for k in ("file", "sha256", "build_id_hex",
                                                                           "build_string", "version")},
@@ -473,6 +488,8 @@ def _register_run(hs: argparse._SubParsersAction) -> None:
     r.add_argument("--shard", default=None, metavar="K/N",
                    help="run only shard K of N (scenarios sorted by name, every N-th); merge with `hil merge`")
     r.add_argument("--report", default=None, metavar="DIR", help="report folder (default reports/SUITE)")
+    r.add_argument("--json", default=None, metavar="FILE",
+                   help="also write the suite's summary (summary.json's content) to FILE ('-': stdout)")
     r.add_argument("--only", default=None, metavar="A,B", help="only these scenarios of the suite")
     r.add_argument("--allow-skip", action="store_true",
                    help="a scenario whose recording is missing is SKIPPED (saying why) instead of an ERROR")
@@ -538,6 +555,8 @@ def _register_validate(hs: argparse._SubParsersAction) -> None:
     v.add_argument("--jobs", type=int, default=None,
                    help="scenarios in parallel (default 2; with --labgrid: as many as there are places)")
     v.add_argument("--report", default="reports/release")
+    v.add_argument("--json", default=None, metavar="FILE",
+                   help="also write the release record (validation.json's content) to FILE ('-': stdout)")
     _add_farm_args(v)
     v.add_argument("--accept-regression", default=None, metavar="REASON",
                    help="accept figures that regressed against the suite's baseline (the last validated release); "
@@ -558,10 +577,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                       description="Reads summary.json of every input folder; writes the joint JUnit/JSON/HTML.")
     m.add_argument("inputs", nargs="+", metavar="DIR", help="shard report folders")
     m.add_argument("--report", required=True, metavar="OUT", help="merged report folder")
+    m.add_argument("--json", default=None, metavar="FILE", help="also write the merged summary to FILE ('-': stdout)")
     m.set_defaults(func=cmd_merge)
 
     ls = hs.add_parser("list", help="list suites and scenarios")
     ls.add_argument("suite", nargs="?", default=None)
+    ls.add_argument("--json", default=None, metavar="FILE", help="the list as JSON to FILE ('-': stdout)")
     ls.set_defaults(func=cmd_list)
     _register_replay(hs)
     _register_validate(hs)

@@ -9,6 +9,7 @@ one; SIGTERM / SIGINT stop every board and leave the unfinished scenarios "inter
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
@@ -23,6 +24,8 @@ from bench.boards.base import BoardError, die_with_parent
 from bench.replay import ReplayError
 from hil import criteria as C
 from hil.scenario import Scenario, ScenarioError, expand, scenario_from_dict
+
+logger = logging.getLogger(__name__)
 
 
 
@@ -292,6 +295,7 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
         from hil.roundtrip import run_roundtrip
         return run_roundtrip(scn, out_dir, log=log)
     t0 = time.monotonic()
+    logger.info("scenario %s: board %s over %s", scn.name, scn.board, scn.link)
     res = _result_skeleton(scn)
     prepared = _prepare(scn, res, allow_skip)
     if prepared is None:
@@ -321,6 +325,8 @@ def run_scenario(scn: Scenario, out_dir: Path, *, board_factory: Callable[[Scena
             res["flaky"] = (f"passed on attempt {res['attempts']} of {1 + scn.retries} after: "
                             + "; ".join(e.splitlines()[0] for e in errors))
     res["duration_s"] = time.monotonic() - t0
+    logger.info("scenario %s: %s in %.1f s after %d attempt(s)", scn.name, res["status"], res["duration_s"],
+             res["attempts"])
     return res
 
 

@@ -12,6 +12,8 @@ This module is also the one place where exceptions become messages and exit code
   argparse usage errors                  exit 2   (argparse's own message)
   Ctrl-C                                 exit 130, quietly
   stdout closed by the reader (| head)   exit 141 (128 + SIGPIPE), quietly
+Logging: every command takes -v (INFO), -vv (DEBUG) or --log-level LEVEL; log records go to stderr through `logging`
+(default WARNING, so python-can's and the bench's warnings show and nothing else).
 When an output option (--json, -o, ...) is '-', the result goes to stdout and everything else the command prints
 goes to stderr, so a pipe reads only the result.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
+import logging
 import os
 import re
 import select
@@ -79,7 +82,43 @@ def build_parser() -> argparse.ArgumentParser:
             module.register(sub)
         if hasattr(module, "register_bench"):
             module.register_bench(bench_sub)
+    for p in _all_parsers(parser):
+        if "-" in p.prefix_chars:   # not `pyranav twin`, which hands every option to the twin binary
+            _add_logging_options(p)
     return parser
+
+
+# ------------------------------------------------------------------------------------------------ logging
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _all_parsers(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+    yield parser
+    for act in parser._actions:
+        if isinstance(act, argparse._SubParsersAction):
+            for child in dict.fromkeys(act.choices.values()):   # aliases share a parser
+                yield from _all_parsers(child)
+
+
+def _add_logging_options(parser: argparse.ArgumentParser) -> None:
+    """-v/--log-level on every (sub)command, so they go anywhere on the line; SUPPRESS keeps an outer value."""
+    g = parser.add_argument_group("logging")
+    g.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                   help="log more on stderr: -v INFO (links, boards, scenarios), -vv DEBUG")
+    g.add_argument("--log-level", type=str.upper, choices=LOG_LEVELS, default=argparse.SUPPRESS, metavar="LEVEL",
+                   help=f"log level ({', '.join(LOG_LEVELS)}; default WARNING); overrides -v")
+
+
+def configure_logging(args: argparse.Namespace) -> int:
+    """Root logging to stderr at the level the options ask for; returns that level."""
+    level_name = getattr(args, "log_level", None)
+    verbose = getattr(args, "verbose", 0) or 0
+    level = (getattr(logging, level_name) if level_name
+             else logging.WARNING if verbose == 0 else logging.INFO if verbose == 1 else logging.DEBUG)
+    logging.basicConfig(level=level, stream=sys.stderr, force=True,
+                        format="%(asctime)s.%(msecs)03d %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    return level
 
 
 # ------------------------------------------------------------------------------------------ output options
@@ -214,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_USAGE
+        configure_logging(args)
         return run(args, parser)
     except UserError as exc:
         _say(f"pyranav: error: {exc}")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import json
 import subprocess
 import sys
@@ -158,9 +159,24 @@ def test_cli_upload_download_verify(twin_binary, unit, tmp_path):
         cj = json.loads((tmp_path / "can_up.json").read_text())
         assert cj["saved_slot"] == "A" and cj["unit"]["calib_id"] == doc["calib_id"]
         assert cj["read_back_identical"]
-        d = _cli("download", *can, "-o", tmp_path / "can_dl.bin", "--compare", cal)
+        # the same bus named with python-can's own options, and with a python-can config file section
+        pycan = ["-i", "socketcand", "-c", r["channel"], "--bus-kwargs", f"host={r['host']}", f"port={r['port']}"]
+        d = _cli("download", *pycan, "--unit-number", UNIT, "-o", tmp_path / "can_dl.bin", "--compare", cal,
+                 "--json", "-")
         assert d.returncode == 0, d.stderr
         assert (tmp_path / "can_dl.bin").read_bytes() == blob
+        dj = json.loads(d.stdout)   # --json -: the result alone on stdout, the human lines on stderr
+        assert dj["matches"] is True and dj["bytes"] == len(blob) and dj["calib_id"] == doc["calib_id"]
+        assert dj["sha256"] == hashlib.sha256(blob).hexdigest() and f"matches {cal}" in d.stderr
+        ini = tmp_path / "can.ini"
+        ini.write_text(f"[bench]\ninterface = socketcand\nchannel = {r['channel']}\nhost = {r['host']}\n"
+                       f"port = {r['port']}\n")
+        d2 = _cli("download", "--can-config", f"{ini}#bench", "--unit-number", UNIT, "-o", tmp_path / "can_dl2.bin")
+        assert d2.returncode == 0, d2.stderr
+        assert (tmp_path / "can_dl2.bin").read_bytes() == blob
+        # one bus, two names: refused before anything is opened
+        both = _cli("download", *can, "-i", "socketcand", "-o", tmp_path / "x.bin")
+        assert both.returncode == 2 and "both name the bus" in both.stderr and "Traceback" not in both.stderr
         assert board.is_alive() and board.serial_spec is None
 
 

@@ -204,3 +204,27 @@ def test_every_output_option_is_classified():
     files = {k for k, v in found.items() if v == "file"}
     assert {"protocol decode --json", "protocol budget --json", "calibrate solve --output", "calibrate download "
             "--output", "export --csv", "bench live --snapshot", "hil replay --json"} <= files, sorted(files)
+
+
+def test_every_command_takes_the_logging_options_anywhere(capsys):
+    """-v/--log-level on every (sub)command but `twin` (whose options all go to the twin binary), before or after
+    the command, and they set the root logger's level; a bad level is a usage error."""
+    import logging
+    from pyranav.cli import _all_parsers, configure_logging
+    parser = build_parser()
+    root = logging.getLogger()
+    saved = (root.level, root.handlers[:])
+    missing = [p.prog for p in _all_parsers(parser) if "-" in p.prefix_chars
+               and not {"-v", "--log-level"} <= {o for a in p._actions for o in a.option_strings}]
+    assert missing == []
+    for argv, level in ((["nav", "x.rec"], logging.WARNING), (["-v", "nav", "x.rec"], logging.INFO),
+                        (["nav", "x.rec", "-vv"], logging.DEBUG), (["-vv", "nav", "x.rec", "--log-level", "error"],
+                                                                   logging.ERROR),
+                        (["hil", "run", "quick", "--log-level", "DEBUG"], logging.DEBUG)):
+        args = parser.parse_args(argv)
+        assert configure_logging(args) == level and root.level == level, argv
+    root.setLevel(saved[0])
+    root.handlers[:] = saved[1]
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(["nav", "x.rec", "--log-level", "loud"])
+    assert exc.value.code == 2 and "invalid choice: 'LOUD'" in capsys.readouterr().err

@@ -27,7 +27,7 @@ def test_bench_live_replays_into_the_twin_for_a_minute(tmp_path):
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "pyranav", "bench", "live", "--board", "twin", "--replay",
                         str(rec_path), "--no-gui", "--duration", str(DURATION_S), "--divider", str(DIVIDER),
-                        "--snapshot", str(snap), "--snapshot-every", "0.5", "--out", str(cap)],
+                        "--snapshot", str(snap), "--snapshot-every", "0.5", "--out", str(cap), "-v"],
                        capture_output=True, text=True, timeout=240)
     wall = time.monotonic() - t0
     assert r.returncode == 0, r.stderr
@@ -46,3 +46,10 @@ def test_bench_live_replays_into_the_twin_for_a_minute(tmp_path):
     assert abs(dev_len - true_len) < 0.03 * true_len, (dev_len, true_len)
     assert snap.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"{len(nav)} navigation fixes" in r.stdout
+    # -v: the board's life and its link in the log on stderr, in order
+    lines = r.stderr.splitlines()
+    started = next(i for i, x in enumerate(lines) if " INFO bench.boards.base: " in x and "started pid" in x)
+    opened = next(i for i, x in enumerate(lines) if " INFO bench.transport: opened serial " in x)
+    stopping = next(i for i, x in enumerate(lines) if " INFO bench.boards.base: " in x and "stopping pid" in x)
+    assert started < opened < stopping, lines
+    assert not any(" DEBUG " in x for x in lines), "-v is INFO; -vv is DEBUG"

@@ -38,6 +38,7 @@ from common.errors import DeviceError
 
 import abc
 import collections
+import logging
 import os
 import signal
 import subprocess
@@ -47,6 +48,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.transport import CanLink, CanSpec, LinkError, SerialLink, SerialSpec
+
+logger = logging.getLogger(__name__)
 
 
 class BoardError(DeviceError):
@@ -230,6 +233,7 @@ class ProcessBoard(Board):
         except OSError as exc:
             raise BoardCrashed(f"{self.name}: cannot start {argv[0]}: {exc}") from exc
         self._started_at = time.monotonic()
+        logger.info("%s: started pid %d: %s", self.name, self.proc.pid, " ".join(argv))
         self._threads = [threading.Thread(target=self._reader, args=(self.proc.stdout, "out"), daemon=True),
                          threading.Thread(target=self._reader, args=(self.proc.stderr, "err"), daemon=True)]
         for t in self._threads:
@@ -239,6 +243,7 @@ class ProcessBoard(Board):
         except BoardError:
             self.stop()
             raise
+        logger.info("%s: ready after %.2f s", self.name, time.monotonic() - self._started_at)
 
     def wait_ready(self, deadline: float) -> None:
         while not self._ready.wait(0.05):
@@ -253,6 +258,7 @@ class ProcessBoard(Board):
         p = self.proc
         if p is None:
             return
+        logger.info("%s: stopping pid %d", self.name, p.pid)
         if p.poll() is None:
             try:
                 os.killpg(p.pid, signal.SIGTERM)
