@@ -308,6 +308,12 @@ SYNTH_FAULT_KINDS = ("stuck", "bias_jump", "dropout", "saturation", "dying", "ga
 
 
 def register(sub) -> None:
+    _register_synth(sub)
+    _register_import(sub)
+    _register_inspect_export_datasets(sub)
+
+
+def _register_synth(sub) -> None:
     p = sub.add_parser(
         "synth", help="generate a synthetic walk with truth (a recording)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -350,6 +356,8 @@ def register(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=cmd_synth)
 
+
+def _register_import(sub) -> None:
     p = sub.add_parser(
         "import", help="convert OpenShoe / x-io / CSV / ROS / CAN logs / captures (or a recording) into a recording",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -406,6 +414,8 @@ def register(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true")
     p.set_defaults(func=cmd_import)
 
+
+def _register_inspect_export_datasets(sub) -> None:
     p = sub.add_parser("inspect", help="summarise a recording (any supported format)",
                        description="Print what a recording holds: sensors, scales, rates, duration, truth, faults; "
                                    "its time gaps, whether it is long enough to align, and what the import "

@@ -560,56 +560,73 @@ def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], 
     return status
 
 
-def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str, Any] | None = None,
-           mode: str = "lockstep", stall_s: float = 10.0, timeout_s: float | None = None,
-           corrupt: int = 0, progress: Progress | None = None, stream: Stream | None = None,
-           flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16,
-           ctrl: Session | None = None, sample_format: str = "full") -> ReplayResult:
-    """Stream `rec` (a Recording, or a prepared `stream`) into the board behind `sess`; see the module docstring.
-
-    ctrl: a second session (e.g. serial next to a CAN stream) for what the stream link cannot carry: version,
-    stream_config and status do not fit the CAN tunnel. Default: everything over `sess`."""
-    ctrl = ctrl or sess
-    st = stream if stream is not None else prepare_stream(rec)
-    params = dict(params or {})
-    # The device's window counts input frames; magnetometer frames share it with the imu samples.
-    mag_ratio = st.mag.shape[0] / st.n if st.mag is not None and st.n else 0.0
-    # Device parameters win over the arguments (configure sets them), so the bench plans with what the device does.
+def _flow_settings(params: dict[str, Any], flow_window: int | None, credit_every: int | None,
+                   mag_ratio: float) -> tuple[int, int]:
+    """The flow window and credit interval the device will use: its parameters win over the arguments (configure
+    sets them), so the bench plans with what the device does."""
     if params.get("flow_window") is not None:
         flow_window = int(params["flow_window"])
     if params.get("flow_credit_every") is not None:
         credit_every = int(params["flow_credit_every"])
-    flow_window = flow_window if flow_window is not None else pparams.get("flow_window").max
-    credit_every = credit_every if credit_every is not None else max(1, imu_window(flow_window, mag_ratio) // 4)
-    flow_plan(flow_window, credit_every, mag_ratio)
-    divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
-    version = ctrl.get_version()
-    if sample_format == "compact" and (geometry != "paper" or sess.link_kind != "serial"):
-        raise ReplayError("compact samples carry the face-normal axis only: paper geometry over serial")
-    status_before = configure(ctrl, st, geometry, params, flow_window, credit_every, sample_format)
-    if ctrl is not sess:
-        sess.ping()
+    window = flow_window if flow_window is not None else int(pparams.get("flow_window").max)
+    every = credit_every if credit_every is not None else max(1, imu_window(window, mag_ratio) // 4)
+    flow_plan(window, every, mag_ratio)
+    return window, every
+
+
+class _Sender:
+    """The encoded stream (one serial byte buffer, or CAN frames per sample) and how much of it is on the wire."""
+
+    def __init__(self, sess: Session, st: Stream, corrupt: int, sample_format: str, chunk_bytes: int):
+        self.sess = sess
+        self.n = st.n
+        self.chunk_bytes = chunk_bytes
+        self.sent_bytes = 0
+        self.can_frames: CanStream | None = None
+        if sess.link_kind == "serial":
+            self.blob, self.ends, self.bad = serial_stream_buffer(st, corrupt, sample_format=sample_format)
+            self.view = memoryview(self.blob)
+        else:
+            if corrupt:
+                raise ReplayError("CRC-error injection is a serial-link feature (CAN frames carry no CRC of ours)")
+            self.can_frames = CanStream(st, sess.ch.pcan)
+            self.bad = np.zeros(0, np.int64)
+
+    def send(self, sent: int, allowed: int) -> None:
+        """Samples sent..allowed-1 onto the link, polling the board's output between chunks."""
+        sess, n = self.sess, self.n
+        try:
+            if self.can_frames is None:
+                end = int(self.ends[allowed - 1]) if allowed < n else len(self.blob)
+                while self.sent_bytes < end:
+                    step = min(end, self.sent_bytes + self.chunk_bytes)
+                    sess.ch.write_raw(self.view[self.sent_bytes:step])
+                    self.sent_bytes = step
+                    if step < end:
+                        sess.poll(0.0)
+            else:
+                for i in range(sent, allowed):
+                    sess.ch.send_frames(self.can_frames.frames(i))
+                    if i & 7 == 7:
+                        sess.poll(0.0)
+        except LinkTimeout as exc:
+            sess._check_board()
+            raise BoardTimeout(f"stream write stalled at sample {sent}/{n}: {exc}", sess._last_output()) from exc
+        except LinkError as exc:
+            sess._check_board()
+            raise BoardCrashed(f"stream write failed at sample {sent}/{n}: {exc}", sess._last_output()) from exc
+
+
+def _stream(sess: Session, st: Stream, sender: _Sender, *, mode: str, flow_window: int, mag_ratio: float,
+            stall_s: float, timeout_s: float | None, progress: Progress | None) -> tuple[np.ndarray, float]:
+    """Send the whole stream, lockstep (as the board's flow credits allow) or paced in real time; returns the send
+    time of every sample and the wall time taken."""
     cap = sess.capture
-    cap.credit_seq = -1
-    cap.credit_window = 0
     n = st.n
     send_time = np.zeros(n)
     deadline = time.monotonic() + timeout_s if timeout_s else None
-
-    t_enc = time.monotonic()
-    if sess.link_kind == "serial":
-        blob, ends, bad = serial_stream_buffer(st, corrupt, sample_format=sample_format)
-        view = memoryview(blob)
-        can_frames = None
-    else:
-        if corrupt:
-            raise ReplayError("CRC-error injection is a serial-link feature (CAN frames carry no CRC of ours)")
-        can_frames = CanStream(st, sess.ch.pcan)
-        bad = np.zeros(0, np.int64)
     sent = 0
-    sent_bytes = 0
     t_start = time.monotonic()
-    encode_s = t_start - t_enc
     last_progress_t = t_start
     last_credit = -1
     next_report = 0
@@ -624,26 +641,7 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         else:
             allowed = min(n, int(np.searchsorted(st.t_us, (now - t_start) * 1e6, side="right")))
         if allowed > sent:
-            try:
-                if can_frames is None:
-                    end = int(ends[allowed - 1]) if allowed < n else len(blob)
-                    while sent_bytes < end:
-                        step = min(end, sent_bytes + chunk_bytes)
-                        sess.ch.write_raw(view[sent_bytes:step])
-                        sent_bytes = step
-                        if step < end:
-                            sess.poll(0.0)
-                else:
-                    for i in range(sent, allowed):
-                        sess.ch.send_frames(can_frames.frames(i))
-                        if i & 7 == 7:
-                            sess.poll(0.0)
-            except LinkTimeout as exc:
-                sess._check_board()
-                raise BoardTimeout(f"stream write stalled at sample {sent}/{n}: {exc}", sess._last_output()) from exc
-            except LinkError as exc:
-                sess._check_board()
-                raise BoardCrashed(f"stream write failed at sample {sent}/{n}: {exc}", sess._last_output()) from exc
+            sender.send(sent, allowed)
             send_time[sent:allowed] = time.monotonic()
             sent = allowed
         done = cap.credit_seq >= n - 1 if mode == "lockstep" else sent >= n
@@ -668,7 +666,41 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         if progress and sent >= next_report:
             progress(sent, n)
             next_report = sent + max(1, n // 20)
-    wall = time.monotonic() - t_start
+    return send_time, time.monotonic() - t_start
+
+
+def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str, Any] | None = None,
+           mode: str = "lockstep", stall_s: float = 10.0, timeout_s: float | None = None,
+           corrupt: int = 0, progress: Progress | None = None, stream: Stream | None = None,
+           flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16,
+           ctrl: Session | None = None, sample_format: str = "full") -> ReplayResult:
+    """Stream `rec` (a Recording, or a prepared `stream`) into the board behind `sess`; see the module docstring.
+
+    ctrl: a second session (e.g. serial next to a CAN stream) for what the stream link cannot carry: version,
+    stream_config and status do not fit the CAN tunnel. Default: everything over `sess`."""
+    ctrl = ctrl or sess
+    st = stream if stream is not None else prepare_stream(rec)
+    params = dict(params or {})
+    # The device's window counts input frames; magnetometer frames share it with the imu samples.
+    mag_ratio = st.mag.shape[0] / st.n if st.mag is not None and st.n else 0.0
+    window, every = _flow_settings(params, flow_window, credit_every, mag_ratio)
+    divider = int(params.get("nav_output_divider", pparams.defaults()["nav_output_divider"]))
+    version = ctrl.get_version()
+    if sample_format == "compact" and (geometry != "paper" or sess.link_kind != "serial"):
+        raise ReplayError("compact samples carry the face-normal axis only: paper geometry over serial")
+    status_before = configure(ctrl, st, geometry, params, window, every, sample_format)
+    if ctrl is not sess:
+        sess.ping()
+    cap = sess.capture
+    cap.credit_seq = -1
+    cap.credit_window = 0
+    n = st.n
+
+    t_enc = time.monotonic()
+    sender = _Sender(sess, st, corrupt, sample_format, chunk_bytes)
+    encode_s = time.monotonic() - t_enc
+    send_time, wall = _stream(sess, st, sender, mode=mode, flow_window=window, mag_ratio=mag_ratio,
+                              stall_s=stall_s, timeout_s=timeout_s, progress=progress)
     # Everything the board produced for the stream precedes the reply to get_status (one ordered output queue).
     if mode == "realtime":
         end_wait = time.monotonic() + stall_s
@@ -688,4 +720,4 @@ def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str
         ok = (nav.sample_seq >= 0) & (nav.sample_seq < n)
         lat = nav.rx_time[ok] - send_time[nav.sample_seq[ok]]
     return ReplayResult(cap, n, mode, sess.link_kind, wall, st.duration_s, version, status_before, status_after,
-                        lat, bad, divider, encode_s)
+                        lat, sender.bad, divider, encode_s)

@@ -138,237 +138,276 @@ def run_farm_suite(suite: str, scenarios: list[Scenario], report_dir: Path, *, a
                    client: Any = None) -> dict[str, Any]:
     """Run the scenarios on the farm's places; the report folder is rewritten after every finished scenario (as
     hil.run.run_suite). `client`: an open bench.farm.client.FarmClient to use (else one is opened on address)."""
-    from bench.farm.client import FarmClient, FarmError, PlaceBusy
-    from bench.farm.places import candidates, parse_patterns
-    from hil.report import run_meta, summary_line, write_report
-    import multiprocessing as mp
-    out = out or sys.stdout
-    patterns = parse_patterns(places)
+    from bench.farm.client import FarmClient
+    from bench.farm.places import parse_patterns
     own_client = client is None
     farm = client or FarmClient(address)
-    report_dir = Path(report_dir)
-    running: dict[str, _Run] = {}
-    held: set[str] = set()       # every place acquired and not yet released, whatever happens next
+    run = _FarmRun(suite, Path(report_dir), farm, parse_patterns(places), allow_skip=allow_skip,
+                   place_timeout=place_timeout, out=out or sys.stdout)
     try:
-        needs = preflight(scenarios, farm.places(), patterns, farm.address, bench_config)
-        report_dir.mkdir(parents=True, exist_ok=True)
-        meta = run_meta(suite)
-        meta["labgrid"] = {"coordinator": farm.address, "places": places, "client": farm.identity}
-        n = len(scenarios)
-        cap = jobs if jobs and jobs > 0 else None
-        print(f"hil: suite {suite}, {n} scenario(s) on the labgrid farm {farm.address}"
-              + (f" (places {places})" if places else "") + (f", at most {cap} at once" if cap else "")
-              + f", report {report_dir}", file=out, flush=True)
-        finished: dict[str, dict[str, Any]] = {}
-        pending = {s.name: _pending(s) for s in scenarios}
-        acquire_s: list[float] = []
-        release_s: list[float] = []
-        endpoint_s: list[float] = []
-        requeues: list[dict[str, Any]] = []
-        unsuitable: set[tuple[str, str]] = set()     # (place, link) it cannot offer
-        t0 = time.monotonic()
+        return run.run(scenarios, places, bench_config, jobs)
+    finally:
+        run.cleanup()
+        if own_client:
+            farm.close()
 
-        def report() -> dict[str, Any]:
-            meta["farm"] = {"acquire_s": _stats(acquire_s), "release_s": _stats(release_s),
-                            "endpoints_s": _stats(endpoint_s),
-                            "overhead_s_per_scenario": (round((sum(acquire_s) + sum(release_s) + sum(endpoint_s))
-                                                              / len(release_s), 4) if release_s else None),
-                            "requeued": requeues, "wall_s": round(time.monotonic() - t0, 3),
-                            "places_used": sorted({r.get("where", {}).get("place") for r in finished.values()
-                                                   if r.get("where")})}
-            return write_report(report_dir, suite, [finished.get(k, r) for k, r in pending.items()], meta)
 
-        def done(r: dict[str, Any]) -> None:
-            finished[r["name"]] = r
-            _print_result(r, len(finished), n, out)
-            report()
+class _FarmRun:
+    """One suite on the farm: the queue of jobs, the running workers, every place held, the timing figures."""
 
-        ctx = mp.get_context("spawn")
-        results = ctx.Queue()
-        todo = [_Job(s, needs[s.name]) for s in sorted(scenarios, key=_cost, reverse=True)]
-        run_ids = iter(range(1, 1 << 30))
-        report()
+    def __init__(self, suite: str, report_dir: Path, farm: Any, patterns: list[str], *, allow_skip: bool,
+                 place_timeout: float, out: Any):
+        import multiprocessing as mp
+        self.suite, self.report_dir, self.farm, self.patterns = suite, report_dir, farm, patterns
+        self.allow_skip, self.place_timeout, self.out = allow_skip, place_timeout, out
+        self.running: dict[str, _Run] = {}
+        self.held: set[str] = set()       # every place acquired and not yet released, whatever happens next
+        self.finished: dict[str, dict[str, Any]] = {}
+        self.pending: dict[str, dict[str, Any]] = {}
+        self.acquire_s: list[float] = []
+        self.release_s: list[float] = []
+        self.endpoint_s: list[float] = []
+        self.requeues: list[dict[str, Any]] = []
+        self.unsuitable: set[tuple[str, str]] = set()     # (place, link) it cannot offer
+        self.todo: list[_Job] = []
+        self.meta: dict[str, Any] = {}
+        self.n = 0
+        self.cap: int | None = None
+        self.t0 = time.monotonic()
+        self.ctx = mp.get_context("spawn")
+        self.results: Any = None
+        self.run_ids = iter(range(1, 1 << 30))
 
-        def release(place: str) -> float | None:
-            held.discard(place)
-            try:
-                dt = farm.release(place)
-                release_s.append(dt)
-                return dt
-            except FarmError as exc:
-                print(f"  release {place}: {exc}", file=out, flush=True)
-                return None
+    def _print(self, msg: str) -> None:
+        print(msg, file=self.out, flush=True)
 
-        def other_places(job: _Job) -> list[str]:
-            return [p for p in candidates(job.need, farm.places(), patterns)
-                    if p not in job.excluded and (p, job.scn.link) not in unsuitable]
-
-        def try_start(job: _Job) -> bool:
-            for place in other_places(job):
-                if place in running or farm.ready(place) is not None:
-                    continue
-                try:
-                    t_acq = farm.acquire(place)
-                    held.add(place)
-                    acquired_at = time.time()
-                except PlaceBusy:
-                    continue       # another client was quicker: labgrid's lock
-                except FarmError as exc:
-                    print(f"  acquire {place}: {exc}", file=out, flush=True)
-                    continue
-                t1 = time.monotonic()
-                try:
-                    ep = farm.endpoints(place)
-                except FarmError as exc:
-                    print(f"  {place}: {exc}; released", file=out, flush=True)
-                    release(place)
-                    continue
-                t_ep = time.monotonic() - t1
-                if (job.scn.link == "serial" and not ep.serial) or (job.scn.link == "can" and not ep.can):
-                    unsuitable.add((place, job.scn.link))
-                    print(f"  {place} offers no {job.scn.link} link: not used for {job.scn.link} scenarios",
-                          file=out, flush=True)
-                    release(place)
-                    continue
-                acquire_s.append(t_acq)
-                endpoint_s.append(t_ep)
-                rid = next(run_ids)
-                board = {"kind": job.scn.board.get("kind"), "place": place, "host": ep.host, "serial": ep.serial,
-                         "can": ep.can, "unit_id": int(job.scn.board.get("unit_id", 1))}
-                p = ctx.Process(target=_child, args=(job.scn.to_dict(), str(report_dir), allow_skip, board, rid,
-                                                     results), name=f"hil-{job.scn.name}")
-                p.start()
-                running[place] = _Run(job, place, rid, p, ep, t_acq, t_ep, time.monotonic(), acquired_at)
-                print(f"  start {job.scn.name} on {place} ({ep.host})"
-                      + (" [re-queued]" if job.requeued else ""), file=out, flush=True)
-                return True
-            return False
-
-        def finish(run: _Run, r: dict[str, Any], lost: str | None) -> None:
-            job = run.job
-            if lost is None and r["status"] == "error":    # before the release: ours no longer, it looks lost
-                lost = farm.lost(run.place) or _answers(run.endpoints)
-                if lost is not None:
-                    lost = f"{lost} (scenario error: {str(r.get('error') or '').splitlines()[0][:200]})"
-            rel = release(run.place)
-            r.pop("_run", None)
-            r["where"] = {"host": run.endpoints.host, "place": run.place, "coordinator": farm.address,
-                          "serial": (run.endpoints.serial or {}).get("url"),
-                          "can": (f"socketcand {run.endpoints.can['host']}:{run.endpoints.can['port']}"
-                                  if run.endpoints.can else None),
-                          "acquire_s": round(run.acquire_s, 4), "endpoints_s": round(run.endpoints_s, 4),
-                          "release_s": None if rel is None else round(rel, 4),
-                          "acquired_at": round(run.acquired_at, 3), "released_at": round(time.time(), 3)}
-            if lost is not None:
-                r.update(status="error", error=f"place {run.place} on {run.endpoints.host} lost: {lost}"
-                         + (f"\n{r['error']}" if r.get("error") and lost not in str(r["error"]) else ""))
-                if job.requeued is None:
-                    job.requeued = {"place": run.place, "host": run.endpoints.host, "status": "error",
-                                    "error": r["error"], "duration_s": r.get("duration_s")}
-                    job.excluded.add(run.place)
-                    job.waiting_since = None
-                    requeues.append({"scenario": job.scn.name, "lost_place": run.place, "reason": lost})
-                    print(f"  LOST    {run.place}: {lost}; re-queueing {job.scn.name} on another place",
-                          file=out, flush=True)
-                    if other_places(job):
-                        todo.insert(0, job)
-                        return
-                    r["error"] += "\nnot re-queued: no other place matches"
-                else:
-                    r["error"] += (f"\nalready re-queued once (after {job.requeued['place']} was lost): "
-                                   "not re-queued again")
-            if job.requeued is not None:
-                r["requeued"] = job.requeued
-                if r["status"] == "passed":
-                    r["status"] = "flaky"
-                    r["flaky"] = (f"passed on {run.place} after place {job.requeued['place']} was lost: "
-                                  + str(job.requeued["error"]).splitlines()[0])
-            done(r)
-
-        def no_place(job: _Job, why: str) -> None:
-            r = _result_skeleton(job.scn)
-            r.update(status="error", duration_s=0.0, error=why)
-            if job.requeued is not None:
-                r["requeued"] = job.requeued
-            done(r)
-
+    def run(self, scenarios: list[Scenario], places: str | None, bench_config: str | None,
+            jobs: int | None) -> dict[str, Any]:
+        from hil.report import run_meta, summary_line
+        farm = self.farm
+        needs = preflight(scenarios, farm.places(), self.patterns, farm.address, bench_config)
+        self.report_dir.mkdir(parents=True, exist_ok=True)
+        self.meta = run_meta(self.suite)
+        self.meta["labgrid"] = {"coordinator": farm.address, "places": places, "client": farm.identity}
+        self.n = len(scenarios)
+        self.cap = jobs if jobs and jobs > 0 else None
+        self._print(f"hil: suite {self.suite}, {self.n} scenario(s) on the labgrid farm {farm.address}"
+                    + (f" (places {places})" if places else "")
+                    + (f", at most {self.cap} at once" if self.cap else "") + f", report {self.report_dir}")
+        self.pending = {s.name: _pending(s) for s in scenarios}
+        self.t0 = time.monotonic()
+        self.results = self.ctx.Queue()
+        self.todo = [_Job(s, needs[s.name]) for s in sorted(scenarios, key=_cost, reverse=True)]
+        self.report()
         with _interruptible() as state:
             try:
-                while todo or running:
-                    now = time.monotonic()
-                    for job in list(todo):
-                        if cap is not None and len(running) >= cap:
-                            break
-                        if try_start(job):
-                            todo.remove(job)
-                            continue
-                        if not other_places(job):
-                            todo.remove(job)
-                            no_place(job, f"no place left that is {job.need.describe()} and offers a "
-                                          f"{job.scn.link} link" + (f" (excluded: {', '.join(sorted(job.excluded))})"
-                                                                    if job.excluded else ""))
-                            continue
-                        job.waiting_since = job.waiting_since or now
-                        if now - job.waiting_since > place_timeout:
-                            todo.remove(job)
-                            busy = {p: farm.ready(p) for p in other_places(job)}
-                            no_place(job, f"no free place that is {job.need.describe()} within {place_timeout:.0f} "
-                                          "s: " + "; ".join(f"{p}: {w}" for p, w in sorted(busy.items())))
-                    try:
-                        r = results.get(timeout=0.2)
-                    except _queue.Empty:
-                        r = None
-                    if r is not None:
-                        run = next((x for x in running.values() if x.run_id == r.get("_run")), None)
-                        if run is not None:
-                            del running[run.place]
-                            run.proc.join(5.0)
-                            finish(run, r, None)
-                    for place, run in list(running.items()):
-                        why = farm.lost(place)
-                        if why is None and not run.proc.is_alive():
-                            run.dead_since = run.dead_since or time.monotonic()
-                            if time.monotonic() - run.dead_since < 2.0:   # its result may be on the way
-                                continue
-                            why_dead = f"worker process died (exit code {run.proc.exitcode}) without a result"
-                            del running[place]
-                            r = _result_skeleton(run.job.scn)
-                            r.update(error=why_dead, duration_s=time.monotonic() - run.started)
-                            finish(run, r, None)
-                            continue
-                        if why is not None:
-                            del running[place]
-                            run.proc.terminate()
-                            run.proc.join(10.0)
-                            if run.proc.is_alive():
-                                run.proc.kill()
-                                run.proc.join(5.0)
-                            r = _result_skeleton(run.job.scn)
-                            r.update(error=f"stopped: {why}", duration_s=time.monotonic() - run.started)
-                            finish(run, r, why)
+                while self.todo or self.running:
+                    self._schedule()
+                    self._collect()
+                    self._watch()
             except SuiteInterrupted as exc:
                 state["signal"] = exc.signum
         if state["signal"]:
             name = signal.Signals(state["signal"]).name
-            meta["interrupted"] = name
-            _stop_all(running, release)
-            for k, r in pending.items():
-                if k not in finished:
+            self.meta["interrupted"] = name
+            _stop_all(self.running, self.release)
+            for k, r in self.pending.items():
+                if k not in self.finished:
                     r.update(status="interrupted", error=f"interrupted by {name} before this scenario finished")
-        summary = report()
-        print(summary_line(summary["counts"], time.monotonic() - t0, report_dir / "index.html"), file=out,
-              flush=True)
+        summary = self.report()
+        self._print(summary_line(summary["counts"], time.monotonic() - self.t0, self.report_dir / "index.html"))
         return summary
-    finally:
-        _stop_all(running, lambda p: None)
-        for place in sorted(held):    # also a place acquired just before a signal or an error of the runner
+
+    def cleanup(self) -> None:
+        _stop_all(self.running, lambda p: None)
+        for place in sorted(self.held):    # also a place acquired just before a signal or an error of the runner
             try:
-                if farm.connected:
-                    farm.release(place)
+                if self.farm.connected:
+                    self.farm.release(place)
             except Exception:
                 pass
-        if own_client:
-            farm.close()
+
+    def report(self) -> dict[str, Any]:
+        from hil.report import write_report
+        acq, rel, ep = self.acquire_s, self.release_s, self.endpoint_s
+        self.meta["farm"] = {"acquire_s": _stats(acq), "release_s": _stats(rel), "endpoints_s": _stats(ep),
+                             "overhead_s_per_scenario": (round((sum(acq) + sum(rel) + sum(ep)) / len(rel), 4)
+                                                         if rel else None),
+                             "requeued": self.requeues, "wall_s": round(time.monotonic() - self.t0, 3),
+                             "places_used": sorted({r.get("where", {}).get("place") for r in self.finished.values()
+                                                    if r.get("where")})}
+        return write_report(self.report_dir, self.suite,
+                            [self.finished.get(k, r) for k, r in self.pending.items()], self.meta)
+
+    def done(self, r: dict[str, Any]) -> None:
+        self.finished[r["name"]] = r
+        _print_result(r, len(self.finished), self.n, self.out)
+        self.report()
+
+    def release(self, place: str) -> float | None:
+        from bench.farm.client import FarmError
+        self.held.discard(place)
+        try:
+            dt = self.farm.release(place)
+            self.release_s.append(dt)
+            return dt
+        except FarmError as exc:
+            self._print(f"  release {place}: {exc}")
+            return None
+
+    def other_places(self, job: _Job) -> list[str]:
+        from bench.farm.places import candidates
+        return [p for p in candidates(job.need, self.farm.places(), self.patterns)
+                if p not in job.excluded and (p, job.scn.link) not in self.unsuitable]
+
+    def try_start(self, job: _Job) -> bool:
+        """Acquire a free matching place and start the job's worker on it; False when no place could be had."""
+        from bench.farm.client import FarmError, PlaceBusy
+        farm = self.farm
+        for place in self.other_places(job):
+            if place in self.running or farm.ready(place) is not None:
+                continue
+            try:
+                t_acq = farm.acquire(place)
+                self.held.add(place)
+                acquired_at = time.time()
+            except PlaceBusy:
+                continue       # another client was quicker: labgrid's lock
+            except FarmError as exc:
+                self._print(f"  acquire {place}: {exc}")
+                continue
+            t1 = time.monotonic()
+            try:
+                ep = farm.endpoints(place)
+            except FarmError as exc:
+                self._print(f"  {place}: {exc}; released")
+                self.release(place)
+                continue
+            t_ep = time.monotonic() - t1
+            if (job.scn.link == "serial" and not ep.serial) or (job.scn.link == "can" and not ep.can):
+                self.unsuitable.add((place, job.scn.link))
+                self._print(f"  {place} offers no {job.scn.link} link: not used for {job.scn.link} scenarios")
+                self.release(place)
+                continue
+            self.acquire_s.append(t_acq)
+            self.endpoint_s.append(t_ep)
+            rid = next(self.run_ids)
+            board = {"kind": job.scn.board.get("kind"), "place": place, "host": ep.host, "serial": ep.serial,
+                     "can": ep.can, "unit_id": int(job.scn.board.get("unit_id", 1))}
+            p = self.ctx.Process(target=_child, args=(job.scn.to_dict(), str(self.report_dir), self.allow_skip,
+                                                      board, rid, self.results), name=f"hil-{job.scn.name}")
+            p.start()
+            self.running[place] = _Run(job, place, rid, p, ep, t_acq, t_ep, time.monotonic(), acquired_at)
+            self._print(f"  start {job.scn.name} on {place} ({ep.host})" + (" [re-queued]" if job.requeued else ""))
+            return True
+        return False
+
+    def finish(self, run: _Run, r: dict[str, Any], lost: str | None) -> None:
+        """Release the run's place and record its result; a lost place re-queues the job once elsewhere."""
+        job = run.job
+        if lost is None and r["status"] == "error":    # before the release: ours no longer, it looks lost
+            lost = self.farm.lost(run.place) or _answers(run.endpoints)
+            if lost is not None:
+                lost = f"{lost} (scenario error: {str(r.get('error') or '').splitlines()[0][:200]})"
+        rel = self.release(run.place)
+        r.pop("_run", None)
+        r["where"] = {"host": run.endpoints.host, "place": run.place, "coordinator": self.farm.address,
+                      "serial": (run.endpoints.serial or {}).get("url"),
+                      "can": (f"socketcand {run.endpoints.can['host']}:{run.endpoints.can['port']}"
+                              if run.endpoints.can else None),
+                      "acquire_s": round(run.acquire_s, 4), "endpoints_s": round(run.endpoints_s, 4),
+                      "release_s": None if rel is None else round(rel, 4),
+                      "acquired_at": round(run.acquired_at, 3), "released_at": round(time.time(), 3)}
+        if lost is not None:
+            r.update(status="error", error=f"place {run.place} on {run.endpoints.host} lost: {lost}"
+                     + (f"\n{r['error']}" if r.get("error") and lost not in str(r["error"]) else ""))
+            if job.requeued is None:
+                job.requeued = {"place": run.place, "host": run.endpoints.host, "status": "error",
+                                "error": r["error"], "duration_s": r.get("duration_s")}
+                job.excluded.add(run.place)
+                job.waiting_since = None
+                self.requeues.append({"scenario": job.scn.name, "lost_place": run.place, "reason": lost})
+                self._print(f"  LOST    {run.place}: {lost}; re-queueing {job.scn.name} on another place")
+                if self.other_places(job):
+                    self.todo.insert(0, job)
+                    return
+                r["error"] += "\nnot re-queued: no other place matches"
+            else:
+                r["error"] += (f"\nalready re-queued once (after {job.requeued['place']} was lost): "
+                               "not re-queued again")
+        if job.requeued is not None:
+            r["requeued"] = job.requeued
+            if r["status"] == "passed":
+                r["status"] = "flaky"
+                r["flaky"] = (f"passed on {run.place} after place {job.requeued['place']} was lost: "
+                              + str(job.requeued["error"]).splitlines()[0])
+        self.done(r)
+
+    def no_place(self, job: _Job, why: str) -> None:
+        r = _result_skeleton(job.scn)
+        r.update(status="error", duration_s=0.0, error=why)
+        if job.requeued is not None:
+            r["requeued"] = job.requeued
+        self.done(r)
+
+    def _schedule(self) -> None:
+        """Start what can start; give up on a job no place can take, or that waited longer than place_timeout."""
+        now = time.monotonic()
+        for job in list(self.todo):
+            if self.cap is not None and len(self.running) >= self.cap:
+                break
+            if self.try_start(job):
+                self.todo.remove(job)
+                continue
+            if not self.other_places(job):
+                self.todo.remove(job)
+                self.no_place(job, f"no place left that is {job.need.describe()} and offers a "
+                                   f"{job.scn.link} link" + (f" (excluded: {', '.join(sorted(job.excluded))})"
+                                                             if job.excluded else ""))
+                continue
+            job.waiting_since = job.waiting_since or now
+            if now - job.waiting_since > self.place_timeout:
+                self.todo.remove(job)
+                busy = {p: self.farm.ready(p) for p in self.other_places(job)}
+                self.no_place(job, f"no free place that is {job.need.describe()} within {self.place_timeout:.0f} "
+                                   "s: " + "; ".join(f"{p}: {w}" for p, w in sorted(busy.items())))
+
+    def _collect(self) -> None:
+        """One worker result (if any within 0.2 s) to its run."""
+        try:
+            r = self.results.get(timeout=0.2)
+        except _queue.Empty:
+            return
+        run = next((x for x in self.running.values() if x.run_id == r.get("_run")), None)
+        if run is not None:
+            del self.running[run.place]
+            run.proc.join(5.0)
+            self.finish(run, r, None)
+
+    def _watch(self) -> None:
+        """A worker that died without a result, or whose place the coordinator says is gone, ends its run."""
+        for place, run in list(self.running.items()):
+            why = self.farm.lost(place)
+            if why is None and not run.proc.is_alive():
+                run.dead_since = run.dead_since or time.monotonic()
+                if time.monotonic() - run.dead_since < 2.0:   # its result may be on the way
+                    continue
+                why_dead = f"worker process died (exit code {run.proc.exitcode}) without a result"
+                del self.running[place]
+                r = _result_skeleton(run.job.scn)
+                r.update(error=why_dead, duration_s=time.monotonic() - run.started)
+                self.finish(run, r, None)
+                continue
+            if why is not None:
+                del self.running[place]
+                run.proc.terminate()
+                run.proc.join(10.0)
+                if run.proc.is_alive():
+                    run.proc.kill()
+                    run.proc.join(5.0)
+                r = _result_skeleton(run.job.scn)
+                r.update(error=f"stopped: {why}", duration_s=time.monotonic() - run.started)
+                self.finish(run, r, why)
 
 
 def _stop_all(running: dict[str, _Run], release: Callable[[str], Any]) -> None:
@@ -399,18 +438,18 @@ def run_farm_benchmark(args: Any) -> int:
     import tempfile
     from bench.farm.client import FarmClient
     from bench.farm.local import LocalFarm
-    from common.errors import UsageError
+    from common.errors import UserError
     from common.files import write_json
     from hil.scenario import load_suite
     try:
         suite, scenarios = load_suite(args.suite)
     except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+        raise UserError(str(exc)) from None
     kinds = {s.board.get("kind") for s in scenarios}
     if kinds != {"twin"}:
-        raise UsageError(f"bench farm: suite {suite} must have twin scenarios only (has {sorted(kinds)})")
+        raise UserError(f"bench farm: suite {suite} must have twin scenarios only (has {sorted(kinds)})")
     if args.repeat < 1:
-        raise UsageError("--repeat must be >= 1")
+        raise UserError("--repeat must be >= 1")
     runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="pyranav-bench-farm-") as tmp:
         with LocalFarm(Path(tmp), {"worker-a": {"twins": 2, "qemus": 0}}, log=lambda m: print(m, flush=True)) as lf:
