@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from common.errors import UsageError
+from common.errors import UserError
 
 # the named set tuned by default: candidate values around the current defaults (protocols/params.yaml)
 GRID = {
@@ -77,23 +77,23 @@ def parse_grid(items: list[str] | None) -> dict:
     grid = {}
     for s in items:
         if "=" not in s:
-            raise UsageError(f"--grid expects NAME=V1,V2,..., got {s!r}")
+            raise UserError(f"--grid expects NAME=V1,V2,..., got {s!r}")
         k, v = s.split("=", 1)
         if k not in known:
-            raise UsageError(f"--grid: unknown parameter {k!r}; known: {', '.join(sorted(known))}")
+            raise UserError(f"--grid: unknown parameter {k!r}; known: {', '.join(sorted(known))}")
         try:
             vals = tuple(float(x) for x in v.split(",") if x.strip())
         except ValueError:
-            raise UsageError(f"--grid {k}: expected comma-separated numbers, got {v!r}") from None
+            raise UserError(f"--grid {k}: expected comma-separated numbers, got {v!r}") from None
         if not vals:
-            raise UsageError(f"--grid {k}: no values")
+            raise UserError(f"--grid {k}: no values")
         if isinstance(known[k], int):
             vals = tuple(int(x) for x in vals)
         for x in vals:
             try:
                 defaults().replace(**{k: x})
             except ValueError as exc:
-                raise UsageError(f"--grid {k}: {exc}") from None
+                raise UserError(f"--grid {k}: {exc}") from None
         grid[k] = vals
     return grid
 
@@ -141,11 +141,11 @@ def lowo(table: Table, figure: str = "E_return_pct") -> dict:
     """Leave-one-walk-out over the table's walks: per fold the point with the lowest mean training figure, its
     held-out figures; the headline = mean held-out figure over the shared walks (all walks when none is shared)."""
     if figure not in FIGURES:
-        raise UsageError(f"figure must be one of {FIGURES}, got {figure!r}")
+        raise UserError(f"figure must be one of {FIGURES}, got {figure!r}")
     A = table.matrix(figure)
     n = len(table.walks)
     if n < 2:
-        raise UsageError(f"leave-one-walk-out needs at least 2 walks, got {n}")
+        raise UserError(f"leave-one-walk-out needs at least 2 walks, got {n}")
     folds = []
     for j, w in enumerate(table.walks):
         train = [i for i in range(n) if i != j]
@@ -228,12 +228,12 @@ def _cmd_tune(args) -> int:
             print(msg, file=sys.stderr, flush=True)
     grid = parse_grid(args.grid)
     if args.synth < 0:
-        raise UsageError(f"--synth: expected >= 0 synthetic walks, got {args.synth}")
+        raise UserError(f"--synth: expected >= 0 synthetic walks, got {args.synth}")
     walks = [] if args.no_shared else shared_walks()
     progress(f"tune: {len(walks)} shared walk(s), generating {args.synth} synthetic walk(s) ...")
     walks += synthetic_walks(args.synth, args.seed)
     if len(walks) < 2:
-        raise UsageError("tune: leave-one-walk-out needs at least 2 walks (shared and/or --synth N)")
+        raise UserError("tune: leave-one-walk-out needs at least 2 walks (shared and/or --synth N)")
     n = len(grid_points(grid))
     progress(f"tune: {n} grid point(s) x {len(walks)} walk(s) = {n * len(walks)} runs")
     out = run_tune(walks, grid, args.figure, progress=progress)

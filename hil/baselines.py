@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from common.errors import UsageError, UserError
+from common.errors import UserError
 
 SCHEMA = "pyranav-hil-baseline"
 SCHEMA_VERSION = 1
@@ -380,7 +380,7 @@ def update_command(suite: str, report: str, directory: str | None) -> int:
     try:
         name, scenarios = load_suite(suite)
     except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+        raise UserError(str(exc)) from None
     path, lines = update(name, report, [s.name for s in scenarios], directory)
     for ln in lines:
         print(f"  {ln}")

@@ -170,7 +170,7 @@ def solve_session(rec_path: Path, cal_path: Path, truth: dict[str, Any]) -> tupl
     from calibration import calfile
     from calibration.crb import accuracy
     from calibration.session import SolveOptions, solve
-    from pyranav import __version__
+    from common import __version__
     rec = R.load(rec_path)
     res = solve(rec, SolveOptions())
     doc = calfile.build_document(res, software=f"pyranav {__version__}")

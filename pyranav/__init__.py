@@ -1,3 +1,5 @@
 """pyranav: HIL bench, calibration suite and firmware tooling for the four-MPU9250 pyramid navigator."""
 
-__version__ = "0.1.0"
+from common import __version__
+
+__all__ = ["__version__"]

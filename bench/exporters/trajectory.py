@@ -33,7 +33,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from common.errors import UsageError
+from common.errors import UserError
 from common.files import atomic_path, atomic_write
 
 FORMATS = {".csv": "csv", ".parquet": "parquet", ".tum": "tum", ".geojson": "geojson", ".gpx": "gpx", ".kml": "kml"}
@@ -52,24 +52,24 @@ class Origin:
 
 
 def parse_origin(text: str) -> Origin:
-    """'lat,lon[,h]' in degrees (and m) -> Origin; UsageError naming what is wrong."""
+    """'lat,lon[,h]' in degrees (and m) -> Origin; UserError naming what is wrong."""
     parts = [x.strip() for x in str(text).split(",")]
     try:
         vals = [float(x) for x in parts]
     except ValueError:
-        raise UsageError(f"--origin {text!r}: expected 'lat,lon[,h]' in degrees (and metres), e.g. 59.3293,18.0686,20") from None
+        raise UserError(f"--origin {text!r}: expected 'lat,lon[,h]' in degrees (and metres), e.g. 59.3293,18.0686,20") from None
     if len(vals) not in (2, 3) or not all(math.isfinite(v) for v in vals):
-        raise UsageError(f"--origin {text!r}: expected 2 or 3 finite numbers 'lat,lon[,h]'")
+        raise UserError(f"--origin {text!r}: expected 2 or 3 finite numbers 'lat,lon[,h]'")
     if not -90 <= vals[0] <= 90 or not -180 <= vals[1] <= 360:
-        raise UsageError(f"--origin {text!r}: latitude must be in [-90, 90] and longitude in [-180, 360] degrees")
+        raise UserError(f"--origin {text!r}: latitude must be in [-90, 90] and longitude in [-180, 360] degrees")
     return Origin(*vals)
 
 
 def format_of(path) -> str:
-    """The trajectory format of a file name (its suffix); UsageError listing the known ones."""
+    """The trajectory format of a file name (its suffix); UserError listing the known ones."""
     suf = Path(path).suffix.lower()
     if suf not in FORMATS:
-        raise UsageError(f"--trajectory {path}: unknown suffix {suf or '(none)'!r}; expected one of "
+        raise UserError(f"--trajectory {path}: unknown suffix {suf or '(none)'!r}; expected one of "
                          f"{', '.join(FORMATS)}")
     return FORMATS[suf]
 
@@ -87,7 +87,7 @@ def check_request(path, origin: Origin | str | None) -> str:
     """Validate a --trajectory request before any long work: the format, and an origin for geographic formats."""
     fmt = format_of(path)
     if fmt in GEOGRAPHIC and origin is None:
-        raise UsageError(f"--trajectory {path}: {fmt} holds geographic coordinates: give --origin lat,lon[,h] "
+        raise UserError(f"--trajectory {path}: {fmt} holds geographic coordinates: give --origin lat,lon[,h] "
                          "(and --heading DEG, the bearing of the solution's y axis)")
     return fmt
 
@@ -246,5 +246,5 @@ def _origin_arg(text: str) -> Origin:
     import argparse
     try:
         return parse_origin(text)
-    except UsageError as exc:
+    except UserError as exc:
         raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--origin {text!r}: ")) from None
