@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, Callable, TypeVar
+
 import numba
 
-njit = numba.njit(cache=True, fastmath=False, nogil=True)
+F = TypeVar("F", bound=Callable[..., Any])
+
+if TYPE_CHECKING:
+    def njit(f: F) -> F:
+        """To the type checker a compiled function keeps its Python signature (numba has no types of its own)."""
+        ...
+else:
+    njit = numba.njit(cache=True, fastmath=False, nogil=True)

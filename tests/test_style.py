@@ -20,3 +20,72 @@ def test_ruff_reports_an_undefined_name(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--config", str(REPO / "pyproject.toml"),
                         str(bad)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "F821" in r.stdout, r.stdout + r.stderr
+
+
+# ------------------------------------------------------------------------------------------------------- mypy
+
+def _mypy(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mypy", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=900)
+
+
+def test_mypy_finds_nothing():
+    """mypy over the packages listed in pyproject.toml ([tool.mypy] files): strict on reference/ and protocols/,
+    default elsewhere. The incremental cache (.mypy_cache) makes a second run take seconds."""
+    r = _mypy()
+    assert r.returncode == 0 and "Success: no issues found" in r.stdout, r.stdout[-6000:] + r.stderr[-2000:]
+
+
+def test_mypy_is_strict_on_reference(tmp_path):
+    """The check itself works and the strict layers are strict: an unannotated function in reference/ fails it, the
+    same function in bench/ (default mode) passes."""
+    cfg = REPO / "pyproject.toml"
+    for pkg in ("reference", "bench"):
+        (tmp_path / pkg).mkdir()
+        (tmp_path / pkg / "__init__.py").write_text("")
+        (tmp_path / pkg / "probe.py").write_text("def f(x):\n    return x\n")
+    strict = _mypy("--config-file", str(cfg), "--no-incremental", "reference/probe.py", cwd=tmp_path)
+    assert strict.returncode == 1 and "[no-untyped-def]" in strict.stdout, strict.stdout + strict.stderr
+    default = _mypy("--config-file", str(cfg), "--no-incremental", "bench/probe.py", cwd=tmp_path)
+    assert default.returncode == 0, default.stdout + default.stderr
+
+
+# ------------------------------------------------------------------------------------------------ clang-format
+
+# Files another branch is editing right now (issue 12): formatted when that work lands, then removed from here.
+CLANG_FORMAT_PENDING = {"firmware/core/nav.c", "firmware/core/nav.h", "firmware/tests/test_nav.c",
+                        "firmware/ports/stm32/budget/budget_main.c"}
+
+
+def hand_written_c() -> list[Path]:
+    """The hand-written C of firmware/: not generated files (*_gen.*, a GENERATED banner, golden fixtures)."""
+    out = []
+    for p in sorted((REPO / "firmware").rglob("*.[ch]")):
+        rel = p.relative_to(REPO).as_posix()
+        if "_gen." in p.name or rel.startswith("firmware/tests/golden/") or rel in CLANG_FORMAT_PENDING:
+            continue
+        with p.open(errors="replace") as f:
+            if "GENERATED" in f.readline():
+                continue
+        out.append(p)
+    return out
+
+
+def _clang_format(*args: str) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).with_name("clang-format")      # the pinned wheel in the venv (pyproject dev deps)
+    return subprocess.run([str(exe), *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def test_clang_format_finds_nothing():
+    files = hand_written_c()
+    assert len(files) > 50 and all(p.exists() for p in (REPO / f for f in CLANG_FORMAT_PENDING))
+    r = _clang_format("--dry-run", "-Werror", "--style=file", *map(str, files))
+    assert r.returncode == 0, r.stderr[-6000:]
+
+
+def test_clang_format_reports_a_braceless_if(tmp_path):
+    """The committed .clang-format is the one used and it asks for braces on every if body."""
+    bad = tmp_path / "bad.c"
+    bad.write_text("int f(int x)\n{\n    if (x) return 1;\n    return 0;\n}\n")
+    r = _clang_format("--dry-run", "-Werror", f"--style=file:{REPO / '.clang-format'}", str(bad))
+    assert r.returncode != 0 and "bad.c:3" in r.stderr, r.stderr
