@@ -7,7 +7,9 @@
 static size_t str_len(const char *s)
 {
     size_t n = 0;
-    while (s && s[n]) n++;
+    while (s && s[n]) {
+        n++;
+    }
     return n;
 }
 
@@ -26,7 +28,9 @@ uint64_t app_since(uint64_t now, uint64_t then) { return now > then ? now - then
 
 uint32_t app_out_t32(const app_t *a)
 {
-    if (a->mode == PROTO_MODE_REPLAY) return a->have_t ? a->t_last32 : 0u;
+    if (a->mode == PROTO_MODE_REPLAY) {
+        return a->have_t ? a->t_last32 : 0u;
+    }
     return (uint32_t)app_now(a);
 }
 
@@ -61,8 +65,11 @@ void app_nack(app_t *a, uint8_t link, const proto_frame_t *cmd, int code)
 
 void app_reply(app_t *a, uint8_t link, const proto_frame_t *cmd, const proto_msg_t *m)
 {
-    if (app_send(a, link, m, cmd->seq) == OUTQ_NO_MAPPING) app_nack(a, link, cmd, PROTO_ERR_NOT_SUPPORTED);
-    else app_ack(a, link, cmd);
+    if (app_send(a, link, m, cmd->seq) == OUTQ_NO_MAPPING) {
+        app_nack(a, link, cmd, PROTO_ERR_NOT_SUPPORTED);
+    } else {
+        app_ack(a, link, cmd);
+    }
 }
 
 void app_send_hello(app_t *a)
@@ -74,7 +81,9 @@ void app_send_hello(app_t *a)
     m.u.hello.mode = a->mode;
     m.u.hello.build_id = a->build_id;
     outq_send_msg(&a->out, APP_LINK_SERIAL, &m, 0, 0);
-    if (a->port->can_send) outq_send_msg(&a->out, APP_LINK_CAN, &m, 0, 0);
+    if (a->port->can_send) {
+        outq_send_msg(&a->out, APP_LINK_CAN, &m, 0, 0);
+    }
 }
 
 void app_fill_status(const app_t *a, proto_status_t *s)
@@ -156,7 +165,9 @@ static void boot_load(app_t *a)
 
 int app_init(app_t *a, const pn_port_t *port, const app_cfg_t *cfg)
 {
-    if (!a || !port || !port->time_us || !port->serial_write) return -1;
+    if (!a || !port || !port->time_us || !port->serial_write) {
+        return -1;
+    }
     app_zero(a, sizeof *a);
     a->port = port;
     a->cfg = *cfg;
@@ -188,7 +199,9 @@ static int parser_partial(const proto_parser_t *p) { return p->len != 0 || p->ov
 
 static void parser_drop(app_t *a)
 {
-    if (!parser_partial(&a->parser)) return;
+    if (!parser_partial(&a->parser)) {
+        return;
+    }
     proto_parser_init(&a->parser);
     a->h.resyncs++;
 }
@@ -205,18 +218,26 @@ void app_on_serial_rx(app_t *a, const uint8_t *buf, size_t n)
     proto_frame_t f;
     uint64_t now = app_now(a);
     /* the sender of a partial frame that went quiet this long is gone: its bytes would corrupt the next frame */
-    if (n && a->params.link_resync_ms && app_since(now, a->rx_last_us) > (uint64_t)a->params.link_resync_ms * 1000u)
+    if (n && a->params.link_resync_ms && app_since(now, a->rx_last_us) > (uint64_t)a->params.link_resync_ms * 1000u) {
         parser_drop(a);
-    if (n) a->rx_last_us = now;
+    }
+    if (n) {
+        a->rx_last_us = now;
+    }
     a->rx_since_poll = 1;
     for (size_t i = 0; i < n;) {
         size_t used;
         int rc = proto_parser_feed_buf(&a->parser, buf + i, n - i, &used, &f); /* up to the next delimiter */
         i += used;
-        if (rc == 1) app_handle_frame(a, &f, APP_LINK_SERIAL);
-        else if (rc == -PROTO_ERR_BAD_CRC) a->h.crc_errors++;
-        else if (rc == -PROTO_ERR_OVERSIZE) a->h.overruns++;
-        else if (rc < 0) a->h.frame_errors++;
+        if (rc == 1) {
+            app_handle_frame(a, &f, APP_LINK_SERIAL);
+        } else if (rc == -PROTO_ERR_BAD_CRC) {
+            a->h.crc_errors++;
+        } else if (rc == -PROTO_ERR_OVERSIZE) {
+            a->h.overruns++;
+        } else if (rc < 0) {
+            a->h.frame_errors++;
+        }
     }
     outq_flush(&a->out);
 }
@@ -248,26 +269,37 @@ void app_on_can_rx(app_t *a, uint32_t id, int extended, uint8_t dlc, const uint8
     if (id == PROTO_ISOTP_ID_REQUEST) { /* ISO-TP frames (and the host's flow control for our responses) */
         const uint8_t *m = NULL;
         int n = isotp_rx(&a->out.iso, data, dlc, app_now(a), &m);
-        if (n > 0) isotp_message(a, m, n);
+        if (n > 0) {
+            isotp_message(a, m, n);
+        }
         outq_flush(&a->out);
         return;
     }
     proto_can_frame_t cf;
     cf.id = (uint16_t)id;
     cf.dlc = dlc;
-    for (unsigned i = 0; i < 8u; i++) cf.data[i] = i < dlc ? data[i] : 0u;
+    for (unsigned i = 0; i < 8u; i++) {
+        cf.data[i] = i < dlc ? data[i] : 0u;
+    }
     proto_frame_t f;
     int rc = proto_can_asm_feed(&a->can_asm, &cf, &f);
-    if (rc == 1) app_handle_frame(a, &f, APP_LINK_CAN);
-    else if (rc < 0) a->h.frame_errors++;
+    if (rc == 1) {
+        app_handle_frame(a, &f, APP_LINK_CAN);
+    } else if (rc < 0) {
+        a->h.frame_errors++;
+    }
     outq_flush(&a->out);
 }
 
 static void periodic_status(app_t *a, uint64_t now)
 {
-    if (!(a->streams & PROTO_STREAM_STATUS)) return;
+    if (!(a->streams & PROTO_STREAM_STATUS)) {
+        return;
+    }
     uint64_t t = a->mode == PROTO_MODE_REPLAY ? a->t_now : now;
-    if (t - a->last_status_us < (uint64_t)a->params.status_period_ms * 1000u) return;
+    if (t - a->last_status_us < (uint64_t)a->params.status_period_ms * 1000u) {
+        return;
+    }
     proto_msg_t m;
     m.type = PROTO_MSG_STATUS;
     app_fill_status(a, &m.u.status);
@@ -278,9 +310,13 @@ static void periodic_status(app_t *a, uint64_t now)
 int app_poll(app_t *a)
 {
     int done = 0;
-    if (a->mode == PROTO_MODE_LIVE && a->port->sensors_read) done = app_live_step(a);
+    if (a->mode == PROTO_MODE_LIVE && a->port->sensors_read) {
+        done = app_live_step(a);
+    }
     /* quiet input: credit what was consumed (the end of a replayed stream is not a multiple of the credit step) */
-    if (a->mode == PROTO_MODE_REPLAY && !a->rx_since_poll && a->uncredited) app_send_credit(a);
+    if (a->mode == PROTO_MODE_REPLAY && !a->rx_since_poll && a->uncredited) {
+        app_send_credit(a);
+    }
     a->rx_since_poll = 0;
     app_upload_expire(a);
     uint64_t now = app_now(a);

@@ -40,8 +40,8 @@
 #define APP_CALIB_SLOT_A 0u
 #define APP_CALIB_SLOT_B 1u
 #define APP_CALIB_ACTIVE 2u   /* calib_read: the calibration in use (RAM); calib_begin: automatic slot */
-#define APP_CALIB_AUTO 2u
-#define APP_CALIB_NONE APP_SLOT_NONE /* status.calib_slot when no stored calibration is active */
+#define APP_CALIB_AUTO   2u
+#define APP_CALIB_NONE   APP_SLOT_NONE /* status.calib_slot when no stored calibration is active */
 
 typedef struct app_cfg {
     uint32_t unit_id;      /* the unit's id: an uploaded calibration must carry it (status.unit_id) */

@@ -4,8 +4,12 @@
 static void copy_str(char *dst, size_t n, const char *src)
 {
     size_t i = 0;
-    for (; src && src[i] && i < n; i++) dst[i] = src[i];
-    for (; i < n; i++) dst[i] = '\0';
+    for (; src && src[i] && i < n; i++) {
+        dst[i] = src[i];
+    }
+    for (; i < n; i++) {
+        dst[i] = '\0';
+    }
 }
 
 unsigned app_unit_sensors(const app_t *a)
@@ -16,7 +20,9 @@ unsigned app_unit_sensors(const app_t *a)
 /* A parameter or calibration change takes effect now if the run has not processed a sample yet. */
 static void maybe_restart_run(app_t *a)
 {
-    if (a->mode != PROTO_MODE_IDLE && (a->run_pending || a->nav.k == 0)) a->run_pending = 1;
+    if (a->mode != PROTO_MODE_IDLE && (a->run_pending || a->nav.k == 0)) {
+        a->run_pending = 1;
+    }
 }
 
 /* ------------------------------------------------------------------------------------------ plain commands */
@@ -60,8 +66,9 @@ static int live_config(app_t *a)
     pn_sensor_info_t info;
     app_zero(&info, sizeof info);
     if (!a->port->sensors_read || !a->port->sensor_info || a->port->sensor_info(a->port->ctx, &info) < 0 ||
-        info.n_sensors < 1 || info.n_sensors > PN_MAX_SENSORS)
+        info.n_sensors < 1 || info.n_sensors > PN_MAX_SENSORS) {
         return PROTO_ERR_NOT_SUPPORTED;
+    }
     proto_stream_config_t keep = a->scfg;
     app_default_stream_config(a);
     a->scfg.n_sensors = info.n_sensors;
@@ -72,7 +79,9 @@ static int live_config(app_t *a)
         a->scfg.mag_lsb[i] = info.mag_lsb > 0.0f ? 1.0f / info.mag_lsb : 0.0f;
     }
     int rc = app_check_stream_config(a, &a->scfg);
-    if (rc != PROTO_OK) a->scfg = keep;
+    if (rc != PROTO_OK) {
+        a->scfg = keep;
+    }
     return rc;
 }
 
@@ -92,7 +101,9 @@ static void cmd_set_mode(app_t *a, uint8_t link, const proto_frame_t *f, const p
     }
     a->mode = mode;
     a->link = link;
-    if (mode != PROTO_MODE_IDLE) app_new_run(a);
+    if (mode != PROTO_MODE_IDLE) {
+        app_new_run(a);
+    }
     app_ack(a, link, f);
 }
 
@@ -163,7 +174,9 @@ static void cmd_get_config(app_t *a, uint8_t link, const proto_frame_t *f, const
 /* ------------------------------------------------------------------------------------------ calibration */
 void app_upload_abandon(app_t *a)
 {
-    if (!a->up.open) return;
+    if (!a->up.open) {
+        return;
+    }
     a->up.open = 0;
     app_zero(a->up.buf, sizeof a->up.buf);
     a->h.uploads_abandoned++;
@@ -171,8 +184,9 @@ void app_upload_abandon(app_t *a)
 
 void app_upload_expire(app_t *a)
 {
-    if (a->up.open && app_since(app_now(a), a->up.last_us) > (uint64_t)a->params.calib_upload_timeout_ms * 1000u)
+    if (a->up.open && app_since(app_now(a), a->up.last_us) > (uint64_t)a->params.calib_upload_timeout_ms * 1000u) {
         app_upload_abandon(a);
+    }
 }
 
 static void cmd_calib_begin(app_t *a, uint8_t link, const proto_frame_t *f, const proto_msg_t *in)
@@ -216,7 +230,9 @@ static void cmd_calib_chunk(app_t *a, uint8_t link, const proto_frame_t *f, cons
         app_nack(a, link, f, PROTO_ERR_CALIB_TOO_LARGE);
         return;
     }
-    for (unsigned i = 0; i < c->len; i++) a->up.buf[c->offset + i] = c->data[i];
+    for (unsigned i = 0; i < c->len; i++) {
+        a->up.buf[c->offset + i] = c->data[i];
+    }
     a->up.len += c->len;
     a->up.last_us = app_now(a);
     app_ack(a, link, f);
@@ -226,13 +242,21 @@ static void cmd_calib_chunk(app_t *a, uint8_t link, const proto_frame_t *f, cons
 static int upload_result(app_t *a, int force_unit, calib_t *out)
 {
     a->up.open = 0;
-    if (proto_crc32(a->up.buf, a->up.len) != a->up.crc) return PROTO_ERR_CALIB_TRANSFER_CRC;
+    if (proto_crc32(a->up.buf, a->up.len) != a->up.crc) {
+        return PROTO_ERR_CALIB_TRANSFER_CRC;
+    }
     calib_clear(out);
     int rc = calib_load_blob(out, a->up.buf, a->up.len);
     app_zero(a->up.buf, sizeof a->up.buf);
-    if (rc != PROTO_OK) return rc;
-    if (out->blob.n_sensors != app_unit_sensors(a)) return PROTO_ERR_CALIB_SENSOR_COUNT;
-    if (!force_unit && out->blob.unit_id != a->cfg.unit_id) return PROTO_ERR_CALIB_WRONG_UNIT;
+    if (rc != PROTO_OK) {
+        return rc;
+    }
+    if (out->blob.n_sensors != app_unit_sensors(a)) {
+        return PROTO_ERR_CALIB_SENSOR_COUNT;
+    }
+    if (!force_unit && out->blob.unit_id != a->cfg.unit_id) {
+        return PROTO_ERR_CALIB_WRONG_UNIT;
+    }
     return PROTO_OK;
 }
 
@@ -276,7 +300,9 @@ static void cmd_calib_read(app_t *a, uint8_t link, const proto_frame_t *f, const
     uint8_t *blob = a->up.buf;
     uint32_t total = 0;
     if (c->slot == APP_CALIB_ACTIVE) {
-        if (a->calib.valid) total = (uint32_t)proto_calib_pack(&a->calib.blob, blob);
+        if (a->calib.valid) {
+            total = (uint32_t)proto_calib_pack(&a->calib.blob, blob);
+        }
     } else {
         total = rstore_read_blob(&a->store, c->slot, blob);
     }
@@ -291,9 +317,13 @@ static void cmd_calib_read(app_t *a, uint8_t link, const proto_frame_t *f, const
     m.u.calib_data.offset = c->offset;
     m.u.calib_data.total_len = total;
     uint32_t n = total - c->offset;
-    if (n > c->len) n = c->len;
+    if (n > c->len) {
+        n = c->len;
+    }
     m.u.calib_data.len = (uint8_t)n;
-    for (uint32_t i = 0; i < n; i++) m.u.calib_data.data[i] = blob[c->offset + i];
+    for (uint32_t i = 0; i < n; i++) {
+        m.u.calib_data.data[i] = blob[c->offset + i];
+    }
     app_zero(blob, PROTO_CALIB_BLOB_LEN);
     app_reply(a, link, f, &m);
 }
@@ -302,12 +332,18 @@ static void cmd_calib_read(app_t *a, uint8_t link, const proto_frame_t *f, const
  * use (defaults / none when nothing is stored). A staged upload is written as the backup record. */
 static int do_save(app_t *a, uint8_t what)
 {
-    if (!a->port->storage_write) return PROTO_ERR_NOT_SUPPORTED;
-    if (a->up.open) return PROTO_ERR_BUSY; /* an upload owns the staging buffer */
+    if (!a->port->storage_write) {
+        return PROTO_ERR_NOT_SUPPORTED;
+    }
+    if (a->up.open) {
+        return PROTO_ERR_BUSY; /* an upload owns the staging buffer */
+    }
     int calib = (what & PROTO_SAVE_CALIB) != 0;
     const params_t *p = (what & PROTO_SAVE_PARAMS) ? &a->params : NULL;
     int target = a->store.st.slot == 0 ? 1 : 0;
-    if (calib && a->req_slot != APP_CALIB_AUTO && a->req_slot != target) return PROTO_ERR_CALIB_SLOT_IN_USE;
+    if (calib && a->req_slot != APP_CALIB_AUTO && a->req_slot != target) {
+        return PROTO_ERR_CALIB_SLOT_IN_USE;
+    }
     int backup = calib && a->have_staged;
     int slot = -1;
     int rc = rstore_save(&a->store, p, calib ? (backup ? &a->staged : &a->calib) : NULL, backup, &slot);
@@ -315,7 +351,9 @@ static int do_save(app_t *a, uint8_t what)
         a->h.storage_errors++;
         return rc;
     }
-    if (calib) a->req_slot = APP_CALIB_AUTO;
+    if (calib) {
+        a->req_slot = APP_CALIB_AUTO;
+    }
     if (backup) {
         a->have_staged = 0;
         calib_clear(&a->staged);
@@ -336,8 +374,11 @@ static void cmd_save(app_t *a, uint8_t link, const proto_frame_t *f, const proto
         return;
     }
     int rc = do_save(a, w);
-    if (rc != PROTO_OK) app_nack(a, link, f, rc);
-    else app_ack(a, link, f);
+    if (rc != PROTO_OK) {
+        app_nack(a, link, f, rc);
+    } else {
+        app_ack(a, link, f);
+    }
 }
 
 /* ------------------------------------------------------------------------------------------ the table */
@@ -366,7 +407,10 @@ static const app_handler_t handlers[] = {
 
 const app_handler_t *app_handler(uint8_t type)
 {
-    for (size_t i = 0; i < sizeof handlers / sizeof handlers[0]; i++)
-        if (handlers[i].type == type) return &handlers[i];
+    for (size_t i = 0; i < sizeof handlers / sizeof handlers[0]; i++) {
+        if (handlers[i].type == type) {
+            return &handlers[i];
+        }
+    }
     return NULL;
 }

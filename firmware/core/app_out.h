@@ -23,12 +23,12 @@
 #endif
 
 #define APP_LINK_SERIAL 0u
-#define APP_LINK_CAN 1u
-#define APP_LINK_ISOTP 2u
+#define APP_LINK_CAN    1u
+#define APP_LINK_ISOTP  2u
 
-#define OUTQ_OK 0
+#define OUTQ_OK         0
 #define OUTQ_NO_MAPPING (-1)  /* the message has no CAN mapping */
-#define OUTQ_DROPPED (-2)     /* queue full / no such link: counted in `dropped` */
+#define OUTQ_DROPPED    (-2)     /* queue full / no such link: counted in `dropped` */
 
 typedef struct {
     const pn_port_t *port;
@@ -44,8 +44,7 @@ void outq_init(outq_t *q, const pn_port_t *port);
 /* Push queued bytes / frames to the port as far as it takes them. */
 void outq_flush(outq_t *q);
 /* Queue one frame on a link (APP_LINK_*), whole or not at all; OUTQ_OK, OUTQ_NO_MAPPING or OUTQ_DROPPED. */
-int outq_send(outq_t *q, uint8_t link, uint8_t type, uint32_t seq, uint32_t t_us, const uint8_t *payload,
-              size_t len);
+int outq_send(outq_t *q, uint8_t link, uint8_t type, uint32_t seq, uint32_t t_us, const uint8_t *payload, size_t len);
 /* Pack and queue a message struct. */
 int outq_send_msg(outq_t *q, uint8_t link, const proto_msg_t *m, uint32_t seq, uint32_t t_us);
 /* Microseconds until outq_flush has timed work (ISO-TP consecutive frames due after STmin, frames to retry);

@@ -25,8 +25,12 @@ void app_default_stream_config(app_t *a)
 static int stream_sensors(const proto_stream_config_t *s)
 {
     int n = s->n_sensors;
-    if (n < 1) n = 1;
-    if (n > (int)PN_MAX_SENSORS) n = (int)PN_MAX_SENSORS;
+    if (n < 1) {
+        n = 1;
+    }
+    if (n > (int)PN_MAX_SENSORS) {
+        n = (int)PN_MAX_SENSORS;
+    }
     return n;
 }
 
@@ -41,22 +45,33 @@ static void design_of(const app_t *a, const proto_stream_config_t *s, fu_design_
     int n = stream_sensors(s);
     float C[PN_MAX_SENSORS][9], r[PN_MAX_SENSORS][3];
     calib_geometry_at(&a->calib, &a->params, n, s->sensor_pos, s->alpha, C, r);
-    fu_design_build(d, n, is_paper(s) ? (int)FU_PAPER : (int)FU_TRIAD, (const float(*)[9])C, (const float(*)[3])r);
+    fu_design_build(d, n, is_paper(s) ? (int)FU_PAPER : (int)FU_TRIAD, (const float (*)[9])C, (const float (*)[3])r);
 }
 
 int app_check_stream_config(const app_t *a, const proto_stream_config_t *s)
 {
-    if (proto_check_stream_config(s) != 0) return PROTO_ERR_BAD_CONFIG;
+    if (proto_check_stream_config(s) != 0) {
+        return PROTO_ERR_BAD_CONFIG;
+    }
     int n = stream_sensors(s);
-    if (!fu_distinct(s->sensor_pos, n)) return PROTO_ERR_DUPLICATE_SENSOR;
+    if (!fu_distinct(s->sensor_pos, n)) {
+        return PROTO_ERR_DUPLICATE_SENSOR;
+    }
     fu_design_t d;
     design_of(a, s, &d);
     /* gyro and accel: every sensor of the stream; magnetometer (when streamed): the sensors with a mag scale */
-    if (!fu_observable(&d, fu_rows_of_sensors(&d, (1u << n) - 1u))) return PROTO_ERR_UNOBSERVABLE;
+    if (!fu_observable(&d, fu_rows_of_sensors(&d, (1u << n) - 1u))) {
+        return PROTO_ERR_UNOBSERVABLE;
+    }
     unsigned mag = 0;
-    for (int i = 0; i < n; i++)
-        if (s->mag_lsb[i] > 0.0f) mag |= 1u << i;
-    if (s->mag_rate > 0.0f && mag && !fu_observable(&d, fu_rows_of_sensors(&d, mag))) return PROTO_ERR_UNOBSERVABLE;
+    for (int i = 0; i < n; i++) {
+        if (s->mag_lsb[i] > 0.0f) {
+            mag |= 1u << i;
+        }
+    }
+    if (s->mag_rate > 0.0f && mag && !fu_observable(&d, fu_rows_of_sensors(&d, mag))) {
+        return PROTO_ERR_UNOBSERVABLE;
+    }
     return PROTO_OK;
 }
 
@@ -74,9 +89,11 @@ static void start_run(app_t *a)
         sig[NAV_CH_ACC][i] = calib_sigma(&a->calib, &a->params, k, CAL_ACC);
         sig[NAV_CH_MAG][i] = calib_sigma(&a->calib, &a->params, k, CAL_MAG);
     }
-    for (int i = n; i < (int)PN_MAX_SENSORS; i++) sig[0][i] = sig[1][i] = sig[2][i] = 1.0f;
+    for (int i = n; i < (int)PN_MAX_SENSORS; i++) {
+        sig[0][i] = sig[1][i] = sig[2][i] = 1.0f;
+    }
     float rate = (s->sample_rate > 0.0f && pn_isfinite(s->sample_rate)) ? s->sample_rate : a->params.sample_rate;
-    nav_init(&a->nav, &a->params, &d, (const float(*)[PN_MAX_SENSORS])sig, rate);
+    nav_init(&a->nav, &a->params, &d, (const float (*)[PN_MAX_SENSORS])sig, rate);
     a->run_pending = 0;
     a->since_out = 0;
     a->stance_hist = 0;
@@ -107,9 +124,14 @@ void app_send_credit(app_t *a)
 static uint8_t fault_byte(uint32_t fault)
 {
     uint8_t b = (uint8_t)((fault >> NAV_FB_STATUS) & 0x0Fu); /* sensor bits: stream status, FDI on any channel */
-    for (int c = 0; c < 3; c++) b = (uint8_t)(b | ((fault >> (4 * c)) & 0x0Fu));
-    for (int c = 0; c < 3; c++)
-        if (fault & (1u << (12 + c))) b = (uint8_t)(b | (1u << (4 + c))); /* detected on channel c */
+    for (int c = 0; c < 3; c++) {
+        b = (uint8_t)(b | ((fault >> (4 * c)) & 0x0Fu));
+    }
+    for (int c = 0; c < 3; c++) {
+        if (fault & (1u << (12 + c))) {
+            b = (uint8_t)(b | (1u << (4 + c))); /* detected on channel c */
+        }
+    }
     return b;
 }
 
@@ -124,11 +146,18 @@ static void emit_nav(app_t *a, uint32_t seq, const nav_output_t *o)
         n->pos[i] = o->p[i];
         n->vel[i] = o->v[i];
     }
-    for (int i = 0; i < 4; i++) n->quat[i] = o->q[i];
-    for (int i = 0; i < 9; i++) n->cov[i] = o->P_diag[i];
+    for (int i = 0; i < 4; i++) {
+        n->quat[i] = o->q[i];
+    }
+    for (int i = 0; i < 9; i++) {
+        n->cov[i] = o->P_diag[i];
+    }
     float par = 0.0f; /* the larger of the gyro and accel parity statistics (0 when neither is defined) */
-    for (int c = 0; c < 2; c++)
-        if (pn_isfinite(o->fdi_T[c]) && o->fdi_T[c] > par) par = o->fdi_T[c];
+    for (int c = 0; c < 2; c++) {
+        if (pn_isfinite(o->fdi_T[c]) && o->fdi_T[c] > par) {
+            par = o->fdi_T[c];
+        }
+    }
     n->parity = par;
     uint32_t cnt = a->since_out > 32u ? 32u : a->since_out;
     n->stance_count = (uint8_t)cnt;
@@ -144,7 +173,9 @@ static void after_sample(app_t *a, uint32_t seq, const nav_output_t *o)
 {
     a->h.samples++;
     a->stance_hist = (a->stance_hist << 1) | (o->stance ? 1u : 0u);
-    if (a->since_out < 0xFFFFu) a->since_out++;
+    if (a->since_out < 0xFFFFu) {
+        a->since_out++;
+    }
     a->last_out = *o;
     if ((a->streams & PROTO_STREAM_NAV) && a->since_out >= a->params.nav_output_divider) {
         emit_nav(a, seq, o);
@@ -152,7 +183,9 @@ static void after_sample(app_t *a, uint32_t seq, const nav_output_t *o)
     }
     if (a->mode == PROTO_MODE_REPLAY) {
         a->uncredited++;
-        if (a->uncredited >= a->params.flow_credit_every) app_send_credit(a);
+        if (a->uncredited >= a->params.flow_credit_every) {
+            app_send_credit(a);
+        }
     }
 }
 
@@ -165,7 +198,9 @@ static int sensor_bad(uint8_t st)
 /* Held magnetometer valid for the current sample time? */
 static int mag_ok(const app_t *a)
 {
-    if (!a->have_mag || a->mag_t > a->t_now) return 0;
+    if (!a->have_mag || a->mag_t > a->t_now) {
+        return 0;
+    }
     float age = (float)(a->t_now - a->mag_t) * 1e-6f;
     return age <= a->params.mag_max_age_s;
 }
@@ -184,13 +219,15 @@ static void note_driver_faults(app_t *a, const uint8_t *status, int mvalid)
 {
     for (unsigned i = 0; i < a->nav.design.n_sensors && i < PN_MAX_SENSORS; i++) {
         int bad = sensor_bad(status[i]) || (mvalid && (a->mag_status[i] & PROTO_SENSOR_STATUS_MAG_OVERFLOW));
-        if (bad) a->drv_fault = (uint8_t)(a->drv_fault | (1u << i));
+        if (bad) {
+            a->drv_fault = (uint8_t)(a->drv_fault | (1u << i));
+        }
     }
 }
 
 /* Rows of full triads: calibrated per sensor (its array position's record), then the design's rows. */
-static void rows_full(app_t *a, nav_input_t *in, const int16_t acc[][3], const int16_t gyr[][3],
-                      const uint8_t *status, int mvalid)
+static void rows_full(app_t *a, nav_input_t *in, const int16_t acc[][3], const int16_t gyr[][3], const uint8_t *status,
+                      int mvalid)
 {
     const fu_design_t *d = &a->nav.design;
     float sa[PN_MAX_SENSORS][3], sg[PN_MAX_SENSORS][3], sm[PN_MAX_SENSORS][3];
@@ -203,12 +240,15 @@ static void rows_full(app_t *a, nav_input_t *in, const int16_t acc[][3], const i
             calib_apply(&a->calib, k, CAL_ACC, acc[i], a->scfg.accel_lsb[i], sa[i]);
             calib_apply(&a->calib, k, CAL_GYRO, gyr[i], a->scfg.gyro_lsb[i], sg[i]);
         }
-        if (mag_usable(a, mvalid, i)) calib_apply(&a->calib, k, CAL_MAG, a->mag_raw[i], a->scfg.mag_lsb[i], sm[i]);
-        else v3_set(sm[i], NAN, NAN, NAN);
+        if (mag_usable(a, mvalid, i)) {
+            calib_apply(&a->calib, k, CAL_MAG, a->mag_raw[i], a->scfg.mag_lsb[i], sm[i]);
+        } else {
+            v3_set(sm[i], NAN, NAN, NAN);
+        }
     }
-    fu_rows_from_triads(d, (const float(*)[3])sa, in->z[NAV_CH_ACC]);
-    fu_rows_from_triads(d, (const float(*)[3])sg, in->z[NAV_CH_GYRO]);
-    fu_rows_from_triads(d, (const float(*)[3])sm, in->z[NAV_CH_MAG]);
+    fu_rows_from_triads(d, (const float (*)[3])sa, in->z[NAV_CH_ACC]);
+    fu_rows_from_triads(d, (const float (*)[3])sg, in->z[NAV_CH_GYRO]);
+    fu_rows_from_triads(d, (const float (*)[3])sm, in->z[NAV_CH_MAG]);
 }
 
 /* Rows of compact samples: the paper design has one row per sensor, its z axis. */
@@ -221,16 +261,17 @@ static void rows_compact(app_t *a, nav_input_t *in, const int16_t *acc_z, const 
         int bad = sensor_bad(status[i]);
         in->z[NAV_CH_ACC][j] = bad ? NAN : calib_apply_z(&a->calib, k, CAL_ACC, acc_z[i], a->scfg.accel_lsb[i]);
         in->z[NAV_CH_GYRO][j] = bad ? NAN : calib_apply_z(&a->calib, k, CAL_GYRO, gyr_z[i], a->scfg.gyro_lsb[i]);
-        in->z[NAV_CH_MAG][j] = mag_usable(a, mvalid, i)
-                                   ? calib_apply_z(&a->calib, k, CAL_MAG, a->mag_raw[i][2], a->scfg.mag_lsb[i])
-                                   : NAN;
+        in->z[NAV_CH_MAG][j] =
+            mag_usable(a, mvalid, i) ? calib_apply_z(&a->calib, k, CAL_MAG, a->mag_raw[i][2], a->scfg.mag_lsb[i]) : NAN;
     }
 }
 
 static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int16_t gyr[][3], const int16_t *acc_z,
                        const int16_t *gyr_z, const uint8_t *status)
 {
-    if (a->run_pending) start_run(a);
+    if (a->run_pending) {
+        start_run(a);
+    }
     nav_input_t in;
     in.t_us = a->t_now;
     int mvalid = mag_ok(a);
@@ -239,8 +280,11 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
         in.st[i] = i < a->nav.design.n_sensors ? status[i] : 0u;
         in.mst[i] = (i < a->nav.design.n_sensors && mvalid) ? a->mag_status[i] : 0u;
     }
-    if (acc) rows_full(a, &in, acc, gyr, status, mvalid);
-    else rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
+    if (acc) {
+        rows_full(a, &in, acc, gyr, status, mvalid);
+    } else {
+        rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
+    }
     uint64_t t0 = app_now(a);
     nav_output_t o;
     nav_step(&a->nav, &in, &o);
@@ -251,11 +295,16 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
 /* Sample time and sequence bookkeeping for a received sample frame. */
 static void sample_clock(app_t *a, const proto_frame_t *f)
 {
-    if (!a->have_t) a->t_now = f->t_us;
-    else a->t_now += (uint32_t)(f->t_us - a->t_last32); /* u32 wire clock unwrapped */
+    if (!a->have_t) {
+        a->t_now = f->t_us;
+    } else {
+        a->t_now += (uint32_t)(f->t_us - a->t_last32); /* u32 wire clock unwrapped */
+    }
     a->t_last32 = f->t_us;
     a->have_t = 1;
-    if (a->have_seq && f->seq != a->last_seq + 1u) a->h.seq_gaps++;
+    if (a->have_seq && f->seq != a->last_seq + 1u) {
+        a->h.seq_gaps++;
+    }
     a->last_seq = f->seq;
     a->have_seq = 1;
 }
@@ -272,14 +321,16 @@ void app_on_imu(app_t *a, uint8_t link, const proto_frame_t *f, const proto_msg_
     if (f->type == PROTO_MSG_IMU_SAMPLE) {
         proto_imu_sample_t s;
         proto_unpack_imu_sample(f->payload, f->payload_len, &s);
-        if (a->run_pending && a->scfg.sample_format == PROTO_SAMPLE_FORMAT_COMPACT)
+        if (a->run_pending && a->scfg.sample_format == PROTO_SAMPLE_FORMAT_COMPACT) {
             a->scfg.sample_format = PROTO_SAMPLE_FORMAT_FULL; /* the samples say what they are */
-        run_sample(a, f->seq, (const int16_t(*)[3])s.accel, (const int16_t(*)[3])s.gyro, NULL, NULL, s.status);
+        }
+        run_sample(a, f->seq, (const int16_t (*)[3])s.accel, (const int16_t (*)[3])s.gyro, NULL, NULL, s.status);
     } else {
         proto_imu_compact_t s;
         proto_unpack_imu_compact(f->payload, f->payload_len, &s);
-        if (a->run_pending) a->scfg.sample_format = PROTO_SAMPLE_FORMAT_COMPACT;
-        else if (a->nav.design.mode != FU_PAPER) { /* a triad run cannot take face-normal-only samples */
+        if (a->run_pending) {
+            a->scfg.sample_format = PROTO_SAMPLE_FORMAT_COMPACT;
+        } else if (a->nav.design.mode != FU_PAPER) { /* a triad run cannot take face-normal-only samples */
             a->h.frame_errors++;
             return;
         }
@@ -298,15 +349,18 @@ void app_on_mag(app_t *a, uint8_t link, const proto_frame_t *f, const proto_msg_
     proto_mag_sample_t s;
     proto_unpack_mag_sample(f->payload, f->payload_len, &s);
     for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
-        for (int k = 0; k < 3; k++) a->mag_raw[i][k] = s.mag[i][k];
+        for (int k = 0; k < 3; k++) {
+            a->mag_raw[i][k] = s.mag[i][k];
+        }
         a->mag_status[i] = s.status[i];
     }
     /* mag time on the unwrapped sample clock (signed distance from the last IMU time) */
     if (a->have_t) {
         int32_t dtm = (int32_t)(f->t_us - a->t_last32);
         a->mag_t = (dtm < 0 && (uint64_t)(-(int64_t)dtm) > a->t_now) ? 0u : (uint64_t)((int64_t)a->t_now + dtm);
-    } else
+    } else {
         a->mag_t = f->t_us;
+    }
     a->have_mag = 1;
 }
 
@@ -347,7 +401,9 @@ static void live_outputs(app_t *a, uint32_t seq, const pn_raw_sample_t *r, const
         proto_msg_t m;
         m.type = PROTO_MSG_MAG_SAMPLE;
         for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
-            for (int k = 0; k < 3; k++) m.u.mag_sample.mag[i][k] = r->mag[i][k];
+            for (int k = 0; k < 3; k++) {
+                m.u.mag_sample.mag[i][k] = r->mag[i][k];
+            }
             m.u.mag_sample.status[i] = a->mag_status[i];
         }
         outq_send_msg(&a->out, a->link, &m, seq, (uint32_t)r->t_us);
@@ -360,7 +416,9 @@ int app_live_step(app_t *a)
     for (int budget = 0; budget < 16; budget++) { /* bounded work per poll */
         pn_raw_sample_t r;
         int rc = a->port->sensors_read(a->port->ctx, &r);
-        if (rc != 1) break;
+        if (rc != 1) {
+            break;
+        }
         a->t_now = r.t_us;
         a->t_last32 = (uint32_t)r.t_us;
         a->have_t = 1;
@@ -368,16 +426,20 @@ int app_live_step(app_t *a)
         a->last_seq = seq;
         if (r.mag_valid) {
             for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
-                for (int k = 0; k < 3; k++) a->mag_raw[i][k] = r.mag[i][k];
+                for (int k = 0; k < 3; k++) {
+                    a->mag_raw[i][k] = r.mag[i][k];
+                }
                 a->mag_status[i] = i < r.n_sensors ? r.status[i] : PROTO_SENSOR_STATUS_MISSING;
             }
             a->mag_t = r.t_us;
             a->have_mag = 1;
         }
         uint8_t st[PN_MAX_SENSORS];
-        for (unsigned i = 0; i < PN_MAX_SENSORS; i++) st[i] = i < r.n_sensors ? r.status[i] : PROTO_SENSOR_STATUS_MISSING;
+        for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
+            st[i] = i < r.n_sensors ? r.status[i] : PROTO_SENSOR_STATUS_MISSING;
+        }
         live_outputs(a, seq, &r, st);
-        run_sample(a, seq, (const int16_t(*)[3])r.acc, (const int16_t(*)[3])r.gyr, NULL, NULL, st);
+        run_sample(a, seq, (const int16_t (*)[3])r.acc, (const int16_t (*)[3])r.gyr, NULL, NULL, st);
         done++;
     }
     return done;

@@ -5,7 +5,9 @@
 
 static void zero(uint8_t *p, size_t n)
 {
-    for (size_t i = 0; i < n; i++) p[i] = 0;
+    for (size_t i = 0; i < n; i++) {
+        p[i] = 0;
+    }
 }
 
 static uint8_t state_of(store_rc_t rc)
@@ -32,8 +34,11 @@ static size_t build_record(uint8_t *out, const params_t *p, const uint8_t *blob)
         put_u32(out + 4u + 6u * i + 2u, bits);
     }
     size_t n = 4u + 6u * PARAMS_COUNT;
-    if (blob)
-        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) out[n + i] = blob[i];
+    if (blob) {
+        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) {
+            out[n + i] = blob[i];
+        }
+    }
     return n + (blob ? PROTO_CALIB_BLOB_LEN : 0u);
 }
 
@@ -42,14 +47,20 @@ static size_t build_record(uint8_t *out, const params_t *p, const uint8_t *blob)
 static int parse_record(const uint8_t *pl, size_t len, params_t *p, const uint8_t **blob)
 {
     *blob = NULL;
-    if (len < 4) return -1;
+    if (len < 4) {
+        return -1;
+    }
     uint16_t np = get_u16(pl), cl = get_u16(pl + 2);
-    if (4u + 6u * (size_t)np + cl != len || (cl != 0 && cl != PROTO_CALIB_BLOB_LEN)) return -1;
+    if (4u + 6u * (size_t)np + cl != len || (cl != 0 && cl != PROTO_CALIB_BLOB_LEN)) {
+        return -1;
+    }
     for (unsigned i = 0; i < np; i++) {
         const uint8_t *e = pl + 4u + 6u * i;
         (void)params_set(p, get_u16(e), get_u32(e + 2)); /* an unknown/out-of-bounds entry keeps the default */
     }
-    if (cl) *blob = pl + 4u + 6u * (size_t)np;
+    if (cl) {
+        *blob = pl + 4u + 6u * (size_t)np;
+    }
     return 0;
 }
 
@@ -75,7 +86,9 @@ static int try_slot(rstore_t *s, unsigned slot, params_t *p, calib_t *c)
         int crc = calib_load_blob(&k, blob, PROTO_CALIB_BLOB_LEN);
         if (crc != PROTO_OK) {
             s->slot_state[slot] = PROTO_SLOT_STATE_BAD_CALIB;
-            if (!s->calib_error) s->calib_error = (uint8_t)crc;
+            if (!s->calib_error) {
+                s->calib_error = (uint8_t)crc;
+            }
             return -1;
         }
     }
@@ -103,13 +116,18 @@ int rstore_boot(rstore_t *s, const pn_port_t *port, params_t *p, calib_t *c, int
         size_t len = 0;
         s->st.state[k] = store_read_slot(port, k, s->buf, APP_STORE_MAX, &len, &g[k]);
         s->slot_state[k] = state_of(s->st.state[k]);
-        if (header_valid(s->st.state[k]) && (newest < 0 || (int32_t)(g[k] - g[newest]) > 0)) newest = (int)k;
+        if (header_valid(s->st.state[k]) && (newest < 0 || (int32_t)(g[k] - g[newest]) > 0)) {
+            newest = (int)k;
+        }
     }
     int loaded = -1;
     if (newest >= 0) {
         int other = 1 - newest;
-        if (s->st.state[newest] == STORE_OK && try_slot(s, (unsigned)newest, p, c) == 0) loaded = newest;
-        else if (s->st.state[other] == STORE_OK && try_slot(s, (unsigned)other, p, c) == 0) loaded = other;
+        if (s->st.state[newest] == STORE_OK && try_slot(s, (unsigned)newest, p, c) == 0) {
+            loaded = newest;
+        } else if (s->st.state[other] == STORE_OK && try_slot(s, (unsigned)other, p, c) == 0) {
+            loaded = other;
+        }
         *fallback = loaded == other; /* the newest record was written but failed */
         if (loaded < 0) { /* nothing usable: a save must still be newer than every stored generation */
             s->st.slot = newest;
@@ -122,7 +140,9 @@ int rstore_boot(rstore_t *s, const pn_port_t *port, params_t *p, calib_t *c, int
 
 int rstore_save(rstore_t *s, const params_t *p, const calib_t *c, int backup, int *slot)
 {
-    if (!s->port || !s->port->storage_write) return PROTO_ERR_NOT_SUPPORTED;
+    if (!s->port || !s->port->storage_write) {
+        return PROTO_ERR_NOT_SUPPORTED;
+    }
     /* what is stored now (the record in use): the parts this save keeps */
     params_t stored;
     params_defaults(&stored);
@@ -131,8 +151,9 @@ int rstore_save(rstore_t *s, const params_t *p, const calib_t *c, int backup, in
     uint32_t gen = 0;
     if (s->st.slot >= 0 &&
         store_read_slot(s->port, (unsigned)s->st.slot, s->buf, APP_STORE_MAX, &len, &gen) == STORE_OK &&
-        parse_record(s->buf, len, &stored, &stored_blob) < 0)
+        parse_record(s->buf, len, &stored, &stored_blob) < 0) {
         stored_blob = NULL;
+    }
     const uint8_t *blob = NULL;
     if (c) {
         if (c->valid) {
@@ -140,17 +161,23 @@ int rstore_save(rstore_t *s, const params_t *p, const calib_t *c, int backup, in
             blob = s->blob;
         }
     } else if (stored_blob) {
-        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) s->blob[i] = stored_blob[i];
+        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) {
+            s->blob[i] = stored_blob[i];
+        }
         blob = s->blob;
     }
     size_t n = build_record(s->buf, p ? p : &stored, blob);
     int written = -1;
-    store_rc_t rc = backup ? store_save_backup(s->port, &s->st, s->buf, n, &written)
-                           : store_save(s->port, &s->st, s->buf, n);
-    if (!backup && rc == STORE_OK) written = s->st.slot;
+    store_rc_t rc =
+        backup ? store_save_backup(s->port, &s->st, s->buf, n, &written) : store_save(s->port, &s->st, s->buf, n);
+    if (!backup && rc == STORE_OK) {
+        written = s->st.slot;
+    }
     zero(s->buf, APP_STORE_MAX);
     zero(s->blob, PROTO_CALIB_BLOB_LEN);
-    if (rc != STORE_OK) return PROTO_ERR_STORAGE_FAIL;
+    if (rc != STORE_OK) {
+        return PROTO_ERR_STORAGE_FAIL;
+    }
     s->slot_state[written] = PROTO_SLOT_STATE_VALID;
     s->saved_slot = (uint8_t)written;
     *slot = written;
@@ -167,7 +194,9 @@ uint32_t rstore_read_blob(rstore_t *s, unsigned slot, uint8_t *out)
     uint32_t total = 0;
     if (store_read_slot(s->port, slot, s->buf, APP_STORE_MAX, &len, &gen) == STORE_OK &&
         parse_record(s->buf, len, &p, &blob) == 0 && blob) {
-        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) out[i] = blob[i];
+        for (unsigned i = 0; i < PROTO_CALIB_BLOB_LEN; i++) {
+            out[i] = blob[i];
+        }
         total = PROTO_CALIB_BLOB_LEN;
     }
     zero(s->buf, APP_STORE_MAX);

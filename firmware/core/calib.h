@@ -7,9 +7,9 @@
 #include "params_gen.h"
 #include "proto_gen.h"
 
-#define CAL_ACC 0
+#define CAL_ACC  0
 #define CAL_GYRO 1
-#define CAL_MAG 2
+#define CAL_MAG  2
 
 typedef struct {
     uint8_t valid;              /* 0 = no calibration: counts / lsb only, nominal geometry from the parameters */
@@ -31,8 +31,8 @@ float calib_apply_z(const calib_t *c, unsigned sensor, int kind, int16_t raw_z, 
  * (n = 1: C = I, r = 0) or the pyramid from the geom_* parameters (alpha from alpha_rad if > 0). */
 void calib_geometry(const calib_t *c, const params_t *p, int n, float alpha_rad, float C[][9], float r[][3]);
 /* The same for stream sensors 0..n-1 at array positions pos[i] (pyramid face / calibration record; NULL = i). */
-void calib_geometry_at(const calib_t *c, const params_t *p, int n, const uint8_t *pos, float alpha_rad,
-                       float C[][9], float r[][3]);
+void calib_geometry_at(const calib_t *c, const params_t *p, int n, const uint8_t *pos, float alpha_rad, float C[][9],
+                       float r[][3]);
 
 /* Per-sensor noise sigma of a channel for the fusion weights: calibration noise when fusion_mode = 1 (WLS) and the
  * calibration gives a positive value, else the fusion_sigma_* parameter. */

@@ -5,8 +5,11 @@
 
 void det_reset(det_state_t *d)
 {
-    for (unsigned j = 0; j < DET_MAX_WINDOW; j++)
-        for (int i = 0; i < 3; i++) d->ring_f[j][i] = d->ring_w[j][i] = 0.0f;
+    for (unsigned j = 0; j < DET_MAX_WINDOW; j++) {
+        for (int i = 0; i < 3; i++) {
+            d->ring_f[j][i] = d->ring_w[j][i] = 0.0f;
+        }
+    }
     d->n_pushed = 0;
     d->head = 0;
 }
@@ -14,20 +17,33 @@ void det_reset(det_state_t *d)
 float det_step(det_state_t *d, const det_cfg_t *c, const float f_hat[3], const float w_hat[3])
 {
     unsigned W = c->window;
-    if (W < 1u) W = 1u;
-    if (W > DET_MAX_WINDOW) W = DET_MAX_WINDOW;
+    if (W < 1u) {
+        W = 1u;
+    }
+    if (W > DET_MAX_WINDOW) {
+        W = DET_MAX_WINDOW;
+    }
     unsigned h = d->head;
     for (int i = 0; i < 3; i++) {
         d->ring_f[h][i] = f_hat[i];
         d->ring_w[h][i] = w_hat[i];
     }
     d->head = (uint8_t)((h + 1u) % W);
-    if (d->n_pushed < 0xFFFFFFFFu) d->n_pushed++;
-    if (d->n_pushed < W) return NAN;
+    if (d->n_pushed < 0xFFFFFFFFu) {
+        d->n_pushed++;
+    }
+    if (d->n_pushed < W) {
+        return NAN;
+    }
     float fm[3] = {0.0f, 0.0f, 0.0f};
-    for (unsigned j = 0; j < W; j++)
-        for (int i = 0; i < 3; i++) fm[i] += d->ring_f[j][i];
-    for (int i = 0; i < 3; i++) fm[i] /= (float)W;
+    for (unsigned j = 0; j < W; j++) {
+        for (int i = 0; i < 3; i++) {
+            fm[i] += d->ring_f[j][i];
+        }
+    }
+    for (int i = 0; i < 3; i++) {
+        fm[i] /= (float)W;
+    }
     float ia = 1.0f / (c->sigma_a * c->sigma_a);
     float iw = 1.0f / (c->sigma_w * c->sigma_w);
     float T = 0.0f;
@@ -44,7 +60,9 @@ float det_step(det_state_t *d, const det_cfg_t *c, const float f_hat[3], const f
         break;
     }
     case DET_ARE:
-        for (unsigned j = 0; j < W; j++) T += v3_dot(d->ring_w[j], d->ring_w[j]) * iw;
+        for (unsigned j = 0; j < W; j++) {
+            T += v3_dot(d->ring_w[j], d->ring_w[j]) * iw;
+        }
         break;
     case DET_MV:
         for (unsigned j = 0; j < W; j++) {
@@ -65,6 +83,8 @@ float det_step(det_state_t *d, const det_cfg_t *c, const float f_hat[3], const f
 
 int det_decide(const det_cfg_t *c, float T)
 {
-    if (!pn_isfinite(T)) return 1; /* window not full yet: stance (SPEC 6) */
+    if (!pn_isfinite(T)) {
+        return 1; /* window not full yet: stance (SPEC 6) */
+    }
     return T < c->gamma;
 }

@@ -5,7 +5,9 @@ void ekf_init(ekf_t *e, const ekf_cfg_t *c, float dt)
 {
     for (int r = 0; r < EKF_NX; r++) {
         e->qdiag[r] = 0.0f;
-        for (int k = 0; k < EKF_NX; k++) e->P[r][k] = 0.0f;
+        for (int k = 0; k < EKF_NX; k++) {
+            e->P[r][k] = 0.0f;
+        }
     }
     for (int i = 0; i < 3; i++) {
         e->P[EKF_IP + i][EKF_IP + i] = c->p0_pos * c->p0_pos;
@@ -25,8 +27,12 @@ void ekf_init(ekf_t *e, const ekf_cfg_t *c, float dt)
 /* [f x] row i applied to the attitude block of column/row vector x (x[0..2] = dth entries). */
 static inline float skew_row(const float f[3], int i, float x0, float x1, float x2)
 {
-    if (i == 0) return -f[2] * x1 + f[1] * x2;
-    if (i == 1) return f[2] * x0 - f[0] * x2;
+    if (i == 0) {
+        return -f[2] * x1 + f[1] * x2;
+    }
+    if (i == 1) {
+        return f[2] * x0 - f[0] * x2;
+    }
     return -f[1] * x0 + f[0] * x1;
 }
 
@@ -41,11 +47,15 @@ void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
     for (int c = 0; c < EKF_NX; c++) {
         for (int i = 0; i < 3; i++) {
             FP[EKF_IP + i][c] = P[EKF_IP + i][c] + dt * P[EKF_IV + i][c];
-            if (c < EKF_IV) continue;
+            if (c < EKF_IV) {
+                continue;
+            }
             float s = skew_row(f_n, i, P[EKF_ITH][c], P[EKF_ITH + 1][c], P[EKF_ITH + 2][c]);
             float s2 = r[3 * i] * P[EKF_IBA][c] + r[3 * i + 1] * P[EKF_IBA + 1][c] + r[3 * i + 2] * P[EKF_IBA + 2][c];
             FP[EKF_IV + i][c] = P[EKF_IV + i][c] + dt * (-s - s2);
-            if (c < EKF_ITH) continue;
+            if (c < EKF_ITH) {
+                continue;
+            }
             float s3 = r[3 * i] * P[EKF_IBG][c] + r[3 * i + 1] * P[EKF_IBG + 1][c] + r[3 * i + 2] * P[EKF_IBG + 2][c];
             FP[EKF_ITH + i][c] = P[EKF_ITH + i][c] - dt * s3;
         }
@@ -56,7 +66,9 @@ void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
         const float *x = FP[a];
         float *o = P[a];
         for (int i = 0; i < 3; i++) {
-            if (EKF_IP + i >= a) o[EKF_IP + i] = x[EKF_IP + i] + dt * x[EKF_IV + i];
+            if (EKF_IP + i >= a) {
+                o[EKF_IP + i] = x[EKF_IP + i] + dt * x[EKF_IV + i];
+            }
             if (EKF_IV + i >= a) {
                 float s = skew_row(f_n, i, x[EKF_ITH], x[EKF_ITH + 1], x[EKF_ITH + 2]);
                 float s2 = r[3 * i] * x[EKF_IBA] + r[3 * i + 1] * x[EKF_IBA + 1] + r[3 * i + 2] * x[EKF_IBA + 2];
@@ -67,11 +79,18 @@ void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt)
                 o[EKF_ITH + i] = x[EKF_ITH + i] - dt * s3;
             }
         }
-        for (int c = EKF_IBG; c < EKF_NX; c++) o[c] = x[c];
+        for (int c = EKF_IBG; c < EKF_NX; c++) {
+            o[c] = x[c];
+        }
     }
-    for (int a = 0; a < EKF_NX; a++) P[a][a] += e->qdiag[a];
-    for (int a = 0; a < EKF_NX; a++)
-        for (int c = a + 1; c < EKF_NX; c++) P[c][a] = P[a][c];
+    for (int a = 0; a < EKF_NX; a++) {
+        P[a][a] += e->qdiag[a];
+    }
+    for (int a = 0; a < EKF_NX; a++) {
+        for (int c = a + 1; c < EKF_NX; c++) {
+            P[c][a] = P[a][c];
+        }
+    }
 }
 
 /* Inverse of a 1x1 or 3x3 matrix (cofactors, as reference/ekf.py inv_small). */
@@ -109,15 +128,21 @@ EKF_INLINE float update_impl(ekf_t *e, int i0, const int m, float rvar, const fl
 {
     float (*P)[EKF_NX] = e->P;
     float S[3][3], Si[3][3], K[EKF_NX][3];
-    for (int a = 0; a < m; a++)
-        for (int b = 0; b < m; b++) S[a][b] = P[i0 + a][i0 + b] + (a == b ? rvar : 0.0f);
+    for (int a = 0; a < m; a++) {
+        for (int b = 0; b < m; b++) {
+            S[a][b] = P[i0 + a][i0 + b] + (a == b ? rvar : 0.0f);
+        }
+    }
     inv_small(m, S, Si);
-    for (int row = 0; row < EKF_NX; row++)
+    for (int row = 0; row < EKF_NX; row++) {
         for (int b = 0; b < m; b++) {
             float s = 0.0f;
-            for (int a = 0; a < m; a++) s += P[row][i0 + a] * Si[a][b];
+            for (int a = 0; a < m; a++) {
+                s += P[row][i0 + a] * Si[a][b];
+            }
             K[row][b] = s;
         }
+    }
     if (lock_mode) {
         float u0 = r[6], u1 = r[7], u2 = r[8]; /* u = R^T e_z: body direction of nav up */
         for (int a = 0; a < m; a++) {
@@ -128,41 +153,60 @@ EKF_INLINE float update_impl(ekf_t *e, int i0, const int m, float rvar, const fl
                 K[EKF_IBG + 1][a] -= d * u1;
                 K[EKF_IBG + 2][a] -= d * u2;
             }
-            if (lock_mode & EKF_LOCK_BG) K[EKF_IBG][a] = K[EKF_IBG + 1][a] = K[EKF_IBG + 2][a] = 0.0f;
+            if (lock_mode & EKF_LOCK_BG) {
+                K[EKF_IBG][a] = K[EKF_IBG + 1][a] = K[EKF_IBG + 2][a] = 0.0f;
+            }
         }
     }
     float nis = 0.0f;
-    for (int a = 0; a < m; a++)
-        for (int b = 0; b < m; b++) nis += y[a] * Si[a][b] * y[b];
+    for (int a = 0; a < m; a++) {
+        for (int b = 0; b < m; b++) {
+            nis += y[a] * Si[a][b] * y[b];
+        }
+    }
     float dx[EKF_NX];
     for (int row = 0; row < EKF_NX; row++) {
         float s = 0.0f;
-        for (int a = 0; a < m; a++) s += K[row][a] * y[a];
+        for (int a = 0; a < m; a++) {
+            s += K[row][a] * y[a];
+        }
         dx[row] = s;
     }
     /* Joseph form, H = selection of states i0..i0+m-1: AP = P - K (H P); P = AP + (rvar K - AP H^T) K^T.
      * The result is symmetric: only its upper triangle is computed (row by row, in place), then mirrored.
      * H P = rows i0.. of P, copied first because the in-place rows overwrite them. */
     float PH[3][EKF_NX];
-    for (int a = 0; a < m; a++)
-        for (int c = 0; c < EKF_NX; c++) PH[a][c] = P[i0 + a][c];
+    for (int a = 0; a < m; a++) {
+        for (int c = 0; c < EKF_NX; c++) {
+            PH[a][c] = P[i0 + a][c];
+        }
+    }
     for (int row = 0; row < EKF_NX; row++) {
         const float *k = K[row];
         float G[3]; /* rvar K - AP H^T of this row (P[row][i0+a] not yet overwritten: read before the row) */
         for (int a = 0; a < m; a++) {
             float s = 0.0f;
-            for (int b = 0; b < m; b++) s += k[b] * PH[b][i0 + a];
+            for (int b = 0; b < m; b++) {
+                s += k[b] * PH[b][i0 + a];
+            }
             G[a] = rvar * k[a] - (P[row][i0 + a] - s);
         }
         for (int c = row; c < EKF_NX; c++) {
             float s = 0.0f, s2 = 0.0f;
-            for (int a = 0; a < m; a++) s += k[a] * PH[a][c];
-            for (int a = 0; a < m; a++) s2 += G[a] * K[c][a];
+            for (int a = 0; a < m; a++) {
+                s += k[a] * PH[a][c];
+            }
+            for (int a = 0; a < m; a++) {
+                s2 += G[a] * K[c][a];
+            }
             P[row][c] = (P[row][c] - s) + s2;
         }
     }
-    for (int row = 0; row < EKF_NX; row++)
-        for (int c = row + 1; c < EKF_NX; c++) P[c][row] = P[row][c];
+    for (int row = 0; row < EKF_NX; row++) {
+        for (int c = row + 1; c < EKF_NX; c++) {
+            P[c][row] = P[row][c];
+        }
+    }
     /* Injection and reset (SPEC 7.4) */
     ins_state_t *ins = nom->ins;
     for (int i = 0; i < 3; i++) {
@@ -181,6 +225,8 @@ EKF_INLINE float update_impl(ekf_t *e, int i0, const int m, float rvar, const fl
 float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
                        const float r[9])
 {
-    if (m == 3) return update_impl(e, i0, 3, rvar, y, nom, lock_mode, r);
+    if (m == 3) {
+        return update_impl(e, i0, 3, rvar, y, nom, lock_mode, r);
+    }
     return update_impl(e, i0, 1, rvar, y, nom, lock_mode, r);
 }

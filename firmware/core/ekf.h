@@ -5,9 +5,9 @@
 
 #include "ins.h"
 
-#define EKF_NX 15
-#define EKF_IP 0
-#define EKF_IV 3
+#define EKF_NX  15
+#define EKF_IP  0
+#define EKF_IV  3
 #define EKF_ITH 6
 #define EKF_IBG 9
 #define EKF_IBA 12
@@ -38,7 +38,7 @@ void ekf_predict(ekf_t *e, const float r[9], const float f_n[3], float dt);
  * component of the dbg gain; bit1 EKF_LOCK_BG zeroes the whole dbg gain.
  * Returns the normalised innovation squared y^T S^-1 y. */
 #define EKF_LOCK_YAW 1
-#define EKF_LOCK_BG 2
+#define EKF_LOCK_BG  2
 float ekf_update_block(ekf_t *e, int i0, int m, float rvar, const float *y, ekf_nominal_t *nom, int lock_mode,
                        const float r[9]);
 /* Innovation variance S = P[i0][i0] + rvar of a scalar update (for gating before the update). */

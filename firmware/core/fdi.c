@@ -5,7 +5,9 @@
 
 void fdi_reset(fdi_state_t *s)
 {
-    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) s->counter[i] = 0;
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
+        s->counter[i] = 0;
+    }
     s->excluded = 0;
 }
 
@@ -20,8 +22,11 @@ float fdi_chi2_threshold(int d, float zq)
 static uint16_t finite_rows(const fu_design_t *d, const float *z)
 {
     uint16_t u = 0;
-    for (unsigned j = 0; j < d->m; j++)
-        if (pn_isfinite(z[j])) u = (uint16_t)(u | (1u << j));
+    for (unsigned j = 0; j < d->m; j++) {
+        if (pn_isfinite(z[j])) {
+            u = (uint16_t)(u | (1u << j));
+        }
+    }
     return u;
 }
 
@@ -45,7 +50,9 @@ FDI_INLINE float wsum_r2(const fu_design_t *d, const float *z, const float *w, u
 {
     float t = 0.0f;
     for (unsigned j = 0; j < d->m; j++) {
-        if (!all && !(u & (1u << j))) continue;
+        if (!all && !(u & (1u << j))) {
+            continue;
+        }
         float r = z[j] - (d->h[j][0] * x[0] + d->h[j][1] * x[1] + d->h[j][2] * x[2]);
         t += w[j] * r * r;
     }
@@ -70,17 +77,22 @@ void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, 
     fdi_channel_step_drop(s, c, d, z, sig2, 0u, out);
 }
 
-void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z,
-                           const float *sig2, uint16_t drop, fdi_out_t *out)
+void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z, const float *sig2,
+                           uint16_t drop, fdi_out_t *out)
 {
     unsigned m = d->m, ns = d->n_sensors;
     uint16_t use = 0;
-    for (unsigned j = 0; j < m; j++)
-        if (!(s->excluded & (1u << d->sensor[j]))) use = (uint16_t)(use | (1u << j));
+    for (unsigned j = 0; j < m; j++) {
+        if (!(s->excluded & (1u << d->sensor[j]))) {
+            use = (uint16_t)(use | (1u << j));
+        }
+    }
     use = (uint16_t)(use & finite_rows(d, z)); /* rows with NaN z take part in no WLS */
     float w1[FU_MAX_ROWS], w2[FU_MAX_ROWS], x[3], T0;
     int rows;
-    for (unsigned j = 0; j < m; j++) w1[j] = 1.0f / sig2[j];
+    for (unsigned j = 0; j < m; j++) {
+        w1[j] = 1.0f / sig2[j];
+    }
     out->isolated = -1;
     out->detected = 0;
     uint16_t all = use;
@@ -99,7 +111,9 @@ void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t
     }
     /* statistic with the signal-proportional term R'_j = R_j + (rel |x|)^2 */
     float s2 = c->rel * c->rel * v3_dot(x, x);
-    for (unsigned j = 0; j < m; j++) w2[j] = 1.0f / (sig2[j] + s2);
+    for (unsigned j = 0; j < m; j++) {
+        w2[j] = 1.0f / (sig2[j] + s2);
+    }
     float x2[3], T;
     int rows2;
     wls_t(d, z, w2, use, x2, &T, &rows2);
@@ -108,13 +122,18 @@ void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t
         out->detected = 1;
         if (c->enable && d->mode == FU_TRIAD) {
             unsigned nact = 0;
-            for (unsigned i = 0; i < ns; i++)
-                if (!(s->excluded & (1u << i))) nact++;
+            for (unsigned i = 0; i < ns; i++) {
+                if (!(s->excluded & (1u << i))) {
+                    nact++;
+                }
+            }
             if (nact >= 3) {
                 float best = INFINITY;
                 int bi = -1, bd = 0;
                 for (unsigned i = 0; i < ns; i++) {
-                    if (s->excluded & (1u << i)) continue;
+                    if (s->excluded & (1u << i)) {
+                        continue;
+                    }
                     float xi[3], Ti;
                     int ri;
                     uint16_t use2 = (uint16_t)(use & ~d->rows_of[i]);
@@ -124,20 +143,27 @@ void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t
                         bd = ri - 3;
                     }
                 }
-                if (bi >= 0 && best <= fdi_chi2_threshold(bd, c->zq)) out->isolated = (int8_t)bi;
+                if (bi >= 0 && best <= fdi_chi2_threshold(bd, c->zq)) {
+                    out->isolated = (int8_t)bi;
+                }
             }
         }
     }
     if (c->enable) {
         for (unsigned i = 0; i < ns; i++) {
             if ((int)i == out->isolated) {
-                if (s->counter[i] < 0xFFFFu) s->counter[i]++;
-            } else
+                if (s->counter[i] < 0xFFFFu) {
+                    s->counter[i]++;
+                }
+            } else {
                 s->counter[i] = 0;
+            }
         }
         if (out->isolated >= 0) {
             unsigned iso = (unsigned)out->isolated;
-            if (s->counter[iso] >= c->persist) s->excluded = (uint8_t)(s->excluded | (1u << iso));
+            if (s->counter[iso] >= c->persist) {
+                s->excluded = (uint8_t)(s->excluded | (1u << iso));
+            }
             use = (uint16_t)(use & ~d->rows_of[iso]);
             wls_t(d, z, w1, use, x, &T0, &rows);
         }

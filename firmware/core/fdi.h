@@ -31,8 +31,8 @@ void fdi_reset(fdi_state_t *s);
 float fdi_chi2_threshold(int d, float zq);
 /* z: row values (NaN = invalid row), sig2: row noise variances, drop: bit j = row j suspect by its sensor's
  * stream status (SPEC 3 status): left out unless the channel has no output without it. */
-void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z,
-                           const float *sig2, uint16_t drop, fdi_out_t *out);
+void fdi_channel_step_drop(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z, const float *sig2,
+                           uint16_t drop, fdi_out_t *out);
 /* fdi_channel_step_drop with no suspect rows. */
 void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, const float *z, const float *sig2,
                       fdi_out_t *out);
@@ -40,7 +40,9 @@ void fdi_channel_step(fdi_state_t *s, const fdi_cfg_t *c, const fu_design_t *d, 
 static inline uint8_t fdi_sensor_bits(const fdi_state_t *s, const fdi_out_t *o)
 {
     uint8_t b = s->excluded;
-    if (o->isolated >= 0) b = (uint8_t)(b | (1u << o->isolated));
+    if (o->isolated >= 0) {
+        b = (uint8_t)(b | (1u << o->isolated));
+    }
     return b;
 }
 

@@ -7,14 +7,18 @@ static void rot_y(float o[9], float a)
 {
     float c = pn_cosf(a), s = pn_sinf(a);
     float m[9] = {c, 0.0f, s, 0.0f, 1.0f, 0.0f, -s, 0.0f, c};
-    for (int i = 0; i < 9; i++) o[i] = m[i];
+    for (int i = 0; i < 9; i++) {
+        o[i] = m[i];
+    }
 }
 
 static void rot_z(float o[9], float a)
 {
     float c = pn_cosf(a), s = pn_sinf(a);
     float m[9] = {c, -s, 0.0f, s, c, 0.0f, 0.0f, 0.0f, 1.0f};
-    for (int i = 0; i < 9; i++) o[i] = m[i];
+    for (int i = 0; i < 9; i++) {
+        o[i] = m[i];
+    }
 }
 
 void fu_pyramid(float C[][9], float r[][3], int n, float alpha, float az0, float rho, float h)
@@ -33,14 +37,22 @@ void fu_pyramid(float C[][9], float r[][3], int n, float alpha, float az0, float
 
 void fu_design_build(fu_design_t *d, int n_sensors, int mode, const float C[][9], const float r[][3])
 {
-    if (n_sensors < 1) n_sensors = 1;
-    if (n_sensors > (int)PN_MAX_SENSORS) n_sensors = (int)PN_MAX_SENSORS;
+    if (n_sensors < 1) {
+        n_sensors = 1;
+    }
+    if (n_sensors > (int)PN_MAX_SENSORS) {
+        n_sensors = (int)PN_MAX_SENSORS;
+    }
     d->n_sensors = (uint8_t)n_sensors;
     d->mode = (uint8_t)(mode == (int)FU_TRIAD ? FU_TRIAD : FU_PAPER);
     d->m = 0;
     for (int i = 0; i < n_sensors; i++) {
-        for (int k = 0; k < 9; k++) d->C[i][k] = C[i][k];
-        for (int k = 0; k < 3; k++) d->r[i][k] = r[i][k];
+        for (int k = 0; k < 9; k++) {
+            d->C[i][k] = C[i][k];
+        }
+        for (int k = 0; k < 3; k++) {
+            d->r[i][k] = r[i][k];
+        }
         d->rows_of[i] = 0;
         int a0 = d->mode == FU_TRIAD ? 0 : 2;
         for (int a = a0; a < 3; a++) {
@@ -54,7 +66,9 @@ void fu_design_build(fu_design_t *d, int n_sensors, int mode, const float C[][9]
             d->rows_of[i] = (uint16_t)(d->rows_of[i] | (1u << j));
         }
     }
-    for (int i = n_sensors; i < (int)PN_MAX_SENSORS; i++) d->rows_of[i] = 0;
+    for (int i = n_sensors; i < (int)PN_MAX_SENSORS; i++) {
+        d->rows_of[i] = 0;
+    }
 }
 
 #if defined(__GNUC__)
@@ -69,14 +83,15 @@ typedef struct {
 } fu_acc_t;
 
 /* H^T W H and H^T W z over the rows; `all` (compile-time 1 at one call site) drops the per-row mask test. */
-FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float *w, uint16_t rows, int all,
-                              fu_acc_t *o)
+FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float *w, uint16_t rows, int all, fu_acc_t *o)
 {
     float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
     float b0 = 0.0f, b1 = 0.0f, b2 = 0.0f;
     int n = 0;
     for (unsigned j = 0; j < d->m; j++) {
-        if (!all && !(rows & (1u << j))) continue;
+        if (!all && !(rows & (1u << j))) {
+            continue;
+        }
         n++;
         const float *h = d->h[j];
         float wj = w[j];
@@ -106,8 +121,11 @@ FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float 
 int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3])
 {
     fu_acc_t s;
-    if (d->m < 16u && rows == (uint16_t)((1u << d->m) - 1u)) wls_accumulate(d, z, w, rows, 1, &s);
-    else wls_accumulate(d, z, w, rows, 0, &s);
+    if (d->m < 16u && rows == (uint16_t)((1u << d->m) - 1u)) {
+        wls_accumulate(d, z, w, rows, 1, &s);
+    } else {
+        wls_accumulate(d, z, w, rows, 0, &s);
+    }
     float n00 = s.n00, n01 = s.n01, n02 = s.n02, n11 = s.n11, n12 = s.n12, n22 = s.n22;
     float b0 = s.b0, b1 = s.b1, b2 = s.b2;
     int n = s.n;
@@ -141,12 +159,16 @@ void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const fl
         v3_cross(c, w, wr);        /* centripetal */
         v3_add(corr[i], t, c);
     }
-    for (unsigned j = 0; j < d->m; j++) z_acc[j] -= v3_dot(d->h[j], corr[d->sensor[j]]);
+    for (unsigned j = 0; j < d->m; j++) {
+        z_acc[j] -= v3_dot(d->h[j], corr[d->sensor[j]]);
+    }
 }
 
 void fu_rows_from_triads(const fu_design_t *d, const float s[][3], float *z)
 {
-    for (unsigned j = 0; j < d->m; j++) z[j] = s[d->sensor[j]][d->axis[j]];
+    for (unsigned j = 0; j < d->m; j++) {
+        z[j] = s[d->sensor[j]][d->axis[j]];
+    }
 }
 
 int fu_observable(const fu_design_t *d, uint16_t rows)
@@ -154,7 +176,9 @@ int fu_observable(const fu_design_t *d, uint16_t rows)
     float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
     int n = 0;
     for (unsigned j = 0; j < d->m; j++) {
-        if (!(rows & (1u << j))) continue;
+        if (!(rows & (1u << j))) {
+            continue;
+        }
         const float *h = d->h[j];
         n00 += h[0] * h[0];
         n01 += h[0] * h[1];
@@ -171,16 +195,23 @@ int fu_observable(const fu_design_t *d, uint16_t rows)
 
 int fu_distinct(const uint8_t *idx, int n)
 {
-    for (int i = 0; i < n; i++)
-        for (int k = 0; k < i; k++)
-            if (idx[i] == idx[k]) return 0;
+    for (int i = 0; i < n; i++) {
+        for (int k = 0; k < i; k++) {
+            if (idx[i] == idx[k]) {
+                return 0;
+            }
+        }
+    }
     return 1;
 }
 
 uint16_t fu_rows_of_sensors(const fu_design_t *d, unsigned sensor_mask)
 {
     uint16_t rows = 0;
-    for (unsigned i = 0; i < d->n_sensors; i++)
-        if (sensor_mask & (1u << i)) rows = (uint16_t)(rows | d->rows_of[i]);
+    for (unsigned i = 0; i < d->n_sensors; i++) {
+        if (sensor_mask & (1u << i)) {
+            rows = (uint16_t)(rows | d->rows_of[i]);
+        }
+    }
     return rows;
 }

@@ -7,8 +7,8 @@
 #include "port.h"
 
 #define FU_MAX_ROWS (3u * PN_MAX_SENSORS)
-#define FU_PAPER 0u
-#define FU_TRIAD 1u
+#define FU_PAPER    0u
+#define FU_TRIAD    1u
 
 typedef struct {
     uint8_t n_sensors;        /* sensors 0..n-1 of the geometry */

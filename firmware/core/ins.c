@@ -58,8 +58,9 @@ void ins_step(ins_state_t *s, const float w_hat[3], const float f_hat[3], float 
         phi[0] = 0.5f * (a[0] + b[0]) + (a[1] * b[2] - a[2] * b[1]) / 12.0f;
         phi[1] = 0.5f * (a[1] + b[1]) + (a[2] * b[0] - a[0] * b[2]) / 12.0f;
         phi[2] = 0.5f * (a[2] + b[2]) + (a[0] * b[1] - a[1] * b[0]) / 12.0f;
-    } else
+    } else {
         v3_scale(phi, w_hat, dt);
+    }
     q_exp(dq, phi);
     q_mul(s->q, s->q, dq);
     q_normalize(s->q);

@@ -30,7 +30,9 @@ void ins_euler(const float q[4], float *roll, float *pitch, float *yaw);
 
 static inline void ins_pos(const ins_state_t *s, float p[3])
 {
-    for (int i = 0; i < 3; i++) p[i] = ksum_value(&s->p[i]);
+    for (int i = 0; i < 3; i++) {
+        p[i] = ksum_value(&s->p[i]);
+    }
 }
 
 #endif

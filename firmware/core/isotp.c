@@ -5,10 +5,10 @@
 
 enum { ISOTP_TX_IDLE = 0, ISOTP_TX_WAIT_FC, ISOTP_TX_SEND_CF };
 
-#define PCI_SF 0x0u
-#define PCI_FF 0x1u
-#define PCI_CF 0x2u
-#define PCI_FC 0x3u
+#define PCI_SF    0x0u
+#define PCI_FF    0x1u
+#define PCI_CF    0x2u
+#define PCI_FC    0x3u
 #define FF_DL_MAX 4095u
 
 void isotp_init(isotp_t *t, const isotp_cfg_t *cfg, isotp_send_fn send, void *ctx)
@@ -35,8 +35,12 @@ void isotp_reset(isotp_t *t)
 
 uint32_t isotp_stmin_us(uint8_t st_min)
 {
-    if (st_min <= 0x7Fu) return (uint32_t)st_min * 1000u;
-    if (st_min >= 0xF1u && st_min <= 0xF9u) return (uint32_t)(st_min - 0xF0u) * 100u;
+    if (st_min <= 0x7Fu) {
+        return (uint32_t)st_min * 1000u;
+    }
+    if (st_min >= 0xF1u && st_min <= 0xF9u) {
+        return (uint32_t)(st_min - 0xF0u) * 100u;
+    }
     return 127000u; /* reserved: the longest gap */
 }
 
@@ -46,7 +50,9 @@ static int put_frame(isotp_t *t, const uint8_t *head, size_t nh, const uint8_t *
     uint8_t d[8];
     memset(d, t->cfg.padding, sizeof d);
     memcpy(d, head, nh);
-    if (np) memcpy(d + nh, pl, np);
+    if (np) {
+        memcpy(d + nh, pl, np);
+    }
     return t->send(t->ctx, t->cfg.tx_id, 8u, d);
 }
 
@@ -62,7 +68,9 @@ static int send_fc(isotp_t *t, uint8_t status)
 /* A new reception (SF or FF) while one is open: the standard keeps the new one. */
 static void rx_restart(isotp_t *t)
 {
-    if (t->rx_active) t->st.rx_interrupted++;
+    if (t->rx_active) {
+        t->st.rx_interrupted++;
+    }
     t->rx_active = 0;
 }
 
@@ -116,7 +124,9 @@ static int rx_consecutive(isotp_t *t, const uint8_t *d, uint8_t dlc, uint64_t no
         return 0;
     }
     unsigned want = t->rx_len - t->rx_got;
-    if (want > 7u) want = 7u;
+    if (want > 7u) {
+        want = 7u;
+    }
     if (dlc < want + 1u) { /* a CF too short for its share of the message */
         t->st.rx_ignored++;
         t->rx_active = 0;
@@ -142,7 +152,9 @@ static int rx_consecutive(isotp_t *t, const uint8_t *d, uint8_t dlc, uint64_t no
 /* ------------------------------------------------------------------------------------------ transmission */
 static void tx_done(isotp_t *t, int ok)
 {
-    if (ok) t->st.tx_msgs++;
+    if (ok) {
+        t->st.tx_msgs++;
+    }
     tx_idle(t);
     t->q_head = (uint8_t)((t->q_head + 1u) % (ISOTP_TXQ + 1u));
     t->q_count--;
@@ -199,7 +211,9 @@ static int tx_start(isotp_t *t, uint64_t now)
     if (len <= 7u) {
         const uint8_t pci = (uint8_t)((PCI_SF << 4) | len);
         rc = put_frame(t, &pci, 1, m, len);
-        if (rc > 0) tx_done(t, 1);
+        if (rc > 0) {
+            tx_done(t, 1);
+        }
     } else {
         const uint8_t pci[2] = {(uint8_t)((PCI_FF << 4) | (len >> 8)), (uint8_t)len};
         rc = put_frame(t, pci, 2, m, 6u);
@@ -227,10 +241,14 @@ static int tx_cfs(isotp_t *t, uint64_t now)
     unsigned len = t->q_len[t->q_head];
     while (t->tx_state == ISOTP_TX_SEND_CF && now >= t->tx_next) {
         unsigned n = len - t->tx_off;
-        if (n > 7u) n = 7u;
+        if (n > 7u) {
+            n = 7u;
+        }
         const uint8_t pci = (uint8_t)((PCI_CF << 4) | t->tx_sn);
         int rc = put_frame(t, &pci, 1, m + t->tx_off, n);
-        if (rc == 0) return 0;
+        if (rc == 0) {
+            return 0;
+        }
         if (rc < 0) {
             t->st.tx_aborted++;
             tx_done(t, 0);
@@ -267,7 +285,9 @@ static int tx_busy(isotp_t *t, uint64_t now)
 
 void isotp_poll(isotp_t *t, uint64_t now_us)
 {
-    if (t->fc_pending) send_fc(t, (uint8_t)(t->fc_pending - 1u));
+    if (t->fc_pending) {
+        send_fc(t, (uint8_t)(t->fc_pending - 1u));
+    }
     if (t->rx_active && now_us > t->rx_deadline) {
         t->st.rx_timeouts++;
         t->rx_active = 0;
@@ -282,18 +302,28 @@ void isotp_poll(isotp_t *t, uint64_t now_us)
             return;
         }
         if (t->tx_state == ISOTP_TX_SEND_CF) {
-            if (!tx_cfs(t, now_us) && !tx_busy(t, now_us)) return;
-            if (t->tx_state != ISOTP_TX_IDLE) return; /* waiting for STmin or an FC */
+            if (!tx_cfs(t, now_us) && !tx_busy(t, now_us)) {
+                return;
+            }
+            if (t->tx_state != ISOTP_TX_IDLE) {
+                return; /* waiting for STmin or an FC */
+            }
             continue;
         }
-        if (t->q_count == 0u) return;
-        if (tx_start(t, now_us) == 0 && !tx_busy(t, now_us)) return;
+        if (t->q_count == 0u) {
+            return;
+        }
+        if (tx_start(t, now_us) == 0 && !tx_busy(t, now_us)) {
+            return;
+        }
     }
 }
 
 int isotp_send(isotp_t *t, const uint8_t *msg, size_t len, uint64_t now_us)
 {
-    if (len == 0u || len > ISOTP_MAX_MSG || len > FF_DL_MAX) return ISOTP_E_SIZE;
+    if (len == 0u || len > ISOTP_MAX_MSG || len > FF_DL_MAX) {
+        return ISOTP_E_SIZE;
+    }
     if (t->q_count > ISOTP_TXQ) {
         t->st.tx_queue_full++;
         return ISOTP_E_FULL;
@@ -308,8 +338,14 @@ int isotp_send(isotp_t *t, const uint8_t *msg, size_t len, uint64_t now_us)
 
 uint32_t isotp_due_us(const isotp_t *t, uint64_t now_us)
 {
-    if (t->fc_pending || t->tx_frame_waiting) return 0u;
-    if (t->tx_state == ISOTP_TX_SEND_CF) return t->tx_next > now_us ? (uint32_t)(t->tx_next - now_us) : 0u;
-    if (t->tx_state == ISOTP_TX_IDLE && t->q_count) return 0u;
+    if (t->fc_pending || t->tx_frame_waiting) {
+        return 0u;
+    }
+    if (t->tx_state == ISOTP_TX_SEND_CF) {
+        return t->tx_next > now_us ? (uint32_t)(t->tx_next - now_us) : 0u;
+    }
+    if (t->tx_state == ISOTP_TX_IDLE && t->q_count) {
+        return 0u;
+    }
     return UINT32_MAX;
 }

@@ -31,12 +31,12 @@
 #define ISOTP_TXQ 4u       /* messages waiting behind the one being sent */
 #endif
 
-#define ISOTP_OK 0
+#define ISOTP_OK     0
 #define ISOTP_E_SIZE (-1)  /* empty or longer than ISOTP_MAX_MSG */
 #define ISOTP_E_FULL (-2)  /* send queue full */
 
-#define ISOTP_FC_CTS 0u
-#define ISOTP_FC_WAIT 1u
+#define ISOTP_FC_CTS   0u
+#define ISOTP_FC_WAIT  1u
 #define ISOTP_FC_OVFLW 2u
 
 /* Send one CAN frame (11-bit id, dlc <= 8): 1 sent/queued, 0 busy (retried by isotp_poll), < 0 error (the message

@@ -80,8 +80,11 @@ static inline void m3t_mul_v(float o[3], const float m[9], const float a[3])
 /* o = A B (3x3, o may not alias) */
 static inline void m3_mul(float o[9], const float a[9], const float b[9])
 {
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) o[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) {
+            o[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+        }
+    }
 }
 
 /* Hamilton product o = p (x) q (o may alias) */

@@ -19,7 +19,9 @@ static float reduce(float x, int *oct)
     const float DP1 = 0.78515625f, DP2 = 2.4187564849853515625e-4f, DP3 = 3.77489497744594108e-8f;
     float a = x < 0.0f ? -x : x;
     *oct = 0;
-    if (!(a <= TRIG_ARG_MAX)) return NAN; /* also false for NaN */
+    if (!(a <= TRIG_ARG_MAX)) {
+        return NAN; /* also false for NaN */
+    }
     uint32_t j = (uint32_t)(FOPI * a);
     float y = (float)j;
     if (j & 1u) { /* map zeros to origin */
@@ -37,8 +39,7 @@ static float sin_poly(float z, float x) /* sin x on [-pi/4, pi/4], z = x^2 */
 
 static float cos_poly(float z) /* cos x on [-pi/4, pi/4], z = x^2 */
 {
-    return ((2.443315711809948e-5f * z - 1.388731625493765e-3f) * z + 4.166664568298827e-2f) * z * z - 0.5f * z +
-           1.0f;
+    return ((2.443315711809948e-5f * z - 1.388731625493765e-3f) * z + 4.166664568298827e-2f) * z * z - 0.5f * z + 1.0f;
 }
 
 float pn_sinf(float x)
@@ -63,7 +64,9 @@ float pn_cosf(float x)
         j -= 4;
         sign = -sign;
     }
-    if (j > 1) sign = -sign;
+    if (j > 1) {
+        sign = -sign;
+    }
     float r = (j == 1 || j == 2) ? sin_poly(z, y) : cos_poly(z);
     return sign < 0 ? -r : r;
 }
@@ -85,33 +88,50 @@ static float atan_pos(float x) /* atan for x >= 0 (Cephes atanf.c) */
 
 float pn_atan2f(float y, float x)
 {
-    if (!pn_isfinite(x) || !pn_isfinite(y)) return NAN;
+    if (!pn_isfinite(x) || !pn_isfinite(y)) {
+        return NAN;
+    }
     if (x == 0.0f) {
-        if (y > 0.0f) return 0.5f * PN_PI;
-        if (y < 0.0f) return -0.5f * PN_PI;
+        if (y > 0.0f) {
+            return 0.5f * PN_PI;
+        }
+        if (y < 0.0f) {
+            return -0.5f * PN_PI;
+        }
         return 0.0f;
     }
     float ay = y < 0.0f ? -y : y, ax = x < 0.0f ? -x : x;
     float a = ay <= ax ? atan_pos(ay / ax) : 0.5f * PN_PI - atan_pos(ax / ay);
-    if (x < 0.0f) a = PN_PI - a;
+    if (x < 0.0f) {
+        a = PN_PI - a;
+    }
     return y < 0.0f ? -a : a;
 }
 
 float pn_asinf(float x)
 {
     float a = x < 0.0f ? -x : x, z, r;
-    if (!(a <= 1.0f)) return NAN;
-    if (a < 1.0e-4f) return x;
+    if (!(a <= 1.0f)) {
+        return NAN;
+    }
+    if (a < 1.0e-4f) {
+        return x;
+    }
     int flag = 0;
     float s = a;
     if (a > 0.5f) {
         z = 0.5f * (1.0f - a);
         s = sqrtf(z);
         flag = 1;
-    } else
+    } else {
         z = a * a;
+    }
     r = ((((4.2163199048e-2f * z + 2.4181311049e-2f) * z + 4.5470025998e-2f) * z + 7.4953002686e-2f) * z +
-         1.6666752422e-1f) * z * s + s;
-    if (flag) r = 0.5f * PN_PI - (r + r);
+         1.6666752422e-1f) *
+            z * s +
+        s;
+    if (flag) {
+        r = 0.5f * PN_PI - (r + r);
+    }
     return x < 0.0f ? -r : r;
 }

@@ -41,8 +41,8 @@ extern "C" {
 #endif
 
 #define PN_MAX_SENSORS 4u   /* the pyramid has four faces */
-#define PN_SLOT_A 0u
-#define PN_SLOT_B 1u
+#define PN_SLOT_A      0u
+#define PN_SLOT_B      1u
 
 /* Per-sensor status bits in pn_raw_sample_t.status[] (same meaning as the protocol's per-sensor status). */
 #define PN_SENS_OK        0x00u

@@ -14,8 +14,8 @@
 
 #include "port.h"
 
-#define STORE_MAGIC 0x54534E50u /* "PNST" little-endian */
-#define STORE_FORMAT 1u
+#define STORE_MAGIC   0x54534E50u /* "PNST" little-endian */
+#define STORE_FORMAT  1u
 #define STORE_HDR_LEN 24u
 
 typedef enum {

@@ -21,7 +21,9 @@ static void ak_reset(fake_chip_t *c)
 
 void fake_chip_power_on(fake_bus_t *fb, unsigned cs)
 {
-    if (cs >= 4u) return;
+    if (cs >= 4u) {
+        return;
+    }
     fake_chip_t *c = &fb->chip[cs];
     chip_reset_regs(c);
     c->regs[MPU_REG_PWR_MGMT_1] = 0x41u; /* asleep: the driver must wake it */
@@ -52,8 +54,12 @@ void fake_bus_init(fake_bus_t *fb)
 
 static int16_t sat(double v)
 {
-    if (v > 32767.0) return 32767;
-    if (v < -32768.0) return -32768;
+    if (v > 32767.0) {
+        return 32767;
+    }
+    if (v < -32768.0) {
+        return -32768;
+    }
     return (int16_t)lrint(v);
 }
 
@@ -77,7 +83,9 @@ static uint8_t ak_read_reg(fake_chip_t *c, uint8_t r)
         }
         return 0u; /* the fuse ROM is not readable outside fuse-ROM mode */
     }
-    if (r >= sizeof c->ak) return 0u;
+    if (r >= sizeof c->ak) {
+        return 0u;
+    }
     uint8_t v = c->ak[r];
     if (r == AK_REG_ST2) { /* end of a read cycle: data can be replaced again */
         c->ak[AK_REG_ST1] = 0u;
@@ -120,7 +128,9 @@ static void ak_measure(fake_chip_t *c)
 static void i2c_master(fake_chip_t *c)
 {
     uint8_t ctrl = c->regs[MPU_REG_I2C_SLV0_CTRL];
-    if (!(c->regs[MPU_REG_USER_CTRL] & MPU_USER_I2C_MST_EN) || !(ctrl & MPU_I2C_SLV_EN)) return;
+    if (!(c->regs[MPU_REG_USER_CTRL] & MPU_USER_I2C_MST_EN) || !(ctrl & MPU_I2C_SLV_EN)) {
+        return;
+    }
     uint8_t addr = c->regs[MPU_REG_I2C_SLV0_ADDR];
     uint8_t reg = c->regs[MPU_REG_I2C_SLV0_REG];
     if ((addr & 0x7Fu) != AK_I2C_ADDR || !c->mag_present) {
@@ -165,8 +175,12 @@ static void latch_data(fake_chip_t *c)
 static void chip_sample(fake_bus_t *fb, unsigned cs)
 {
     fake_chip_t *c = &fb->chip[cs];
-    if (c->drdy_fault == FAKE_DRDY_STOPPED) return; /* no sample: data, INT_STATUS and INT all stay as they are */
-    if (!c->freeze_data) latch_data(c);
+    if (c->drdy_fault == FAKE_DRDY_STOPPED) {
+        return; /* no sample: data, INT_STATUS and INT all stay as they are */
+    }
+    if (!c->freeze_data) {
+        latch_data(c);
+    }
     i2c_master(c);
     c->regs[MPU_REG_INT_STATUS] |= MPU_INT_RAW_RDY;
     c->samples++;
@@ -184,13 +198,22 @@ static int mag_continuous(const fake_chip_t *c)
 /* The next microsecond after `now` at which chip c does something (NEVER if nothing until a register write). */
 static uint64_t chip_next_event(const fake_chip_t *c, uint64_t now)
 {
-    if (!c->present || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) return NEVER;
-    if (now + 1u < c->busy_until_us) return c->busy_until_us;
+    if (!c->present || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) {
+        return NEVER;
+    }
+    if (now + 1u < c->busy_until_us) {
+        return c->busy_until_us;
+    }
     uint64_t t = c->next_sample_us == 0u ? now + 1u : c->next_sample_us;
     uint64_t m = NEVER;
-    if (mag_continuous(c)) m = c->next_mag_us == 0u ? now + 1u : c->next_mag_us;
-    else if (c->next_mag_us != 0u) m = now + 1u;
-    if (m < t) t = m;
+    if (mag_continuous(c)) {
+        m = c->next_mag_us == 0u ? now + 1u : c->next_mag_us;
+    } else if (c->next_mag_us != 0u) {
+        m = now + 1u;
+    }
+    if (m < t) {
+        t = m;
+    }
     return t > now ? t : now + 1u;
 }
 
@@ -198,15 +221,21 @@ static uint64_t chip_next_event(const fake_chip_t *c, uint64_t now)
 static void chip_step(fake_bus_t *fb, unsigned cs)
 {
     fake_chip_t *c = &fb->chip[cs];
-    if (!c->present || fb->t_us < c->busy_until_us || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) return;
-    if (c->next_sample_us == 0u) c->next_sample_us = fb->t_us - 1u + sample_period_us(c);
+    if (!c->present || fb->t_us < c->busy_until_us || (c->regs[MPU_REG_PWR_MGMT_1] & MPU_PWR1_SLEEP)) {
+        return;
+    }
+    if (c->next_sample_us == 0u) {
+        c->next_sample_us = fb->t_us - 1u + sample_period_us(c);
+    }
     if (fb->t_us >= c->next_sample_us) {
         chip_sample(fb, cs);
         c->next_sample_us = fb->t_us + sample_period_us(c);
     }
     if (mag_continuous(c)) {
         if (c->next_mag_us == 0u || fb->t_us >= c->next_mag_us) {
-            if (c->next_mag_us != 0u) ak_measure(c);
+            if (c->next_mag_us != 0u) {
+                ak_measure(c);
+            }
             c->next_mag_us = fb->t_us + 10000u;
         }
     } else {
@@ -221,10 +250,14 @@ void fake_bus_advance(fake_bus_t *fb, uint64_t us)
         uint64_t next = end;
         for (unsigned cs = 0; cs < 4; ++cs) {
             uint64_t t = chip_next_event(&fb->chip[cs], fb->t_us);
-            if (t < next) next = t;
+            if (t < next) {
+                next = t;
+            }
         }
         fb->t_us = next;
-        for (unsigned cs = 0; cs < 4; ++cs) chip_step(fb, cs);
+        for (unsigned cs = 0; cs < 4; ++cs) {
+            chip_step(fb, cs);
+        }
     }
 }
 
@@ -232,8 +265,12 @@ static uint8_t reg_read(fake_chip_t *c, uint8_t r)
 {
     r &= 0x7Fu;
     uint8_t v = c->regs[r];
-    if (r == MPU_REG_INT_STATUS) c->regs[r] = 0u;            /* cleared by reading */
-    if (r == MPU_REG_I2C_MST_STATUS) c->regs[r] = 0u;
+    if (r == MPU_REG_INT_STATUS) {
+        c->regs[r] = 0u;            /* cleared by reading */
+    }
+    if (r == MPU_REG_I2C_MST_STATUS) {
+        c->regs[r] = 0u;
+    }
     return v;
 }
 
@@ -247,9 +284,15 @@ static void reg_write(fake_bus_t *fb, fake_chip_t *c, uint8_t r, uint8_t v)
         c->log[c->n_log].t_us = fb->t_us;
         c->n_log++;
     }
-    if (fb->fast) c->fast_writes++;
-    if ((int)r == c->stuck_reg) return;
-    if (r == MPU_REG_WHO_AM_I || r == MPU_REG_INT_STATUS) return; /* read-only */
+    if (fb->fast) {
+        c->fast_writes++;
+    }
+    if ((int)r == c->stuck_reg) {
+        return;
+    }
+    if (r == MPU_REG_WHO_AM_I || r == MPU_REG_INT_STATUS) {
+        return; /* read-only */
+    }
     if (r == MPU_REG_PWR_MGMT_1 && (v & MPU_PWR1_H_RESET)) {
         chip_reset_regs(c);
         c->busy_until_us = fb->t_us + 100000u;
@@ -257,17 +300,23 @@ static void reg_write(fake_bus_t *fb, fake_chip_t *c, uint8_t r, uint8_t v)
         return;
     }
     c->regs[r] = v;
-    if (r == MPU_REG_SMPLRT_DIV || r == MPU_REG_CONFIG) c->next_sample_us = fb->t_us + sample_period_us(c);
+    if (r == MPU_REG_SMPLRT_DIV || r == MPU_REG_CONFIG) {
+        c->next_sample_us = fb->t_us + sample_period_us(c);
+    }
 }
 
 static int fake_xfer(void *ctx, unsigned cs, const uint8_t *tx, uint8_t *rx, size_t n)
 {
     fake_bus_t *fb = ctx;
-    if (cs >= 4 || n == 0) return -1;
+    if (cs >= 4 || n == 0) {
+        return -1;
+    }
     fake_chip_t *c = &fb->chip[cs];
     uint8_t junk[64];
     if (!rx) {
-        if (n > sizeof junk) return -1;
+        if (n > sizeof junk) {
+            return -1;
+        }
         rx = junk;
     }
     if (!c->present) {
@@ -283,10 +332,15 @@ static int fake_xfer(void *ctx, unsigned cs, const uint8_t *tx, uint8_t *rx, siz
     rx[0] = 0u;
     uint8_t addr = tx[0] & 0x7Fu;
     int read = (tx[0] & MPU_SPI_READ) != 0;
-    if (read && addr == MPU_REG_INT_STATUS && n > 2u) c->burst_reads++;
+    if (read && addr == MPU_REG_INT_STATUS && n > 2u) {
+        c->burst_reads++;
+    }
     for (size_t i = 1; i < n; ++i, addr = (uint8_t)((addr + 1u) & 0x7Fu)) {
-        if (read) rx[i] = reg_read(c, addr);
-        else reg_write(fb, c, addr, tx[i]);
+        if (read) {
+            rx[i] = reg_read(c, addr);
+        } else {
+            reg_write(fb, c, addr, tx[i]);
+        }
     }
     return 0;
 }
@@ -309,7 +363,9 @@ mpu_bus_t fake_bus_port(fake_bus_t *fb)
 int fake_last_write(const fake_chip_t *c, uint8_t reg)
 {
     for (unsigned i = c->n_log; i-- > 0;) {
-        if (c->log[i].reg == reg) return c->log[i].val;
+        if (c->log[i].reg == reg) {
+            return c->log[i].val;
+        }
     }
     return -1;
 }

@@ -24,9 +24,9 @@
 #define FAKE_LOG_MAX 512
 
 /* drdy_fault values */
-#define FAKE_DRDY_OK 0
+#define FAKE_DRDY_OK       0
 #define FAKE_DRDY_INT_DEAD 1  /* the INT line never pulses; the chip samples on (INT_STATUS still says new data) */
-#define FAKE_DRDY_STOPPED 2   /* the chip's sample clock stopped: no new data, no INT pulse, INT_STATUS clear */
+#define FAKE_DRDY_STOPPED  2   /* the chip's sample clock stopped: no new data, no INT pulse, INT_STATUS clear */
 
 typedef struct {
     uint8_t reg, val;

@@ -5,9 +5,9 @@
 
 #include "proto_gen.h"
 
-#define MPU_RESET_US     100000u  /* register map: wait 100 ms after H_RESET */
-#define MPU_WAKE_US      10000u
-#define AK_STEP_US       2000u    /* two I2C-master cycles: mag_init runs the master at the internal 1 kHz */
+#define MPU_RESET_US 100000u  /* register map: wait 100 ms after H_RESET */
+#define MPU_WAKE_US  10000u
+#define AK_STEP_US   2000u    /* two I2C-master cycles: mag_init runs the master at the internal 1 kHz */
 
 void mpu_cfg_default(mpu_cfg_t *cfg)
 {
@@ -87,8 +87,7 @@ static int ak_write(const mpu_bus_t *bus, unsigned cs, uint8_t reg, uint8_t val)
 static int ak_read(const mpu_bus_t *bus, unsigned cs, uint8_t reg, uint8_t *buf, size_t n)
 {
     uint8_t st = 0u;
-    if (wr(bus, cs, MPU_REG_I2C_SLV0_ADDR, (uint8_t)(AK_I2C_ADDR | 0x80u)) ||
-        wr(bus, cs, MPU_REG_I2C_SLV0_REG, reg) ||
+    if (wr(bus, cs, MPU_REG_I2C_SLV0_ADDR, (uint8_t)(AK_I2C_ADDR | 0x80u)) || wr(bus, cs, MPU_REG_I2C_SLV0_REG, reg) ||
         wr(bus, cs, MPU_REG_I2C_SLV0_CTRL, (uint8_t)(MPU_I2C_SLV_EN | (n & 0x0Fu)))) {
         return -1;
     }
@@ -270,7 +269,9 @@ static uint16_t freshness(mpu_dev_t *d, const uint8_t *b)
     if (!(b[0] & MPU_INT_RAW_RDY)) {
         st |= MPU_ST_STALE;
         d->stale++;
-        if (d->stale_run < 255u) d->stale_run++;
+        if (d->stale_run < 255u) {
+            d->stale_run++;
+        }
     } else {
         d->stale_run = 0u;
         if (!same) {
@@ -455,7 +456,9 @@ int mpu_array_poll(mpu_array_t *a, uint64_t now_us, pn_raw_sample_t *out)
             d->drdy_miss = 0u; /* pulsing (again): waited for */
         } else if (!(d->status & MPU_ST_MISSING) && late) {
             d->late_reads++;
-            if (d->drdy_miss < 255u) d->drdy_miss++;
+            if (d->drdy_miss < 255u) {
+                d->drdy_miss++;
+            }
         }
     }
     a->last_us = now_us;

@@ -16,57 +16,57 @@
 #include "port.h"
 
 /* ---- MPU-9250 registers ---- */
-#define MPU_REG_SMPLRT_DIV       0x19u
-#define MPU_REG_CONFIG           0x1Au
-#define MPU_REG_GYRO_CONFIG      0x1Bu
-#define MPU_REG_ACCEL_CONFIG     0x1Cu
-#define MPU_REG_ACCEL_CONFIG2    0x1Du
-#define MPU_REG_I2C_MST_CTRL     0x24u
-#define MPU_REG_I2C_SLV0_ADDR    0x25u
-#define MPU_REG_I2C_SLV0_REG     0x26u
-#define MPU_REG_I2C_SLV0_CTRL    0x27u
-#define MPU_REG_I2C_MST_STATUS   0x36u
-#define MPU_REG_INT_PIN_CFG      0x37u
-#define MPU_REG_INT_ENABLE       0x38u
-#define MPU_REG_INT_STATUS       0x3Au
-#define MPU_REG_ACCEL_XOUT_H     0x3Bu
-#define MPU_REG_TEMP_OUT_H       0x41u
-#define MPU_REG_GYRO_XOUT_H      0x43u
-#define MPU_REG_EXT_SENS_DATA_00 0x49u
-#define MPU_REG_I2C_SLV0_DO      0x63u
+#define MPU_REG_SMPLRT_DIV         0x19u
+#define MPU_REG_CONFIG             0x1Au
+#define MPU_REG_GYRO_CONFIG        0x1Bu
+#define MPU_REG_ACCEL_CONFIG       0x1Cu
+#define MPU_REG_ACCEL_CONFIG2      0x1Du
+#define MPU_REG_I2C_MST_CTRL       0x24u
+#define MPU_REG_I2C_SLV0_ADDR      0x25u
+#define MPU_REG_I2C_SLV0_REG       0x26u
+#define MPU_REG_I2C_SLV0_CTRL      0x27u
+#define MPU_REG_I2C_MST_STATUS     0x36u
+#define MPU_REG_INT_PIN_CFG        0x37u
+#define MPU_REG_INT_ENABLE         0x38u
+#define MPU_REG_INT_STATUS         0x3Au
+#define MPU_REG_ACCEL_XOUT_H       0x3Bu
+#define MPU_REG_TEMP_OUT_H         0x41u
+#define MPU_REG_GYRO_XOUT_H        0x43u
+#define MPU_REG_EXT_SENS_DATA_00   0x49u
+#define MPU_REG_I2C_SLV0_DO        0x63u
 #define MPU_REG_I2C_MST_DELAY_CTRL 0x67u
-#define MPU_REG_USER_CTRL        0x6Au
-#define MPU_REG_PWR_MGMT_1       0x6Bu
-#define MPU_REG_PWR_MGMT_2       0x6Cu
-#define MPU_REG_WHO_AM_I         0x75u
+#define MPU_REG_USER_CTRL          0x6Au
+#define MPU_REG_PWR_MGMT_1         0x6Bu
+#define MPU_REG_PWR_MGMT_2         0x6Cu
+#define MPU_REG_WHO_AM_I           0x75u
 
-#define MPU_SPI_READ           0x80u   /* address byte bit 7: 1 = read */
-#define MPU_WHO_AM_I_9250      0x71u
-#define MPU_WHO_AM_I_9255      0x73u
-#define MPU_PWR1_H_RESET       0x80u
-#define MPU_PWR1_SLEEP         0x40u
-#define MPU_PWR1_CLK_AUTO      0x01u   /* PLL when ready, else internal oscillator */
-#define MPU_USER_I2C_MST_EN    0x20u
-#define MPU_USER_I2C_IF_DIS    0x10u   /* SPI only: disable the chip's I2C slave interface */
-#define MPU_USER_I2C_MST_RST   0x02u
-#define MPU_I2C_MST_400KHZ     0x0Du
-#define MPU_I2C_SLV_EN         0x80u
-#define MPU_I2C_SLV0_NACK      0x01u
-#define MPU_INT_ANYRD_2CLEAR   0x10u
-#define MPU_INT_RAW_RDY        0x01u
+#define MPU_SPI_READ         0x80u   /* address byte bit 7: 1 = read */
+#define MPU_WHO_AM_I_9250    0x71u
+#define MPU_WHO_AM_I_9255    0x73u
+#define MPU_PWR1_H_RESET     0x80u
+#define MPU_PWR1_SLEEP       0x40u
+#define MPU_PWR1_CLK_AUTO    0x01u   /* PLL when ready, else internal oscillator */
+#define MPU_USER_I2C_MST_EN  0x20u
+#define MPU_USER_I2C_IF_DIS  0x10u   /* SPI only: disable the chip's I2C slave interface */
+#define MPU_USER_I2C_MST_RST 0x02u
+#define MPU_I2C_MST_400KHZ   0x0Du
+#define MPU_I2C_SLV_EN       0x80u
+#define MPU_I2C_SLV0_NACK    0x01u
+#define MPU_INT_ANYRD_2CLEAR 0x10u
+#define MPU_INT_RAW_RDY      0x01u
 
 /* ---- AK8963 (I2C address 0x0C on the MPU's auxiliary bus) ---- */
-#define AK_I2C_ADDR    0x0Cu
-#define AK_REG_WIA     0x00u   /* 0x48 */
-#define AK_REG_ST1     0x02u   /* bit0 DRDY, bit1 DOR */
-#define AK_REG_HXL     0x03u   /* X, Y, Z little-endian int16 */
-#define AK_REG_ST2     0x09u   /* bit3 HOFL (overflow); reading ST2 ends a read cycle */
-#define AK_REG_CNTL1   0x0Au   /* bit4 BIT (1 = 16-bit), MODE[3:0] */
-#define AK_REG_CNTL2   0x0Bu   /* bit0 SRST */
-#define AK_REG_ASAX    0x10u   /* fuse-ROM sensitivity adjustment X, Y, Z */
-#define AK_WIA_VALUE   0x48u
-#define AK_ST1_DRDY    0x01u
-#define AK_ST2_HOFL    0x08u
+#define AK_I2C_ADDR        0x0Cu
+#define AK_REG_WIA         0x00u   /* 0x48 */
+#define AK_REG_ST1         0x02u   /* bit0 DRDY, bit1 DOR */
+#define AK_REG_HXL         0x03u   /* X, Y, Z little-endian int16 */
+#define AK_REG_ST2         0x09u   /* bit3 HOFL (overflow); reading ST2 ends a read cycle */
+#define AK_REG_CNTL1       0x0Au   /* bit4 BIT (1 = 16-bit), MODE[3:0] */
+#define AK_REG_CNTL2       0x0Bu   /* bit0 SRST */
+#define AK_REG_ASAX        0x10u   /* fuse-ROM sensitivity adjustment X, Y, Z */
+#define AK_WIA_VALUE       0x48u
+#define AK_ST1_DRDY        0x01u
+#define AK_ST2_HOFL        0x08u
 #define AK_MODE_POWER_DOWN 0x00u
 #define AK_MODE_CONT_100HZ 0x06u
 #define AK_MODE_FUSE_ROM   0x0Fu
@@ -94,18 +94,18 @@ typedef struct {
 } mpu_cfg_t;
 
 /* Per-sensor status bits (beyond the PN_SENS_* bits the core understands). */
-#define MPU_ST_MISSING     0x001u  /* WHO_AM_I wrong or no answer: sensor skipped */
-#define MPU_ST_SATURATED   0x002u  /* an accelerometer channel at full scale in the last sample */
-#define MPU_ST_STALE       0x004u  /* INT_STATUS said no new data */
-#define MPU_ST_BUS_ERROR   0x008u  /* SPI transfer failed or returned an impossible pattern */
-#define MPU_ST_CONFIG_FAIL 0x010u  /* configuration read-back mismatch */
-#define MPU_ST_MAG_MISSING 0x020u  /* AK8963 did not answer on the I2C master */
+#define MPU_ST_MISSING      0x001u  /* WHO_AM_I wrong or no answer: sensor skipped */
+#define MPU_ST_SATURATED    0x002u  /* an accelerometer channel at full scale in the last sample */
+#define MPU_ST_STALE        0x004u  /* INT_STATUS said no new data */
+#define MPU_ST_BUS_ERROR    0x008u  /* SPI transfer failed or returned an impossible pattern */
+#define MPU_ST_CONFIG_FAIL  0x010u  /* configuration read-back mismatch */
+#define MPU_ST_MAG_MISSING  0x020u  /* AK8963 did not answer on the I2C master */
 #define MPU_ST_MAG_OVERFLOW 0x040u /* AK8963 HOFL: field beyond the measurement range (latched until a good one) */
-#define MPU_ST_GYRO_SAT    0x080u  /* a gyroscope channel at full scale in the last sample */
-#define MPU_ST_NO_DRDY     0x100u  /* read without its data-ready (late read, or no longer waited for) */
-#define MPU_ST_STUCK       0x200u  /* data frozen: no new data or identical accel+gyro for MPU_STUCK_LIMIT reads */
+#define MPU_ST_GYRO_SAT     0x080u  /* a gyroscope channel at full scale in the last sample */
+#define MPU_ST_NO_DRDY      0x100u  /* read without its data-ready (late read, or no longer waited for) */
+#define MPU_ST_STUCK        0x200u  /* data frozen: no new data or identical accel+gyro for MPU_STUCK_LIMIT reads */
 
-#define MPU_FAIL_LIMIT 3u         /* consecutive failed reads before a sensor is declared missing */
+#define MPU_FAIL_LIMIT      3u         /* consecutive failed reads before a sensor is declared missing */
 #define MPU_DRDY_MISS_LIMIT 3u    /* consecutive late reads without its data-ready: the array stops waiting for it */
 /* Consecutive reads with no new data, or with accel+gyro bytes identical to the previous read, before the data is
  * called frozen. A working MPU-9250 does not repeat all six 16-bit channels 8 times: its noise is >= 1 count rms on

@@ -32,12 +32,13 @@ int main(void)
     size_t len = 0;
     double t0 = now_s();
     for (uint32_t i = 0; i < N_SAMPLES; i++) {
-        for (size_t s = 0; s < 4; s++)
+        for (size_t s = 0; s < 4; s++) {
             for (size_t k = 0; k < 3; k++) {
                 x = x * 1664525u + 1013904223u;
                 m.u.imu_sample.accel[s][k] = (int16_t)(x >> 20);
                 m.u.imu_sample.gyro[s][k] = (int16_t)(x >> 8);
             }
+        }
         len += proto_frame_encode_msg(&m, i, i * 1000u, stream + len, sizeof stream - len);
     }
     double t_enc = now_s() - t0;
@@ -65,7 +66,9 @@ int main(void)
         double ta = now_s();
         int n = proto_can_encode(PROTO_MSG_IMU_SAMPLE, i, i * 1000u, payload, pl, fr, PROTO_CAN_MAX_FRAMES_PER_MSG);
         double tb = now_s();
-        for (int k = 0; k < n; k++) n_asm += proto_can_asm_feed(&a, &fr[k], &f) == 1;
+        for (int k = 0; k < n; k++) {
+            n_asm += proto_can_asm_feed(&a, &fr[k], &f) == 1;
+        }
         t_asm += now_s() - tb;
         t_can += tb - ta;
         n_can += (uint32_t)n;
@@ -73,7 +76,6 @@ int main(void)
     printf("{\"samples\": %u, \"serial_bytes\": %zu, \"encode_frames_per_s\": %.0f, \"decode_frames_per_s\": %.0f, "
            "\"decoded_ok\": %u, \"can_encode_samples_per_s\": %.0f, \"can_assemble_frames_per_s\": %.0f, "
            "\"can_assembled\": %u, \"checksum\": %lld}\n",
-           N_SAMPLES, len, N_SAMPLES / t_enc, n_ok / t_dec, n_ok, (N_SAMPLES / 4u) / t_can, n_can / t_asm, n_asm,
-           sum);
+           N_SAMPLES, len, N_SAMPLES / t_enc, n_ok / t_dec, n_ok, (N_SAMPLES / 4u) / t_can, n_can / t_asm, n_asm, sum);
     return (n_ok == N_SAMPLES && n_asm == N_SAMPLES / 4u) ? 0 : 1;
 }

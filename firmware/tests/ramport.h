@@ -41,8 +41,12 @@ static uint64_t rp_time(void *ctx) { return ((ramport_t *)ctx)->now_us; }
 static size_t rp_write(void *ctx, const uint8_t *b, size_t n)
 {
     ramport_t *r = ctx;
-    if (r->out_limit && n > r->out_limit) n = r->out_limit;
-    if (n > RP_OUT - r->out_len) n = RP_OUT - r->out_len;
+    if (r->out_limit && n > r->out_limit) {
+        n = r->out_limit;
+    }
+    if (n > RP_OUT - r->out_len) {
+        n = RP_OUT - r->out_len;
+    }
     memcpy(r->out + r->out_len, b, n);
     r->out_len += n;
     return n;
@@ -51,7 +55,9 @@ static size_t rp_write(void *ctx, const uint8_t *b, size_t n)
 static int rp_can_send(void *ctx, uint32_t id, int ext, uint8_t dlc, const uint8_t *data)
 {
     ramport_t *r = ctx;
-    if (r->n_can >= RP_CAN_MAX) return 0;
+    if (r->n_can >= RP_CAN_MAX) {
+        return 0;
+    }
     rp_can_frame_t *f = &r->can[r->n_can++];
     f->id = id;
     f->ext = ext;
@@ -63,7 +69,9 @@ static int rp_can_send(void *ctx, uint32_t id, int ext, uint8_t dlc, const uint8
 static int rp_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t n)
 {
     ramport_t *r = ctx;
-    if (slot > 1 || off + n > RP_SLOT) return -1;
+    if (slot > 1 || off + n > RP_SLOT) {
+        return -1;
+    }
     memcpy(buf, r->mem + slot * RP_SLOT + off, n);
     return 0;
 }
@@ -71,8 +79,12 @@ static int rp_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t 
 static int rp_swrite(void *ctx, unsigned slot, uint32_t off, const uint8_t *buf, size_t n)
 {
     ramport_t *r = ctx;
-    if (slot > 1 || off + n > RP_SLOT) return -1;
-    if (r->fail_write_after >= 0 && r->writes++ >= r->fail_write_after) return -1;
+    if (slot > 1 || off + n > RP_SLOT) {
+        return -1;
+    }
+    if (r->fail_write_after >= 0 && r->writes++ >= r->fail_write_after) {
+        return -1;
+    }
     memcpy(r->mem + slot * RP_SLOT + off, buf, n);
     return 0;
 }
@@ -80,7 +92,9 @@ static int rp_swrite(void *ctx, unsigned slot, uint32_t off, const uint8_t *buf,
 static int rp_erase(void *ctx, unsigned slot)
 {
     ramport_t *r = ctx;
-    if (slot > 1) return -1;
+    if (slot > 1) {
+        return -1;
+    }
     memset(r->mem + slot * RP_SLOT, 0xFF, RP_SLOT);
     return 0;
 }

@@ -45,7 +45,9 @@ static void collect(void)
         proto_frame_t f;
         int rc = proto_parser_feed(&outp, rp.out[out_pos], &f);
         assert_true(rc >= 0); /* the app never emits a malformed frame */
-        if (rc == 1 && n_got < MAXF) got[n_got++] = f;
+        if (rc == 1 && n_got < MAXF) {
+            got[n_got++] = f;
+        }
     }
 }
 
@@ -70,9 +72,15 @@ static int reply_code(uint8_t type, uint32_t seq)
 {
     for (int i = 0; i < n_got; i++) {
         proto_msg_t m;
-        if (proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &m) != PROTO_OK) continue;
-        if (m.type == PROTO_MSG_ACK && m.u.ack.cmd_type == type && m.u.ack.cmd_seq == seq) return 0;
-        if (m.type == PROTO_MSG_NACK && m.u.nack.cmd_type == type && m.u.nack.cmd_seq == seq) return m.u.nack.code;
+        if (proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &m) != PROTO_OK) {
+            continue;
+        }
+        if (m.type == PROTO_MSG_ACK && m.u.ack.cmd_type == type && m.u.ack.cmd_seq == seq) {
+            return 0;
+        }
+        if (m.type == PROTO_MSG_NACK && m.u.nack.cmd_type == type && m.u.nack.cmd_seq == seq) {
+            return m.u.nack.code;
+        }
     }
     fail_msg("no reply to command 0x%02x seq %u", type, seq);
     return -1;
@@ -80,11 +88,12 @@ static int reply_code(uint8_t type, uint32_t seq)
 
 static int find(uint8_t type, proto_msg_t *out)
 {
-    for (int i = 0; i < n_got; i++)
+    for (int i = 0; i < n_got; i++) {
         if (got[i].type == type) {
             proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, out);
             return i;
         }
+    }
     return -1;
 }
 
@@ -223,7 +232,9 @@ static proto_calib_blob_t blob_struct(uint32_t unit, int n, float bias, float gs
         c->noise[1] = 0.001f;
         c->noise[2] = 0.5f;
     }
-    for (int i = 6; i < 9; i++) b.sensor[1].gyro_matrix[i] *= gscale; /* its z row */
+    for (int i = 6; i < 9; i++) {
+        b.sensor[1].gyro_matrix[i] *= gscale; /* its z row */
+    }
     return b;
 }
 
@@ -239,7 +250,9 @@ static size_t make_blob_id(uint8_t *out, float bias, uint32_t *id)
 {
     proto_calib_blob_t b = blob_struct(3, 4, bias, 1.0f);
     size_t n = pack_with_id(&b, out);
-    if (id) *id = b.calib_id;
+    if (id) {
+        *id = b.calib_id;
+    }
     return n;
 }
 
@@ -363,7 +376,9 @@ static void test_calib_read_and_params_persist(void **state)
     int seen = 0;
     for (int i = 0; i < n_got; i++) {
         proto_msg_t r;
-        if (got[i].type != PROTO_MSG_CALIB_DATA) continue;
+        if (got[i].type != PROTO_MSG_CALIB_DATA) {
+            continue;
+        }
         proto_msg_unpack(got[i].type, got[i].payload, got[i].payload_len, &r);
         if (got[i].seq == 12) {
             assert_int_equal(r.u.calib_data.total_len, PROTO_CALIB_BLOB_LEN);
@@ -459,8 +474,12 @@ static void test_bad_stream_config_rejected(void **state)
     stream_config(905, 1e5f);
     stream_config(906, 2000.0f); /* the maximum itself is accepted (no reply) */
     collect();
-    for (uint32_t s = 902; s <= 905; s++) assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, s), PROTO_ERR_BAD_CONFIG);
-    for (int i = 0; i < n_got; i++) assert_false(got[i].seq == 906); /* accepted: no reply */
+    for (uint32_t s = 902; s <= 905; s++) {
+        assert_int_equal(reply_code(PROTO_MSG_STREAM_CONFIG, s), PROTO_ERR_BAD_CONFIG);
+    }
+    for (int i = 0; i < n_got; i++) {
+        assert_false(got[i].seq == 906); /* accepted: no reply */
+    }
     assert_int_equal(app.h.frame_errors, before);
     assert_true(app.scfg.sample_rate == 2000.0f); /* the last valid configuration */
     still_sample(0, 0, 0);
@@ -483,7 +502,9 @@ static void test_replay_clock_credit_and_nav(void **state)
     collect();
     /* 1.5 s still at 1 kHz, timestamps from 4294000000 so the u32 wire clock wraps mid-stream */
     uint32_t t0 = 4294000000u;
-    for (uint32_t k = 0; k < 1500; k++) still_sample(k, t0 + 1000u * k, 0);
+    for (uint32_t k = 0; k < 1500; k++) {
+        still_sample(k, t0 + 1000u * k, 0);
+    }
     collect();
     int n_nav = 0, n_credit = 0;
     uint32_t last_credit = 0;
@@ -532,7 +553,9 @@ static void run_stream(uint8_t *out, size_t *len)
     setup(NULL);
     start_replay();
     size_t from = rp.out_len;
-    for (uint32_t k = 0; k < 1200; k++) still_sample(k, 1000u * k, k > 900 && k < 1000);
+    for (uint32_t k = 0; k < 1200; k++) {
+        still_sample(k, 1000u * k, k > 900 && k < 1000);
+    }
     *len = rp.out_len - from;
     memcpy(out, rp.out + from, *len);
 }
@@ -555,10 +578,16 @@ static void test_partial_serial_writes(void **state)
 {
     (void)state;
     rp.out_limit = 3; /* the port accepts 3 bytes per call: the app keeps the rest queued */
-    for (uint32_t s = 1; s <= 20; s++) cmd0(PROTO_MSG_PING, s);
-    for (int i = 0; i < 200; i++) app_poll(&app);
+    for (uint32_t s = 1; s <= 20; s++) {
+        cmd0(PROTO_MSG_PING, s);
+    }
+    for (int i = 0; i < 200; i++) {
+        app_poll(&app);
+    }
     collect();
-    for (uint32_t s = 1; s <= 20; s++) assert_int_equal(reply_code(PROTO_MSG_PING, s), 0);
+    for (uint32_t s = 1; s <= 20; s++) {
+        assert_int_equal(reply_code(PROTO_MSG_PING, s), 0);
+    }
     assert_int_equal(app.out.dropped, 0);
 }
 
@@ -632,7 +661,9 @@ static int fake_info(void *ctx, pn_sensor_info_t *o)
 static int fake_read(void *ctx, pn_raw_sample_t *r)
 {
     ramport_t *rr = ctx;
-    if (live_n >= 40) return 0; /* 40 samples available per test */
+    if (live_n >= 40) {
+        return 0; /* 40 samples available per test */
+    }
     float C[4][9], lv[4][3];
     fu_pyramid(C, lv, 4, 35.26439f * PN_PI / 180.0f, 0.25f * PN_PI, 0.012f, 0.0f);
     memset(r, 0, sizeof *r);
@@ -674,7 +705,9 @@ static void test_live_mode(void **state)
     assert_int_equal(reply_code(PROTO_MSG_STREAM_START, 3), 0);
     assert_int_equal(app.mode, PROTO_MODE_LIVE);
     int total = 0;
-    for (int i = 0; i < 5; i++) total += app_poll(&app);
+    for (int i = 0; i < 5; i++) {
+        total += app_poll(&app);
+    }
     assert_int_equal(total, 40); /* bounded work per poll (16), all 40 samples taken */
     collect();
     int n_imu = 0, n_mag = 0, n_nav = 0;
@@ -773,7 +806,9 @@ static uint32_t read_slot_total(uint8_t slot, uint32_t seq, uint8_t *first48)
     assert_int_equal(reply_code(PROTO_MSG_CALIB_READ, seq), 0);
     proto_msg_t r;
     assert_true(find(PROTO_MSG_CALIB_DATA, &r) >= 0);
-    if (first48) memcpy(first48, r.u.calib_data.data, 48);
+    if (first48) {
+        memcpy(first48, r.u.calib_data.data, 48);
+    }
     return r.u.calib_data.total_len;
 }
 

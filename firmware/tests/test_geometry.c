@@ -16,7 +16,7 @@ static void pyramid_design(fu_design_t *d, int n, int mode, float alpha_deg)
     float C[4][9], r[4][3];
     const float deg = PN_PI / 180.0f;
     fu_pyramid(C, r, n, alpha_deg * deg, 45.0f * deg, 0.012f, 0.0f);
-    fu_design_build(d, n, mode, (const float(*)[9])C, (const float(*)[3])r);
+    fu_design_build(d, n, mode, (const float (*)[9])C, (const float (*)[3])r);
 }
 
 static uint16_t all_rows(const fu_design_t *d) { return (uint16_t)((1u << d->m) - 1u); }

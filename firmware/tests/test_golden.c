@@ -25,10 +25,11 @@
 
 static void near(double got, double want, double tol, const char *what, int i)
 {
-    if (isnan(want) && isnan(got)) return;
+    if (isnan(want) && isnan(got)) {
+        return;
+    }
     if (!(fabs(got - want) <= tol)) {
-        print_error("%s[%d]: got %.9g want %.9g (|diff| %.3g > tol %.3g)\n", what, i, got, want, fabs(got - want),
-                    tol);
+        print_error("%s[%d]: got %.9g want %.9g (|diff| %.3g > tol %.3g)\n", what, i, got, want, fabs(got - want), tol);
         fail();
     }
 }
@@ -38,7 +39,7 @@ static void design(fu_design_t *d, int mode)
     float C[4][9], r[4][3];
     const float deg = PN_PI / 180.0f;
     fu_pyramid(C, r, 4, 35.26439f * deg, 45.0f * deg, 0.012f, 0.0f);
-    fu_design_build(d, 4, mode, (const float(*)[9])C, (const float(*)[3])r);
+    fu_design_build(d, 4, mode, (const float (*)[9])C, (const float (*)[3])r);
 }
 
 static void test_fusion_fdi(void **state)
@@ -55,7 +56,9 @@ static void test_fusion_fdi(void **state)
         assert_int_equal(o.detected, g_fu_det[k]);
         assert_int_equal(o.isolated, g_fu_iso[k]);
         assert_int_equal(o.rows, g_fu_rows[k]);
-        for (int i = 0; i < 3; i++) near(o.x[i], g_fu_x[3 * k + i], 1e-4 * (1.0 + fabs(g_fu_x[3 * k + i])), "fu_x", k);
+        for (int i = 0; i < 3; i++) {
+            near(o.x[i], g_fu_x[3 * k + i], 1e-4 * (1.0 + fabs(g_fu_x[3 * k + i])), "fu_x", k);
+        }
         near(o.T, g_fu_T[k], 2e-3 + 1e-4 * fabs(g_fu_T[k]), "fu_T", k);
     }
 }
@@ -66,9 +69,13 @@ static void test_lever_arm(void **state)
     fu_design_t d;
     design(&d, FU_TRIAD);
     float z[12];
-    for (int j = 0; j < 12; j++) z[j] = g_la_z[j];
+    for (int j = 0; j < 12; j++) {
+        z[j] = g_la_z[j];
+    }
     fu_lever_arm(&d, z, g_la_w, g_la_dw);
-    for (int j = 0; j < 12; j++) near(z[j], g_la_out[j], 1e-4, "lever", j);
+    for (int j = 0; j < 12; j++) {
+        near(z[j], g_la_out[j], 1e-4, "lever", j);
+    }
 }
 
 static void test_ins_step(void **state)
@@ -76,15 +83,20 @@ static void test_ins_step(void **state)
     (void)state;
     for (int k = 0; k < G_INS_N; k++) {
         ins_state_t s;
-        for (int i = 0; i < 4; i++) s.q[i] = g_ins_q0[4 * k + i];
+        for (int i = 0; i < 4; i++) {
+            s.q[i] = g_ins_q0[4 * k + i];
+        }
         for (int i = 0; i < 3; i++) {
             s.v[i] = g_ins_v0[3 * k + i];
             ksum_set(&s.p[i], g_ins_p0[3 * k + i]);
         }
-        ins_step(&s, &g_ins_w[3 * k], &g_ins_f[3 * k], 0.001f, 9.81f, &g_ins_wp[3 * k], k % 2); /* gen.py: odd = order 1 */
+        ins_step(&s, &g_ins_w[3 * k], &g_ins_f[3 * k], 0.001f, 9.81f, &g_ins_wp[3 * k],
+                 k % 2); /* gen.py: odd = order 1 */
         float p[3];
         ins_pos(&s, p);
-        for (int i = 0; i < 4; i++) near(s.q[i], g_ins_q[4 * k + i], 2e-6, "ins_q", k);
+        for (int i = 0; i < 4; i++) {
+            near(s.q[i], g_ins_q[4 * k + i], 2e-6, "ins_q", k);
+        }
         for (int i = 0; i < 3; i++) {
             near(s.v[i], g_ins_v[3 * k + i], 1e-5, "ins_v", k);
             near(p[i], g_ins_p[3 * k + i], 1e-5 + 2e-7 * fabs(g_ins_p[3 * k + i]), "ins_p", k);
@@ -99,8 +111,12 @@ static void test_align(void **state)
     ins_state_t s;
     float bg[3], norm, dip;
     ins_align(&s, &g_al_in[0], &g_al_in[3], &g_al_in[6], 1, 1, bg, &norm, &dip);
-    for (int i = 0; i < 4; i++) near(s.q[i], g_al_q[i], 2e-6, "align_q", i);
-    for (int i = 0; i < 3; i++) near(bg[i], g_al_bg[i], 1e-9, "align_bg", i);
+    for (int i = 0; i < 4; i++) {
+        near(s.q[i], g_al_q[i], 2e-6, "align_q", i);
+    }
+    for (int i = 0; i < 3; i++) {
+        near(bg[i], g_al_bg[i], 1e-9, "align_bg", i);
+    }
     near(norm, g_al_ref[0], 1e-4 * g_al_ref[0], "align_norm", 0);
     near(dip, g_al_ref[1], 1e-5, "align_dip", 0);
 }
@@ -110,8 +126,12 @@ static void test_detectors(void **state)
     (void)state;
     const det_type_t types[4] = {DET_GLRT, DET_MV, DET_MAG, DET_ARE}; /* gen.py order */
     for (int t = 0; t < 4; t++) {
-        det_cfg_t c = {.type = (uint8_t)types[t], .window = G_DET_W, .sigma_a = 0.01f, .sigma_w = 0.0017453292f,
-                       .gamma = 3e4f, .g = 9.81f};
+        det_cfg_t c = {.type = (uint8_t)types[t],
+                       .window = G_DET_W,
+                       .sigma_a = 0.01f,
+                       .sigma_w = 0.0017453292f,
+                       .gamma = 3e4f,
+                       .g = 9.81f};
         det_state_t s;
         det_reset(&s);
         for (int k = 0; k < G_DET_K; k++) {
@@ -120,8 +140,9 @@ static void test_detectors(void **state)
             if (k < G_DET_W - 1) {
                 assert_true(isnan(T) && isnan(want)); /* window not full yet */
                 assert_int_equal(det_decide(&c, T), 1);
-            } else
+            } else {
                 near(T, want, 1e-4 * fabs(want), "det_T", G_DET_K * t + k);
+            }
         }
     }
 }
@@ -129,8 +150,11 @@ static void test_detectors(void **state)
 static double max_abs(const double *a, int n)
 {
     double m = 0;
-    for (int i = 0; i < n; i++)
-        if (fabs(a[i]) > m) m = fabs(a[i]);
+    for (int i = 0; i < n; i++) {
+        if (fabs(a[i]) > m) {
+            m = fabs(a[i]);
+        }
+    }
     return m;
 }
 
@@ -140,14 +164,19 @@ static void test_ekf_predict(void **state)
     ekf_t e;
     for (int r = 0; r < EKF_NX; r++) {
         e.qdiag[r] = g_ekf_qd[r];
-        for (int c = 0; c < EKF_NX; c++) e.P[r][c] = g_ekf_P0[EKF_NX * r + c];
+        for (int c = 0; c < EKF_NX; c++) {
+            e.P[r][c] = g_ekf_P0[EKF_NX * r + c];
+        }
     }
     float R[9];
     q_to_r(R, g_ekf_q);
     ekf_predict(&e, R, g_ekf_fn, 0.001f);
     double tol = 1e-4 * max_abs(g_ekf_Ppred, EKF_NX * EKF_NX);
-    for (int r = 0; r < EKF_NX; r++)
-        for (int c = 0; c < EKF_NX; c++) near(e.P[r][c], g_ekf_Ppred[EKF_NX * r + c], tol, "P_pred", EKF_NX * r + c);
+    for (int r = 0; r < EKF_NX; r++) {
+        for (int c = 0; c < EKF_NX; c++) {
+            near(e.P[r][c], g_ekf_Ppred[EKF_NX * r + c], tol, "P_pred", EKF_NX * r + c);
+        }
+    }
 }
 
 typedef struct {
@@ -172,11 +201,16 @@ static void test_ekf_updates(void **state)
     for (int k = 0; k < 3; k++) {
         const upd_case_t *u = &cases[k];
         ekf_t e;
-        for (int r = 0; r < EKF_NX; r++)
-            for (int c = 0; c < EKF_NX; c++) e.P[r][c] = g_upd_P[EKF_NX * r + c];
+        for (int r = 0; r < EKF_NX; r++) {
+            for (int c = 0; c < EKF_NX; c++) {
+                e.P[r][c] = g_upd_P[EKF_NX * r + c];
+            }
+        }
         ins_state_t s;
         float bg[3], ba[3];
-        for (int i = 0; i < 4; i++) s.q[i] = g_ekf_q[i];
+        for (int i = 0; i < 4; i++) {
+            s.q[i] = g_ekf_q[i];
+        }
         for (int i = 0; i < 3; i++) {
             s.v[i] = g_upd_v[i];
             ksum_set(&s.p[i], g_upd_p[i]);
@@ -188,11 +222,16 @@ static void test_ekf_updates(void **state)
         q_to_r(R, g_ekf_q);
         float nis = ekf_update_block(&e, u->i0, u->m, u->rvar, u->y, &nom, u->lock, R);
         double tol = 1e-4 * max_abs(u->P, EKF_NX * EKF_NX);
-        for (int r = 0; r < EKF_NX; r++)
-            for (int c = 0; c < EKF_NX; c++) near(e.P[r][c], u->P[EKF_NX * r + c], tol, u->name, EKF_NX * r + c);
+        for (int r = 0; r < EKF_NX; r++) {
+            for (int c = 0; c < EKF_NX; c++) {
+                near(e.P[r][c], u->P[EKF_NX * r + c], tol, u->name, EKF_NX * r + c);
+            }
+        }
         float p[3];
         ins_pos(&s, p);
-        for (int i = 0; i < 4; i++) near(s.q[i], u->q[i], 1e-6, "upd_q", k);
+        for (int i = 0; i < 4; i++) {
+            near(s.q[i], u->q[i], 1e-6, "upd_q", k);
+        }
         for (int i = 0; i < 3; i++) {
             near(s.v[i], u->v[i], 1e-6, "upd_v", k);
             near(p[i], u->p[i], 1e-5, "upd_p", k);
@@ -206,8 +245,8 @@ static void test_ekf_updates(void **state)
 int main(void)
 {
     const struct CMUnitTest tests[] = {
-        cmocka_unit_test(test_fusion_fdi), cmocka_unit_test(test_lever_arm),   cmocka_unit_test(test_ins_step),
-        cmocka_unit_test(test_align),      cmocka_unit_test(test_detectors),   cmocka_unit_test(test_ekf_predict),
+        cmocka_unit_test(test_fusion_fdi),  cmocka_unit_test(test_lever_arm), cmocka_unit_test(test_ins_step),
+        cmocka_unit_test(test_align),       cmocka_unit_test(test_detectors), cmocka_unit_test(test_ekf_predict),
         cmocka_unit_test(test_ekf_updates),
     };
     return cmocka_run_group_tests_name("golden", tests, NULL, NULL);

@@ -25,8 +25,12 @@ typedef struct {
 static int wire_send(void *ctx, uint16_t id, uint8_t dlc, const uint8_t *data)
 {
     wire_t *w = ctx;
-    if (w->fail) return -1;
-    if (w->busy || w->n >= WIRE_MAX) return 0;
+    if (w->fail) {
+        return -1;
+    }
+    if (w->busy || w->n >= WIRE_MAX) {
+        return 0;
+    }
     memcpy(w->data[w->n], data, dlc);
     w->dlc[w->n] = dlc;
     w->id[w->n] = id;
@@ -76,7 +80,9 @@ static int pump(pair_t *p, uint64_t now)
 
 static void fill(uint8_t *m, size_t n)
 {
-    for (size_t i = 0; i < n; i++) m[i] = (uint8_t)(i * 7u + 1u);
+    for (size_t i = 0; i < n; i++) {
+        m[i] = (uint8_t)(i * 7u + 1u);
+    }
 }
 
 static void test_single_frame_padded(void **state)
@@ -252,7 +258,9 @@ static void test_busy_link_retries_then_gives_up(void **state)
     pair_init(&p, NULL);
     const uint8_t msg[4] = {1, 2, 3, 4};
     p.wa.busy = 1;
-    for (unsigned i = 0; i <= ISOTP_TXQ; i++) assert_int_equal(isotp_send(&p.a, msg, sizeof msg, 0), ISOTP_OK);
+    for (unsigned i = 0; i <= ISOTP_TXQ; i++) {
+        assert_int_equal(isotp_send(&p.a, msg, sizeof msg, 0), ISOTP_OK);
+    }
     assert_int_equal(isotp_send(&p.a, msg, sizeof msg, 0), ISOTP_E_FULL);
     assert_int_equal(p.a.st.tx_queue_full, 1);
     assert_int_equal(isotp_due_us(&p.a, 0), 0u); /* a frame to retry */

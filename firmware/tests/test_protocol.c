@@ -45,7 +45,9 @@ static void test_cobs(void **state)
         size_t dn = 9999;
         assert_int_equal(proto_cobs_decode(v->enc, v->enc_len, dec, sizeof dec, &dn), PROTO_OK);
         assert_int_equal(dn, v->len);
-        if (v->len) assert_memory_equal(dec, v->data, v->len);
+        if (v->len) {
+            assert_memory_equal(dec, v->data, v->len);
+        }
     }
 }
 
@@ -62,23 +64,32 @@ static void test_serial_vectors(void **state)
         /* decode: the frame completes exactly at its delimiter */
         for (size_t k = 0; k < v->frame_len; k++) {
             int rc = proto_parser_feed(&p, v->frame[k], &f);
-            if (k + 1u < v->frame_len) assert_int_equal(rc, 0);
-            else assert_int_equal(rc, 1);
+            if (k + 1u < v->frame_len) {
+                assert_int_equal(rc, 0);
+            } else {
+                assert_int_equal(rc, 1);
+            }
         }
         assert_int_equal(f.type, v->type);
         assert_int_equal(f.seq, v->seq);
         assert_int_equal(f.t_us, v->t_us);
         assert_int_equal(f.payload_len, v->payload_len);
-        if (v->payload_len) assert_memory_equal(f.payload, v->payload, v->payload_len);
+        if (v->payload_len) {
+            assert_memory_equal(f.payload, v->payload, v->payload_len);
+        }
         /* decoded values: unpacked struct equals the vector's values */
         proto_msg_t m;
         memset(&m, 0, sizeof m);
         assert_int_equal(proto_msg_unpack(f.type, f.payload, f.payload_len, &m), PROTO_OK);
-        if (memcmp(&m, &v->msg, sizeof m) != 0) fail_msg("vector %zu (%s): decoded values differ", i, v->desc);
+        if (memcmp(&m, &v->msg, sizeof m) != 0) {
+            fail_msg("vector %zu (%s): decoded values differ", i, v->desc);
+        }
         /* encode: values -> payload -> frame bytes */
         int n = proto_msg_pack(&v->msg, payload, sizeof payload);
         assert_int_equal(n, v->payload_len);
-        if (n) assert_memory_equal(payload, v->payload, (size_t)n);
+        if (n) {
+            assert_memory_equal(payload, v->payload, (size_t)n);
+        }
         size_t fl = proto_frame_encode_msg(&v->msg, v->seq, v->t_us, out, sizeof out);
         assert_int_equal(fl, v->frame_len);
         assert_memory_equal(out, v->frame, fl);
@@ -98,17 +109,24 @@ static void test_malformed(void **state)
         size_t got = 0;
         for (size_t k = 0; k < v->len; k++) {
             int rc = proto_parser_feed(&p, v->stream[k], &f);
-            if (rc == 0) continue;
-            if (got >= v->n) fail_msg("%s: more outcomes than expected (rc %d)", v->desc, rc);
-            if (rc != v->expect[got].rc) fail_msg("%s: outcome %zu rc %d, expected %d", v->desc, got, rc,
-                                                  v->expect[got].rc);
+            if (rc == 0) {
+                continue;
+            }
+            if (got >= v->n) {
+                fail_msg("%s: more outcomes than expected (rc %d)", v->desc, rc);
+            }
+            if (rc != v->expect[got].rc) {
+                fail_msg("%s: outcome %zu rc %d, expected %d", v->desc, got, rc, v->expect[got].rc);
+            }
             if (rc == 1) {
                 assert_int_equal(f.type, v->expect[got].type);
                 assert_int_equal(f.seq, v->expect[got].seq);
             }
             got++;
         }
-        if (got != v->n) fail_msg("%s: %zu outcomes, expected %u", v->desc, got, v->n);
+        if (got != v->n) {
+            fail_msg("%s: %zu outcomes, expected %u", v->desc, got, v->n);
+        }
     }
 }
 
@@ -125,7 +143,9 @@ static void test_corruption_exhaustive(void **state)
         for (size_t cut = 1; cut + 1u < v->frame_len; cut++) {
             proto_parser_init(&p);
             int rc = 0;
-            for (size_t k = 0; k < cut; k++) assert_int_equal(proto_parser_feed(&p, v->frame[k], &f), 0);
+            for (size_t k = 0; k < cut; k++) {
+                assert_int_equal(proto_parser_feed(&p, v->frame[k], &f), 0);
+            }
             rc = proto_parser_feed(&p, 0, &f);
             assert_true(rc < 0);
         }
@@ -136,11 +156,17 @@ static void test_corruption_exhaustive(void **state)
             int last = 0, oks = 0;
             for (size_t k = 0; k < v->frame_len; k++) {
                 int rc = proto_parser_feed(&p, buf[k], &f);
-                if (rc != 0) last = rc;
-                if (rc == 1) oks++;
+                if (rc != 0) {
+                    last = rc;
+                }
+                if (rc == 1) {
+                    oks++;
+                }
             }
             /* a flip to 0x00 splits the frame: both halves must be rejected */
-            if (oks != 0) fail_msg("%s: bit %zu flipped still accepted", v->desc, bit);
+            if (oks != 0) {
+                fail_msg("%s: bit %zu flipped still accepted", v->desc, bit);
+            }
             assert_true(last < 0);
         }
     }
@@ -158,11 +184,17 @@ static void test_random_garbage(void **state)
         x = x * 1664525u + 1013904223u;
         uint8_t b = (uint8_t)(x >> 24);
         /* delimiters now and then: often in the first half, rarely in the second (runs longer than a frame) */
-        if ((x & (i < 100000u ? 0x3Fu : 0x3FFu)) == 0) b = 0;
-        if (proto_parser_feed(&p, b, &f) != 0) results++;
+        if ((x & (i < 100000u ? 0x3Fu : 0x3FFu)) == 0) {
+            b = 0;
+        }
+        if (proto_parser_feed(&p, b, &f) != 0) {
+            results++;
+        }
     }
     uint32_t errs = 0;
-    for (size_t c = 0; c < PROTO_ERR_COUNT; c++) errs += p.n_err[c];
+    for (size_t c = 0; c < PROTO_ERR_COUNT; c++) {
+        errs += p.n_err[c];
+    }
     assert_int_equal(errs + p.n_ok, results);
     assert_true(errs > 1000u);
     assert_true(p.n_err[PROTO_ERR_OVERSIZE] > 0u);
@@ -177,9 +209,11 @@ static void test_can_vectors(void **state)
     proto_can_asm_init(&a);
     for (size_t i = 0; i < PV_N_CAN; i++) {
         const pv_can_t *v = &pv_can[i];
-        int n = proto_can_encode(v->type, v->seq, v->t_us, v->payload, v->payload_len, fr,
-                                 PROTO_CAN_MAX_FRAMES_PER_MSG);
-        if (n != v->n_frames) fail_msg("%s: %d frames, expected %u", v->desc, n, v->n_frames);
+        int n =
+            proto_can_encode(v->type, v->seq, v->t_us, v->payload, v->payload_len, fr, PROTO_CAN_MAX_FRAMES_PER_MSG);
+        if (n != v->n_frames) {
+            fail_msg("%s: %d frames, expected %u", v->desc, n, v->n_frames);
+        }
         for (int k = 0; k < n; k++) {
             assert_int_equal(fr[k].id, v->frames[k].id);
             assert_int_equal(fr[k].dlc, v->frames[k].dlc);
@@ -192,17 +226,24 @@ static void test_can_vectors(void **state)
             in.dlc = v->frames[k].dlc;
             memcpy(in.data, v->frames[k].data, in.dlc);
             int rc = proto_can_asm_feed(&a, &in, &f);
-            if (k + 1 < n) assert_int_equal(rc, 0);
-            else assert_int_equal(rc, 1);
+            if (k + 1 < n) {
+                assert_int_equal(rc, 0);
+            } else {
+                assert_int_equal(rc, 1);
+            }
         }
         assert_int_equal(f.type, v->type);
         assert_int_equal(f.seq, v->dec_seq);
         assert_int_equal(f.t_us, v->dec_t_us);
         assert_int_equal(f.payload_len, v->payload_len);
-        if (v->payload_len) assert_memory_equal(f.payload, v->dec_payload, v->payload_len);
+        if (v->payload_len) {
+            assert_memory_equal(f.payload, v->dec_payload, v->payload_len);
+        }
         /* too small an output array fails cleanly */
-        if (n > 1) assert_int_equal(proto_can_encode(v->type, v->seq, v->t_us, v->payload, v->payload_len, fr,
-                                                     (size_t)n - 1u), -PROTO_ERR_OVERSIZE);
+        if (n > 1) {
+            assert_int_equal(proto_can_encode(v->type, v->seq, v->t_us, v->payload, v->payload_len, fr, (size_t)n - 1u),
+                             -PROTO_ERR_OVERSIZE);
+        }
     }
     /* a serial-only message has no CAN mapping */
     uint8_t pl[PROTO_LEN_STATUS] = {0};
@@ -225,7 +266,9 @@ static void test_can_malformed(void **state)
             in.dlc = v->frames[k].dlc;
             memcpy(in.data, v->frames[k].data, in.dlc);
             int rc = proto_can_asm_feed(&a, &in, &f);
-            if (rc != v->expect[k]) fail_msg("%s: frame %zu rc %d, expected %d", v->desc, k, rc, v->expect[k]);
+            if (rc != v->expect[k]) {
+                fail_msg("%s: frame %zu rc %d, expected %d", v->desc, k, rc, v->expect[k]);
+            }
         }
     }
     /* random frames: never a crash, every outcome in range */
@@ -236,10 +279,15 @@ static void test_can_malformed(void **state)
         x = x * 1664525u + 1013904223u;
         in.id = (uint16_t)((x >> 8) % 0x240u);
         in.dlc = (uint8_t)((x >> 20) % 10u);        /* includes invalid 9 */
-        for (size_t k = 0; k < 8; k++) { x = x * 1664525u + 1013904223u; in.data[k] = (uint8_t)(x >> 24); }
+        for (size_t k = 0; k < 8; k++) {
+            x = x * 1664525u + 1013904223u;
+            in.data[k] = (uint8_t)(x >> 24);
+        }
         int rc = proto_can_asm_feed(&a, &in, &f);
         assert_true(rc >= -(int)PROTO_ERR_COUNT && rc <= 1);
-        if (rc == 1) assert_true(f.payload_len <= PROTO_MAX_PAYLOAD);
+        if (rc == 1) {
+            assert_true(f.payload_len <= PROTO_MAX_PAYLOAD);
+        }
     }
 }
 
@@ -252,7 +300,9 @@ static void test_calib_blob(void **state)
         const pv_calib_t *v = &pv_calib[i];
         memset(&b, 0, sizeof b);
         int rc = proto_calib_unpack(v->blob, v->len, &b);
-        if (rc != v->expect) fail_msg("calib %s: rc %d, expected %d", v->desc, rc, v->expect);
+        if (rc != v->expect) {
+            fail_msg("calib %s: rc %d, expected %d", v->desc, rc, v->expect);
+        }
         if (rc == PROTO_OK) {
             assert_int_equal(proto_calib_pack(&b, out), PROTO_CALIB_BLOB_LEN);
             assert_memory_equal(out, v->blob, PROTO_CALIB_BLOB_LEN);
@@ -270,7 +320,9 @@ static void test_stream_config_bounds(void **state)
         proto_stream_config_t c;
         assert_int_equal(proto_unpack_stream_config(v->payload, v->len, &c), PROTO_OK);
         int got = proto_check_stream_config(&c);
-        if (got != v->expect) fail_msg("stream_config bounds %s: field %d, expected %d", v->desc, got, v->expect);
+        if (got != v->expect) {
+            fail_msg("stream_config bounds %s: field %d, expected %d", v->desc, got, v->expect);
+        }
     }
 }
 
@@ -283,8 +335,9 @@ static void test_params(void **state)
         const pv_param_t *v = &pv_params[i];
         q = p;
         int rc = params_set(&p, v->id, v->bits);
-        if (rc != v->expect) fail_msg("param %u bits 0x%08lX: rc %d, expected %d", v->id, (unsigned long)v->bits, rc,
-                                      v->expect);
+        if (rc != v->expect) {
+            fail_msg("param %u bits 0x%08lX: rc %d, expected %d", v->id, (unsigned long)v->bits, rc, v->expect);
+        }
         if (rc == PROTO_OK) {
             uint32_t bits = 0;
             assert_int_equal(params_get(&p, v->id, &bits), PROTO_OK);
@@ -319,7 +372,9 @@ static void test_feed_buf_matches_bytes(void **state)
             n += PROTO_MAX_ENCODED_FRAME + 1u;
         } else {
             uint8_t b = (uint8_t)(x >> 16);
-            if ((x & 0x1Fu) == 0u) b = 0;
+            if ((x & 0x1Fu) == 0u) {
+                b = 0;
+            }
             stream[n++] = b;
         }
     }
@@ -329,7 +384,9 @@ static void test_feed_buf_matches_bytes(void **state)
     for (size_t i = 0; i < n;) {
         x = x * 1664525u + 1013904223u;
         size_t chunk = 1u + (x >> 20) % 300u;
-        if (chunk > n - i) chunk = n - i;
+        if (chunk > n - i) {
+            chunk = n - i;
+        }
         size_t end = i + chunk;
         while (i < end) {
             size_t used = 0;
@@ -338,7 +395,9 @@ static void test_feed_buf_matches_bytes(void **state)
             int want = 0;
             for (size_t j = 0; j < used; j++, k++) {
                 want = proto_parser_feed(&pb, stream[k], &fb);
-                if (j + 1u < used) assert_int_equal(want, 0);
+                if (j + 1u < used) {
+                    assert_int_equal(want, 0);
+                }
             }
             assert_int_equal(rc, want);
             if (rc == 1) {
@@ -376,7 +435,7 @@ int main(void)
         cmocka_unit_test(test_stream_config_bounds),
     };
     printf("protocol golden vectors: %u serial, %u malformed streams, %u CAN, %u CAN malformed, %u calib, "
-           "%u params, %u stream_config bounds\n", PV_N_SERIAL, PV_N_MALFORMED, PV_N_CAN, PV_N_CAN_BAD, PV_N_CALIB,
-           PV_N_PARAMS, PV_N_BOUNDS);
+           "%u params, %u stream_config bounds\n",
+           PV_N_SERIAL, PV_N_MALFORMED, PV_N_CAN, PV_N_CAN_BAD, PV_N_CALIB, PV_N_PARAMS, PV_N_BOUNDS);
     return cmocka_run_group_tests_name("protocol", tests, NULL, NULL);
 }

@@ -22,7 +22,9 @@ static int setup(void **state)
 
 static void fill(uint8_t *p, size_t n, uint8_t seed)
 {
-    for (size_t i = 0; i < n; i++) p[i] = (uint8_t)(seed + 7u * i);
+    for (size_t i = 0; i < n; i++) {
+        p[i] = (uint8_t)(seed + 7u * i);
+    }
 }
 
 static void test_crc32_check_value(void **state)
@@ -32,7 +34,9 @@ static void test_crc32_check_value(void **state)
     /* the record CRC is the protocol's CRC-32 (zlib): check value, and a header CRC computed by hand */
     assert_int_equal(proto_crc32(s, 9), 0xCBF43926u);
     uint8_t a[10];
-    for (int i = 0; i < 10; i++) a[i] = (uint8_t)i;
+    for (int i = 0; i < 10; i++) {
+        a[i] = (uint8_t)i;
+    }
     store_t st;
     uint8_t got[10];
     size_t len;

@@ -28,8 +28,9 @@ static void test_range_edge_still_finite(void **state)
     (void)state;
     /* the largest reduced arguments (no phase precision left there, but a defined, finite answer) */
     const float big[] = {3.0e9f, -3.0e9f, 2.9999998e9f, 1.0e8f, -1.0e8f};
-    for (unsigned i = 0; i < sizeof big / sizeof big[0]; i++)
+    for (unsigned i = 0; i < sizeof big / sizeof big[0]; i++) {
         assert_true(pn_isfinite(pn_sinf(big[i])) && pn_isfinite(pn_cosf(big[i])));
+    }
     /* up to 1e7 (4/pi x below 2^24): finite, |sin|, |cos| <= 1, sin^2 + cos^2 = 1 */
     const float x[] = {1.0e7f, -1.0e7f, 9999999.0f, 8192.0f, -8192.5f, 1.0e-30f, 0.0f, -0.0f};
     for (unsigned i = 0; i < sizeof x / sizeof x[0]; i++) {

@@ -76,7 +76,9 @@ static void test_storage_file(void **state)
     assert_int_equal(tw_storage_open(&st, path, 256, err, sizeof err), 0);
     uint8_t b[256];
     assert_int_equal(tw_storage_read(&st, 1, 0, b, 256), 0);
-    for (int i = 0; i < 256; i++) assert_int_equal(b[i], 0xFF); /* created erased */
+    for (int i = 0; i < 256; i++) {
+        assert_int_equal(b[i], 0xFF); /* created erased */
+    }
     const uint8_t w[4] = {9, 8, 7, 6};
     assert_int_equal(tw_storage_write(&st, 1, 252, w, 4), 0);
     assert_int_equal(tw_storage_write(&st, 1, 253, w, 4), -1); /* past the slot end */

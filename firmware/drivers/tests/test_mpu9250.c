@@ -21,7 +21,9 @@ static mpu_array_t arr;
 static void wire_drdy(fake_bus_t *f, unsigned cs)
 {
     mpu_array_t *a = f->user;
-    if (a && cs < a->n) mpu_on_drdy(&a->dev[cs]);
+    if (a && cs < a->n) {
+        mpu_on_drdy(&a->dev[cs]);
+    }
 }
 
 static int setup(void **state)
@@ -123,7 +125,9 @@ static void test_sample_rate_divider(void **state)
     assert_int_equal(mpu_init(&d, &bus, 0, &cfg), 0);
     assert_int_equal(fb.chip[0].regs[MPU_REG_SMPLRT_DIV], 3);
     unsigned n0 = fb.chip[0].samples;
-    while (fb.chip[0].samples == n0) fake_bus_advance(&fb, 1); /* align to a sample */
+    while (fb.chip[0].samples == n0) {
+        fake_bus_advance(&fb, 1); /* align to a sample */
+    }
     n0 = fb.chip[0].samples;
     fake_bus_advance(&fb, 100000);
     assert_int_equal(fb.chip[0].samples - n0, 25); /* 250 Hz for 100 ms */
@@ -225,7 +229,9 @@ static void test_data_ready_and_stale(void **state)
     mpu_cfg_t cfg;
     mpu_cfg_default(&cfg);
     assert_int_equal(mpu_array_init(&arr, &bus, &cfg, 4), 4);
-    for (unsigned i = 0; i < 4; ++i) arr.dev[i].drdy = 0;
+    for (unsigned i = 0; i < 4; ++i) {
+        arr.dev[i].drdy = 0;
+    }
     assert_false(mpu_array_ready(&arr));
     fake_bus_advance(&fb, 1000);
     assert_true(mpu_array_ready(&arr));
@@ -240,8 +246,9 @@ static void test_data_ready_and_stale(void **state)
     }
     /* reading again without a new sample: INT_STATUS is clear -> stale, and read without data-ready */
     assert_int_equal(mpu_array_read(&arr, 1235, &s), 1);
-    for (unsigned i = 0; i < 4; ++i)
+    for (unsigned i = 0; i < 4; ++i) {
         assert_int_equal(s.status[i], PROTO_SENSOR_STATUS_STALE | PROTO_SENSOR_STATUS_NO_DRDY);
+    }
     pn_sensor_info_t info;
     mpu_array_info(&arr, &info);
     assert_int_equal(info.n_sensors, 4);
@@ -410,7 +417,9 @@ static void test_poll_waits_for_data_ready_then_reads_late(void **state)
     unsigned k = 0;
     /* healthy: one sample per data-ready, i.e. 100 in 100 ms, none flagged */
     assert_int_equal(poll_for(100000, &s, &k), 100);
-    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], 0);
+    for (unsigned i = 0; i < 4; ++i) {
+        assert_int_equal(s.status[i], 0);
+    }
     /* sensor 1's INT line dies (it still samples): late reads at 1.5 periods until the driver stops waiting for
      * it (MPU_DRDY_MISS_LIMIT), then one sample per period again; its data is fresh, only no_drdy says so */
     fb.chip[1].drdy_fault = FAKE_DRDY_INT_DEAD;
@@ -472,7 +481,9 @@ static void test_frozen_data_registers_are_stuck(void **state)
     pn_raw_sample_t s;
     unsigned k = 0;
     poll_for(20000, &s, &k);
-    for (unsigned i = 0; i < 4; ++i) assert_int_equal(s.status[i], 0);
+    for (unsigned i = 0; i < 4; ++i) {
+        assert_int_equal(s.status[i], 0);
+    }
     fb.chip[3].freeze_data = 1; /* a stuck register: INT and INT_STATUS go on, the values do not change */
     unsigned flagged = 0, n = 0, first = 0;
     for (unsigned j = 0; j < 30; ++j) {
@@ -480,7 +491,9 @@ static void test_frozen_data_registers_are_stuck(void **state)
             n++;
             assert_false(s.status[3] & (PROTO_SENSOR_STATUS_STALE | PROTO_SENSOR_STATUS_NO_DRDY));
             if (s.status[3] & PROTO_SENSOR_STATUS_STUCK) {
-                if (!flagged) first = n;
+                if (!flagged) {
+                    first = n;
+                }
                 flagged++;
             }
             assert_int_equal(s.status[0], 0);

@@ -7,9 +7,9 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define FLASH_SLOT_SIZE 16384u
-#define FLASH_SLOT_A_ADDR 0x080C0000u
-#define FLASH_SLOT_B_ADDR 0x080E0000u
+#define FLASH_SLOT_SIZE     16384u
+#define FLASH_SLOT_A_ADDR   0x080C0000u
+#define FLASH_SLOT_B_ADDR   0x080E0000u
 #define FLASH_SLOT_A_SECTOR 10u
 #define FLASH_SLOT_B_SECTOR 11u
 

@@ -14,7 +14,7 @@
 #define PN_GIT_HASH "unknown"
 #endif
 
-#define QEMU_CORE_HZ 168000000u   /* netduinoplus2 SYSCLK; the USART ignores BRR, the SysTick uses this clock */
+#define QEMU_CORE_HZ   168000000u   /* netduinoplus2 SYSCLK; the USART ignores BRR, the SysTick uses this clock */
 #define QEMU_SLOT_SIZE 4096u      /* RAM "flash" slot size: enough for a calibration record */
 
 /* Calibration slots A/B in a RAM section that start-up does not zero (.noinit): they keep their contents across

@@ -16,8 +16,8 @@ void spi_init(spi_bus_t *s)
     }
     SPI_CR1(s->base) = 0u;
     SPI_CR2(s->base) = 0u;
-    SPI_CR1(s->base) = SPI_CR1_MSTR | SPI_CR1_SSM | SPI_CR1_SSI | SPI_CR1_CPOL | SPI_CR1_CPHA |
-                       SPI_CR1_BR(s->br_slow) | SPI_CR1_SPE;
+    SPI_CR1(s->base) =
+        SPI_CR1_MSTR | SPI_CR1_SSM | SPI_CR1_SSI | SPI_CR1_CPOL | SPI_CR1_CPHA | SPI_CR1_BR(s->br_slow) | SPI_CR1_SPE;
 }
 
 void spi_set_fast(spi_bus_t *s, int fast)

@@ -25,7 +25,9 @@ typedef struct {
 static void pollset_sim(pollset_t *ps, const twin_t *t)
 {
     ps->sim_lis = ps->sim_cl = -1;
-    if (!t->sim_on) return;
+    if (!t->sim_on) {
+        return;
+    }
     ps->sim_lis = ps->n;
     ps->pf[ps->n++] = (struct pollfd){.fd = t->sim.listen_fd, .events = POLLIN};
     if (t->sim.client_fd >= 0) {
@@ -55,10 +57,12 @@ static void pollset_build(pollset_t *ps, const twin_t *t, int sfd)
     }
     for (int k = 0; k < TW_CAN_MAX_CLIENTS; k++) {
         ps->cl[k] = -1;
-        if (!t->can_on || t->can.cl[k].fd < 0) continue;
+        if (!t->can_on || t->can.cl[k].fd < 0) {
+            continue;
+        }
         ps->cl[k] = ps->n;
-        ps->pf[ps->n++] = (struct pollfd){.fd = t->can.cl[k].fd,
-                                          .events = (short)(POLLIN | (t->can.cl[k].tx.len ? POLLOUT : 0))};
+        ps->pf[ps->n++] =
+            (struct pollfd){.fd = t->can.cl[k].fd, .events = (short)(POLLIN | (t->can.cl[k].tx.len ? POLLOUT : 0))};
     }
     pollset_sim(ps, t);
 }
@@ -66,7 +70,9 @@ static void pollset_build(pollset_t *ps, const twin_t *t, int sfd)
 /* The TCP serial client is gone (or replaced): drop its output and tell the core a session ended. */
 static void serial_client_gone(twin_t *t)
 {
-    if (t->ser.client_fd >= 0) close(t->ser.client_fd);
+    if (t->ser.client_fd >= 0) {
+        close(t->ser.client_fd);
+    }
     t->ser.client_fd = -1;
     t->ser.tx.len = t->ser.tx.head = 0;
     app_on_serial_session(&t->app);
@@ -75,10 +81,14 @@ static void serial_client_gone(twin_t *t)
 static void serial_accept(twin_t *t)
 {
     int fd = accept4(t->ser.listen_fd, NULL, NULL, SOCK_CLOEXEC | SOCK_NONBLOCK);
-    if (fd < 0) return;
+    if (fd < 0) {
+        return;
+    }
     int one = 1;
     setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-    if (t->ser.client_fd >= 0) close(t->ser.client_fd); /* newest client wins */
+    if (t->ser.client_fd >= 0) {
+        close(t->ser.client_fd); /* newest client wins */
+    }
     t->ser.client_fd = fd;
     t->ser.tx.len = t->ser.tx.head = 0; /* stale output was for the old client */
     app_on_serial_session(&t->app);     /* a half frame of the previous client must not eat the first command */
@@ -98,14 +108,22 @@ static void serial_read(twin_t *t, uint64_t now)
 
 static void can_events(twin_t *t, const pollset_t *ps, uint64_t now)
 {
-    if (!t->can_on) return;
-    if (ps->pf[ps->can].revents & POLLIN) tw_can_accept(&t->can);
+    if (!t->can_on) {
+        return;
+    }
+    if (ps->pf[ps->can].revents & POLLIN) {
+        tw_can_accept(&t->can);
+    }
     for (int k = 0; k < TW_CAN_MAX_CLIENTS; k++) {
-        if (ps->cl[k] < 0 || t->can.cl[k].fd < 0) continue;
+        if (ps->cl[k] < 0 || t->can.cl[k].fd < 0) {
+            continue;
+        }
         if (ps->pf[ps->cl[k]].revents & (POLLIN | POLLHUP | POLLERR)) {
             uint64_t before = t->can.rx_frames;
             tw_can_read(&t->can, k, twin_can_rx, t);
-            if (t->can.rx_frames != before) t->last_rx_us = now;
+            if (t->can.rx_frames != before) {
+                t->last_rx_us = now;
+            }
         }
     }
 }
@@ -114,14 +132,20 @@ static void can_events(twin_t *t, const pollset_t *ps, uint64_t now)
 static void flush_outputs(twin_t *t)
 {
     int dfd = tw_serial_data_fd(&t->ser);
-    if (dfd >= 0 && t->ser.tx.len && tw_fifo_flush(&t->ser.tx, dfd) < 0 && t->ser.kind == TW_SER_TCP)
+    if (dfd >= 0 && t->ser.tx.len && tw_fifo_flush(&t->ser.tx, dfd) < 0 && t->ser.kind == TW_SER_TCP) {
         serial_client_gone(t);
-    if (t->ser.kind == TW_SER_PTY && t->ser.tx.len == t->ser.tx.cap)
+    }
+    if (t->ser.kind == TW_SER_PTY && t->ser.tx.len == t->ser.tx.cap) {
         t->ser.tx.len = t->ser.tx.head = 0; /* nobody reads the pty: drop instead of stalling the core */
-    if (!t->can_on) return;
-    for (int k = 0; k < TW_CAN_MAX_CLIENTS; k++)
-        if (t->can.cl[k].fd >= 0 && t->can.cl[k].tx.len && tw_fifo_flush(&t->can.cl[k].tx, t->can.cl[k].fd) < 0)
+    }
+    if (!t->can_on) {
+        return;
+    }
+    for (int k = 0; k < TW_CAN_MAX_CLIENTS; k++) {
+        if (t->can.cl[k].fd >= 0 && t->can.cl[k].tx.len && tw_fifo_flush(&t->can.cl[k].tx, t->can.cl[k].fd) < 0) {
             tw_can_read(&t->can, k, twin_can_rx, t); /* notices the broken peer and drops it */
+        }
+    }
 }
 
 /* ---- the simulated unit's hooks (twin_sim.c plays the control channel's messages through them) ---- */
@@ -130,9 +154,14 @@ static void flush_outputs(twin_t *t)
 static int sim_may_run(void *user)
 {
     const twin_t *t = user;
-    if (t->ser.tx.len >= SIM_TX_HIGH) return 0;
-    for (int k = 0; t->can_on && k < TW_CAN_MAX_CLIENTS; k++)
-        if (t->can.cl[k].fd >= 0 && t->can.cl[k].tx.len >= SIM_TX_HIGH) return 0;
+    if (t->ser.tx.len >= SIM_TX_HIGH) {
+        return 0;
+    }
+    for (int k = 0; t->can_on && k < TW_CAN_MAX_CLIENTS; k++) {
+        if (t->can.cl[k].fd >= 0 && t->can.cl[k].tx.len >= SIM_TX_HIGH) {
+            return 0;
+        }
+    }
     return 1;
 }
 
@@ -154,8 +183,9 @@ static void sim_power(void *user)
 static void sim_reply(void *user, const char *text, size_t n)
 {
     twin_t *t = user;
-    if (t->sim.client_fd >= 0 && send(t->sim.client_fd, text, n, MSG_NOSIGNAL) != (ssize_t)n)
+    if (t->sim.client_fd >= 0 && send(t->sim.client_fd, text, n, MSG_NOSIGNAL) != (ssize_t)n) {
         fprintf(stderr, "pyranav-twin: sim: query reply not sent\n");
+    }
 }
 
 /* poll() timeout: the unit's next due event in realtime mode (sub-millisecond), else a 50 ms heartbeat. */
@@ -164,8 +194,11 @@ static void sim_timeout(const twin_t *t, uint64_t wake, struct timespec *ts)
     uint64_t us = 50000u;
     uint64_t now = twin_wall_us();
     int live = t->app.mode == PROTO_MODE_LIVE || t->sim.q_len || t->sim.in_seg;
-    if (wake == 0u) us = 0u;
-    else if (wake != UINT64_MAX && live) us = wake > now ? (wake - now < us ? wake - now : us) : 0u;
+    if (wake == 0u) {
+        us = 0u;
+    } else if (wake != UINT64_MAX && live) {
+        us = wake > now ? (wake - now < us ? wake - now : us) : 0u;
+    }
     ts->tv_sec = (time_t)(us / 1000000u);
     ts->tv_nsec = (long)(us % 1000000u) * 1000L;
 }
@@ -173,7 +206,9 @@ static void sim_timeout(const twin_t *t, uint64_t wake, struct timespec *ts)
 static void sim_events(twin_t *t, const pollset_t *ps)
 {
     uint64_t wall = twin_wall_us();
-    if (ps->sim_lis >= 0 && (ps->pf[ps->sim_lis].revents & POLLIN)) tw_sim_accept(&t->sim, wall);
+    if (ps->sim_lis >= 0 && (ps->pf[ps->sim_lis].revents & POLLIN)) {
+        tw_sim_accept(&t->sim, wall);
+    }
     if (ps->sim_cl >= 0 && t->sim.client_fd == ps->pf[ps->sim_cl].fd &&
         (ps->pf[ps->sim_cl].revents & (POLLIN | POLLHUP | POLLERR))) {
         t->last_rx_us = wall;
@@ -190,21 +225,30 @@ static int loop(twin_t *t, int sfd, unsigned long idle_s)
         pollset_t ps;
         pollset_build(&ps, t, sfd);
         struct timespec ts = {0, 50000000L};
-        if (t->sim_on) sim_timeout(t, wake, &ts);
+        if (t->sim_on) {
+            sim_timeout(t, wake, &ts);
+        }
         if (ppoll(ps.pf, (nfds_t)ps.n, &ts, NULL) < 0) {
-            if (errno == EINTR) continue;
+            if (errno == EINTR) {
+                continue;
+            }
             fprintf(stderr, "pyranav-twin: error: poll: %s\n", strerror(errno));
             return EXIT_RUNTIME;
         }
         uint64_t now = twin_wall_us();
         if (ps.pf[ps.sig].revents & POLLIN) {
             struct signalfd_siginfo si;
-            if (read(sfd, &si, sizeof si) > 0) return EXIT_OK; /* SIGTERM / SIGINT: clean exit */
+            if (read(sfd, &si, sizeof si) > 0) {
+                return EXIT_OK; /* SIGTERM / SIGINT: clean exit */
+            }
         }
-        if (ps.lis >= 0 && (ps.pf[ps.lis].revents & POLLIN)) serial_accept(t);
+        if (ps.lis >= 0 && (ps.pf[ps.lis].revents & POLLIN)) {
+            serial_accept(t);
+        }
         if (ps.ser >= 0 && tw_serial_data_fd(&t->ser) == ps.pf[ps.ser].fd &&
-            (ps.pf[ps.ser].revents & (POLLIN | POLLHUP | POLLERR)))
+            (ps.pf[ps.ser].revents & (POLLIN | POLLHUP | POLLERR))) {
             serial_read(t, now);
+        }
         can_events(t, &ps, now);
         if (t->sim_on) {
             sim_events(t, &ps);
@@ -215,11 +259,15 @@ static int loop(twin_t *t, int sfd, unsigned long idle_s)
             t->reset_requested = 0;
             app_poll(&t->app); /* flush the ACK before re-initialising */
             flush_outputs(t);
-            if (t->sim_on) tw_sim_boot(&t->sim, twin_wall_us()); /* the board's boot brings the sensors up */
+            if (t->sim_on) {
+                tw_sim_boot(&t->sim, twin_wall_us()); /* the board's boot brings the sensors up */
+            }
             app_init(&t->app, &t->port, &t->cfg);
         }
         flush_outputs(t);
-        if (idle_s && now - t->last_rx_us > (uint64_t)idle_s * 1000000u) return EXIT_OK;
+        if (idle_s && now - t->last_rx_us > (uint64_t)idle_s * 1000000u) {
+            return EXIT_OK;
+        }
     }
 }
 
@@ -239,10 +287,14 @@ int main(int argc, char **argv)
 {
     twin_opts_t o;
     int rc = twin_parse_args(argc, argv, &o, stdout, stderr);
-    if (rc >= 0) return rc;
+    if (rc >= 0) {
+        return rc;
+    }
     static twin_t t; /* big (app state + buffers): keep it off the stack */
     rc = twin_setup(&t, &o);
-    if (rc >= 0) return rc;
+    if (rc >= 0) {
+        return rc;
+    }
     if (app_init(&t.app, &t.port, &t.cfg) < 0) {
         fprintf(stderr, "pyranav-twin: error: core init failed\n");
         return EXIT_INIT;
@@ -252,10 +304,17 @@ int main(int argc, char **argv)
         fprintf(stderr, "pyranav-twin: error: signalfd: %s\n", strerror(errno));
         return EXIT_PORT;
     }
-    if (o.ser_tcp) printf("SERIAL tcp 127.0.0.1:%u\n", (unsigned)t.ser.port);
-    else printf("SERIAL pty %s\n", t.ser.pty_name);
-    if (t.can_on) printf("CAN socketcand 127.0.0.1:%u %s\n", (unsigned)t.can.port, t.can.channel);
-    if (t.sim_on) printf("SIM tcp 127.0.0.1:%u\n", (unsigned)t.sim.port);
+    if (o.ser_tcp) {
+        printf("SERIAL tcp 127.0.0.1:%u\n", (unsigned)t.ser.port);
+    } else {
+        printf("SERIAL pty %s\n", t.ser.pty_name);
+    }
+    if (t.can_on) {
+        printf("CAN socketcand 127.0.0.1:%u %s\n", (unsigned)t.can.port, t.can.channel);
+    }
+    if (t.sim_on) {
+        printf("SIM tcp 127.0.0.1:%u\n", (unsigned)t.sim.port);
+    }
     printf("READY\n");
     fflush(stdout);
     rc = loop(&t, sfd, o.idle_s);

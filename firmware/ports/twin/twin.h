@@ -17,7 +17,7 @@ enum {
     EXIT_RUNTIME = 5,  /* an unrecoverable I/O error while running */
 };
 
-#define TWIN_SLOT_SIZE 4096u
+#define TWIN_SLOT_SIZE     4096u
 #define TWIN_SERIAL_TX_CAP (16u << 20)
 
 typedef struct {

@@ -33,7 +33,9 @@ void tw_fifo_free(tw_fifo_t *f)
 
 size_t tw_fifo_put(tw_fifo_t *f, const uint8_t *p, size_t n)
 {
-    if (n > f->cap - f->len) return 0;
+    if (n > f->cap - f->len) {
+        return 0;
+    }
     if (f->head + f->len + n > f->cap) { /* compact so the data stays linear for write() */
         memmove(f->buf, f->buf + f->head, f->len);
         f->head = 0;
@@ -52,8 +54,12 @@ int tw_fifo_flush(tw_fifo_t *f, int fd)
             f->len -= (size_t)w;
             continue;
         }
-        if (w < 0 && errno == EINTR) continue;
-        if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) return 0;
+        if (w < 0 && errno == EINTR) {
+            continue;
+        }
+        if (w < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) {
+            return 0;
+        }
         return -1;
     }
     f->head = 0;
@@ -141,7 +147,9 @@ int tw_serial_open_tcp(tw_serial_t *s, uint16_t port, size_t txcap, char *err, s
     s->kind = TW_SER_TCP;
     s->master_fd = s->slave_fd = s->client_fd = -1;
     s->listen_fd = tw_listen_tcp(port, &s->port, err, errlen);
-    if (s->listen_fd < 0) return -1;
+    if (s->listen_fd < 0) {
+        return -1;
+    }
     if (tw_fifo_init(&s->tx, txcap) < 0) {
         snprintf(err, errlen, "out of memory");
         return -1;
@@ -152,24 +160,24 @@ int tw_serial_open_tcp(tw_serial_t *s, uint16_t port, size_t txcap, char *err, s
 void tw_serial_close(tw_serial_t *s)
 {
     int *fds[] = {&s->master_fd, &s->slave_fd, &s->listen_fd, &s->client_fd};
-    for (size_t i = 0; i < sizeof fds / sizeof fds[0]; i++)
+    for (size_t i = 0; i < sizeof fds / sizeof fds[0]; i++) {
         if (*fds[i] >= 0) {
             close(*fds[i]);
             *fds[i] = -1;
         }
+    }
     tw_fifo_free(&s->tx);
 }
 
-int tw_serial_data_fd(const tw_serial_t *s)
-{
-    return s->kind == TW_SER_PTY ? s->master_fd : s->client_fd;
-}
+int tw_serial_data_fd(const tw_serial_t *s) { return s->kind == TW_SER_PTY ? s->master_fd : s->client_fd; }
 
 /* ---------------------------------------------------------------- socketcand */
 int tw_can_open(tw_can_t *c, uint16_t port, const char *channel, char *err, size_t errlen)
 {
     memset(c, 0, sizeof *c);
-    for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) c->cl[i].fd = -1;
+    for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) {
+        c->cl[i].fd = -1;
+    }
     snprintf(c->channel, sizeof c->channel, "%s", channel);
     c->listen_fd = tw_listen_tcp(port, &c->port, err, errlen);
     return c->listen_fd < 0 ? -1 : 0;
@@ -177,15 +185,21 @@ int tw_can_open(tw_can_t *c, uint16_t port, const char *channel, char *err, size
 
 static void can_drop_client(tw_can_t *c, int i)
 {
-    if (c->cl[i].fd >= 0) close(c->cl[i].fd);
+    if (c->cl[i].fd >= 0) {
+        close(c->cl[i].fd);
+    }
     c->cl[i].fd = -1;
     tw_fifo_free(&c->cl[i].tx);
 }
 
 void tw_can_close(tw_can_t *c)
 {
-    for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) can_drop_client(c, i);
-    if (c->listen_fd >= 0) close(c->listen_fd);
+    for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) {
+        can_drop_client(c, i);
+    }
+    if (c->listen_fd >= 0) {
+        close(c->listen_fd);
+    }
     c->listen_fd = -1;
 }
 
@@ -199,13 +213,16 @@ void tw_can_accept(tw_can_t *c)
 {
     for (;;) {
         int fd = accept4(c->listen_fd, NULL, NULL, SOCK_CLOEXEC | SOCK_NONBLOCK);
-        if (fd < 0) return;
+        if (fd < 0) {
+            return;
+        }
         int slot = -1;
-        for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++)
+        for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) {
             if (c->cl[i].fd < 0) {
                 slot = i;
                 break;
             }
+        }
         if (slot < 0) {
             close(fd); /* bus full */
             c->refused++;
@@ -229,9 +246,15 @@ void tw_can_accept(tw_can_t *c)
 
 static int hexval(int ch)
 {
-    if (ch >= '0' && ch <= '9') return ch - '0';
-    if (ch >= 'a' && ch <= 'f') return ch - 'a' + 10;
-    if (ch >= 'A' && ch <= 'F') return ch - 'A' + 10;
+    if (ch >= '0' && ch <= '9') {
+        return ch - '0';
+    }
+    if (ch >= 'a' && ch <= 'f') {
+        return ch - 'a' + 10;
+    }
+    if (ch >= 'A' && ch <= 'F') {
+        return ch - 'A' + 10;
+    }
     return -1;
 }
 
@@ -243,15 +266,23 @@ static int parse_hex(const char **p, uint32_t *out, int *ndigits, int maxdigits)
     int n = 0;
     while (*s && *s != ' ') {
         int h = hexval((unsigned char)*s);
-        if (h < 0 || n >= maxdigits) return -1;
+        if (h < 0 || n >= maxdigits) {
+            return -1;
+        }
         v = (v << 4) | (uint32_t)h;
         n++;
         s++;
     }
-    if (n == 0) return -1;
+    if (n == 0) {
+        return -1;
+    }
     *out = v;
-    if (ndigits) *ndigits = n;
-    while (*s == ' ') s++;
+    if (ndigits) {
+        *ndigits = n;
+    }
+    while (*s == ' ') {
+        s++;
+    }
     *p = s;
     return 0;
 }
@@ -259,21 +290,33 @@ static int parse_hex(const char **p, uint32_t *out, int *ndigits, int maxdigits)
 int tw_can_parse_send(const char *body, uint32_t *id, int *ext, uint8_t *dlc, uint8_t data[8])
 {
     const char *p = body;
-    if (strncmp(p, "send ", 5) != 0) return -1;
+    if (strncmp(p, "send ", 5) != 0) {
+        return -1;
+    }
     p += 5;
-    while (*p == ' ') p++;
+    while (*p == ' ') {
+        p++;
+    }
     uint32_t v;
     int nd;
-    if (parse_hex(&p, &v, &nd, 8) < 0) return -1;
+    if (parse_hex(&p, &v, &nd, 8) < 0) {
+        return -1;
+    }
     *ext = nd > 3; /* socketcand: 3 digits standard, 8 extended */
-    if ((*ext && v > 0x1FFFFFFFu) || (!*ext && v > 0x7FFu)) return -1;
+    if ((*ext && v > 0x1FFFFFFFu) || (!*ext && v > 0x7FFu)) {
+        return -1;
+    }
     *id = v;
     uint32_t len;
-    if (parse_hex(&p, &len, NULL, 1) < 0 || len > 8) return -1;
+    if (parse_hex(&p, &len, NULL, 1) < 0 || len > 8) {
+        return -1;
+    }
     *dlc = (uint8_t)len;
     for (uint32_t i = 0; i < len; i++) {
         uint32_t b;
-        if (parse_hex(&p, &b, NULL, 2) < 0) return -1;
+        if (parse_hex(&p, &b, NULL, 2) < 0) {
+            return -1;
+        }
         data[i] = (uint8_t)b;
     }
     return *p == '\0' ? 0 : -1;
@@ -331,16 +374,24 @@ int tw_can_read(tw_can_t *c, int i, tw_can_rx_fn rx, void *user)
             cl->line_len = 0;
             continue;
         }
-        if (!cl->in_elem) continue;
+        if (!cl->in_elem) {
+            continue;
+        }
         if (ch == '>') {
             cl->in_elem = 0;
             /* trim spaces around the body */
             size_t a = 0, b = cl->line_len;
-            while (a < b && cl->line[a] == ' ') a++;
-            while (b > a && cl->line[b - 1] == ' ') b--;
+            while (a < b && cl->line[a] == ' ') {
+                a++;
+            }
+            while (b > a && cl->line[b - 1] == ' ') {
+                b--;
+            }
             cl->line[b] = '\0';
             can_element(c, i, cl->line + a, rx, user);
-            if (cl->fd < 0) return -1;
+            if (cl->fd < 0) {
+                return -1;
+            }
             continue;
         }
         if (cl->line_len + 1 >= TW_CAN_LINE_MAX) { /* oversize element: drop it */
@@ -357,28 +408,38 @@ int tw_can_broadcast(tw_can_t *c, int except, uint32_t id, int ext, uint8_t dlc,
 {
     char line[96];
     char hex[17];
-    if (dlc > 8) dlc = 8;
-    for (uint8_t k = 0; k < dlc; k++) snprintf(hex + 2 * k, 3, "%02X", data[k]);
+    if (dlc > 8) {
+        dlc = 8;
+    }
+    for (uint8_t k = 0; k < dlc; k++) {
+        snprintf(hex + 2 * k, 3, "%02X", data[k]);
+    }
     hex[2 * dlc] = '\0';
     /* Data bytes contiguous, and the space before " >" kept even for dlc 0 (python-can splits on spaces). */
-    if (ext)
+    if (ext) {
         snprintf(line, sizeof line, "< frame %08X %lu.%06lu %s >", (unsigned)(id & 0x1FFFFFFFu),
                  (unsigned long)(t_us / 1000000u), (unsigned long)(t_us % 1000000u), hex);
-    else
+    } else {
         snprintf(line, sizeof line, "< frame %03X %lu.%06lu %s >", (unsigned)(id & 0x7FFu),
                  (unsigned long)(t_us / 1000000u), (unsigned long)(t_us % 1000000u), hex);
+    }
     int any = 0, full = 0;
     size_t len = strlen(line);
     for (int i = 0; i < TW_CAN_MAX_CLIENTS; i++) {
         tw_can_client_t *cl = &c->cl[i];
-        if (i == except || cl->fd < 0 || cl->state != TW_CAN_RAW) continue;
-        if (tw_fifo_put(&cl->tx, (const uint8_t *)line, len) == len) any = 1;
-        else {
+        if (i == except || cl->fd < 0 || cl->state != TW_CAN_RAW) {
+            continue;
+        }
+        if (tw_fifo_put(&cl->tx, (const uint8_t *)line, len) == len) {
+            any = 1;
+        } else {
             full = 1;
             c->dropped++;
         }
     }
-    if (any) c->tx_frames++;
+    if (any) {
+        c->tx_frames++;
+    }
     return full ? 0 : 1;
 }
 
@@ -414,7 +475,9 @@ int tw_storage_open(tw_storage_t *st, const char *path, uint32_t slot_size, char
 
 void tw_storage_close(tw_storage_t *st)
 {
-    if (st->fd >= 0) close(st->fd);
+    if (st->fd >= 0) {
+        close(st->fd);
+    }
     st->fd = -1;
 }
 
@@ -426,7 +489,9 @@ static int slot_range(const tw_storage_t *st, unsigned slot, uint32_t off, size_
 int tw_storage_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t n)
 {
     tw_storage_t *st = ctx;
-    if (!slot_range(st, slot, off, n)) return -1;
+    if (!slot_range(st, slot, off, n)) {
+        return -1;
+    }
     ssize_t r = pread(st->fd, buf, n, (off_t)slot * st->slot_size + off);
     return r == (ssize_t)n ? 0 : -1;
 }
@@ -434,21 +499,29 @@ int tw_storage_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t
 int tw_storage_write(void *ctx, unsigned slot, uint32_t off, const uint8_t *buf, size_t n)
 {
     tw_storage_t *st = ctx;
-    if (!slot_range(st, slot, off, n)) return -1;
+    if (!slot_range(st, slot, off, n)) {
+        return -1;
+    }
     ssize_t w = pwrite(st->fd, buf, n, (off_t)slot * st->slot_size + off);
-    if (w != (ssize_t)n) return -1;
+    if (w != (ssize_t)n) {
+        return -1;
+    }
     return fdatasync(st->fd) == 0 ? 0 : -1;
 }
 
 int tw_storage_erase(void *ctx, unsigned slot)
 {
     tw_storage_t *st = ctx;
-    if (slot >= 2) return -1;
+    if (slot >= 2) {
+        return -1;
+    }
     uint8_t ff[256];
     memset(ff, 0xFF, sizeof ff);
     for (uint32_t o = 0; o < st->slot_size; o += (uint32_t)sizeof ff) {
         size_t n = st->slot_size - o < sizeof ff ? st->slot_size - o : sizeof ff;
-        if (pwrite(st->fd, ff, n, (off_t)slot * st->slot_size + o) != (ssize_t)n) return -1;
+        if (pwrite(st->fd, ff, n, (off_t)slot * st->slot_size + o) != (ssize_t)n) {
+            return -1;
+        }
     }
     return fdatasync(st->fd) == 0 ? 0 : -1;
 }

@@ -43,7 +43,7 @@ int tw_serial_data_fd(const tw_serial_t *s); /* fd that carries bytes now (-1 if
 
 /* ---- socketcand server (text protocol over TCP, see ../shared/NOTES-platform.md) ---- */
 #define TW_CAN_MAX_CLIENTS 4
-#define TW_CAN_LINE_MAX 256
+#define TW_CAN_LINE_MAX    256
 
 typedef enum { TW_CAN_HELLO = 0, TW_CAN_OPEN, TW_CAN_RAW } tw_can_state_t;
 

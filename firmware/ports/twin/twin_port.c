@@ -46,7 +46,9 @@ static int twin_can_send(void *ctx, uint32_t id, int ext, uint8_t dlc, const uin
 static int ram_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t n)
 {
     twin_t *t = ctx;
-    if (slot > 1 || off > TWIN_SLOT_SIZE || n > TWIN_SLOT_SIZE - off) return -1;
+    if (slot > 1 || off > TWIN_SLOT_SIZE || n > TWIN_SLOT_SIZE - off) {
+        return -1;
+    }
     memcpy(buf, t->ram_storage + slot * TWIN_SLOT_SIZE + off, n);
     return 0;
 }
@@ -54,7 +56,9 @@ static int ram_read(void *ctx, unsigned slot, uint32_t off, uint8_t *buf, size_t
 static int ram_write(void *ctx, unsigned slot, uint32_t off, const uint8_t *buf, size_t n)
 {
     twin_t *t = ctx;
-    if (slot > 1 || off > TWIN_SLOT_SIZE || n > TWIN_SLOT_SIZE - off) return -1;
+    if (slot > 1 || off > TWIN_SLOT_SIZE || n > TWIN_SLOT_SIZE - off) {
+        return -1;
+    }
     memcpy(t->ram_storage + slot * TWIN_SLOT_SIZE + off, buf, n);
     return 0;
 }
@@ -62,7 +66,9 @@ static int ram_write(void *ctx, unsigned slot, uint32_t off, const uint8_t *buf,
 static int ram_erase(void *ctx, unsigned slot)
 {
     twin_t *t = ctx;
-    if (slot > 1) return -1;
+    if (slot > 1) {
+        return -1;
+    }
     memset(t->ram_storage + slot * TWIN_SLOT_SIZE, 0xFF, TWIN_SLOT_SIZE);
     return 0;
 }
@@ -82,14 +88,18 @@ static int file_erase(void *ctx, unsigned slot) { return tw_storage_erase(&((twi
 static int twin_sensors_read(void *ctx, pn_raw_sample_t *out)
 {
     twin_t *t = ctx;
-    if (!t->sim_on) return -1; /* without --sim the twin has no sensors: replay only */
+    if (!t->sim_on) {
+        return -1; /* without --sim the twin has no sensors: replay only */
+    }
     return mpu_array_poll(&t->sim.arr, tw_sim_now(&t->sim), out); /* the driver, as on the board */
 }
 
 static int twin_sensor_info(void *ctx, pn_sensor_info_t *out)
 {
     twin_t *t = ctx;
-    if (!t->sim_on) return -1;
+    if (!t->sim_on) {
+        return -1;
+    }
     mpu_array_info(&t->sim.arr, out);
     return 0;
 }
@@ -126,7 +136,9 @@ static int setup_storage(twin_t *t, const twin_opts_t *o)
         return -1;
     }
     t->ram_storage = malloc(2 * TWIN_SLOT_SIZE);
-    if (!t->ram_storage) return EXIT_PORT;
+    if (!t->ram_storage) {
+        return EXIT_PORT;
+    }
     memset(t->ram_storage, 0xFF, 2 * TWIN_SLOT_SIZE);
     p->storage_read = ram_read;
     p->storage_write = ram_write;
@@ -158,7 +170,9 @@ int twin_setup(twin_t *t, const twin_opts_t *o)
     p->serial_write = twin_serial_write;
     p->can_send = t->can_on ? twin_can_send : NULL;
     int rc = setup_storage(t, o);
-    if (rc >= 0) return rc;
+    if (rc >= 0) {
+        return rc;
+    }
     p->sensors_read = twin_sensors_read;
     if (o->sim) {
         tw_sim_init(&t->sim, (unsigned)o->n_sensors, twin_wall_us());
@@ -184,9 +198,15 @@ int twin_setup(twin_t *t, const twin_opts_t *o)
 void twin_teardown(twin_t *t)
 {
     tw_serial_close(&t->ser);
-    if (t->can_on) tw_can_close(&t->can);
-    if (t->st_on) tw_storage_close(&t->st);
-    if (t->sim_on) tw_sim_close(&t->sim);
+    if (t->can_on) {
+        tw_can_close(&t->can);
+    }
+    if (t->st_on) {
+        tw_storage_close(&t->st);
+    }
+    if (t->sim_on) {
+        tw_sim_close(&t->sim);
+    }
     free(t->ram_storage);
     t->ram_storage = NULL;
 }

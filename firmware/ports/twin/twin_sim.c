@@ -15,7 +15,9 @@
 static void sim_drdy(fake_bus_t *fb, unsigned cs)
 {
     tw_sim_t *s = fb->user;
-    if (cs < s->arr.n) mpu_on_drdy(&s->arr.dev[cs]); /* the INT line of chip cs (the board: EXTI) */
+    if (cs < s->arr.n) {
+        mpu_on_drdy(&s->arr.dev[cs]); /* the INT line of chip cs (the board: EXTI) */
+    }
 }
 
 void tw_sim_set_clock(tw_sim_t *s, int lockstep, uint64_t wall_us)
@@ -41,7 +43,9 @@ void tw_sim_init(tw_sim_t *s, unsigned n_chips, uint64_t wall_us)
     s->listen_fd = s->client_fd = -1;
     s->n_chips = n_chips >= 1u && n_chips <= PN_MAX_SENSORS ? n_chips : PN_MAX_SENSORS;
     fake_bus_init(&s->fb);
-    for (unsigned i = s->n_chips; i < 4u; i++) s->fb.chip[i].present = 0;
+    for (unsigned i = s->n_chips; i < 4u; i++) {
+        s->fb.chip[i].present = 0;
+    }
     s->fb.on_int = sim_drdy;
     s->fb.user = s;
     tw_sim_boot(s, wall_us);
@@ -72,21 +76,27 @@ static int expected_len(uint8_t type, const uint8_t *p)
 
 int tw_sim_feed(tw_sim_t *s, const uint8_t *buf, size_t n)
 {
-    if (n > sizeof s->rx - s->rx_len) return -1; /* the caller reads only when tw_sim_want_input */
+    if (n > sizeof s->rx - s->rx_len) {
+        return -1; /* the caller reads only when tw_sim_want_input */
+    }
     memcpy(s->rx + s->rx_len, buf, n);
     s->rx_len += n;
     size_t off = 0;
     while (s->rx_len - off >= 3u && s->q_len < TW_SIM_QUEUE) {
         const uint8_t *h = s->rx + off;
         size_t len = (size_t)h[1] | ((size_t)h[2] << 8);
-        if (h[0] == TW_SIM_SAMPLE && len <= TW_SIM_MSG_MAX && s->rx_len - off < 7u) break; /* its n not here yet */
+        if (h[0] == TW_SIM_SAMPLE && len <= TW_SIM_MSG_MAX && s->rx_len - off < 7u) {
+            break; /* its n not here yet */
+        }
         int want = len <= TW_SIM_MSG_MAX ? expected_len(h[0], h + 3) : -1;
         if (want < 0 || (size_t)want != len) { /* an unknown type or a wrong length: not our bench */
             s->bad++;
             s->rx_len = 0;
             return -1;
         }
-        if (s->rx_len - off < 3u + len) break;
+        if (s->rx_len - off < 3u + len) {
+            break;
+        }
         tw_sim_msg_t *m = &s->q[(s->q_head + s->q_len) % TW_SIM_QUEUE];
         m->type = h[0];
         m->len = (uint8_t)len;
@@ -114,7 +124,9 @@ static void apply_sample(tw_sim_t *s, const tw_sim_msg_t *m)
         for (unsigned k = 0; k < 3; k++) {
             ch->raw_acc[k] = le16s(c + 1 + 2 * k);
             ch->raw_gyr[k] = le16s(c + 9 + 2 * k);
-            if (c[0] & 1u) ch->raw_mag[k] = le16s(c + 15 + 2 * k);
+            if (c[0] & 1u) {
+                ch->raw_mag[k] = le16s(c + 15 + 2 * k);
+            }
         }
         ch->raw_temp = le16s(c + 7);
     }
@@ -128,7 +140,9 @@ static void apply_sample(tw_sim_t *s, const tw_sim_msg_t *m)
 
 static void apply_fault(tw_sim_t *s, const uint8_t *p)
 {
-    if (p[0] >= 4u) return;
+    if (p[0] >= 4u) {
+        return;
+    }
     fake_chip_t *c = &s->fb.chip[p[0]];
     switch (p[1]) {
     case TW_FAULT_WHO_AM_I:
@@ -145,7 +159,9 @@ static void apply_fault(tw_sim_t *s, const uint8_t *p)
 
 static void apply_chip(tw_sim_t *s, const uint8_t *p)
 {
-    if (p[0] >= 4u) return;
+    if (p[0] >= 4u) {
+        return;
+    }
     fake_chip_t *c = &s->fb.chip[p[0]];
     c->present = p[1] != 0u;
     c->who_am_i = p[2];
@@ -158,22 +174,26 @@ static void query(tw_sim_t *s, uint8_t what, const tw_sim_hooks_t *h)
 {
     char t[512];
     int n;
-    if (!h->reply) return;
+    if (!h->reply) {
+        return;
+    }
     if (what == 0u) {
-        n = snprintf(t, sizeof t, "STATS t_us=%llu applied=%llu late=%llu late_us=%llu queued=%u lockstep=%d "
-                     "powers=%llu bad=%llu present=%u\n", (unsigned long long)s->fb.t_us,
-                     (unsigned long long)s->applied, (unsigned long long)s->late, (unsigned long long)s->late_us,
-                     s->q_len, s->lockstep, (unsigned long long)s->powers, (unsigned long long)s->bad,
-                     mpu_array_present(&s->arr));
+        n = snprintf(t, sizeof t,
+                     "STATS t_us=%llu applied=%llu late=%llu late_us=%llu queued=%u lockstep=%d "
+                     "powers=%llu bad=%llu present=%u\n",
+                     (unsigned long long)s->fb.t_us, (unsigned long long)s->applied, (unsigned long long)s->late,
+                     (unsigned long long)s->late_us, s->q_len, s->lockstep, (unsigned long long)s->powers,
+                     (unsigned long long)s->bad, mpu_array_present(&s->arr));
         h->reply(h->user, t, (size_t)n);
         for (unsigned i = 0; i < 4u; i++) {
             const fake_chip_t *c = &s->fb.chip[i];
             const mpu_dev_t *d = &s->arr.dev[i];
-            n = snprintf(t, sizeof t, "CHIP %u samples=%u int_pulses=%u burst_reads=%u reg_writes=%u xfers=%u "
+            n = snprintf(t, sizeof t,
+                         "CHIP %u samples=%u int_pulses=%u burst_reads=%u reg_writes=%u xfers=%u "
                          "mag_samples=%u fuse_reads_ok=%u early_access=%u fast_writes=%u drv_status=%u drv_reads=%u "
-                         "drv_stale=%u drv_stuck=%u drv_late=%u drv_mag_overflows=%u who_am_i=%u\n", i, c->samples,
-                         c->int_pulses, c->burst_reads, c->reg_writes, c->xfers, c->mag_samples, c->fuse_reads_ok,
-                         c->early_access, c->fast_writes, (unsigned)d->status, (unsigned)d->reads,
+                         "drv_stale=%u drv_stuck=%u drv_late=%u drv_mag_overflows=%u who_am_i=%u\n",
+                         i, c->samples, c->int_pulses, c->burst_reads, c->reg_writes, c->xfers, c->mag_samples,
+                         c->fuse_reads_ok, c->early_access, c->fast_writes, (unsigned)d->status, (unsigned)d->reads,
                          (unsigned)d->stale, (unsigned)d->stuck_reads, (unsigned)d->late_reads,
                          (unsigned)d->mag_overflows, (unsigned)d->who_am_i);
             h->reply(h->user, t, (size_t)n);
@@ -202,10 +222,14 @@ static void apply(tw_sim_t *s, const tw_sim_msg_t *m, uint64_t wall_us, const tw
     case TW_SIM_FAULT: apply_fault(s, m->p); break;
     case TW_SIM_QUERY: query(s, m->p[0], h); break;
     case TW_SIM_POWER:
-        for (unsigned i = 0; i < 4u; i++) fake_chip_power_on(&s->fb, i);
+        for (unsigned i = 0; i < 4u; i++) {
+            fake_chip_power_on(&s->fb, i);
+        }
         tw_sim_boot(s, wall_us);
         s->powers++;
-        if (h->power) h->power(h->user);
+        if (h->power) {
+            h->power(h->user);
+        }
         break;
     default: break;
     }
@@ -214,7 +238,9 @@ static void apply(tw_sim_t *s, const tw_sim_msg_t *m, uint64_t wall_us, const tw
 static void tick(tw_sim_t *s, uint64_t us, const tw_sim_hooks_t *h)
 {
     fake_bus_advance(&s->fb, us);
-    if (h->after_tick) h->after_tick(h->user);
+    if (h->after_tick) {
+        h->after_tick(h->user);
+    }
 }
 
 uint64_t tw_sim_step(tw_sim_t *s, uint64_t wall_us, const tw_sim_hooks_t *h)
@@ -237,13 +263,17 @@ uint64_t tw_sim_step(tw_sim_t *s, uint64_t wall_us, const tw_sim_hooks_t *h)
         }
         if (s->q_len) {
             const tw_sim_msg_t *m = &s->q[s->q_head];
-            if (s->lockstep && m->type == TW_SIM_SAMPLE && h->may_run && !h->may_run(h->user)) return UINT64_MAX;
+            if (s->lockstep && m->type == TW_SIM_SAMPLE && h->may_run && !h->may_run(h->user)) {
+                return UINT64_MAX;
+            }
             s->q_head = (s->q_head + 1u) % TW_SIM_QUEUE;
             s->q_len--;
             apply(s, m, wall_us, h);
             continue;
         }
-        if (s->lockstep) return UINT64_MAX; /* the unit's clock waits for the next sample */
+        if (s->lockstep) {
+            return UINT64_MAX; /* the unit's clock waits for the next sample */
+        }
         if (s->fb.t_us < tgt) { /* realtime without data: the chips sample on, with the last input */
             tick(s, tgt - s->fb.t_us < period ? tgt - s->fb.t_us : period, h);
             continue;
@@ -256,14 +286,18 @@ uint64_t tw_sim_step(tw_sim_t *s, uint64_t wall_us, const tw_sim_hooks_t *h)
 int tw_sim_listen(tw_sim_t *s, uint16_t port, char *err, size_t errlen)
 {
     int fd = tw_listen_tcp(port, &s->port, err, errlen);
-    if (fd < 0) return -1;
+    if (fd < 0) {
+        return -1;
+    }
     s->listen_fd = fd;
     return 0;
 }
 
 static void drop_client(tw_sim_t *s, uint64_t wall_us)
 {
-    if (s->client_fd >= 0) close(s->client_fd);
+    if (s->client_fd >= 0) {
+        close(s->client_fd);
+    }
     s->client_fd = -1;
     s->rx_len = 0;
     tw_sim_set_clock(s, 0, wall_us); /* nobody paces the unit any more: it lives in real time */
@@ -272,10 +306,14 @@ static void drop_client(tw_sim_t *s, uint64_t wall_us)
 void tw_sim_accept(tw_sim_t *s, uint64_t wall_us)
 {
     int fd = accept4(s->listen_fd, NULL, NULL, SOCK_CLOEXEC | SOCK_NONBLOCK);
-    if (fd < 0) return;
+    if (fd < 0) {
+        return;
+    }
     int one = 1;
     setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
-    if (s->client_fd >= 0) drop_client(s, wall_us); /* the newest bench wins */
+    if (s->client_fd >= 0) {
+        drop_client(s, wall_us); /* the newest bench wins */
+    }
     s->client_fd = fd;
     s->clients++;
 }
@@ -297,7 +335,11 @@ void tw_sim_read(tw_sim_t *s, uint64_t wall_us)
 
 void tw_sim_close(tw_sim_t *s)
 {
-    if (s->client_fd >= 0) close(s->client_fd);
-    if (s->listen_fd >= 0) close(s->listen_fd);
+    if (s->client_fd >= 0) {
+        close(s->client_fd);
+    }
+    if (s->listen_fd >= 0) {
+        close(s->listen_fd);
+    }
     s->client_fd = s->listen_fd = -1;
 }

@@ -31,12 +31,18 @@
 #include "fake_mpu9250.h"
 #include "mpu9250.h"
 
-#define TW_SIM_QUEUE 4096u
+#define TW_SIM_QUEUE   4096u
 #define TW_SIM_MSG_MAX 96u
-#define TW_SIM_RX 8192u
+#define TW_SIM_RX      8192u
 
-enum { TW_SIM_CLOCK = 0x01, TW_SIM_CHIP = 0x02, TW_SIM_POWER = 0x03, TW_SIM_FAULT = 0x04, TW_SIM_SAMPLE = 0x10,
-       TW_SIM_QUERY = 0x20 };
+enum {
+    TW_SIM_CLOCK = 0x01,
+    TW_SIM_CHIP = 0x02,
+    TW_SIM_POWER = 0x03,
+    TW_SIM_FAULT = 0x04,
+    TW_SIM_SAMPLE = 0x10,
+    TW_SIM_QUERY = 0x20
+};
 enum { TW_FAULT_WHO_AM_I = 1, TW_FAULT_DRDY = 2, TW_FAULT_FREEZE = 3, TW_FAULT_HOFL = 4, TW_FAULT_ABSENT = 5 };
 
 typedef struct {

@@ -40,7 +40,7 @@ static void setup(void)
     float C[4][9], r[4][3];
     const float deg = PN_PI / 180.0f;
     fu_pyramid(C, r, 4, B.p.geom_alpha_deg * deg, B.p.geom_azimuth0_deg * deg, B.p.geom_radius_m, 0.0f);
-    fu_design_build(&B.d, 4, FU_TRIAD, (const float(*)[9])C, (const float(*)[3])r);
+    fu_design_build(&B.d, 4, FU_TRIAD, (const float (*)[9])C, (const float (*)[3])r);
     const float w[3] = {0.3f, 4.0f, -0.2f}, f[3] = {2.0f, -1.0f, 12.0f}, m[3] = {20.0f, 10.0f, -40.0f};
     for (unsigned j = 0; j < B.d.m; j++) {
         B.z[0][j] = v3_dot(B.d.h[j], w) + 0.001f * (float)j;
@@ -51,8 +51,12 @@ static void setup(void)
         B.sig2[2][j] = B.p.fusion_sigma_mag * B.p.fusion_sigma_mag;
     }
     B.fc = (fdi_cfg_t){.enable = 1, .persist = 50, .zq = B.p.fdi_threshold, .rel = B.p.fdi_rel_acc};
-    B.dc = (det_cfg_t){.type = 0, .window = (uint8_t)B.p.detector_window, .sigma_a = B.p.detector_sigma_a,
-                       .sigma_w = B.p.detector_sigma_g, .gamma = B.p.detector_gamma, .g = B.p.gravity};
+    B.dc = (det_cfg_t){.type = 0,
+                       .window = (uint8_t)B.p.detector_window,
+                       .sigma_a = B.p.detector_sigma_a,
+                       .sigma_w = B.p.detector_sigma_g,
+                       .gamma = B.p.detector_gamma,
+                       .g = B.p.gravity};
     det_reset(&B.ds);
     B.ec = (ekf_cfg_t){1e-5f, 1e-5f, 1.7e-3f, 1.7e-3f, 1e-4f, 0.05f, 0.1f, 1e-4f, 1e-5f, 1e-4f, 1, 1};
     ekf_init(&B.e, &B.ec, 0.001f);
@@ -68,7 +72,7 @@ static void setup(void)
         sig[1][i] = B.p.fusion_sigma_acc;
         sig[2][i] = B.p.fusion_sigma_mag;
     }
-    nav_init(&B.nav, &B.p, &B.d, (const float(*)[4])sig, 1000.0f);
+    nav_init(&B.nav, &B.p, &B.d, (const float (*)[4])sig, 1000.0f);
 }
 
 /* fusion of one sample = gyro + accel channels with FDI (the magnetometer runs at 100 Hz: one tenth of a mag
@@ -97,14 +101,18 @@ void bench_run_ins(long n)
     for (long k = 0; k < n; k++) {
         ins_step(&B.ins, w, f, 0.001f, 9.81f, w, 1);
         B.sink = B.ins.q[0];
-        if ((k & 1023) == 0) B.ins.v[0] = B.ins.v[1] = B.ins.v[2] = 0.0f; /* keep the numbers bounded */
+        if ((k & 1023) == 0) {
+            B.ins.v[0] = B.ins.v[1] = B.ins.v[2] = 0.0f; /* keep the numbers bounded */
+        }
     }
 }
 
 void bench_run_detector(long n)
 {
     const float w[3] = {0.3f, 4.0f, -0.2f}, f[3] = {2.0f, -1.0f, 12.0f};
-    for (long k = 0; k < n; k++) B.sink = det_step(&B.ds, &B.dc, f, w);
+    for (long k = 0; k < n; k++) {
+        B.sink = det_step(&B.ds, &B.dc, f, w);
+    }
 }
 
 void bench_run_ekf_predict(long n)
@@ -113,7 +121,9 @@ void bench_run_ekf_predict(long n)
     for (long k = 0; k < n; k++) {
         ekf_predict(&B.e, B.R, fn, 0.001f);
         B.sink = B.e.P[4][4];
-        if ((k & 4095) == 4095) ekf_init(&B.e, &B.ec, 0.001f);
+        if ((k & 4095) == 4095) {
+            ekf_init(&B.e, &B.ec, 0.001f);
+        }
     }
 }
 
@@ -121,7 +131,9 @@ void bench_run_ekf_update(long n)
 {
     ekf_nominal_t nom = {&B.ins, B.bg, B.ba};
     const float fn[3] = {0.3f, -0.2f, 9.9f};
-    for (int k = 0; k < 200; k++) ekf_predict(&B.e, B.R, fn, 0.001f); /* a covariance as after a swing */
+    for (int k = 0; k < 200; k++) {
+        ekf_predict(&B.e, B.R, fn, 0.001f); /* a covariance as after a swing */
+    }
     static float P0[EKF_NX][EKF_NX];
     memcpy(P0, B.e.P, sizeof P0);
     for (long k = 0; k < n; k++) {
@@ -136,9 +148,14 @@ void bench_run_pipeline(long n)
 {
     nav_input_t in;
     nav_output_t o;
-    for (unsigned c = 0; c < 3; c++)
-        for (unsigned j = 0; j < B.d.m; j++) in.z[c][j] = B.z[c][j];
-    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) in.st[i] = in.mst[i] = 0u;
+    for (unsigned c = 0; c < 3; c++) {
+        for (unsigned j = 0; j < B.d.m; j++) {
+            in.z[c][j] = B.z[c][j];
+        }
+    }
+    for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {
+        in.st[i] = in.mst[i] = 0u;
+    }
     for (long k = 0; k < n; k++) {
         in.t_us = 1000u * (uint64_t)B.nav.k;
         /* alternate still (stance, ZUPT) and moving blocks of 500 samples, magnetometer every 10th sample */
@@ -171,31 +188,43 @@ int main(int argc, char **argv)
     int reps = 5;
     const char *only = NULL;
     for (int i = 1; i < argc; i++) {
-        if (!strcmp(argv[i], "--n") && i + 1 < argc) n = atol(argv[++i]);
-        else if (!strcmp(argv[i], "--block") && i + 1 < argc) only = argv[++i];
-        else if (!strcmp(argv[i], "--reps") && i + 1 < argc) reps = atoi(argv[++i]);
-        else {
-            fprintf(stderr, "usage: bench_blocks [--n N] [--reps R] [--block fusion|ins|detector|ekf_predict|ekf_update|pipeline]\n");
+        if (!strcmp(argv[i], "--n") && i + 1 < argc) {
+            n = atol(argv[++i]);
+        } else if (!strcmp(argv[i], "--block") && i + 1 < argc) {
+            only = argv[++i];
+        } else if (!strcmp(argv[i], "--reps") && i + 1 < argc) {
+            reps = atoi(argv[++i]);
+        } else {
+            fprintf(stderr, "usage: bench_blocks [--n N] [--reps R] [--block "
+                            "fusion|ins|detector|ekf_predict|ekf_update|pipeline]\n");
             return 2;
         }
     }
-    if (n < 1) n = 1;
-    if (reps < 1) reps = 1;
-    const blk_t blocks[] = {{"fusion", bench_run_fusion},           {"ins", bench_run_ins},
-                            {"detector", bench_run_detector},       {"ekf_predict", bench_run_ekf_predict},
-                            {"ekf_update", bench_run_ekf_update},   {"pipeline", bench_run_pipeline}};
+    if (n < 1) {
+        n = 1;
+    }
+    if (reps < 1) {
+        reps = 1;
+    }
+    const blk_t blocks[] = {{"fusion", bench_run_fusion},         {"ins", bench_run_ins},
+                            {"detector", bench_run_detector},     {"ekf_predict", bench_run_ekf_predict},
+                            {"ekf_update", bench_run_ekf_update}, {"pipeline", bench_run_pipeline}};
     setup();
     printf("{\"n\": %ld, \"reps\": %d, \"ns_per_call\": {", n, reps);
     int first = 1, found = 0;
     for (size_t b = 0; b < sizeof blocks / sizeof blocks[0]; b++) {
-        if (only && strcmp(only, blocks[b].name)) continue;
+        if (only && strcmp(only, blocks[b].name)) {
+            continue;
+        }
         found = 1;
         double best = 1e30;
         for (int rep = 0; rep < reps; rep++) { /* best of R: the least disturbed run on a shared machine */
             double t0 = now_ns();
             blocks[b].fn(n);
             double dt = (now_ns() - t0) / (double)n;
-            if (dt < best) best = dt;
+            if (dt < best) {
+                best = dt;
+            }
         }
         printf("%s\"%s\": %.2f", first ? "" : ", ", blocks[b].name, best);
         first = 0;

@@ -52,7 +52,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
-    if (size < 1) return 0;
+    if (size < 1) {
+        return 0;
+    }
     fresh();
     uint8_t sel = data[0];
     uint8_t mode = sel % 3u;
@@ -64,8 +66,12 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         size_t half = size / 2;
         app_on_serial_rx(&app, data, half);
         app_poll(&app);
-        if (sel & 0x80u) app_on_serial_session(&app);
-        if (sel & 0x40u) rp.now_us += 20000000u;
+        if (sel & 0x80u) {
+            app_on_serial_session(&app);
+        }
+        if (sel & 0x40u) {
+            rp.now_us += 20000000u;
+        }
         app_poll(&app);
         app_on_serial_rx(&app, data + half, size - half);
     } else if (mode == 1) {
@@ -79,7 +85,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             size -= 3;
             int pl = proto_payload_len(f.type);
             size_t n = pl >= 0 ? (size_t)pl : (want % (PROTO_MAX_PAYLOAD + 1u));
-            if (n > size) n = size;
+            if (n > size) {
+                n = size;
+            }
             memcpy(f.payload, data, n);
             f.payload_len = (uint16_t)(pl >= 0 ? (size_t)pl : n); /* known types get their full length */
             data += n;
@@ -105,8 +113,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     /* invariants: queues within bounds, mode valid */
     if (app.out.tx_len > APP_TX_CAP || app.out.can_len > APP_CAN_TXQ || app.mode > PROTO_MODE_REPLAY ||
         app.up.len > PROTO_CALIB_BLOB_LEN || app.out.iso.q_count > ISOTP_TXQ + 1u ||
-        app.out.iso.rx_got > ISOTP_MAX_MSG || (app.out.iso.rx_active && app.out.iso.rx_got >= app.out.iso.rx_len))
+        app.out.iso.rx_got > ISOTP_MAX_MSG || (app.out.iso.rx_active && app.out.iso.rx_got >= app.out.iso.rx_len)) {
         __builtin_trap();
+    }
     return 0;
 }
 
@@ -118,7 +127,9 @@ static void put(const char *dir, int idx, uint8_t sel, const uint8_t *b, size_t 
     char path[512];
     snprintf(path, sizeof path, "%s/seed_%02d", dir, idx);
     FILE *f = fopen(path, "wb");
-    if (!f) return;
+    if (!f) {
+        return;
+    }
     fputc(sel, f);
     fwrite(b, 1, n, f);
     fclose(f);
@@ -126,7 +137,9 @@ static void put(const char *dir, int idx, uint8_t sel, const uint8_t *b, size_t 
 
 int main(int argc, char **argv)
 {
-    if (argc < 2) return 2;
+    if (argc < 2) {
+        return 2;
+    }
     uint8_t buf[4096];
     size_t n = 0;
     proto_msg_t m;
@@ -154,7 +167,9 @@ int main(int argc, char **argv)
     for (uint32_t k = 0; k < 8; k++) {
         memset(&m, 0, sizeof m);
         m.type = PROTO_MSG_IMU_SAMPLE;
-        for (int i = 0; i < 4; i++) m.u.imu_sample.accel[i][2] = 981;
+        for (int i = 0; i < 4; i++) {
+            m.u.imu_sample.accel[i][2] = 981;
+        }
         n += proto_frame_encode_msg(&m, k, 1000u * k, buf + n, sizeof buf - n);
     }
     put(argv[1], 1, 0, buf, n);
@@ -173,11 +188,30 @@ int main(int argc, char **argv)
     n += proto_frame_encode_msg(&m, 3, 0, buf + n, sizeof buf - n);
     put(argv[1], 2, 0, buf, n);
     /* direct frames: set_mode replay, set_param, calib_read */
-    const uint8_t direct[] = {PROTO_MSG_SET_MODE, 1, 1, 2, PROTO_MSG_SET_PARAM, 2, 6, 11, 0, 5, 0, 0, 0,
-                              PROTO_MSG_CALIB_READ, 3, 6, 2, 0, 0, 0, 0, 48};
+    const uint8_t direct[] = {PROTO_MSG_SET_MODE,
+                              1,
+                              1,
+                              2,
+                              PROTO_MSG_SET_PARAM,
+                              2,
+                              6,
+                              11,
+                              0,
+                              5,
+                              0,
+                              0,
+                              0,
+                              PROTO_MSG_CALIB_READ,
+                              3,
+                              6,
+                              2,
+                              0,
+                              0,
+                              0,
+                              0,
+                              48};
     put(argv[1], 3, 1, direct, sizeof direct);
-    const uint8_t can[] = {0x10, 0x00, 8, PROTO_MSG_PING, 1, 0, 0, 0, 0, 0, 0,
-                           0x08, 0x01, 8, 1, 0, 0, 0, 0, 0, 0, 0};
+    const uint8_t can[] = {0x10, 0x00, 8, PROTO_MSG_PING, 1, 0, 0, 0, 0, 0, 0, 0x08, 0x01, 8, 1, 0, 0, 0, 0, 0, 0, 0};
     put(argv[1], 4, 2, can, sizeof can);
     /* ISO-TP: a stream_config as FF + CFs, then get_version (its reply is multi-frame) and the host's FC CTS */
     memset(&m, 0, sizeof m);
@@ -196,7 +230,9 @@ int main(int argc, char **argv)
         r[1] = (uint8_t)(PROTO_ISOTP_ID_REQUEST >> 8);
         r[2] = 8;
         size_t k = off == 0 ? 6u : 7u;
-        if (k > ml - off) k = ml - off;
+        if (k > ml - off) {
+            k = ml - off;
+        }
         if (off == 0) {
             r[3] = (uint8_t)(0x10u | (ml >> 8));
             r[4] = (uint8_t)ml;
@@ -208,9 +244,29 @@ int main(int argc, char **argv)
         off += k;
         n += 11;
     }
-    const uint8_t tail[] = {(uint8_t)PROTO_ISOTP_ID_REQUEST, 0, 8, 0x02, PROTO_MSG_GET_VERSION, 8, 0xCC, 0xCC, 0xCC,
-                            0xCC, 0xCC, (uint8_t)PROTO_ISOTP_ID_REQUEST, 0, 8, 0x30, 0, 0, 0xCC, 0xCC, 0xCC, 0xCC,
-                            0xCC, 0xCC};
+    const uint8_t tail[] = {(uint8_t)PROTO_ISOTP_ID_REQUEST,
+                            0,
+                            8,
+                            0x02,
+                            PROTO_MSG_GET_VERSION,
+                            8,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            (uint8_t)PROTO_ISOTP_ID_REQUEST,
+                            0,
+                            8,
+                            0x30,
+                            0,
+                            0,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            0xCC,
+                            0xCC};
     memcpy(buf + n, tail, sizeof tail);
     n += sizeof tail;
     put(argv[1], 5, 2, buf, n);

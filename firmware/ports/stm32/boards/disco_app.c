@@ -31,11 +31,11 @@
 #define PN_UNIT_ID 1
 #endif
 #define PN_STR2(x) #x
-#define PN_STR(x) PN_STR2(x)
+#define PN_STR(x)  PN_STR2(x)
 
 #define DRDY_PIN0 11u   /* PE11..PE14 */
-#define CS_PIN0 7u      /* PE7..PE10 */
-#define WDG_MS 250u
+#define CS_PIN0   7u      /* PE7..PE10 */
+#define WDG_MS    250u
 
 typedef struct {
     sys_clock_t clk;
@@ -76,7 +76,10 @@ void pn_fault(uint32_t vector)
 
 /* ---- port functions ---- */
 static uint64_t d_time_us(void *ctx) { return sys_tick_us(&((disco_t *)ctx)->tick); }
-static size_t d_serial_write(void *ctx, const uint8_t *b, size_t n) { return usart_write(&((disco_t *)ctx)->usart, b, n); }
+static size_t d_serial_write(void *ctx, const uint8_t *b, size_t n)
+{
+    return usart_write(&((disco_t *)ctx)->usart, b, n);
+}
 static int d_can_send(void *ctx, uint32_t id, int ext, uint8_t dlc, const uint8_t *data)
 {
     return bxcan_send(&((disco_t *)ctx)->can, id, ext, dlc, data);
@@ -207,7 +210,8 @@ int main(void)
     sys_irq_enable_all();
 
     if (cause != PROTO_RESET_CAUSE_SOFTWARE) { /* after the `reset` command only the hello frame announces it */
-        static const char banner[] = "pyranav stm32-disco " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
+        static const char banner[] =
+            "pyranav stm32-disco " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
         const uint8_t delim = 0u;
         (void)usart_write(&board.usart, (const uint8_t *)banner, sizeof banner - 1u);
         (void)usart_write(&board.usart, &delim, 1u);

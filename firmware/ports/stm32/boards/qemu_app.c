@@ -19,7 +19,7 @@
 #define PN_UNIT_ID 1
 #endif
 #define PN_STR2(x) #x
-#define PN_STR(x) PN_STR2(x)
+#define PN_STR(x)  PN_STR2(x)
 
 static qemu_board_t board;
 static app_t app;
@@ -89,7 +89,8 @@ int main(void)
     /* The banner only at power-on: after the `reset` command the bench is mid-session and expects frames only
      * (the hello frame then announces the reboot). */
     if (board.store->resets == 0u) {
-        static const char banner[] = "pyranav stm32-qemu " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
+        static const char banner[] =
+            "pyranav stm32-qemu " PN_VERSION " " PN_GIT_HASH " unit " PN_STR(PN_UNIT_ID) "\r\n";
         qemu_board_write_all(&board, (const uint8_t *)banner, sizeof banner - 1u);
         const uint8_t delim = 0u;
         qemu_board_write_all(&board, &delim, 1u);

@@ -16,10 +16,7 @@ typedef struct {
  * target must be reachable from them. Test image only, never part of a firmware image. */
 static pn_cm_ctx_t pn_cm;
 
-static void vmsg(const char *fmt, va_list ap)
-{
-    vprintf(fmt, ap);
-}
+static void vmsg(const char *fmt, va_list ap) { vprintf(fmt, ap); }
 
 void print_message(const char *fmt, ...)
 {
@@ -60,8 +57,7 @@ void pn_cm_skip(const char *file, int line)
     longjmp(pn_cm.env, 1);
 }
 
-void pn_cm_int_eq(uintmax_t a, uintmax_t b, int want_equal, const char *ea, const char *eb, const char *file,
-                  int line)
+void pn_cm_int_eq(uintmax_t a, uintmax_t b, int want_equal, const char *ea, const char *eb, const char *file, int line)
 {
     if ((a == b) != (want_equal != 0)) {
         pn_cm_fail(file, line, "%s (%#llx) %s %s (%#llx)", ea, (unsigned long long)a, want_equal ? "!=" : "==", eb,
