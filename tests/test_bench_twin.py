@@ -12,15 +12,13 @@ import numpy as np
 import pytest
 
 from bench.boards.base import BoardCrashed, BoardTimeout
-from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.twin import TwinBoard
 from bench.replay import Session, encode_serial_stream, prepare_stream, replay
 from protocols import spec
 
 
 
-@pytest.fixture(scope="module", autouse=True)
-def twin_built():
-    assert default_binary().exists(), f"twin not built ({default_binary()}): run `make build` (make test does)"
+pytestmark = pytest.mark.usefixtures("twin_binary")   # tests/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ import sys
 import numpy as np
 import pytest
 
-from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.twin import TwinBoard
 from bench.replay import ReplayError, Session, replay
 from bench.synth.calibration import calibration_session
 from calibration import calfile, device
@@ -35,13 +35,6 @@ from scipy.spatial.transform import Rotation
 
 PYRANAV = [sys.executable, "-m", "pyranav"]
 UNIT = calfile.unit_id_u32("synth-unit")    # the synthetic sessions' unit: the twin runs as that unit
-
-
-@pytest.fixture(scope="module")
-def twin_binary():
-    b = default_binary()
-    assert b.exists(), f"{b} missing: `make -C firmware all` builds the twin (make test does)"
-    return b
 
 
 @pytest.fixture(scope="module")

@@ -20,10 +20,7 @@ def cli(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run([*PYRANAV, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def twin_built():
-    from bench.boards.twin import default_binary
-    assert default_binary().exists(), f"twin not built ({default_binary()}): run `make build` (make test does)"
+pytestmark = pytest.mark.usefixtures("twin_binary")   # tests/conftest.py
 
 
 def test_quick_suite_passes_and_writes_reports(tmp_path):

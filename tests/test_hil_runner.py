@@ -27,9 +27,7 @@ from hil.scenario import scenario_from_dict
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def twin_built():
-    assert default_binary().exists(), f"twin not built ({default_binary()}): run `make build` (make test does)"
+pytestmark = pytest.mark.usefixtures("twin_binary")   # tests/conftest.py
 
 
 def _scn(name: str, **over):

@@ -16,20 +16,13 @@ import can
 import pytest
 
 from bench import synth
-from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.twin import TwinBoard
 from bench.replay import Session, replay
 from protocols import can as pcan
 from protocols import canmap, spec
 
 PYRANAV = [sys.executable, "-m", "pyranav"]
 REQ, RSP = canmap.ISOTP.request_id, canmap.ISOTP.response_id
-
-
-@pytest.fixture(scope="module")
-def twin_binary():
-    b = default_binary()
-    assert b.exists(), f"{b} missing: `make -C firmware all` builds the twin (make test does)"
-    return b
 
 
 @pytest.fixture

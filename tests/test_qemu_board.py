@@ -13,12 +13,10 @@ from bench.boards.base import BoardError
 from bench.boards.qemu import QemuBoard
 from bench.replay import Session, prepare_stream, replay
 from protocols import spec
-from stm32_build import TTEST_STORAGE, build_images, build_twin
+from stm32_build import TTEST_STORAGE, build_twin
 
 
-@pytest.fixture(scope="module", autouse=True)
-def images():
-    build_images()
+pytestmark = pytest.mark.usefixtures("stm32_images")   # tests/conftest.py
 
 
 def port_closed(port: int) -> bool:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from stm32_build import STM32, TTEST_STORAGE, build_images
+from stm32_build import STM32, TTEST_STORAGE
 
 ARCH = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard", "-std=c99", "-O2",
         "-ffp-contract=off"]
@@ -16,9 +16,7 @@ QEMU = ["qemu-system-arm", "-M", "netduinoplus2", "-nographic", "-monitor", "non
         "-semihosting-config", "enable=on,target=native"]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def images():
-    build_images()
+pytestmark = pytest.mark.usefixtures("stm32_images")   # tests/conftest.py
 
 
 def run(elf: Path, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.twin import TwinBoard
 from bench.replay import Session
 from bench.unit import motion
 from bench.unit.channel import SimChannel
@@ -21,9 +21,7 @@ FLAG = pspec.FLAGS["sensor_status"]
 MODE_LIVE, IMU, MAG, NAV = 1, 0x01, 0x02, 0x04
 
 
-@pytest.fixture(scope="module", autouse=True)
-def twin_binary():
-    assert default_binary().exists(), "build/twin/pyranav-twin missing: `make -C firmware all` (make test does)"
+pytestmark = pytest.mark.usefixtures("twin_binary")   # tests/conftest.py
 
 
 def _spy(sim):

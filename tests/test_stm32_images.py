@@ -10,12 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from stm32_build import DISCO_APP, QEMU_APP, QEMU_BUDGET, QEMU_ECHO, TTEST_STORAGE, build_images
+from stm32_build import DISCO_APP, QEMU_APP, QEMU_BUDGET, QEMU_ECHO, TTEST_STORAGE
 
 
-@pytest.fixture(scope="module", autouse=True)
-def images():
-    build_images()
+pytestmark = pytest.mark.usefixtures("stm32_images")   # tests/conftest.py
 
 
 def sections(elf: Path) -> dict[str, tuple[int, int]]:

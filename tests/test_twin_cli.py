@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import serial
 
-from bench.boards.twin import default_binary
 from protocols import calib_blob, spec
 from protocols import params as pparams
 from protocols import serial as pserial
@@ -25,18 +24,11 @@ from protocols import serial as pserial
 SLOT = 4096  # the twin's storage slot size (docs/firmware.md)
 
 
-@pytest.fixture(scope="module")
-def binary():
-    b = default_binary()
-    assert b.exists(), f"{b} missing: `make -C firmware all` builds the twin"
-    return str(b)
-
-
 class Twin:
     """The twin on a pty (or, with --serial tcp:0, a TCP client), driven with pyserial / a socket and the codec."""
 
-    def __init__(self, binary, *args):
-        self.proc = subprocess.Popen([binary, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    def __init__(self, twin_binary, *args):
+        self.proc = subprocess.Popen([twin_binary, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines = []
         while True:
             line = self.proc.stdout.readline().strip()
@@ -112,26 +104,26 @@ class Twin:
         return self.proc.wait(timeout=5)
 
 
-def test_help_and_bad_options(binary):
-    r = subprocess.run([binary, "--help"], capture_output=True, text=True, timeout=5)
+def test_help_and_bad_options(twin_binary):
+    r = subprocess.run([twin_binary, "--help"], capture_output=True, text=True, timeout=5)
     assert r.returncode == 0 and "--serial pty|tcp:PORT" in r.stdout and "exit codes" in r.stdout
     for args, needle in ((["--bogus"], "unknown option"), (["--serial", "udp:1"], "--serial"),
                          (["--can", "tcp:70000"], "--can"), (["--unit-id", "4294967296"], "--unit-id"),
                          (["--unit-id", "-1"], "--unit-id"), (["--sensors", "5"], "--sensors"),
                          (["--sensors", "0"], "--sensors"), (["--storage"], "needs a value")):
-        r = subprocess.run([binary, *args], capture_output=True, text=True, timeout=5)
+        r = subprocess.run([twin_binary, *args], capture_output=True, text=True, timeout=5)
         assert r.returncode == 2, (args, r.returncode)
         assert needle in r.stderr, (args, r.stderr)
 
 
-def test_storage_error_exit_code(binary, tmp_path):
-    r = subprocess.run([binary, "--storage", str(tmp_path / "no" / "such" / "dir" / "f")], capture_output=True,
+def test_storage_error_exit_code(twin_binary, tmp_path):
+    r = subprocess.run([twin_binary, "--storage", str(tmp_path / "no" / "such" / "dir" / "f")], capture_output=True,
                        text=True, timeout=5)
     assert r.returncode == 3 and "storage" in r.stderr
 
 
-def test_announcements_sigterm_and_idle_exit(binary):
-    p = subprocess.Popen([binary, "--serial", "tcp:0", "--can", "tcp:0"], stdout=subprocess.PIPE, text=True)
+def test_announcements_sigterm_and_idle_exit(twin_binary):
+    p = subprocess.Popen([twin_binary, "--serial", "tcp:0", "--can", "tcp:0"], stdout=subprocess.PIPE, text=True)
     lines = [p.stdout.readline().strip() for _ in range(3)]
     assert lines[0].startswith("SERIAL tcp 127.0.0.1:") and int(lines[0].rsplit(":", 1)[1]) > 0
     assert lines[1].startswith("CAN socketcand 127.0.0.1:") and lines[1].endswith(" can0")
@@ -139,12 +131,12 @@ def test_announcements_sigterm_and_idle_exit(binary):
     p.send_signal(signal.SIGTERM)
     assert p.wait(timeout=5) == 0
     t0 = time.monotonic()
-    r = subprocess.run([binary, "--exit-after-idle", "1"], capture_output=True, text=True, timeout=10)
+    r = subprocess.run([twin_binary, "--exit-after-idle", "1"], capture_output=True, text=True, timeout=10)
     assert r.returncode == 0 and 0.9 < time.monotonic() - t0 < 5.0
 
 
-def test_commands_ack_nack(binary):
-    tw = Twin(binary, "--unit-id", "7")
+def test_commands_ack_nack(twin_binary):
+    tw = Twin(twin_binary, "--unit-id", "7")
     try:
         tw.ok("ping")
         (ver,) = tw.ok("get_version")
@@ -199,10 +191,10 @@ def _cid(blob: bytes) -> int:
     return calib_blob.unpack(blob, check=False)["calib_id"]
 
 
-def test_calibration_persists_and_corrupt_slot_falls_back(binary, tmp_path):
+def test_calibration_persists_and_corrupt_slot_falls_back(twin_binary, tmp_path):
     store = tmp_path / "twin.store"
     a, b = _blob(0.01), _blob(0.02)
-    tw = Twin(binary, "--storage", str(store), "--unit-id", "7")
+    tw = Twin(twin_binary, "--storage", str(store), "--unit-id", "7")
     try:
         assert _upload(tw, a).name == "ack"
         tw.ok("save", what=0x03)                    # generation 1 -> slot A
@@ -217,7 +209,7 @@ def test_calibration_persists_and_corrupt_slot_falls_back(binary, tmp_path):
     finally:
         assert tw.stop() == 0
     assert store.stat().st_size == 2 * SLOT
-    tw = Twin(binary, "--storage", str(store))       # restart: newest valid slot (B) is used
+    tw = Twin(twin_binary, "--storage", str(store))       # restart: newest valid slot (B) is used
     try:
         st = tw.status()
         assert st["calib_id"] == _cid(b) and st["calib_slot"] == 1
@@ -230,7 +222,7 @@ def test_calibration_persists_and_corrupt_slot_falls_back(binary, tmp_path):
     data = bytearray(store.read_bytes())
     data[SLOT + 24 + 200] ^= 0x01                   # one flipped bit in slot B's payload (a bad flash write)
     store.write_bytes(bytes(data))
-    tw = Twin(binary, "--storage", str(store))       # B fails its CRC: A is used, and status says why
+    tw = Twin(twin_binary, "--storage", str(store))       # B fails its CRC: A is used, and status says why
     try:
         st = tw.status()
         assert st["calib_id"] == _cid(a) and st["calib_slot"] == 0
@@ -241,7 +233,7 @@ def test_calibration_persists_and_corrupt_slot_falls_back(binary, tmp_path):
     data = bytearray(store.read_bytes())
     data[0:24] = b"\xff" * 24                       # A's header erased too (half-written): nothing valid
     store.write_bytes(bytes(data))
-    tw = Twin(binary, "--storage", str(store))
+    tw = Twin(twin_binary, "--storage", str(store))
     try:
         st = tw.status()
         assert st["calib_id"] == 0 and st["calib_slot"] == 255
@@ -271,12 +263,12 @@ def _rewrite_record_blob(store, slot: int, edit) -> None:
     store.write_bytes(bytes(data))
 
 
-def test_boot_falls_back_when_the_newest_blob_fails_validation(binary, tmp_path):
+def test_boot_falls_back_when_the_newest_blob_fails_validation(twin_binary, tmp_path):
     """Valid header and CRCs in the newest slot, but its blob has an all-zero gyro matrix: the older slot's
     calibration is used (not slot 255) and status says which slot and why."""
     store = tmp_path / "twin.store"
     a, b = _blob(0.01), _blob(0.02)
-    tw = Twin(binary, "--storage", str(store), "--unit-id", "7")
+    tw = Twin(twin_binary, "--storage", str(store), "--unit-id", "7")
     try:
         for blob in (a, b):
             assert _upload(tw, blob).name == "ack"
@@ -284,7 +276,7 @@ def test_boot_falls_back_when_the_newest_blob_fails_validation(binary, tmp_path)
     finally:
         assert tw.stop() == 0
     _rewrite_record_blob(store, 1, lambda d: d["sensors"][2].__setitem__("gyro_matrix", np.zeros(9, np.float32)))
-    tw = Twin(binary, "--storage", str(store), "--unit-id", "7")
+    tw = Twin(twin_binary, "--storage", str(store), "--unit-id", "7")
     try:
         st = tw.status()
         assert st["calib_id"] == _cid(a) and st["calib_slot"] == 0
@@ -301,7 +293,7 @@ def test_boot_falls_back_when_the_newest_blob_fails_validation(binary, tmp_path)
         assert tw.stop() == 0
 
 
-def test_unit_refuses_bad_calibrations_with_named_nacks(binary):
+def test_unit_refuses_bad_calibrations_with_named_nacks(twin_binary):
     """What the host would refuse before sending, the unit refuses too (raw protocol, no host checks)."""
     def zero_gyro(d):
         d["sensors"][1]["gyro_matrix"] = np.zeros(9, np.float32)
@@ -315,7 +307,7 @@ def test_unit_refuses_bad_calibrations_with_named_nacks(binary):
     def other_id(d):
         d["calib_id"] = 0x1234
 
-    tw = Twin(binary, "--unit-id", "7")
+    tw = Twin(twin_binary, "--unit-id", "7")
     try:
         cases = [(_blob(0.0, edit=zero_gyro), "calib_singular"), (_blob(0.0, edit=near_singular_mag), "calib_singular"),
                  (_blob(0.0, edit=nan_accel), "calib_bad_value"), (_blob(0.0, n=3), "calib_sensor_count"),
@@ -328,7 +320,7 @@ def test_unit_refuses_bad_calibrations_with_named_nacks(binary):
         assert tw.status()["calib_id"] == _cid(_blob(0.0, unit=8))
     finally:
         assert tw.stop() == 0
-    tw = Twin(binary, "--unit-id", "7", "--sensors", "3")   # a three-sensor unit takes a three-sensor file
+    tw = Twin(twin_binary, "--unit-id", "7", "--sensors", "3")   # a three-sensor unit takes a three-sensor file
     try:
         assert _upload(tw, _blob(0.0, n=3)).name == "ack"
         assert tw.status()["n_sensors"] == 3
@@ -336,10 +328,10 @@ def test_unit_refuses_bad_calibrations_with_named_nacks(binary):
         assert tw.stop() == 0
 
 
-def test_no_activate_stores_the_backup_and_reports_the_slot(binary, tmp_path):
+def test_no_activate_stores_the_backup_and_reports_the_slot(twin_binary, tmp_path):
     store = tmp_path / "twin.store"
     a, b = _blob(0.01), _blob(0.02)
-    tw = Twin(binary, "--storage", str(store), "--unit-id", "7")
+    tw = Twin(twin_binary, "--storage", str(store), "--unit-id", "7")
     try:
         assert _upload(tw, a).name == "ack"
         tw.ok("save", what=0x02)
@@ -355,7 +347,7 @@ def test_no_activate_stores_the_backup_and_reports_the_slot(binary, tmp_path):
         assert fr.name == "nack" and fr.fields["code"] == spec.ERRORS["calib_slot_in_use"]
     finally:
         assert tw.stop() == 0
-    tw = Twin(binary, "--storage", str(store))
+    tw = Twin(twin_binary, "--storage", str(store))
     try:
         st = tw.status()
         assert st["calib_id"] == _cid(a) and st["calib_slot"] == 0   # a reboot keeps the active one
@@ -368,8 +360,8 @@ def _half_ping(seq: int) -> bytes:
     return fr[:len(fr) // 2]
 
 
-def test_half_frame_then_disconnect_next_client_is_answered(binary):
-    tw = Twin(binary, "--serial", "tcp:0")
+def test_half_frame_then_disconnect_next_client_is_answered(twin_binary):
+    tw = Twin(twin_binary, "--serial", "tcp:0")
     try:
         before = tw.status()
         tw.write(_half_ping(500))                    # half a frame, then the client vanishes
@@ -386,8 +378,8 @@ def test_half_frame_then_disconnect_next_client_is_answered(binary):
         assert tw.stop() == 0
 
 
-def test_half_frame_on_a_pty_is_dropped_after_the_resync_timeout(binary):
-    tw = Twin(binary)
+def test_half_frame_on_a_pty_is_dropped_after_the_resync_timeout(twin_binary):
+    tw = Twin(twin_binary)
     try:
         ms = pparams.get("link_resync_ms").default
         tw.write(_half_ping(500))
@@ -400,9 +392,9 @@ def test_half_frame_on_a_pty_is_dropped_after_the_resync_timeout(binary):
         assert tw.stop() == 0
 
 
-def test_upload_of_a_vanished_client_is_abandoned(binary):
+def test_upload_of_a_vanished_client_is_abandoned(twin_binary):
     blob = _blob(0.01)
-    tw = Twin(binary, "--serial", "tcp:0", "--unit-id", "7")
+    tw = Twin(twin_binary, "--serial", "tcp:0", "--unit-id", "7")
     try:
         tw.ok("calib_begin", total_len=len(blob), crc32=zlib.crc32(blob), slot=2)
         tw.ok("calib_chunk", offset=0, len=48, data=list(blob[:48]))
@@ -424,8 +416,8 @@ def test_upload_of_a_vanished_client_is_abandoned(binary):
         assert tw.stop() == 0
 
 
-def test_status_counts_refused_can_clients_and_parse_errors(binary):
-    tw = Twin(binary, "--can", "tcp:0")
+def test_status_counts_refused_can_clients_and_parse_errors(twin_binary):
+    tw = Twin(twin_binary, "--can", "tcp:0")
     port = int([ln for ln in tw.lines if ln.startswith("CAN ")][0].split()[2].rsplit(":", 1)[1])
     socks = []
     try:
@@ -454,12 +446,12 @@ def _config(**change) -> dict:
     return dict(golden.stream_config_ok(), **change)
 
 
-def test_stream_config_outside_its_bounds_is_nacked(binary):
+def test_stream_config_outside_its_bounds_is_nacked(twin_binary):
     """Sent raw (no host check): the unit NACKs with a named code, keeps the old config, and the Python encoder
     side refuses the same values before sending."""
     from bench.replay import Stream, stream_config_fields
     from protocols import bounds
-    tw = Twin(binary)
+    tw = Twin(twin_binary)
     try:
         tw.ok("set_mode", mode=spec.ENUMS["mode"]["replay"])
         cases = [({"sample_rate": 1e5}, "bad_config"), ({"mag_rate": float("nan")}, "bad_config"),
@@ -507,7 +499,7 @@ def test_wrapper_passes_options_to_the_twin(tmp_path):
     assert r.returncode == 2 and "unknown option '--bogus'" in r.stderr
 
 
-def test_calibration_changes_navigation(binary):
+def test_calibration_changes_navigation(twin_binary):
     """An uploaded calibration is applied to the samples: a gyro bias in the calibration turns the heading."""
     from bench.replay import Session, replay
     from bench.boards.twin import TwinBoard

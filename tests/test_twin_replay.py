@@ -12,20 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.boards.twin import TwinBoard, default_binary
+from bench.boards.twin import TwinBoard
 from bench.navigation import run_recording
 from bench.replay import Session, replay
 from bench.synth.walk import walk
 
 POS_TOL_M = 0.05
 STANCE_AGREE = 0.995
-
-
-@pytest.fixture(scope="module")
-def binary():
-    b = default_binary()
-    assert b.exists(), f"{b} missing: `make -C firmware all` builds the twin (make test does it first)"
-    return b
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +38,7 @@ def _compare(rec, nav, geometry):
 
 
 @pytest.mark.parametrize("geometry", ["triad", "paper"])
-def test_twin_serial_pty_matches_reference(binary, short_walk, geometry):
+def test_twin_serial_pty_matches_reference(twin_binary, short_walk, geometry):
     rec = short_walk
     with TwinBoard(serial="pty") as board:
         sess = Session.open(board, "serial")
@@ -60,7 +53,7 @@ def test_twin_serial_pty_matches_reference(binary, short_walk, geometry):
     assert np.linalg.norm(ref.p[-1, :2]) > 10.0
 
 
-def test_twin_can_socketcand_matches_reference(binary, short_walk):
+def test_twin_can_socketcand_matches_reference(twin_binary, short_walk):
     rec = short_walk
     with TwinBoard(serial="pty", can=True) as board:
         ctrl = Session.open(board, "serial")   # version/stream_config/status do not fit the CAN tunnel
@@ -75,7 +68,7 @@ def test_twin_can_socketcand_matches_reference(binary, short_walk):
     assert agree >= STANCE_AGREE, f"stance agreement {agree:.4%} over CAN"
 
 
-def test_replay_is_deterministic(binary, short_walk):
+def test_replay_is_deterministic(twin_binary, short_walk):
     """The same input stream gives the same navigation output, run after run (time from the sample stamps)."""
     rec = walk(path="straight", length_m=6.0, seed=5)
     logs = []
