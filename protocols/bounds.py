@@ -13,6 +13,8 @@ value. NaN and infinities are outside every range.
 
 from __future__ import annotations
 
+from typing import Any
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,7 +69,7 @@ def ranges(name: str) -> dict[str, Bound]:
     return {f.name: _resolve(msg, f) for f in msg.fields if f.range is not None}
 
 
-def _n_used(msg: spec.Message, fields: dict) -> int:
+def _n_used(msg: spec.Message, fields: dict[str, Any]) -> int:
     n = fields.get("n_sensors", spec.MAX_SENSORS) if "n_sensors" in {f.name for f in msg.fields} else spec.MAX_SENSORS
     try:
         return max(0, min(int(n), spec.MAX_SENSORS))
@@ -75,7 +77,7 @@ def _n_used(msg: spec.Message, fields: dict) -> int:
         return 0
 
 
-def violation(name: str, fields: dict) -> tuple[str, int | None, float, str] | None:
+def violation(name: str, fields: dict[str, Any]) -> tuple[str, int | None, float, str] | None:
     """The first field (in field order) outside its bounds: (field, element index or None, value, why)."""
     msg = spec.message(name)
     n = _n_used(msg, fields)
@@ -97,7 +99,7 @@ def violation(name: str, fields: dict) -> tuple[str, int | None, float, str] | N
     return None
 
 
-def check(name: str, fields: dict) -> None:
+def check(name: str, fields: dict[str, Any]) -> None:
     """Raise BoundsError naming the first field outside its bounds (the device would NACK bad_config)."""
     bad = violation(name, fields)
     if bad:

@@ -11,6 +11,8 @@ of a seeded synthetic walk stream. One shared bus carries every direction.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from protocols import can as pcan, canmap, params, serial, spec
@@ -71,7 +73,7 @@ class _Lcg:
         return np.array(out)
 
 
-def _synthetic_frames(rng: _Lcg, n: int = 200) -> dict[str, list]:
+def _synthetic_frames(rng: _Lcg, n: int = 200) -> dict[str, list[Any]]:
     """CAN frames of a plausible walk: accel around 1 g on tilted faces, gyro swings, nav drifting."""
     imu, mag, nav = [], [], []
     base = np.array([[-1177, 0, 1665], [0, -1177, 1665], [1177, 0, 1665], [0, 1177, 1665]])
@@ -89,7 +91,7 @@ def _synthetic_frames(rng: _Lcg, n: int = 200) -> dict[str, list]:
     return {"imu": imu, "mag": mag, "nav": nav}
 
 
-def _typical_bits(frames) -> float:
+def _typical_bits(frames: list[Any]) -> float:
     return float(np.mean([can_frame_bits(f.arbitration_id, bytes(f.data))[0] for f in frames]))
 
 
@@ -97,7 +99,7 @@ def _frames_per(message: str) -> int:
     return sum(fr.n_inst for fr in canmap.GROUP_BY_MESSAGE[message].frames)
 
 
-def compute() -> dict:
+def compute() -> dict[str, Any]:
     """The budget as data: serial rows, CAN rows, frame sizes."""
     fb = {name: serial.frame_bytes(name) for name in ("imu_sample", "imu_compact", "mag_sample", "nav_solution",
                                                      "flow_credit", "status")}
@@ -145,7 +147,7 @@ def compute() -> dict:
             "flow_credit_every": credit_every, "serial": serial_rows, "can": can_rows}
 
 
-def table(b: dict | None = None) -> str:
+def table(b: dict[str, Any] | None = None) -> str:
     """Markdown tables of compute()."""
     b = b or compute()
     fb = b["frame_bytes"]

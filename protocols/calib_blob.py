@@ -17,6 +17,8 @@ Checks, in the C order: size, CRC, magic, version, n_sensors, values (range, fin
 
 from __future__ import annotations
 
+from typing import Any
+
 from common.errors import UserError
 
 import struct
@@ -24,6 +26,7 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from protocols import spec
 
@@ -78,11 +81,11 @@ class CalibBlobError(UserError, ValueError):
         return cls(bad.code, d, bad.field, bad.sensor)
 
 
-def zero_sensor() -> dict:
+def zero_sensor() -> dict[str, Any]:
     return {name: np.zeros(n, np.float32) for name, n in SENSOR_FIELDS.items()}
 
 
-def identity_sensor() -> dict:
+def identity_sensor() -> dict[str, Any]:
     s = zero_sensor()
     eye = np.eye(3, dtype=np.float32).reshape(-1)
     s["accel_matrix"], s["gyro_matrix"], s["mag_soft_iron"] = eye.copy(), eye.copy(), eye.copy()
@@ -92,7 +95,7 @@ def identity_sensor() -> dict:
 
 
 def identity(n_sensors: int = spec.MAX_SENSORS, unit_id: int = 0, calib_id: int | None = None,
-             flags: int = 0) -> dict:
+             flags: int = 0) -> dict[str, Any]:
     """A valid blob: identity matrices, zero biases, identity mounting, OpenShoe-like noise sigmas.
     calib_id None: pack() fills in the content id (the only id the firmware accepts)."""
     return {"magic": MAGIC, "schema_version": SCHEMA_VERSION, "n_sensors": n_sensors, "flags": flags,
@@ -108,7 +111,7 @@ def content_id(data: bytes) -> int:
     return zlib.crc32(body) or 1
 
 
-def pack(blob: dict) -> bytes:
+def pack(blob: dict[str, Any]) -> bytes:
     """Bytes of the blob (BLOB_LEN), CRC-32 appended; calib_id None (or missing) -> content_id. Does not validate
     (so tests can build bad blobs)."""
     sensors = list(blob.get("sensors", []))
@@ -125,7 +128,7 @@ def pack(blob: dict) -> bytes:
         hdr.append(v)
     out = bytearray(_HST.pack(*hdr))
     for i, s in enumerate(sensors):
-        vals = []
+        vals: list[float] = []
         for name, n in SENSOR_FIELDS.items():
             a = np.asarray(s.get(name, np.zeros(n)), dtype=np.float32).reshape(-1)
             if a.size != n:
@@ -138,7 +141,7 @@ def pack(blob: dict) -> bytes:
     return bytes(out)
 
 
-def matrix_ok(m) -> bool:
+def matrix_ok(m: npt.ArrayLike) -> bool:
     """det != 0 and Frobenius condition number |M|_F |M^-1|_F <= MATRIX_COND_MAX, in float32 with the operation
     order of the C proto_calib_matrix_ok (so both sides agree on every blob)."""
     f = np.float32
@@ -156,7 +159,7 @@ def matrix_ok(m) -> bool:
         return bool(det != 0 and f(nm * nc) <= f(f(k * k) * f(det * det)))
 
 
-def condition_number(m) -> float:
+def condition_number(m: npt.ArrayLike) -> float:
     """Frobenius condition number |M|_F |M^-1|_F in float64 (inf when singular); for messages and reports."""
     a = np.asarray(m, float).reshape(3, 3)
     if not np.all(np.isfinite(a)) or np.linalg.det(a) == 0:
@@ -164,7 +167,7 @@ def condition_number(m) -> float:
     return float(np.linalg.norm(a) * np.linalg.norm(np.linalg.inv(a)))
 
 
-def validate(blob: dict) -> Invalid | None:
+def validate(blob: dict[str, Any]) -> Invalid | None:
     """None when the blob passes every value check of proto_calib_validate(), else the first failure (the same
     error code and order as the C side) with the field that failed. Does not check size/CRC/magic/version
     (byte-level: unpack) or calib_id (content_id)."""
@@ -175,12 +178,12 @@ def validate(blob: dict) -> Invalid | None:
     for i, s in enumerate(blob["sensors"][:n]):
         for name in SENSOR_FIELDS:
             a = np.asarray(s[name], np.float32).reshape(-1)
-            lo, hi = (np.float32(x) for x in RANGES[name])
+            flo, fhi = (np.float32(x) for x in RANGES[name])
             for k, x in enumerate(a):
-                if not np.isfinite(x) or x < lo or x > hi:
+                if not np.isfinite(x) or x < flo or x > fhi:
                     return Invalid(spec.ERRORS["calib_bad_value"], name,
                                    f"{float(x):g} {'not finite' if not np.isfinite(x) else 'outside'} "
-                                   f"[{float(lo):g}, {float(hi):g}]", i, k)
+                                   f"[{float(flo):g}, {float(fhi):g}]", i, k)
         q = np.asarray(s["q_sb"], np.float32)
         n2 = _F32sum(q)
         t = np.float32(QUAT_NORM_TOL)
@@ -204,7 +207,7 @@ def _F32sum(q: np.ndarray) -> np.float32:
     return acc
 
 
-def unpack(data: bytes, check: bool = True) -> dict:
+def unpack(data: bytes, check: bool = True) -> dict[str, Any]:
     """Blob dict from bytes; with check (default) raises CalibBlobError in the order the C side checks:
     size, CRC, magic, version, n_sensors, values, conditioning, calib_id."""
     data = bytes(data)

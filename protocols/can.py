@@ -18,6 +18,8 @@ replies as [type][seq8][payload]; over CAN their seq is 8 bits and t_us is 0. Gr
 
 from __future__ import annotations
 
+from typing import Any
+
 import functools
 import struct
 
@@ -203,12 +205,12 @@ class FrameAssembler:
         self.n_frames = 0
         self.n_errors: dict[int, int] = {}
 
-    def _err(self, name: str, detail: str, data: bytes) -> list:
+    def _err(self, name: str, detail: str, data: bytes) -> list[Any]:
         code = spec.ERRORS[name]
         self.n_errors[code] = self.n_errors.get(code, 0) + 1
         return [FrameError(code, name, detail, data)]
 
-    def _ok(self, msg: spec.Message, seq: int, t_us: int, payload: bytes) -> list:
+    def _ok(self, msg: spec.Message, seq: int, t_us: int, payload: bytes) -> list[Any]:
         self.n_frames += 1
         return [Frame(msg.name, msg.type_id, seq, t_us, serial.unpack_payload(msg, payload))]
 
@@ -240,7 +242,7 @@ class FrameAssembler:
         raw = database().get_message_by_frame_id(cid).decode(data.ljust(8, b"\0"), scaling=False,
                                                              decode_choices=False)
         slot = self._slots.get(group.message)
-        out: list = []
+        out: list[Any] = []
         if not fr.commit:
             seq8 = next(int(raw[s.name]) for s in fr.sigs if s.src == "seq8")
             if slot is None or slot["seq8"] != seq8:

@@ -92,7 +92,7 @@ def _sensor_stride(fld: spec.Field) -> int:
     return (fld.count // fld.shape[0]) * TYPES[fld.type][1]
 
 
-def _build():
+def _build() -> tuple[tuple[Group, ...], tuple[Tunnel, ...], IsoTp]:
     groups, tunnels, ids = [], [], {}
     for g in spec.CAN["groups"]:
         msg = spec.message(g["message"])

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import json
 import sys
 import time
@@ -90,7 +92,7 @@ def cmd_vectors(args) -> int:
     return 0 if same else 1
 
 
-def _fmt_fields(fields: dict) -> str:
+def _fmt_fields(fields: dict[str, Any]) -> str:
     import numpy as np
     parts = []
     for k, v in fields.items():
@@ -100,7 +102,7 @@ def _fmt_fields(fields: dict) -> str:
     return " ".join(parts)
 
 
-def _emit(items, args, out: list, counts: dict) -> None:
+def _emit(items, args, out: list[Any], counts: dict[str, Any]) -> None:
     from protocols.serial import Frame
     for it in items:
         if isinstance(it, Frame):
@@ -147,7 +149,7 @@ def cmd_decode(args) -> int:
     bad = [n for n in (args.only or []) if n not in spec.MESSAGES]
     if bad:
         raise UsageError(f"--only: unknown message(s) {bad}; known: {', '.join(spec.MESSAGES)}")
-    out: list = []
+    out: list[Any] = []
     counts = {"frames": 0, "errors": 0}
     if args.can:
         import can
@@ -283,7 +285,7 @@ def cmd_bench(args) -> int:
     gyr = rng.integers(-2000, 2000, (n, 4, 3))
     st = np.zeros((n, 4), int)
     t_us = np.arange(n) * 1000
-    res: dict = {"samples": n}
+    res: dict[str, Any] = {"samples": n}
 
     def timed(fn, reps=3):
         best = float("inf")

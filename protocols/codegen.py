@@ -7,6 +7,8 @@ Generated files: firmware/core/proto_gen.{h,c}, proto_can_gen.{h,c}, params_gen.
 
 from __future__ import annotations
 
+from typing import Any
+
 import struct
 from pathlib import Path
 
@@ -310,7 +312,7 @@ def _calib_fields() -> tuple[list[spec.Field], list[spec.Field]]:
     return list(hdr), list(sen)
 
 
-def calib_layout() -> dict:
+def calib_layout() -> dict[str, Any]:
     hdr, sen = _calib_fields()
     hlen = sum(f.size for f in hdr)
     slen = sum(f.size for f in sen)
@@ -773,7 +775,7 @@ def _c_value(fld: spec.Field, v) -> str:
     return nest(v)
 
 
-def _c_msg(name: str, fields: dict) -> str:
+def _c_msg(name: str, fields: dict[str, Any]) -> str:
     m = spec.message(name)
     if not m.fields:
         return f"{{.type = 0x{m.type_id:02X}u}}"

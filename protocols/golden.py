@@ -8,6 +8,8 @@ every vector in both directions.
 
 from __future__ import annotations
 
+from typing import Any
+
 import json
 import struct
 import zlib
@@ -22,7 +24,7 @@ _ILIM = {"u8": (0, 255), "i8": (-128, 127), "u16": (0, 65535), "i16": (-32768, 3
          "u32": (0, 2**32 - 1), "i32": (-2**31, 2**31 - 1)}
 
 
-def jsonable(fields: dict) -> dict:
+def jsonable(fields: dict[str, Any]) -> dict[str, Any]:
     out = {}
     for k, v in fields.items():
         if isinstance(v, np.ndarray):
@@ -38,7 +40,7 @@ def _f32(x) -> float:
     return float(np.float32(x))
 
 
-def _random_fields(msg: spec.Message, rng: np.random.Generator, mode: str) -> dict:
+def _random_fields(msg: spec.Message, rng: np.random.Generator, mode: str) -> dict[str, Any]:
     """mode: 'random', 'max' (type maxima), 'min' (type minima), 'zero'."""
     f = {}
     for fld in msg.fields:
@@ -70,7 +72,7 @@ def _random_fields(msg: spec.Message, rng: np.random.Generator, mode: str) -> di
     return f
 
 
-def _serial_vector(name: str, seq: int, t_us: int, fields: dict, desc: str) -> dict:
+def _serial_vector(name: str, seq: int, t_us: int, fields: dict[str, Any], desc: str) -> dict[str, Any]:
     frame = serial.encode(name, seq, t_us, **fields)
     dec = serial.decode_one(frame[:-1])
     assert isinstance(dec, serial.Frame), dec
@@ -171,7 +173,7 @@ def _malformed(good: list[dict]) -> list[dict]:
     return out
 
 
-def _can_vector(name: str, seq: int, t_us: int, fields: dict, desc: str) -> dict:
+def _can_vector(name: str, seq: int, t_us: int, fields: dict[str, Any], desc: str) -> dict[str, Any]:
     payload = serial.pack_payload(name, **fields)
     frames = pcan.encode(name, seq, t_us, **fields)
     asm = pcan.FrameAssembler()
@@ -344,7 +346,7 @@ def param_cases() -> list[dict]:
     return out
 
 
-def build() -> dict:
+def build() -> dict[str, Any]:
     rng = np.random.default_rng(20261212)
     good = _serial(rng)
     can_ok, can_bad = _can(rng)
@@ -358,7 +360,7 @@ def build() -> dict:
             "cobs": cobs, "stream_config_bounds": _stream_config_bounds()}
 
 
-def stream_config_ok() -> dict:
+def stream_config_ok() -> dict[str, Any]:
     """A stream_config inside every bound: four MPU9250s (+-16 g, +-2000 deg/s, AK8963) at 1 kHz."""
     return {"n_sensors": 4, "geometry": spec.ENUMS["geometry"]["triad"], "sample_format": 0, "reserved": 0,
             "sample_rate": 1000.0, "mag_rate": 100.0, "alpha": 0.6154797, "accel_lsb": [2048 / 9.80665] * 4,
@@ -395,11 +397,11 @@ def _stream_config_bounds() -> list[dict]:
     return out
 
 
-def dumps(vectors: dict) -> str:
+def dumps(vectors: dict[str, Any]) -> str:
     return json.dumps(vectors, indent=1, allow_nan=True) + "\n"
 
 
-def load() -> dict:
+def load() -> dict[str, Any]:
     with open(VECTORS) as fh:
         return json.load(fh)
 

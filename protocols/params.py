@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import yaml
@@ -30,7 +31,7 @@ class Param:
     doc: str
 
 
-def _cast(typ: str, v):
+def _cast(typ: str, v: Any) -> float | int:
     return float(np.float32(v)) if typ == "f32" else int(v)
 
 
@@ -76,7 +77,7 @@ def bounds() -> dict[str, tuple[float | int, float | int]]:
     return {p.name: (p.min, p.max) for p in BY_ID.values()}
 
 
-def check(key: int | str, value) -> int:
+def check(key: int | str, value: Any) -> int:
     """Error code the firmware's params_set() returns for this value (0 = accepted)."""
     p = BY_ID.get(key) if isinstance(key, int) else BY_NAME.get(key)
     if p is None:
@@ -87,16 +88,16 @@ def check(key: int | str, value) -> int:
     return 0 if p.min <= v <= p.max else spec.ERRORS["param_out_of_bounds"]
 
 
-def to_bits(key: int | str, value) -> int:
+def to_bits(key: int | str, value: Any) -> int:
     """u32 wire value of set_param/param_value for this parameter (f32 -> IEEE bits)."""
     p = get(key)
     if p.type == "f32":
-        return struct.unpack("<I", struct.pack("<f", float(value)))[0]
+        return int(struct.unpack("<I", struct.pack("<f", float(value)))[0])
     return int(value) & 0xFFFFFFFF
 
 
 def from_bits(key: int | str, bits: int) -> float | int:
     p = get(key)
     if p.type == "f32":
-        return struct.unpack("<f", struct.pack("<I", int(bits)))[0]
+        return float(struct.unpack("<f", struct.pack("<I", int(bits)))[0])
     return int(bits)

@@ -16,6 +16,8 @@ scalars are int or float.
 
 from __future__ import annotations
 
+from typing import Any
+
 from common.errors import UserError
 
 import struct
@@ -42,7 +44,7 @@ class Frame:
     type_id: int
     seq: int
     t_us: int
-    fields: dict = field(default_factory=dict)
+    fields: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -57,7 +59,7 @@ _LIMITS = {"u8": (0, 0xFF), "i8": (-0x80, 0x7F), "u16": (0, 0xFFFF), "i16": (-0x
            "u32": (0, 0xFFFFFFFF), "i32": (-0x80000000, 0x7FFFFFFF)}
 
 
-def _values(msg: spec.Message, fields: dict) -> list:
+def _values(msg: spec.Message, fields: dict[str, Any]) -> list[Any]:
     unknown = set(fields) - {f.name for f in msg.fields}
     if unknown:
         raise EncodeError(f"{msg.name}: unknown field(s) {sorted(unknown)}; fields are {[f.name for f in msg.fields]}")
@@ -113,7 +115,7 @@ def _plan(msg: spec.Message) -> tuple:
 _PLANS: dict[int, tuple] = {}
 
 
-def unpack_payload(msg: spec.Message, payload: bytes) -> dict:
+def unpack_payload(msg: spec.Message, payload: bytes) -> dict[str, Any]:
     """Field dict of one payload (arrays as numpy arrays of the field's dtype and shape)."""
     flat = msg.struct.unpack(payload)
     out = {}
@@ -259,7 +261,7 @@ def cobs_rows(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _batch_rows(name: str, seq, t_us, arrays: dict) -> tuple[spec.Message, np.ndarray, np.ndarray, np.ndarray]:
+def _batch_rows(name: str, seq, t_us, arrays: dict[str, Any]) -> tuple[spec.Message, np.ndarray, np.ndarray, np.ndarray]:
     """(message, seq[N], t_us[N], rows (N, header + payload) uint8) for N frames of one type, validated."""
     msg = spec.message(name)
     t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)

@@ -107,7 +107,7 @@ class Message:
                           f.shape if (f.shape and f.type != "char") else ()) for f in self.fields])
 
 
-def _layout(fields_yaml, where: str) -> tuple[tuple[Field, ...], int]:
+def _layout(fields_yaml: list[Any], where: str) -> tuple[tuple[Field, ...], int]:
     out, off, seen = [], 0, set()
     for fy in fields_yaml or []:
         name, typ = fy.get("name"), fy.get("type")
@@ -130,7 +130,7 @@ def _layout(fields_yaml, where: str) -> tuple[tuple[Field, ...], int]:
     return tuple(out), off
 
 
-def _load_messages(doc) -> tuple[dict[str, Message], dict[int, Message]]:
+def _load_messages(doc: dict[str, Any]) -> tuple[dict[str, Message], dict[int, Message]]:
     by_name, by_id = {}, {}
     maxp = int(doc["frame"]["max_payload"])
     for my in doc["messages"]:
@@ -170,8 +170,8 @@ ERROR_NAMES: dict[int, str] = {v: k for k, v in ERRORS.items()}
 ERROR_DOCS: dict[int, str] = {int(e["code"]): str(e.get("doc", "")) for e in RAW["errors"]}
 ENUMS: dict[str, dict[str, int]] = {k: {n: int(v) for n, v in d.items()} for k, d in RAW["enums"].items()}
 FLAGS: dict[str, dict[str, int]] = {k: {n: int(v) for n, v in d.items()} for k, d in RAW["flags"].items()}
-CAN: dict = RAW["can"]
-CALIB_BLOB: dict = RAW["calib_blob"]
+CAN: dict[str, Any] = RAW["can"]
+CALIB_BLOB: dict[str, Any] = RAW["calib_blob"]
 if MESSAGES["calib_chunk"].field("data").count != CALIB_CHUNK_MAX:
     raise SpecError("calib_chunk.data length must equal calib_chunk_max")
 

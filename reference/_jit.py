@@ -14,3 +14,12 @@ if TYPE_CHECKING:
         ...
 else:
     njit = numba.njit(cache=True, fastmath=False, nogil=True)
+
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
+    # The arrays the compiled kernels take and return (any shape).
+    F64 = npt.NDArray[np.float64]
+    I64 = npt.NDArray[np.int64]
+    Bool = npt.NDArray[np.bool_]

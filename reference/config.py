@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class NavConfig:
     gap_max_periods: float
 
     @classmethod
-    def from_params(cls, **overrides) -> "NavConfig":
+    def from_params(cls, **overrides: Any) -> "NavConfig":
         d = _params.defaults()
         names = [f.name for f in dataclasses.fields(cls)]
         missing = [n for n in names if n not in d]
@@ -91,17 +92,17 @@ class NavConfig:
         unknown = [k for k in overrides if k not in names]
         if unknown:
             raise KeyError(f"unknown navigation parameter(s) {unknown}; known: {names}")
-        vals = {n: d[n] for n in names}
+        vals: dict[str, Any] = {n: d[n] for n in names}
         vals.update(overrides)
         return cls(**vals).validated()
 
-    def replace(self, **kw) -> "NavConfig":
+    def replace(self, **kw: Any) -> "NavConfig":
         unknown = [k for k in kw if k not in self.as_dict()]
         if unknown:
             raise KeyError(f"unknown navigation parameter(s) {unknown}")
         return dataclasses.replace(self, **kw).validated()
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     def validated(self) -> "NavConfig":

@@ -6,10 +6,14 @@ pushes one sample and returns the statistic T of the window k-W+1..k (NaN while 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from reference._jit import njit
+
+if TYPE_CHECKING:
+    from reference._jit import F64, I64
 
 GLRT, MV, MAG, ARE = 0, 1, 2, 3
 TYPES = {"glrt": GLRT, "mv": MV, "mag": MAG, "are": ARE}
@@ -23,9 +27,10 @@ def new_state(window: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @njit
-def detector_step(ring_f, ring_w, cnt, f_hat, w_hat, dtype, sigma_a, sigma_w, g):
+def detector_step(ring_f: F64, ring_w: F64, cnt: I64, f_hat: F64, w_hat: F64, dtype: int, sigma_a: float,
+                  sigma_w: float, g: float) -> float:
     """Push (f^, w^) and return the test statistic of the trailing window (NaN until W samples were pushed)."""
-    W = ring_f.shape[0]
+    W: int = ring_f.shape[0]
     h = cnt[1]
     for i in range(3):
         ring_f[h, i] = f_hat[i]
@@ -46,7 +51,7 @@ def detector_step(ring_f, ring_w, cnt, f_hat, w_hat, dtype, sigma_a, sigma_w, g)
     fm2 /= W
     ia = 1.0 / (sigma_a * sigma_a)
     iw = 1.0 / (sigma_w * sigma_w)
-    T = 0.0
+    T: float = 0.0
     if dtype == GLRT:
         n = math.sqrt(fm0 * fm0 + fm1 * fm1 + fm2 * fm2)
         u0, u1, u2 = g * fm0 / n, g * fm1 / n, g * fm2 / n

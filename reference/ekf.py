@@ -5,18 +5,23 @@ update is described by (first index, size); K is formed, optionally constrained,
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from reference._jit import njit
 from reference.ins import quat_exp, quat_mul, quat_normalize
 
+if TYPE_CHECKING:
+    from reference._jit import F64
+
 NX = 15
 IP, IV, ITH, IBG, IBA = 0, 3, 6, 9, 12
 
 
 @njit
-def initial_covariance(p0_pos, p0_vel, p0_att, p0_yaw, p0_bg, p0_ba, use_bg, use_ba):
+def initial_covariance(p0_pos: float, p0_vel: float, p0_att: float, p0_yaw: float, p0_bg: float, p0_ba: float,
+                       use_bg: bool, use_ba: bool) -> F64:
     P = np.zeros((NX, NX))
     for i in range(3):
         P[IP + i, IP + i] = p0_pos * p0_pos
@@ -30,7 +35,8 @@ def initial_covariance(p0_pos, p0_vel, p0_att, p0_yaw, p0_bg, p0_ba, use_bg, use
 
 
 @njit
-def process_noise(dt, acc_psd, gyro_psd, bg_rw, ba_rw, use_bg, use_ba):
+def process_noise(dt: float, acc_psd: float, gyro_psd: float, bg_rw: float, ba_rw: float, use_bg: bool,
+                  use_ba: bool) -> F64:
     """Diagonal of the discrete per-step Q."""
     q = np.zeros(NX)
     for i in range(3):
@@ -42,7 +48,7 @@ def process_noise(dt, acc_psd, gyro_psd, bg_rw, ba_rw, use_bg, use_ba):
 
 
 @njit
-def predict(P, R, f_n, dt, qdiag):
+def predict(P: F64, R: F64, f_n: F64, dt: float, qdiag: F64) -> None:
     """P = F P F^T + Q with F = I + A dt (SPEC 7), in place; exploits the block structure of A."""
     # F = I + dt*A ; compute FP = F P
     FP = P.copy()
@@ -88,7 +94,7 @@ def predict(P, R, f_n, dt, qdiag):
 
 
 @njit
-def inv_small(S):
+def inv_small(S: F64) -> F64:
     """Inverse of a 1x1 or 3x3 (symmetric positive definite) matrix."""
     m = S.shape[0]
     out = np.empty((m, m))
@@ -115,7 +121,7 @@ def inv_small(S):
 
 
 @njit
-def gain(P, i0, m, rvar):
+def gain(P: F64, i0: int, m: int, rvar: float) -> tuple[F64, F64]:
     """K = P H^T (H P H^T + R)^-1 for H selecting states i0..i0+m-1, R = rvar I. Returns (K (15 x m), S)."""
     S = np.empty((m, m))
     for a in range(m):
@@ -133,7 +139,7 @@ def gain(P, i0, m, rvar):
 
 
 @njit
-def joseph(P, K, i0, m, rvar):
+def joseph(P: F64, K: F64, i0: int, m: int, rvar: float) -> None:
     """P = (I - K H) P (I - K H)^T + K R K^T in place (valid for any K), then symmetrised."""
     # AP = P - K (H P),  H P = rows i0.. of P
     AP = P.copy()
@@ -158,7 +164,7 @@ def joseph(P, K, i0, m, rvar):
 
 
 @njit
-def lock_gains(K, R, mode):
+def lock_gains(K: F64, R: F64, mode: int) -> None:
     """ZUPT gain constraints (SPEC 7.1), mode bits: 1 = no gain on dth_z and on the yaw-rate component
     u = R^T e_z of dbg; 2 = no gain on dbg at all (the gyro bias is then observed by the ARU only)."""
     m = K.shape[1]
@@ -177,7 +183,7 @@ def lock_gains(K, R, mode):
 
 
 @njit
-def inject(dx, q, v, p, bg, ba):
+def inject(dx: F64, q: F64, v: F64, p: F64, bg: F64, ba: F64) -> None:
     """Inject the error estimate into the nominal state (SPEC 7.4); the caller drops dx afterwards."""
     for i in range(3):
         p[i] += dx[IP + i]
@@ -192,7 +198,8 @@ def inject(dx, q, v, p, bg, ba):
 
 
 @njit
-def update_block(P, i0, m, rvar, y, q, v, p, bg, ba, lock_mode, R):
+def update_block(P: F64, i0: int, m: int, rvar: float, y: F64, q: F64, v: F64, p: F64, bg: F64, ba: F64,
+                 lock_mode: int, R: F64) -> float:
     """One measurement update observing states i0..i0+m-1 with residual y; Joseph form; inject. Returns NIS."""
     K, S = gain(P, i0, m, rvar)
     if lock_mode != 0:

@@ -7,16 +7,21 @@ the sensor readings in the row order of H (reference.geometry.design_matrix). `c
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from reference._jit import njit
+
+if TYPE_CHECKING:
+    from reference._jit import F64, I64, Bool
 
 CH_GYRO, CH_ACC, CH_MAG = 0, 1, 2
 
 
 @njit
-def wls(H, z, wts, use):
+def wls(H: F64, z: F64, wts: F64, use: Bool) -> tuple[bool, F64, float, int]:
     """Weighted LS over the rows with use[j] and finite z[j]. Returns (ok, x, T = sum w_j (z_j - h_j x)^2, rows)."""
     N = np.zeros((3, 3))
     b = np.zeros(3)
@@ -59,7 +64,7 @@ def wls(H, z, wts, use):
 
 
 @njit
-def chi2_threshold(d, zq):
+def chi2_threshold(d: int, zq: float) -> float:
     """Wilson-Hilferty chi-square quantile with d dof at the normal quantile zq (SPEC 3)."""
     c = 2.0 / (9.0 * d)
     t = 1.0 - c + zq * math.sqrt(c)
@@ -67,7 +72,7 @@ def chi2_threshold(d, zq):
 
 
 @njit
-def lever_arm_correct(H, row_r, z, w, dw):
+def lever_arm_correct(H: F64, row_r: F64, z: F64, w: F64, dw: F64) -> F64:
     """z_j - h_j . (dw x r + w x (w x r)) for the accelerometer rows (SPEC 2), returns a new array."""
     out = z.copy()
     for j in range(H.shape[0]):
@@ -85,7 +90,8 @@ def lever_arm_correct(H, row_r, z, w, dw):
 
 
 @njit
-def channel_step(H, row_sensor, sig2, z, drop, excluded, counter, fdi_on, triad, rel, zq, persist, x_out):
+def channel_step(H: F64, row_sensor: I64, sig2: F64, z: F64, drop: int, excluded: Bool, counter: I64, fdi_on: bool,
+                 triad: bool, rel: float, zq: float, persist: int, x_out: F64) -> tuple[float, bool, int, int]:
     """Fuse one sample of one channel with FDI (SPEC 2-3), in place on excluded/counter (per sensor) and x_out.
     drop: bit j = row j is suspect by its sensor's stream status (SPEC 3, status_drop): left out unless the
     channel has no output without it.
@@ -155,7 +161,8 @@ def channel_step(H, row_sensor, sig2, z, drop, excluded, counter, fdi_on, triad,
 
 
 @njit
-def _fuse_loop(H, row_sensor, sig2, Z, nsens, fdi_on, triad, rel, zq, persist, X, T, flags):
+def _fuse_loop(H: F64, row_sensor: I64, sig2: F64, Z: F64, nsens: int, fdi_on: bool, triad: bool, rel: float,
+               zq: float, persist: int, X: F64, T: F64, flags: I64) -> None:
     excluded = np.zeros(nsens, dtype=np.bool_)
     counter = np.zeros(nsens, dtype=np.int64)
     x = np.empty(3)
@@ -173,7 +180,8 @@ def _fuse_loop(H, row_sensor, sig2, Z, nsens, fdi_on, triad, rel, zq, persist, X
         flags[k] = f
 
 
-def fuse(H, row_sensor, sigma, Z, *, fdi=True, triad=True, rel=0.0, zq=4.75, persist=5):
+def fuse(H: npt.ArrayLike, row_sensor: npt.ArrayLike, sigma: npt.ArrayLike, Z: npt.ArrayLike, *, fdi: bool = True,
+         triad: bool = True, rel: float = 0.0, zq: float = 4.75, persist: int = 5) -> tuple[F64, F64, I64]:
     """Fuse a whole record of one channel (no lever arm). Z (K x m), sigma per row or scalar.
 
     Returns (X (K x 3), T (K,), flags (K,): bit i = sensor i excluded/isolated, bit 4 = fault detected)."""

@@ -7,6 +7,7 @@ either side are real; what lies between was never measured, so it must not be in
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,7 @@ class Gap:
     duration_s: float   # t[index] - t[index - 1]
     missing: int        # nominal samples that are missing: round(duration * rate) - 1
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -44,7 +45,7 @@ def find_gaps(t_s: np.ndarray, rate_hz: float, max_periods: float = DEFAULT_MAX_
     return [Gap(int(i), float(t[i - 1]), float(d[i - 1]), max(0, int(round(d[i - 1] * rate_hz)) - 1)) for i in idx]
 
 
-def gap_summary(gaps: list[Gap]) -> dict:
+def gap_summary(gaps: list[Gap]) -> dict[str, Any]:
     """The JSON block every result carries: count, total and longest gap, and the gaps themselves (first 100)."""
     dur = [g.duration_s for g in gaps]
     return {"count": len(gaps), "total_s": float(sum(dur)), "longest_s": float(max(dur)) if dur else 0.0,

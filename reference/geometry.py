@@ -6,6 +6,7 @@ Pure numpy, no I/O. Angles in this module's public API are in degrees where the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -49,7 +50,8 @@ def face_normal(alpha: float, beta: float) -> np.ndarray:
 
 def mounting_rotation(alpha: float, beta: float) -> np.ndarray:
     """C_i (sensor -> body) = Rz(beta) Ry(pi/2 - alpha): the sensor z axis is the face normal."""
-    return rot_z(beta) @ rot_y(np.pi / 2.0 - alpha)
+    C: np.ndarray = rot_z(beta) @ rot_y(np.pi / 2.0 - alpha)
+    return C
 
 
 @dataclass(frozen=True)
@@ -120,10 +122,10 @@ def ls_covariance(H: np.ndarray, sigma: float = 1.0) -> np.ndarray:
 
 def trace_cov_paper(alpha: float) -> float:
     """The paper's closed form trace((H^T H)^-1) = 1/cos^2(alpha) + 1/(4 sin^2(alpha)) (sigma = 1)."""
-    return 1.0 / np.cos(alpha) ** 2 + 1.0 / (4.0 * np.sin(alpha) ** 2)
+    return float(1.0 / np.cos(alpha) ** 2 + 1.0 / (4.0 * np.sin(alpha) ** 2))
 
 
-def check_sensor_indices(sensors, n: int) -> list[int]:
+def check_sensor_indices(sensors: Iterable[Any], n: int) -> list[int]:
     """The sensor selection as a list of distinct indices 0..n-1, or GeometryError naming what is wrong."""
     keep = list(sensors)
     if not keep:
@@ -140,7 +142,7 @@ def check_sensor_indices(sensors, n: int) -> list[int]:
     return [int(k) for k in keep]
 
 
-def observability(H: np.ndarray) -> dict:
+def observability(H: np.ndarray) -> dict[str, Any]:
     """Rank and conditioning of one channel's design matrix H (m x 3) with equal weights (SPEC 1.1)."""
     H = np.asarray(H, float)
     N = H.T @ H if H.size else np.zeros((3, 3))
@@ -151,7 +153,7 @@ def observability(H: np.ndarray) -> dict:
     return {"rows": int(H.shape[0]), "rank": rank, "det": det, "trace": tr, "observable": bool(ok)}
 
 
-def check_observable(geom: ArrayGeometry, mode: str) -> dict:
+def check_observable(geom: ArrayGeometry, mode: str) -> dict[str, Any]:
     """Refuse (GeometryError) a geometry + measurement mode whose design matrix cannot observe all three axes of
     every channel (gyro, accel, mag share H); returns the per-channel observability figures otherwise."""
     H, _, _ = design_matrix(geom, mode)

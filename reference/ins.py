@@ -6,14 +6,18 @@ All per-sample functions are numba-compiled and operate in place on small float6
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from reference._jit import njit
 
+if TYPE_CHECKING:
+    from reference._jit import F64
+
 
 @njit
-def quat_mul(p, q):
+def quat_mul(p: F64, q: F64) -> F64:
     """Hamilton product p (x) q, scalar first."""
     out = np.empty(4)
     out[0] = p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3]
@@ -24,14 +28,14 @@ def quat_mul(p, q):
 
 
 @njit
-def quat_normalize(q):
+def quat_normalize(q: F64) -> None:
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     for i in range(4):
         q[i] /= n
 
 
 @njit
-def quat_exp(phi):
+def quat_exp(phi: F64) -> F64:
     """Unit quaternion of the rotation vector phi (rad)."""
     th = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     out = np.empty(4)
@@ -51,7 +55,7 @@ def quat_exp(phi):
 
 
 @njit
-def quat_to_rot(q):
+def quat_to_rot(q: F64) -> F64:
     w, x, y, z = q[0], q[1], q[2], q[3]
     R = np.empty((3, 3))
     R[0, 0] = 1 - 2 * (y * y + z * z)
@@ -67,7 +71,7 @@ def quat_to_rot(q):
 
 
 @njit
-def euler_to_quat(roll, pitch, yaw):
+def euler_to_quat(roll: float, pitch: float, yaw: float) -> F64:
     """Quaternion of Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
     cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
@@ -81,7 +85,7 @@ def euler_to_quat(roll, pitch, yaw):
 
 
 @njit
-def rot_to_euler(R):
+def rot_to_euler(R: F64) -> tuple[float, float, float]:
     """(roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     roll = math.atan2(R[2, 1], R[2, 2])
     pitch = -math.asin(min(1.0, max(-1.0, R[2, 0])))
@@ -90,7 +94,7 @@ def rot_to_euler(R):
 
 
 @njit
-def level_heading(m, roll, pitch):
+def level_heading(m: F64, roll: float, pitch: float) -> float:
     """Yaw of the body given a body-frame magnetic field m and roll/pitch: nav y = magnetic north."""
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
@@ -103,7 +107,8 @@ def level_heading(m, roll, pitch):
 
 
 @njit
-def align(f_bar, w_bar, m_bar, use_mag, est_gyro_bias, q_out, bg_out):
+def align(f_bar: F64, w_bar: F64, m_bar: F64, use_mag: bool, est_gyro_bias: bool, q_out: F64,
+          bg_out: F64) -> tuple[float, float]:
     """Still-start alignment (SPEC 4). Writes q0 and the gyro bias; returns (mag_ref_norm, mag_ref_dip) or NaNs."""
     roll = math.atan2(f_bar[1], f_bar[2])
     pitch = math.atan2(-f_bar[0], math.sqrt(f_bar[1] * f_bar[1] + f_bar[2] * f_bar[2]))
@@ -124,7 +129,8 @@ def align(f_bar, w_bar, m_bar, use_mag, est_gyro_bias, q_out, bg_out):
 
 
 @njit
-def ins_step(q, v, p, w_hat, f_hat, dt, g, f_n_out, w_prev, order):
+def ins_step(q: F64, v: F64, p: F64, w_hat: F64, f_hat: F64, dt: float, g: float, f_n_out: F64, w_prev: F64,
+             order: int) -> None:
     """Strapdown step (SPEC 5), in place on q, v, p; writes the nav-frame specific force f_n_out.
 
     order 0: rotation vector w^_k dt (rectangular). order 1: the rates are point samples of a linearly varying rate:

@@ -15,8 +15,10 @@ memory); `path_points` does it for whole arrays.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 GRID = "stance-to-stance"   # the name of the path grid, reported with every WalkMetrics
 
@@ -33,9 +35,9 @@ class PathPoints:
         self._pend: tuple[float, np.ndarray, bool] | None = None   # last sample seen, not decided yet
         self.n = 0                                                  # samples fed
 
-    def add(self, t, p, stance) -> None:
-        t = np.asarray(t, float).reshape(-1)
-        p = np.asarray(p, float)
+    def add(self, t_in: npt.ArrayLike, p_in: npt.ArrayLike, stance: npt.ArrayLike) -> None:
+        t = np.asarray(t_in, float).reshape(-1)
+        p = np.asarray(p_in, float)
         st = np.asarray(stance, bool).reshape(-1)
         if p.ndim != 2 or p.shape[0] != t.size or st.size != t.size or p.shape[1] < 2:
             raise ValueError(f"track chunk: t (K,), p (K, 2 or 3), stance (K,) expected; got {t.shape}, "
@@ -72,7 +74,7 @@ class PathPoints:
         return t, p
 
 
-def path_points(t, p, stance) -> tuple[np.ndarray, np.ndarray]:
+def path_points(t: npt.ArrayLike, p: npt.ArrayLike, stance: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """The path points (SPEC 9) of a whole track: t (K,), p (K, d), stance (K,) -> (t (n,), p (n, d))."""
     pp = PathPoints()
     pp.add(t, p, stance)
@@ -102,7 +104,7 @@ class WalkMetrics:
     n_path_points: int         # points of the solution's path (SPEC 9)
     grid: str = GRID
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -133,20 +135,21 @@ def walk_metrics(points_p: np.ndarray, true_end: np.ndarray, true_path_length: f
     return WalkMetrics(ret, e3, dz, L, src, L_meas, E, ed, int(len(p)))
 
 
-def e_return(return_errors, L) -> float:
+def e_return(return_errors: npt.ArrayLike, L: npt.ArrayLike) -> float:
     """The paper's E_return (%) over N tests: mean of sqrt(dx^2+dy^2)/L."""
     r = np.asarray(return_errors, float)
     return float(np.mean(r / np.broadcast_to(np.asarray(L, float), r.shape)) * 100.0)
 
 
-def e_dist(L, L_meas) -> float:
+def e_dist(L: npt.ArrayLike, L_meas: npt.ArrayLike) -> float:
     """The paper's e_dist (%) over N tests: mean of |L - L_meas|/L."""
     L = np.asarray(L, float)
     return float(np.mean(np.abs(L - np.asarray(L_meas, float)) / L) * 100.0)
 
 
-def error_along_path(t_sol, p_sol, t_true, p_true) -> np.ndarray:
+def error_along_path(t_sol: np.ndarray, p_sol: np.ndarray, t_true: np.ndarray, p_true: np.ndarray) -> np.ndarray:
     """Horizontal position error per solution sample against the truth interpolated to the solution's times."""
     px = np.interp(t_sol, t_true, p_true[:, 0])
     py = np.interp(t_sol, t_true, p_true[:, 1])
-    return np.hypot(p_sol[:, 0] - px, p_sol[:, 1] - py)
+    err: np.ndarray = np.hypot(p_sol[:, 0] - px, p_sol[:, 1] - py)
+    return err

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -52,13 +53,14 @@ class ChannelErrors:
 
     @property
     def M(self) -> np.ndarray:
-        return (np.eye(3) + np.diag(self.scale)) @ (np.eye(3) + self.cross)
+        m: np.ndarray = (np.eye(3) + np.diag(self.scale)) @ (np.eye(3) + self.cross)
+        return m
 
     def sigma(self, rate_hz: float) -> float:
         """Per-sample white-noise standard deviation at rate_hz."""
         return self.white * math.sqrt(rate_hz / 2.0)
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"bias": self.bias.tolist(), "scale": self.scale.tolist(), "cross": self.cross.tolist(),
                 "M": self.M.tolist(), "white": self.white, "bias_instability": self.bias_instability,
                 "bias_tau_s": self.bias_tau_s, "random_walk": self.random_walk, "temp_coeff": self.temp_coeff.tolist()}
@@ -75,16 +77,17 @@ class SensorErrors:
     misalignment: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     def channel(self, name: str) -> ChannelErrors:
-        return getattr(self, name)
+        ch: ChannelErrors = getattr(self, name)
+        return ch
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"accel": self.accel.to_dict(), "gyro": self.gyro.to_dict(), "mag": self.mag.to_dict(),
                 "misalignment": self.misalignment.tolist()}
 
 
 # profile: per channel (bias half-range, scale half-range, cross half-range, bias instability, tau, random walk,
 # temp coeff half-range); uniform draws in +-half-range
-PROFILES = {
+PROFILES: dict[str, dict[str, Any]] = {
     "datasheet": {
         "accel": (60e-3 * G0, 0.03, 0.02, 0.04e-3 * G0, 100.0, 2e-5, 1.5e-3 * G0),
         "gyro": (5.0 * DEG, 0.03, 0.02, 0.003 * DEG, 100.0, 1e-4 * DEG, 0.03 * DEG),
@@ -112,10 +115,11 @@ def small_rotation(rotvec: np.ndarray) -> np.ndarray:
         return np.eye(3)
     k = np.asarray(rotvec, float) / th
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
+    R: np.ndarray = np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
+    return R
 
 
-def draw_errors(rng: np.random.Generator, profile: str = "datasheet", noise: bool = True, **scale_by) -> SensorErrors:
+def draw_errors(rng: np.random.Generator, profile: str = "datasheet", noise: bool = True, **scale_by: float) -> SensorErrors:
     """Draw one sensor's errors from a profile. scale_by: multiply a channel's error magnitudes, e.g. gyro=0.5."""
     if profile == "ideal":
         return ideal_errors()
@@ -148,7 +152,7 @@ def apply_channel(x: np.ndarray, ch: ChannelErrors, rate_hz: float, rng: np.rand
                   state: BiasState | None = None, temp_delta: np.ndarray | None = None) -> np.ndarray:
     """Measured (n,3) from true x (n,3) in the sensor frame; `state` makes consecutive chunks continuous.
     Random numbers are drawn only for the terms that are on, in a fixed order (white, GM, RW)."""
-    y = x @ ch.M.T + ch.bias
+    y: np.ndarray = x @ ch.M.T + ch.bias
     n = x.shape[0]
     if ch.white > 0:
         y += rng.standard_normal((n, 3)) * ch.sigma(rate_hz)
@@ -190,7 +194,7 @@ def ar1(e: np.ndarray, a: float, b0: np.ndarray) -> np.ndarray:
     return out
 
 
-def quantise(y: np.ndarray, counts_per_si: float, dtype=np.int16) -> tuple[np.ndarray, np.ndarray]:
+def quantise(y: np.ndarray, counts_per_si: float, dtype: type[np.signedinteger[Any]] = np.int16) -> tuple[np.ndarray, np.ndarray]:
     """Counts (rounded, saturated at the dtype's range) and a per-row saturation flag (any axis at the limit)."""
     info = np.iinfo(dtype)
     c = np.rint(np.nan_to_num(y) * counts_per_si)
@@ -202,5 +206,5 @@ def with_noise(err: SensorErrors, on: bool) -> SensorErrors:
     """A copy with the stochastic terms kept (on) or removed (off)."""
     if on:
         return err
-    return replace(err, **{ch: replace(err.channel(ch), white=0.0, bias_instability=0.0, random_walk=0.0)
-                           for ch in CHANNELS})
+    quiet = {ch: replace(err.channel(ch), white=0.0, bias_instability=0.0, random_walk=0.0) for ch in CHANNELS}
+    return replace(err, accel=quiet["accel"], gyro=quiet["gyro"], mag=quiet["mag"])

@@ -22,6 +22,7 @@ one by construction (d_N = 0): a smoother improves the path between the aiding i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from reference.ekf import IBA, IBG, IP, ITH, IV, NX
 from reference.ins import quat_exp, quat_mul, quat_to_rot
 from reference.pipeline import (NavResult, REC_BA, REC_BG, REC_DT, REC_FN, REC_P, REC_PPOST, REC_PPRED, REC_Q,
                                 REC_V, REC_VALID)
+
+if TYPE_CHECKING:
+    from reference._jit import F64
 
 
 @dataclass
@@ -50,7 +54,7 @@ class SmootherError(ValueError):
 
 
 @njit
-def transition(q, f_n, dt):
+def transition(q: F64, f_n: F64, dt: float) -> F64:
     """F = I + A dt of the predict step (SPEC 7) at the recorded nominal attitude and specific force."""
     F = np.eye(NX)
     R = quat_to_rot(q)
@@ -69,7 +73,7 @@ def transition(q, f_n, dt):
 
 
 @njit
-def quat_log(q):
+def quat_log(q: F64) -> F64:
     """Rotation vector of a unit quaternion (the shorter way round)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     if w < 0:
@@ -85,7 +89,7 @@ def quat_log(q):
 
 
 @njit
-def _gain(Ppost, F, Ppred):
+def _gain(Ppost: F64, F: F64, Ppred: F64) -> F64:
     """C = P^+ F^T (P^-)^-1 over the states with variance (scaled to unit diagonal for conditioning)."""
     d = np.zeros(NX)
     idx = np.zeros(NX, np.int64)
@@ -113,7 +117,8 @@ def _gain(Ppost, F, Ppred):
 
 
 @njit
-def _backward(rec, pf, vf, qf, bgf, baf, p, v, q, bg, ba, Pd_out, n_first):
+def _backward(rec: F64, pf: F64, vf: F64, qf: F64, bgf: F64, baf: F64, p: F64, v: F64, q: F64, bg: F64, ba: F64,
+              Pd_out: F64, n_first: int) -> int:
     """The backward pass: pf..baf the filtered track (read), p..ba its copy smoothed in place."""
     K = rec.shape[0]
     dlt = np.zeros(NX)
