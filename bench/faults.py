@@ -40,7 +40,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from cobs import cobs
@@ -50,6 +50,9 @@ from bench.boards.twin import TwinBoard
 from bench.transport import parse_can_spec, parse_serial_spec
 from protocols import serial as pserial
 from protocols import spec
+
+if TYPE_CHECKING:
+    from protocols.spec import GeometryName, LinkKind
 
 REPO = Path(__file__).resolve().parents[1]
 SHIM_SRC = Path(__file__).with_name("faults_shim.c")
@@ -651,7 +654,7 @@ def _nav_table(cap, n: int) -> dict[int, tuple]:
             for i, s in enumerate(nav.sample_seq)}
 
 
-def _replay_via(board: Board, st, *, link: str = "serial", geometry: str = "triad", params: dict | None = None,
+def _replay_via(board: Board, st, *, link: LinkKind = "serial", geometry: GeometryName = "triad", params: dict | None = None,
                 stall_s: float = 10.0, progress=None, sample_format: str = "full"):
     from bench.replay import Session, replay
     sess, ctrl = Session.open_pair(board, link)

@@ -38,6 +38,7 @@ from protocols import bounds as pbounds
 from protocols import params as pparams
 from protocols import serial as pserial
 from protocols import spec
+from protocols.spec import GeometryName, LinkKind
 
 MODE = {"idle": 0, "live": 1, "replay": 2}
 GEOMETRY = {"paper": 0, "triad": 1}
@@ -179,14 +180,14 @@ class Session:
         self._cmd_seq = 0
 
     @classmethod
-    def open(cls, board: Board, link: str, *, raw_log=None, keep_raw: bool = False, **kw: Any) -> "Session":
+    def open(cls, board: Board, link: LinkKind, *, raw_log=None, keep_raw: bool = False, **kw: Any) -> "Session":
         cap = Capture(raw_log=raw_log, keep_raw=keep_raw)
         lk = board.open_link(link)
         ch = SerialChannel(lk, cap) if link == "serial" else CanChannel(lk, cap)  # type: ignore[arg-type]
         return cls(ch, board, **kw)
 
     @classmethod
-    def open_pair(cls, board: Board, link: str, **kw: Any) -> tuple["Session", "Session | None"]:
+    def open_pair(cls, board: Board, link: LinkKind, **kw: Any) -> tuple["Session", "Session | None"]:
         """(stream session, control session). The control session is None: over CAN the commands, version,
         stream_config and status travel over ISO-TP on the same bus (CanChannel), so no serial link is needed."""
         return cls.open(board, link, **kw), None
@@ -367,7 +368,7 @@ def prepare_stream(rec: Any, with_mag: bool = True) -> Stream:
     return Stream(n, float(meta["rate_hz"]), t_rel, acc, gyr, st, s, a_lsb, g_lsb, m_lsb, mt, mag, mst, mrate, t0)
 
 
-def stream_config_fields(st: Stream, geometry: str, alpha_rad: float | None = None,
+def stream_config_fields(st: Stream, geometry: GeometryName, alpha_rad: float | None = None,
                          calib_id: int = 0, sample_format: str = "full") -> dict[str, Any]:
     """The stream_config of a prepared stream; raises protocols.bounds.BoundsError (a UserError) naming the field
     when a value is outside the bounds of protocols/*.yaml (the board would NACK bad_config)."""
@@ -536,7 +537,7 @@ class ReplayResult:
 Progress = Callable[[int, int], None]
 
 
-def configure(sess: Session, st: Stream, geometry: str, params: dict[str, Any], flow_window: int | None,
+def configure(sess: Session, st: Stream, geometry: GeometryName, params: dict[str, Any], flow_window: int | None,
               credit_every: int | None, sample_format: str = "full") -> dict[str, Any]:
     sess.ping()
     sess.set_mode("idle")
@@ -669,7 +670,7 @@ def _stream(sess: Session, st: Stream, sender: _Sender, *, mode: str, flow_windo
     return send_time, time.monotonic() - t_start
 
 
-def replay(sess: Session, rec: Any, *, geometry: str = "triad", params: dict[str, Any] | None = None,
+def replay(sess: Session, rec: Any, *, geometry: GeometryName = "triad", params: dict[str, Any] | None = None,
            mode: str = "lockstep", stall_s: float = 10.0, timeout_s: float | None = None,
            corrupt: int = 0, progress: Progress | None = None, stream: Stream | None = None,
            flow_window: int | None = None, credit_every: int | None = None, chunk_bytes: int = 1 << 16,

@@ -25,9 +25,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from common.errors import UsageError
 from common.files import write_json
+
+if TYPE_CHECKING:
+    from protocols.spec import GeometryName
 
 REPO = Path(__file__).resolve().parents[1]
 BENCH_BIN = REPO / "build" / "bench" / "bench_blocks"
@@ -70,7 +74,7 @@ def host_instructions(n: int = 2000, progress=_progress) -> dict[str, float]:
     return out
 
 
-def accuracy(geometry: str, path: str = "loop170", seed: int = 1, progress=_progress) -> dict:
+def accuracy(geometry: GeometryName, path: str = "loop170", seed: int = 1, progress=_progress) -> dict:
     """The twin vs the reference pipeline on a synthetic walk: max position difference over every output sample,
     stance agreement, end points; the replay goes through the real twin over its pty."""
     import numpy as np

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import platform
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:
+    from protocols.spec import LinkKind
 
 
 TARGET_SERIAL_X = 50.0
@@ -25,7 +28,7 @@ def _stream(seconds: float, rate_hz: float, seed: int):
     return prepare_stream(rec.head(int(round(seconds * rate_hz))))
 
 
-def _one(link: str, stream, *, mode: str, divider: int, log: Callable[[str], None]) -> dict[str, Any]:
+def _one(link: LinkKind, stream, *, mode: str, divider: int, log: Callable[[str], None]) -> dict[str, Any]:
     from bench.boards.twin import TwinBoard
     from bench.replay import Session, replay
     board = TwinBoard(serial="pty", can=(link == "can"))
@@ -68,7 +71,8 @@ def run_benchmark(serial_seconds: float = 120.0, can_seconds: float = 60.0, late
     out["can_lockstep_250hz"] = _one("can", c, mode="lockstep", divider=10, log=log)
     log(f"  -> {out['can_lockstep_250hz']['samples_per_s']:.0f} samples/s, "
         f"{out['can_lockstep_250hz']['x_realtime']:.1f}x real time (target >= {TARGET_CAN_X:g}x)")
-    for link, rate in (("serial", 1000.0), ("can", 250.0)):
+    latency_runs: tuple[tuple[LinkKind, float], ...] = (("serial", 1000.0), ("can", 250.0))
+    for link, rate in latency_runs:
         log(f"bench hil: {link} real-time latency, {rate:.0f} Hz, {latency_seconds:.0f} s, every sample answered")
         r = _stream(latency_seconds, rate, 3)
         key = f"{link}_realtime_latency_{int(rate)}hz"

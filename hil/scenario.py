@@ -70,13 +70,16 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 
 from bench.boards import BoardSpecError, check_link
 from bench.boards import parse_board as _parse_board
 from common.errors import UserError
+from protocols.spec import GEOMETRY_NAMES, LINK_KINDS, GeometryName, LinkKind
+
+_S = TypeVar("_S", bound=str)
 
 HIL_DIR = Path(__file__).resolve().parent
 REPO = HIL_DIR.parent
@@ -112,9 +115,9 @@ class Scenario:
     path: str
     stream: dict[str, Any]
     board: dict[str, Any]
-    link: str
+    link: LinkKind
     rate_hz: float | None = None
-    geometry: str = "triad"
+    geometry: GeometryName = "triad"
     closed_loop: bool = False
     params: dict[str, Any] = field(default_factory=dict)
     replay: dict[str, Any] = field(default_factory=lambda: {"mode": "lockstep", "window": None})
@@ -196,10 +199,12 @@ def _number(where: str, value: Any, *, integer: bool = False, minimum: float | N
     return int(value) if integer else float(value)
 
 
-def _choice(where: str, value: Any, allowed: tuple[str, ...]) -> str:
-    if value not in allowed:
-        raise ScenarioError(f"{where} {value!r} is not one of {', '.join(repr(a) for a in allowed)}")
-    return str(value)
+def _choice(where: str, value: Any, allowed: tuple[_S, ...]) -> _S:
+    """value if it is one of allowed (typed as they are: a Literal stays a Literal), else ScenarioError."""
+    for a in allowed:
+        if value == a:
+            return a
+    raise ScenarioError(f"{where} {value!r} is not one of {', '.join(repr(a) for a in allowed)}")
 
 
 def _mapping(where: str, value: Any) -> dict[str, Any]:
@@ -407,8 +412,8 @@ def scenario_from_dict(data: Any, path: str = "<scenario>") -> Scenario:
     name = str(data.get("name") or Path(path).stem)
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", name) or name.startswith("."):
         raise ScenarioError(f"{path}: name {name!r}: letters, digits, '_', '-', '.' only (it names a report folder)")
-    link = _choice(f"{path}: link", data.get("link", "serial"), ("serial", "can"))
-    geometry = _choice(f"{path}: geometry", data.get("geometry", "triad"), ("paper", "triad"))
+    link = _choice(f"{path}: link", data.get("link", "serial"), LINK_KINDS)
+    geometry = _choice(f"{path}: geometry", data.get("geometry", "triad"), GEOMETRY_NAMES)
     board = _board_of(path, data.get("board", "twin"))
     try:
         check_link(path, board, link)

@@ -19,7 +19,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import yaml
@@ -174,6 +174,15 @@ CAN: dict[str, Any] = RAW["can"]
 CALIB_BLOB: dict[str, Any] = RAW["calib_blob"]
 if MESSAGES["calib_chunk"].field("data").count != CALIB_CHUNK_MAX:
     raise SpecError("calib_chunk.data length must equal calib_chunk_max")
+
+# Names the type checker can hold code to (the values are the spec's; checked here so the two cannot drift):
+# the two links a board is reached over, and the stream_config geometries (enum geometry of messages.yaml).
+LinkKind = Literal["serial", "can"]
+GeometryName = Literal["paper", "triad"]
+LINK_KINDS: tuple[LinkKind, ...] = get_args(LinkKind)
+GEOMETRY_NAMES: tuple[GeometryName, ...] = get_args(GeometryName)
+if set(GEOMETRY_NAMES) != set(ENUMS["geometry"]):
+    raise SpecError(f"GeometryName {GEOMETRY_NAMES} differs from messages.yaml enum geometry {sorted(ENUMS['geometry'])}")
 
 
 def message(name_or_id: str | int) -> Message:

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bench.transport import CanLink, CanSpec, LinkError, SerialLink, SerialSpec
+from protocols.spec import LinkKind
 
 
 class BoardError(DeviceError):
@@ -89,7 +90,7 @@ class Board(abc.ABC):
     """Base class; see the module docstring. Adapters implement start, stop and is_alive."""
 
     kind = "board"
-    links_offered: tuple[str, ...] = ()
+    links_offered: tuple[LinkKind, ...] = ()
 
     def __init__(self, *, name: str | None = None, unit_id: int = 1, start_timeout: float = 15.0,
                  stop_timeout: float = 5.0):
@@ -141,7 +142,7 @@ class Board(abc.ABC):
                 "can": self.can_spec.to_dict() if self.can_spec else None}
 
     # -- links --
-    def open_link(self, kind: str, **kwargs: Any) -> SerialLink | CanLink:
+    def open_link(self, kind: LinkKind, **kwargs: Any) -> SerialLink | CanLink:
         try:
             if kind == "serial":
                 if self.serial_spec is None:

@@ -44,6 +44,7 @@ import yaml
 
 from bench.boards.base import Board, BoardCrashed
 from bench.transport import CanLink, LinkError, SerialLink, parse_can_spec, parse_serial_spec
+from protocols.spec import LINK_KINDS
 
 
 class BenchConfigError(UserError, ValueError):
@@ -190,7 +191,7 @@ class HardwareBoard(Board):
         super().__init__(**kwargs)
         self.serial_spec = parse_serial_spec(serial) if serial is not None and not hasattr(serial, "url") else serial
         self.can_spec = parse_can_spec(can) if can is not None and not hasattr(can, "config") else can
-        self.links_offered = tuple(k for k, v in (("serial", self.serial_spec), ("can", self.can_spec)) if v)
+        self.links_offered = tuple(k for k, v in zip(LINK_KINDS, (self.serial_spec, self.can_spec)) if v)
         self._up = False
         self._error = ""
         self.calibration: str | None = None   # the unit's calibration file (hardware map)

@@ -23,6 +23,7 @@ from urllib.parse import urlsplit
 
 from bench.boards.base import Board, BoardCrashed, BoardTimeout
 from bench.transport import parse_can_spec, parse_serial_spec
+from protocols.spec import LINK_KINDS
 
 
 class PlaceBoard(Board):
@@ -35,7 +36,7 @@ class PlaceBoard(Board):
         self.host = host
         self._serial = parse_serial_spec(serial) if serial else None
         self._can = parse_can_spec(can) if can else None
-        self.links_offered = tuple(k for k, v in (("serial", self._serial), ("can", self._can)) if v)
+        self.links_offered = tuple(k for k, v in zip(LINK_KINDS, (self._serial, self._can)) if v)
         self.reset_timeout = reset_timeout
         self.settle_s = 0.3
         self._handover: Any = None
