@@ -13,6 +13,7 @@ errors are UserError subclasses (common.errors / reference), never CLI exits.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,7 +47,7 @@ def geometry_of(rec) -> geo.ArrayGeometry:
 
 # ------------------------------------------------------------------------------------------------ sources
 
-class _Source:
+class _Source(abc.ABC):
     """A recording as chunks of IMU samples (Recordings without magnetometer), its magnetometer in SI, and its
     truth in batches. meta / n_sensors / n_samples / rate describe it."""
 
@@ -62,18 +63,21 @@ class _Source:
     def rate(self) -> float:
         return float(self.meta["rate_hz"])
 
+    @abc.abstractmethod
     def imu_chunks(self, chunk: int) -> Iterator[Any]:
-        raise NotImplementedError
+        """Recordings of at most `chunk` IMU samples each, in order."""
 
     def times(self, chunk: int) -> Iterator[np.ndarray]:
         for r in self.imu_chunks(chunk):
             yield r.t_us
 
-    def mag_si(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def mag_si(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times, magnetometer in SI per sensor, its status) of the whole recording."""
 
+    @abc.abstractmethod
     def truth_batches(self, chunk: int) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-        raise NotImplementedError
+        """The truth in batches of at most `chunk` rows."""
 
 
 def _imu_only(rec, t_us, seq, accel, gyro, status):
