@@ -89,3 +89,62 @@ def test_clang_format_reports_a_braceless_if(tmp_path):
     bad.write_text("int f(int x)\n{\n    if (x) return 1;\n    return 0;\n}\n")
     r = _clang_format("--dry-run", "-Werror", f"--style=file:{REPO / '.clang-format'}", str(bad))
     assert r.returncode != 0 and "bad.c:3" in r.stderr, r.stderr
+
+
+# --------------------------------------------------------------------------------------------- function length
+
+MAX_LINES = 100
+# Owned by other branches right now (issue 12 / "Navigation that generalises"); removed from here when they land.
+LONG_PENDING = {"reference/pipeline.py:_kernel", "bench/live.py:cmd_live"}
+
+
+def long_python_functions(root: Path = REPO) -> list[str]:
+    import ast
+    out = []
+    for pkg in ("common", "protocols", "reference", "bench", "calibration", "hil", "pyranav"):
+        for p in sorted((root / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(p.read_text(), str(p))):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > MAX_LINES:
+                        out.append(f"{p.relative_to(root).as_posix()}:{node.name} ({n} lines)")
+    return out
+
+
+def long_c_functions(files: list[Path], root: Path = REPO) -> list[str]:
+    """Function bodies in the house style: the signature, then '{' and '}' alone in column 0."""
+    out = []
+    for p in files:
+        lines = p.read_text(errors="replace").split("\n")
+        i = 0
+        while i < len(lines):
+            if lines[i] == "{" and i > 0 and lines[i - 1].rstrip().endswith(")"):
+                start = i - 1
+                while start > 0 and lines[start - 1].strip() and not lines[start - 1].startswith("#") \
+                        and not lines[start - 1].rstrip().endswith((";", "}", "*/")):
+                    start -= 1
+                end = i
+                while end < len(lines) and lines[end] != "}":
+                    end += 1
+                if end - start + 1 > MAX_LINES:
+                    out.append(f"{p.relative_to(root).as_posix()}: {lines[start].split('(')[0]} "
+                               f"({end - start + 1} lines)")
+                i = end
+            i += 1
+    return out
+
+
+def test_no_hand_written_function_is_longer_than_100_lines():
+    py = [f for f in long_python_functions() if f.split(" (")[0] not in LONG_PENDING]
+    c_files = [p for p in hand_written_c() if "/tests/" not in p.relative_to(REPO).as_posix()]
+    assert py == [] and long_c_functions(c_files) == [], (py, long_c_functions(c_files))
+
+
+def test_the_length_check_finds_a_long_function(tmp_path):
+    body = "".join(f"    x += {k};\n" for k in range(MAX_LINES))
+    src = tmp_path / "long.c"
+    src.write_text(f"static int f(int x)\n{{\n{body}    return x;\n}}\n")
+    (tmp_path / "bench").mkdir()
+    (tmp_path / "bench" / "long.py").write_text("def g(x):\n" + "".join(f"    x += {k}\n" for k in range(MAX_LINES)))
+    assert long_python_functions(tmp_path) == ["bench/long.py:g (101 lines)"]
+    assert long_c_functions([src], tmp_path) == ["long.c: static int f (104 lines)"]
