@@ -20,9 +20,12 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from protocols.spec import LinkKind
 
 
 def _board(args: argparse.Namespace, link: str):
@@ -31,16 +34,16 @@ def _board(args: argparse.Namespace, link: str):
     from bench.boards.base import BoardError
     from bench.boards.hardware import HardwareBoard, make_board
     from bench.boards import parse_board
-    from common.errors import UsageError
+    from common.errors import UserError
     if args.port or args.can_spec:
         return HardwareBoard(serial=args.port, can=args.can_spec, name="live")
     desc = parse_board("--board", args.board)
     try:
         board = make_board(desc, link=link, bench_config=args.bench_config)
     except BoardError as exc:   # raised before any device is touched: what was asked cannot be built
-        raise UsageError(f"--board {args.board}: {exc}") from None
+        raise UserError(f"--board {args.board}: {exc}") from None
     if link not in board.links_offered:
-        raise UsageError(f"--board {args.board} --link {link}: this board offers "
+        raise UserError(f"--board {args.board} --link {link}: this board offers "
                          f"{' and '.join(board.links_offered) or 'no link'}")
     return board
 
@@ -90,13 +93,13 @@ class View:
 
 def _load_replay(args: argparse.Namespace):
     from bench import recording as R
-    from common.errors import UsageError
+    from common.errors import UserError
     try:
         rec = R.load(args.replay)
     except R.RecordingError:
         raise
     except Exception as exc:
-        raise UsageError(f"--replay {args.replay}: {exc}") from None
+        raise UserError(f"--replay {args.replay}: {exc}") from None
     if args.duration:   # replay only what will be watched, so the stream ends with the run
         rec = rec.crop(0.0, args.duration)
     return rec
@@ -105,35 +108,35 @@ def _load_replay(args: argparse.Namespace):
 def _check_args(args: argparse.Namespace) -> None:
     """Every option checked before a board starts; the CAN options resolved into args.can_spec."""
     from bench.transport import can_spec_from_args
-    from common.errors import UsageError
+    from common.errors import UserError
     args.can_spec = can_spec_from_args(args)
     if args.port and args.can_spec:
-        raise UsageError(f"--port {args.port} and {args.can_spec.describe()}: give the serial port or the CAN bus")
+        raise UserError(f"--port {args.port} and {args.can_spec.describe()}: give the serial port or the CAN bus")
     if args.duration is not None and args.duration <= 0:
-        raise UsageError(f"--duration {args.duration}: expected a positive number of seconds")
+        raise UserError(f"--duration {args.duration}: expected a positive number of seconds")
     if args.snapshot_every <= 0:
-        raise UsageError(f"--snapshot-every {args.snapshot_every}: expected a positive number of seconds")
+        raise UserError(f"--snapshot-every {args.snapshot_every}: expected a positive number of seconds")
     if args.divider < 1:
-        raise UsageError(f"--divider {args.divider}: expected an integer >= 1")
+        raise UserError(f"--divider {args.divider}: expected an integer >= 1")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
-        raise UsageError(f"--out {args.out}: exists and is not a directory; expected a capture directory")
+        raise UserError(f"--out {args.out}: exists and is not a directory; expected a capture directory")
     from common.files import is_stdout
     if is_stdout(args.snapshot):
-        raise UsageError(f"--snapshot {args.snapshot}: the view is rewritten every --snapshot-every seconds; "
+        raise UserError(f"--snapshot {args.snapshot}: the view is rewritten every --snapshot-every seconds; "
                          "give a PNG file name, not standard output")
     if Path(args.snapshot).is_dir():
-        raise UsageError(f"--snapshot {args.snapshot}: is a directory; expected a PNG file name")
+        raise UserError(f"--snapshot {args.snapshot}: is a directory; expected a PNG file name")
 
 
 def cmd_live(args: argparse.Namespace) -> int:
-    from common.errors import UsageError
+    from common.errors import UserError
     from bench.boards.base import BoardError
     from bench.replay import STREAM, Session, replay
     _check_args(args)
     gui = not args.no_gui and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if not gui and not args.no_gui:
         print("bench live: no display: running headless (Agg), snapshots to", args.snapshot, file=sys.stderr)
-    link = "can" if (args.can_spec or args.link == "can") else "serial"
+    link: LinkKind = "can" if (args.can_spec or args.link == "can") else "serial"
     rec = _load_replay(args) if args.replay else None
     board = _board(args, link)
     view = View(gui)
@@ -145,7 +148,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     except BoardError as exc:
         board.stop()
         if args.port or args.can_spec:   # the port or CAN bus the user named cannot be opened
-            raise UsageError(f"{'--port ' + args.port if args.port else args.can_spec.describe()}: {exc}") from None
+            raise UserError(f"{'--port ' + args.port if args.port else args.can_spec.describe()}: {exc}") from None
         raise
     cap = sess.capture
     err: list[BaseException] = []

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.errors import CalibrationError
-from common.errors import UserError
+from common.errors import InternalError, UserError
 from common.argtypes import float_range, int_list, int_range, scale_or_unknown
 
 EPILOG_SOLVE = """Poses: put the unit down still in many orientations (>= 12, covering all faces up and down and
@@ -143,7 +143,7 @@ def cmd_solve(args) -> int:
     from calibration import calfile
     from calibration.acceptance import failure_message
     from calibration.session import solve
-    from pyranav import __version__
+    from common import __version__
     try:
         rec, ka, kg = _load_recording(args.recording, args.accel_scale, args.gyro_scale)
         truth = _read_truth(args.truth, rec) if args.truth else None     # refused before the solve
@@ -156,6 +156,8 @@ def cmd_solve(args) -> int:
         raise _err(exc) from None
     out = Path(args.output or (Path(args.recording).with_suffix("").name + ".cal.json"))
     acc = res.acceptance
+    if acc is None:   # solve() always judges what it solved
+        raise InternalError("calibration solve returned no acceptance checks")
     if acc["pass"]:
         calfile.save(doc, out)
     for w in res.warnings:
@@ -471,11 +473,10 @@ def cmd_verify(args) -> int:
     res = verify(doc, rec, sp, limits=lim, gyro=not args.accel_only)
     for line in res["lines"]:
         print(line)
-    failed = [("sensors" if not res["coverage"]["pass"] else None)] + \
+    failed = ([] if res["coverage"]["pass"] else ["sensors"]) + \
         [f"{e['id']} {part}" for e in res["sensors"] for part in ("accel", "gyro") if part in e and not e[part]["pass"]]
     if res["alignment"] is not None and not res["alignment"]["pass"]:
         failed.append("array alignment")
-    failed = [f for f in failed if f]
     print("verify: " + ("PASS" if res["pass"] else "FAIL (" + ", ".join(failed) + ")")
           + ("" if res["gyro_checked"] else " - gyroscopes NOT checked (--accel-only)"))
     if args.json:

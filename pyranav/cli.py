@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Benchmarks write JSON with --json FILE; `bench live` shows a board's trajectory.",
     )
     bench_sub = bench.add_subparsers(dest="bench_command", metavar="BENCH")
-    bench.set_defaults(func=lambda args: (bench.print_help(), 2)[1])
+    bench.set_defaults(func=lambda args: _print_help(bench))
     for name in COMMAND_MODULES:
         module = importlib.import_module(name)
         if hasattr(module, "register"):
@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
         if "-" in p.prefix_chars:   # not `pyranav twin`, which hands every option to the twin binary
             _add_logging_options(p)
     return parser
+
+
+def _print_help(parser: argparse.ArgumentParser) -> int:
+    parser.print_help()
+    return EXIT_USAGE
 
 
 # ------------------------------------------------------------------------------------------------ logging

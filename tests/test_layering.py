@@ -27,10 +27,7 @@ ALLOWED: dict[str, set[str] | None] = {
 
 # Known violations in files the lead is editing right now (issue 12): (file, start of the message); an entry is
 # removed when its file is fixed (a stale entry fails the test).
-PENDING = {
-    ("bench/live.py", "library code raises UsageError"),    # argument checks of `bench live`: raise UserError
-    ("calibration/cli.py", "imports pyranav"),              # __version__: from common, as hil/roundtrip.py does
-}
+PENDING: set[tuple[str, str]] = set()   # (file, violation) accepted for now; none left
 
 
 def _pending(v: str, entries=PENDING) -> bool:

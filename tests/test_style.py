@@ -95,7 +95,7 @@ def test_clang_format_reports_a_braceless_if(tmp_path):
 
 MAX_LINES = 100
 # Owned by other branches right now (issue 12 / "Navigation that generalises"); removed from here when they land.
-LONG_PENDING = {"reference/pipeline.py:_kernel", "bench/live.py:cmd_live"}
+LONG_PENDING = {"reference/pipeline.py:_kernel"}
 
 
 def long_python_functions(root: Path = REPO) -> list[str]:

@@ -66,7 +66,9 @@ FUZZ_SHORT += fuzz-core-short
 FUZZ_LONG  += fuzz-core-long
 # short run: a fixed number of inputs from a fixed seed, so make test does the same work on every machine
 FUZZ_SHORT_RUNS ?= 60000
-FUZZ_LONG_S  ?= 900
+# long run (make fuzz): FUZZ_LONG_RUNS inputs (the issue's 1e7 figure), capped at FUZZ_LONG_S seconds
+FUZZ_LONG_RUNS ?= 10000000
+FUZZ_LONG_S  ?= 21600
 
 $(FUZZ_DIR)/obj/%.o: $(CORE_DIR)/%.c $(CORE_HDR)
 	@mkdir -p $(dir $@)
@@ -97,7 +99,10 @@ fuzz-core-short: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
 	  -artifact_prefix=$(FUZZ_DIR)/ corpus > fuzz_short.log 2>&1 || rc=$$?; \
 	  grep -E "stat::number_of_executed_units|Done|ERROR|SUMMARY|crash-|Test unit written" fuzz_short.log; exit $$rc
 fuzz-core-long: $(FUZZ_BIN) $(FUZZ_DIR)/corpus/.seeded
-	cd $(FUZZ_DIR) && ./fuzz_app -max_total_time=$(FUZZ_LONG_S) -print_final_stats=1 -artifact_prefix=$(FUZZ_DIR)/ corpus
+	@echo "== libFuzzer fuzz_app: $(FUZZ_LONG_RUNS) inputs (at most $(FUZZ_LONG_S) s); log $(FUZZ_DIR)/fuzz_long.log"
+	@cd $(FUZZ_DIR) && rc=0; ./fuzz_app -runs=$(FUZZ_LONG_RUNS) -max_total_time=$(FUZZ_LONG_S) -print_final_stats=1 \
+	  -artifact_prefix=$(FUZZ_DIR)/ corpus > fuzz_long.log 2>&1 || rc=$$?; \
+	  grep -E "stat::|Done|ERROR|SUMMARY|crash-|Test unit written" fuzz_long.log; exit $$rc
 
 # per-block cost benchmark binary (pyranav bench firmware runs it natively and under callgrind)
 BENCH_BLOCKS := $(BUILD)/bench/bench_blocks
