@@ -185,8 +185,9 @@ class FigureCheck:
         d = self.new - self.old if self.old is not None and self.new is not None else None
         moved = f", moved {d:+.6g}{u}" if d is not None else ""
         rel = f" ({100.0 * d / abs(self.old):+.4g} %)" if d is not None and self.old else ""
-        return (f"{self.figure}: {self.verdict} from {self.old!r} to {self.new!r}{u}{moved}{rel} "
-                f"(band +-{self.band():.3g}{u})")
+        band = self.band()   # None: no baseline value (a figure not measured in either run)
+        return (f"{self.figure}: {self.verdict} from {self.old!r} to {self.new!r}{u}{moved}{rel}"
+                + (f" (band +-{band:.3g}{u})" if band is not None else ""))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -191,6 +191,10 @@ def test_bands_and_directions():
     assert B.check_figure("link.frames_ok", {"value": 100}, 101).verdict == "changed"
     assert B.check_figure("x", old, None).verdict == "missing"
     assert B.check_figure("x", None, 3.0).verdict == "new"
+    # a figure measured in neither run (e.g. no fault in the scenario) is ok, and its message needs no band
+    unmeasured = B.check_figure("x", None, None)
+    assert unmeasured.verdict == "ok" and unmeasured.message() == "x: ok from None to None"
+    assert B.check_figure("x", old, 1.0 + 1.1e-6).message().endswith("(band +-1e-06)")
     assert B.rule_for("replay.latency_p95_ms").trend and B.rule_for("duration_s").trend
     assert B.rule_for("link.seq_gaps") == B.Rule(better="lower")
     assert B.rule_for("device_vs_truth.E_return_pct").better == "lower"
