@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from common.errors import UserError
 from reference import geometry as geo
@@ -29,7 +30,22 @@ from reference.detectors import detector_step
 from reference.ekf import (IBG, IV, ITH, NX, initial_covariance, predict, process_noise, update_block)
 from reference.fusion import channel_step, lever_arm_correct
 from reference.ins import align, ins_step, level_heading, quat_to_rot, rot_to_euler
+from reference.params_gen import (
+    NAMES, P_DETECTOR_ADAPT, P_DETECTOR_GAMMA, P_DETECTOR_GAMMA_MAX, P_DETECTOR_SIGMA_A, P_DETECTOR_SIGMA_G,
+    P_DETECTOR_TYPE, P_EKF_ARU, P_EKF_ARU_MIN_STILL_S, P_EKF_BIAS_STATES, P_EKF_INIT_SIGMA_ACC_BIAS,
+    P_EKF_INIT_SIGMA_ATT, P_EKF_INIT_SIGMA_GYRO_BIAS, P_EKF_INIT_SIGMA_POS, P_EKF_INIT_SIGMA_VEL,
+    P_EKF_INIT_SIGMA_YAW, P_EKF_SIGMA_ACC, P_EKF_SIGMA_ACC_BIAS, P_EKF_SIGMA_ARU, P_EKF_SIGMA_GYRO,
+    P_EKF_SIGMA_GYRO_BIAS, P_EKF_SIGMA_ZUPT, P_EKF_ZUPT_YAW_LOCK, P_FDI_ENABLE, P_FDI_PERSIST, P_FDI_REL_ACC,
+    P_FDI_REL_GYRO, P_FDI_REL_MAG, P_FDI_THRESHOLD, P_GAP_MAX_PERIODS, P_GRAVITY, P_INIT_GYRO_BIAS, P_INIT_MAX_S,
+    P_INIT_ROW_OFFSETS, P_INIT_TIME_S, P_INIT_USE_MAG, P_INS_ORDER, P_LEVER_ARM_COMP, P_MAG_ENABLE,
+    P_MAG_FIELD_NORM, P_MAG_GATE, P_MAG_REJECT_DIP, P_MAG_REJECT_NORM, P_MAG_SIGMA_HEADING, P_MAG_STANCE_DELAY,
+    P_MEASUREMENT_MODE)
+from protocols import params as _params
 from protocols.spec import FLAGS
+
+F64 = npt.NDArray[np.float64]   # array annotations of the numba-compiled blocks (numba ignores them)
+I64 = npt.NDArray[np.int64]
+U8 = npt.NDArray[np.uint8]
 
 # per-sensor stream status bits (protocols/messages.yaml flags.sensor_status, as on the wire; SPEC 3 status)
 _SS = FLAGS["sensor_status"]
@@ -39,21 +55,6 @@ SS_INVALID = SS_MISSING | SS_BUS_ERROR                      # no reading: its ro
 SS_FLAG_IMU = SS_INVALID | SS_ACCEL_SAT | SS_GYRO_SAT | SS_STALE
 SS_FLAG_MAG = SS_MAG_OVERFLOW | SS_STALE
 FB_STATUS = 16     # fault-mask bit 16 + i: sensor i's stream status says its reading is missing or suspect
-
-# indices into the kernel's parameter vector (from NavConfig, see _param_vector)
-_PNAMES = ("gravity", "init_time_s", "init_gyro_bias", "init_use_mag", "detector_type", "detector_window",
-           "detector_gamma", "detector_sigma_a", "detector_sigma_g", "ekf_sigma_acc", "ekf_sigma_gyro",
-           "ekf_sigma_zupt", "ekf_init_sigma_pos", "ekf_init_sigma_vel", "ekf_init_sigma_att", "ekf_init_sigma_yaw",
-           "ekf_bias_states", "ekf_sigma_acc_bias", "ekf_sigma_gyro_bias", "ekf_init_sigma_gyro_bias",
-           "ekf_init_sigma_acc_bias", "ekf_zupt_yaw_lock", "ekf_aru", "ekf_sigma_aru", "mag_enable",
-           "mag_sigma_heading", "mag_field_norm", "mag_reject_norm", "mag_reject_dip", "mag_gate", "mag_stance_delay",
-           "lever_arm_comp", "fdi_enable", "fdi_threshold", "fdi_persist", "fdi_rel_gyro", "fdi_rel_acc",
-           "fdi_rel_mag", "measurement_mode", "init_max_s", "init_row_offsets", "detector_adapt", "detector_gamma_max",
-           "ins_order", "ekf_aru_min_still_s", "gap_max_periods")
-(P_G, P_INIT_T, P_INIT_BG, P_INIT_MAG, P_DTYPE, P_DWIN, P_GAMMA, P_DSA, P_DSG, P_QA, P_QG, P_ZUPT, P_P0P, P_P0V,
- P_P0A, P_P0Y, P_BIAS, P_QBA, P_QBG, P_P0BG, P_P0BA, P_YAWLOCK, P_ARU, P_SARU, P_MAG, P_SMAG, P_MNORM, P_MRN,
- P_MRD, P_MGATE, P_MDELAY, P_LEVER, P_FDI, P_ZQ, P_PERSIST, P_RELG, P_RELA, P_RELM, P_MODE, P_INIT_MAX, P_INIT_OFF,
- P_ADAPT, P_GMAX, P_INS_ORDER, P_ARU_MIN, P_GAP) = range(len(_PNAMES))
 
 # output status bits (per sample)
 ST_STANCE = 1
@@ -173,7 +174,7 @@ def _euler_all(q, out):
 
 
 @njit
-def status_rows(row_sensor, st, mst, nsens):
+def _status_rows(row_sensor, st, mst, nsens):
     """One sample's per-sensor stream status (IMU st, held magnetometer mst; SPEC 3 status) -> (drop_gyro,
     drop_acc, drop_mag, fault bits): bit j of a drop mask = row j is suspect (saturated on that channel or stale)."""
     dg = 0
@@ -195,7 +196,7 @@ def status_rows(row_sensor, st, mst, nsens):
 
 
 @njit
-def gap_release_tilt(P):
+def _gap_release_tilt(P):
     """After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
     GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere (yaw, unobservable from ZUPTs, keeps its covariance)."""
     for i in range(NX):
@@ -221,315 +222,412 @@ def record_predicted(row, q, v, p, bg, ba, f_n, dt, P):
     row[REC_PPRED:REC_PPRED + NX * NX] = P.reshape(NX * NX)
 
 
+# ---- the sample loop's sub-blocks (SPEC 8.2 lists them with their sections; firmware/core/nav.c has the same
+# blocks under the same names with the prefix nav_ in place of _). Each reads and writes the KernelState in place.
+
+
 @njit
-def _kernel(t, Zg, Za, Zm, St, Sm, H, row_sensor, row_r, sg2, sa2, sm2, nsens, prm, rate, st,
-            o_p, o_v, o_q, o_bg, o_ba, o_status, o_detT, o_P, o_w, o_f, o_fdiT, o_fault, o_gamma, o_rec):
-    K = t.shape[0]
-    rec_on = o_rec.shape[0] > 0    # the smoother's forward record (REC_*), off when it has no rows
-    triad = prm[P_MODE] == 0
-    fdi_on = prm[P_FDI] != 0
-    zq = prm[P_ZQ]
-    persist = int(prm[P_PERSIST])
-    g = prm[P_G]
-    use_bg = (int(prm[P_BIAS]) & 1) != 0
-    use_ba = (int(prm[P_BIAS]) & 2) != 0
-    na = max(1, int(round(prm[P_INIT_T] * rate)))
-    na_max = max(na, int(round(prm[P_INIT_MAX] * rate)))
-    dt_nom = 1.0 / rate
-    gap_dt = prm[P_GAP] / rate
-    # ---- carried state: views into the KernelState arrays (written in place) and scalars (written back at the end)
+def _gap_test(st: KernelState, t_k: float, prm: F64, rate: float) -> tuple[float, bool]:
+    """SPEC 8 step 0, 8.1: the interval since the previous sample and whether it is a gap (more than
+    gap_max_periods nominal periods); across a gap the previous rate is invalid (no rate derivative)."""
     sc = st.sc
-    q = st.nav[NAV_Q:NAV_Q + 4]
-    v = st.nav[NAV_V:NAV_V + 3]
-    p = st.nav[NAV_P:NAV_P + 3]
-    bg = st.nav[NAV_BG:NAV_BG + 3]
-    ba = st.nav[NAV_BA:NAV_BA + 3]
-    f_n = st.nav[NAV_FN:NAV_FN + 3]
-    what_prev = st.nav[NAV_WHAT_PREV:NAV_WHAT_PREV + 3]
+    first = sc[S_K] == 0
+    dt = 1.0 / rate if first else t_k - sc[S_T_PREV]
+    sc[S_T_PREV] = t_k
+    gap = (not first) and dt > prm[P_GAP_MAX_PERIODS] / rate
+    if gap:
+        sc[S_N_GAPS] += 1.0
+        for i in range(3):
+            st.nav[NAV_W_PREV + i] = math.nan
+    return dt, gap
+
+
+@njit
+def _fuse(st: KernelState, zg_k: F64, za_k: F64, zm_k: F64, st_k: U8, sm_k: U8, H: F64, row_sensor: I64,
+          row_r: F64, sg2: F64, sa2: F64, sm2: F64, nsens: int, prm: F64, dt: float, w: F64, dw: F64, f: F64,
+          m: F64, fdi_T: F64) -> int:
+    """SPEC 8 step 1 (sections 2, 3): the sample's rows, less the still-start row offsets once aligned (SPEC 4),
+    fused per channel with FDI (none while aligning) -> w, f, m in place, the parity statistics into fdi_T;
+    the rate derivative and lever arm between gyro and accel. Returns the fault mask (SPEC 3)."""
+    aligning = st.sc[S_ALIGNING] != 0
+    zg, zar, zm = zg_k, za_k, zm_k
+    if prm[P_INIT_ROW_OFFSETS] != 0 and not aligning:
+        zg = zg_k - st.rows[R_OFF_G]
+        zar = za_k - st.rows[R_OFF_A]
+        zm = zm_k - st.rows[R_OFF_M]
+    fdi_k = prm[P_FDI_ENABLE] != 0 and not aligning
+    triad = prm[P_MEASUREMENT_MODE] == 0
+    zq = prm[P_FDI_THRESHOLD]
+    persist = int(prm[P_FDI_PERSIST])
+    excl, cnt = st.excl, st.cnt
     w_prev = st.nav[NAV_W_PREV:NAV_W_PREV + 3]
-    P = st.P
-    sf = st.sums[0:3]
-    sw = st.sums[3:6]
-    sm = st.sums[6:9]
-    szg = st.rows[R_SZG]
-    sza = st.rows[R_SZA]
-    szm = st.rows[R_SZM]
-    snm = st.rows[R_SNM]
-    off_g = st.rows[R_OFF_G]
-    off_a = st.rows[R_OFF_A]
-    off_m = st.rows[R_OFF_M]
-    ring_f = st.ring_f
-    ring_w = st.ring_w
-    dcnt = st.dcnt
-    excl = st.excl
-    cnt = st.cnt
-    k0 = int(sc[S_K])
-    t_prev = sc[S_T_PREV]
-    aligning = sc[S_ALIGNING] != 0
-    just_aligned = sc[S_JUST_ALIGNED] != 0
-    Ta_ = sc[S_TA_END]
-    n_align = int(sc[S_N_ALIGN])
-    nf = int(sc[S_NF])
-    nm = int(sc[S_NM])
-    mag_ref_norm = sc[S_MAG_REF_NORM]
-    mag_ref_dip = sc[S_MAG_REF_DIP]
-    stance_run = int(sc[S_STANCE_RUN])
-    mag_done = sc[S_MAG_DONE] != 0
-    in_low = sc[S_IN_LOW] != 0
-    run_min = sc[S_RUN_MIN]
-    prev_min = sc[S_PREV_MIN]
-    n_gaps = int(sc[S_N_GAPS])
-    use_off = prm[P_INIT_OFF] != 0
-    # per-call scratch
-    w = np.empty(3)
-    dw = np.zeros(3)
-    f = np.empty(3)
-    m = np.empty(3)
-    what = np.zeros(3)
-    fhat = np.zeros(3)
-    qd = process_noise(dt_nom, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA], use_bg, use_ba)
-    y3 = np.zeros(3)
-    y1 = np.zeros(1)
-    still_before = False
-    for kk in range(K):
-        kg = k0 + kk   # sample index from the start of the run
-        dt = (t[kk] - t_prev) if kg > 0 else dt_nom
-        t_prev = t[kk]
-        # ---- 0. gap (SPEC 8.1): more than gap_max_periods nominal periods since the previous sample
-        gap = kg > 0 and dt > gap_dt
-        if gap:
-            n_gaps += 1
-            for i in range(3):
-                w_prev[i] = math.nan   # no rate derivative across the gap
-        # ---- 1. fusion
-        fault = 0
-        zg = Zg[kk]
-        zar = Za[kk]
-        zm = Zm[kk]
-        if use_off and not aligning:
-            zg = Zg[kk] - off_g
-            zar = Za[kk] - off_a
-            zm = Zm[kk] - off_m
-        fdi_k = fdi_on and not aligning
-        dropg, dropa, dropm, fault = status_rows(row_sensor, St[kk], Sm[kk], nsens)
-        Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, dropg, excl[0], cnt[0], fdi_k, triad, prm[P_RELG],
-                                          zq, persist, w)
-        if math.isfinite(w[0]) and math.isfinite(w_prev[0]):
-            for i in range(3):
-                dw[i] = (w[i] - w_prev[i]) / dt
-        else:
-            for i in range(3):
-                dw[i] = 0.0
-        za = zar
-        if prm[P_LEVER] != 0 and math.isfinite(w[0]):
-            za = lever_arm_correct(H, row_r, zar, w, dw)
-        Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, dropa, excl[1], cnt[1], fdi_k, triad, prm[P_RELA],
-                                          zq, persist, f)
-        Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, zm, dropm, excl[2], cnt[2], fdi_k, triad, prm[P_RELM],
-                                          zq, persist, m)
+    dropg, dropa, dropm, fault = _status_rows(row_sensor, st_k, sm_k, nsens)
+    Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, dropg, excl[0], cnt[0], fdi_k, triad,
+                                      prm[P_FDI_REL_GYRO], zq, persist, w)
+    if math.isfinite(w[0]) and math.isfinite(w_prev[0]):
         for i in range(3):
-            w_prev[i] = w[i]
-        isos = (isog, isoa, isom)
-        dets = (detg, deta, detm)
-        for c in range(3):
-            for i in range(nsens):
-                if excl[c, i] or isos[c] == i:
-                    fault |= 1 << (4 * c + i)
-            if dets[c]:
-                fault |= 1 << (12 + c)
-        o_fdiT[kk, 0] = Tg
-        o_fdiT[kk, 1] = Ta
-        o_fdiT[kk, 2] = Tm
-        o_fault[kk] = fault
+            dw[i] = (w[i] - w_prev[i]) / dt
+    else:
         for i in range(3):
-            o_w[kk, i] = w[i]
-            o_f[kk, i] = f[i]
+            dw[i] = 0.0
+    za = zar
+    if prm[P_LEVER_ARM_COMP] != 0 and math.isfinite(w[0]):
+        za = lever_arm_correct(H, row_r, zar, w, dw)
+    Ta, deta, isoa, ra = channel_step(H, row_sensor, sa2, za, dropa, excl[1], cnt[1], fdi_k, triad,
+                                      prm[P_FDI_REL_ACC], zq, persist, f)
+    Tm, detm, isom, rm = channel_step(H, row_sensor, sm2, zm, dropm, excl[2], cnt[2], fdi_k, triad,
+                                      prm[P_FDI_REL_MAG], zq, persist, m)
+    for i in range(3):
+        w_prev[i] = w[i]
+    isos = (isog, isoa, isom)
+    dets = (detg, deta, detm)
+    for c in range(3):
+        for i in range(nsens):
+            if excl[c, i] or isos[c] == i:
+                fault |= 1 << (4 * c + i)
+        if dets[c]:
+            fault |= 1 << (12 + c)
+    fdi_T[0] = Tg
+    fdi_T[1] = Ta
+    fdi_T[2] = Tm
+    return fault
+
+
+@njit
+def _align_step(st: KernelState, kg: int, w: F64, f: F64, m: F64, zg_k: F64, za_k: F64, zm_k: F64, H: F64,
+                prm: F64, rate: float) -> int:
+    """SPEC 4, SPEC 8 step 2: one still-start sample: pushed raw into the detector (its statistic kept in
+    S_TA_END); the alignment lasts at least init_time_s, then until the detector sees motion (or init_max_s).
+    Returns the sample's status: stance + aligning while it goes on, 0 at the sample that ends it."""
+    sc = st.sc
+    na = max(1, int(round(prm[P_INIT_TIME_S] * rate)))
+    na_max = max(na, int(round(prm[P_INIT_MAX_S] * rate)))
+    Ta = math.nan
+    if math.isfinite(w[0]) and math.isfinite(f[0]):
+        Ta = detector_step(st.ring_f, st.ring_w, st.dcnt, f, w, int(prm[P_DETECTOR_TYPE]), prm[P_DETECTOR_SIGMA_A],
+                           prm[P_DETECTOR_SIGMA_G], prm[P_GRAVITY])
+    sc[S_TA_END] = Ta
+    moving = math.isfinite(Ta) and Ta >= prm[P_DETECTOR_GAMMA]
+    if (kg >= na and moving) or kg >= na_max:
+        _align_finish(st, kg, H, prm)
+        return 0
+    _align_accumulate(st, w, f, m, zg_k, za_k, zm_k, H)
+    return ST_STANCE | ST_ALIGNING
+
+
+@njit
+def _align_accumulate(st: KernelState, w: F64, f: F64, m: F64, zg_k: F64, za_k: F64, zm_k: F64, H: F64) -> None:
+    """SPEC 4: add one still-start sample to the sums of f, w (valid inertial sample), m (valid mag) and to the
+    per-row sums the row offsets come from."""
+    sc, sums, rows = st.sc, st.sums, st.rows
+    if math.isfinite(w[0]) and math.isfinite(f[0]):
+        for i in range(3):
+            sums[i] += f[i]
+            sums[3 + i] += w[i]
+        for j in range(H.shape[0]):
+            rows[R_SZG, j] += zg_k[j] if math.isfinite(zg_k[j]) else 0.0
+            rows[R_SZA, j] += za_k[j] if math.isfinite(za_k[j]) else 0.0
+        sc[S_NF] += 1.0
+    if math.isfinite(m[0]):
+        for i in range(3):
+            sums[6 + i] += m[i]
+        sc[S_NM] += 1.0
+        for j in range(H.shape[0]):
+            if math.isfinite(zm_k[j]):
+                rows[R_SZM, j] += zm_k[j]
+                rows[R_SNM, j] += 1.0
+
+
+@njit
+def _align_finish(st: KernelState, kg: int, H: F64, prm: F64) -> None:
+    """SPEC 4: end the alignment at sample kg: the row offsets, attitude, gyro bias and magnetic reference from
+    the means, and the initial covariance P0."""
+    sc, rows = st.sc, st.rows
+    sc[S_ALIGNING] = 0.0
+    sc[S_JUST_ALIGNED] = 1.0
+    sc[S_N_ALIGN] = kg
+    nf, nm = sc[S_NF], sc[S_NM]
+    use_off = prm[P_INIT_ROW_OFFSETS] != 0
+    fb = st.sums[0:3] / max(nf, 1.0)
+    wb = st.sums[3:6] / max(nf, 1.0)
+    mb = st.sums[6:9] / nm if nm > 0 else np.full(3, math.nan)
+    if use_off and nf > 0:
+        # still-start row offsets (SPEC 4): gyro rows' whole mean (the rate is zero), accel rows' mean WLS
+        # residual (the part of the biases the parity space sees; gravity lies in the range of H)
+        for j in range(H.shape[0]):
+            rows[R_OFF_G, j] = rows[R_SZG, j] / nf
+            rows[R_OFF_A, j] = rows[R_SZA, j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
+        for i in range(3):
+            wb[i] = 0.0
+    if use_off and nm > 0:
+        # magnetometer rows: the mean residual (sensor-to-sensor hard-iron differences)
+        for j in range(H.shape[0]):
+            if rows[R_SNM, j] > 0:
+                rows[R_OFF_M, j] = (rows[R_SZM, j] / rows[R_SNM, j]
+                                    - (H[j, 0] * mb[0] + H[j, 1] * mb[1] + H[j, 2] * mb[2]))
+    q = st.nav[NAV_Q:NAV_Q + 4]
+    bg = st.nav[NAV_BG:NAV_BG + 3]
+    ref_norm, ref_dip = align(fb, wb, mb, prm[P_INIT_USE_MAG] != 0, prm[P_INIT_GYRO_BIAS] != 0, q, bg)
+    sc[S_MAG_REF_NORM] = prm[P_MAG_FIELD_NORM] if prm[P_MAG_FIELD_NORM] > 0 else ref_norm
+    sc[S_MAG_REF_DIP] = ref_dip
+    use_bg, use_ba = _bias_blocks(prm)
+    st.P[:, :] = initial_covariance(prm[P_EKF_INIT_SIGMA_POS], prm[P_EKF_INIT_SIGMA_VEL],
+                                    prm[P_EKF_INIT_SIGMA_ATT], prm[P_EKF_INIT_SIGMA_YAW],
+                                    prm[P_EKF_INIT_SIGMA_GYRO_BIAS], prm[P_EKF_INIT_SIGMA_ACC_BIAS], use_bg, use_ba)
+
+
+@njit
+def _bias_blocks(prm: F64) -> tuple[bool, bool]:
+    """SPEC 7: which bias blocks the filter estimates (ekf_bias_states bit0 gyro, bit1 accel)."""
+    b = int(prm[P_EKF_BIAS_STATES])
+    return (b & 1) != 0, (b & 2) != 0
+
+
+@njit
+def _process_noise(dt: float, prm: F64) -> F64:
+    """SPEC 7: the diagonal process noise Q of a step of dt seconds."""
+    use_bg, use_ba = _bias_blocks(prm)
+    return process_noise(dt, prm[P_EKF_SIGMA_ACC], prm[P_EKF_SIGMA_GYRO], prm[P_EKF_SIGMA_GYRO_BIAS],
+                         prm[P_EKF_SIGMA_ACC_BIAS], use_bg, use_ba)
+
+
+@njit
+def _gap_hold(st: KernelState, dt: float, prm: F64, rate: float) -> bool:
+    """SPEC 8.1 hold, after the alignment: the state is held across the gap (nothing integrated through it); the
+    covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it); the
+    stance run restarts. Returns whether the foot was in stance before the gap."""
+    sc = st.sc
+    qg = _process_noise(dt - 1.0 / rate, prm)
+    for i in range(NX):
+        st.P[i, i] += qg[i]
+    for i in range(3):
+        st.nav[NAV_WHAT_PREV + i] = math.nan
+    still_before = sc[S_STANCE_RUN] > 0
+    sc[S_STANCE_RUN] = 0.0
+    sc[S_MAG_DONE] = 0.0
+    return still_before
+
+
+@njit
+def _propagate(st: KernelState, w: F64, f: F64, dt: float, prm: F64, what: F64, fhat: F64) -> None:
+    """SPEC 5, SPEC 8 step 3: the strapdown step with the bias-corrected rate and specific force (what, fhat,
+    written in place for the detector)."""
+    nav = st.nav
+    for i in range(3):
+        what[i] = w[i] - nav[NAV_BG + i]
+        fhat[i] = f[i] - nav[NAV_BA + i]
+    what_prev = nav[NAV_WHAT_PREV:NAV_WHAT_PREV + 3]
+    ins_step(nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3], what, fhat, dt, prm[P_GRAVITY],
+             nav[NAV_FN:NAV_FN + 3], what_prev, int(prm[P_INS_ORDER]))
+    for i in range(3):
+        what_prev[i] = what[i]
+
+
+@njit
+def _detect(st: KernelState, what: F64, fhat: F64, prm: F64) -> float:
+    """SPEC 6, SPEC 8 step 4: the detector statistic of a navigating sample. The sample that ended the alignment
+    was pushed (raw) by it already: its statistic stands."""
+    sc = st.sc
+    if sc[S_JUST_ALIGNED] != 0:
+        sc[S_JUST_ALIGNED] = 0.0
+        return sc[S_TA_END]
+    return detector_step(st.ring_f, st.ring_w, st.dcnt, fhat, what, int(prm[P_DETECTOR_TYPE]),
+                         prm[P_DETECTOR_SIGMA_A], prm[P_DETECTOR_SIGMA_G], prm[P_GRAVITY])
+
+
+@njit
+def _detector_threshold(st: KernelState, T: float, prm: F64) -> float:
+    """SPEC 6: the threshold in force at this sample. Adaptive (detector_adapt = c > 0): c x the minimum statistic
+    of the previous low region, clamped to [detector_gamma, detector_gamma_max], computed before this sample
+    updates the region tracking; else detector_gamma."""
+    sc = st.sc
+    gam = prm[P_DETECTOR_GAMMA]
+    if prm[P_DETECTOR_ADAPT] > 0:
+        if math.isfinite(sc[S_PREV_MIN]):
+            gam = min(prm[P_DETECTOR_GAMMA_MAX], max(prm[P_DETECTOR_GAMMA], prm[P_DETECTOR_ADAPT] * sc[S_PREV_MIN]))
+        if math.isfinite(T) and T < prm[P_DETECTOR_GAMMA_MAX]:
+            sc[S_IN_LOW] = 1.0
+            sc[S_RUN_MIN] = min(sc[S_RUN_MIN], T)
+        elif sc[S_IN_LOW] != 0:
+            sc[S_IN_LOW] = 0.0
+            sc[S_PREV_MIN] = sc[S_RUN_MIN]
+            sc[S_RUN_MIN] = math.inf
+    return gam
+
+
+@njit
+def _predict(st: KernelState, dt: float, prm: F64, rate: float, qd: F64, o_rec: F64, kk: int) -> F64:
+    """SPEC 7 predict, SPEC 8 step 5 (qd: the nominal step's Q; an irregular step gets its own). Returns R(q) of
+    the predict, which the ARU uses; keeps the smoother's record of the sample when it is on (SPEC 10)."""
+    nav = st.nav
+    q = nav[NAV_Q:NAV_Q + 4]
+    R = quat_to_rot(q)
+    qdk = qd if dt == 1.0 / rate else _process_noise(dt, prm)
+    predict(st.P, R, nav[NAV_FN:NAV_FN + 3], dt, qdk)
+    if o_rec.shape[0] > 0:
+        record_predicted(o_rec[kk], q, nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3], nav[NAV_BG:NAV_BG + 3],
+                         nav[NAV_BA:NAV_BA + 3], nav[NAV_FN:NAV_FN + 3], dt, st.P)
+    return R
+
+
+@njit
+def _aiding(st: KernelState, stance: bool, w: F64, m: F64, R: F64, prm: F64, rate: float, y3: F64) -> int:
+    """SPEC 8 step 6, the aiding scheduler (the role of PX4 ECL's control.cpp): in stance the ZUPT (7.1), then the
+    ARU once the stance has lasted ekf_aru_min_still_s (7.2), then one magnetometer heading per stance after
+    mag_stance_delay samples (7.3); out of stance the stance run and the heading's once-per-stance flag reset.
+    Returns the status bits of the updates."""
+    sc = st.sc
+    if not stance:
+        sc[S_STANCE_RUN] = 0.0
+        sc[S_MAG_DONE] = 0.0
+        return 0
+    status = ST_STANCE | ST_ZUPT
+    sc[S_STANCE_RUN] += 1.0
+    _zupt_update(st, prm, y3)
+    use_bg, _ = _bias_blocks(prm)
+    if prm[P_EKF_ARU] != 0 and use_bg and sc[S_STANCE_RUN] > prm[P_EKF_ARU_MIN_STILL_S] * rate:
+        _aru_update(st, w, R, prm, y3)
+    if (prm[P_MAG_ENABLE] != 0 and sc[S_MAG_DONE] == 0 and sc[S_STANCE_RUN] > prm[P_MAG_STANCE_DELAY]
+            and math.isfinite(m[0]) and math.isfinite(sc[S_MAG_REF_NORM])):
+        sc[S_MAG_DONE] = 1.0   # the attempt counts: no second try in this stance
+        status |= _mag_update(st, m, prm)
+    return status
+
+
+@njit
+def _zupt_update(st: KernelState, prm: F64, y3: F64) -> None:
+    """SPEC 7.1: the zero-velocity update (y = -v), with the ekf_zupt_yaw_lock gain constraints."""
+    nav = st.nav
+    q, v = nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3]
+    for i in range(3):
+        y3[i] = -v[i]
+    update_block(st.P, IV, 3, prm[P_EKF_SIGMA_ZUPT] ** 2, y3, q, v, nav[NAV_P:NAV_P + 3], nav[NAV_BG:NAV_BG + 3],
+                 nav[NAV_BA:NAV_BA + 3], int(prm[P_EKF_ZUPT_YAW_LOCK]), quat_to_rot(q))
+
+
+@njit
+def _aru_update(st: KernelState, w: F64, R: F64, prm: F64, y3: F64) -> None:
+    """SPEC 7.2: the angular-rate update (y = w - b_g, b_g after the ZUPT), R the predict's rotation."""
+    nav = st.nav
+    bg = nav[NAV_BG:NAV_BG + 3]
+    for i in range(3):
+        y3[i] = w[i] - bg[i]
+    update_block(st.P, IBG, 3, prm[P_EKF_SIGMA_ARU] ** 2, y3, nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3],
+                 nav[NAV_P:NAV_P + 3], bg, nav[NAV_BA:NAV_BA + 3], 0, R)
+
+
+@njit
+def _mag_update(st: KernelState, m: F64, prm: F64) -> int:
+    """SPEC 7.3: one magnetometer heading update, unless the field's norm or dip or the innovation gate rejects
+    it. Returns ST_MAG_USED or ST_MAG_REJECTED."""
+    sc, nav, P = st.sc, st.nav, st.P
+    q = nav[NAV_Q:NAV_Q + 4]
+    R = quat_to_rot(q)
+    roll, pitch, yaw = rot_to_euler(R)
+    mn = R @ m
+    nrm = math.sqrt(mn[0] ** 2 + mn[1] ** 2 + mn[2] ** 2)
+    dip = math.atan2(-mn[2], math.sqrt(mn[0] ** 2 + mn[1] ** 2))
+    y = level_heading(m, roll, pitch) - yaw
+    while y > math.pi:
+        y -= 2 * math.pi
+    while y <= -math.pi:
+        y += 2 * math.pi
+    S = P[ITH + 2, ITH + 2] + prm[P_MAG_SIGMA_HEADING] ** 2
+    if (abs(nrm - sc[S_MAG_REF_NORM]) > prm[P_MAG_REJECT_NORM] or abs(dip - sc[S_MAG_REF_DIP]) > prm[P_MAG_REJECT_DIP]
+            or y * y / S > prm[P_MAG_GATE]):
+        return ST_MAG_REJECTED
+    y1 = np.full(1, y)
+    update_block(P, ITH + 2, 1, prm[P_MAG_SIGMA_HEADING] ** 2, y1, q, nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3],
+                 nav[NAV_BG:NAV_BG + 3], nav[NAV_BA:NAV_BA + 3], 0, R)
+    return ST_MAG_USED
+
+
+@njit
+def _navigate(st: KernelState, w: F64, f: F64, m: F64, dt: float, gap: bool, still_before: bool, prm: F64,
+              rate: float, qd: F64, o_rec: F64, kk: int, scratch: F64) -> tuple[int, float, float]:
+    """SPEC 8 steps 3-6 of a sample after the alignment with a valid inertial sample: propagate, detect (and the
+    tilt release after a gap in motion, 8.1), predict, aiding. Returns (status, T, threshold)."""
+    what, fhat, y3 = scratch[0], scratch[1], scratch[2]
+    _propagate(st, w, f, dt, prm, what, fhat)
+    T = _detect(st, what, fhat, prm)
+    gam = _detector_threshold(st, T, prm)
+    stance = (not math.isfinite(T)) or T < gam
+    status = 0
+    if gap and not (still_before and stance):
+        # the foot moved across the gap: its tilt is unknown; the ZUPTs of the next stance re-level it
+        _gap_release_tilt(st.P)
+        status |= ST_RELEVEL
+    R = _predict(st, dt, prm, rate, qd, o_rec, kk)
+    status |= _aiding(st, stance, w, m, R, prm, rate, y3)
+    return status, T, gam
+
+
+@njit
+def _output(st: KernelState, kk: int, status: int, gap: bool, w: F64, f: F64, o_p: F64, o_v: F64, o_q: F64,
+            o_bg: F64, o_ba: F64, o_status: I64, o_P: F64, o_w: F64, o_f: F64, o_rec: F64) -> None:
+    """SPEC 8 step 7: the sample's outputs (and the updated covariance into the smoother's record)."""
+    nav, P = st.nav, st.P
+    if o_rec.shape[0] > 0 and o_rec[kk, REC_VALID] != 0:
+        o_rec[kk, REC_PPOST:REC_PPOST + NX * NX] = P.reshape(NX * NX)
+    o_status[kk] = status | ST_GAP if gap else status
+    for i in range(3):
+        o_p[kk, i] = nav[NAV_P + i]
+        o_v[kk, i] = nav[NAV_V + i]
+        o_bg[kk, i] = nav[NAV_BG + i]
+        o_ba[kk, i] = nav[NAV_BA + i]
+        o_w[kk, i] = w[i]
+        o_f[kk, i] = f[i]
+    for i in range(4):
+        o_q[kk, i] = nav[NAV_Q + i]
+    for i in range(NX):
+        o_P[kk, i] = P[i, i]
+
+
+@njit
+def _kernel(t: F64, Zg: F64, Za: F64, Zm: F64, St: U8, Sm: U8, H: F64, row_sensor: I64, row_r: F64, sg2: F64,
+            sa2: F64, sm2: F64, nsens: int, prm: F64, rate: float, st: KernelState, o_p: F64, o_v: F64, o_q: F64,
+            o_bg: F64, o_ba: F64, o_status: I64, o_detT: F64, o_P: F64, o_w: F64, o_f: F64, o_fdiT: F64,
+            o_fault: I64, o_gamma: F64, o_rec: F64) -> int:
+    """The sample loop (SPEC 8, the C core's nav_step per sample): gap test, fusion, then the alignment or the
+    navigation blocks, then the outputs. o_rec with no rows: no smoother record. Returns n_align."""
+    sc = st.sc
+    w, f, m, dw = np.empty(3), np.empty(3), np.empty(3), np.zeros(3)
+    scratch = np.zeros((3, 3))
+    qd = _process_noise(1.0 / rate, prm)
+    for kk in range(t.shape[0]):
+        kg = int(sc[S_K])   # sample index from the start of the run
+        dt, gap = _gap_test(st, t[kk], prm, rate)
+        o_fault[kk] = _fuse(st, Zg[kk], Za[kk], Zm[kk], St[kk], Sm[kk], H, row_sensor, row_r, sg2, sa2, sm2, nsens,
+                            prm, dt, w, dw, f, m, o_fdiT[kk])
         status = 0
-        if aligning:
-            # ---- 2. alignment: lasts at least na samples, then until the detector sees motion (or na_max)
-            Ta_ = math.nan
-            if math.isfinite(w[0]) and math.isfinite(f[0]):
-                Ta_ = detector_step(ring_f, ring_w, dcnt, f, w, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
-            moving = math.isfinite(Ta_) and Ta_ >= prm[P_GAMMA]
-            if (kg >= na and moving) or kg >= na_max:
-                aligning = False
-                just_aligned = True
-                n_align = kg
-                fb = sf / max(nf, 1)
-                wb = sw / max(nf, 1)
-                mb = sm / nm if nm > 0 else np.full(3, math.nan)
-                if use_off and nf > 0:
-                    # still-start row offsets (SPEC 4): gyro rows' whole mean (the rate is zero), accel rows' mean
-                    # WLS residual (the part of the biases the parity space sees; gravity lies in the range of H)
-                    for j in range(H.shape[0]):
-                        off_g[j] = szg[j] / nf
-                        off_a[j] = sza[j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
-                    for i in range(3):
-                        wb[i] = 0.0
-                if use_off and nm > 0:
-                    # magnetometer rows: the mean residual (sensor-to-sensor hard-iron differences)
-                    for j in range(H.shape[0]):
-                        if snm[j] > 0:
-                            off_m[j] = szm[j] / snm[j] - (H[j, 0] * mb[0] + H[j, 1] * mb[1] + H[j, 2] * mb[2])
-                mag_ref_norm, mag_ref_dip = align(fb, wb, mb, prm[P_INIT_MAG] != 0, prm[P_INIT_BG] != 0, q, bg)
-                if prm[P_MNORM] > 0:
-                    mag_ref_norm = prm[P_MNORM]
-                P[:, :] = initial_covariance(prm[P_P0P], prm[P_P0V], prm[P_P0A], prm[P_P0Y], prm[P_P0BG],
-                                             prm[P_P0BA], use_bg, use_ba)
+        if sc[S_ALIGNING] != 0:
+            status = _align_step(st, kg, w, f, m, Zg[kk], Za[kk], Zm[kk], H, prm, rate)
+            if sc[S_ALIGNING] != 0:
+                o_detT[kk] = sc[S_TA_END]
+        if sc[S_ALIGNING] == 0:
+            dt_step = dt
+            still_before = False
+            if gap:
+                still_before = _gap_hold(st, dt, prm, rate)
+                dt_step = 1.0 / rate
+            if not (math.isfinite(w[0]) and math.isfinite(f[0])):
+                o_detT[kk] = math.nan   # no usable inertial sample: hold the state (the timestamps carry the gap)
             else:
-                if math.isfinite(w[0]) and math.isfinite(f[0]):
-                    for i in range(3):
-                        sf[i] += f[i]
-                        sw[i] += w[i]
-                    for j in range(H.shape[0]):
-                        szg[j] += Zg[kk, j] if math.isfinite(Zg[kk, j]) else 0.0
-                        sza[j] += Za[kk, j] if math.isfinite(Za[kk, j]) else 0.0
-                    nf += 1
-                if math.isfinite(m[0]):
-                    for i in range(3):
-                        sm[i] += m[i]
-                    nm += 1
-                    for j in range(H.shape[0]):
-                        if math.isfinite(Zm[kk, j]):
-                            szm[j] += Zm[kk, j]
-                            snm[j] += 1
-                status = ST_STANCE | ST_ALIGNING
-                o_detT[kk] = Ta_
-        dt_step = dt
-        if gap and not aligning:
-            # SPEC 8.1: the state is held across the gap (nothing integrated through it); the covariance grows by
-            # the process noise of the missing interval (F = I: no mechanisation ran over it)
-            qg = process_noise(dt - dt_nom, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA], use_bg, use_ba)
-            for i in range(NX):
-                P[i, i] += qg[i]
-            dt_step = dt_nom
-            for i in range(3):
-                what_prev[i] = math.nan
-            still_before = stance_run > 0
-            stance_run = 0
-            mag_done = False
-        if aligning:
-            pass
-        elif not (math.isfinite(w[0]) and math.isfinite(f[0])):
-            # no usable inertial sample: hold the state (the timestamps carry the gap)
-            status = 0
-            o_detT[kk] = math.nan
-        else:
-            # ---- 3. INS
-            for i in range(3):
-                what[i] = w[i] - bg[i]
-                fhat[i] = f[i] - ba[i]
-            ins_step(q, v, p, what, fhat, dt_step, g, f_n, what_prev, int(prm[P_INS_ORDER]))
-            for i in range(3):
-                what_prev[i] = what[i]
-            # ---- 4. detector
-            if just_aligned:
-                # this sample was pushed (raw) by the alignment and ended it: its statistic stands
-                T = Ta_
-                just_aligned = False
-            else:
-                T = detector_step(ring_f, ring_w, dcnt, fhat, what, int(prm[P_DTYPE]), prm[P_DSA], prm[P_DSG], g)
-            o_detT[kk] = T
-            gam = prm[P_GAMMA]
-            if prm[P_ADAPT] > 0:
-                # adaptive threshold (SPEC 6): c x the minimum statistic of the previous low region, clamped
-                if math.isfinite(prev_min):
-                    gam = min(prm[P_GMAX], max(prm[P_GAMMA], prm[P_ADAPT] * prev_min))
-                if math.isfinite(T) and T < prm[P_GMAX]:
-                    in_low = True
-                    run_min = min(run_min, T)
-                elif in_low:
-                    in_low = False
-                    prev_min = run_min
-                    run_min = math.inf
-            o_gamma[kk] = gam
-            stance = (not math.isfinite(T)) or T < gam
-            if gap and not (still_before and stance):
-                # the foot moved across the gap: its tilt is unknown; the ZUPTs of the next stance re-level it
-                gap_release_tilt(P)
-                status |= ST_RELEVEL
-            # ---- 5. predict
-            R = quat_to_rot(q)
-            qdk = qd if dt_step == dt_nom else process_noise(dt_step, prm[P_QA], prm[P_QG], prm[P_QBG], prm[P_QBA],
-                                                             use_bg, use_ba)
-            predict(P, R, f_n, dt_step, qdk)
-            if rec_on:
-                record_predicted(o_rec[kk], q, v, p, bg, ba, f_n, dt_step, P)
-            # ---- 6. updates
-            if stance:
-                status |= ST_STANCE | ST_ZUPT
-                stance_run += 1
-                for i in range(3):
-                    y3[i] = -v[i]
-                update_block(P, IV, 3, prm[P_ZUPT] ** 2, y3, q, v, p, bg, ba, int(prm[P_YAWLOCK]),
-                             quat_to_rot(q))
-                if prm[P_ARU] != 0 and use_bg and stance_run > prm[P_ARU_MIN] * rate:
-                    for i in range(3):
-                        y3[i] = w[i] - bg[i]
-                    update_block(P, IBG, 3, prm[P_SARU] ** 2, y3, q, v, p, bg, ba, 0, R)
-                if (prm[P_MAG] != 0 and not mag_done and stance_run > prm[P_MDELAY] and math.isfinite(m[0])
-                        and math.isfinite(mag_ref_norm)):
-                    mag_done = True
-                    R = quat_to_rot(q)
-                    roll, pitch, yaw = rot_to_euler(R)
-                    mn = R @ m
-                    nrm = math.sqrt(mn[0] ** 2 + mn[1] ** 2 + mn[2] ** 2)
-                    dip = math.atan2(-mn[2], math.sqrt(mn[0] ** 2 + mn[1] ** 2))
-                    ym = level_heading(m, roll, pitch)
-                    y = ym - yaw
-                    while y > math.pi:
-                        y -= 2 * math.pi
-                    while y <= -math.pi:
-                        y += 2 * math.pi
-                    S = P[ITH + 2, ITH + 2] + prm[P_SMAG] ** 2
-                    if (abs(nrm - mag_ref_norm) > prm[P_MRN] or abs(dip - mag_ref_dip) > prm[P_MRD]
-                            or y * y / S > prm[P_MGATE]):
-                        status |= ST_MAG_REJECTED
-                    else:
-                        y1[0] = y
-                        update_block(P, ITH + 2, 1, prm[P_SMAG] ** 2, y1, q, v, p, bg, ba, 0, R)
-                        status |= ST_MAG_USED
-            else:
-                stance_run = 0
-                mag_done = False
-        # ---- 7. output
-        if rec_on and o_rec[kk, REC_VALID] != 0:
-            o_rec[kk, REC_PPOST:REC_PPOST + NX * NX] = P.reshape(NX * NX)
-        if gap:
-            status |= ST_GAP
-        o_status[kk] = status
-        for i in range(3):
-            o_p[kk, i] = p[i]
-            o_v[kk, i] = v[i]
-            o_bg[kk, i] = bg[i]
-            o_ba[kk, i] = ba[i]
-        for i in range(4):
-            o_q[kk, i] = q[i]
-        for i in range(NX):
-            o_P[kk, i] = P[i, i]
-    # ---- write the scalars back (the arrays were updated in place)
-    sc[S_K] = k0 + K
-    sc[S_T_PREV] = t_prev
-    sc[S_ALIGNING] = 1.0 if aligning else 0.0
-    sc[S_JUST_ALIGNED] = 1.0 if just_aligned else 0.0
-    sc[S_TA_END] = Ta_
-    sc[S_N_ALIGN] = n_align
-    sc[S_NF] = nf
-    sc[S_NM] = nm
-    sc[S_MAG_REF_NORM] = mag_ref_norm
-    sc[S_MAG_REF_DIP] = mag_ref_dip
-    sc[S_STANCE_RUN] = stance_run
-    sc[S_MAG_DONE] = 1.0 if mag_done else 0.0
-    sc[S_IN_LOW] = 1.0 if in_low else 0.0
-    sc[S_RUN_MIN] = run_min
-    sc[S_PREV_MIN] = prev_min
-    sc[S_N_GAPS] = n_gaps
-    return n_align
+                status, T, gam = _navigate(st, w, f, m, dt_step, gap, still_before, prm, rate, qd, o_rec, kk,
+                                           scratch)
+                o_detT[kk] = T
+                o_gamma[kk] = gam
+        _output(st, kk, status, gap, w, f, o_p, o_v, o_q, o_bg, o_ba, o_status, o_P, o_w, o_f, o_rec)
+        sc[S_K] = kg + 1
+    return int(sc[S_N_ALIGN])
 
 
-def _param_vector(cfg: NavConfig) -> np.ndarray:
+def _param_vector(cfg: NavConfig) -> F64:
+    """The kernel's parameter vector, indexed by reference.params_gen (generated from protocols/params.yaml): the
+    config's value of each parameter; the device-only rows (link, output and flow settings, which no NavConfig
+    field carries and the kernel never reads) keep their table defaults."""
     d = cfg.as_dict()
-    return np.array([float(d[n]) for n in _PNAMES])
+    return np.array([float(d[n]) if n in d else float(_params.BY_NAME[n].default) for n in NAMES])
 
 
 def geometry_from_config(cfg: NavConfig, present=(0, 1, 2, 3)) -> geo.ArrayGeometry:
@@ -567,7 +665,7 @@ class Setup:
     row_r: np.ndarray       # row -> lever arm of its sensor
     sigma: dict             # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
     sig2: tuple             # per-row variances (gyro, acc, mag)
-    prm: np.ndarray         # the parameter vector (_PNAMES)
+    prm: F64                # the parameter vector (indexed by reference.params_gen)
     rate: float
     mode: str
     N: int

@@ -16,7 +16,7 @@ unsigned app_unit_sensors(const app_t *a)
 /* A parameter or calibration change takes effect now if the run has not processed a sample yet. */
 static void maybe_restart_run(app_t *a)
 {
-    if (a->mode != PROTO_MODE_IDLE && (a->run_pending || a->nav.k == 0)) a->run_pending = 1;
+    if (a->mode != PROTO_MODE_IDLE && (a->run_pending || a->nav.st.k == 0)) a->run_pending = 1;
 }
 
 /* ------------------------------------------------------------------------------------------ plain commands */

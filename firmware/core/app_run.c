@@ -182,7 +182,7 @@ static int mag_usable(const app_t *a, int mvalid, unsigned i)
  * latched until the next output, so a decimated output still shows a short fault. */
 static void note_driver_faults(app_t *a, const uint8_t *status, int mvalid)
 {
-    for (unsigned i = 0; i < a->nav.design.n_sensors && i < PN_MAX_SENSORS; i++) {
+    for (unsigned i = 0; i < a->nav.cfg.design.n_sensors && i < PN_MAX_SENSORS; i++) {
         int bad = sensor_bad(status[i]) || (mvalid && (a->mag_status[i] & PROTO_SENSOR_STATUS_MAG_OVERFLOW));
         if (bad) a->drv_fault = (uint8_t)(a->drv_fault | (1u << i));
     }
@@ -192,7 +192,7 @@ static void note_driver_faults(app_t *a, const uint8_t *status, int mvalid)
 static void rows_full(app_t *a, nav_input_t *in, const int16_t acc[][3], const int16_t gyr[][3],
                       const uint8_t *status, int mvalid)
 {
-    const fu_design_t *d = &a->nav.design;
+    const fu_design_t *d = &a->nav.cfg.design;
     float sa[PN_MAX_SENSORS][3], sg[PN_MAX_SENSORS][3], sm[PN_MAX_SENSORS][3];
     for (unsigned i = 0; i < d->n_sensors; i++) {
         unsigned k = a->scfg.sensor_pos[i];
@@ -215,7 +215,7 @@ static void rows_full(app_t *a, nav_input_t *in, const int16_t acc[][3], const i
 static void rows_compact(app_t *a, nav_input_t *in, const int16_t *acc_z, const int16_t *gyr_z, const uint8_t *status,
                          int mvalid)
 {
-    const fu_design_t *d = &a->nav.design;
+    const fu_design_t *d = &a->nav.cfg.design;
     for (unsigned j = 0; j < d->m; j++) {
         unsigned i = d->sensor[j], k = a->scfg.sensor_pos[i];
         int bad = sensor_bad(status[i]);
@@ -236,8 +236,8 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
     int mvalid = mag_ok(a);
     note_driver_faults(a, status, mvalid);
     for (unsigned i = 0; i < PN_MAX_SENSORS; i++) {   /* SPEC 3 status: the sample's and its held mag sample's */
-        in.st[i] = i < a->nav.design.n_sensors ? status[i] : 0u;
-        in.mst[i] = (i < a->nav.design.n_sensors && mvalid) ? a->mag_status[i] : 0u;
+        in.st[i] = i < a->nav.cfg.design.n_sensors ? status[i] : 0u;
+        in.mst[i] = (i < a->nav.cfg.design.n_sensors && mvalid) ? a->mag_status[i] : 0u;
     }
     if (acc) rows_full(a, &in, acc, gyr, status, mvalid);
     else rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
@@ -279,7 +279,7 @@ void app_on_imu(app_t *a, uint8_t link, const proto_frame_t *f, const proto_msg_
         proto_imu_compact_t s;
         proto_unpack_imu_compact(f->payload, f->payload_len, &s);
         if (a->run_pending) a->scfg.sample_format = PROTO_SAMPLE_FORMAT_COMPACT;
-        else if (a->nav.design.mode != FU_PAPER) { /* a triad run cannot take face-normal-only samples */
+        else if (a->nav.cfg.design.mode != FU_PAPER) { /* a triad run cannot take face-normal-only samples */
             a->h.frame_errors++;
             return;
         }

@@ -464,7 +464,7 @@ static void test_bad_stream_config_rejected(void **state)
     assert_int_equal(app.h.frame_errors, before);
     assert_true(app.scfg.sample_rate == 2000.0f); /* the last valid configuration */
     still_sample(0, 0, 0);
-    assert_int_equal(app.nav.k, 1);
+    assert_int_equal(app.nav.st.k, 1);
 }
 
 static void test_replay_clock_credit_and_nav(void **state)
@@ -513,7 +513,7 @@ static void test_replay_clock_credit_and_nav(void **state)
     assert_int_equal(n_credit, 60);
     assert_int_equal(last_credit, 1499);
     assert_int_equal(app.h.seq_gaps, 0);
-    assert_int_equal(app.nav.k, 1500);
+    assert_int_equal(app.nav.st.k, 1500);
     assert_true(app.t_now == (uint64_t)t0 + 1499000u); /* unwrapped */
     /* a gap in seq is counted; an idle poll credits the rest */
     still_sample(1502, t0 + 1502000u, 0);
@@ -689,7 +689,7 @@ static void test_live_mode(void **state)
     assert_int_equal(n_imu, 40);
     assert_int_equal(n_mag, 4);
     assert_int_equal(n_nav, 40);
-    assert_int_equal(app.nav.k, 40);
+    assert_int_equal(app.nav.st.k, 40);
     assert_int_equal(app.scfg.sample_rate, 1000);
     assert_int_equal(app.last_out.stance, 1);
 }

@@ -1,6 +1,7 @@
 /* cmocka: the navigation modules on their own with asserted numbers - pyramid geometry and LS/WLS fusion, FDI
  * exclusion persistence, calibration application and geometry, quaternion helpers, compensated summation, the
- * whole per-sample pipeline on a still and on a rotating input and across gaps. (Reference agreement: test_golden.c.) */
+ * whole per-sample pipeline on a still and on a rotating input and across gaps; the sub-blocks of nav_step (SPEC 8.2)
+ * against the reference's sub-blocks (golden/fixtures_nav.h). (Blocks' reference agreement: test_golden.c.) */
 #include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
@@ -12,6 +13,7 @@
 
 #include "calib.h"
 #include "fdi.h"
+#include "golden/fixtures_nav.h"
 #include "fusion.h"
 #include "nav.h"
 #include "pn_math.h"
@@ -249,7 +251,7 @@ static void nav_default(nav_t *nv, int mode)
 
 static void rows_for(const nav_t *nv, const float f_b[3], const float w_b[3], nav_input_t *in)
 {
-    const fu_design_t *d = &nv->design;
+    const fu_design_t *d = &nv->cfg.design;
     for (unsigned j = 0; j < d->m; j++) {
         in->z[NAV_CH_ACC][j] = v3_dot(d->h[j], f_b);
         in->z[NAV_CH_GYRO][j] = v3_dot(d->h[j], w_b);
@@ -274,7 +276,7 @@ static void test_pipeline_still_then_yaw_rotation(void **state)
         nav_step(&nv, &in, &o);
         assert_int_equal(o.stance, 1);
     }
-    assert_true(nv.aligning == 1);
+    assert_true(nv.st.aligning == 1);
     assert_true(o.status & NAV_ST_ALIGNING);
     /* a 0.5 rad/s yaw rotation in place starts the navigation; after 1 s the heading moved 0.5 rad */
     const float w_yaw[3] = {0.0f, 0.0f, 0.5f};
@@ -283,10 +285,10 @@ static void test_pipeline_still_then_yaw_rotation(void **state)
         rows_for(&nv, f_still, w_yaw, &in);
         nav_step(&nv, &in, &o);
     }
-    assert_int_equal(nv.aligning, 0);
+    assert_int_equal(nv.st.aligning, 0);
     /* the alignment ends at the first sample whose W = 3 window's statistic exceeds gamma: with the default
      * gamma (1.5e4) the first rotating sample already does, though its window still holds two still samples */
-    assert_int_equal(nv.n_align, 2000);
+    assert_int_equal(nv.st.n_align, 2000);
     float ro, pi, ya;
     ins_euler(o.q, &ro, &pi, &ya);
     assert_true(fabsf(ya - 0.4995f) < 2e-3f); /* 999-1000 rotating samples integrated */
@@ -294,7 +296,7 @@ static void test_pipeline_still_then_yaw_rotation(void **state)
     /* gravity exactly cancelled: the position stays put */
     for (int i = 0; i < 3; i++) assert_true(fabsf(o.p[i]) < 1e-3f);
     assert_true(o.P_diag[EKF_ITH + 2] > 0.0f);
-    assert_true(!isnan(o.det_T) && o.det_T > nv.det_cfg.gamma); /* rotating: the detector sees motion */
+    assert_true(!isnan(o.det_T) && o.det_T > nv.cfg.det_cfg.gamma); /* rotating: the detector sees motion */
     assert_int_equal(o.stance, 0);
 }
 
@@ -338,7 +340,7 @@ static void test_pipeline_gap_holds_state(void **state)
         rows_for(&nv, f_b, k < 500 ? w0 : w_b, &in);
         nav_step(&nv, &in, &o);
     }
-    assert_int_equal(nv.aligning, 0);
+    assert_int_equal(nv.st.aligning, 0);
     assert_int_equal(o.stance, 0);
     float ro, pi, y0, y1;
     ins_euler(o.q, &ro, &pi, &y0);
@@ -349,10 +351,10 @@ static void test_pipeline_gap_holds_state(void **state)
     nav_step(&nv, &in, &o);
     assert_true(o.status & NAV_ST_GAP);
     assert_true(o.status & NAV_ST_RELEVEL);
-    assert_int_equal(nv.n_gaps, 1);
+    assert_int_equal(nv.st.n_gaps, 1);
     ins_euler(o.q, &ro, &pi, &y1);
     assert_true(fabsf(y1 - y0 - 0.5f * 1e-3f) < 1e-4f); /* one nominal step, not 2 s x 0.5 rad/s */
-    float q_acc = nv.ekf_cfg.acc_psd * nv.ekf_cfg.acc_psd;
+    float q_acc = nv.cfg.ekf_cfg.acc_psd * nv.cfg.ekf_cfg.acc_psd;
     assert_true(o.P_diag[EKF_IV] - pv > 0.99f * q_acc * 1.999f);  /* Q of the missing 2 s */
     assert_true(o.P_diag[EKF_IV] - pv < 1.01f * q_acc * 2.0f + 1e-4f);
     assert_true(fabsf(o.P_diag[EKF_ITH] - NAV_GAP_SIGMA_ATT * NAV_GAP_SIGMA_ATT) < 1e-3f && patt < 1e-3f);
@@ -376,7 +378,206 @@ static void test_pipeline_gap_holds_state(void **state)
     assert_true(o.status & NAV_ST_GAP);
     assert_false(o.status & NAV_ST_RELEVEL);
     assert_true(o.P_diag[EKF_ITH] < 2.0f * patt + 1e-6f);
-    assert_int_equal(nv.n_gaps, 2);
+    assert_int_equal(nv.st.n_gaps, 2);
+}
+
+/* ---- the sub-blocks of nav_step against reference/pipeline.py's (golden/fixtures_nav.h, SPEC 8.2).
+ * The reference runs in float64 from the same float32 inputs; the C sub-blocks in float32. Tolerances are
+ * |c - ref| <= atol + rtol |ref| per quantity: rtol 1e-5 (~100 float32 ulps) where a few dozen operations
+ * separate input and output; atol from the scale of the quantity times ~1e-6 where a difference of two large
+ * terms (accel offsets: 9.8 - 9.8) or a Kalman update with S ~ 1e-5 amplifies the rounding. The observed
+ * max |err|/tol is printed (0.03-0.15 when written: 7-30x margin). Integer outputs (status bits, counters) are
+ * compared exactly. */
+static double max_err;
+
+static void near(double got, double ref, double atol, double rtol, const char *what, int i)
+{
+    if (got == ref || (isnan(got) && isnan(ref))) {
+        return; /* equal, infinities included */
+    }
+    double e = fabs(got - ref);
+    double tol = atol + rtol * fabs(ref);
+    if (e / tol > max_err) {
+        max_err = e / tol;
+    }
+    if (!(e <= tol)) {
+        fail_msg("%s[%d]: C %.9g, reference %.9g (|diff| %.3g > %.3g)", what, i, got, ref, e, tol);
+    }
+}
+
+static void near_v(const float *got, const double *ref, int n, double atol, double rtol, const char *what)
+{
+    for (int i = 0; i < n; i++) {
+        near((double)got[i], ref[i], atol, rtol, what, i);
+    }
+}
+
+/* the fixtures' configuration: params.yaml defaults with gen.py's NAV_OVERRIDES, triad pyramid, G_NAV_RATE */
+static void nav_fixture(nav_t *n)
+{
+    params_t p;
+    params_defaults(&p);
+    p.detector_adapt = G_NAV_DETECTOR_ADAPT;
+    p.ekf_aru_min_still_s = G_NAV_EKF_ARU_MIN_STILL_S;
+    p.mag_enable = G_NAV_MAG_ENABLE;
+    p.mag_stance_delay = G_NAV_MAG_STANCE_DELAY;
+    p.mag_reject_norm = G_NAV_MAG_REJECT_NORM;
+    fu_design_t d;
+    pyramid_design(&d, FU_TRIAD);
+    float sig[3][4];
+    for (int i = 0; i < 4; i++) {
+        sig[0][i] = p.fusion_sigma_gyro;
+        sig[1][i] = p.fusion_sigma_acc;
+        sig[2][i] = p.fusion_sigma_mag;
+    }
+    nav_init(n, &p, &d, (const float(*)[4])sig, G_NAV_RATE);
+    max_err = 0.0;
+}
+
+static void set_nominal(nav_t *n, const float q[4], const float v[3], const float p[3], const float bg[3],
+                        const float ba[3], const float P[EKF_NX * EKF_NX])
+{
+    nav_state_t *s = &n->st;
+    for (int i = 0; i < 4; i++) {
+        s->ins.q[i] = q[i];
+    }
+    for (int i = 0; i < 3; i++) {
+        s->ins.v[i] = v[i];
+        ksum_set(&s->ins.p[i], p[i]);
+        s->bg[i] = bg[i];
+        s->ba[i] = ba[i];
+    }
+    for (int r = 0; r < EKF_NX; r++) {
+        for (int c = 0; c < EKF_NX; c++) {
+            s->ekf.P[r][c] = P[EKF_NX * r + c];
+        }
+    }
+}
+
+static void near_P(const nav_t *n, const double *ref, double atol, double rtol, const char *what)
+{
+    for (int r = 0; r < EKF_NX; r++) {
+        for (int c = 0; c < EKF_NX; c++) {
+            near((double)n->st.ekf.P[r][c], ref[EKF_NX * r + c], atol, rtol, what, EKF_NX * r + c);
+        }
+    }
+}
+
+static void test_sub_detector_threshold(void **state)
+{
+    (void)state;
+    nav_fixture(&nv);
+    for (int k = 0; k < G_NTH_K; k++) {
+        near((double)nav_detector_threshold(&nv, g_nth_T[k]), g_nth_gam[k], 0.0, 1e-6, "gamma", k);
+    }
+    assert_int_equal(nv.st.in_low, (int)g_nth_end[0]);
+    near((double)nv.st.run_min, g_nth_end[1], 0.0, 1e-6, "run_min", 0);
+    near((double)nv.st.prev_min, g_nth_end[2], 0.0, 1e-6, "prev_min", 0);
+    print_message("detector_threshold: max |err|/tol %.3f\n", max_err);
+}
+
+static void test_sub_align_accumulate_finish(void **state)
+{
+    (void)state;
+    nav_fixture(&nv);
+    nv.cfg.design.m = G_NAL_M;
+    for (int j = 0; j < G_NAL_M; j++) {
+        for (int i = 0; i < 3; i++) {
+            nv.cfg.design.h[j][i] = g_nal_H[3 * j + i];
+        }
+    }
+    nav_input_t in;
+    memset(&in, 0, sizeof in);
+    for (int k = 0; k < G_NAL_N; k++) {
+        for (int j = 0; j < G_NAL_M; j++) {
+            in.z[NAV_CH_GYRO][j] = g_nal_zg[G_NAL_M * k + j];
+            in.z[NAV_CH_ACC][j] = g_nal_za[G_NAL_M * k + j];
+            in.z[NAV_CH_MAG][j] = g_nal_zm[G_NAL_M * k + j];
+        }
+        nav_align_accumulate(&nv, &in, &g_nal_w[3 * k], &g_nal_f[3 * k], &g_nal_m[3 * k]);
+    }
+    nv.st.k = G_NAL_N;
+    nav_align_finish(&nv);
+    assert_int_equal(nv.st.nf, g_nal_counts[0]);
+    assert_int_equal(nv.st.nm, g_nal_counts[1]);
+    assert_int_equal(nv.st.n_align, g_nal_counts[2]);
+    assert_int_equal(nv.st.aligning, 0);
+    near_v(nv.st.off_g, &g_nal_off[0], G_NAL_M, 1e-7, 1e-5, "off_g");
+    near_v(nv.st.off_a, &g_nal_off[G_NAL_M], G_NAL_M, 1e-5, 1e-5, "off_a");   /* 9.8 - 9.8: atol 1e-6 x 10 */
+    near_v(nv.st.off_m, &g_nal_off[2 * G_NAL_M], G_NAL_M, 5e-5, 1e-5, "off_m"); /* 45 uT scale */
+    near_v(nv.st.ins.q, g_nal_q, 4, 1e-6, 0.0, "q0");
+    near_v(nv.st.bg, g_nal_bg, 3, 1e-8, 1e-5, "bg0");
+    near((double)nv.st.mag_ref_norm, g_nal_ref[0], 0.0, 1e-5, "mag_ref_norm", 0);
+    near((double)nv.st.mag_ref_dip, g_nal_ref[1], 1e-6, 0.0, "mag_ref_dip", 0);
+    for (int i = 0; i < EKF_NX; i++) {
+        near((double)nv.st.ekf.P[i][i], g_nal_Pdiag[i], 0.0, 1e-6, "P0", i);
+    }
+    print_message("align_accumulate/finish: max |err|/tol %.3f\n", max_err);
+}
+
+static void test_sub_aiding_scheduler(void **state)
+{
+    (void)state;
+    nav_fixture(&nv);
+    set_nominal(&nv, g_nai_q0, g_nai_v0, g_nai_p0, g_nai_bg0, g_nai_ba0, g_nai_P0);
+    nv.st.mag_ref_norm = g_nai_ref[0];
+    nv.st.mag_ref_dip = g_nai_ref[1];
+    int used = 0, rejected = 0;
+    for (int k = 0; k < G_NAI_K; k++) {
+        float R[9];
+        q_to_r(R, nv.st.ins.q);
+        uint8_t st = nav_aiding(&nv, g_nai_stance[k], &g_nai_w[3 * k], &g_nai_m[3 * k], R);
+        assert_int_equal(st, g_nai_status[k]);
+        used += (st & NAV_ST_MAG_USED) != 0;
+        rejected += (st & NAV_ST_MAG_REJECTED) != 0;
+    }
+    assert_true(used >= 1 && rejected >= 1); /* the fixture exercises both outcomes of the heading update */
+    assert_int_equal(nv.st.stance_run, g_nai_end[0]);
+    assert_int_equal(nv.st.mag_done, g_nai_end[1]);
+    float p[3];
+    ins_pos(&nv.st.ins, p);
+    near_v(nv.st.ins.q, g_nai_q, 4, 2e-6, 0.0, "q");
+    near_v(nv.st.ins.v, g_nai_v, 3, 1e-6, 0.0, "v");
+    near_v(p, g_nai_p, 3, 1e-6, 1e-6, "p");
+    near_v(nv.st.bg, g_nai_bg, 3, 1e-8, 1e-4, "bg");
+    near_v(nv.st.ba, g_nai_ba, 3, 1e-6, 1e-4, "ba");
+    near_P(&nv, g_nai_P, 1e-9, 1e-3, "P"); /* entries down to ~1e-8 after the updates */
+    print_message("aiding (zupt/aru/mag): max |err|/tol %.3f\n", max_err);
+}
+
+static void test_sub_propagate_predict(void **state)
+{
+    (void)state;
+    nav_fixture(&nv);
+    set_nominal(&nv, g_npp_q0, g_npp_v0, g_npp_p0, g_npp_bg0, g_npp_ba0, g_npp_P0);
+    v3_copy(nv.st.what_prev, g_npp_wp);
+    float what[3], fhat[3], R[9], p[3];
+    nav_propagate(&nv, g_npp_w, g_npp_f, g_npp_dt, what, fhat);
+    nav_predict(&nv, g_npp_dt, R);
+    ins_pos(&nv.st.ins, p);
+    near_v(nv.st.ins.q, g_npp_q, 4, 1e-6, 0.0, "q");
+    near_v(nv.st.ins.v, g_npp_v, 3, 1e-6, 1e-5, "v");
+    near_v(p, g_npp_p, 3, 1e-6, 1e-6, "p");
+    near_v(nv.st.ins.f_n, g_npp_fn, 3, 1e-5, 1e-5, "f_n");
+    near_v(R, g_npp_R, 9, 1e-6, 0.0, "R");
+    near_P(&nv, g_npp_P, 1e-10, 1e-5, "P");
+    print_message("propagate/predict: max |err|/tol %.3f\n", max_err);
+}
+
+static void test_sub_gap_hold_release(void **state)
+{
+    (void)state;
+    nav_fixture(&nv);
+    static const float zero3[3] = {0.0f, 0.0f, 0.0f}, q1[4] = {1.0f, 0.0f, 0.0f, 0.0f};
+    set_nominal(&nv, q1, zero3, zero3, zero3, zero3, g_ngp_P0);
+    nv.st.stance_run = 3;
+    assert_int_equal(nav_gap_hold(&nv, g_ngp_dt), G_NGP_STILL);
+    assert_int_equal(nv.st.stance_run, 0);
+    assert_true(isnan(nv.st.what_prev[0]));
+    near_P(&nv, g_ngp_Phold, 1e-12, 1e-6, "P hold");
+    nav_gap_release_tilt(&nv.st.ekf);
+    near_P(&nv, g_ngp_Prel, 1e-12, 1e-6, "P release");
+    print_message("gap_hold/release_tilt: max |err|/tol %.3f\n", max_err);
 }
 
 int main(void)
@@ -392,6 +593,11 @@ int main(void)
         cmocka_unit_test(test_pipeline_still_then_yaw_rotation),
         cmocka_unit_test(test_pipeline_invalid_inertial_sample_holds_state),
         cmocka_unit_test(test_pipeline_gap_holds_state),
+        cmocka_unit_test(test_sub_detector_threshold),
+        cmocka_unit_test(test_sub_align_accumulate_finish),
+        cmocka_unit_test(test_sub_aiding_scheduler),
+        cmocka_unit_test(test_sub_propagate_predict),
+        cmocka_unit_test(test_sub_gap_hold_release),
     };
     return cmocka_run_group_tests_name("nav", tests, NULL, NULL);
 }

@@ -140,7 +140,7 @@ void bench_run_pipeline(long n)
         for (unsigned j = 0; j < B.d.m; j++) in.z[c][j] = B.z[c][j];
     for (unsigned i = 0; i < PN_MAX_SENSORS; i++) in.st[i] = in.mst[i] = 0u;
     for (long k = 0; k < n; k++) {
-        in.t_us = 1000u * (uint64_t)B.nav.k;
+        in.t_us = 1000u * (uint64_t)B.nav.st.k;
         /* alternate still (stance, ZUPT) and moving blocks of 500 samples, magnetometer every 10th sample */
         int still = (k / 500) % 2 == 0;
         for (unsigned j = 0; j < B.d.m; j++) {

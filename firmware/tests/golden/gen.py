@@ -1,6 +1,10 @@
 """Golden fixtures for the C core's navigation blocks, produced by the reference pipeline's per-block functions.
 
-    python firmware/tests/golden/gen.py [--out firmware/tests/golden/fixtures.h]   (make -C firmware golden)
+    python firmware/tests/golden/gen.py [--out firmware/tests/golden/fixtures.h] [--out-nav .../fixtures_nav.h]
+
+fixtures.h holds the blocks' fixtures (firmware/tests/test_golden.c), fixtures_nav.h the fixtures of the sub-blocks
+of one navigation sample (reference/SPEC.md 8.2: reference.pipeline._X against firmware/core/nav.c nav_X, checked by
+firmware/tests/test_nav.c).
 
 Every input is drawn from a seeded generator and rounded to float32 first, so the reference (float64) and the C
 core (float32) start from the same numbers; the expected outputs are the reference's float64 results written with
@@ -39,7 +43,7 @@ def c_arr(name: str, a, ctype: str = "float") -> str:
         for v in flat:
             v = float(v)
             if not math.isfinite(v):
-                vals.append("NAN")
+                vals.append("NAN" if math.isnan(v) else ("INFINITY" if v > 0 else "-INFINITY"))
                 continue
             t = f"{v:.17g}"
             if "." not in t and "e" not in t:
@@ -176,6 +180,187 @@ def gen_ekf(rng, out):
                    f"static const float g_upd_{name}_rvar = {float(np.float32(rv)):.17g}f;\n")
 
 
+# ---- sub-blocks of one navigation sample (SPEC 8.2): reference.pipeline._X -> nav.c nav_X
+NAV_RATE = 1000.0
+# parameters the sub-block fixtures set (the rest are the params.yaml defaults on both sides); float32 values
+NAV_OVERRIDES = {"detector_adapt": 3.0, "ekf_aru_min_still_s": 0.0045, "mag_enable": 1, "mag_stance_delay": 2,
+                 "mag_reject_norm": 4.0}
+
+
+def _nav_cfg():
+    from reference.config import defaults
+    return defaults().replace(**{k: (float(np.float32(v)) if isinstance(v, float) else v)
+                                 for k, v in NAV_OVERRIDES.items()})
+
+
+def _nav_state(pl, m):
+    return pl.new_state(m, 4, 3)
+
+
+def _spd(rng, scale=1e-3):
+    from reference import ekf as _ekf
+    P = _ekf.initial_covariance(1e-3, 1e-2, 1e-2, 2e-2, 1e-3, 5e-2, True, True)
+    A = rng.normal(0, scale, (15, 15))
+    return f32(P + A @ A.T)
+
+
+def _unit_q(rng, tilt=0.1):
+    q = np.array([1.0, *rng.normal(0, tilt, 3)])
+    return f32(q / np.linalg.norm(q))
+
+
+def gen_nav_threshold(pl, prm, rng, out):
+    """_detector_threshold: adaptive threshold over a statistic sequence with low regions, a NaN and peaks."""
+    T = []
+    for region in range(4):
+        T += list(f32(rng.uniform(2e3, 2e5, 5)))
+        T += [float(f32(rng.uniform(4e5, 2e6)))] * 2
+    T[9] = math.nan
+    st = _nav_state(pl, 12)
+    gam = [pl._detector_threshold(st, t, prm) for t in T]
+    out.append(f"#define G_NTH_K {len(T)}\n" + c_arr("g_nth_T", T) + c_arr("g_nth_gam", gam, "double")
+               + c_arr("g_nth_end", [st.sc[pl.S_IN_LOW], st.sc[pl.S_RUN_MIN], st.sc[pl.S_PREV_MIN]], "double"))
+
+
+def gen_nav_align(pl, prm, rng, out):
+    """_align_accumulate over a still start (some magnetometer samples and rows invalid), then _align_finish."""
+    H, rs, ra = geo.design_matrix(geo.pyramid(), "triad")
+    H = f32(H)
+    m = H.shape[0]
+    st = _nav_state(pl, m)
+    n = 30
+    bias_g, bias_a, bias_m = rng.normal(0, 0.01, m), rng.normal(0, 0.05, m), rng.normal(0, 2.0, m)
+    ins = {k: [] for k in ("w", "f", "m", "zg", "za", "zm")}
+    for k in range(n):
+        w = f32(rng.normal(0.01, 0.002, 3))
+        f = f32(np.array([0.3, -0.2, 9.8]) + rng.normal(0, 0.02, 3))
+        mm = f32(np.array([20.0, 5.0, -40.0]) + rng.normal(0, 0.3, 3)) if k % 7 else np.full(3, np.nan)
+        zg, za, zm = f32(H @ w + bias_g), f32(H @ f + bias_a), f32(H @ mm + bias_m)
+        if k == 4:
+            zg[2] = za[5] = np.nan
+        if k % 5 == 3:
+            zm[7] = np.nan
+        pl._align_accumulate(st, w, f, mm, zg, za, zm, H)
+        for key, val in zip(ins, (w, f, mm, zg, za, zm)):
+            ins[key].append(val)
+    pl._align_finish(st, n, H, prm)
+    out.append(f"#define G_NAL_N {n}\n#define G_NAL_M {m}\n" + c_arr("g_nal_H", H))
+    for key, val in ins.items():
+        out.append(c_arr(f"g_nal_{key}", np.stack(val)))
+    rows = st.rows
+    out.append(c_arr("g_nal_off", np.stack([rows[pl.R_OFF_G], rows[pl.R_OFF_A], rows[pl.R_OFF_M]]), "double")
+               + c_arr("g_nal_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
+               + c_arr("g_nal_bg", st.nav[pl.NAV_BG:pl.NAV_BG + 3], "double")
+               + c_arr("g_nal_ref", [st.sc[pl.S_MAG_REF_NORM], st.sc[pl.S_MAG_REF_DIP]], "double")
+               + c_arr("g_nal_Pdiag", np.diag(st.P), "double")
+               + c_arr("g_nal_counts", [st.sc[pl.S_NF], st.sc[pl.S_NM], st.sc[pl.S_N_ALIGN]], "int"))
+
+
+def _set_nominal(pl, st, q, v, p, bg, ba, P):
+    st.nav[pl.NAV_Q:pl.NAV_Q + 4] = q
+    st.nav[pl.NAV_V:pl.NAV_V + 3] = v
+    st.nav[pl.NAV_P:pl.NAV_P + 3] = p
+    st.nav[pl.NAV_BG:pl.NAV_BG + 3] = bg
+    st.nav[pl.NAV_BA:pl.NAV_BA + 3] = ba
+    st.P[:, :] = P
+
+
+def gen_nav_aiding(pl, prm, rng, out):
+    """_aiding (the scheduler) over stances and swings: ZUPTs, ARUs in the long stance, one heading per stance
+    (used, or rejected by the field norm), the run counters; R is R(q) before the sample's updates (as the predict
+    hands it on)."""
+    q, v, p = _unit_q(rng), f32(rng.normal(0, 0.05, 3)), f32(rng.normal(0, 5, 3))
+    bg, ba, P = f32(rng.normal(0, 1e-3, 3)), f32(rng.normal(0, 1e-2, 3)), _spd(rng)
+    m_n = np.array([0.0, 20.0, -40.0])
+    st = _nav_state(pl, 12)
+    _set_nominal(pl, st, q, v, p, bg, ba, P)
+    st.sc[pl.S_MAG_REF_NORM] = float(f32(np.linalg.norm(m_n)))
+    st.sc[pl.S_MAG_REF_DIP] = float(f32(math.atan2(40.0, 20.0)))
+    pattern = [1] * 8 + [0] * 2 + [1] * 6 + [0] * 1 + [1] * 4
+    ws, ms, status = [], [], []
+    y3 = np.zeros(3)
+    R0 = ins.quat_to_rot(q)
+    for k, stance in enumerate(pattern):
+        w = f32(rng.normal(0, 2e-3, 3))
+        mb = R0.T @ m_n * (1.3 if 10 <= k < 17 else 1.0) + rng.normal(0, 0.2, 3)   # second stance: norm off
+        mb = f32(mb)
+        R = ins.quat_to_rot(st.nav[pl.NAV_Q:pl.NAV_Q + 4])
+        status.append(pl._aiding(st, bool(stance), w, mb, R, prm, NAV_RATE, y3))
+        ws.append(w)
+        ms.append(mb)
+    out.append(f"#define G_NAI_K {len(pattern)}\n" + c_arr("g_nai_stance", pattern, "int")
+               + c_arr("g_nai_q0", q) + c_arr("g_nai_v0", v) + c_arr("g_nai_p0", p) + c_arr("g_nai_bg0", bg)
+               + c_arr("g_nai_ba0", ba) + c_arr("g_nai_P0", P)
+               + c_arr("g_nai_ref", [st.sc[pl.S_MAG_REF_NORM], st.sc[pl.S_MAG_REF_DIP]])
+               + c_arr("g_nai_w", np.stack(ws)) + c_arr("g_nai_m", np.stack(ms)) + c_arr("g_nai_status", status, "int")
+               + c_arr("g_nai_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
+               + c_arr("g_nai_v", st.nav[pl.NAV_V:pl.NAV_V + 3], "double")
+               + c_arr("g_nai_p", st.nav[pl.NAV_P:pl.NAV_P + 3], "double")
+               + c_arr("g_nai_bg", st.nav[pl.NAV_BG:pl.NAV_BG + 3], "double")
+               + c_arr("g_nai_ba", st.nav[pl.NAV_BA:pl.NAV_BA + 3], "double")
+               + c_arr("g_nai_P", st.P, "double")
+               + c_arr("g_nai_end", [st.sc[pl.S_STANCE_RUN], st.sc[pl.S_MAG_DONE]], "int"))
+
+
+def gen_nav_propagate_predict(pl, prm, rng, out):
+    """_propagate (strapdown, order 1 with the previous rate) then _predict with an irregular dt (its own Q)."""
+    q, v, p = _unit_q(rng, 0.5), f32(rng.normal(0, 1, 3)), f32(rng.normal(0, 10, 3))
+    bg, ba, P = f32(rng.normal(0, 1e-3, 3)), f32(rng.normal(0, 1e-2, 3)), _spd(rng)
+    what_prev = f32(rng.normal(0, 2, 3))
+    w, f = f32(rng.normal(0, 2, 3)), f32(np.array([0, 0, 9.8]) + rng.normal(0, 3, 3))
+    dt = float(np.float32(0.0023))
+    st = _nav_state(pl, 12)
+    _set_nominal(pl, st, q, v, p, bg, ba, P)
+    st.nav[pl.NAV_WHAT_PREV:pl.NAV_WHAT_PREV + 3] = what_prev
+    what, fhat = np.zeros(3), np.zeros(3)
+    pl._propagate(st, w, f, dt, prm, what, fhat)
+    qd = pl._process_noise(1.0 / NAV_RATE, prm)
+    R = pl._predict(st, dt, prm, NAV_RATE, qd, np.zeros((0, pl.REC_WIDTH)), 0)
+    out.append(c_arr("g_npp_q0", q) + c_arr("g_npp_v0", v) + c_arr("g_npp_p0", p) + c_arr("g_npp_bg0", bg)
+               + c_arr("g_npp_ba0", ba) + c_arr("g_npp_P0", P) + c_arr("g_npp_wp", what_prev) + c_arr("g_npp_w", w)
+               + c_arr("g_npp_f", f) + f"static const float g_npp_dt = {dt:.17g}f;\n"
+               + c_arr("g_npp_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
+               + c_arr("g_npp_v", st.nav[pl.NAV_V:pl.NAV_V + 3], "double")
+               + c_arr("g_npp_p", st.nav[pl.NAV_P:pl.NAV_P + 3], "double")
+               + c_arr("g_npp_fn", st.nav[pl.NAV_FN:pl.NAV_FN + 3], "double")
+               + c_arr("g_npp_R", R, "double") + c_arr("g_npp_P", st.P, "double"))
+
+
+def gen_nav_gap(pl, prm, rng, out):
+    """_gap_hold after a 0.25 s gap in a stance (P grows by Q of the missing time) and _gap_release_tilt."""
+    P = _spd(rng)
+    dt = float(np.float32(0.25))
+    st = _nav_state(pl, 12)
+    st.P[:, :] = P
+    st.sc[pl.S_STANCE_RUN] = 3.0
+    still = pl._gap_hold(st, dt, prm, NAV_RATE)
+    P_hold = st.P.copy()
+    pl._gap_release_tilt(st.P)
+    out.append(c_arr("g_ngp_P0", P) + f"static const float g_ngp_dt = {dt:.17g}f;\n"
+               + f"#define G_NGP_STILL {int(still)}\n" + c_arr("g_ngp_Phold", P_hold, "double")
+               + c_arr("g_ngp_Prel", st.P, "double"))
+
+
+def generate_nav() -> str:
+    from reference import pipeline as pl
+    rng = np.random.default_rng(20261218)
+    prm = pl._param_vector(_nav_cfg())
+    out = ["/* GENERATED by firmware/tests/golden/gen.py from the sub-blocks of reference/pipeline.py (SPEC 8.2). "
+           "Do not edit:\n * `make -C firmware golden` regenerates it; tests/test_golden_fixtures.py checks it is "
+           "not stale. */\n",
+           "#ifndef PYRANAV_GOLDEN_FIXTURES_NAV_H\n#define PYRANAV_GOLDEN_FIXTURES_NAV_H\n#include <math.h>\n\n",
+           f"#define G_NAV_RATE {NAV_RATE:.1f}f\n"]
+    for k, v in NAV_OVERRIDES.items():
+        out.append(f"#define G_NAV_{k.upper()} {v!r}{'f' if isinstance(v, float) else 'u'}\n")
+    gen_nav_threshold(pl, prm, rng, out)
+    gen_nav_align(pl, prm, rng, out)
+    gen_nav_aiding(pl, prm, rng, out)
+    gen_nav_propagate_predict(pl, prm, rng, out)
+    gen_nav_gap(pl, prm, rng, out)
+    out.append("\n#endif\n")
+    return "".join(out)
+
+
 def generate() -> str:
     rng = np.random.default_rng(20261212)
     out = ["/* GENERATED by firmware/tests/golden/gen.py from the reference pipeline (reference/ (fusion, ins, detectors, ekf)). Do not edit:\n"
@@ -192,11 +377,12 @@ def generate() -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Write the golden fixtures of the C navigation blocks (C header).")
     ap.add_argument("--out", default=str(HERE / "fixtures.h"), help="output header (default: %(default)s)")
+    ap.add_argument("--out-nav", default=str(HERE / "fixtures_nav.h"),
+                    help="output header of the navigation sub-blocks' fixtures (default: %(default)s)")
     args = ap.parse_args(argv)
-    text = generate()
-    out = Path(args.out)
-    atomic_write(out, text)
-    print(f"golden: wrote {out} ({len(text)} bytes)")
+    for path, text in ((Path(args.out), generate()), (Path(args.out_nav), generate_nav())):
+        atomic_write(path, text)
+        print(f"golden: wrote {path} ({len(text)} bytes)")
     return 0
 
 

@@ -69,7 +69,7 @@ void shim_step_status(void *s, uint64_t t_us, const float *zg, const float *za, 
         in.st[i] = st[i];
         in.mst[i] = mst[i];
     }
-    for (unsigned j = 0; j < sh->nav.design.m; j++) {
+    for (unsigned j = 0; j < sh->nav.cfg.design.m; j++) {
         in.z[NAV_CH_GYRO][j] = zg[j];
         in.z[NAV_CH_ACC][j] = za[j];
         in.z[NAV_CH_MAG][j] = zm[j];
@@ -92,4 +92,4 @@ void shim_step_status(void *s, uint64_t t_us, const float *zg, const float *za, 
     *p++ = (float)o.stance;
 }
 
-uint32_t shim_n_align(const void *s) { return ((const shim_t *)s)->nav.n_align; }
+uint32_t shim_n_align(const void *s) { return ((const shim_t *)s)->nav.st.n_align; }

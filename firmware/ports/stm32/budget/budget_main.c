@@ -97,14 +97,15 @@ static uint8_t frame[1024];
 static proto_parser_t scratch;
 static proto_frame_t scratch_frame;
 
-int pn_suite_main(void)
+/* TIM2 free-running at one tick per instruction; the cost of a START/END mark pair with nothing in between is
+ * measured (best of 8) and subtracted from every block */
+static void timer_start(void)
 {
     RCC_APB1ENR |= RCC_APB1ENR_TIM2;
     TIM2_PSC = 0u;
     TIM2_ARR = 0xFFFFFFFFu;
     TIM2_EGR = TIM_EGR_UG;
     TIM2_CR1 = TIM_CR1_CEN;
-    /* cost of a START/END mark pair with nothing in between: subtracted from every block */
     B.overhead = 0u;
     uint32_t best = 0xFFFFFFFFu;
     for (int i = 0; i < 8; ++i) {
@@ -118,15 +119,13 @@ int pn_suite_main(void)
     B.overhead = best;
     memset(B.cur, 0, sizeof B.cur);
     memset(B.hit, 0, sizeof B.hit);
+}
 
-    FILE *f = fopen("budget_input.bin", "rb");
-    if (!f) {
-        printf("{\"error\": \"cannot open budget_input.bin in QEMU's working directory\"}\n");
-        return 1;
-    }
-    uint32_t out_bytes = 0u;
+/* the app as the board runs it, its output counted (not sent) */
+static int app_start(uint32_t *out_bytes)
+{
     static pn_port_t port;
-    port.ctx = &out_bytes;
+    port.ctx = out_bytes;
     port.time_us = p_time;
     port.serial_write = p_write;
     port.build.version = "budget";
@@ -136,69 +135,56 @@ int pn_suite_main(void)
     proto_parser_init(&scratch);
     app_cfg_t cfg;
     app_cfg_default(&cfg);
-    if (app_init(&app, &port, &cfg) < 0) {
-        printf("{\"error\": \"app_init failed\"}\n");
+    return app_init(&app, &port, &cfg);
+}
+
+/* One complete frame, measured from reception to the end of app_poll. Returns 1 for an aligning sample, else 0
+ * (a navigating sample is accumulated; a command or magnetometer frame is not). */
+static int measure_frame(size_t len)
+{
+    uint32_t before_samples = app.h.samples;
+    uint32_t d0 = now();
+    for (size_t i = 0u; i < len;) { /* the app's path: proto_parser_feed_buf */
+        size_t used = 0u;
+        (void)proto_parser_feed_buf(&scratch, frame + i, len - i, &used, &scratch_frame);
+        i += used;
+    }
+    uint32_t t_decode = now() - d0;
+    memset(B.cur, 0, sizeof B.cur);
+    memset(B.hit, 0, sizeof B.hit);
+    uint32_t t0 = now();
+    app_on_serial_rx(&app, frame, len);
+    uint32_t t1 = now();
+    while (app_poll(&app) > 0) {
+    }
+    uint32_t total = now() - t0;
+    if (app.h.samples == before_samples) {
+        return 0; /* a command or magnetometer frame */
+    }
+    if (!B.hit[NAV_MARK_INS]) {
+        acc_add(&B.pipe_align, total);
         return 1;
     }
-    uint32_t frames = 0u, n_align = 0u;
-    size_t len = 0u;
-    int c;
-    while ((c = fgetc(f)) != EOF) {
-        if (len < sizeof frame) {
-            frame[len++] = (uint8_t)c;
-        }
-        if (c != 0) {
-            continue;
-        }
-        /* one complete frame: measure it from reception to the end of app_poll */
-        uint32_t before_samples = app.h.samples;
-        uint32_t d0 = now();
-        for (size_t i = 0u; i < len;) { /* the app's path: proto_parser_feed_buf */
-            size_t used = 0u;
-            (void)proto_parser_feed_buf(&scratch, frame + i, len - i, &used, &scratch_frame);
-            i += used;
-        }
-        uint32_t t_decode = now() - d0;
-        memset(B.cur, 0, sizeof B.cur);
-        memset(B.hit, 0, sizeof B.hit);
-        uint32_t t0 = now();
-        app_on_serial_rx(&app, frame, len);
-        uint32_t t1 = now();
-        while (app_poll(&app) > 0) {
-        }
-        uint32_t total = now() - t0;
-        uint32_t t_rx = t1 - t0;
-        len = 0u;
-        frames++;
-        if (app.h.samples == before_samples) {
-            continue; /* a command or magnetometer frame */
-        }
-        if (!B.hit[NAV_MARK_INS]) {
-            acc_add(&B.pipe_align, total);
-            n_align++;
-            continue;
-        }
-        acc_add(&B.pipe, total);
-        acc_add(&B.rx, t_rx);
-        acc_add(&B.decode, t_decode);
-        acc_add(&B.poll, total - t_rx);
-        if (B.n_per_sample < MAX_SAMPLES) {
-            B.per_sample[B.n_per_sample++] = total;
-        }
-        uint32_t nav_total = 0u;
-        for (int b = NAV_MARK_FUSION; b < N_BLOCKS; ++b) {
-            nav_total += B.cur[b];
-            if (B.hit[b]) {
-                acc_add(&B.blk[b], B.cur[b]);
-            }
-        }
-        acc_add(&B.nav, nav_total);
+    acc_add(&B.pipe, total);
+    acc_add(&B.rx, t1 - t0);
+    acc_add(&B.decode, t_decode);
+    acc_add(&B.poll, total - (t1 - t0));
+    if (B.n_per_sample < MAX_SAMPLES) {
+        B.per_sample[B.n_per_sample++] = total;
     }
-    fclose(f);
-    if (B.pipe.n == 0u) {
-        printf("{\"error\": \"no navigating samples in the input (%lu frames)\"}\n", (unsigned long)frames);
-        return 1;
+    uint32_t nav_total = 0u;
+    for (int b = NAV_MARK_FUSION; b < N_BLOCKS; ++b) {
+        nav_total += B.cur[b];
+        if (B.hit[b]) {
+            acc_add(&B.blk[b], B.cur[b]);
+        }
     }
+    acc_add(&B.nav, nav_total);
+    return 0;
+}
+
+static void print_report(uint32_t frames, uint32_t n_align, uint32_t out_bytes)
+{
     qsort(B.per_sample, B.n_per_sample, sizeof B.per_sample[0], cmp_u32);
     uint32_t p50 = B.per_sample[B.n_per_sample / 2u];
     uint32_t p99 = B.per_sample[(B.n_per_sample * 99u) / 100u];
@@ -222,5 +208,41 @@ int pn_suite_main(void)
     printf("\"pipeline\": {\"n\": %lu, \"mean\": %.1f, \"p50\": %lu, \"p99\": %lu, \"max\": %lu}}\n",
            (unsigned long)B.pipe.n, (double)B.pipe.sum / (double)B.pipe.n, (unsigned long)p50, (unsigned long)p99,
            (unsigned long)B.pipe.max);
+}
+
+int pn_suite_main(void)
+{
+    timer_start();
+    FILE *f = fopen("budget_input.bin", "rb");
+    if (!f) {
+        printf("{\"error\": \"cannot open budget_input.bin in QEMU's working directory\"}\n");
+        return 1;
+    }
+    uint32_t out_bytes = 0u;
+    if (app_start(&out_bytes) < 0) {
+        printf("{\"error\": \"app_init failed\"}\n");
+        fclose(f);
+        return 1;
+    }
+    uint32_t frames = 0u, n_align = 0u;
+    size_t len = 0u;
+    int c;
+    while ((c = fgetc(f)) != EOF) {
+        if (len < sizeof frame) {
+            frame[len++] = (uint8_t)c;
+        }
+        if (c != 0) {
+            continue;
+        }
+        n_align += (uint32_t)measure_frame(len);
+        len = 0u;
+        frames++;
+    }
+    fclose(f);
+    if (B.pipe.n == 0u) {
+        printf("{\"error\": \"no navigating samples in the input (%lu frames)\"}\n", (unsigned long)frames);
+        return 1;
+    }
+    print_report(frames, n_align, out_bytes);
     return 0;
 }
