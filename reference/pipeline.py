@@ -46,6 +46,7 @@ from protocols.spec import FLAGS
 F64 = npt.NDArray[np.float64]   # array annotations of the numba-compiled blocks (numba ignores them)
 I64 = npt.NDArray[np.int64]
 U8 = npt.NDArray[np.uint8]
+Sigmas = dict[str, npt.ArrayLike | None]   # optional per-sensor noise sigmas per channel (WLS)
 
 # per-sensor stream status bits (protocols/messages.yaml flags.sensor_status, as on the wire; SPEC 3 status)
 _SS = FLAGS["sensor_status"]
@@ -168,13 +169,13 @@ _ARRAY_FIELDS = ("t", "p", "v", "q", "bg", "ba", "stance", "status", "det_T", "d
 
 
 @njit
-def _euler_all(q, out):
+def _euler_all(q: F64, out: F64) -> None:
     for k in range(q.shape[0]):
         out[k, 0], out[k, 1], out[k, 2] = rot_to_euler(quat_to_rot(q[k]))
 
 
 @njit
-def _status_rows(row_sensor, st, mst, nsens):
+def _status_rows(row_sensor: I64, st: U8, mst: U8, nsens: int) -> tuple[int, int, int, int]:
     """One sample's per-sensor stream status (IMU st, held magnetometer mst; SPEC 3 status) -> (drop_gyro,
     drop_acc, drop_mag, fault bits): bit j of a drop mask = row j is suspect (saturated on that channel or stale)."""
     dg = 0
@@ -196,7 +197,7 @@ def _status_rows(row_sensor, st, mst, nsens):
 
 
 @njit
-def _gap_release_tilt(P):
+def _gap_release_tilt(P: F64) -> None:
     """After a gap in motion (SPEC 8.1): roll and pitch are unknown; their covariance rows and columns become
     GAP_SIGMA_ATT^2 on the diagonal and zero elsewhere (yaw, unobservable from ZUPTs, keeps its covariance)."""
     for i in range(NX):
@@ -209,7 +210,7 @@ def _gap_release_tilt(P):
 
 
 @njit
-def record_predicted(row, q, v, p, bg, ba, f_n, dt, P):
+def record_predicted(row: F64, q: F64, v: F64, p: F64, bg: F64, ba: F64, f_n: F64, dt: float, P: F64) -> None:
     """The smoother's record of one navigating sample up to the prediction (REC_* layout)."""
     row[REC_VALID] = 1.0
     row[REC_Q:REC_Q + 4] = q
@@ -261,6 +262,7 @@ def _fuse(st: KernelState, zg_k: F64, za_k: F64, zm_k: F64, st_k: U8, sm_k: U8, 
     persist = int(prm[P_FDI_PERSIST])
     excl, cnt = st.excl, st.cnt
     w_prev = st.nav[NAV_W_PREV:NAV_W_PREV + 3]
+    fault: int
     dropg, dropa, dropm, fault = _status_rows(row_sensor, st_k, sm_k, nsens)
     Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, dropg, excl[0], cnt[0], fdi_k, triad,
                                       prm[P_FDI_REL_GYRO], zq, persist, w)
@@ -387,8 +389,9 @@ def _bias_blocks(prm: F64) -> tuple[bool, bool]:
 def _process_noise(dt: float, prm: F64) -> F64:
     """SPEC 7: the diagonal process noise Q of a step of dt seconds."""
     use_bg, use_ba = _bias_blocks(prm)
-    return process_noise(dt, prm[P_EKF_SIGMA_ACC], prm[P_EKF_SIGMA_GYRO], prm[P_EKF_SIGMA_GYRO_BIAS],
-                         prm[P_EKF_SIGMA_ACC_BIAS], use_bg, use_ba)
+    qd: F64 = process_noise(dt, prm[P_EKF_SIGMA_ACC], prm[P_EKF_SIGMA_GYRO], prm[P_EKF_SIGMA_GYRO_BIAS],
+                            prm[P_EKF_SIGMA_ACC_BIAS], use_bg, use_ba)
+    return qd
 
 
 @njit
@@ -402,7 +405,7 @@ def _gap_hold(st: KernelState, dt: float, prm: F64, rate: float) -> bool:
         st.P[i, i] += qg[i]
     for i in range(3):
         st.nav[NAV_WHAT_PREV + i] = math.nan
-    still_before = sc[S_STANCE_RUN] > 0
+    still_before: bool = sc[S_STANCE_RUN] > 0
     sc[S_STANCE_RUN] = 0.0
     sc[S_MAG_DONE] = 0.0
     return still_before
@@ -428,11 +431,14 @@ def _detect(st: KernelState, what: F64, fhat: F64, prm: F64) -> float:
     """SPEC 6, SPEC 8 step 4: the detector statistic of a navigating sample. The sample that ended the alignment
     was pushed (raw) by it already: its statistic stands."""
     sc = st.sc
+    T: float
     if sc[S_JUST_ALIGNED] != 0:
         sc[S_JUST_ALIGNED] = 0.0
-        return sc[S_TA_END]
-    return detector_step(st.ring_f, st.ring_w, st.dcnt, fhat, what, int(prm[P_DETECTOR_TYPE]),
-                         prm[P_DETECTOR_SIGMA_A], prm[P_DETECTOR_SIGMA_G], prm[P_GRAVITY])
+        T = sc[S_TA_END]
+    else:
+        T = detector_step(st.ring_f, st.ring_w, st.dcnt, fhat, what, int(prm[P_DETECTOR_TYPE]),
+                          prm[P_DETECTOR_SIGMA_A], prm[P_DETECTOR_SIGMA_G], prm[P_GRAVITY])
+    return T
 
 
 @njit
@@ -441,7 +447,7 @@ def _detector_threshold(st: KernelState, T: float, prm: F64) -> float:
     of the previous low region, clamped to [detector_gamma, detector_gamma_max], computed before this sample
     updates the region tracking; else detector_gamma."""
     sc = st.sc
-    gam = prm[P_DETECTOR_GAMMA]
+    gam: float = prm[P_DETECTOR_GAMMA]
     if prm[P_DETECTOR_ADAPT] > 0:
         if math.isfinite(sc[S_PREV_MIN]):
             gam = min(prm[P_DETECTOR_GAMMA_MAX], max(prm[P_DETECTOR_GAMMA], prm[P_DETECTOR_ADAPT] * sc[S_PREV_MIN]))
@@ -461,7 +467,7 @@ def _predict(st: KernelState, dt: float, prm: F64, rate: float, qd: F64, o_rec: 
     the predict, which the ARU uses; keeps the smoother's record of the sample when it is on (SPEC 10)."""
     nav = st.nav
     q = nav[NAV_Q:NAV_Q + 4]
-    R = quat_to_rot(q)
+    R: F64 = quat_to_rot(q)
     qdk = qd if dt == 1.0 / rate else _process_noise(dt, prm)
     predict(st.P, R, nav[NAV_FN:NAV_FN + 3], dt, qdk)
     if o_rec.shape[0] > 0:
@@ -630,7 +636,7 @@ def _param_vector(cfg: NavConfig) -> F64:
     return np.array([float(d[n]) if n in d else float(_params.BY_NAME[n].default) for n in NAMES])
 
 
-def geometry_from_config(cfg: NavConfig, present=(0, 1, 2, 3)) -> geo.ArrayGeometry:
+def geometry_from_config(cfg: NavConfig, present: tuple[int, ...] = (0, 1, 2, 3)) -> geo.ArrayGeometry:
     return geo.pyramid(cfg.geom_alpha_deg, cfg.geom_azimuth0_deg, cfg.geom_radius_m, cfg.geom_height_m, present)
 
 
@@ -663,8 +669,8 @@ class Setup:
     rs: np.ndarray          # row -> sensor index
     ra: np.ndarray          # row -> sensor axis
     row_r: np.ndarray       # row -> lever arm of its sensor
-    sigma: dict             # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
-    sig2: tuple             # per-row variances (gyro, acc, mag)
+    sigma: dict[str, F64]   # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
+    sig2: tuple[F64, F64, F64]   # per-row variances (gyro, acc, mag)
     prm: F64                # the parameter vector (indexed by reference.params_gen)
     rate: float
     mode: str
@@ -675,14 +681,14 @@ class Setup:
         """Samples the still-start alignment needs at least (SPEC 4: round(init_time_s * rate))."""
         return max(1, int(round(self.cfg.init_time_s * self.rate)))
 
-    def rows(self, gyro: np.ndarray, acc: np.ndarray, mag: np.ndarray | None) -> tuple:
+    def rows(self, gyro: F64, acc: F64, mag: F64 | None) -> tuple[F64, F64, F64]:
         """(Zg, Za, Zm) measurement rows of per-sensor readings (K, N, 3); mag None: invalid (NaN)."""
         M = np.full(gyro.shape, np.nan) if mag is None else mag
         return (stack_rows(gyro, self.rs, self.ra), stack_rows(acc, self.rs, self.ra), stack_rows(M, self.rs, self.ra))
 
 
 def setup(cfg: NavConfig | None, geometry: geo.ArrayGeometry | None, n_sensors: int, rate: float,
-          mode: str | None = None, sigma: dict | None = None) -> Setup:
+          mode: str | None = None, sigma: Sigmas | None = None) -> Setup:
     """Derive everything but the samples; refuses (GeometryError) a geometry and mode that cannot observe 3 axes."""
     from reference.config import defaults
     cfg = cfg or defaults()
@@ -707,7 +713,8 @@ def setup(cfg: NavConfig | None, geometry: geo.ArrayGeometry | None, n_sensors: 
         if cfg.fusion_mode == 1 and sigma and sigma.get(ch) is not None:
             s = np.broadcast_to(np.asarray(sigma[ch], float), (N,)).copy()
         sigma_n[ch] = s
-    sig2 = tuple(np.ascontiguousarray(sigma_n[ch][rs] ** 2) for ch in ("gyro", "acc", "mag"))
+    sg2, sa2, sm2 = (np.ascontiguousarray(sigma_n[ch][rs] ** 2, dtype=np.float64) for ch in ("gyro", "acc", "mag"))
+    sig2 = (sg2, sa2, sm2)
     return Setup(cfg, geometry, np.ascontiguousarray(H), rs, ra, np.ascontiguousarray(geometry.r[rs]), sigma_n, sig2,
                  _param_vector(cfg), float(rate), mode, N)
 
@@ -727,7 +734,7 @@ class Navigator:
 
     @property
     def aligned(self) -> bool:
-        return self.state.sc[S_ALIGNING] == 0
+        return bool(self.state.sc[S_ALIGNING] == 0)
 
     @property
     def n_align(self) -> int:
@@ -737,7 +744,8 @@ class Navigator:
     def n_gaps(self) -> int:
         return int(self.state.sc[S_N_GAPS])
 
-    def step(self, t, Zg, Za, Zm, St=None, Sm=None) -> NavResult:
+    def step(self, t: npt.ArrayLike, Zg: npt.ArrayLike, Za: npt.ArrayLike, Zm: npt.ArrayLike,
+             St: npt.ArrayLike | None = None, Sm: npt.ArrayLike | None = None) -> NavResult:
         """Run the loop over one chunk: t (K,) s (the run's time base), measurement rows (K, m) per channel;
         St, Sm (K, N) the sensors' stream status of each sample and of its held magnetometer sample (SPEC 3 status;
         None: all 0)."""
@@ -764,7 +772,7 @@ class Navigator:
                          o_rec if self.record else None)
 
 
-def sensor_mask(fault) -> np.ndarray:
+def sensor_mask(fault: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     """Per sample, bit i = sensor i flagged on any channel (FDI, bits 4c + i) or by its stream status (bit 16 + i):
     the nav_solution frame's fault_mask bits 0-3 (SPEC 3)."""
     f = np.asarray(fault, np.int64)
@@ -774,7 +782,7 @@ def sensor_mask(fault) -> np.ndarray:
     return out
 
 
-def _status_array(S, K: int, N: int, what: str) -> np.ndarray:
+def _status_array(S: npt.ArrayLike | None, K: int, N: int, what: str) -> U8:
     if S is None:
         return np.zeros((K, N), np.uint8)
     S = np.asarray(S)
@@ -822,9 +830,9 @@ class PreparedInputs:
     H: np.ndarray
     rs: np.ndarray
     ra: np.ndarray
-    rows: tuple            # (Zg, Za, Zm): stacked measurement rows per channel
-    sigma: dict            # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
-    status: tuple          # (St, Sm) (K, N) uint8: each sample's stream status and its held magnetometer's
+    rows: tuple[F64, F64, F64]   # (Zg, Za, Zm): stacked measurement rows per channel
+    sigma: dict[str, F64]  # per-sensor noise sigmas {"gyro", "acc", "mag"}: (N,)
+    status: tuple[U8, U8]  # (St, Sm) (K, N) uint8: each sample's stream status and its held magnetometer's
     rate: float
     mode: str
     K: int
@@ -832,8 +840,11 @@ class PreparedInputs:
     setup: Setup | None = None
 
 
-def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None, mode=None, sigma=None,
-                   mag_t=None, status=None, mag_status=None) -> PreparedInputs:
+def prepare_inputs(t: npt.ArrayLike, gyro: npt.ArrayLike, acc: npt.ArrayLike, mag: npt.ArrayLike | None = None,
+                   geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
+                   rate: float | None = None, mode: str | None = None, sigma: Sigmas | None = None,
+                   mag_t: npt.ArrayLike | None = None, status: npt.ArrayLike | None = None,
+                   mag_status: npt.ArrayLike | None = None) -> PreparedInputs:
     """Validate run()'s arguments and derive geometry, design matrix, measurement rows and noise sigmas."""
     from reference.config import defaults
     cfg = cfg or defaults()
@@ -856,12 +867,13 @@ def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None
     else:
         mag = np.asarray(mag, float)
         if mag_t is not None:
-            M = hold_mag(t, np.asarray(mag_t, float), mag, s.cfg.mag_max_age_s)
+            mt = np.asarray(mag_t, float)
+            M = hold_mag(t, mt, mag, s.cfg.mag_max_age_s)
             if mag_status is not None:
                 ms = np.asarray(mag_status)
-                if ms.shape != (len(mag_t), N):
-                    raise InputError(f"mag_status must be (M, N) = {(len(mag_t), N)} like mag, got {ms.shape}")
-                Sm = hold_status(t, np.asarray(mag_t, float), ms.astype(np.uint8), s.cfg.mag_max_age_s)
+                if ms.shape != (len(mt), N):
+                    raise InputError(f"mag_status must be (M, N) = {(len(mt), N)} like mag, got {ms.shape}")
+                Sm = hold_status(t, mt, ms.astype(np.uint8), s.cfg.mag_max_age_s)
         elif mag.shape == gyro.shape:
             M = mag
             if mag_status is not None:
@@ -874,9 +886,11 @@ def prepare_inputs(t, gyro, acc, mag=None, geometry=None, cfg=None, *, rate=None
                           s.mode, K, N, s)
 
 
-def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
-        rate: float | None = None, mode: str | None = None, sigma: dict | None = None,
-        mag_t=None, chunk: int | None = None, status=None, mag_status=None, record: bool = False) -> NavResult:
+def run(t: npt.ArrayLike, gyro: npt.ArrayLike, acc: npt.ArrayLike, mag: npt.ArrayLike | None = None,
+        geometry: geo.ArrayGeometry | None = None, cfg: NavConfig | None = None, *,
+        rate: float | None = None, mode: str | None = None, sigma: Sigmas | None = None,
+        mag_t: npt.ArrayLike | None = None, chunk: int | None = None, status: npt.ArrayLike | None = None,
+        mag_status: npt.ArrayLike | None = None, record: bool = False) -> NavResult:
     """Run the pipeline on arrays: t (K,) s; gyro rad/s, acc m/s^2, mag uT (K, N, 3) in each sensor's frame.
 
     mag may be None, or (M, N, 3) with its own times mag_t (held per SPEC 2), or (K, N, 3) aligned to t.
@@ -887,6 +901,7 @@ def run(t, gyro, acc, mag=None, geometry: geo.ArrayGeometry | None = None, cfg: 
     record: keep the forward record the offline smoother needs (reference.smoother.smooth; ~3.8 kB per sample)."""
     pi = prepare_inputs(t, gyro, acc, mag, geometry, cfg, rate=rate, mode=mode, sigma=sigma, mag_t=mag_t,
                         status=status, mag_status=mag_status)
+    assert pi.setup is not None   # prepare_inputs always sets it
     check_alignable(pi.K, pi.setup)
     nav = Navigator(pi.setup, record)
     Zg, Za, Zm = pi.rows
