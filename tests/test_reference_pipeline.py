@@ -97,3 +97,86 @@ def test_magnetometer_heading_update_rejects_disturbed_field():
     loose = cfg.replace(mag_reject_norm=100.0, mag_reject_dip=3.2, mag_gate=1e6)
     rl = run_recording(disturbed, loose, "triad")
     assert np.linalg.norm(rl.p[-1, :2] - rc.p[-1, :2]) > 2 * np.linalg.norm(rd.p[-1, :2] - rc.p[-1, :2])
+
+
+# ---- the sub-blocks (SPEC 8.2) and their generated parameter index
+
+def test_param_index_is_generated_from_params_yaml():
+    """reference/params_gen.py is a generated file (the staleness test covers it), in params.yaml id order, and the
+    parameter vector carries each config value at its index; every index the kernel reads is a NavConfig field
+    (a device-only row read by the kernel would silently be its table default)."""
+    import dataclasses
+    import inspect
+    import re
+
+    from protocols import codegen, params
+    from reference import params_gen, pipeline
+    from reference.config import NavConfig
+
+    path = codegen.ROOT / "reference" / "params_gen.py"
+    assert codegen.generate()[path] == path.read_text()
+    assert params_gen.NAMES == tuple(p.name for p in params.BY_ID.values())
+    cfg = defaults().replace(detector_gamma=1234.0, ekf_sigma_zupt=0.02, gap_max_periods=7.0, mag_enable=1)
+    prm = pipeline._param_vector(cfg)
+    assert prm.shape == (params_gen.COUNT,)
+    for name in ("detector_gamma", "ekf_sigma_zupt", "gap_max_periods", "mag_enable", "gravity"):
+        assert prm[getattr(params_gen, "P_" + name.upper())] == getattr(cfg, name)
+    assert prm[params_gen.P_NAV_OUTPUT_DIVIDER] == params.BY_NAME["nav_output_divider"].default
+    fields = {f.name for f in dataclasses.fields(NavConfig)}
+    read = set(re.findall(r"\bP_([A-Z0-9_]+)\b", inspect.getsource(pipeline)))
+    assert read and {r.lower() for r in read} <= fields
+
+
+def _aiding_state(cfg):
+    from reference import ins, pipeline
+    prm = pipeline._param_vector(cfg)
+    st = pipeline.new_state(12, 4, 3)
+    st.nav[pipeline.NAV_V:pipeline.NAV_V + 3] = [0.02, -0.01, 0.005]
+    st.P[:, :] = np.diag([1e-4] * 9 + [1e-6] * 6)
+    st.sc[pipeline.S_MAG_REF_NORM] = np.hypot(20.0, 40.0)
+    st.sc[pipeline.S_MAG_REF_DIP] = np.arctan2(40.0, 20.0)
+    return pipeline, ins, prm, st
+
+
+def test_aiding_scheduler_gates_the_updates():
+    """_aiding (SPEC 8 step 6): a ZUPT every stance sample, the ARU only once the stance has lasted
+    ekf_aru_min_still_s (it moves the gyro bias), one heading attempt per stance after mag_stance_delay samples,
+    the counters reset out of stance."""
+    cfg = defaults().replace(mag_enable=1, mag_stance_delay=2, ekf_aru=1, ekf_aru_min_still_s=0.005)
+    pl, ins, prm, st = _aiding_state(cfg)
+    m = np.array([0.0, 20.0, -40.0])
+    w = np.array([1e-3, -2e-3, 5e-4])
+    y3 = np.zeros(3)
+    out, bg_moved = [], []
+    for stance in [1] * 8 + [0, 0] + [1] * 4:
+        bg0 = st.nav[pl.NAV_BG:pl.NAV_BG + 3].copy()
+        R = ins.quat_to_rot(st.nav[pl.NAV_Q:pl.NAV_Q + 4])
+        out.append(pl._aiding(st, bool(stance), w, m, R, prm, 1000.0, y3))
+        bg_moved.append(not np.array_equal(bg0, st.nav[pl.NAV_BG:pl.NAV_BG + 3]))
+    zupt = [bool(s & pl.ST_ZUPT) for s in out]
+    mag = [bool(s & (pl.ST_MAG_USED | pl.ST_MAG_REJECTED)) for s in out]
+    assert zupt == [True] * 8 + [False, False] + [True] * 4
+    assert mag == [False, False, True] + [False] * 9 + [True, False]   # the 3rd sample of each stance
+    assert out[2] & pl.ST_MAG_USED   # the field agrees with the reference: used
+    # ARU (the only update that observes the gyro bias under ekf_zupt_yaw_lock 3) from the 6th stance sample on
+    assert bg_moved == [False] * 5 + [True] * 3 + [False] * 6
+    assert st.sc[pl.S_STANCE_RUN] == 4 and st.sc[pl.S_MAG_DONE] == 1
+    # the ZUPTs drove the velocity to zero
+    assert np.abs(st.nav[pl.NAV_V:pl.NAV_V + 3]).max() < 1e-3
+
+
+def test_detector_threshold_adapts_to_the_previous_low_region():
+    """_detector_threshold (SPEC 6): detector_gamma until a low region ended, then c x its minimum, clamped."""
+    from reference import pipeline as pl
+    cfg = defaults().replace(detector_adapt=3.0, detector_gamma=1.0e4, detector_gamma_max=1.0e5)
+    prm = pl._param_vector(cfg)
+    st = pl.new_state(12, 4, 3)
+    T = [5e3, 2e4, 8e3, 5e5, 5e5, 3e4, 9e4, 2e6, 1.0]
+    gam = [pl._detector_threshold(st, t, prm) for t in T]
+    assert gam[:4] == [1e4] * 4          # the first region (min 5e3) ends at sample 3 (T >= detector_gamma_max)
+    assert gam[4:8] == [1.5e4] * 4       # 3 x 5e3 from the next sample on (gamma before the sample's tracking)
+    assert gam[8] == pytest.approx(9e4)  # 3 x 3e4 after the second region, under the clamp
+    st2 = pl.new_state(12, 4, 3)
+    for t in [9e4, 2e6]:
+        pl._detector_threshold(st2, t, prm)
+    assert pl._detector_threshold(st2, 1.0, prm) == 1e5   # 3 x 9e4 clamped to detector_gamma_max
