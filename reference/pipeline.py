@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -79,29 +80,40 @@ REC_WIDTH = REC_PPOST + NX * NX
 (S_K, S_T_PREV, S_ALIGNING, S_JUST_ALIGNED, S_TA_END, S_N_ALIGN, S_NF, S_NM, S_MAG_REF_NORM, S_MAG_REF_DIP,
  S_STANCE_RUN, S_MAG_DONE, S_IN_LOW, S_RUN_MIN, S_PREV_MIN, S_N_GAPS) = range(16)
 N_SCALARS = 16
-# KernelState.nav: the nominal navigation state and the previous sample's rates
-NAV_Q, NAV_V, NAV_P, NAV_BG, NAV_BA, NAV_FN, NAV_WHAT_PREV, NAV_W_PREV, N_NAV = 0, 4, 7, 10, 13, 16, 19, 22, 25
-# KernelState.rows: per design row, the still-start sums and the row offsets (SPEC 4)
-R_SZG, R_SZA, R_SZM, R_SNM, R_OFF_G, R_OFF_A, R_OFF_M, N_ROWSTATE = 0, 1, 2, 3, 4, 5, 6, 7
 
 
 class KernelState(NamedTuple):
-    """Everything the sample loop carries from one sample to the next, as named arrays (in place).
-
-    Grouped by the block that owns it, so the kernel can later be split into the same named sub-blocks as the C core
-    (alignment, detector, EKF, aiding): sc (scalars S_*), nav (q v p bg ba f_n w^_prev w_prev, NAV_*), P (15x15),
-    sums (alignment sums of f, w, m), rows (per-row still-start sums and offsets, R_*), the detector ring and
-    counters, and the FDI exclusion flags and persistence counters per channel and sensor."""
-    sc: np.ndarray
-    nav: np.ndarray
-    P: np.ndarray
-    sums: np.ndarray
-    rows: np.ndarray
-    ring_f: np.ndarray
-    ring_w: np.ndarray
-    dcnt: np.ndarray
-    excl: np.ndarray
-    cnt: np.ndarray
+    """Everything the sample loop carries from one sample to the next, as named arrays (in place), the Python side
+    of the C core's nav_state_t: sc (scalars S_*); the nominal state q v p bg ba, f_n and the previous sample's
+    rates (w^_prev of the INS step, w_prev of the fusion); P (15x15); the alignment sums of f, w, m; per design
+    row the still-start sums (szg, sza, szm and snm, the count of valid magnetometer rows) and the row offsets
+    (SPEC 4); the detector ring and counters; the FDI exclusion flags and persistence counters per channel and
+    sensor. One array per quantity: the numba-compiled sub-blocks index them without making views."""
+    sc: F64
+    q: F64
+    v: F64
+    p: F64
+    bg: F64
+    ba: F64
+    f_n: F64
+    what_prev: F64
+    w_prev: F64
+    P: F64
+    sf: F64
+    sw: F64
+    sm: F64
+    szg: F64
+    sza: F64
+    szm: F64
+    snm: F64
+    off_g: F64
+    off_a: F64
+    off_m: F64
+    ring_f: F64
+    ring_w: F64
+    dcnt: I64
+    excl: npt.NDArray[np.bool_]
+    cnt: I64
 
 
 def new_state(m: int, nsens: int, window: int) -> KernelState:
@@ -113,13 +125,13 @@ def new_state(m: int, nsens: int, window: int) -> KernelState:
     sc[S_MAG_REF_DIP] = math.nan
     sc[S_RUN_MIN] = math.inf
     sc[S_PREV_MIN] = math.nan
-    nav = np.zeros(N_NAV)
-    nav[NAV_Q] = 1.0
-    nav[NAV_WHAT_PREV:NAV_WHAT_PREV + 3] = math.nan
-    nav[NAV_W_PREV:NAV_W_PREV + 3] = math.nan
-    return KernelState(sc, nav, np.zeros((NX, NX)), np.zeros(9), np.zeros((N_ROWSTATE, m)), np.zeros((window, 3)),
-                       np.zeros((window, 3)), np.zeros(2, dtype=np.int64), np.zeros((3, nsens), dtype=np.bool_),
-                       np.zeros((3, nsens), dtype=np.int64))
+    def z(n: int) -> F64:
+        return np.zeros(n)
+    return KernelState(sc, q=np.array([1.0, 0.0, 0.0, 0.0]), v=z(3), p=z(3), bg=z(3), ba=z(3), f_n=z(3),
+                       what_prev=np.full(3, math.nan), w_prev=np.full(3, math.nan), P=np.zeros((NX, NX)), sf=z(3),
+                       sw=z(3), sm=z(3), szg=z(m), sza=z(m), szm=z(m), snm=z(m), off_g=z(m), off_a=z(m), off_m=z(m),
+                       ring_f=np.zeros((window, 3)), ring_w=np.zeros((window, 3)), dcnt=np.zeros(2, dtype=np.int64),
+                       excl=np.zeros((3, nsens), dtype=np.bool_), cnt=np.zeros((3, nsens), dtype=np.int64))
 
 
 class InputError(UserError, ValueError):
@@ -225,9 +237,13 @@ def record_predicted(row: F64, q: F64, v: F64, p: F64, bg: F64, ba: F64, f_n: F6
 
 # ---- the sample loop's sub-blocks (SPEC 8.2 lists them with their sections; firmware/core/nav.c has the same
 # blocks under the same names with the prefix nav_ in place of _). Each reads and writes the KernelState in place.
+# They are inlined into _kernel at numba IR level: as separate calls the loop ran ~40 % slower than the one-piece
+# kernel, inlined ~30 %. What is left is numba's atomic reference counting of the KernelState's arrays at every
+# sub-block call (perf: ~25 % of the loop's time); passing each sub-block only the arrays it uses would remove it.
+njit_inline = numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
 
 
-@njit
+@njit_inline
 def _gap_test(st: KernelState, t_k: float, prm: F64, rate: float) -> tuple[float, bool]:
     """SPEC 8 step 0, 8.1: the interval since the previous sample and whether it is a gap (more than
     gap_max_periods nominal periods); across a gap the previous rate is invalid (no rate derivative)."""
@@ -239,11 +255,11 @@ def _gap_test(st: KernelState, t_k: float, prm: F64, rate: float) -> tuple[float
     if gap:
         sc[S_N_GAPS] += 1.0
         for i in range(3):
-            st.nav[NAV_W_PREV + i] = math.nan
+            st.w_prev[i] = math.nan
     return dt, gap
 
 
-@njit
+@njit_inline
 def _fuse(st: KernelState, zg_k: F64, za_k: F64, zm_k: F64, st_k: U8, sm_k: U8, H: F64, row_sensor: I64,
           row_r: F64, sg2: F64, sa2: F64, sm2: F64, nsens: int, prm: F64, dt: float, w: F64, dw: F64, f: F64,
           m: F64, fdi_T: F64) -> int:
@@ -253,15 +269,15 @@ def _fuse(st: KernelState, zg_k: F64, za_k: F64, zm_k: F64, st_k: U8, sm_k: U8, 
     aligning = st.sc[S_ALIGNING] != 0
     zg, zar, zm = zg_k, za_k, zm_k
     if prm[P_INIT_ROW_OFFSETS] != 0 and not aligning:
-        zg = zg_k - st.rows[R_OFF_G]
-        zar = za_k - st.rows[R_OFF_A]
-        zm = zm_k - st.rows[R_OFF_M]
+        zg = zg_k - st.off_g
+        zar = za_k - st.off_a
+        zm = zm_k - st.off_m
     fdi_k = prm[P_FDI_ENABLE] != 0 and not aligning
     triad = prm[P_MEASUREMENT_MODE] == 0
     zq = prm[P_FDI_THRESHOLD]
     persist = int(prm[P_FDI_PERSIST])
     excl, cnt = st.excl, st.cnt
-    w_prev = st.nav[NAV_W_PREV:NAV_W_PREV + 3]
+    w_prev = st.w_prev
     fault: int
     dropg, dropa, dropm, fault = _status_rows(row_sensor, st_k, sm_k, nsens)
     Tg, detg, isog, rg = channel_step(H, row_sensor, sg2, zg, dropg, excl[0], cnt[0], fdi_k, triad,
@@ -295,7 +311,7 @@ def _fuse(st: KernelState, zg_k: F64, za_k: F64, zm_k: F64, st_k: U8, sm_k: U8, 
     return fault
 
 
-@njit
+@njit_inline
 def _align_step(st: KernelState, kg: int, w: F64, f: F64, m: F64, zg_k: F64, za_k: F64, zm_k: F64, H: F64,
                 prm: F64, rate: float) -> int:
     """SPEC 4, SPEC 8 step 2: one still-start sample: pushed raw into the detector (its statistic kept in
@@ -317,58 +333,58 @@ def _align_step(st: KernelState, kg: int, w: F64, f: F64, m: F64, zg_k: F64, za_
     return ST_STANCE | ST_ALIGNING
 
 
-@njit
+@njit_inline
 def _align_accumulate(st: KernelState, w: F64, f: F64, m: F64, zg_k: F64, za_k: F64, zm_k: F64, H: F64) -> None:
     """SPEC 4: add one still-start sample to the sums of f, w (valid inertial sample), m (valid mag) and to the
     per-row sums the row offsets come from."""
-    sc, sums, rows = st.sc, st.sums, st.rows
+    sc = st.sc
     if math.isfinite(w[0]) and math.isfinite(f[0]):
         for i in range(3):
-            sums[i] += f[i]
-            sums[3 + i] += w[i]
+            st.sf[i] += f[i]
+            st.sw[i] += w[i]
         for j in range(H.shape[0]):
-            rows[R_SZG, j] += zg_k[j] if math.isfinite(zg_k[j]) else 0.0
-            rows[R_SZA, j] += za_k[j] if math.isfinite(za_k[j]) else 0.0
+            st.szg[j] += zg_k[j] if math.isfinite(zg_k[j]) else 0.0
+            st.sza[j] += za_k[j] if math.isfinite(za_k[j]) else 0.0
         sc[S_NF] += 1.0
     if math.isfinite(m[0]):
         for i in range(3):
-            sums[6 + i] += m[i]
+            st.sm[i] += m[i]
         sc[S_NM] += 1.0
         for j in range(H.shape[0]):
             if math.isfinite(zm_k[j]):
-                rows[R_SZM, j] += zm_k[j]
-                rows[R_SNM, j] += 1.0
+                st.szm[j] += zm_k[j]
+                st.snm[j] += 1.0
 
 
 @njit
 def _align_finish(st: KernelState, kg: int, H: F64, prm: F64) -> None:
     """SPEC 4: end the alignment at sample kg: the row offsets, attitude, gyro bias and magnetic reference from
     the means, and the initial covariance P0."""
-    sc, rows = st.sc, st.rows
+    sc = st.sc
     sc[S_ALIGNING] = 0.0
     sc[S_JUST_ALIGNED] = 1.0
     sc[S_N_ALIGN] = kg
     nf, nm = sc[S_NF], sc[S_NM]
     use_off = prm[P_INIT_ROW_OFFSETS] != 0
-    fb = st.sums[0:3] / max(nf, 1.0)
-    wb = st.sums[3:6] / max(nf, 1.0)
-    mb = st.sums[6:9] / nm if nm > 0 else np.full(3, math.nan)
+    fb = st.sf / max(nf, 1.0)
+    wb = st.sw / max(nf, 1.0)
+    mb = st.sm / nm if nm > 0 else np.full(3, math.nan)
     if use_off and nf > 0:
         # still-start row offsets (SPEC 4): gyro rows' whole mean (the rate is zero), accel rows' mean WLS
         # residual (the part of the biases the parity space sees; gravity lies in the range of H)
         for j in range(H.shape[0]):
-            rows[R_OFF_G, j] = rows[R_SZG, j] / nf
-            rows[R_OFF_A, j] = rows[R_SZA, j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
+            st.off_g[j] = st.szg[j] / nf
+            st.off_a[j] = st.sza[j] / nf - (H[j, 0] * fb[0] + H[j, 1] * fb[1] + H[j, 2] * fb[2])
         for i in range(3):
             wb[i] = 0.0
     if use_off and nm > 0:
         # magnetometer rows: the mean residual (sensor-to-sensor hard-iron differences)
         for j in range(H.shape[0]):
-            if rows[R_SNM, j] > 0:
-                rows[R_OFF_M, j] = (rows[R_SZM, j] / rows[R_SNM, j]
+            if st.snm[j] > 0:
+                st.off_m[j] = (st.szm[j] / st.snm[j]
                                     - (H[j, 0] * mb[0] + H[j, 1] * mb[1] + H[j, 2] * mb[2]))
-    q = st.nav[NAV_Q:NAV_Q + 4]
-    bg = st.nav[NAV_BG:NAV_BG + 3]
+    q = st.q
+    bg = st.bg
     ref_norm, ref_dip = align(fb, wb, mb, prm[P_INIT_USE_MAG] != 0, prm[P_INIT_GYRO_BIAS] != 0, q, bg)
     sc[S_MAG_REF_NORM] = prm[P_MAG_FIELD_NORM] if prm[P_MAG_FIELD_NORM] > 0 else ref_norm
     sc[S_MAG_REF_DIP] = ref_dip
@@ -378,14 +394,14 @@ def _align_finish(st: KernelState, kg: int, H: F64, prm: F64) -> None:
                                     prm[P_EKF_INIT_SIGMA_GYRO_BIAS], prm[P_EKF_INIT_SIGMA_ACC_BIAS], use_bg, use_ba)
 
 
-@njit
+@njit_inline
 def _bias_blocks(prm: F64) -> tuple[bool, bool]:
     """SPEC 7: which bias blocks the filter estimates (ekf_bias_states bit0 gyro, bit1 accel)."""
     b = int(prm[P_EKF_BIAS_STATES])
     return (b & 1) != 0, (b & 2) != 0
 
 
-@njit
+@njit_inline
 def _process_noise(dt: float, prm: F64) -> F64:
     """SPEC 7: the diagonal process noise Q of a step of dt seconds."""
     use_bg, use_ba = _bias_blocks(prm)
@@ -394,7 +410,7 @@ def _process_noise(dt: float, prm: F64) -> F64:
     return qd
 
 
-@njit
+@njit_inline
 def _gap_hold(st: KernelState, dt: float, prm: F64, rate: float) -> bool:
     """SPEC 8.1 hold, after the alignment: the state is held across the gap (nothing integrated through it); the
     covariance grows by the process noise of the missing interval (F = I: no mechanisation ran over it); the
@@ -404,29 +420,27 @@ def _gap_hold(st: KernelState, dt: float, prm: F64, rate: float) -> bool:
     for i in range(NX):
         st.P[i, i] += qg[i]
     for i in range(3):
-        st.nav[NAV_WHAT_PREV + i] = math.nan
+        st.what_prev[i] = math.nan
     still_before: bool = sc[S_STANCE_RUN] > 0
     sc[S_STANCE_RUN] = 0.0
     sc[S_MAG_DONE] = 0.0
     return still_before
 
 
-@njit
+@njit_inline
 def _propagate(st: KernelState, w: F64, f: F64, dt: float, prm: F64, what: F64, fhat: F64) -> None:
     """SPEC 5, SPEC 8 step 3: the strapdown step with the bias-corrected rate and specific force (what, fhat,
     written in place for the detector)."""
-    nav = st.nav
     for i in range(3):
-        what[i] = w[i] - nav[NAV_BG + i]
-        fhat[i] = f[i] - nav[NAV_BA + i]
-    what_prev = nav[NAV_WHAT_PREV:NAV_WHAT_PREV + 3]
-    ins_step(nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3], what, fhat, dt, prm[P_GRAVITY],
-             nav[NAV_FN:NAV_FN + 3], what_prev, int(prm[P_INS_ORDER]))
+        what[i] = w[i] - st.bg[i]
+        fhat[i] = f[i] - st.ba[i]
+    what_prev = st.what_prev
+    ins_step(st.q, st.v, st.p, what, fhat, dt, prm[P_GRAVITY], st.f_n, what_prev, int(prm[P_INS_ORDER]))
     for i in range(3):
         what_prev[i] = what[i]
 
 
-@njit
+@njit_inline
 def _detect(st: KernelState, what: F64, fhat: F64, prm: F64) -> float:
     """SPEC 6, SPEC 8 step 4: the detector statistic of a navigating sample. The sample that ended the alignment
     was pushed (raw) by it already: its statistic stands."""
@@ -441,7 +455,7 @@ def _detect(st: KernelState, what: F64, fhat: F64, prm: F64) -> float:
     return T
 
 
-@njit
+@njit_inline
 def _detector_threshold(st: KernelState, T: float, prm: F64) -> float:
     """SPEC 6: the threshold in force at this sample. Adaptive (detector_adapt = c > 0): c x the minimum statistic
     of the previous low region, clamped to [detector_gamma, detector_gamma_max], computed before this sample
@@ -461,22 +475,20 @@ def _detector_threshold(st: KernelState, T: float, prm: F64) -> float:
     return gam
 
 
-@njit
+@njit_inline
 def _predict(st: KernelState, dt: float, prm: F64, rate: float, qd: F64, o_rec: F64, kk: int) -> F64:
     """SPEC 7 predict, SPEC 8 step 5 (qd: the nominal step's Q; an irregular step gets its own). Returns R(q) of
     the predict, which the ARU uses; keeps the smoother's record of the sample when it is on (SPEC 10)."""
-    nav = st.nav
-    q = nav[NAV_Q:NAV_Q + 4]
+    q = st.q
     R: F64 = quat_to_rot(q)
     qdk = qd if dt == 1.0 / rate else _process_noise(dt, prm)
-    predict(st.P, R, nav[NAV_FN:NAV_FN + 3], dt, qdk)
+    predict(st.P, R, st.f_n, dt, qdk)
     if o_rec.shape[0] > 0:
-        record_predicted(o_rec[kk], q, nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3], nav[NAV_BG:NAV_BG + 3],
-                         nav[NAV_BA:NAV_BA + 3], nav[NAV_FN:NAV_FN + 3], dt, st.P)
+        record_predicted(o_rec[kk], q, st.v, st.p, st.bg, st.ba, st.f_n, dt, st.P)
     return R
 
 
-@njit
+@njit_inline
 def _aiding(st: KernelState, stance: bool, w: F64, m: F64, R: F64, prm: F64, rate: float, y3: F64) -> int:
     """SPEC 8 step 6, the aiding scheduler (the role of PX4 ECL's control.cpp): in stance the ZUPT (7.1), then the
     ARU once the stance has lasted ekf_aru_min_still_s (7.2), then one magnetometer heading per stance after
@@ -500,34 +512,31 @@ def _aiding(st: KernelState, stance: bool, w: F64, m: F64, R: F64, prm: F64, rat
     return status
 
 
-@njit
+@njit_inline
 def _zupt_update(st: KernelState, prm: F64, y3: F64) -> None:
     """SPEC 7.1: the zero-velocity update (y = -v), with the ekf_zupt_yaw_lock gain constraints."""
-    nav = st.nav
-    q, v = nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3]
+    q, v = st.q, st.v
     for i in range(3):
         y3[i] = -v[i]
-    update_block(st.P, IV, 3, prm[P_EKF_SIGMA_ZUPT] ** 2, y3, q, v, nav[NAV_P:NAV_P + 3], nav[NAV_BG:NAV_BG + 3],
-                 nav[NAV_BA:NAV_BA + 3], int(prm[P_EKF_ZUPT_YAW_LOCK]), quat_to_rot(q))
+    update_block(st.P, IV, 3, prm[P_EKF_SIGMA_ZUPT] ** 2, y3, q, v, st.p, st.bg, st.ba, int(prm[P_EKF_ZUPT_YAW_LOCK]),
+                 quat_to_rot(q))
 
 
-@njit
+@njit_inline
 def _aru_update(st: KernelState, w: F64, R: F64, prm: F64, y3: F64) -> None:
     """SPEC 7.2: the angular-rate update (y = w - b_g, b_g after the ZUPT), R the predict's rotation."""
-    nav = st.nav
-    bg = nav[NAV_BG:NAV_BG + 3]
+    bg = st.bg
     for i in range(3):
         y3[i] = w[i] - bg[i]
-    update_block(st.P, IBG, 3, prm[P_EKF_SIGMA_ARU] ** 2, y3, nav[NAV_Q:NAV_Q + 4], nav[NAV_V:NAV_V + 3],
-                 nav[NAV_P:NAV_P + 3], bg, nav[NAV_BA:NAV_BA + 3], 0, R)
+    update_block(st.P, IBG, 3, prm[P_EKF_SIGMA_ARU] ** 2, y3, st.q, st.v, st.p, bg, st.ba, 0, R)
 
 
-@njit
+@njit_inline
 def _mag_update(st: KernelState, m: F64, prm: F64) -> int:
     """SPEC 7.3: one magnetometer heading update, unless the field's norm or dip or the innovation gate rejects
     it. Returns ST_MAG_USED or ST_MAG_REJECTED."""
-    sc, nav, P = st.sc, st.nav, st.P
-    q = nav[NAV_Q:NAV_Q + 4]
+    sc, P = st.sc, st.P
+    q = st.q
     R = quat_to_rot(q)
     roll, pitch, yaw = rot_to_euler(R)
     mn = R @ m
@@ -543,12 +552,11 @@ def _mag_update(st: KernelState, m: F64, prm: F64) -> int:
             or y * y / S > prm[P_MAG_GATE]):
         return ST_MAG_REJECTED
     y1 = np.full(1, y)
-    update_block(P, ITH + 2, 1, prm[P_MAG_SIGMA_HEADING] ** 2, y1, q, nav[NAV_V:NAV_V + 3], nav[NAV_P:NAV_P + 3],
-                 nav[NAV_BG:NAV_BG + 3], nav[NAV_BA:NAV_BA + 3], 0, R)
+    update_block(P, ITH + 2, 1, prm[P_MAG_SIGMA_HEADING] ** 2, y1, q, st.v, st.p, st.bg, st.ba, 0, R)
     return ST_MAG_USED
 
 
-@njit
+@njit_inline
 def _navigate(st: KernelState, w: F64, f: F64, m: F64, dt: float, gap: bool, still_before: bool, prm: F64,
               rate: float, qd: F64, o_rec: F64, kk: int, scratch: F64) -> tuple[int, float, float]:
     """SPEC 8 steps 3-6 of a sample after the alignment with a valid inertial sample: propagate, detect (and the
@@ -568,23 +576,23 @@ def _navigate(st: KernelState, w: F64, f: F64, m: F64, dt: float, gap: bool, sti
     return status, T, gam
 
 
-@njit
+@njit_inline
 def _output(st: KernelState, kk: int, status: int, gap: bool, w: F64, f: F64, o_p: F64, o_v: F64, o_q: F64,
             o_bg: F64, o_ba: F64, o_status: I64, o_P: F64, o_w: F64, o_f: F64, o_rec: F64) -> None:
     """SPEC 8 step 7: the sample's outputs (and the updated covariance into the smoother's record)."""
-    nav, P = st.nav, st.P
+    P = st.P
     if o_rec.shape[0] > 0 and o_rec[kk, REC_VALID] != 0:
         o_rec[kk, REC_PPOST:REC_PPOST + NX * NX] = P.reshape(NX * NX)
     o_status[kk] = status | ST_GAP if gap else status
     for i in range(3):
-        o_p[kk, i] = nav[NAV_P + i]
-        o_v[kk, i] = nav[NAV_V + i]
-        o_bg[kk, i] = nav[NAV_BG + i]
-        o_ba[kk, i] = nav[NAV_BA + i]
+        o_p[kk, i] = st.p[i]
+        o_v[kk, i] = st.v[i]
+        o_bg[kk, i] = st.bg[i]
+        o_ba[kk, i] = st.ba[i]
         o_w[kk, i] = w[i]
         o_f[kk, i] = f[i]
     for i in range(4):
-        o_q[kk, i] = nav[NAV_Q + i]
+        o_q[kk, i] = st.q[i]
     for i in range(NX):
         o_P[kk, i] = P[i, i]
 

@@ -131,7 +131,7 @@ def _aiding_state(cfg):
     from reference import ins, pipeline
     prm = pipeline._param_vector(cfg)
     st = pipeline.new_state(12, 4, 3)
-    st.nav[pipeline.NAV_V:pipeline.NAV_V + 3] = [0.02, -0.01, 0.005]
+    st.v[:] = [0.02, -0.01, 0.005]
     st.P[:, :] = np.diag([1e-4] * 9 + [1e-6] * 6)
     st.sc[pipeline.S_MAG_REF_NORM] = np.hypot(20.0, 40.0)
     st.sc[pipeline.S_MAG_REF_DIP] = np.arctan2(40.0, 20.0)
@@ -149,10 +149,10 @@ def test_aiding_scheduler_gates_the_updates():
     y3 = np.zeros(3)
     out, bg_moved = [], []
     for stance in [1] * 8 + [0, 0] + [1] * 4:
-        bg0 = st.nav[pl.NAV_BG:pl.NAV_BG + 3].copy()
-        R = ins.quat_to_rot(st.nav[pl.NAV_Q:pl.NAV_Q + 4])
+        bg0 = st.bg.copy()
+        R = ins.quat_to_rot(st.q)
         out.append(pl._aiding(st, bool(stance), w, m, R, prm, 1000.0, y3))
-        bg_moved.append(not np.array_equal(bg0, st.nav[pl.NAV_BG:pl.NAV_BG + 3]))
+        bg_moved.append(not np.array_equal(bg0, st.bg))
     zupt = [bool(s & pl.ST_ZUPT) for s in out]
     mag = [bool(s & (pl.ST_MAG_USED | pl.ST_MAG_REJECTED)) for s in out]
     assert zupt == [True] * 8 + [False, False] + [True] * 4
@@ -162,7 +162,7 @@ def test_aiding_scheduler_gates_the_updates():
     assert bg_moved == [False] * 5 + [True] * 3 + [False] * 6
     assert st.sc[pl.S_STANCE_RUN] == 4 and st.sc[pl.S_MAG_DONE] == 1
     # the ZUPTs drove the velocity to zero
-    assert np.abs(st.nav[pl.NAV_V:pl.NAV_V + 3]).max() < 1e-3
+    assert np.abs(st.v).max() < 1e-3
 
 
 def test_detector_threshold_adapts_to_the_previous_low_region():

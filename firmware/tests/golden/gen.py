@@ -247,21 +247,20 @@ def gen_nav_align(pl, prm, rng, out):
     out.append(f"#define G_NAL_N {n}\n#define G_NAL_M {m}\n" + c_arr("g_nal_H", H))
     for key, val in ins.items():
         out.append(c_arr(f"g_nal_{key}", np.stack(val)))
-    rows = st.rows
-    out.append(c_arr("g_nal_off", np.stack([rows[pl.R_OFF_G], rows[pl.R_OFF_A], rows[pl.R_OFF_M]]), "double")
-               + c_arr("g_nal_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
-               + c_arr("g_nal_bg", st.nav[pl.NAV_BG:pl.NAV_BG + 3], "double")
+    out.append(c_arr("g_nal_off", np.stack([st.off_g, st.off_a, st.off_m]), "double")
+               + c_arr("g_nal_q", st.q, "double")
+               + c_arr("g_nal_bg", st.bg, "double")
                + c_arr("g_nal_ref", [st.sc[pl.S_MAG_REF_NORM], st.sc[pl.S_MAG_REF_DIP]], "double")
                + c_arr("g_nal_Pdiag", np.diag(st.P), "double")
                + c_arr("g_nal_counts", [st.sc[pl.S_NF], st.sc[pl.S_NM], st.sc[pl.S_N_ALIGN]], "int"))
 
 
 def _set_nominal(pl, st, q, v, p, bg, ba, P):
-    st.nav[pl.NAV_Q:pl.NAV_Q + 4] = q
-    st.nav[pl.NAV_V:pl.NAV_V + 3] = v
-    st.nav[pl.NAV_P:pl.NAV_P + 3] = p
-    st.nav[pl.NAV_BG:pl.NAV_BG + 3] = bg
-    st.nav[pl.NAV_BA:pl.NAV_BA + 3] = ba
+    st.q[:] = q
+    st.v[:] = v
+    st.p[:] = p
+    st.bg[:] = bg
+    st.ba[:] = ba
     st.P[:, :] = P
 
 
@@ -284,7 +283,7 @@ def gen_nav_aiding(pl, prm, rng, out):
         w = f32(rng.normal(0, 2e-3, 3))
         mb = R0.T @ m_n * (1.3 if 10 <= k < 17 else 1.0) + rng.normal(0, 0.2, 3)   # second stance: norm off
         mb = f32(mb)
-        R = ins.quat_to_rot(st.nav[pl.NAV_Q:pl.NAV_Q + 4])
+        R = ins.quat_to_rot(st.q)
         status.append(pl._aiding(st, bool(stance), w, mb, R, prm, NAV_RATE, y3))
         ws.append(w)
         ms.append(mb)
@@ -293,11 +292,11 @@ def gen_nav_aiding(pl, prm, rng, out):
                + c_arr("g_nai_ba0", ba) + c_arr("g_nai_P0", P)
                + c_arr("g_nai_ref", [st.sc[pl.S_MAG_REF_NORM], st.sc[pl.S_MAG_REF_DIP]])
                + c_arr("g_nai_w", np.stack(ws)) + c_arr("g_nai_m", np.stack(ms)) + c_arr("g_nai_status", status, "int")
-               + c_arr("g_nai_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
-               + c_arr("g_nai_v", st.nav[pl.NAV_V:pl.NAV_V + 3], "double")
-               + c_arr("g_nai_p", st.nav[pl.NAV_P:pl.NAV_P + 3], "double")
-               + c_arr("g_nai_bg", st.nav[pl.NAV_BG:pl.NAV_BG + 3], "double")
-               + c_arr("g_nai_ba", st.nav[pl.NAV_BA:pl.NAV_BA + 3], "double")
+               + c_arr("g_nai_q", st.q, "double")
+               + c_arr("g_nai_v", st.v, "double")
+               + c_arr("g_nai_p", st.p, "double")
+               + c_arr("g_nai_bg", st.bg, "double")
+               + c_arr("g_nai_ba", st.ba, "double")
                + c_arr("g_nai_P", st.P, "double")
                + c_arr("g_nai_end", [st.sc[pl.S_STANCE_RUN], st.sc[pl.S_MAG_DONE]], "int"))
 
@@ -311,7 +310,7 @@ def gen_nav_propagate_predict(pl, prm, rng, out):
     dt = float(np.float32(0.0023))
     st = _nav_state(pl, 12)
     _set_nominal(pl, st, q, v, p, bg, ba, P)
-    st.nav[pl.NAV_WHAT_PREV:pl.NAV_WHAT_PREV + 3] = what_prev
+    st.what_prev[:] = what_prev
     what, fhat = np.zeros(3), np.zeros(3)
     pl._propagate(st, w, f, dt, prm, what, fhat)
     qd = pl._process_noise(1.0 / NAV_RATE, prm)
@@ -319,10 +318,10 @@ def gen_nav_propagate_predict(pl, prm, rng, out):
     out.append(c_arr("g_npp_q0", q) + c_arr("g_npp_v0", v) + c_arr("g_npp_p0", p) + c_arr("g_npp_bg0", bg)
                + c_arr("g_npp_ba0", ba) + c_arr("g_npp_P0", P) + c_arr("g_npp_wp", what_prev) + c_arr("g_npp_w", w)
                + c_arr("g_npp_f", f) + f"static const float g_npp_dt = {dt:.17g}f;\n"
-               + c_arr("g_npp_q", st.nav[pl.NAV_Q:pl.NAV_Q + 4], "double")
-               + c_arr("g_npp_v", st.nav[pl.NAV_V:pl.NAV_V + 3], "double")
-               + c_arr("g_npp_p", st.nav[pl.NAV_P:pl.NAV_P + 3], "double")
-               + c_arr("g_npp_fn", st.nav[pl.NAV_FN:pl.NAV_FN + 3], "double")
+               + c_arr("g_npp_q", st.q, "double")
+               + c_arr("g_npp_v", st.v, "double")
+               + c_arr("g_npp_p", st.p, "double")
+               + c_arr("g_npp_fn", st.f_n, "double")
                + c_arr("g_npp_R", R, "double") + c_arr("g_npp_P", st.P, "double"))
 
 
