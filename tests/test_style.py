@@ -52,9 +52,8 @@ def test_mypy_is_strict_on_reference(tmp_path):
 
 # ------------------------------------------------------------------------------------------------ clang-format
 
-# Files another branch is editing right now (issue 12): formatted when that work lands, then removed from here.
-CLANG_FORMAT_PENDING = {"firmware/core/nav.c", "firmware/core/nav.h", "firmware/tests/test_nav.c",
-                        "firmware/ports/stm32/budget/budget_main.c"}
+# Files left unformatted for now (none: every hand-written C file follows .clang-format).
+CLANG_FORMAT_PENDING: set[str] = set()
 
 
 def hand_written_c() -> list[Path]:
@@ -95,7 +94,7 @@ def test_clang_format_reports_a_braceless_if(tmp_path):
 
 MAX_LINES = 100
 # Owned by other branches right now (issue 12 / "Navigation that generalises"); removed from here when they land.
-LONG_PENDING = {"reference/pipeline.py:_kernel"}
+LONG_PENDING: set[str] = set()
 
 
 def long_python_functions(root: Path = REPO) -> list[str]:
