@@ -136,7 +136,9 @@ def test_cut_save_keeps_old_or_new(tmp_path):
                     pass
             s.close()
             rc = b.proc.wait(5.0) if kill_at else None
-            return held, rc, b.last_output(400)
+        # after the board has stopped: its reader threads are joined, so every line it wrote is in (under load
+        # the stderr reader can lag the save's ACK)
+        return held, rc, b.last_output(400)
     _, _, out = run(0, log_writes=True, read=False)
     sizes = [int(ln.rsplit("n=", 1)[1]) for ln in out.splitlines() if "[faultshim] pwrite" in ln]
     assert len(sizes) == 18 and sizes[-1] == 24              # erase 16 x 256, payload, header last
