@@ -10,18 +10,24 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
+import argparse
 import json
 import sys
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from common.errors import UsageError
 from common.files import write_json
 
+if TYPE_CHECKING:
+    from protocols.serial import Frame, FrameError
 
-def _write_json(path: str, obj) -> None:
+_T = TypeVar("_T")
+
+def _write_json(path: str, obj: Any) -> None:
     write_json(path, obj, indent=1)
 
 
@@ -33,7 +39,7 @@ def _rel(p: Path) -> str:
         return str(p)
 
 
-def cmd_generate(args) -> int:
+def cmd_generate(args: argparse.Namespace) -> int:
     from protocols import codegen, golden
     if args.vectors and golden.write():
         print(f"wrote {_rel(golden.VECTORS)}")
@@ -65,7 +71,7 @@ def stale_report() -> list[str]:
     return problems
 
 
-def cmd_check(args) -> int:
+def cmd_check(args: argparse.Namespace) -> int:
     try:
         problems = stale_report()
     except Exception as exc:   # a broken definition is a check failure with its message, not a traceback
@@ -79,7 +85,7 @@ def cmd_check(args) -> int:
     return 0
 
 
-def cmd_vectors(args) -> int:
+def cmd_vectors(args: argparse.Namespace) -> int:
     from protocols import golden
     if args.write:
         print(f"{'wrote' if golden.write() else 'unchanged'} {_rel(golden.VECTORS)}")
@@ -102,7 +108,8 @@ def _fmt_fields(fields: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
-def _emit(items, args, out: list[Any], counts: dict[str, Any]) -> None:
+def _emit(items: Iterable[Frame | FrameError], args: argparse.Namespace, out: list[Any],
+          counts: dict[str, Any]) -> None:
     from protocols.serial import Frame
     for it in items:
         if isinstance(it, Frame):
@@ -138,7 +145,7 @@ def _input_file(name: str, what: str) -> Path:
     return path
 
 
-def cmd_decode(args) -> int:
+def cmd_decode(args: argparse.Namespace) -> int:
     from protocols import serial, spec
     for opt, val, ok in (("--baud", args.baud, args.baud > 0), ("--duration", args.duration, args.duration >= 0),
                          ("--count", args.count, args.count >= 0)):
@@ -202,7 +209,7 @@ def cmd_decode(args) -> int:
     return 0 if counts["errors"] == 0 or args.allow_errors else 1
 
 
-def cmd_budget(args) -> int:
+def cmd_budget(args: argparse.Namespace) -> int:
     from protocols import budget
     b = budget.compute()
     print(budget.table(b), end="")
@@ -211,7 +218,7 @@ def cmd_budget(args) -> int:
     return 0
 
 
-def cmd_list(args) -> int:
+def cmd_list(args: argparse.Namespace) -> int:
     from protocols import canmap, serial, spec
     for m in spec.MESSAGES.values():
         link = "serial+CAN" if (m.name in canmap.GROUP_BY_MESSAGE or m.type_id in canmap.TUNNEL_BY_TYPE) else "serial"
@@ -221,11 +228,15 @@ def cmd_list(args) -> int:
     return 0
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("protocol", help="wire protocol: generate/check codecs, decode logs, link budget",
                        description="The wire protocol defined once in protocols/messages.yaml and params.yaml.")
     ps = p.add_subparsers(dest="protocol_command", metavar="ACTION")
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    def usage(_args: argparse.Namespace) -> int:   # `pyranav protocol` with no action: help, exit 2
+        p.print_help()
+        return 2
+    p.set_defaults(func=usage)
 
     g = ps.add_parser("generate", help="regenerate C codecs, params table, DBC, C vector include",
                       description="Write firmware/core/proto_gen.*, proto_can_gen.*, params_gen.*, "
@@ -270,7 +281,7 @@ def register(sub) -> None:
     li.set_defaults(func=cmd_list)
 
 
-def cmd_bench(args) -> int:
+def cmd_bench(args: argparse.Namespace) -> int:
     """Throughput of the Python codecs (and the C codec if its bench binary is built)."""
     import subprocess
 
@@ -287,7 +298,7 @@ def cmd_bench(args) -> int:
     t_us = np.arange(n) * 1000
     res: dict[str, Any] = {"samples": n}
 
-    def timed(fn, reps=3):
+    def timed(fn: Callable[[], _T], reps: int = 3) -> tuple[float, _T]:
         best = float("inf")
         for _ in range(reps):
             t0 = time.perf_counter()
@@ -347,7 +358,7 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def register_bench(sub) -> None:
+def register_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     b = sub.add_parser("protocol", help="throughput of the serial/CAN codecs (Python, and C host if built)",
                        description="Encodes/decodes a seeded four-sensor stream; the bench must replay 1 kHz at "
                                    ">= 50x real time, i.e. encode >= 50k samples/s.")
