@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 import struct
+from collections.abc import Iterable
 from pathlib import Path
 
 from protocols import canmap, params, spec
@@ -138,7 +139,7 @@ def _get(f: spec.Field, dst: str, off: str) -> str:
     return f"{dst} = get_{t}(in + {off});"
 
 
-def _pack_body(fields, var="m", base=0) -> list[str]:
+def _pack_body(fields: Iterable[spec.Field], var: str = "m", base: int = 0) -> list[str]:
     o = []
     for f in fields:
         size = TYPES[f.type][1]
@@ -153,7 +154,7 @@ def _pack_body(fields, var="m", base=0) -> list[str]:
     return o
 
 
-def _unpack_body(fields, var="m", base=0) -> list[str]:
+def _unpack_body(fields: Iterable[spec.Field], var: str = "m", base: int = 0) -> list[str]:
     o = []
     for f in fields:
         size = TYPES[f.type][1]
@@ -360,7 +361,8 @@ def _calib_h() -> list[str]:
 
 
 def _calib_id_offset() -> int:
-    return next(f.offset for f in calib_layout()["header"] if f.name == "calib_id")
+    header: list[spec.Field] = calib_layout()["header"]
+    return next(f.offset for f in header if f.name == "calib_id")
 
 
 CALIB_MATRICES = ("accel_matrix", "gyro_matrix", "mag_soft_iron")
@@ -632,7 +634,9 @@ def _dbc_sig(name: str, start: int, ctype: str, scale: float, unit: str, mux: st
     else:
         lo, hi = 0, (1 << bits) - 1
     s = scale or 1.0
-    fmt = lambda v: repr(float(v)) if is_float or scale else str(int(v))  # noqa: E731
+
+    def fmt(v: float) -> str:
+        return repr(float(v)) if is_float or scale else str(int(v))
     return (f' SG_ {name}{(" " + mux) if mux else ""} : {start}|{bits}@1{"-" if signed else "+"} '
             f'({s!r},0) [{fmt(lo * s)}|{fmt(hi * s)}] "{unit}" HOST')
 
@@ -773,8 +777,8 @@ def _bytes(name: str, data: bytes) -> str:
     return f"static const uint8_t {name}[] = {{{body}}};"
 
 
-def _c_value(fld: spec.Field, v) -> str:
-    def scalar(x):
+def _c_value(fld: spec.Field, v: Any) -> str:
+    def scalar(x: Any) -> str:
         if fld.type == "f32":
             return _c_float(x)
         if fld.type == "char":
@@ -791,7 +795,7 @@ def _c_value(fld: spec.Field, v) -> str:
     if not fld.shape:
         return scalar(v)
 
-    def nest(x):
+    def nest(x: Iterable[Any]) -> str:
         return "{" + ", ".join(nest(e) if isinstance(e, list) else scalar(e) for e in x) + "}"
     return nest(v)
 
@@ -848,7 +852,7 @@ def gen_vectors_h() -> str:
     o += ["", f"#define PV_N_MALFORMED {len(rows)}u", "static const pv_malformed_t pv_malformed[PV_N_MALFORMED] = {"]
     o += rows + ["};", ""]
 
-    def can_fr(cid, hx):
+    def can_fr(cid: int, hx: str) -> str:
         d = bytes.fromhex(hx)
         return f"{{0x{cid:03X}u, {len(d)}u, {{{', '.join(f'0x{b:02X}' for b in d) or '0'}}}}}"
 
