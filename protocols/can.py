@@ -22,10 +22,16 @@ from typing import Any
 
 import functools
 import struct
+from collections.abc import Mapping
 
 import can
 import cantools
 import numpy as np
+import numpy.typing as npt
+from cantools.database.namedsignalvalue import NamedSignalValue
+from cantools.typechecking import SignalValueType
+
+from common.errors import InternalError
 
 from protocols import canmap, serial, spec
 from protocols.serial import EncodeError, Frame, FrameError
@@ -38,7 +44,10 @@ _F32 = np.float32
 @functools.lru_cache(maxsize=1)
 def database() -> cantools.database.Database:
     """The cantools database loaded from protocols/pyranav.dbc."""
-    return cantools.database.load_file(str(DBC_PATH))
+    db = cantools.database.load_file(str(DBC_PATH))
+    if not isinstance(db, cantools.database.Database):   # load_file also returns diagnostics (.cdd) databases
+        raise InternalError(f"{DBC_PATH}: loaded as {type(db).__name__}, expected a CAN database")
+    return db
 
 
 def _limits(ctype: str) -> tuple[int, int]:
@@ -68,7 +77,8 @@ def _key(group: canmap.Group, seq: int, payload: bytes) -> int:
     if group.key == "seq":
         return seq
     fld = spec.message(group.message).field(group.key)
-    return struct.unpack_from("<I", payload, fld.offset)[0]
+    key: int = struct.unpack_from("<I", payload, fld.offset)[0]
+    return key
 
 
 def encode_payload(type_id: int, seq: int, t_us: int, payload: bytes) -> list[can.Message]:
@@ -117,13 +127,14 @@ def encode_payload(type_id: int, seq: int, t_us: int, payload: bytes) -> list[ca
     return frames
 
 
-def encode(name: str, seq: int, t_us: int, **fields) -> list[can.Message]:
+def encode(name: str, seq: int, t_us: int, **fields: Any) -> list[can.Message]:
     """Frames (python-can Messages, standard ids) for one message; commit frame last."""
     msg = spec.message(name)
     return encode_payload(msg.type_id, int(seq), int(t_us), serial.pack_payload(name, **fields))
 
 
-def imu_sample_to_frames(seq: int, t_us: int, accel, gyro, status=None) -> list[can.Message]:
+def imu_sample_to_frames(seq: int, t_us: int, accel: npt.ArrayLike, gyro: npt.ArrayLike,
+                         status: npt.ArrayLike | None = None) -> list[can.Message]:
     """IMU sample: per sensor an accel and a gyro frame (3 x int16, seq8, status), then IMU_SYNC(seq, t_us)."""
     return encode("imu_sample", seq, t_us, accel=accel, gyro=gyro,
                   status=np.zeros(spec.MAX_SENSORS, int) if status is None else status)
@@ -140,7 +151,7 @@ def _quantise_rows(v: np.ndarray, scale: float, ctype: str) -> np.ndarray:
     return np.clip(r, lo, hi)
 
 
-def encode_batch(name: str, seq, t_us, **arrays) -> list[list[can.Message]]:
+def encode_batch(name: str, seq: npt.ArrayLike, t_us: npt.ArrayLike, **arrays: Any) -> list[list[can.Message]]:
     """Frames of N messages of one grouped type (imu_sample, mag_sample, nav_solution), vectorised over N.
 
     Same arguments as serial.encode_batch; returns one list of python-can Messages per message, identical to
@@ -194,6 +205,14 @@ _FRAME_BY_ID: dict[int, tuple[canmap.Group, canmap.CanFrame, int]] = {
 _TUNNEL_BY_ID = {t.id: t for t in canmap.TUNNELS}
 
 
+def _raw_int(raw: Mapping[str, SignalValueType], name: str) -> int:
+    """A signal decoded with scaling=False, decode_choices=False: its raw integer."""
+    v = raw[name]
+    if isinstance(v, NamedSignalValue):   # only returned with decode_choices=True
+        raise InternalError(f"CAN signal {name}: choice {v!r}, expected a raw value")
+    return int(v)
+
+
 class FrameAssembler:
     """Regroups received CAN frames into messages (mirror of proto_can_asm_feed in C).
 
@@ -201,7 +220,7 @@ class FrameAssembler:
     (codes can_unknown_id, can_bad_dlc, unknown_type, can_incomplete)."""
 
     def __init__(self) -> None:
-        self._slots: dict[str, dict] = {}
+        self._slots: dict[str, dict[str, Any]] = {}
         self.n_frames = 0
         self.n_errors: dict[int, int] = {}
 
@@ -227,8 +246,8 @@ class FrameAssembler:
             msg = spec.message(data[0])
             if len(data) < 2 + msg.payload_len:
                 return self._err("can_bad_dlc", f"{tun.name}/{msg.name}: dlc {len(data)}", data)
-            dec = database().get_message_by_frame_id(cid).decode(data.ljust(8, b"\0"), scaling=False,
-                                                                 decode_choices=False)
+            dec = database().get_message_by_frame_id(cid).decode_simple(data.ljust(8, b"\0"), scaling=False,
+                                                                        decode_choices=False)
             if dec["msg_type"] != data[0]:
                 raise AssertionError("DBC tunnel multiplexer mismatch")
             return self._ok(msg, data[1], 0, data[2:2 + msg.payload_len])
@@ -239,12 +258,12 @@ class FrameAssembler:
         if not fr.dlc <= len(data) <= 8:
             return self._err("can_bad_dlc", f"{canmap.frame_name(fr, inst)}: dlc {len(data)} < {fr.dlc}", data)
         msg = spec.message(group.message)
-        raw = database().get_message_by_frame_id(cid).decode(data.ljust(8, b"\0"), scaling=False,
-                                                             decode_choices=False)
+        raw = database().get_message_by_frame_id(cid).decode_simple(data.ljust(8, b"\0"), scaling=False,
+                                                                    decode_choices=False)
         slot = self._slots.get(group.message)
         out: list[Any] = []
         if not fr.commit:
-            seq8 = next(int(raw[s.name]) for s in fr.sigs if s.src == "seq8")
+            seq8 = next(_raw_int(raw, s.name) for s in fr.sigs if s.src == "seq8")
             if slot is None or slot["seq8"] != seq8:
                 if slot is not None and slot["have"]:
                     out = self._err("can_incomplete", f"{group.message}: group seq8 {slot['seq8']} abandoned "
@@ -253,7 +272,7 @@ class FrameAssembler:
             for s in fr.sigs:
                 if s.src != "field":
                     continue
-                r = int(raw[s.name])
+                r = _raw_int(raw, s.name)
                 off = s.fld_off + s.stride * inst
                 if s.scale:
                     struct.pack_into("<f", slot["payload"], off, dequantise(r, s.scale))
@@ -265,7 +284,7 @@ class FrameAssembler:
         seq, t_us = 0, 0
         key = None
         for s in fr.sigs:
-            r = int(raw[s.name])
+            r = _raw_int(raw, s.name)
             if s.src == "seq":
                 seq = r
             elif s.src == "t_us":
@@ -297,7 +316,7 @@ class FrameAssembler:
 # tunnel without its length limit: [type u8][seq8 u8][payload]. The transport itself (segmentation, flow control,
 # timeouts) is can-isotp's on the host (bench.transport.IsoTpLink) and firmware/core/isotp.c on the board.
 
-def isotp_encode(name: str, seq: int, **fields) -> bytes:
+def isotp_encode(name: str, seq: int, **fields: Any) -> bytes:
     """One ISO-TP message: [type][seq & 0xff][payload]."""
     msg = spec.message(name)
     return bytes([msg.type_id, seq & 0xFF]) + serial.pack_payload(name, **fields)
