@@ -16,15 +16,16 @@ scalars are int or float.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeAlias
 
-from common.errors import UserError
+from common.errors import InternalError, UserError
 
 import struct
 from dataclasses import dataclass, field
 
 import crcmod
 import numpy as np
+import numpy.typing as npt
 from cobs import cobs
 
 from protocols import spec
@@ -63,7 +64,7 @@ def _values(msg: spec.Message, fields: dict[str, Any]) -> list[Any]:
     unknown = set(fields) - {f.name for f in msg.fields}
     if unknown:
         raise EncodeError(f"{msg.name}: unknown field(s) {sorted(unknown)}; fields are {[f.name for f in msg.fields]}")
-    vals = []
+    vals: list[bytes | float | int] = []
     for f in msg.fields:
         v = fields.get(f.name, f.default)
         if f.type == "char":
@@ -92,17 +93,22 @@ def _values(msg: spec.Message, fields: dict[str, Any]) -> list[Any]:
     return vals
 
 
-def pack_payload(name: str, **fields) -> bytes:
+def pack_payload(name: str, **fields: Any) -> bytes:
     """Payload bytes of one message (no header/CRC/COBS)."""
     msg = spec.message(name)
     return msg.struct.pack(*_values(msg, fields))
 
 
-def _plan(msg: spec.Message) -> tuple:
+# one unpack step: (name, kind, start, count, dtype, shape)
+_Step: TypeAlias = "tuple[str, str, int, int, np.dtype[Any] | None, tuple[int, ...]]"
+
+
+def _plan(msg: spec.Message) -> tuple[_Step, ...]:
     """Per-field unpack steps, computed once per message: (name, kind, start, count, dtype, shape)."""
     plan = _PLANS.get(msg.type_id)
     if plan is None:
-        steps, i = [], 0
+        steps: list[_Step] = []
+        i = 0
         for f in msg.fields:
             kind = "char" if f.type == "char" else ("array" if f.is_array else "scalar")
             n = 1 if kind != "array" else f.count
@@ -112,7 +118,7 @@ def _plan(msg: spec.Message) -> tuple:
     return plan
 
 
-_PLANS: dict[int, tuple] = {}
+_PLANS: dict[int, tuple[_Step, ...]] = {}
 
 
 def unpack_payload(msg: spec.Message, payload: bytes) -> dict[str, Any]:
@@ -140,11 +146,12 @@ def frame_raw(type_id: int, seq: int, t_us: int, payload: bytes) -> bytes:
     return body + _CRC.pack(crc16(body))
 
 
-def encode(name: str, seq: int, t_us: int, **fields) -> bytes:
+def encode(name: str, seq: int, t_us: int, **fields: Any) -> bytes:
     """One complete frame: COBS-encoded and terminated by 0x00."""
     msg = spec.message(name)
     _check_header(seq, t_us)
-    return cobs.encode(frame_raw(msg.type_id, int(seq), int(t_us), msg.struct.pack(*_values(msg, fields)))) + b"\0"
+    stuffed: bytes = cobs.encode(frame_raw(msg.type_id, int(seq), int(t_us), msg.struct.pack(*_values(msg, fields))))
+    return stuffed + b"\0"
 
 
 def decode_one(raw: bytes) -> Frame | FrameError:
@@ -205,10 +212,10 @@ class Decoder:
             if z < 0:
                 break
             if self._overflow:
-                item = FrameError(spec.ERRORS["oversize"], "oversize",
-                                  f"{self._overflow} bytes before delimiter > {spec.MAX_ENCODED_FRAME}")
+                err = FrameError(spec.ERRORS["oversize"], "oversize",
+                                 f"{self._overflow} bytes before delimiter > {spec.MAX_ENCODED_FRAME}")
                 self._overflow = 0
-                out.append(item)
+                out.append(err)
             elif self._buf:
                 out.append(decode_one(bytes(self._buf)))
                 self._buf.clear()
@@ -261,7 +268,7 @@ def cobs_rows(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _batch_rows(name: str, seq, t_us, arrays: dict[str, Any]) -> tuple[spec.Message, np.ndarray, np.ndarray, np.ndarray]:
+def _batch_rows(name: str, seq: npt.ArrayLike, t_us: npt.ArrayLike, arrays: dict[str, Any]) -> tuple[spec.Message, np.ndarray, np.ndarray, np.ndarray]:
     """(message, seq[N], t_us[N], rows (N, header + payload) uint8) for N frames of one type, validated."""
     msg = spec.message(name)
     t_us = np.asarray(t_us, dtype=np.int64).reshape(-1)
@@ -293,7 +300,7 @@ def _batch_rows(name: str, seq, t_us, arrays: dict[str, Any]) -> tuple[spec.Mess
     return msg, seq, t_us, rec.view(np.uint8).reshape(n, dt.itemsize)
 
 
-def encode_batch(name: str, seq, t_us, **arrays) -> bytes:
+def encode_batch(name: str, seq: npt.ArrayLike, t_us: npt.ArrayLike, **arrays: Any) -> bytes:
     """Encode N frames of one message type at once; fields are arrays with a leading N axis.
 
     seq and t_us are length-N arrays (or a scalar seq start: seq, seq+1, ...). Returns the concatenated
@@ -322,8 +329,8 @@ class Batch:
     """decode_batch() result. arrays[name]: numpy structured array with fields seq, t_us, <payload fields>, frame_index
     (index of the frame in the input, to merge message types back into arrival order); errors: FrameErrors in
     input order; rest: bytes after the last delimiter (prepend to the next chunk)."""
-    arrays: dict
-    errors: list
+    arrays: dict[str, np.ndarray]
+    errors: list[FrameError]
     rest: bytes
     n_frames: int
 
@@ -364,7 +371,7 @@ def decode_batch(data: bytes) -> Batch:
     starts, lens = starts[keep], lens[keep]
     order = np.arange(starts.size)
     fixed = {spec.HEADER_LEN + m.payload_len + spec.CRC_LEN + 1: m for m in spec.MESSAGES.values()}
-    recs: dict[str, list] = {}
+    recs: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     slow = []
     for L in np.unique(lens):
         idx = np.flatnonzero(lens == L)
@@ -405,7 +412,10 @@ def decode_batch(data: bytes) -> Batch:
         srt = np.argsort(pos, kind="stable")
         r, pos = r[srt], pos[srt]
         out = np.empty(r.size, dtype=np.dtype(r.dtype.descr + [("frame_index", "<i8")]))
-        for k in r.dtype.names:
+        names = r.dtype.names
+        if names is None:   # r is a view through _record_dtype(), always a record
+            raise InternalError(f"{name}: decoded rows are not a record array")
+        for k in names:
             out[k] = r[k]
         out["frame_index"] = pos
         arrays[name] = out
