@@ -13,8 +13,11 @@ from typing import Any
 import json
 import struct
 import zlib
+from collections.abc import Callable
 
+import can
 import numpy as np
+import numpy.typing as npt
 from cobs import cobs as _cobs
 
 from protocols import calib_blob, can as pcan, canmap, params, serial, spec
@@ -36,13 +39,14 @@ def jsonable(fields: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _f32(x) -> float:
+def _f32(x: float) -> float:
     return float(np.float32(x))
 
 
 def _random_fields(msg: spec.Message, rng: np.random.Generator, mode: str) -> dict[str, Any]:
     """mode: 'random', 'max' (type maxima), 'min' (type minima), 'zero'."""
-    f = {}
+    f: dict[str, Any] = {}
+    a: npt.NDArray[Any]
     for fld in msg.fields:
         shape = fld.shape or ()
         if fld.type == "char":
@@ -81,7 +85,7 @@ def _serial_vector(name: str, seq: int, t_us: int, fields: dict[str, Any], desc:
             "frame": frame.hex()}
 
 
-def _serial(rng) -> list[dict]:
+def _serial(rng: np.random.Generator) -> list[dict[str, Any]]:
     out = []
     for msg in spec.MESSAGES.values():
         out.append(_serial_vector(msg.name, int(rng.integers(0, 2**32)), int(rng.integers(0, 2**32)),
@@ -102,14 +106,15 @@ def _serial(rng) -> list[dict]:
     return out
 
 
-def _malformed(good: list[dict]) -> list[dict]:
+def _malformed(good: list[dict[str, Any]]) -> list[dict[str, Any]]:
     E = spec.ERRORS
     f0 = bytes.fromhex(good[0]["frame"])           # a valid imu_sample frame
     ok0 = {"ok": good[0]["type_id"], "seq": good[0]["seq"]}
     ping = serial.encode("ping", 5, 6)
     okp = {"ok": spec.MESSAGES["ping"].type_id, "seq": 5}
     def raw_frame(body: bytes) -> bytes:      # COBS-frame an arbitrary body (no CRC fixing)
-        return _cobs.encode(body) + b"\0"
+        stuffed: bytes = _cobs.encode(body)
+        return stuffed + b"\0"
 
     def with_crc(body: bytes) -> bytes:
         return raw_frame(body + struct.pack("<H", serial.crc16(body)))
@@ -117,7 +122,8 @@ def _malformed(good: list[dict]) -> list[dict]:
     flip = bytearray(f0)
     flip[10] ^= 0x01 if flip[10] not in (0x00, 0x01) else 0x02   # corrupt a payload byte, keep COBS valid
     hdr_ping = spec.HEADER.pack(spec.MESSAGES["ping"].type_id, 1, 2)
-    cases = [
+    # (description, byte stream, expected outcomes; None: the decoder's, for the randomised streams)
+    cases: list[tuple[str, bytes, list[dict[str, Any]] | None]] = [
         ("bad CRC (one payload bit flipped)", bytes(flip), [{"error": E["bad_crc"]}]),
         ("truncated: 5 bytes between delimiters", raw_frame(b"\x01\x02\x03\x04\x05"), [{"error": E["truncated"]}]),
         ("frame cut after 20 bytes (its COBS block runs past the cut), then a good frame",
@@ -186,7 +192,7 @@ def _can_vector(name: str, seq: int, t_us: int, fields: dict[str, Any], desc: st
             "decoded": {"seq": d.seq, "t_us": d.t_us, "payload": dec_payload.hex(), "fields": jsonable(d.fields)}}
 
 
-def _can(rng) -> tuple[list[dict], list[dict]]:
+def _can(rng: np.random.Generator) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     out = []
     acc = rng.integers(-32768, 32767, (4, 3), endpoint=True)
     gyr = rng.integers(-32768, 32767, (4, 3), endpoint=True)
@@ -211,7 +217,8 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
     E = spec.ERRORS
     good = [tuple(x) for x in out[0]["frames"]]
     nav_frames = [tuple(x) for x in out[3]["frames"]]
-    cases = [
+    # (description, (id, data hex) frames, expected per-frame outcomes; None: the assembler's)
+    cases: list[tuple[str, list[tuple[Any, ...]], list[int] | None]] = [
         ("unknown CAN id", [(0x7FF, "0102")], [-E["can_unknown_id"]]),
         ("IMU accel frame with dlc 4", [(0x100, "01020304")], [-E["can_bad_dlc"]]),
         ("tunnel with unknown type", [(0x010, "ee00000000000000")], [-E["unknown_type"]]),
@@ -228,7 +235,7 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
     # corrupted dlc, random ids; expected outcomes are the Python assembler's, C must match.
     rng = np.random.default_rng(5150)
     pool = [tuple(x) for c in out for x in c["frames"]]
-    frs = []
+    frs: list[tuple[Any, ...]] = []
     for c in out[:5] * 6:
         for cid, hx in c["frames"]:
             r = rng.random()
@@ -247,8 +254,8 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
         asm = pcan.FrameAssembler()
         got = []
         for cid, data in frs:
-            r = asm.feed(pcan.can.Message(arbitration_id=cid, data=bytes.fromhex(data), is_extended_id=False))
-            got.append(0 if not r else (1 if isinstance(r[0], serial.Frame) else -r[0].code))
+            fed = asm.feed(can.Message(arbitration_id=cid, data=bytes.fromhex(data), is_extended_id=False))
+            got.append(0 if not fed else (1 if isinstance(fed[0], serial.Frame) else -fed[0].code))
         if expect is None:
             expect = got
         if got != expect:
@@ -257,7 +264,7 @@ def _can(rng) -> tuple[list[dict], list[dict]]:
     return out, mal
 
 
-def _calib(rng) -> list[dict]:
+def _calib(rng: np.random.Generator) -> list[dict[str, Any]]:
     E = spec.ERRORS
     base = calib_blob.identity(n_sensors=4, unit_id=0xA5A5_0001)
     for i, s in enumerate(base["sensors"]):
@@ -266,7 +273,7 @@ def _calib(rng) -> list[dict]:
         s["gyro_bias"] = np.float32(rng.normal(0, 0.01, 3))
         s["lever_arm"] = np.float32(rng.normal(0, 0.01, 3))
         ang = np.pi / 4 + i * np.pi / 2
-        s["q_sb"] = np.float32([np.cos(ang / 2), 0, 0, np.sin(ang / 2)])
+        s["q_sb"] = np.asarray([np.cos(ang / 2), 0, 0, np.sin(ang / 2)], np.float32)
     good = calib_blob.pack(base)
     cases = [("valid 4-sensor blob", good, 0)]
     three = calib_blob.identity(n_sensors=3)
@@ -274,14 +281,14 @@ def _calib(rng) -> list[dict]:
     three["sensors"][3]["gyro_matrix"] = np.zeros(9)      # nor its conditioning
     cases.append(("valid 3-sensor blob, unused record zero", calib_blob.pack(three), 0))
 
-    def mutate(fn, desc, code, reid=False):
+    def mutate(fn: Callable[[dict[str, Any]], object], desc: str, code: int, reid: bool = False) -> None:
         b = calib_blob.unpack(good)
         fn(b)
         if reid:                                         # a consistent calib_id: only the value check can fail
             b["calib_id"] = None
         cases.append((desc, calib_blob.pack(b), code))
 
-    def setm(sensor, name, m):
+    def setm(sensor: int, name: str, m: npt.ArrayLike) -> Callable[[dict[str, Any]], None]:
         return lambda b: b["sensors"][sensor].__setitem__(name, np.float32(np.asarray(m, float).reshape(-1)))
 
     mutate(lambda b: b.__setitem__("magic", 0x12345678), "bad magic", E["calib_bad_magic"])
@@ -320,10 +327,10 @@ def _calib(rng) -> list[dict]:
     return out
 
 
-def param_cases() -> list[dict]:
+def param_cases() -> list[dict[str, Any]]:
     """set_param cases derived from params.yaml (not stored in vectors.json, so editing params does not touch
     the golden file): default/min/max accepted, just above max / NaN / unknown id rejected."""
-    out = []
+    out: list[dict[str, Any]] = []
     for p in params.BY_ID.values():
         for v, label in ((p.default, "default"), (p.min, "min"), (p.max, "max")):
             out.append({"id": p.id, "name": p.name, "bits": params.to_bits(p.id, v), "expect": 0, "desc": label})
@@ -338,11 +345,11 @@ def param_cases() -> list[dict]:
             out.append({"id": p.id, "name": p.name, "bits": 0x7FC00000,
                         "expect": spec.ERRORS["param_out_of_bounds"], "desc": "NaN"})
     out.append({"id": 0xFFFF, "name": "", "bits": 0, "expect": spec.ERRORS["bad_param_id"], "desc": "unknown id"})
-    for v in out:
-        got = params.check(v["id"], params.from_bits(v["id"], v["bits"])) if v["id"] in params.BY_ID \
+    for case in out:
+        got = params.check(case["id"], params.from_bits(case["id"], case["bits"])) if case["id"] in params.BY_ID \
             else spec.ERRORS["bad_param_id"]
-        if got != v["expect"]:
-            raise AssertionError(f"param vector {v}: check gives {got}")
+        if got != case["expect"]:
+            raise AssertionError(f"param vector {case}: check gives {got}")
     return out
 
 
@@ -367,12 +374,12 @@ def stream_config_ok() -> dict[str, Any]:
             "gyro_lsb": [939.65] * 4, "mag_lsb": [1 / 0.15] * 4, "calib_id": 0, "sensor_pos": [0, 1, 2, 3]}
 
 
-def _stream_config_bounds() -> list[dict]:
+def _stream_config_bounds() -> list[dict[str, Any]]:
     """stream_config payloads with the field the bounds check must name (0 = inside every bound): the C
     proto_check_stream_config and protocols.bounds.violation must give the same answer."""
     from protocols import bounds
     nan = float("nan")
-    cases = [("inside every bound", {}), ("single IMU, other sensors' scales zero (unchecked)",
+    cases: list[tuple[str, dict[str, Any]]] = [("inside every bound", {}), ("single IMU, other sensors' scales zero (unchecked)",
                                           {"n_sensors": 1, "accel_lsb": [208.8, 0, 0, 0], "gyro_lsb": [939.7, 0, 0, 0],
                                            "mag_lsb": [0] * 4, "mag_rate": 0.0, "alpha": 0.0,
                                            "sensor_pos": [2, 0, 0, 0]}),
@@ -403,7 +410,8 @@ def dumps(vectors: dict[str, Any]) -> str:
 
 def load() -> dict[str, Any]:
     with open(VECTORS) as fh:
-        return json.load(fh)
+        vectors: dict[str, Any] = json.load(fh)
+    return vectors
 
 
 def write() -> bool:
