@@ -332,7 +332,7 @@ def _openshoe_E(recs, cfg) -> list[float]:
 
 
 def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoother: bool = True,
-                   lowo: bool = True, n_synth: int = 2) -> dict:
+                   lowo: bool = True, n_synth: int = 2, evidence: bool = True) -> dict:
     from bench.datasets import openshoe_walks
     from bench.navigation import metrics_of, run_recording
     from bench.recording import load
@@ -391,6 +391,14 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoot
         out["lowo"]["pass"] = bool(h["mean_held_out_E_return_pct"] <= 0.17 and
                                    tu["lowo"]["max_held_out_E_return_pct"] <= 0.28 and
                                    h["mean_held_out_end_error_3d_m"] <= 0.25)
+    if evidence:
+        from bench.nav_evidence import height_evidence, mag_evidence
+        from bench.tune import shared_walks
+        walks_ = shared_walks()
+        out["height_evidence"] = height_evidence(walks_, cfg, progress)
+        progress(f"  finding: {out['height_evidence']['finding']}")
+        out["mag_evidence"] = mag_evidence(walks_, cfg, progress)
+        progress(f"  magnetometer: {out['mag_evidence']['verdict']}")
     if sensitivity:
         base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))
         out["openshoe_like_9state"] = {"config": OPENSHOE_LIKE, "E_return_pct": base, "mean": float(np.mean(base))}
@@ -607,7 +615,7 @@ def _cmd_bench_nav(args) -> int:
     if not args.skip_openshoe:
         _progress("bench nav: OpenShoe walks ...")
         try:
-            out["openshoe"] = bench_openshoe(cfg, lowo=not args.skip_lowo)
+            out["openshoe"] = bench_openshoe(cfg, lowo=not args.skip_lowo, evidence=not args.skip_evidence)
         except FileNotFoundError as exc:
             out["openshoe"] = {"error": str(exc)}
             _progress(f"  skipped: {exc}")
@@ -628,10 +636,28 @@ def _cmd_bench_nav(args) -> int:
             _progress(f"  {k:18s} E_return {v['E_return_pct']:.3f} %  e_dist {v['e_dist_pct']:.3f} %")
         _progress(f"  triad/single = {out['table1']['triad_over_single']:.3f}")
     out["elapsed_s"] = time.time() - t0
+    out["checks"] = nav_checks(out)
     if args.json:
         write_json(args.json, out)
         _progress(f"bench nav: wrote {args.json}")
-    return 0
+    failed = [k for k, v in out["checks"].items() if not v]
+    for k in failed:
+        _progress(f"bench nav: FAILED {k}")
+    return 1 if failed else 0
+
+
+def nav_checks(out: dict) -> dict[str, bool]:
+    """The goals of one bench nav run, by name (only those of the sections that ran)."""
+    checks = {}
+    o = out.get("openshoe") or {}
+    if "pass" in o:
+        checks["openshoe_E_return_targets"] = bool(o["pass"])
+    if "lowo" in o:
+        checks["openshoe_lowo_targets"] = bool(o["lowo"]["pass"])
+    if "mag_evidence" in o:
+        checks["mag_default_consistent_with_evidence"] = bool(
+            o["mag_evidence"]["checks"]["default_consistent_with_evidence"])
+    return checks
 
 
 def register(sub) -> None:
@@ -688,6 +714,8 @@ def register_bench(sub) -> None:
     p.add_argument("--skip-openshoe", action="store_true")
     p.add_argument("--skip-lowo", action="store_true",
                    help="skip the leave-one-walk-out figures per OpenShoe walk (bench.tune's grid, a few minutes)")
+    p.add_argument("--skip-evidence", action="store_true",
+                   help="skip the height-cause and magnetometer-aiding evidence on the OpenShoe walks (~1 min)")
     p.add_argument("--skip-speed", action="store_true")
     p.add_argument("--skip-gaps", action="store_true",
                    help="skip the gap figure (loop170 with rows deleted: held vs integrated through, ~3 min)")

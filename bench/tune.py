@@ -30,7 +30,10 @@ GRID = {
     "detector_window": (3, 4),                     # samples
     "ins_order": (0, 1),                           # attitude update: rectangular / trapezoid + coning (SPEC 5)
 }
-FIGURES = ("E_return_pct", "end_error_3d_m")
+# E_return_3d_pct: the 3D end error over the path length. Chosen on by default because it carries both targets
+# (return and height): choosing on the horizontal E_return alone picked points 0.2 m lower at the end (bench nav).
+FIGURES = ("E_return_3d_pct", "E_return_pct", "end_error_3d_m")
+DEFAULT_FIGURE = "E_return_3d_pct"
 
 # synthetic walks with other gaits, speeds, sensor error draws (the seed) and path shapes
 SYNTH_SPECS = (
@@ -108,6 +111,7 @@ def walk_figures(w: Walk, cfg) -> dict:
     from bench.navigation import metrics_of, run_recording
     m = metrics_of(w.rec, run_recording(w.rec, cfg), w.closed_loop)
     return {"E_return_pct": m.E_return_pct, "end_error_3d_m": m.end_error_3d_m, "height_error_m": m.height_error_m,
+            "E_return_3d_pct": 100.0 * m.end_error_3d_m / m.L_m if m.L_m else math.nan,
             "return_error_m": m.return_error_m, "L_m": m.L_m}
 
 
@@ -137,7 +141,7 @@ def evaluate_grid(walks: list[Walk], grid: dict, cfg=None, progress: Callable[[s
     return Table(walks, pts, figs, cfg.as_dict())
 
 
-def lowo(table: Table, figure: str = "E_return_pct") -> dict:
+def lowo(table: Table, figure: str = DEFAULT_FIGURE) -> dict:
     """Leave-one-walk-out over the table's walks: per fold the point with the lowest mean training figure, its
     held-out figures; the headline = mean held-out figure over the shared walks (all walks when none is shared)."""
     if figure not in FIGURES:
@@ -156,7 +160,7 @@ def lowo(table: Table, figure: str = "E_return_pct") -> dict:
                       **{f"held_out_{k}": v for k, v in table.figs[best][j].items()}})
     head = [f for f in folds if f["shared"]] or folds
     insample = int(np.argmin(A.mean(axis=1)))
-    keys = ("E_return_pct", "end_error_3d_m", "height_error_m")
+    keys = tuple(dict.fromkeys(("E_return_pct", "end_error_3d_m", "height_error_m", figure)))
     out = {"figure": figure, "folds": folds,
            "headline": {f"mean_held_out_{k}": float(np.mean([f[f"held_out_{k}"] for f in head])) for k in keys},
            "headline_over": [f["held_out"] for f in head],
@@ -180,15 +184,18 @@ def proposal(cv: dict, base_rows: list[dict], grid: dict) -> dict:
     cnt = Counter(tuple(sorted(f["chosen"].items())) for f in cv["folds"])
     point, votes = cnt.most_common(1)[0]
     shared = [r for r in base_rows if r["shared"]] or base_rows
-    base_mean = float(np.mean([r["E_return_pct"] for r in shared]))
-    held = cv["headline"]["mean_held_out_E_return_pct"]
-    return {"point": dict(point), "votes": votes, "folds": len(cv["folds"]),
-            "defaults_mean_E_return_pct": base_mean, "held_out_mean_E_return_pct": held,
+    fig = cv["figure"]
+    base_mean = float(np.mean([r[fig] for r in shared]))
+    held = cv["headline"][f"mean_held_out_{fig}"]
+    return {"point": dict(point), "votes": votes, "folds": len(cv["folds"]), "figure": fig,
+            "defaults_mean_E_return_pct": float(np.mean([r["E_return_pct"] for r in shared])),
+            "held_out_mean_E_return_pct": cv["headline"]["mean_held_out_E_return_pct"],
+            f"defaults_mean_{fig}": base_mean, f"held_out_mean_{fig}": held,
             "better_held_out": bool(held < base_mean),
             "note": "the defaults' figure is in-sample (they were tuned on these walks); the proposal's is held out"}
 
 
-def run_tune(walks: list[Walk], grid: dict, figure: str = "E_return_pct", cfg=None,
+def run_tune(walks: list[Walk], grid: dict, figure: str = DEFAULT_FIGURE, cfg=None,
              progress: Callable[[str], None] | None = None) -> dict:
     """The whole protocol: grid on every walk, LOWO, the defaults beside it, the proposal. JSON-ready."""
     table = evaluate_grid(walks, grid, cfg, progress)
@@ -278,7 +285,9 @@ def register(sub) -> None:
     p.add_argument("--synth", type=int, default=2, metavar="N", help="synthetic walks added (default 2)")
     p.add_argument("--seed", type=int, default=100, help="seed of the first synthetic walk (default 100)")
     p.add_argument("--no-shared", action="store_true", help="synthetic walks only (no datasets needed)")
-    p.add_argument("--figure", choices=FIGURES, default="E_return_pct", help="the figure chosen on (default E_return)")
+    p.add_argument("--figure", choices=FIGURES, default=DEFAULT_FIGURE,
+                   help="the figure chosen on (default E_return_3d_pct: 3D end error / path length, which carries "
+                        "the height as well as the horizontal return error)")
     p.add_argument("--json", metavar="OUT", help="write folds, grid, defaults and the proposal as JSON ('-' = stdout)")
     p.add_argument("--quiet", action="store_true", help="no progress or summary")
     p.set_defaults(func=_cmd_tune)

@@ -14,14 +14,26 @@ def _table(figs):
     """A Table from a (points x walks) matrix of E_return figures."""
     walks = [Walk(f"w{j}", None, j < 2, True) for j in range(len(figs[0]))]
     pts = [{"x": i} for i in range(len(figs))]
-    rows = [[{"E_return_pct": e, "end_error_3d_m": e, "height_error_m": -e, "return_error_m": e, "L_m": 1.0}
-             for e in row] for row in figs]
+    rows = [[{"E_return_pct": e, "end_error_3d_m": e, "height_error_m": -e, "return_error_m": e, "L_m": 1.0,
+              "E_return_3d_pct": 100.0 * e} for e in row] for row in figs]
     return Table(walks, pts, rows, {})
+
+
+def test_lowo_chooses_on_the_3d_figure_by_default():
+    # point 0 returns closer horizontally but ends 0.3 m low; point 1 is level: the default figure (3D end error over
+    # the path length) must choose point 1 in every fold, the horizontal figure point 0
+    t = _table([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2]])
+    for j in range(3):
+        t.figs[0][j].update(height_error_m=-0.3, end_error_3d_m=0.32, E_return_3d_pct=32.0)
+        t.figs[1][j].update(height_error_m=0.0, end_error_3d_m=0.2, E_return_3d_pct=20.0)
+    assert [f["chosen"] for f in lowo(t)["folds"]] == [{"x": 1}] * 3
+    assert [f["chosen"] for f in lowo(t, "E_return_pct")["folds"]] == [{"x": 0}] * 3
+    assert lowo(t)["headline"]["mean_held_out_height_error_m"] == 0.0
 
 
 def test_lowo_chooses_on_the_training_walks_only():
     # point 0 is best in-sample only because of walk 0; held out, walk 0 must be judged by point 1
-    cv = lowo(_table([[0.0, 0.5, 0.5], [1.0, 0.4, 0.4]]))
+    cv = lowo(_table([[0.0, 0.5, 0.5], [1.0, 0.4, 0.4]]), "E_return_pct")
     by = {f["held_out"]: f for f in cv["folds"]}
     assert by["w0"]["chosen"] == {"x": 1} and by["w0"]["held_out_E_return_pct"] == 1.0
     assert by["w1"]["chosen"] == {"x": 0} and by["w1"]["held_out_E_return_pct"] == 0.5

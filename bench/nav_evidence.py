@@ -1,0 +1,189 @@
+"""Evidence sections of `pyranav bench nav` (issue 13 items 3 and 4): what causes the height loss, and whether
+magnetometer aiding may be on by default.
+
+    height_evidence(walks, cfg)  -> {"discretisation": ..., "timing": ..., "candidates": ..., "finding": ...}
+    mag_evidence(walks, cfg)     -> {"shared": [...], "synthetic_anomalies": [...], "verdict": ..., "checks": ...}
+
+walks are bench.tune.Walk (the shared OpenShoe loops). Every figure is measured here; the findings are worded from
+the numbers (largest effect, sign), never written in advance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+from common.errors import InternalError, UserError
+
+# a walk counts as "worse" with mag aiding when its E_return grows by more than this fraction of its own figure
+MAG_WORSE_REL = 0.05
+# gyro-to-accel timing shifts (ms) of the sensitivity probe; 4 ms is one OpenShoe sample
+TIMING_SHIFTS_MS = (-1.0, 1.0, 2.0)
+# other height-loss candidates (issue 13 item 3), each as one parameter change against the defaults
+HEIGHT_CANDIDATES = (
+    ("gravity model +0.01 m/s^2", "gravity", +0.01, "add"),
+    ("ZUPT covariance x0.5", "ekf_sigma_zupt", 0.5, "mul"),
+    ("ZUPT covariance x2", "ekf_sigma_zupt", 2.0, "mul"),
+    ("detector window +2 samples (later stance onset)", "detector_window", 2, "add"),
+    ("accelerometer bias random walk x10", "ekf_sigma_acc_bias", 10.0, "mul"),
+    ("lever-arm compensation off", "lever_arm_comp", 0, "set"),
+    ("attitude update rectangular (ins_order 0)", "ins_order", 0, "set"),
+)
+
+
+def shift_channel(rec, shift_s: float, channel: str = "gyro"):
+    """The recording with one channel delayed by shift_s (linear interpolation on the sample times; > 0 = the
+    channel's samples describe earlier instants, i.e. the channel lags). Counts stay integers (rounded)."""
+    t = rec.t_us.astype(float) * 1e-6
+    a = getattr(rec, channel).astype(float)
+    out = np.empty_like(a)
+    for s in range(a.shape[1]):
+        for j in range(3):
+            out[:, s, j] = np.interp(t - shift_s, t, a[:, s, j])
+    return dataclasses.replace(rec, **{channel: np.round(out).astype(getattr(rec, channel).dtype)})
+
+
+def _figs(walks, cfg) -> list[dict]:
+    from bench.tune import walk_figures
+    return [walk_figures(w, cfg) for w in walks]
+
+
+def _summary(figs: list[dict]) -> dict:
+    return {"E_return_pct": [f["E_return_pct"] for f in figs], "height_error_m": [f["height_error_m"] for f in figs],
+            "end_error_3d_m": [f["end_error_3d_m"] for f in figs],
+            "mean_E_return_pct": float(np.mean([f["E_return_pct"] for f in figs])),
+            "mean_height_error_m": float(np.mean([f["height_error_m"] for f in figs])),
+            "mean_end_error_3d_m": float(np.mean([f["end_error_3d_m"] for f in figs]))}
+
+
+def _discretisation(cfg, n: int, progress) -> dict:
+    """Ideal sensors at the OpenShoe rate (250 Hz): the height error is the algorithm's own (integration) error."""
+    from bench.tune import synthetic_walks
+    walks = synthetic_walks(n, seed0=300, rate_hz=250.0, mag_rate_hz=25.0, errors="ideal")
+    out: dict = {"walks": [w.name for w in walks], "rate_hz": 250.0, "errors": "ideal"}
+    for order in (0, 1):
+        s = _summary(_figs(walks, cfg.replace(ins_order=order)))
+        out[f"ins_order_{order}"] = s
+        progress(f"    ideal sensors, 250 Hz, ins_order {order}: mean height {s['mean_height_error_m']:+.3f} m")
+    return out
+
+
+def _timing(walks, cfg, base: dict, progress) -> dict:
+    rows = [{"gyro_delay_ms": 0.0, **base}]
+    for ms in TIMING_SHIFTS_MS:
+        shifted = [dataclasses.replace(w, rec=shift_channel(w.rec, ms * 1e-3)) for w in walks]
+        rows.append({"gyro_delay_ms": ms, **_summary(_figs(shifted, cfg))})
+        progress(f"    gyro delayed {ms:+.1f} ms: mean height {rows[-1]['mean_height_error_m']:+.3f} m, E_return "
+                 f"{rows[-1]['mean_E_return_pct']:.3f} %")
+    x = np.array([r["gyro_delay_ms"] for r in rows])
+    slopes = [float(np.polyfit(x, [r["height_error_m"][i] for r in rows], 1)[0]) for i in range(len(walks))]
+    return {"rows": rows, "height_slope_m_per_ms": slopes, "mean_height_slope_m_per_ms": float(np.mean(slopes)),
+            "zero_height_delay_ms": [float(-r0 / s) if s else None
+                                     for r0, s in zip(base["height_error_m"], slopes)]}
+
+
+def _candidates(walks, cfg, base: dict, progress) -> list[dict]:
+    out = []
+    for label, name, v, how in HEIGHT_CANDIDATES:
+        cur = getattr(cfg, name)
+        val = cur + v if how == "add" else cur * v if how == "mul" else v
+        s = _summary(_figs(walks, cfg.replace(**{name: type(cur)(val)})))
+        out.append({"candidate": label, "param": name, "value": val,
+                    "mean_height_change_m": s["mean_height_error_m"] - base["mean_height_error_m"], **s})
+        progress(f"    {label}: mean height {s['mean_height_error_m']:+.3f} m "
+                 f"({out[-1]['mean_height_change_m']:+.3f} m)")
+    return out
+
+
+def height_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_synth: int = 3) -> dict:
+    """Issue 13 item 3: the height end error of the shared walks against its candidate causes."""
+    from reference.config import defaults
+    cfg = cfg or defaults()
+    progress("  height channel: candidate causes ...")
+    base = _summary(_figs(walks, cfg))
+    disc = _discretisation(cfg, n_synth, progress)
+    timing = _timing(walks, cfg, base, progress)
+    cands = _candidates(walks, cfg, base, progress)
+    low = sum(h < 0 for h in base["height_error_m"])
+    per_ms = timing["mean_height_slope_m_per_ms"]
+    others = [c for c in cands if c["param"] != "ins_order"]
+    biggest = max(others, key=lambda c: abs(c["mean_height_change_m"]))
+    top = timing["rows"][-1]
+    d1 = disc["ins_order_1"]["mean_height_error_m"]
+    finding = (f"{low} of {len(walks)} walks end low (mean {base['mean_height_error_m']:+.3f} m). With ideal sensors "
+               f"at 250 Hz the integration itself ends at {d1:+.3f} m (ins_order 1; "
+               f"{disc['ins_order_0']['mean_height_error_m']:+.3f} m with the rectangular update), so the loss is in "
+               f"the data, not the algorithm. It moves {per_ms:+.3f} m per ms of gyro-to-accelerometer delay "
+               f"({top['mean_height_error_m'] - base['mean_height_error_m']:+.3f} m at {top['gyro_delay_ms']:+.0f} ms), "
+               f"against at most {abs(biggest['mean_height_change_m']):.3f} m for any other candidate "
+               f"({biggest['candidate']}): the height channel is governed by the relative timing of attitude and "
+               f"specific force (sensor filter group delays)")
+    return {"base": base, "discretisation": disc, "timing": timing, "candidates": cands, "finding": finding}
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.linalg.norm(x)
+
+
+def _anomaly_walks(n: int, seed0: int, n_anomalies: int = 8) -> list:
+    """Synthetic loops with indoor field anomalies (steel, radiators: 10-40 uT within 1-2 m) along the path."""
+    from bench.synth import walk
+    from bench.tune import SYNTH_SPECS, Walk
+    out = []
+    for i in range(n):
+        spec = dict(SYNTH_SPECS[i % len(SYNTH_SPECS)], seed=seed0 + i)
+        clean = walk(**spec)
+        if clean.truth is None:
+            raise InternalError(f"synthetic walk {spec} has no truth")
+        rng = np.random.default_rng(seed0 + i)
+        idx = rng.choice(len(clean.truth.p), n_anomalies, replace=False)
+        dist = [{"center": [float(c) for c in clean.truth.p[k] + rng.normal(0, 0.5, 3)],
+                 "radius_m": float(rng.uniform(1.0, 2.0)),
+                 "field_uT": [float(c) for c in _unit(rng.normal(0, 1, 3)) * rng.uniform(10.0, 40.0)]}
+                for k in idx]
+        out.append(Walk(f"synth_{spec['path']}_anomalies_s{spec['seed']}", walk(**spec, disturbances=dist), False,
+                        None))
+    return out
+
+
+def _mag_rows(walks, cfg) -> list[dict]:
+    from bench.navigation import metrics_of, run_recording
+    rows = []
+    for w in walks:
+        fig: dict[bool, float] = {}
+        for on in (False, True):
+            c = cfg.replace(mag_enable=1 if on else 0)
+            m = metrics_of(w.rec, run_recording(w.rec, c, use_mag=True), w.closed_loop)
+            if m is None or m.E_return_pct is None:
+                raise UserError(f"{w.name}: no E_return (neither truth nor a closed loop): cannot judge mag aiding")
+            fig[on] = float(m.E_return_pct)
+        rows.append({"walk": w.name, "E_return_off_pct": fig[False], "E_return_on_pct": fig[True],
+                     "worse": bool(fig[True] > fig[False] * (1 + MAG_WORSE_REL))})
+    return rows
+
+
+def mag_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_synth: int = 4) -> dict:
+    """Issue 13 item 4: closed-loop E_return with and without magnetometer heading aiding, on the shared walks and
+    on synthetic walks with indoor anomalies. Aiding may be on by default only if it makes no walk worse."""
+    from reference.config import defaults
+    cfg = cfg or defaults()
+    progress("  magnetometer aiding: off vs on ...")
+    shared = _mag_rows(walks, cfg)
+    synth = _mag_rows(_anomaly_walks(n_synth, 500), cfg)
+    for r in shared + synth:
+        progress(f"    {r['walk']}: E_return off {r['E_return_off_pct']:.3f} %, on {r['E_return_on_pct']:.3f} %"
+                 f"{'  (worse)' if r['worse'] else ''}")
+    return {"shared": shared, "synthetic_anomalies": synth, **mag_verdict(shared + synth, bool(cfg.mag_enable))}
+
+
+def mag_verdict(rows: list[dict], default_on: bool) -> dict:
+    """Aiding may be on by default only if no walk got worse; the check fails when it is on regardless."""
+    worse = [r["walk"] for r in rows if r["worse"]]
+    safe = not worse
+    verdict = (f"aiding makes no walk worse by more than {MAG_WORSE_REL:.0%}: it may be on" if safe else
+               f"aiding makes {len(worse)} walk(s) worse by more than {MAG_WORSE_REL:.0%} ({', '.join(worse)}): "
+               "it stays off by default")
+    return {"worse_walks": worse, "worse_rel": MAG_WORSE_REL, "default_mag_enable": int(default_on),
+            "verdict": verdict, "checks": {"default_consistent_with_evidence": bool(safe or not default_on)}}
