@@ -77,16 +77,11 @@ void fu_design_build(fu_design_t *d, int n_sensors, int mode, const float C[][9]
 #define FU_INLINE static inline
 #endif
 
-typedef struct {
-    float n00, n01, n02, n11, n12, n22, b0, b1, b2;
-    int n;
-} fu_acc_t;
-
-/* H^T W H and H^T W z over the rows; `all` (compile-time 1 at one call site) drops the per-row mask test. */
-FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float *w, uint16_t rows, int all, fu_acc_t *o)
+/* H^T W H over the rows; `all` (compile-time 1 at one call site) drops the per-row mask test. Each sum runs over
+ * the rows in order, as fu_wls always did, so the split into fu_normal + fu_wls_solve changes no bit. */
+FU_INLINE void normal_accumulate(const fu_design_t *d, const float *w, uint16_t rows, int all, fu_normal_t *o)
 {
     float n00 = 0.0f, n01 = 0.0f, n02 = 0.0f, n11 = 0.0f, n12 = 0.0f, n22 = 0.0f;
-    float b0 = 0.0f, b1 = 0.0f, b2 = 0.0f;
     int n = 0;
     for (unsigned j = 0; j < d->m; j++) {
         if (!all && !(rows & (1u << j))) {
@@ -95,16 +90,12 @@ FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float 
         n++;
         const float *h = d->h[j];
         float wj = w[j];
-        float wz = wj * z[j];
         n00 += wj * h[0] * h[0];
         n01 += wj * h[0] * h[1];
         n02 += wj * h[0] * h[2];
         n11 += wj * h[1] * h[1];
         n12 += wj * h[1] * h[2];
         n22 += wj * h[2] * h[2];
-        b0 += wz * h[0];
-        b1 += wz * h[1];
-        b2 += wz * h[2];
     }
     o->n00 = n00;
     o->n01 = n01;
@@ -112,41 +103,79 @@ FU_INLINE void wls_accumulate(const fu_design_t *d, const float *z, const float 
     o->n11 = n11;
     o->n12 = n12;
     o->n22 = n22;
-    o->b0 = b0;
-    o->b1 = b1;
-    o->b2 = b2;
     o->n = n;
+}
+
+/* 1 when the rows are all the design's rows (the unmasked loops apply). */
+static inline int all_rows(const fu_design_t *d, uint16_t rows)
+{
+    return d->m < 16u && rows == (uint16_t)((1u << d->m) - 1u);
+}
+
+int fu_normal(const fu_design_t *d, const float *w, uint16_t rows, fu_normal_t *N)
+{
+    if (all_rows(d, rows)) {
+        normal_accumulate(d, w, rows, 1, N);
+    } else {
+        normal_accumulate(d, w, rows, 0, N);
+    }
+    float n00 = N->n00, n01 = N->n01, n02 = N->n02, n11 = N->n11, n12 = N->n12, n22 = N->n22;
+    /* symmetric 3x3 inverse by cofactors */
+    N->A = n11 * n22 - n12 * n12;
+    N->B = n02 * n12 - n01 * n22;
+    N->Cc = n01 * n12 - n02 * n11;
+    N->det = n00 * N->A + n01 * N->B + n02 * N->Cc;
+    float tr = n00 + n11 + n22;
+    /* rank test relative to the scale of N: det of a rank-deficient N is rounding noise */
+    N->ok = (uint8_t)(N->n >= 3 && N->det > 1e-6f * tr * tr * tr / 27.0f);
+    N->D = n00 * n22 - n02 * n02;
+    N->E = n01 * n02 - n00 * n12;
+    N->F = n00 * n11 - n01 * n01;
+    return N->ok ? 0 : -1;
+}
+
+/* H^T W z over the rows (same row order and products as the accumulation fu_wls always did). */
+FU_INLINE void rhs_accumulate(const fu_design_t *d, const float *z, const float *w, uint16_t rows, int all, float b[3])
+{
+    float b0 = 0.0f, b1 = 0.0f, b2 = 0.0f;
+    for (unsigned j = 0; j < d->m; j++) {
+        if (!all && !(rows & (1u << j))) {
+            continue;
+        }
+        const float *h = d->h[j];
+        float wz = w[j] * z[j];
+        b0 += wz * h[0];
+        b1 += wz * h[1];
+        b2 += wz * h[2];
+    }
+    b[0] = b0;
+    b[1] = b1;
+    b[2] = b2;
+}
+
+int fu_wls_solve(const fu_design_t *d, const fu_normal_t *N, const float *z, const float *w, uint16_t rows, float x[3])
+{
+    if (!N->ok) {
+        x[0] = x[1] = x[2] = NAN;
+        return -1;
+    }
+    float b[3];
+    if (all_rows(d, rows)) {
+        rhs_accumulate(d, z, w, rows, 1, b);
+    } else {
+        rhs_accumulate(d, z, w, rows, 0, b);
+    }
+    x[0] = (N->A * b[0] + N->B * b[1] + N->Cc * b[2]) / N->det;
+    x[1] = (N->B * b[0] + N->D * b[1] + N->E * b[2]) / N->det;
+    x[2] = (N->Cc * b[0] + N->E * b[1] + N->F * b[2]) / N->det;
+    return 0;
 }
 
 int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3])
 {
-    fu_acc_t s;
-    if (d->m < 16u && rows == (uint16_t)((1u << d->m) - 1u)) {
-        wls_accumulate(d, z, w, rows, 1, &s);
-    } else {
-        wls_accumulate(d, z, w, rows, 0, &s);
-    }
-    float n00 = s.n00, n01 = s.n01, n02 = s.n02, n11 = s.n11, n12 = s.n12, n22 = s.n22;
-    float b0 = s.b0, b1 = s.b1, b2 = s.b2;
-    int n = s.n;
-    /* symmetric 3x3 inverse by cofactors */
-    float A = n11 * n22 - n12 * n12;
-    float B = n02 * n12 - n01 * n22;
-    float Cc = n01 * n12 - n02 * n11;
-    float det = n00 * A + n01 * B + n02 * Cc;
-    float tr = n00 + n11 + n22;
-    /* rank test relative to the scale of N: det of a rank-deficient N is rounding noise */
-    if (n < 3 || !(det > 1e-6f * tr * tr * tr / 27.0f)) {
-        x[0] = x[1] = x[2] = NAN;
-        return -1;
-    }
-    float D = n00 * n22 - n02 * n02;
-    float E = n01 * n02 - n00 * n12;
-    float F = n00 * n11 - n01 * n01;
-    x[0] = (A * b0 + B * b1 + Cc * b2) / det;
-    x[1] = (B * b0 + D * b1 + E * b2) / det;
-    x[2] = (Cc * b0 + E * b1 + F * b2) / det;
-    return 0;
+    fu_normal_t N;
+    fu_normal(d, w, rows, &N);
+    return fu_wls_solve(d, &N, z, w, rows, x);
 }
 
 void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const float dw[3])

@@ -32,6 +32,20 @@ void fu_pyramid(float C[][9], float r[][3], int n, float alpha, float az0, float
  * Returns 0, or -1 if the rows do not have rank 3 (x set to NaN). */
 int fu_wls(const fu_design_t *d, const float *z, const float *w, uint16_t rows, float x[3]);
 
+/* The normal equations of a WLS, N = H^T W H over some rows, with the cofactors of its inverse: they depend on the
+ * weights and the rows only, so a caller whose weights stay fixed computes them once (fdi.c caches them). */
+typedef struct {
+    float n00, n01, n02, n11, n12, n22;  /* N (symmetric) */
+    float A, B, Cc, D, E, F, det;        /* cofactors and determinant */
+    int n;                               /* rows included */
+    uint8_t ok;                          /* rank 3 (the test of fu_wls) */
+} fu_normal_t;
+/* N over the rows in `rows` with weights w; returns 0, or -1 if they do not have rank 3. */
+int fu_normal(const fu_design_t *d, const float *w, uint16_t rows, fu_normal_t *N);
+/* x = N^-1 H^T W z over the same rows and weights N was built from; bit for bit fu_wls. Returns 0, or -1 (x NaN)
+ * if N is rank deficient. */
+int fu_wls_solve(const fu_design_t *d, const fu_normal_t *N, const float *z, const float *w, uint16_t rows, float x[3]);
+
 /* Lever-arm compensation of accel rows (SPEC 2): z_j -= h_j . (dw x r_i + w x (w x r_i)). */
 void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const float dw[3]);
 

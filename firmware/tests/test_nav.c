@@ -146,6 +146,67 @@ static void test_fdi_excludes_dead_sensor_after_persist(void **state)
     assert_true(fabsf(fdi_chi2_threshold(9, 4.75f) - 45.931887f) < 1e-4f);
 }
 
+/* The channel step's cache (w1, H^T W1 H, the repeated-input memo) changes no result: a state that keeps it and one
+ * whose cache is dropped before every step give the same bits and the same counters and exclusions, through repeated
+ * inputs, sig2 changed in place, non-uniform sig2, suspect and NaN rows, a fault that is isolated then excluded, and
+ * configuration changes. */
+static void test_fdi_cache_changes_no_result(void **state)
+{
+    (void)state;
+    fu_design_t d;
+    pyramid_design(&d, FU_TRIAD);
+    fdi_cfg_t c = {.enable = 1, .persist = 5, .zq = 4.75f, .rel = 0.02f};
+    fdi_state_t a, b;
+    fdi_reset(&a);
+    fdi_reset(&b);
+    float sig2[12], z[12];
+    for (int j = 0; j < 12; j++) {
+        sig2[j] = 0.01f * 0.01f;
+    }
+    int hits = 0, isolated = 0;
+    for (int k = 0; k < 60; k++) {
+        const float x[3] = {0.1f + 0.01f * (float)k, 0.2f - 0.003f * (float)k, -0.3f};
+        if (k % 3 != 2) { /* every third step repeats the previous input bit for bit */
+            for (unsigned j = 0; j < d.m; j++) {
+                z[j] = v3_dot(d.h[j], x) + 1e-3f * (float)((j * 7u + (unsigned)k * 3u) % 5u) - 2e-3f;
+                if (k >= 30 && k < 45 && d.sensor[j] == 2) {
+                    z[j] += 0.5f; /* a fault on sensor 2: isolated, excluded after `persist` steps */
+                }
+            }
+        }
+        if (k == 12) {
+            z[4] = NAN;
+        }
+        if (k == 20) {
+            sig2[7] = 4.0f * sig2[7]; /* changed in place: non-uniform weights from here */
+        }
+        if (k == 50) {
+            c.rel = 0.05f;
+        }
+        c.enable = (uint8_t)(k < 24 || k > 27);
+        uint16_t drop = (k >= 15 && k < 18) ? 0x0007u : 0u;
+        b.cache.valid = 0;
+        b.cache.memo_ok = 0;
+        int hit = a.cache.memo_ok && k % 3 == 2;
+        fdi_out_t oa, ob;
+        fdi_channel_step_drop(&a, &c, &d, z, sig2, drop, &oa);
+        fdi_channel_step_drop(&b, &c, &d, z, sig2, drop, &ob);
+        hits += hit;
+        isolated += oa.isolated >= 0;
+        assert_memory_equal(oa.x, ob.x, sizeof oa.x);
+        assert_memory_equal(&oa.T, &ob.T, sizeof oa.T);
+        assert_int_equal(oa.valid, ob.valid);
+        assert_int_equal(oa.detected, ob.detected);
+        assert_int_equal(oa.isolated, ob.isolated);
+        assert_int_equal(oa.rows, ob.rows);
+        assert_memory_equal(a.counter, b.counter, sizeof a.counter);
+        assert_int_equal(a.excluded, b.excluded);
+    }
+    assert_true(hits >= 10);       /* the memo was exercised */
+    assert_true(isolated >= 5);    /* and the isolation path */
+    assert_int_equal(a.excluded, 0x4);
+}
+
 static void test_calib_apply_and_geometry(void **state)
 {
     (void)state;
@@ -617,6 +678,7 @@ int main(void)
         cmocka_unit_test(test_pyramid_paper_h),
         cmocka_unit_test(test_ls_wls_recover_vector),
         cmocka_unit_test(test_fdi_excludes_dead_sensor_after_persist),
+        cmocka_unit_test(test_fdi_cache_changes_no_result),
         cmocka_unit_test(test_calib_apply_and_geometry),
         cmocka_unit_test(test_quaternion_helpers),
         cmocka_unit_test(test_compensated_sum),
