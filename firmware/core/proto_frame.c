@@ -60,10 +60,20 @@ static const uint32_t crc32_table[256] = {
 
 uint16_t proto_crc16_update(uint16_t crc, const uint8_t *data, size_t len)
 {
-    for (size_t i = 0; i < len; i++) {
-        crc = (uint16_t)((crc << 8) ^ crc16_table[((crc >> 8) ^ data[i]) & 0xFFu]);
+    /* The register is kept in 32 bits: the bits above 15 never reach the table index (masked to 8 bits after the
+     * shift by 8) and are cut at the end, so no per-byte truncation; four bytes per turn. */
+    uint32_t c = crc;
+    size_t i = 0;
+    for (; i + 4u <= len; i += 4u) {
+        c = (c << 8) ^ crc16_table[((c >> 8) ^ data[i]) & 0xFFu];
+        c = (c << 8) ^ crc16_table[((c >> 8) ^ data[i + 1u]) & 0xFFu];
+        c = (c << 8) ^ crc16_table[((c >> 8) ^ data[i + 2u]) & 0xFFu];
+        c = (c << 8) ^ crc16_table[((c >> 8) ^ data[i + 3u]) & 0xFFu];
     }
-    return crc;
+    for (; i < len; i++) {
+        c = (c << 8) ^ crc16_table[((c >> 8) ^ data[i]) & 0xFFu];
+    }
+    return (uint16_t)c;
 }
 
 uint16_t proto_crc16(const uint8_t *data, size_t len) { return proto_crc16_update(0xFFFFu, data, len); }
@@ -110,6 +120,37 @@ size_t proto_cobs_encode(const uint8_t *in, size_t n, uint8_t *out, size_t cap)
     }
     out[code_at] = code;
     return o;
+}
+
+/* COBS decode of n bytes the caller knows hold no zero (the parser collects only non-zero bytes): the checks of
+ * proto_cobs_decode less the per-byte zero test. */
+static int cobs_decode_nz(const uint8_t *in, size_t n, uint8_t *out, size_t cap, size_t *out_len)
+{
+    size_t i = 0, o = 0;
+    while (i < n) {
+        size_t run = (size_t)in[i++] - 1u; /* code >= 1: no zero in `in` */
+        if (run > n - i) {
+            return PROTO_ERR_COBS;          /* code points past the end */
+        }
+        if (run > cap - o) {
+            return PROTO_ERR_OVERSIZE;
+        }
+        const uint8_t *src = in + i;
+        uint8_t *dst = out + o;
+        for (size_t k = 0; k < run; k++) {
+            dst[k] = src[k];
+        }
+        i += run;
+        o += run;
+        if (run != 0xFEu && i < n) {
+            if (o >= cap) {
+                return PROTO_ERR_OVERSIZE;
+            }
+            out[o++] = 0;
+        }
+    }
+    *out_len = o;
+    return PROTO_OK;
 }
 
 int proto_cobs_decode(const uint8_t *in, size_t n, uint8_t *out, size_t cap, size_t *out_len)
@@ -236,7 +277,7 @@ static int parser_judge(proto_parser_t *p, const uint8_t *enc, size_t n, uint8_t
         return 0;
     } else {
         size_t blen = 0;
-        rc = proto_cobs_decode(enc, n, p->body, sizeof p->body, &blen);
+        rc = cobs_decode_nz(enc, n, p->body, sizeof p->body, &blen); /* enc holds no zero: see callers */
         if (rc == PROTO_OK) {
             rc = proto_frame_check(p->body, blen, f);
         }
@@ -267,14 +308,29 @@ int proto_parser_feed(proto_parser_t *p, uint8_t byte, proto_frame_t *f)
     return parser_judge(p, p->buf, n, over, f);
 }
 
+/* Index of the first zero byte of buf[0..n-1] (n if none), a word at a time: a word has a zero byte iff
+ * (v - 0x01010101) & ~v & 0x80808080 is non-zero. */
+static size_t first_zero(const uint8_t *buf, size_t n)
+{
+    size_t k = 0;
+    for (; k + 4u <= n; k += 4u) {
+        uint32_t v;
+        memcpy(&v, buf + k, sizeof v);
+        if ((v - 0x01010101u) & ~v & 0x80808080u) {
+            break;
+        }
+    }
+    while (k < n && buf[k] != 0) {
+        k++;
+    }
+    return k;
+}
+
 int proto_parser_feed_buf(proto_parser_t *p, const uint8_t *buf, size_t n, size_t *used, proto_frame_t *f)
 {
     if (p->len == 0 && !p->overflow) {
         /* nothing collected yet: a frame that lies whole in buf is decoded in place, without the copy */
-        size_t k = 0;
-        while (k < n && buf[k] != 0) {
-            k++;
-        }
+        size_t k = first_zero(buf, n);
         if (k < n && k <= sizeof p->buf) {
             *used = k + 1u;
             return parser_judge(p, buf, k, 0, f);

@@ -418,6 +418,98 @@ static void test_feed_buf_matches_bytes(void **state)
     assert_true(pb.n_err[PROTO_ERR_OVERSIZE] > 0u);
 }
 
+/* The table CRC (four bytes a turn) equals the bitwise CRC-16/CCITT-FALSE on every length 0..70 and start value. */
+static void test_crc16_matches_bitwise(void **state)
+{
+    (void)state;
+    uint8_t data[70];
+    uint32_t x = 12345u;
+    for (size_t i = 0; i < sizeof data; i++) {
+        x = x * 1664525u + 1013904223u;
+        data[i] = (uint8_t)(x >> 24);
+    }
+    for (size_t len = 0; len <= sizeof data; len++) {
+        uint16_t want = (uint16_t)(0xFFFFu - len * 977u);
+        uint16_t start = want;
+        for (size_t i = 0; i < len; i++) {
+            want = (uint16_t)(want ^ (data[i] << 8));
+            for (int b = 0; b < 8; b++) {
+                want = (uint16_t)((want & 0x8000u) ? ((unsigned)want << 1) ^ 0x1021u : (unsigned)want << 1);
+            }
+        }
+        assert_int_equal(proto_crc16_update(start, data, len), want);
+    }
+}
+
+/* The parser's verdict on each delimited run equals proto_cobs_decode + proto_frame_check on those bytes (the
+ * parser decodes with the zero test left out, as a run it collected holds no zero): good frames, frames with a
+ * byte changed, truncated frames and random non-zero runs, fed whole and byte by byte. */
+static void test_parser_decode_matches_cobs_decode(void **state)
+{
+    (void)state;
+    static proto_parser_t p;
+    static proto_frame_t f, g;
+    static uint8_t run[400], body[PROTO_MAX_RAW_FRAME + 8];
+    uint32_t x = 4242u;
+    int verdicts[8] = {0};
+    proto_parser_init(&p);
+    for (int t = 0; t < 20000; t++) {
+        x = x * 1664525u + 1013904223u;
+        size_t n;
+        if ((x >> 30) < 2u) { /* a vector frame (without its delimiter), maybe changed or cut */
+            const pv_serial_t *v = &pv_serial[(x >> 8) % PV_N_SERIAL];
+            n = v->frame_len - 1u;
+            memcpy(run, v->frame, n);
+            if ((x >> 29) & 1u) {
+                run[(x >> 4) % n] = (uint8_t)(1u + (x >> 12) % 255u);
+            }
+            if (((x >> 2) & 3u) == 0u) {
+                n = (x >> 16) % (n + 1u);
+            }
+        } else { /* random non-zero bytes */
+            n = (x >> 8) % sizeof run;
+            for (size_t i = 0; i < n; i++) {
+                x = x * 1664525u + 1013904223u;
+                run[i] = (uint8_t)(1u + (x >> 24) % 255u);
+            }
+        }
+        size_t blen = 0;
+        int want;
+        if (n == 0) {
+            want = 0;
+        } else if (n > sizeof p.buf) {
+            want = -PROTO_ERR_OVERSIZE;
+        } else {
+            want = proto_cobs_decode(run, n, body, sizeof p.body, &blen);
+            if (want == PROTO_OK) {
+                want = proto_frame_check(body, blen, &g);
+            }
+            want = want == PROTO_OK ? 1 : -want;
+        }
+        int got = 0;
+        if (t & 1) {
+            for (size_t i = 0; i < n; i++) {
+                assert_int_equal(proto_parser_feed(&p, run[i], &f), 0);
+            }
+            got = proto_parser_feed(&p, 0, &f);
+        } else {
+            run[n] = 0;
+            size_t used = 0;
+            got = proto_parser_feed_buf(&p, run, n + 1u, &used, &f);
+            assert_int_equal(used, n + 1u);
+        }
+        assert_int_equal(got, want);
+        if (got == 1) {
+            assert_int_equal(f.type, g.type);
+            assert_int_equal(f.payload_len, g.payload_len);
+            assert_memory_equal(f.payload, g.payload, g.payload_len);
+        }
+        verdicts[got < 0 ? -got : got]++;
+    }
+    assert_true(verdicts[1] > 1000 && verdicts[PROTO_ERR_BAD_CRC] > 1000 && verdicts[PROTO_ERR_COBS] > 100 &&
+                verdicts[PROTO_ERR_OVERSIZE] > 100);
+}
+
 int main(void)
 {
     const struct CMUnitTest tests[] = {
@@ -428,6 +520,8 @@ int main(void)
         cmocka_unit_test(test_corruption_exhaustive),
         cmocka_unit_test(test_random_garbage),
         cmocka_unit_test(test_feed_buf_matches_bytes),
+        cmocka_unit_test(test_crc16_matches_bitwise),
+        cmocka_unit_test(test_parser_decode_matches_cobs_decode),
         cmocka_unit_test(test_can_vectors),
         cmocka_unit_test(test_can_malformed),
         cmocka_unit_test(test_calib_blob),
