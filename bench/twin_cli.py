@@ -4,6 +4,8 @@
     {"host": {"ns_per_sample": {block: ns}, "instructions_per_sample": {block: Ir}, "machine": ...},
      "accuracy": {"loop170_triad": {...}, "loop170_paper": {...}},        (twin vs reference, unless --no-accuracy)
      "qemu": {...}}                                                       (see below)
+Exit status 1 when a goal of the QEMU budget fails (navigating mean <= 16,000 M4F instructions per sample, worst
+sample <= 24,000: bench.boards.qemu_bench), naming each failed goal on stderr; the JSON is written first.
 Blocks: fusion (gyro + accel channels with FDI), ins (strapdown step), detector (GLRT step), ekf_predict,
 ekf_update (one ZUPT), pipeline (a whole sample, nav_step, still/moving mix). ns are the best of several runs of
 build/bench/bench_blocks on this host; instructions are counted by valgrind --tool=callgrind with collection
@@ -135,7 +137,11 @@ def _cmd_bench_firmware(args) -> int:
         _progress(f"wrote {args.json}")
     else:
         print(text)
-    return 0
+    failed = [g for g in out.get("qemu", {}).get("goals", []) if not g["passed"]]
+    for g in failed:
+        print(f"pyranav bench firmware: goal failed: {g['name']} = {g['value']:g} {g['unit']} (goal {g['op']} "
+              f"{g['limit']}): {g['note']}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def twin_argv(twin_args: list[str]) -> list[str]:

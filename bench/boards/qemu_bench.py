@@ -12,6 +12,14 @@ update) and per sample for the whole pipeline (frame decode, calibration, nav_st
 "% of core" assumes one instruction per cycle at 168 MHz and 1 kHz samples: instructions / 168,000 x 100. A real
 Cortex-M4F needs more cycles than instructions (loads 2 cycles, VDIV/VSQRT 14, flash wait states partly hidden
 by the ART accelerator), so the budget target (<= 20,000 instructions/sample = 11.9 %) leaves room for that.
+
+Goals (issue 13, item 6), each a `goals` entry {name, value, op, limit, passed}; `ok` is all of them:
+  navigating_instr_mean <= 16,000  mean over the samples after the alignment (the INS runs): what the device
+                                   sustains while walking; the cheaper alignment samples are not averaged in;
+  worst_sample_instr    <= 24,000  the costliest single sample of either phase (`worst_sample` names the phase).
+`phases` gives navigating, aligning and all samples apart (exact sums; means from them), `breakdown_navigating`
+the navigating mean split into the nav_step blocks, frame decode and calibration + app (it adds up to the mean),
+and `mag_frame` the magnetometer frames, which arrive between samples (100 Hz) and are in no sample's figure.
 """
 
 from __future__ import annotations
@@ -29,6 +37,8 @@ from bench.boards.qemu import REPO, default_qemu, qemu_argv
 CORE_HZ = 168_000_000
 SAMPLE_HZ = 1000
 TARGET_INSTR_PER_SAMPLE = 20_000
+GOAL_NAVIGATING_MEAN = 16_000
+GOAL_WORST_SAMPLE = 24_000
 BLOCKS = ("fusion", "ins", "detector", "ekf_predict", "ekf_update")
 
 
@@ -127,8 +137,48 @@ def summarise(raw: dict[str, Any], info: dict[str, Any], wall_s: float, argv: li
         "target_instr_per_sample": TARGET_INSTR_PER_SAMPLE,
         "target_pct": round(pct_of_core(TARGET_INSTR_PER_SAMPLE), 2),
     }
-    out["ok"] = bool(pipe["mean"] <= TARGET_INSTR_PER_SAMPLE and math.isfinite(pipe["mean"]))
+    out.update(phase_figures(raw))
+    out["goals"] = [
+        goal("navigating_instr_mean", out["phases"]["navigating"]["instr_mean"], "<=", GOAL_NAVIGATING_MEAN,
+             "instructions/sample", "mean over the navigating samples (after the alignment)"),
+        goal("worst_sample_instr", out["worst_sample"]["instr"], "<=", GOAL_WORST_SAMPLE, "instructions",
+             f"costliest sample, {out['worst_sample']['phase']}"),
+    ]
+    out["ok"] = bool(pipe["mean"] <= TARGET_INSTR_PER_SAMPLE and math.isfinite(pipe["mean"])
+                     and all(g["passed"] for g in out["goals"]))
     return out
+
+
+def goal(name: str, value: float, op: str, limit: float, unit: str, note: str) -> dict[str, Any]:
+    """One figure against its goal (the layout of bench.faults.goal)."""
+    passed = bool(math.isfinite(value) and (value <= limit if op == "<=" else value >= limit))
+    return {"name": name, "value": value, "op": op, "limit": limit, "unit": unit, "passed": passed, "note": note}
+
+
+def phase_figures(raw: dict[str, Any]) -> dict[str, Any]:
+    """Navigating / aligning / all samples apart, the worst sample and its phase, the navigating breakdown and the
+    magnetometer frames, from the image's exact sums."""
+    nav, ali = raw["pipeline"], raw["pipeline_aligning"]
+
+    def phase(n: int, total: int, worst: int) -> dict[str, Any]:
+        return {"samples": n, "instr_total": total, "instr_mean": round(total / n, 1) if n else math.nan,
+                "instr_max": worst if n else None}
+
+    phases = {"navigating": phase(nav["n"], nav["sum"], nav["max"]),
+              "aligning": phase(ali["n"], ali["sum"], ali["max"]),
+              "all": phase(nav["n"] + ali["n"], nav["sum"] + ali["sum"], max(nav["max"], ali["max"]))}
+    worst_phase = "navigating" if nav["max"] >= ali["max"] else "aligning"
+    n = nav["n"]
+    br = {b: raw["blocks"][b]["sum"] / n for b in BLOCKS}
+    br["nav_output"] = raw["blocks"]["output"]["sum"] / n
+    br["frame_decode"] = raw["frame_decode"]["sum"] / n
+    # the rest of the sample: the app's dispatch, calibration of the triads, rows, output encoding, flow credit
+    br["calibration_app"] = nav["sum"] / n - sum(br.values())
+    mag = raw["mag_frame"]
+    return {"phases": phases, "worst_sample": {"instr": max(nav["max"], ali["max"]), "phase": worst_phase},
+            "breakdown_navigating": {k: round(v, 1) for k, v in br.items()},
+            "mag_frame": {"frames": mag["n"], "instr_mean": mag["mean"], "instr_max": mag["max"],
+                          "instr_per_sample": round(mag["sum"] / (nav["n"] + ali["n"]), 1)}}
 
 
 def format_report(r: dict[str, Any]) -> str:
@@ -141,10 +191,17 @@ def format_report(r: dict[str, Any]) -> str:
     p = r["pipeline"]
     lines.append(f"  {'nav_step':12s} {r['nav_step']['instr_mean']:9.0f} instr/sample; outside it: frame decode "
                  f"{p['frame_decode_instr_mean']:.0f}, calibration + app {p['other_instr_mean']:.0f}")
-    lines.append(f"  {'pipeline':12s} {p['instr_mean']:9.0f} instr/sample mean ({p['pct_168mhz_1khz_mean']:.2f} % "
-                 f"of 168 MHz at 1 kHz), p99 {p['instr_p99']}, max {p['instr_max']} "
-                 f"({p['pct_168mhz_1khz_max']:.2f} %); target <= {r['target_instr_per_sample']} "
-                 f"({r['target_pct']} %): {'OK' if r['ok'] else 'OVER'}")
+    lines.append(f"  {'pipeline':12s} {p['instr_mean']:9.0f} instr/sample mean over navigating samples "
+                 f"({p['pct_168mhz_1khz_mean']:.2f} % of 168 MHz at 1 kHz), p99 {p['instr_p99']}, max "
+                 f"{p['instr_max']} ({p['pct_168mhz_1khz_max']:.2f} %)")
+    ph = r["phases"]
+    lines.append(f"  {'phases':12s} navigating {ph['navigating']['instr_mean']:.1f} ({ph['navigating']['samples']}), "
+                 f"aligning {ph['aligning']['instr_mean']:.1f} ({ph['aligning']['samples']}), all "
+                 f"{ph['all']['instr_mean']:.1f}; worst sample {r['worst_sample']['instr']} "
+                 f"({r['worst_sample']['phase']}); magnetometer frame {r['mag_frame']['instr_mean']:.0f} "
+                 f"(max {r['mag_frame']['instr_max']}, {r['mag_frame']['frames']} frames)")
+    for g in r["goals"]:
+        lines.append(f"  goal {g['name']}: {g['value']:g} {g['op']} {g['limit']}: {'met' if g['passed'] else 'FAILED'}")
     return "\n".join(lines)
 
 
@@ -203,6 +260,7 @@ def qemu_section(log: Callable[[str], None] = print, *, seconds: float = 12.0) -
     log(format_report(out["budget"]))
     out["serial_input"] = measure_serial_throughput(log=log)
     out["ok"] = out["budget"]["ok"]
+    out["goals"] = out["budget"]["goals"]
     return out
 
 

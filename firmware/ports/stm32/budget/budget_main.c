@@ -7,7 +7,8 @@
  * (app_on_serial_rx + app_poll, exactly as the board's main loop does) and attributes instructions
  *   - per block of nav_step through the PN_NAV_MARK hooks (fusion+FDI, INS, detector, EKF predict, EKF update),
  *   - per sample for the whole pipeline (frame decode, calibration, nav_step, output encoding), split into
- *     app_on_serial_rx and app_poll,
+ *     app_on_serial_rx and app_poll, for navigating and aligning samples apart (sums, means and maxima),
+ *   - per magnetometer frame (it arrives between two samples at 100 Hz: decode and app_on_mag),
  * then prints one JSON object on stdout and exits with 0 (or 1 when the input could not be processed). */
 #include <stdint.h>
 #include <stdio.h>
@@ -37,6 +38,7 @@ typedef struct {
     acc_t pipe_align;        /* whole pipeline per sample while aligning */
     acc_t rx, poll;          /* navigating samples: app_on_serial_rx (parse, decode) and app_poll (the rest) */
     acc_t decode;            /* the same frame through a scratch proto_parser_t: COBS + CRC + header check */
+    acc_t mag;               /* magnetometer frames (between samples, 100 Hz): reception to the end of app_poll */
     uint32_t per_sample[MAX_SAMPLES];
     uint32_t n_per_sample;
 } budget_t;
@@ -88,8 +90,9 @@ static int cmp_u32(const void *a, const void *b)
 
 static void print_acc(const char *name, const acc_t *a, int comma)
 {
-    printf("\"%s\": {\"n\": %lu, \"mean\": %.1f, \"max\": %lu}%s", name, (unsigned long)a->n,
-           a->n ? (double)a->sum / (double)a->n : 0.0, (unsigned long)a->max, comma ? ", " : "");
+    printf("\"%s\": {\"n\": %lu, \"sum\": %llu, \"mean\": %.1f, \"max\": %lu}%s", name, (unsigned long)a->n,
+           (unsigned long long)a->sum, a->n ? (double)a->sum / (double)a->n : 0.0, (unsigned long)a->max,
+           comma ? ", " : "");
 }
 
 static app_t app;
@@ -159,6 +162,9 @@ static int measure_frame(size_t len)
     }
     uint32_t total = now() - t0;
     if (app.h.samples == before_samples) {
+        if (scratch_frame.type == PROTO_MSG_MAG_SAMPLE) {
+            acc_add(&B.mag, total);
+        }
         return 0; /* a command or magnetometer frame */
     }
     if (!B.hit[NAV_MARK_INS]) {
@@ -205,9 +211,11 @@ static void print_report(uint32_t frames, uint32_t n_align, uint32_t out_bytes)
     print_acc("app_on_serial_rx", &B.rx, 1);
     print_acc("app_poll", &B.poll, 1);
     print_acc("frame_decode", &B.decode, 1);
-    printf("\"pipeline\": {\"n\": %lu, \"mean\": %.1f, \"p50\": %lu, \"p99\": %lu, \"max\": %lu}}\n",
-           (unsigned long)B.pipe.n, (double)B.pipe.sum / (double)B.pipe.n, (unsigned long)p50, (unsigned long)p99,
-           (unsigned long)B.pipe.max);
+    print_acc("mag_frame", &B.mag, 1);
+    printf("\"pipeline\": {\"n\": %lu, \"sum\": %llu, \"mean\": %.1f, \"p50\": %lu, \"p99\": %lu, "
+           "\"max\": %lu}}\n",
+           (unsigned long)B.pipe.n, (unsigned long long)B.pipe.sum, (double)B.pipe.sum / (double)B.pipe.n,
+           (unsigned long)p50, (unsigned long)p99, (unsigned long)B.pipe.max);
 }
 
 int pn_suite_main(void)
