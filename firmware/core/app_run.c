@@ -168,7 +168,7 @@ static void emit_nav(app_t *a, uint32_t seq, const nav_output_t *o)
     app_send(a, a->link, &m, seq);
 }
 
-/* After one processed sample: stance history, decimated nav output, flow credit. */
+/* After one processed sample (its output is a->last_out): stance history, decimated nav output, flow credit. */
 static void after_sample(app_t *a, uint32_t seq, const nav_output_t *o)
 {
     a->h.samples++;
@@ -176,7 +176,6 @@ static void after_sample(app_t *a, uint32_t seq, const nav_output_t *o)
     if (a->since_out < 0xFFFFu) {
         a->since_out++;
     }
-    a->last_out = *o;
     if ((a->streams & PROTO_STREAM_NAV) && a->since_out >= a->params.nav_output_divider) {
         emit_nav(a, seq, o);
         a->since_out = 0;
@@ -286,10 +285,9 @@ static void run_sample(app_t *a, uint32_t seq, const int16_t acc[][3], const int
         rows_compact(a, &in, acc_z, gyr_z, status, mvalid);
     }
     uint64_t t0 = app_now(a);
-    nav_output_t o;
-    nav_step(&a->nav, &in, &o);
+    nav_step(&a->nav, &in, &a->last_out); /* in place: no copy of the output per sample */
     a->busy_us += app_now(a) - t0;
-    after_sample(a, seq, &o);
+    after_sample(a, seq, &a->last_out);
 }
 
 /* Sample time and sequence bookkeeping for a received sample frame. */

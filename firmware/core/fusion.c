@@ -195,6 +195,14 @@ void fu_lever_arm(const fu_design_t *d, float *z_acc, const float w[3], const fl
 
 void fu_rows_from_triads(const fu_design_t *d, const float s[][3], float *z)
 {
+    if (d->mode == FU_TRIAD) { /* rows 3i..3i+2 are sensor i's x, y, z (fu_design_build): a plain copy */
+        for (unsigned i = 0; i < d->n_sensors; i++) {
+            z[3u * i] = s[i][0];
+            z[3u * i + 1u] = s[i][1];
+            z[3u * i + 2u] = s[i][2];
+        }
+        return;
+    }
     for (unsigned j = 0; j < d->m; j++) {
         z[j] = s[d->sensor[j]][d->axis[j]];
     }

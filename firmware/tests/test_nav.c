@@ -207,6 +207,36 @@ static void test_fdi_cache_changes_no_result(void **state)
     assert_int_equal(a.excluded, 0x4);
 }
 
+/* Rows from triads: the triad design's plain copy gives what the row map (sensor, axis) says, for 1-4 sensors. */
+static void test_rows_from_triads_follow_the_row_map(void **state)
+{
+    (void)state;
+    float C[4][9], r[4][3], s[4][3], z[12];
+    fu_pyramid(C, r, 4, 35.26439f * DEG, 45.0f * DEG, 0.012f, 0.0f);
+    for (int i = 0; i < 4; i++) {
+        for (int a = 0; a < 3; a++) {
+            s[i][a] = (float)(10 * i + a) + 0.5f;
+        }
+    }
+    for (int n = 1; n <= 4; n++) {
+        for (int mode = 0; mode < 2; mode++) {
+            fu_design_t d;
+            fu_design_build(&d, n, mode, (const float (*)[9])C, (const float (*)[3])r);
+            for (int j = 0; j < 12; j++) {
+                z[j] = -1.0f;
+            }
+            fu_rows_from_triads(&d, (const float (*)[3])s, z);
+            assert_int_equal(d.m, mode == (int)FU_TRIAD ? 3 * n : n);
+            for (unsigned j = 0; j < d.m; j++) {
+                assert_true(z[j] == s[d.sensor[j]][d.axis[j]]);
+            }
+            for (unsigned j = d.m; j < 12; j++) {
+                assert_true(z[j] == -1.0f); /* nothing past the design's rows */
+            }
+        }
+    }
+}
+
 static void test_calib_apply_and_geometry(void **state)
 {
     (void)state;
@@ -679,6 +709,7 @@ int main(void)
         cmocka_unit_test(test_ls_wls_recover_vector),
         cmocka_unit_test(test_fdi_excludes_dead_sensor_after_persist),
         cmocka_unit_test(test_fdi_cache_changes_no_result),
+        cmocka_unit_test(test_rows_from_triads_follow_the_row_map),
         cmocka_unit_test(test_calib_apply_and_geometry),
         cmocka_unit_test(test_quaternion_helpers),
         cmocka_unit_test(test_compensated_sum),
