@@ -20,6 +20,7 @@ typedef struct {
     params_t p;
     fu_design_t d;
     float z[3][FU_MAX_ROWS], sig2[3][FU_MAX_ROWS];
+    float z_alt[3][FU_MAX_ROWS]; /* z with a small change per row: consecutive samples differ, as they do on a walk */
     fdi_cfg_t fc;
     fdi_state_t fs[3];
     det_cfg_t dc;
@@ -46,6 +47,9 @@ static void setup(void)
         B.z[0][j] = v3_dot(B.d.h[j], w) + 0.001f * (float)j;
         B.z[1][j] = v3_dot(B.d.h[j], f) + 0.01f * (float)j;
         B.z[2][j] = v3_dot(B.d.h[j], m) + 0.1f * (float)j;
+        for (int c = 0; c < 3; c++) {
+            B.z_alt[c][j] = B.z[c][j] + 1e-4f * (float)(j % 3u + 1u);
+        }
         B.sig2[0][j] = B.p.fusion_sigma_gyro * B.p.fusion_sigma_gyro;
         B.sig2[1][j] = B.p.fusion_sigma_acc * B.p.fusion_sigma_acc;
         B.sig2[2][j] = B.p.fusion_sigma_mag * B.p.fusion_sigma_mag;
@@ -88,9 +92,11 @@ void bench_run_fusion(long n)
 {
     fdi_out_t o;
     for (long k = 0; k < n; k++) {
-        fdi_channel_step(&B.fs[0], &B.fc, &B.d, B.z[0], B.sig2[0], &o);
+        /* alternate two inputs: a repeated input would be the channel step's memo, not its cost */
+        const float (*z)[FU_MAX_ROWS] = (k & 1) ? B.z_alt : B.z;
+        fdi_channel_step(&B.fs[0], &B.fc, &B.d, z[0], B.sig2[0], &o);
         B.sink = o.x[0];
-        fdi_channel_step(&B.fs[1], &B.fc, &B.d, B.z[1], B.sig2[1], &o);
+        fdi_channel_step(&B.fs[1], &B.fc, &B.d, z[1], B.sig2[1], &o);
         B.sink = o.x[1];
     }
 }
@@ -160,9 +166,12 @@ void bench_run_pipeline(long n)
         in.t_us = 1000u * (uint64_t)B.nav.st.k;
         /* alternate still (stance, ZUPT) and moving blocks of 500 samples, magnetometer every 10th sample */
         int still = (k / 500) % 2 == 0;
+        /* gyro and accel change every sample (a tiny alternating offset when still), as on a walk: a repeated
+         * input would be the FDI memo's cost (the magnetometer rows stay NaN between its samples) */
+        float e = (k & 1) ? 1e-5f : 0.0f;
         for (unsigned j = 0; j < B.d.m; j++) {
-            in.z[0][j] = still ? 0.0f : B.z[0][j];
-            in.z[1][j] = still ? B.d.h[j][2] * 9.81f : B.z[1][j];
+            in.z[0][j] = still ? e : B.z[0][j] + e;
+            in.z[1][j] = still ? B.d.h[j][2] * 9.81f + e : B.z[1][j] + e;
             in.z[2][j] = (k % 10) == 0 ? B.z[2][j] : NAN;
         }
         nav_step(&B.nav, &in, &o);
