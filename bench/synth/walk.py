@@ -22,7 +22,7 @@ import numpy as np
 from bench.recording import (AK8963_TO_SENSOR, IMPORT_ACCEL_COUNTS_PER_MPS2, IMPORT_GYRO_COUNTS_PER_RADPS,
                              IMPORT_MAG_COUNTS_PER_UT, STATUS_MISSING, STATUS_SATURATED, Recording, Truth, make_meta,
                              mpu9250_sensor_meta, sensor_meta)
-from bench.synth import motion
+from bench.synth import motion, timing
 from reference import geometry as geo
 from reference import sensors as sm
 
@@ -56,6 +56,12 @@ WALK_DEFAULTS = {
     "gait": {},                 # GaitParams overrides (cadence_spm, speed_mps, pauses, impact_g, ...)
     "temp_drift_C": 0.0,        # temperature change over the walk (linear ramp), drives the bias temp coefficients
     "truth_every": 1,           # truth rows every N samples
+    # sensor timing and earth models (bench.synth.timing), each off by default (none / null):
+    "latitude_deg": None,       # earth rotation (15.041 deg/h) in the gyros at this latitude; nav frame ENU
+    "gyro_dlpf_cfg": None,      # MPU9250 DLPF_CFG 0..6: the gyro low-pass and its datasheet group delay
+    "accel_dlpf_cfg": None,     # MPU9250 A_DLPFCFG 0..6: the accelerometer's
+    "dlpf_model": "lowpass",    # lowpass (2-pole low-pass + pure delay = the datasheet delay) | delay (pure delay)
+    "sample_offsets_s": None,   # [s per sensor]: each sensor sampled this long after its row's timestamp
     "unit_id": "synth",
 }
 FAULT_KINDS = {
@@ -106,6 +112,7 @@ def normalise_spec(spec: dict) -> dict:
             raise SpecError(f"accel_fs_g: expected 2, 4, 8 or 16, got {out['accel_fs_g']!r}")
         if out["gyro_fs_dps"] not in (250, 500, 1000, 2000):
             raise SpecError(f"gyro_fs_dps: expected 250, 500, 1000 or 2000, got {out['gyro_fs_dps']!r}")
+    timing.check_spec(out, 1 if out["mode"] == "single" else len(out["present"]), SpecError)
     known = set(motion.GaitParams.__dataclass_fields__)
     for k in out["gait"]:
         if k not in known:
@@ -297,6 +304,7 @@ def walk(progress=None, **spec) -> Recording:
     p_last = None
     t_end = (n - 1) / rate
     drift_C = float(spec["temp_drift_C"])
+    tm = timing.SensorTiming(spec, S, rate, traj)
     for k0 in range(0, n, CHUNK):
         k1 = min(n, k0 + CHUNK)
         kk = np.arange(k0, k1)
@@ -315,9 +323,11 @@ def walk(progress=None, **spec) -> Recording:
             msel = kk % dec == 0
             mchunk = (t[msel], np.einsum("nji,nj->ni", R[msel], _field(spec, p[msel])), kk[msel] // dec)
         temp = (t / max(t_end, 1e-9)) * drift_C if drift_C else None
+        kin = tm.kinematics_at(t, (w_b, dw_b, f_b, R))
         for i in range(S):
-            ca, cg, st, cm, stm = _sensor_chunk(i, geom.r[i], C_true[i], errs[i], states[i], faults, t, f_b, w_b,
-                                                dw_b, mchunk, rate, dec, scales, dtype, temp, rng_noise, rng_fault)
+            fa_s, wg_s = tm.true_signals(i, geom.r[i], C_true[i], kin)
+            ca, cg, st, cm, stm = _sensor_chunk(i, C_true[i], errs[i], states[i], faults, t, fa_s, wg_s,
+                                                mchunk, rate, dec, scales, dtype, temp, rng_noise, rng_fault)
             accel[k0:k1, i], gyro[k0:k1, i], status[k0:k1, i] = ca, cg, st
             if cm is not None:
                 mag[mchunk[2], i], mag_status[mchunk[2], i] = cm, stm
@@ -340,6 +350,7 @@ def walk(progress=None, **spec) -> Recording:
         synth={"spec": dict(spec), "n_strides": int(len(ev.t_ho)), "path_design_length_m": path.length,
                "sensor_errors": [e.to_dict() for e in errs],
                "true_rotations": C_true.tolist(),
+               **({"timing": tm.truth()} if tm.on else {}),
                "field_nav_uT": _field(spec, np.zeros((1, 3)))[0].tolist(),
                "stride_events_s": {"heel_off": ev.t_ho.tolist(), "toe_off": ev.t_to.tolist(),
                                    "heel_strike": ev.t_hs.tolist(), "foot_flat": ev.t_ff.tolist()}},
@@ -360,15 +371,14 @@ def _sensor_meta(spec, S: int) -> tuple[list[dict], type]:
             for i in range(S)], np.int32
 
 
-def _sensor_chunk(i, r, C, err, state, faults, t, f_b, w_b, dw_b, mchunk, rate, dec, scales, dtype, temp,
+def _sensor_chunk(i, C, err, state, faults, t, fa_s, wg_s, mchunk, rate, dec, scales, dtype, temp,
                   rng_noise, rng_fault):
-    """One sensor over one chunk: rigid-body signals at its lever arm and true mounting, its error model, faults,
-    counts. Returns accel, gyro counts and status, and (mag counts, mag status) or (None, None)."""
+    """One sensor over one chunk: its true specific force and rate in its true frame (bench.synth.timing: the
+    rigid-body signals at its lever arm, sampling instant and DLPF), its error model, faults, counts. Returns accel,
+    gyro counts and status, and (mag counts, mag status) or (None, None)."""
     a_sc, g_sc, m_sc = scales
-    # specific force at the lever arm: f + dw x r + w x (w x r); body -> true sensor frame: x_s = C^T x_b
-    f_i = f_b + np.cross(dw_b, r) + np.cross(w_b, np.cross(w_b, r))
-    ya = sm.apply_channel(f_i @ C, err.accel, rate, rng_noise, state["accel"], temp)
-    yg = sm.apply_channel(w_b @ C, err.gyro, rate, rng_noise, state["gyro"], temp)
+    ya = sm.apply_channel(fa_s, err.accel, rate, rng_noise, state["accel"], temp)
+    yg = sm.apply_channel(wg_s, err.gyro, rate, rng_noise, state["gyro"], temp)
     sat_a = faults.si(i, "accel", t, ya, err.accel, rng_fault)
     sat_g = faults.si(i, "gyro", t, yg, err.gyro, rng_fault)
     ca, qa = sm.quantise(ya, a_sc, dtype)
