@@ -77,3 +77,11 @@ params:
   - {id: 64, name: sample_rate, type: f32, default: 1000.0, min: 1.0, max: 2000.0, unit: Hz, doc: live sampling rate}
   # ---- time gaps in the sample stream (SPEC 8.1; reference/gaps.py finds them with the same rule) ----
   - {id: 80, name: gap_max_periods, type: f32, default: 5.0, min: 1.5, max: 1.0e6, unit: sample, doc: "an interval of more than this many nominal sample periods between two samples is a gap (found on import, reported by inspect, nav and replay): the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again"}
+  # ---- sensor timing alignment before fusion (SPEC 2.1, reference/timing.py, firmware/core/timing.c) ----
+  - {id: 81, name: timing_align, type: u32, default: 0, min: 0, max: 1, unit: "", doc: "1 = delay every gyro and accel row to the largest latency (DLPF delay less the sensor's sampling offset) before fusion (SPEC 2.1); 0 = rows used as sampled"}
+  - {id: 82, name: timing_gyro_delay_s, type: f32, default: 2.9e-3, min: 0.0, max: 0.05, unit: s, doc: "gyro DLPF group delay (MPU9250 DLPF_CFG 1, the driver's default: 2.9 ms; 3: 5.9 ms)"}
+  - {id: 83, name: timing_accel_delay_s, type: f32, default: 1.88e-3, min: 0.0, max: 0.05, unit: s, doc: "accel DLPF group delay (MPU9250 A_DLPFCFG 1, the driver's default: 1.88 ms; 3: 4.88 ms)"}
+  - {id: 84, name: timing_offset0_s, type: f32, default: 0.0, min: -0.01, max: 0.01, unit: s, doc: "sensor 0 is sampled this long after its row's timestamp (bus read order)"}
+  - {id: 85, name: timing_offset1_s, type: f32, default: 0.0, min: -0.01, max: 0.01, unit: s, doc: "sensor 1's sampling offset"}
+  - {id: 86, name: timing_offset2_s, type: f32, default: 0.0, min: -0.01, max: 0.01, unit: s, doc: "sensor 2's sampling offset"}
+  - {id: 87, name: timing_offset3_s, type: f32, default: 0.0, min: -0.01, max: 0.01, unit: s, doc: "sensor 3's sampling offset"}

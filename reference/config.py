@@ -81,6 +81,14 @@ class NavConfig:
     geom_height_m: float
     # time gaps (SPEC 8.1)
     gap_max_periods: float
+    # sensor timing alignment (SPEC 2.1, reference.timing)
+    timing_align: int
+    timing_gyro_delay_s: float
+    timing_accel_delay_s: float
+    timing_offset0_s: float
+    timing_offset1_s: float
+    timing_offset2_s: float
+    timing_offset3_s: float
 
     @classmethod
     def from_params(cls, **overrides: Any) -> "NavConfig":

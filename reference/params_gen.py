@@ -72,8 +72,15 @@ NAMES: Final[tuple[str, ...]] = (
     "ekf_sigma_aru",
     "ekf_aru_min_still_s",
     "gap_max_periods",
+    "timing_align",
+    "timing_gyro_delay_s",
+    "timing_accel_delay_s",
+    "timing_offset0_s",
+    "timing_offset1_s",
+    "timing_offset2_s",
+    "timing_offset3_s",
 )
-COUNT: Final = 63
+COUNT: Final = 70
 
 P_GRAVITY: Final = 0   # id 1, f32 [m/s^2]
 P_INIT_SAMPLES: Final = 1   # id 2, u32 [sample]
@@ -138,3 +145,10 @@ P_EKF_ARU: Final = 59   # id 73, u32 []
 P_EKF_SIGMA_ARU: Final = 60   # id 74, f32 [rad/s]
 P_EKF_ARU_MIN_STILL_S: Final = 61   # id 75, f32 [s]
 P_GAP_MAX_PERIODS: Final = 62   # id 80, f32 [sample]
+P_TIMING_ALIGN: Final = 63   # id 81, u32 []
+P_TIMING_GYRO_DELAY_S: Final = 64   # id 82, f32 [s]
+P_TIMING_ACCEL_DELAY_S: Final = 65   # id 83, f32 [s]
+P_TIMING_OFFSET0_S: Final = 66   # id 84, f32 [s]
+P_TIMING_OFFSET1_S: Final = 67   # id 85, f32 [s]
+P_TIMING_OFFSET2_S: Final = 68   # id 86, f32 [s]
+P_TIMING_OFFSET3_S: Final = 69   # id 87, f32 [s]

@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from common.errors import UserError
 from reference import geometry as geo
+from reference import timing
 from reference._jit import njit
 from reference.config import NavConfig
 from reference.detectors import detector_step
@@ -735,6 +736,7 @@ class Navigator:
         self.setup = s
         self.record = bool(record)   # keep the smoother's forward record (REC_WIDTH floats per sample)
         self.state = new_state(s.H.shape[0], s.N, int(s.cfg.detector_window))
+        self.timing = timing.Aligner.from_setup(s)   # SPEC 2.1: None unless timing_align
 
     @property
     def n_samples(self) -> int:
@@ -770,6 +772,8 @@ class Navigator:
         o_fault = np.empty(K, np.int64)
         o_gamma = np.full(K, np.nan)
         o_rec = np.zeros((K if self.record else 0, REC_WIDTH))
+        if K and self.timing is not None:   # the fusion input at one common instant (SPEC 2.1)
+            Zg, Za = self.timing.step(t, Zg, Za)
         if K:
             _kernel(t, np.ascontiguousarray(Zg, float), np.ascontiguousarray(Za, float),
                     np.ascontiguousarray(Zm, float), St, Sm, s.H, s.rs, s.row_r, s.sig2[0], s.sig2[1], s.sig2[2], s.N,

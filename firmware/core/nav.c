@@ -96,6 +96,7 @@ void nav_cfg_init(nav_cfg_t *c, const params_t *p, const fu_design_t *d, const f
     c->use_off = (uint8_t)(p->init_row_offsets != 0u);
     c->ins_order = (uint8_t)p->ins_order;
     c->gap_dt = p->gap_max_periods / rate;
+    timing_cfg_init(&c->timing, p, d, rate);
 }
 
 /* the state before the first sample: aligning, q = [1,0,0,0], everything else zero (SPEC 4; pipeline.new_state) */
@@ -145,6 +146,7 @@ void nav_state_reset(nav_state_t *s, const nav_cfg_t *c)
     s->n_gaps = 0;
     s->k = 0;
     s->t_prev_us = 0;
+    timing_reset(&s->timing);
 }
 
 void nav_init(nav_t *n, const params_t *p, const fu_design_t *d, const float sig[3][PN_MAX_SENSORS], float rate)
@@ -602,6 +604,13 @@ void nav_step(nav_t *n, const nav_input_t *in, nav_output_t *out)
     nav_state_t *s = &n->st;
     float dt, w[3], f[3], m[3];
     int gap = nav_gap_test(n, in, &dt);
+    nav_input_t al;
+    if (n->cfg.timing.on) { /* SPEC 2.1: the fusion input at one common instant */
+        al = *in;
+        timing_step(&n->cfg.timing, &s->timing, in->z[NAV_CH_GYRO], in->z[NAV_CH_ACC], gap, al.z[NAV_CH_GYRO],
+                    al.z[NAV_CH_ACC]);
+        in = &al;
+    }
     PN_NAV_MARK(NAV_MARK_START);
     out->fault = nav_fuse(n, in, dt, w, f, m, out->fdi_T);
     PN_NAV_MARK(NAV_MARK_FUSION);

@@ -7,6 +7,7 @@
 #include "ekf.h"
 #include "fdi.h"
 #include "params_gen.h"
+#include "timing.h"
 
 /* per-sample status bits (same values as reference.pipeline ST_*) */
 #define NAV_ST_STANCE       1u
@@ -58,6 +59,7 @@ typedef struct {
     uint32_t mag_delay;
     float det_adapt, det_gamma_max, aru_min_samples;
     float gap_dt; /* a sample interval longer than this (s) is a gap: gap_max_periods / rate */
+    timing_cfg_t timing; /* SPEC 2.1 alignment of the rows before fusion */
 } nav_cfg_t;
 
 /* Everything one sample hands to the next (reference.pipeline.KernelState); reset by nav_init. */
@@ -87,6 +89,7 @@ typedef struct {
     uint32_t n_gaps; /* gaps seen (SPEC 8.1) */
     uint64_t k;
     uint64_t t_prev_us;
+    timing_state_t timing; /* SPEC 2.1 row history */
 } nav_state_t;
 
 typedef struct {

@@ -69,6 +69,13 @@ const param_desc_t params_table[PARAMS_COUNT] = {
     {74u, PARAM_T_F32, "ekf_sigma_aru", {.f = 0.008726646f}, {.f = 1e-06f}, {.f = 1.0f}},
     {75u, PARAM_T_F32, "ekf_aru_min_still_s", {.f = 1.0f}, {.f = 0.0f}, {.f = 60.0f}},
     {80u, PARAM_T_F32, "gap_max_periods", {.f = 5.0f}, {.f = 1.5f}, {.f = 1e+06f}},
+    {81u, PARAM_T_U32, "timing_align", {.u = 0u}, {.u = 0u}, {.u = 1u}},
+    {82u, PARAM_T_F32, "timing_gyro_delay_s", {.f = 0.0029f}, {.f = 0.0f}, {.f = 0.05f}},
+    {83u, PARAM_T_F32, "timing_accel_delay_s", {.f = 0.00188f}, {.f = 0.0f}, {.f = 0.05f}},
+    {84u, PARAM_T_F32, "timing_offset0_s", {.f = 0.0f}, {.f = -0.01f}, {.f = 0.01f}},
+    {85u, PARAM_T_F32, "timing_offset1_s", {.f = 0.0f}, {.f = -0.01f}, {.f = 0.01f}},
+    {86u, PARAM_T_F32, "timing_offset2_s", {.f = 0.0f}, {.f = -0.01f}, {.f = 0.01f}},
+    {87u, PARAM_T_F32, "timing_offset3_s", {.f = 0.0f}, {.f = -0.01f}, {.f = 0.01f}},
 };
 
 void params_defaults(params_t *p)
@@ -136,6 +143,13 @@ void params_defaults(params_t *p)
     p->ekf_sigma_aru = params_table[60].def.f;
     p->ekf_aru_min_still_s = params_table[61].def.f;
     p->gap_max_periods = params_table[62].def.f;
+    p->timing_align = params_table[63].def.u;
+    p->timing_gyro_delay_s = params_table[64].def.f;
+    p->timing_accel_delay_s = params_table[65].def.f;
+    p->timing_offset0_s = params_table[66].def.f;
+    p->timing_offset1_s = params_table[67].def.f;
+    p->timing_offset2_s = params_table[68].def.f;
+    p->timing_offset3_s = params_table[69].def.f;
 }
 
 const param_desc_t *params_find(uint16_t id)
@@ -220,6 +234,13 @@ int params_set(params_t *p, uint16_t id, uint32_t bits)
     case 74u: memcpy(&p->ekf_sigma_aru, &bits, 4); break;
     case 75u: memcpy(&p->ekf_aru_min_still_s, &bits, 4); break;
     case 80u: memcpy(&p->gap_max_periods, &bits, 4); break;
+    case 81u: p->timing_align = bits; break;
+    case 82u: memcpy(&p->timing_gyro_delay_s, &bits, 4); break;
+    case 83u: memcpy(&p->timing_accel_delay_s, &bits, 4); break;
+    case 84u: memcpy(&p->timing_offset0_s, &bits, 4); break;
+    case 85u: memcpy(&p->timing_offset1_s, &bits, 4); break;
+    case 86u: memcpy(&p->timing_offset2_s, &bits, 4); break;
+    case 87u: memcpy(&p->timing_offset3_s, &bits, 4); break;
     default: return PROTO_ERR_BAD_PARAM_ID;
     }
     return PROTO_OK;
@@ -291,6 +312,13 @@ int params_get(const params_t *p, uint16_t id, uint32_t *bits)
     case 74u: memcpy(bits, &p->ekf_sigma_aru, 4); return PROTO_OK;
     case 75u: memcpy(bits, &p->ekf_aru_min_still_s, 4); return PROTO_OK;
     case 80u: memcpy(bits, &p->gap_max_periods, 4); return PROTO_OK;
+    case 81u: *bits = p->timing_align; return PROTO_OK;
+    case 82u: memcpy(bits, &p->timing_gyro_delay_s, 4); return PROTO_OK;
+    case 83u: memcpy(bits, &p->timing_accel_delay_s, 4); return PROTO_OK;
+    case 84u: memcpy(bits, &p->timing_offset0_s, 4); return PROTO_OK;
+    case 85u: memcpy(bits, &p->timing_offset1_s, 4); return PROTO_OK;
+    case 86u: memcpy(bits, &p->timing_offset2_s, 4); return PROTO_OK;
+    case 87u: memcpy(bits, &p->timing_offset3_s, 4); return PROTO_OK;
     default: return PROTO_ERR_BAD_PARAM_ID;
     }
 }

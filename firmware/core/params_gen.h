@@ -72,7 +72,14 @@
 #define PARAM_EKF_SIGMA_ARU 74u   /* f32 [rad/s] angular-rate update sigma */
 #define PARAM_EKF_ARU_MIN_STILL_S 75u   /* f32 [s] the ARU runs only after the stance has lasted this long (standing still: the foot no longer rolls); 0 = every stance sample */
 #define PARAM_GAP_MAX_PERIODS 80u   /* f32 [sample] an interval of more than this many nominal sample periods between two samples is a gap (found on import, reported by inspect, nav and replay): the state is held across it (not integrated), the covariance grows by the process noise of its duration, the output is flagged GAP and roll/pitch are re-levelled when the foot is still again */
-#define PARAMS_COUNT 63u
+#define PARAM_TIMING_ALIGN 81u   /* u32 [] 1 = delay every gyro and accel row to the largest latency (DLPF delay less the sensor's sampling offset) before fusion (SPEC 2.1); 0 = rows used as sampled */
+#define PARAM_TIMING_GYRO_DELAY_S 82u   /* f32 [s] gyro DLPF group delay (MPU9250 DLPF_CFG 1, the driver's default: 2.9 ms; 3: 5.9 ms) */
+#define PARAM_TIMING_ACCEL_DELAY_S 83u   /* f32 [s] accel DLPF group delay (MPU9250 A_DLPFCFG 1, the driver's default: 1.88 ms; 3: 4.88 ms) */
+#define PARAM_TIMING_OFFSET0_S 84u   /* f32 [s] sensor 0 is sampled this long after its row's timestamp (bus read order) */
+#define PARAM_TIMING_OFFSET1_S 85u   /* f32 [s] sensor 1's sampling offset */
+#define PARAM_TIMING_OFFSET2_S 86u   /* f32 [s] sensor 2's sampling offset */
+#define PARAM_TIMING_OFFSET3_S 87u   /* f32 [s] sensor 3's sampling offset */
+#define PARAMS_COUNT 70u
 
 typedef union { uint32_t u; float f; } param_value_t;
 
@@ -148,6 +155,13 @@ typedef struct {
     float ekf_sigma_aru;
     float ekf_aru_min_still_s;
     float gap_max_periods;
+    uint32_t timing_align;
+    float timing_gyro_delay_s;
+    float timing_accel_delay_s;
+    float timing_offset0_s;
+    float timing_offset1_s;
+    float timing_offset2_s;
+    float timing_offset3_s;
 } params_t;
 
 extern const param_desc_t params_table[PARAMS_COUNT];

@@ -396,7 +396,7 @@ static const pv_bounds_t pv_bounds[PV_N_BOUNDS] = {
     {"sensor position 4", pv_b16_payload, 72u, 12},   /* sensor_pos */
 };
 
-#define PV_N_PARAMS 293u
+#define PV_N_PARAMS 327u
 static const pv_param_t pv_params[PV_N_PARAMS] = {
     {1u, 0x411CF5C3u, 0},   /* gravity default */
     {1u, 0x411B3333u, 0},   /* gravity min */
@@ -690,6 +690,40 @@ static const pv_param_t pv_params[PV_N_PARAMS] = {
     {80u, 0x49742400u, 0},   /* gap_max_periods max */
     {80u, 0x49742401u, 17},   /* gap_max_periods next float above max */
     {80u, 0x7FC00000u, 17},   /* gap_max_periods NaN */
+    {81u, 0x00000000u, 0},   /* timing_align default */
+    {81u, 0x00000000u, 0},   /* timing_align min */
+    {81u, 0x00000001u, 0},   /* timing_align max */
+    {81u, 0x00000002u, 17},   /* timing_align max + 1 */
+    {82u, 0x3B3E0DEDu, 0},   /* timing_gyro_delay_s default */
+    {82u, 0x00000000u, 0},   /* timing_gyro_delay_s min */
+    {82u, 0x3D4CCCCDu, 0},   /* timing_gyro_delay_s max */
+    {82u, 0x3D4CCCCEu, 17},   /* timing_gyro_delay_s next float above max */
+    {82u, 0x7FC00000u, 17},   /* timing_gyro_delay_s NaN */
+    {83u, 0x3AF66A55u, 0},   /* timing_accel_delay_s default */
+    {83u, 0x00000000u, 0},   /* timing_accel_delay_s min */
+    {83u, 0x3D4CCCCDu, 0},   /* timing_accel_delay_s max */
+    {83u, 0x3D4CCCCEu, 17},   /* timing_accel_delay_s next float above max */
+    {83u, 0x7FC00000u, 17},   /* timing_accel_delay_s NaN */
+    {84u, 0x00000000u, 0},   /* timing_offset0_s default */
+    {84u, 0xBC23D70Au, 0},   /* timing_offset0_s min */
+    {84u, 0x3C23D70Au, 0},   /* timing_offset0_s max */
+    {84u, 0x3C23D70Bu, 17},   /* timing_offset0_s next float above max */
+    {84u, 0x7FC00000u, 17},   /* timing_offset0_s NaN */
+    {85u, 0x00000000u, 0},   /* timing_offset1_s default */
+    {85u, 0xBC23D70Au, 0},   /* timing_offset1_s min */
+    {85u, 0x3C23D70Au, 0},   /* timing_offset1_s max */
+    {85u, 0x3C23D70Bu, 17},   /* timing_offset1_s next float above max */
+    {85u, 0x7FC00000u, 17},   /* timing_offset1_s NaN */
+    {86u, 0x00000000u, 0},   /* timing_offset2_s default */
+    {86u, 0xBC23D70Au, 0},   /* timing_offset2_s min */
+    {86u, 0x3C23D70Au, 0},   /* timing_offset2_s max */
+    {86u, 0x3C23D70Bu, 17},   /* timing_offset2_s next float above max */
+    {86u, 0x7FC00000u, 17},   /* timing_offset2_s NaN */
+    {87u, 0x00000000u, 0},   /* timing_offset3_s default */
+    {87u, 0xBC23D70Au, 0},   /* timing_offset3_s min */
+    {87u, 0x3C23D70Au, 0},   /* timing_offset3_s max */
+    {87u, 0x3C23D70Bu, 17},   /* timing_offset3_s next float above max */
+    {87u, 0x7FC00000u, 17},   /* timing_offset3_s NaN */
     {65535u, 0x00000000u, 16},   /*  unknown id */
 };
 

@@ -340,6 +340,35 @@ def gen_nav_gap(pl, prm, rng, out):
                + c_arr("g_ngp_Prel", st.P, "double"))
 
 
+TIMING_CASE = {"gyro_delay_s": 5.9e-3, "accel_delay_s": 4.88e-3, "offsets_s": (0.0, 1.5e-4, 3.0e-4, 4.5e-4),
+               "rate": 1000.0, "gap_max_periods": 5.0}
+
+
+def gen_timing(out):
+    """reference.timing (SPEC 2.1) over 14 samples of a 4-sensor triad design (rows sensor-major): a NaN row value,
+    a whole invalid sample of one sensor and a gap (its history restarts); the per-row delays and the outputs."""
+    from reference import timing
+    rng = np.random.default_rng(20261219)
+    c = {k: (tuple(float(f32(x)) for x in v) if isinstance(v, tuple) else float(f32(v)))
+         for k, v in TIMING_CASE.items()}
+    rs = np.repeat(np.arange(4), 3)
+    K, m = 14, len(rs)
+    t = np.arange(K) / c["rate"]
+    t[9:] += 0.02   # a 20 ms gap before sample 9
+    Zg, Za = f32(rng.normal(0, 1.0, (K, m))), f32(9.81 + rng.normal(0, 1.0, (K, m)))
+    Zg[3, 4] = math.nan
+    Za[5, 6:9] = math.nan
+    al = timing.Aligner(rs, c["gyro_delay_s"], c["accel_delay_s"], c["offsets_s"], c["rate"], c["gap_max_periods"])
+    og, oa = al.step(t, Zg, Za)
+    out.append(f"\n/* SPEC 2.1 timing alignment (reference/timing.py) */\n#define G_TIM_K {K}\n#define G_TIM_M {m}\n"
+               f"#define G_TIM_GYRO_DELAY {c['gyro_delay_s']!r}f\n#define G_TIM_ACCEL_DELAY {c['accel_delay_s']!r}f\n"
+               f"#define G_TIM_RATE {c['rate']!r}f\n"
+               + c_arr("g_tim_offsets", c["offsets_s"]) + c_arr("g_tim_t_us", np.rint(t * 1e6), "int")
+               + c_arr("g_tim_zg", Zg) + c_arr("g_tim_za", Za) + c_arr("g_tim_eg", al.eg, "double")
+               + c_arr("g_tim_ea", al.ea, "double") + c_arr("g_tim_og", og, "double")
+               + c_arr("g_tim_oa", oa, "double"))
+
+
 def generate_nav() -> str:
     from reference import pipeline as pl
     rng = np.random.default_rng(20261218)
@@ -356,6 +385,7 @@ def generate_nav() -> str:
     gen_nav_aiding(pl, prm, rng, out)
     gen_nav_propagate_predict(pl, prm, rng, out)
     gen_nav_gap(pl, prm, rng, out)
+    gen_timing(out)
     out.append("\n#endif\n")
     return "".join(out)
 
