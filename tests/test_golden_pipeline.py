@@ -43,6 +43,12 @@ CASES = {
                                              faults=[{"kind": "saturation", "sensor": 1, "start_s": 8.0},
                                                      {"kind": "dropout", "sensor": 3, "start_s": 10.0,
                                                       "end_s": 11.0}]), "triad", {}),
+    # SPEC 2.1 timing alignment at the fusion input: DLPF delays and staggered sensor reads, across a gap
+    "triad_timing_align_gap": (dict(path="straight", length_m=12.0, seed=15, gyro_dlpf_cfg=1, accel_dlpf_cfg=1,
+                                    sample_offsets_s=[0.0, 1.5e-4, 3.0e-4, 4.5e-4],
+                                    faults=[{"kind": "gap", "start_s": 9.0, "end_s": 9.2}]), "triad",
+                               {"timing_align": 1, "timing_offset1_s": 1.5e-4, "timing_offset2_s": 3.0e-4,
+                                "timing_offset3_s": 4.5e-4}),
 }
 
 
