@@ -18,11 +18,15 @@ firmware/core/timing.c is the same block (timing_cfg_init, timing_step).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from reference._jit import njit
+
+if TYPE_CHECKING:
+    from reference.pipeline import Setup
 
 F64 = npt.NDArray[np.float64]
 MAX_LAG = 4          # samples of history a row may be delayed by (4 ms at 1 kHz: the DLPF mismatches are ~1 ms)
@@ -46,13 +50,14 @@ def align_row(hist: F64, h: int, j: int, e: float) -> float:
     u = e - n
     i0 = min(n, h - 1)
     i1 = min(n + 1, h - 1)
-    z0 = hist[i0, j]
+    z0: float = hist[i0, j]
     if u == 0.0 or i1 == i0:
         return z0
-    z1 = hist[i1, j]
+    z1: float = hist[i1, j]
     if not math.isfinite(z1):
         return z0
-    return (1.0 - u) * z0 + u * z1
+    out: float = (1.0 - u) * z0 + u * z1
+    return out
 
 
 @njit
@@ -97,7 +102,7 @@ class Aligner:
         self.gap_dt = gap_max_periods / rate
 
     @classmethod
-    def from_setup(cls, s) -> "Aligner | None":
+    def from_setup(cls, s: "Setup") -> "Aligner | None":
         """From a reference.pipeline.Setup (its config's timing_* parameters); None when timing_align is 0."""
         c = s.cfg
         if not c.timing_align:

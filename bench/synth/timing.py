@@ -115,7 +115,8 @@ class SensorTiming:
             for i in range(self.S):
                 s = self.shift(ch, i)
                 if s not in kin:
-                    _, _, _, R, _, w, dw, f = motion.kinematics(*self.traj.evaluate(t + s), self.gravity)
+                    pj, ej = self.traj.evaluate(t + s)
+                    _, _, _, R, _, w, dw, f = motion.kinematics(pj, ej, self.gravity)
                     kin[s] = (w, dw, f, R)
         return kin
 

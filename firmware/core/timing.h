@@ -10,7 +10,7 @@
 #include "params_gen.h"
 
 #define TIMING_MAX_LAG 4u                  /* samples a row may be delayed by (reference MAX_LAG) */
-#define TIMING_N_HIST (TIMING_MAX_LAG + 2u) /* the current sample and MAX_LAG + 1 before it */
+#define TIMING_N_HIST  (TIMING_MAX_LAG + 2u) /* the current sample and MAX_LAG + 1 before it */
 
 typedef struct {
     uint8_t on;                        /* timing_align */

@@ -55,7 +55,8 @@ static void test_timing_golden(void **state)
     timing_reset(&s);
     float og[FU_MAX_ROWS], oa[FU_MAX_ROWS];
     for (int k = 0; k < G_TIM_K; k++) {
-        int gap = k > 0 && (double)(g_tim_t_us[k] - g_tim_t_us[k - 1]) * 1e-6 > (double)(p.gap_max_periods / G_TIM_RATE);
+        int gap =
+            k > 0 && (double)(g_tim_t_us[k] - g_tim_t_us[k - 1]) * 1e-6 > (double)(p.gap_max_periods / G_TIM_RATE);
         timing_step(&c, &s, &g_tim_zg[G_TIM_M * k], &g_tim_za[G_TIM_M * k], gap, og, oa);
         for (int j = 0; j < G_TIM_M; j++) {
             near((double)og[j], g_tim_og[G_TIM_M * k + j], 2e-4, "og", G_TIM_M * k + j);
