@@ -10,7 +10,6 @@ the numbers (largest effect, sign), never written in advance.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Callable
 
 import numpy as np
@@ -33,16 +32,13 @@ HEIGHT_CANDIDATES = (
 )
 
 
-def shift_channel(rec, shift_s: float, channel: str = "gyro"):
-    """The recording with one channel delayed by shift_s (linear interpolation on the sample times; > 0 = the
-    channel's samples describe earlier instants, i.e. the channel lags). Counts stay integers (rounded)."""
-    t = rec.t_us.astype(float) * 1e-6
-    a = getattr(rec, channel).astype(float)
-    out = np.empty_like(a)
-    for s in range(a.shape[1]):
-        for j in range(3):
-            out[:, s, j] = np.interp(t - shift_s, t, a[:, s, j])
-    return dataclasses.replace(rec, **{channel: np.round(out).astype(getattr(rec, channel).dtype)})
+def gyro_delay_cfg(cfg, delay_s: float):
+    """cfg with the SPEC 2.1 timing alignment set to delay the gyro rows by delay_s against the accelerometer rows
+    (< 0: the accelerometer rows by -delay_s), no sensor offsets. The alignment delays every row to the largest
+    latency, so a channel is delayed by declaring the OTHER channel that much later."""
+    offs = {f"timing_offset{i}_s": 0.0 for i in range(4)}
+    return cfg.replace(timing_align=1, timing_gyro_delay_s=max(0.0, -delay_s), timing_accel_delay_s=max(0.0, delay_s),
+                       **offs)
 
 
 def _figs(walks, cfg) -> list[dict]:
@@ -73,8 +69,7 @@ def _discretisation(cfg, n: int, progress) -> dict:
 def _timing(walks, cfg, base: dict, progress) -> dict:
     rows = [{"gyro_delay_ms": 0.0, **base}]
     for ms in TIMING_SHIFTS_MS:
-        shifted = [dataclasses.replace(w, rec=shift_channel(w.rec, ms * 1e-3)) for w in walks]
-        rows.append({"gyro_delay_ms": ms, **_summary(_figs(shifted, cfg))})
+        rows.append({"gyro_delay_ms": ms, **_summary(_figs(walks, gyro_delay_cfg(cfg, ms * 1e-3)))})
         progress(f"    gyro delayed {ms:+.1f} ms: mean height {rows[-1]['mean_height_error_m']:+.3f} m, E_return "
                  f"{rows[-1]['mean_E_return_pct']:.3f} %")
     x = np.array([r["gyro_delay_ms"] for r in rows])

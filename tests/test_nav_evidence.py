@@ -3,26 +3,19 @@
 import numpy as np
 
 from bench.nav_cli import nav_checks
-from bench.nav_evidence import mag_verdict, shift_channel
-from bench.recording import Recording
+from bench.nav_evidence import gyro_delay_cfg, mag_verdict
 
 
-def _rec(n=400, rate=250.0):
-    t_us = (np.arange(n) * 1e6 / rate).astype(np.int64)
-    gyro = np.zeros((n, 1, 3), np.int32)
-    gyro[:, 0, 2] = np.arange(n) * 1000            # a ramp: 1000 counts per sample
-    return Recording(t_us, np.arange(n), np.zeros((n, 1, 3), np.int32), gyro, np.zeros((n, 1), np.uint8), {})
-
-
-def test_shift_channel_delays_only_that_channel_by_the_time_asked():
-    rec = _rec()
-    out = shift_channel(rec, 2e-3)                 # half a sample at 250 Hz: the ramp 500 counts lower
-    d = rec.gyro[10:-10, 0, 2].astype(float) - out.gyro[10:-10, 0, 2]
-    np.testing.assert_allclose(d, 500.0, atol=1.0)
-    assert out.gyro.dtype == rec.gyro.dtype
-    np.testing.assert_array_equal(out.accel, rec.accel)
-    back = shift_channel(rec, -4e-3)               # a sample early: 1000 counts higher
-    np.testing.assert_allclose(back.gyro[10:-10, 0, 2] - rec.gyro[10:-10, 0, 2], 1000.0, atol=1.0)
+def test_gyro_delay_cfg_delays_the_gyro_rows_by_the_time_asked():
+    # through the SPEC 2.1 block itself: the lags it computes for the configured latencies
+    from reference.config import defaults
+    from reference.timing import lags
+    rate = 250.0
+    for delay, eg, ea in ((2e-3, 0.5, 0.0), (-4e-3, 0.0, 1.0), (0.0, 0.0, 0.0)):
+        c = gyro_delay_cfg(defaults().replace(timing_offset1_s=1e-3), delay)
+        assert c.timing_align == 1 and c.timing_offset1_s == 0.0
+        g, a = lags([0], c.timing_gyro_delay_s, c.timing_accel_delay_s, [0.0], rate)
+        np.testing.assert_allclose([g[0], a[0]], [eg, ea], atol=1e-9)
 
 
 def test_mag_verdict_keeps_aiding_off_when_any_walk_gets_worse():
