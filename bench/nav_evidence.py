@@ -92,6 +92,50 @@ def _candidates(walks, cfg, base: dict, progress) -> list[dict]:
     return out
 
 
+def stride_attitude(res) -> dict:
+    """Per stride (stance onset to the next onset): the mean roll and pitch of its stance and the height change,
+    and their correlations: a height loss that follows the stance attitude points at an attitude-dependent sensor
+    error (axis scale, misalignment) rather than at the filter."""
+    st = res.stance.astype(bool)
+    e = res.euler()
+    on = np.flatnonzero(st[1:] & ~st[:-1]) + 1
+    on = on[on > res.n_align]
+    off = np.flatnonzero(~st[1:] & st[:-1]) + 1
+    roll, pitch, dh = [], [], []
+    for a, b in zip(on[:-1], on[1:]):
+        ends = off[(off > a) & (off < b)]
+        if ends.size:
+            roll.append(float(np.degrees(e[a:ends[0], 0].mean())))
+            pitch.append(float(np.degrees(e[a:ends[0], 1].mean())))
+            dh.append(float(res.p[b - 1, 2] - res.p[a - 1, 2]))
+    if len(dh) < 3:
+        return {"n_strides": len(dh)}
+    return {"n_strides": len(dh), "stance_roll_deg": float(np.mean(roll)), "stance_roll_sd_deg": float(np.std(roll)),
+            "stance_pitch_deg": float(np.mean(pitch)), "stance_pitch_sd_deg": float(np.std(pitch)),
+            "height_per_stride_mm": 1e3 * float(np.mean(dh)),
+            "corr_roll_height": _corr(roll, dh), "corr_pitch_height": _corr(pitch, dh)}
+
+
+def _corr(x: list[float], y: list[float]) -> float:
+    """Pearson correlation; NaN when either side does not vary (no spurious warning, no silent 0)."""
+    if np.std(x) == 0 or np.std(y) == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+def _strides(walks, cfg, progress) -> list[dict]:
+    from bench.navigation import run_recording
+    out = []
+    for w in walks:
+        a = {"walk": w.name, **stride_attitude(run_recording(w.rec, cfg))}
+        out.append(a)
+        if "corr_roll_height" in a:
+            progress(f"    {w.name}: stance roll {a['stance_roll_deg']:+.1f} deg, pitch {a['stance_pitch_deg']:+.1f} "
+                     f"deg; {a['height_per_stride_mm']:+.2f} mm per stride; corr(roll, dh) "
+                     f"{a['corr_roll_height']:+.2f}, corr(pitch, dh) {a['corr_pitch_height']:+.2f}")
+    return out
+
+
 def height_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_synth: int = 3) -> dict:
     """Issue 13 item 3: the height end error of the shared walks against its candidate causes."""
     from reference.config import defaults
@@ -101,6 +145,7 @@ def height_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_
     disc = _discretisation(cfg, n_synth, progress)
     timing = _timing(walks, cfg, base, progress)
     cands = _candidates(walks, cfg, base, progress)
+    strides = _strides(walks, cfg, progress)
     low = sum(h < 0 for h in base["height_error_m"])
     per_ms = timing["mean_height_slope_m_per_ms"]
     others = [c for c in cands if c["param"] != "ins_order"]
@@ -115,7 +160,13 @@ def height_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_
                f"against at most {abs(biggest['mean_height_change_m']):.3f} m for any other candidate "
                f"({biggest['candidate']}): the height channel is governed by the relative timing of attitude and "
                f"specific force (sensor filter group delays)")
-    return {"base": base, "discretisation": disc, "timing": timing, "candidates": cands, "finding": finding}
+    cr = [a["corr_roll_height"] for a in strides if np.isfinite(a.get("corr_roll_height", np.nan))]
+    cp = [a["corr_pitch_height"] for a in strides if np.isfinite(a.get("corr_pitch_height", np.nan))]
+    if cr and cp:
+        finding += (f". Per stride, the height change follows the stance roll (correlation {min(cr):+.2f}..{max(cr):+.2f}) "
+                    f"more than the stance pitch ({min(cp):+.2f}..{max(cp):+.2f})")
+    return {"base": base, "discretisation": disc, "timing": timing, "candidates": cands, "strides": strides,
+            "finding": finding}
 
 
 def _unit(x: np.ndarray) -> np.ndarray:

@@ -35,3 +35,29 @@ def test_bench_nav_checks_name_each_failed_goal():
     assert nav_checks(out) == {"openshoe_E_return_targets": True, "openshoe_lowo_targets": False,
                                "mag_default_consistent_with_evidence": True}
     assert nav_checks({"speed": {}}) == {}
+
+
+def test_stride_attitude_finds_a_height_loss_that_follows_the_roll():
+    from types import SimpleNamespace
+
+    from bench.nav_evidence import stride_attitude
+    # 10 strides of 20 samples (10 stance + 10 swing); stride i has stance roll r_i and loses 1 mm per degree
+    rng = np.random.default_rng(3)
+    rolls = rng.uniform(4.0, 12.0, 10)
+    stance, z = [], []
+    h = 0.0
+    for r in rolls:
+        stance += [1] * 10 + [0] * 10
+        z += [h] * 10 + list(np.linspace(h, h - 1e-3 * r, 10))
+        h -= 1e-3 * r
+    p = np.zeros((len(z), 3))
+    p[:, 2] = z
+    res = SimpleNamespace(stance=np.array(stance), p=p, n_align=0,
+                          euler=lambda: np.array([[np.radians(r), np.radians(1.0), 0.0] for r in np.repeat(rolls, 20)]))
+    a = stride_attitude(res)
+    # stance from sample 0 is no onset; onsets at 20, 40 .. 180 give 8 strides (the last onset has no successor)
+    assert a["n_strides"] == 8
+    assert a["corr_roll_height"] < -0.99
+    assert abs(a["stance_pitch_deg"] - 1.0) < 1e-9 and a["stance_pitch_sd_deg"] < 1e-9
+    assert np.isnan(a["corr_pitch_height"])         # a pitch that does not vary correlates with nothing
+    assert a["height_per_stride_mm"] < 0
