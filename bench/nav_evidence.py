@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from typing import Callable
 
+import dataclasses
+
 import numpy as np
 
 from common.errors import InternalError, UserError
@@ -39,6 +41,29 @@ def gyro_delay_cfg(cfg, delay_s: float):
     offs = {f"timing_offset{i}_s": 0.0 for i in range(4)}
     return cfg.replace(timing_align=1, timing_gyro_delay_s=max(0.0, -delay_s), timing_accel_delay_s=max(0.0, delay_s),
                        **offs)
+
+
+# per-axis scale what-ifs of the recordings (sensor calibration errors the filter has no state for)
+SCALE_PROBES = tuple((ch, ax, f) for ch in ("gyro", "accel") for ax in range(3) for f in (-0.01, 0.01))
+
+
+def scale_axis(rec, channel: str, axis: int, rel: float):
+    """The recording with one axis of one channel scaled by (1 + rel) on every sensor (counts rounded)."""
+    a = getattr(rec, channel).astype(float)
+    a[:, :, axis] *= 1.0 + rel
+    return dataclasses.replace(rec, **{channel: np.round(a).astype(getattr(rec, channel).dtype)})
+
+
+def _scales(walks, cfg, base: dict, progress) -> list[dict]:
+    out = []
+    for ch, ax, rel in SCALE_PROBES:
+        ws = [dataclasses.replace(w, rec=scale_axis(w.rec, ch, ax, rel)) for w in walks]
+        sm = _summary(_figs(ws, cfg))
+        out.append({"channel": ch, "axis": "xyz"[ax], "scale_rel": rel,
+                    "mean_height_change_m": sm["mean_height_error_m"] - base["mean_height_error_m"], **sm})
+        progress(f"    {ch} {'xyz'[ax]} scale {rel:+.0%}: heights "
+                 f"{' '.join(f'{h:+.3f}' for h in sm['height_error_m'])} m, E_return {sm['mean_E_return_pct']:.3f} %")
+    return out
 
 
 def _figs(walks, cfg) -> list[dict]:
@@ -146,27 +171,41 @@ def height_evidence(walks, cfg=None, progress: Callable[[str], None] = print, n_
     timing = _timing(walks, cfg, base, progress)
     cands = _candidates(walks, cfg, base, progress)
     strides = _strides(walks, cfg, progress)
+    scales = _scales(walks, cfg, base, progress)
+    effects = _ranked_effects(base, timing, cands, scales)
+    finding = _height_finding(base, disc, effects, strides)
+    return {"base": base, "discretisation": disc, "timing": timing, "candidates": cands, "strides": strides,
+            "scales": scales, "effects_ranked": effects, "finding": finding}
+
+
+def _ranked_effects(base: dict, timing: dict, cands: list[dict], scales: list[dict]) -> list[dict]:
+    """Every probed effect as (label, mean height change, per-walk heights), largest |change| first."""
+    eff = [{"effect": f"gyro delayed {r['gyro_delay_ms']:+.0f} ms against the accelerometer",
+            "mean_height_change_m": r["mean_height_error_m"] - base["mean_height_error_m"],
+            "height_error_m": r["height_error_m"]} for r in timing["rows"][1:]]
+    eff += [{"effect": c["candidate"], "mean_height_change_m": c["mean_height_change_m"],
+             "height_error_m": c["height_error_m"]} for c in cands]
+    eff += [{"effect": f"{r['channel']} {r['axis']} scale {r['scale_rel']:+.0%}",
+             "mean_height_change_m": r["mean_height_change_m"], "height_error_m": r["height_error_m"]} for r in scales]
+    return sorted(eff, key=lambda e: -abs(e["mean_height_change_m"]))
+
+
+def _height_finding(base: dict, disc: dict, effects: list[dict], strides: list[dict]) -> str:
+    """The finding worded from the figures (nothing here is known in advance)."""
     low = sum(h < 0 for h in base["height_error_m"])
-    per_ms = timing["mean_height_slope_m_per_ms"]
-    others = [c for c in cands if c["param"] != "ins_order"]
-    biggest = max(others, key=lambda c: abs(c["mean_height_change_m"]))
-    top = timing["rows"][-1]
-    d1 = disc["ins_order_1"]["mean_height_error_m"]
-    finding = (f"{low} of {len(walks)} walks end low (mean {base['mean_height_error_m']:+.3f} m). With ideal sensors "
-               f"at 250 Hz the integration itself ends at {d1:+.3f} m (ins_order 1; "
-               f"{disc['ins_order_0']['mean_height_error_m']:+.3f} m with the rectangular update), so the loss is in "
-               f"the data, not the algorithm. It moves {per_ms:+.3f} m per ms of gyro-to-accelerometer delay "
-               f"({top['mean_height_error_m'] - base['mean_height_error_m']:+.3f} m at {top['gyro_delay_ms']:+.0f} ms), "
-               f"against at most {abs(biggest['mean_height_change_m']):.3f} m for any other candidate "
-               f"({biggest['candidate']}): the height channel is governed by the relative timing of attitude and "
-               f"specific force (sensor filter group delays)")
+    d0, d1 = disc["ins_order_0"]["mean_height_error_m"], disc["ins_order_1"]["mean_height_error_m"]
+    top = "; ".join(f"{e['effect']} {e['mean_height_change_m']:+.3f} m" for e in effects[:4])
+    lead = effects[0]
+    out = (f"{low} of {len(base['height_error_m'])} walks end low (mean {base['mean_height_error_m']:+.3f} m). With "
+           f"ideal sensors at 250 Hz the integration ends at {d1:+.3f} m (ins_order 1; {d0:+.3f} m rectangular), so "
+           f"the loss is in the data, not the algorithm. Largest effects on the mean height: {top}. The largest moves "
+           f"the walks to {' / '.join(f'{h:+.3f}' for h in lead['height_error_m'])} m")
     cr = [a["corr_roll_height"] for a in strides if np.isfinite(a.get("corr_roll_height", np.nan))]
     cp = [a["corr_pitch_height"] for a in strides if np.isfinite(a.get("corr_pitch_height", np.nan))]
     if cr and cp:
-        finding += (f". Per stride, the height change follows the stance roll (correlation {min(cr):+.2f}..{max(cr):+.2f}) "
-                    f"more than the stance pitch ({min(cp):+.2f}..{max(cp):+.2f})")
-    return {"base": base, "discretisation": disc, "timing": timing, "candidates": cands, "strides": strides,
-            "finding": finding}
+        out += (f". Per stride the height change follows the stance roll (r {min(cr):+.2f}..{max(cr):+.2f}) more "
+                f"than the stance pitch (r {min(cp):+.2f}..{max(cp):+.2f})")
+    return out
 
 
 def _unit(x: np.ndarray) -> np.ndarray:

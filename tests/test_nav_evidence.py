@@ -18,6 +18,18 @@ def test_gyro_delay_cfg_delays_the_gyro_rows_by_the_time_asked():
         np.testing.assert_allclose([g[0], a[0]], [eg, ea], atol=1e-9)
 
 
+def test_scale_axis_scales_one_axis_of_one_channel():
+    from bench.nav_evidence import scale_axis
+    from bench.recording import Recording
+    n = 5
+    g = np.full((n, 2, 3), 1000, np.int32)
+    rec = Recording(np.arange(n) * 1000, np.arange(n), g.copy(), g.copy(), np.zeros((n, 2), np.uint8), {})
+    out = scale_axis(rec, "gyro", 0, 0.01)
+    assert np.all(out.gyro[:, :, 0] == 1010) and np.all(out.gyro[:, :, 1:] == 1000)
+    np.testing.assert_array_equal(out.accel, rec.accel)
+    assert out.gyro.dtype == np.int32
+
+
 def test_mag_verdict_keeps_aiding_off_when_any_walk_gets_worse():
     rows = [{"walk": "a", "worse": False}, {"walk": "b", "worse": True}]
     off = mag_verdict(rows, default_on=False)
