@@ -338,8 +338,10 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoot
     from bench.recording import load
     from reference.config import defaults
     cfg = cfg or defaults()
+    from bench.tune import shared_walks
     walks = openshoe_walks()
     recs = [load(w) for w in walks]
+    shared = shared_walks(recs)     # the same recordings for LOWO and the evidence: loaded once
     rows = []
     for w, rec in zip(walks, recs):
         res = run_recording(rec, cfg, record=smoother)
@@ -374,7 +376,7 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoot
         from bench.tune import GRID, lowo_shared
         progress(f"  leave-one-walk-out over the shared walks + {n_synth} synthetic (bench.tune, grid "
                  f"{', '.join(GRID)}) ...")
-        tu = lowo_shared(cfg, n_synth=n_synth)
+        tu = lowo_shared(cfg, n_synth=n_synth, shared=shared)
         by = {f["held_out"]: f for f in tu["lowo"]["folds"]}
         for r in rows:
             f = by.get(r["walk"].split(".")[0])
@@ -393,11 +395,9 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoot
                                    h["mean_held_out_end_error_3d_m"] <= 0.25)
     if evidence:
         from bench.nav_evidence import height_evidence, mag_evidence
-        from bench.tune import shared_walks
-        walks_ = shared_walks()
-        out["height_evidence"] = height_evidence(walks_, cfg, progress)
+        out["height_evidence"] = height_evidence(shared, cfg, progress)
         progress(f"  finding: {out['height_evidence']['finding']}")
-        out["mag_evidence"] = mag_evidence(walks_, cfg, progress)
+        out["mag_evidence"] = mag_evidence(shared, cfg, progress)
         progress(f"  magnetometer: {out['mag_evidence']['verdict']}")
     if sensitivity:
         base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))

@@ -53,11 +53,14 @@ class Walk:
     closed_loop: bool | None
 
 
-def shared_walks() -> list[Walk]:
-    """The OpenShoe closed loops of datasets/openshoe (bench.datasets)."""
+def shared_walks(recs: list | None = None) -> list[Walk]:
+    """The OpenShoe closed loops of datasets/openshoe (bench.datasets); recs: those recordings already loaded, in
+    openshoe_walks() order (bench nav loads them once for all its sections)."""
     from bench.datasets import logical_name, openshoe_walks
     from bench.recording import load
-    return [Walk(logical_name(p).replace(".txt", ""), load(p), True, True) for p in openshoe_walks()]
+    paths = openshoe_walks()
+    recs = recs if recs is not None else [load(p) for p in paths]
+    return [Walk(logical_name(p).replace(".txt", ""), rec, True, True) for p, rec in zip(paths, recs, strict=True)]
 
 
 def synthetic_walks(n: int, seed0: int = 100, specs=SYNTH_SPECS, **extra) -> list[Walk]:
@@ -209,9 +212,9 @@ def run_tune(walks: list[Walk], grid: dict, figure: str = DEFAULT_FIGURE, cfg=No
     return out
 
 
-def lowo_shared(cfg=None, grid=None, n_synth: int = 2, progress=None) -> dict:
+def lowo_shared(cfg=None, grid=None, n_synth: int = 2, progress=None, shared: list[Walk] | None = None) -> dict:
     """What `bench nav` reports per shared walk: its held-out (LOWO) figures over shared + synthetic walks."""
-    walks = shared_walks() + synthetic_walks(n_synth)
+    walks = (shared if shared is not None else shared_walks()) + synthetic_walks(n_synth)
     res = run_tune(walks, grid or GRID, cfg=cfg, progress=progress)
     return res
 
