@@ -9,6 +9,8 @@ PYRANAV   := $(VENV)/bin/pyranav
 APT_PKGS  := gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libcmocka-dev clang libclang-rt-14-dev \
              valgrind pkg-config make gcc chromium
 JOBS      ?= 2
+# pytest-xdist workers of make test (0 = one process)
+TEST_JOBS ?= 2
 REPORT    ?= reports/nightly
 
 .PHONY: setup apt venv build test test-c test-py hil fuzz flash clean help
@@ -17,6 +19,7 @@ REPORT    ?= reports/nightly
 help:
 	@echo "make hil    - nightly HIL suite on emulated boards, report in $(REPORT)/"
 	@echo "make test   - every test: C (cmocka, plain + sanitized, on-target in QEMU), Python, quick HIL suite"
+	@echo "              (Python in TEST_JOBS=$(TEST_JOBS) pytest-xdist workers; TEST_JOBS=0: one process)"
 	@echo "make setup  - install apt packages and the .venv (idempotent; run by test and hil)"
 	@echo "make build  - firmware: host core, twin, ARM images, into build/"
 	@echo "make fuzz   - long libFuzzer runs over the frame parser and command handler"
@@ -51,11 +54,11 @@ test-c: setup
 	$(MAKE) -C firmware test
 
 test-py: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 test: setup
 	$(MAKE) -C firmware test
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_JOBS)
 	@echo "make test: all C and Python tests passed"
 
 hil: setup

@@ -5,8 +5,10 @@ needs an image runs `make -C firmware stm32 stm32-budget` (a no-op when everythi
 
 from __future__ import annotations
 
+import fcntl
 import shutil
 import subprocess
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
@@ -20,12 +22,22 @@ TTEST_STORAGE = OUT / "qemu" / "ttest" / "test_storage.elf"
 STM32 = REPO / "firmware" / "ports" / "stm32"
 
 
+@contextmanager
+def _build_lock():
+    """One `make` at a time across pytest-xdist workers: two makes writing the same objects race."""
+    (REPO / "build").mkdir(exist_ok=True)
+    with open(REPO / "build" / ".tests-make.lock", "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield
+
+
 @lru_cache(maxsize=1)
 def build_images() -> None:
     for tool in ("arm-none-eabi-gcc", "qemu-system-arm", "make"):
         assert shutil.which(tool), f"{tool} not installed: run `make setup`"
-    r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "stm32", "stm32-budget",
-                        str(TTEST_STORAGE)], capture_output=True, text=True, timeout=900)
+    with _build_lock():
+        r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "stm32", "stm32-budget",
+                            str(TTEST_STORAGE)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, f"ARM build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
 
 
@@ -33,6 +45,7 @@ def build_images() -> None:
 def build_twin() -> None:
     """The host twin from the same core sources (for QEMU-vs-twin comparisons; a stale twin would compare two
     different cores)."""
-    r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "twin"], capture_output=True, text=True,
-                       timeout=900)
+    with _build_lock():
+        r = subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "twin"], capture_output=True, text=True,
+                           timeout=900)
     assert r.returncode == 0, f"twin build failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
