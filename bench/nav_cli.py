@@ -394,11 +394,13 @@ def bench_openshoe(cfg=None, progress=_progress, sensitivity: bool = True, smoot
                                    tu["lowo"]["max_held_out_E_return_pct"] <= 0.28 and
                                    h["mean_held_out_end_error_3d_m"] <= 0.25)
     if evidence:
-        from bench.nav_evidence import height_evidence, mag_evidence
+        from bench.nav_evidence import bias_evidence, height_evidence, mag_evidence
         out["height_evidence"] = height_evidence(shared, cfg, progress)
         progress(f"  finding: {out['height_evidence']['finding']}")
         out["mag_evidence"] = mag_evidence(shared, cfg, progress)
         progress(f"  magnetometer: {out['mag_evidence']['verdict']}")
+        out["bias_evidence"] = bias_evidence(shared, cfg, progress)
+        progress(f"  accelerometer bias: {out['bias_evidence']['finding']}")
     if sensitivity:
         base = _openshoe_E(recs, cfg.replace(**OPENSHOE_LIKE))
         out["openshoe_like_9state"] = {"config": OPENSHOE_LIKE, "E_return_pct": base, "mean": float(np.mean(base))}
@@ -715,7 +717,7 @@ def register_bench(sub) -> None:
     p.add_argument("--skip-lowo", action="store_true",
                    help="skip the leave-one-walk-out figures per OpenShoe walk (bench.tune's grid, a few minutes)")
     p.add_argument("--skip-evidence", action="store_true",
-                   help="skip the height-cause and magnetometer-aiding evidence on the OpenShoe walks (~1 min)")
+                   help="skip the height-cause, magnetometer-aiding and accel-bias evidence on the OpenShoe walks (~1 min)")
     p.add_argument("--skip-speed", action="store_true")
     p.add_argument("--skip-gaps", action="store_true",
                    help="skip the gap figure (loop170 with rows deleted: held vs integrated through, ~3 min)")

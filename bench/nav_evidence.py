@@ -3,6 +3,8 @@ magnetometer aiding may be on by default.
 
     height_evidence(walks, cfg)  -> {"discretisation": ..., "timing": ..., "candidates": ..., "finding": ...}
     mag_evidence(walks, cfg)     -> {"shared": [...], "synthetic_anomalies": [...], "verdict": ..., "checks": ...}
+    bias_evidence(walks, cfg)    -> {"walks": [...], "loose_prior": ..., "finding": ...}  (the accel-bias estimate
+                                    against its own prior)
 
 walks are bench.tune.Walk (the shared OpenShoe loops). Every figure is measured here; the findings are worded from
 the numbers (largest effect, sign), never written in advance.
@@ -272,3 +274,78 @@ def mag_verdict(rows: list[dict], default_on: bool) -> dict:
                "it stays off by default")
     return {"worse_walks": worse, "worse_rel": MAG_WORSE_REL, "default_mag_enable": int(default_on),
             "verdict": verdict, "checks": {"default_consistent_with_evidence": bool(safe or not default_on)}}
+
+
+# the accelerometer bias estimate against its prior: "converged" = within this of its final value from then on
+BIAS_CONVERGED_MPS2 = 0.1
+# the what-if prior of the accel bias (m/s^2): loose enough that a 0.7 m/s^2 estimate is not a 14-sigma event
+BIAS_LOOSE_PRIOR = 0.5
+
+
+def bias_track(t: np.ndarray, ba: np.ndarray, ba_sigma: np.ndarray, sigma0: float, rw: float) -> dict:
+    """One walk's body-frame accel bias estimate (t (K,), ba (K,3), its filter sigma (K,3)) against its prior
+    N(0, sigma0^2 + rw^2 T) at the end: the final value, how many prior sigmas it is, and when it settled (the first
+    time after which it stays within BIAS_CONVERGED_MPS2 of its final value)."""
+    if len(t) == 0:
+        raise InternalError("bias_track: no samples")
+    end = ba[-1]
+    prior = float(np.sqrt(sigma0 ** 2 + rw ** 2 * max(float(t[-1] - t[0]), 0.0)))
+    off = np.linalg.norm(ba - end, axis=1) > BIAS_CONVERGED_MPS2
+    k = int(np.flatnonzero(off)[-1]) + 1 if off.any() else 0
+    return {"ba_end_mps2": [float(x) for x in end], "ba_sigma_end_mps2": [float(x) for x in ba_sigma[-1]],
+            "prior_sigma_end_mps2": prior,
+            "ba_end_prior_sigmas": float(np.max(np.abs(end)) / prior) if prior > 0 else float("inf"),
+            "converged_s": float(t[min(k, len(t) - 1)] - t[0])}
+
+
+def bias_evidence(walks, cfg=None, progress: Callable[[str], None] = print) -> dict:
+    """The accel-bias estimate of every shared walk against its prior (ekf_init_sigma_acc_bias, ekf_sigma_acc_bias),
+    and the figures with a loose prior (BIAS_LOOSE_PRIOR): is the filter absorbing something its prior rules out?"""
+    from bench.navigation import run_recording
+    from bench.tune import walk_figures
+    from reference.config import defaults
+    from reference.ekf import IBA
+    cfg = cfg or defaults()
+    progress("  accelerometer bias estimate against its prior ...")
+    rows = []
+    for w in walks:
+        r = run_recording(w.rec, cfg)
+        row = {"walk": w.name, **bias_track(r.t, r.ba, np.sqrt(r.P_diag[:, IBA:IBA + 3]),
+                                            cfg.ekf_init_sigma_acc_bias, cfg.ekf_sigma_acc_bias)}
+        rows.append(row)
+        progress(f"    {w.name}: b_a end [{', '.join(f'{x:+.3f}' for x in row['ba_end_mps2'])}] m/s^2 = "
+                 f"{row['ba_end_prior_sigmas']:.1f} prior sigmas, settled after {row['converged_s']:.0f} s")
+    loose = cfg.replace(ekf_init_sigma_acc_bias=BIAS_LOOSE_PRIOR)
+    base_f = [walk_figures(w, cfg) for w in walks]
+    loose_f = [walk_figures(w, loose) for w in walks]
+    what_if = {"ekf_init_sigma_acc_bias": BIAS_LOOSE_PRIOR,
+               "E_return_pct": [f["E_return_pct"] for f in loose_f],
+               "end_error_3d_m": [f["end_error_3d_m"] for f in loose_f],
+               "defaults_E_return_pct": [f["E_return_pct"] for f in base_f],
+               "defaults_end_error_3d_m": [f["end_error_3d_m"] for f in base_f]}
+    progress(f"    prior {BIAS_LOOSE_PRIOR} m/s^2: E_return {_fmt(what_if['E_return_pct'])} % "
+             f"(defaults {_fmt(what_if['defaults_E_return_pct'])} %)")
+    return {"walks": rows, "loose_prior": what_if, "finding": _bias_finding(rows, what_if)}
+
+
+def _fmt(xs) -> str:
+    return " / ".join(f"{x:.3f}" for x in xs)
+
+
+def _bias_finding(rows: list[dict], what_if: dict) -> str:
+    """Worded from the numbers: which walks end beyond 3 prior sigmas, on which axis, and what a loose prior does."""
+    far = [r for r in rows if r["ba_end_prior_sigmas"] > 3.0]
+    if not far:
+        return "every accel-bias estimate ends within 3 sigmas of its prior"
+    ax = [int(np.argmax(np.abs(r["ba_end_mps2"]))) for r in far]
+    vals = [r["ba_end_mps2"][a] for r, a in zip(far, ax)]
+    near = [r["walk"] for r in rows if r["ba_end_prior_sigmas"] <= 3.0]
+    mean_d, mean_l = np.mean(what_if["defaults_E_return_pct"]), np.mean(what_if["E_return_pct"])
+    return (f"{len(far)} of {len(rows)} walks end with an accel-bias estimate beyond 3 prior sigmas "
+            f"(body {'/'.join(sorted({'xyz'[a] for a in ax}))} {min(vals):+.2f}..{max(vals):+.2f} m/s^2, "
+            f"{min(r['ba_end_prior_sigmas'] for r in far):.0f}-{max(r['ba_end_prior_sigmas'] for r in far):.0f} "
+            "sigmas)" + (f"; {', '.join(near)} within 3 sigmas: one sensor's bias would show on every walk of "
+                         "the same IMU: most likely the filter absorbs a motion-dependent error, not a sensor bias"
+                         if near else "") +
+            f". A prior of {what_if['ekf_init_sigma_acc_bias']} m/s^2 moves the mean E_return "
+            f"{mean_d:.3f} -> {mean_l:.3f} %")

@@ -73,3 +73,31 @@ def test_stride_attitude_finds_a_height_loss_that_follows_the_roll():
     assert abs(a["stance_pitch_deg"] - 1.0) < 1e-9 and a["stance_pitch_sd_deg"] < 1e-9
     assert np.isnan(a["corr_pitch_height"])         # a pitch that does not vary correlates with nothing
     assert a["height_per_stride_mm"] < 0
+
+
+def test_bias_track_measures_the_estimate_against_its_prior_and_when_it_settled():
+    from bench.nav_evidence import bias_track
+    t = np.arange(0.0, 100.0, 0.1)
+    ba = np.zeros((t.size, 3))
+    ba[:, 0] = -0.7 * np.clip(t / 20.0, 0.0, 1.0)          # ramps to -0.7 m/s^2 over 20 s, then holds
+    ba[:, 1] = 0.02
+    r = bias_track(t, ba, np.full((t.size, 3), 0.01), sigma0=0.05, rw=1e-4)
+    prior = np.sqrt(0.05 ** 2 + 1e-8 * t[-1])
+    assert np.isclose(r["prior_sigma_end_mps2"], prior)
+    assert np.isclose(r["ba_end_prior_sigmas"], 0.7 / prior)
+    assert r["ba_end_mps2"] == [-0.7, 0.02, 0.0]
+    # within 0.1 of -0.7 from -0.6 on: 20 s * 6/7 (one sample either side)
+    assert abs(r["converged_s"] - 20.0 * 6.0 / 7.0) <= 0.1
+    flat = bias_track(t, np.full((t.size, 3), 0.01), np.full((t.size, 3), 0.01), 0.05, 0.0)
+    assert flat["converged_s"] == 0.0 and flat["ba_end_prior_sigmas"] < 1.0
+
+
+def test_bias_finding_is_worded_from_the_walks_beyond_their_prior():
+    from bench.nav_evidence import _bias_finding
+    what_if = {"ekf_init_sigma_acc_bias": 0.5, "E_return_pct": [0.2, 0.2], "defaults_E_return_pct": [0.3, 0.1]}
+    rows = [{"walk": "a", "ba_end_mps2": [-0.68, 0.05, 0.0], "ba_end_prior_sigmas": 13.6},
+            {"walk": "b", "ba_end_mps2": [0.07, 0.0, 0.0], "ba_end_prior_sigmas": 1.4}]
+    f = _bias_finding(rows, what_if)
+    assert f.startswith("1 of 2 walks") and "body x -0.68..-0.68" in f and "b within 3 sigmas" in f
+    assert "0.200 -> 0.200 %" in f
+    assert _bias_finding(rows[1:], what_if).startswith("every accel-bias estimate ends within 3 sigmas")
