@@ -9,8 +9,9 @@ PYRANAV   := $(VENV)/bin/pyranav
 APT_PKGS  := gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm libcmocka-dev clang libclang-rt-14-dev \
              valgrind pkg-config make gcc chromium
 JOBS      ?= 2
-# pytest-xdist workers of make test (0 = one process)
+# pytest-xdist workers of make test (0 = one process); parallel jobs of its C stage (firmware builds and suites)
 TEST_JOBS ?= 2
+FW_JOBS   ?= 2
 REPORT    ?= reports/nightly
 
 .PHONY: setup apt venv build test test-c test-py hil fuzz flash clean help
@@ -19,7 +20,7 @@ REPORT    ?= reports/nightly
 help:
 	@echo "make hil    - nightly HIL suite on emulated boards, report in $(REPORT)/"
 	@echo "make test   - every test: C (cmocka, plain + sanitized, on-target in QEMU), Python, quick HIL suite"
-	@echo "              (Python in TEST_JOBS=$(TEST_JOBS) pytest-xdist workers; TEST_JOBS=0: one process)"
+	@echo "              (C in FW_JOBS=$(FW_JOBS) make jobs, Python in TEST_JOBS=$(TEST_JOBS) pytest-xdist workers)"
 	@echo "make setup  - install apt packages and the .venv (idempotent; run by test and hil)"
 	@echo "make build  - firmware: host core, twin, ARM images, into build/"
 	@echo "make fuzz   - long libFuzzer runs over the frame parser and command handler"
@@ -51,13 +52,13 @@ build: setup
 	$(MAKE) -C firmware all
 
 test-c: setup
-	$(MAKE) -C firmware test
+	$(MAKE) -C firmware -j$(FW_JOBS) --output-sync=target test
 
 test-py: setup
 	$(PY) -m pytest -q -n $(TEST_JOBS)
 
 test: setup
-	$(MAKE) -C firmware test
+	$(MAKE) -C firmware -j$(FW_JOBS) --output-sync=target test
 	$(PY) -m pytest -n $(TEST_JOBS)
 	@echo "make test: all C and Python tests passed"
 
