@@ -302,21 +302,21 @@ def bias_evidence(walks, cfg=None, progress: Callable[[str], None] = print) -> d
     """The accel-bias estimate of every shared walk against its prior (ekf_init_sigma_acc_bias, ekf_sigma_acc_bias),
     and the figures with a loose prior (BIAS_LOOSE_PRIOR): is the filter absorbing something its prior rules out?"""
     from bench.navigation import run_recording
-    from bench.tune import walk_figures
+    from bench.tune import figures_of, walk_figures
     from reference.config import defaults
     from reference.ekf import IBA
     cfg = cfg or defaults()
     progress("  accelerometer bias estimate against its prior ...")
-    rows = []
+    rows, base_f = [], []
     for w in walks:
         r = run_recording(w.rec, cfg)
+        base_f.append(figures_of(w, r))
         row = {"walk": w.name, **bias_track(r.t, r.ba, np.sqrt(r.P_diag[:, IBA:IBA + 3]),
                                             cfg.ekf_init_sigma_acc_bias, cfg.ekf_sigma_acc_bias)}
         rows.append(row)
         progress(f"    {w.name}: b_a end [{', '.join(f'{x:+.3f}' for x in row['ba_end_mps2'])}] m/s^2 = "
                  f"{row['ba_end_prior_sigmas']:.1f} prior sigmas, settled after {row['converged_s']:.0f} s")
     loose = cfg.replace(ekf_init_sigma_acc_bias=BIAS_LOOSE_PRIOR)
-    base_f = [walk_figures(w, cfg) for w in walks]
     loose_f = [walk_figures(w, loose) for w in walks]
     what_if = {"ekf_init_sigma_acc_bias": BIAS_LOOSE_PRIOR,
                "E_return_pct": [f["E_return_pct"] for f in loose_f],

@@ -111,8 +111,14 @@ def grid_points(grid: dict) -> list[dict]:
 
 def walk_figures(w: Walk, cfg) -> dict:
     """E_return, 3D and height end error of one walk under cfg (the metrics of `pyranav nav`)."""
-    from bench.navigation import metrics_of, run_recording
-    m = metrics_of(w.rec, run_recording(w.rec, cfg), w.closed_loop)
+    from bench.navigation import run_recording
+    return figures_of(w, run_recording(w.rec, cfg))
+
+
+def figures_of(w: Walk, res) -> dict:
+    """walk_figures of a run already made (res: the NavResult of w.rec)."""
+    from bench.navigation import metrics_of
+    m = metrics_of(w.rec, res, w.closed_loop)
     return {"E_return_pct": m.E_return_pct, "end_error_3d_m": m.end_error_3d_m, "height_error_m": m.height_error_m,
             "E_return_3d_pct": 100.0 * m.end_error_3d_m / m.L_m if m.L_m else math.nan,
             "return_error_m": m.return_error_m, "L_m": m.L_m}
