@@ -294,7 +294,9 @@ def bias_track(t: np.ndarray, ba: np.ndarray, ba_sigma: np.ndarray, sigma0: floa
     k = int(np.flatnonzero(off)[-1]) + 1 if off.any() else 0
     return {"ba_end_mps2": [float(x) for x in end], "ba_sigma_end_mps2": [float(x) for x in ba_sigma[-1]],
             "prior_sigma_end_mps2": prior,
-            "ba_end_prior_sigmas": float(np.max(np.abs(end)) / prior) if prior > 0 else float("inf"),
+            # a zero prior (no bias allowed) makes any nonzero estimate infinitely far, a zero one not at all
+            "ba_end_prior_sigmas": (float(np.max(np.abs(end)) / prior) if prior > 0 else
+                                    float("inf") if np.any(end) else 0.0),
             "converged_s": float(t[min(k, len(t) - 1)] - t[0])}
 
 

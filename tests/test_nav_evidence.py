@@ -90,6 +90,9 @@ def test_bias_track_measures_the_estimate_against_its_prior_and_when_it_settled(
     assert abs(r["converged_s"] - 20.0 * 6.0 / 7.0) <= 0.1
     flat = bias_track(t, np.full((t.size, 3), 0.01), np.full((t.size, 3), 0.01), 0.05, 0.0)
     assert flat["converged_s"] == 0.0 and flat["ba_end_prior_sigmas"] < 1.0
+    zero = np.zeros((t.size, 3))
+    assert bias_track(t, zero, zero, 0.0, 0.0)["ba_end_prior_sigmas"] == 0.0      # no bias allowed, none found
+    assert bias_track(t, ba, zero, 0.0, 0.0)["ba_end_prior_sigmas"] == float("inf")
 
 
 def test_bias_finding_is_worded_from_the_walks_beyond_their_prior():
